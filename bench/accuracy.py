@@ -82,8 +82,9 @@ def texel_positions(obj, width: int, height: int, uv_layer: str = "Lightmap") ->
     return pos.reshape(height, width, 3)
 
 
-def save_maps(out: dict, path: str) -> None:
-    """Our images (still in bpy.data after ``compare``) and the cached Cycles bakes, to ``path``."""
+def save_maps(out: dict, path: str, masks: dict) -> None:
+    """Our images (still in bpy.data after ``compare``), the cached Cycles bakes and the
+    compared-texel masks, to ``path``."""
     with open(out["blend"], "rb") as f:
         scene_key = hashlib.sha256(f.read()).hexdigest()[:12] + "_"
     names = sorted(out["per_object"])
@@ -93,6 +94,7 @@ def save_maps(out: dict, path: str) -> None:
         ours[name] = compare_cycles.image_array(img)
     res_of = {n: (a.shape[1], a.shape[0]) for n, a in ours.items()}
     arrays = {f"{n}__ours": a for n, a in ours.items()}
+    arrays.update({f"{n}__mask": np.asarray(masks[n]) for n in names})
     arrays.update({f"{n}__pos": texel_positions(bpy.data.objects[n], *res_of[n]) for n in names})
     for tag, seed in (("a", 1), ("b", 2)):
         imgs, _ = compare_cycles.cached_cycles(names, out["cycles_samples"], seed, res_of,
@@ -152,6 +154,7 @@ def run(args, results: dict, maps_dir: str, t0: float) -> None:
     for stem in args.scenes:
         blend = os.path.join(ROOT, "sample_blends", f"{stem}.blend")
         out = compare_cycles.compare(blend, args.resolution, args.preset, args.samples)
+        masks = out.pop("masks")
         out["blend"] = os.path.relpath(blend, ROOT)
         results[stem] = out
         p = out["pooled"]
@@ -166,7 +169,7 @@ def run(args, results: dict, maps_dir: str, t0: float) -> None:
         if not args.no_maps:
             os.makedirs(maps_dir, exist_ok=True)
             out_blend = dict(out, blend=blend)
-            save_maps(out_blend, os.path.join(maps_dir, f"{stem}.npz"))
+            save_maps(out_blend, os.path.join(maps_dir, f"{stem}.npz"), masks)
         # write as we go: a partial run still leaves a table
         with open(os.path.join(args.out, "accuracy.json"), "w") as f:
             json.dump({"resolution": args.resolution, "samples": args.samples,

@@ -109,6 +109,7 @@ def compare(
     ours_time = time.perf_counter() - t0
     ours = {name: image_array(img) for name, img in images.items()}
     hidden = {result.object_names[i]: m for i, m in result.hidden.items()}
+    emitting = {result.object_names[i]: m for i, m in result.emitting.items()}
     res_of = {name: (a.shape[1], a.shape[0]) for name, a in ours.items()}
     refs, cycles_time = [], []
     for seed in seeds:
@@ -119,13 +120,12 @@ def compare(
         refs.append(imgs)
         cycles_time.append(secs)
     a, b = refs
-    # leave out emitting texels: those whose Cycles value is far above any reflected value
+    # leave out emitting texels (sampled on an emissive triangle: the emission is copied, not
+    # computed) and texels enclosed by geometry (the floor under a block: never visible; ours
+    # fills them from their visible neighbours on purpose)
     emit_mask = {}
     for name in ours:
-        ref = 0.5 * (a[name][..., :3] + b[name][..., :3])
-        # texels enclosed by geometry (the floor under a block) are never visible; ours fills
-        # them from their visible neighbours on purpose, so they are not compared
-        emit_mask[name] = (ref.max(axis=-1) < 2.0) & ~hidden.get(name, False)
+        emit_mask[name] = ~emitting.get(name, False) & ~hidden.get(name, False)
     per_object = {
         name: relative_rmse_or_empty(ours[name], a[name], b[name], emit_mask[name])
         for name in sorted(ours)
@@ -146,6 +146,7 @@ def compare(
         "pooled": pooled,
         "per_object": per_object,
         "mean_ratio": mean_ratio,
+        "masks": emit_mask,
         "report": {k: report[k] for k in ("timings", "rays", "patches", "solver", "energy")},
     }
 
@@ -159,6 +160,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     out = compare(args.blend, args.resolution, args.preset, args.samples)
+    out.pop("masks")
     p = out["pooled"]
     print(f"{'object':<16} {'rel RMSE':>9} {'ref noise':>9} {'texels':>7}")
     for name, r in out["per_object"].items():

@@ -11,7 +11,7 @@ from scipy.sparse.csgraph import connected_components
 
 from .dilate import dilate
 from .formfactor import patch_factor_matrix, visibility_matrix
-from .gather import gather_irradiance
+from .gather import gather_irradiance, point_in_triangles, r2_sequence, row_sums
 from .hidden import backface_fraction, hidden_samples
 from .lights import light_irradiance
 from .patches import (
@@ -39,6 +39,7 @@ from .types import (
 ALBEDO_MAX = 0.9999
 SMOOTH_COS = 0.99  # UV seams between triangles this close to coplanar are stitched
 HIDDEN_REACH = 0.05  # rays looking for enclosing back faces, relative to the scene diagonal
+HIDDEN_PROBES = 16  # probe points of patches with a hidden rule point
 HIDDEN_FILL = 12  # extra dilation rings that fill hidden texels from visible neighbours
 BYTES_PER_PAIR = 8 + 4 + 8 + 8  # F, V, A*F (solver), one temporary
 
@@ -358,38 +359,64 @@ def bake(scene: Scene, settings: BakeSettings, progress: Progress | None = None)
     qp = np.einsum("qb,mbx->mqx", THREE_POINT_RULE, patches.corners).reshape(-1, 3)
     qn = np.repeat(patches.normal, q, axis=0)
     area = patches.area
-    seen = np.ones((m, q), dtype=bool)  # which sample points of each patch are visible
+    # where each patch's first-bounce light is evaluated: its 3 rule points; patches partly
+    # inside other geometry use their visible points of a denser set instead (below)
+    ev_pts, ev_nrm = qp, qn
+    ev_owner = np.repeat(np.arange(m), q)
+    ev_w = np.full(m * q, 1.0 / q)
+    centre_pts, centre_nrm, centre_owner = patches.centroid, patches.normal, np.arange(m)
     with _stage(report, "hidden_patches"):
         if settings.fix_hidden:
             # a patch partly inside other geometry (a floor patch reaching under a block) should
             # carry the radiosity of its visible part: average its irradiance over that part
-            # only (rows of F / f) and count its visible area (A f), which keeps A F symmetric
+            # only (rows of F / f) and count its visible area (A f), which keeps A F symmetric.
+            # Patches with a hidden rule point are probed at HIDDEN_PROBES points: 3 points
+            # miss a visible sliver (f = 0) and would leave it black next to the contact.
             seen = ~hidden_samples(qp, qn, tracer, offset, HIDDEN_REACH * diag).reshape(m, q)
             f = seen.mean(axis=1)
+            suspect = np.flatnonzero(~seen.all(axis=1))
+            if len(suspect):
+                k = HIDDEN_PROBES
+                uv = np.tile((r2_sequence(k) + 0.5) % 1.0, (len(suspect), 1))
+                probe = point_in_triangles(np.repeat(patches.corners[suspect], k, axis=0), uv)
+                probe_n = np.repeat(patches.normal[suspect], k, axis=0)
+                vis = ~hidden_samples(probe, probe_n, tracer, offset, HIDDEN_REACH * diag)
+                f[suspect] = vis.reshape(-1, k).mean(axis=1)
+                owner = np.repeat(suspect, k)
+                # evaluation points: rule points of whole patches, visible probes of the rest
+                whole = ~np.isin(np.arange(m), suspect)
+                keep_rule = np.repeat(whole, q)
+                ev_pts = np.concatenate([qp[keep_rule], probe[vis]])
+                ev_nrm = np.concatenate([qn[keep_rule], probe_n[vis]])
+                ev_owner = np.concatenate([ev_owner[keep_rule], owner[vis]])
+                centre_pts = np.concatenate([patches.centroid[whole], probe[vis]])
+                centre_nrm = np.concatenate([patches.normal[whole], probe_n[vis]])
+                centre_owner = np.concatenate([np.flatnonzero(whole), owner[vis]])
+                ev_w = 1.0 / np.maximum(np.bincount(ev_owner, minlength=m), 1)[ev_owner]
+                report.patches_probed = int(len(suspect))
             partial = (f > 0) & (f < 1)
             F[partial] /= f[partial, None]
             area = np.where(partial, area * f, area)
             report.patches_partly_hidden = int(partial.sum())
     with _stage(report, "lights_patches"):
         # first bounce of the Blender lights: the patches' mean irradiance over their visible
-        # sample points, reflected
+        # evaluation points, reflected
         E_lights = np.zeros_like(E)
         if len(scene.lights):
-            H_lp, st = light_irradiance(
-                qp, qn, scene.lights, tracer, offset, 4.0 * diag, settings.patch_light_rays, rng
+            H_ev, st = light_irradiance(
+                ev_pts, ev_nrm, scene.lights, tracer, offset, 4.0 * diag,
+                settings.patch_light_rays, rng,
             )
-            w = np.where(seen.any(axis=1, keepdims=True), seen, True).astype(np.float64)
-            H_lp = (H_lp.reshape(m, q, 3) * w[..., None]).sum(axis=1) / w.sum(axis=1)[:, None]
-            E_lights = patches.albedo * H_lp
+            E_lights = patches.albedo * row_sums(ev_owner, H_ev * ev_w[:, None], m)
             report.rays["lights_patches"] = st["rays"]
     with _stage(report, "world_patches"):
         # the world lights what each patch sees of it: the open part of its hemisphere
         E_world = np.zeros_like(E)
         if world_on:
             # the sky is what neither front faces (the form factors) nor back faces cover
-            back = backface_fraction(
-                patches.centroid, patches.normal, tracer, offset, settings.sky_rays
-            )
+            back_c = backface_fraction(centre_pts, centre_nrm, tracer, offset, settings.sky_rays)
+            cnt = np.maximum(np.bincount(centre_owner, minlength=m), 1)
+            back = np.bincount(centre_owner, weights=back_c, minlength=m) / cnt
             escape = np.clip(1.0 - F.sum(axis=1) - back, 0.0, 1.0)
             E_world = patches.albedo * (np.pi * world)[None, :] * escape[:, None]
     with _stage(report, "solve"):
@@ -420,6 +447,7 @@ def bake(scene: Scene, settings: BakeSettings, progress: Progress | None = None)
     )
     images: dict[int, np.ndarray] = {}
     hidden_maps: dict[int, np.ndarray] = {}
+    emitting_maps: dict[int, np.ndarray] = {}
     report.rays["direct"] = 0
     report.rays["indirect"] = 0
     report.rays["lights"] = 0
@@ -487,6 +515,9 @@ def bake(scene: Scene, settings: BakeSettings, progress: Progress | None = None)
             flat = img.reshape(-1, 4)
             flat[samples.pixel, :3] = rgb
             flat[samples.pixel, 3] = 1.0
+            emitting_maps[oi] = np.zeros(h * w, dtype=bool)
+            emitting_maps[oi][samples.pixel] = (emission[tri] > 0).any(axis=1)
+            emitting_maps[oi] = emitting_maps[oi].reshape(h, w)
             labels = np.full(h * w, -1, dtype=np.int64)
             labels[samples.pixel] = uv_islands(scene.uvs[tris])[samples.tri]
             known = samples.coverage
@@ -530,5 +561,6 @@ def bake(scene: Scene, settings: BakeSettings, progress: Progress | None = None)
         images=images,
         report=report,
         hidden=hidden_maps,
+        emitting=emitting_maps,
         object_names=[o.name for o in scene.objects],
     )

@@ -10,7 +10,7 @@ from .formfactor import point_triangle_factor
 from .patches import THREE_POINT_RULE
 
 
-def _point_in_triangles(corners: np.ndarray, uv: np.ndarray) -> np.ndarray:
+def point_in_triangles(corners: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Area-uniform map of unit-square points to points on triangles, one per row.
 
     Parameters
@@ -30,6 +30,13 @@ def _point_in_triangles(corners: np.ndarray, uv: np.ndarray) -> np.ndarray:
         + b1[:, None] * corners[:, 1]
         + b2[:, None] * corners[:, 2]
     )
+
+
+def r2_sequence(n: int) -> np.ndarray:
+    """First ``n`` points of Roberts' 2-D R-sequence (plastic number), (n, 2) in [0, 1)."""
+    g = 1.32471795724474602596
+    k = np.arange(1, n + 1)[:, None] * np.array([1.0 / g, 1.0 / (g * g)])
+    return k % 1.0
 
 
 def _unoccluded_factors(x, n, src, near, origin, mid=6.0):
@@ -290,11 +297,9 @@ def _visibility_pass(x, n, W, src, src_radiosity, weight_e, tracer, offset, rays
     j = j - np.repeat(np.arange(c) * e, rays)
     j = np.clip(j, 0, e - 1)
     point_of = np.repeat(np.arange(c), rays)
-    g = 1.32471795724474602596  # plastic number: the 2-D R-sequence
-    k = np.arange(1, rays + 1)[:, None] * np.array([1.0 / g, 1.0 / (g * g)])
-    uv = (k + rng.random(2)) % 1.0  # (R, 2), the same for every point
+    uv = (r2_sequence(rays) + rng.random(2)) % 1.0  # (R, 2), the same for every point
     uv = np.tile(uv, (c, 1))
-    y = _point_in_triangles(src_corners[j], uv)
+    y = point_in_triangles(src_corners[j], uv)
     xo = x[point_of] + n[point_of] * offset
     yo = y + src_normal[j] * offset
     valid = np.einsum("ij,ij->i", y - x[point_of], n[point_of]) > 0
@@ -305,15 +310,15 @@ def _visibility_pass(x, n, W, src, src_radiosity, weight_e, tracer, offset, rays
     # channel weight of each ray: W_c / w_j (the sampling pdf is proportional to F w)
     w_ray = src_radiosity[j] / np.maximum(weight_e[j], 1e-300)[:, None]
     w_ray *= valid[:, None]
-    tot = _row_sums(point_of, w_ray, c)
-    vis = _row_sums(point_of, w_ray * (~occluded)[:, None], c)
+    tot = row_sums(point_of, w_ray, c)
+    vis = row_sums(point_of, w_ray * (~occluded)[:, None], c)
     v_count = np.bincount(point_of, weights=(valid & ~occluded), minlength=c)
     t_count = np.bincount(point_of, weights=valid, minlength=c)
     mixed = (v_count > 0) & (v_count < t_count)
     return vis, tot, mixed
 
 
-def _row_sums(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+def row_sums(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     """``out[i] = values[index == i].sum(0)`` for (k, c) values, by bincount per column."""
     return np.stack(
         [np.bincount(index, weights=values[:, ch], minlength=n) for ch in range(values.shape[1])],

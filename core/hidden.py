@@ -31,13 +31,17 @@ def hidden_samples(
     length: float,
     directions: int = 8,
     min_back: int = 5,
+    hemisphere_rays: int = 16,
 ) -> np.ndarray:
     """Which surface points lie inside closed geometry (they see back faces around them).
 
-    From each point ``directions`` rays run just above the surface, evenly around the normal,
-    up to ``length``. A point where at least ``min_back`` of them hit the back of a triangle is
-    enclosed: the floor under a box standing on it, the part of a wall that passes through
-    another. Its texel can never be seen, but bilinear filtering would blend its (black) value
+    Two tests; either marks a point enclosed. From each point ``directions`` rays run just
+    above the surface, evenly around the normal, up to ``length``: at least ``min_back`` of
+    them hit the back of a triangle (a wall passing through another). And at least half of the
+    point's hemisphere (cosine-weighted, ``hemisphere_rays`` stratified rays, any distance) is
+    covered by back faces: the floor under a box, also far from the box's sides, where the
+    short horizontal rays run out. Enclosed points are the floor under a box standing on it,
+    the part of a wall that passes through another. Its texel can never be seen, but bilinear filtering would blend its (black) value
     into the visible texels next to the contact edge; the caller fills such texels from their
     visible neighbours instead.
 
@@ -77,7 +81,10 @@ def hidden_samples(
     facing = np.zeros(len(tri))
     facing[hit] = np.einsum("ij,ij->i", tn[tri[hit]], d[hit])
     back = hit & (facing > 0)
-    return back.reshape(s, directions).sum(axis=1) >= min_back
+    enclosed = back.reshape(s, directions).sum(axis=1) >= min_back
+    if hemisphere_rays > 0:
+        enclosed |= backface_fraction(points, normals, tracer, offset, hemisphere_rays) >= 0.5
+    return enclosed
 
 
 def backface_fraction(

@@ -344,6 +344,7 @@ class BakeReport:
     rays: dict[str, int] = field(default_factory=dict)
     patches: int = 0
     patches_partly_hidden: int = 0
+    patches_probed: int = 0
     patches_refined: int = 0
     triangles: int = 0
     solver: dict = field(default_factory=dict)
@@ -370,6 +371,8 @@ class BakeResult:
     hidden : dict of int -> (h, w) bool
         Texels found inside other geometry (never visible; filled from their visible
         neighbours when ``fix_hidden`` is set).
+    emitting : dict of int -> (h, w) bool
+        Texels sampled on an emissive triangle.
     object_names : list of str
         ``scene.objects[i].name`` for the indices above.
     """
@@ -377,4 +380,5 @@ class BakeResult:
     images: dict[int, np.ndarray]
     report: BakeReport
     hidden: dict[int, np.ndarray] = field(default_factory=dict)
+    emitting: dict[int, np.ndarray] = field(default_factory=dict)
     object_names: list[str] = field(default_factory=list)

@@ -134,6 +134,10 @@ def compare(
     mean_ratio = {}
     for name in sorted(ours):
         cov = (ours[name][..., 3] == 1) & (a[name][..., 3] == 1) & (b[name][..., 3] == 1)
+        cov &= emit_mask[name]
+        if not cov.any():  # an emitter: nothing computed to compare
+            mean_ratio[name] = [float("nan")] * 3
+            continue
         ref = 0.5 * (a[name][cov, :3] + b[name][cov, :3])
         mean_ratio[name] = (ours[name][cov, :3].mean(axis=0) / ref.mean(axis=0)).tolist()
     return {

@@ -40,10 +40,9 @@ def hidden_samples(
     them hit the back of a triangle (a wall passing through another). And at least half of the
     point's hemisphere (cosine-weighted, ``hemisphere_rays`` stratified rays, any distance) is
     covered by back faces: the floor under a box, also far from the box's sides, where the
-    short horizontal rays run out. Enclosed points are the floor under a box standing on it,
-    the part of a wall that passes through another. Its texel can never be seen, but bilinear filtering would blend its (black) value
-    into the visible texels next to the contact edge; the caller fills such texels from their
-    visible neighbours instead.
+    short horizontal rays run out. An enclosed point's texel can never be seen, but bilinear
+    filtering would blend its (black) value into the visible texels next to the contact edge;
+    the caller fills such texels from their visible neighbours instead.
 
     Parameters
     ----------

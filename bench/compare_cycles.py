@@ -151,7 +151,9 @@ def compare(
         "per_object": per_object,
         "mean_ratio": mean_ratio,
         "masks": emit_mask,
-        "report": {k: report[k] for k in ("timings", "rays", "patches", "solver", "energy")},
+        "report": {
+            k: report.get(k) for k in ("timings", "rays", "patches", "solver", "energy", "texels")
+        },
     }
 
 

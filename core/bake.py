@@ -9,6 +9,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from .adaptive import adaptive_evaluate
 from .dilate import dilate
 from .formfactor import patch_factor_matrix, visibility_matrix
 from .gather import gather_irradiance, point_in_triangles, r2_sequence, row_sums
@@ -39,6 +40,8 @@ from .types import (
 ALBEDO_MAX = 0.9999
 SMOOTH_COS = 0.99  # UV seams between triangles this close to coplanar are stitched
 HIDDEN_REACH = 0.05  # rays looking for enclosing back faces, relative to the scene diagonal
+DIRECT_NEAR = 3.0  # emitters closer than this many sizes get the exact contour integral
+REFINE_PROBES = 12  # points per patch at which the refinement looks for varying direct light
 HIDDEN_PROBES = 16  # probe points of patches with a hidden rule point
 HIDDEN_FILL = 12  # extra dilation rings that fill hidden texels from visible neighbours
 BYTES_PER_PAIR = 8 + 4 + 8 + 8  # F, V, A*F (solver), one temporary
@@ -61,9 +64,10 @@ def _stage(report: BakeReport, name: str):
 def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng) -> np.ndarray:
     """Patches whose direct light changes strongly across them (shadow edges, contacts).
 
-    The direct irradiance from emitters, lights and the world is evaluated at 3 points of
-    every patch,
-    and hidden points count as unlit; a patch whose values spread by more than
+    The direct irradiance from emitters, lights and the world is evaluated at
+    ``REFINE_PROBES`` stratified points of every patch (enough to catch the thin shadow strip
+    along a contact, which 3 points miss), and hidden points count as unlit; a patch whose
+    values spread by more than
     ``settings.refine_spread`` of their mean (and by more than 1 % of the brightest patch) is
     split. At most ``settings.refine_budget`` times the patch count are split per level, the
     most varying first.
@@ -73,8 +77,9 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
     (m,) bool
     """
     m = len(patches)
-    q = len(THREE_POINT_RULE)
-    qp = np.einsum("qb,mbx->mqx", THREE_POINT_RULE, patches.corners).reshape(-1, 3)
+    q = REFINE_PROBES
+    uv = np.tile((r2_sequence(q) + 0.5) % 1.0, (m, 1))
+    qp = point_in_triangles(np.repeat(patches.corners, q, axis=0), uv)
     qn = np.repeat(patches.normal, q, axis=0)
     H = np.zeros((m * q, 3))
     emitters = np.flatnonzero((patches.emission > 0).any(axis=1))
@@ -88,7 +93,7 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
             offset,
             settings.patch_light_rays,
             rng,
-            near=None,
+            near=DIRECT_NEAR,
             refine_factor=1,
         )
         H += h
@@ -463,6 +468,7 @@ def bake(scene: Scene, settings: BakeSettings, progress: Progress | None = None)
             bary = _pull_inside(samples, scene.uvs[tri], w, h, edge_open[tri])
             pts = np.einsum("sb,sbx->sx", bary, scene.triangles[tri])
             nrm = tri_normal[tri]
+            island = uv_islands(scene.uvs[tris])[samples.tri]
         with _stage(report, "direct"):
             H_dir, stats = gather_irradiance(
                 pts,
@@ -473,25 +479,56 @@ def bake(scene: Scene, settings: BakeSettings, progress: Progress | None = None)
                 offset,
                 settings.direct_rays,
                 rng,
-                near=None,
+                near=DIRECT_NEAR,
             )
             report.rays["direct"] += stats["rays"]
+        hidden = np.zeros(len(pts), dtype=bool)
+        if settings.fix_hidden:
+            with _stage(report, "hidden_texels"):
+                # texels inside other geometry are never seen: they are filled from their
+                # visible neighbours below, so their indirect light is not gathered
+                hidden = hidden_samples(pts, nrm, tracer, offset, HIDDEN_REACH * diag)
         with _stage(report, "indirect"):
             src = reflected
+            level = 1.0
             if world_on:
                 # a 4th channel of constant radiosity measures how much of the hemisphere the
                 # patches cover (with visibility); the world fills the rest. Its weight also
                 # spreads the shadow rays over all patches, not only the bright ones.
                 level = max(float(reflected.sum(axis=1).mean()), 1e-12)
                 src = np.concatenate([reflected, np.full((len(reflected), 1), level)], axis=1)
-            H_ind, stats = gather_irradiance(
-                pts, nrm, patches.corners, src, tracer, offset, settings.indirect_rays, rng
+            visible = np.flatnonzero(~hidden)
+            ind_seed = int(rng.integers(1 << 62))
+
+            def indirect(idx, src=src, level=level, visible=visible, pts=pts, nrm=nrm,
+                         ind_seed=ind_seed):
+                k = visible[idx]
+                # one sample pattern for every call: lattice and fill-in texels agree
+                H, st = gather_irradiance(
+                    pts[k], nrm[k], patches.corners, src, tracer, offset,
+                    settings.indirect_rays, np.random.default_rng(ind_seed),
+                )
+                report.rays["indirect"] += st["rays"]
+                if world_on:
+                    back = backface_fraction(pts[k], nrm[k], tracer, offset, settings.sky_rays)
+                    covered = np.clip(H[:, 3] / level + back, 0.0, 1.0)
+                    H = H[:, :3] + np.pi * world[None, :] * (1.0 - covered)[:, None]
+                return H
+
+            moved = (np.abs(bary - samples.bary) > 1e-12).any(axis=1) | ~samples.inside
+            H_vis, st = adaptive_evaluate(
+                samples.xy[visible],
+                island[visible],
+                nrm[visible],
+                moved[visible],
+                indirect,
+                settings.interpolate_tolerance,
+                settings.interpolate_levels,
             )
-            report.rays["indirect"] += stats["rays"]
-            if world_on:
-                back = backface_fraction(pts, nrm, tracer, offset, settings.sky_rays)
-                covered = np.clip(H_ind[:, 3] / level + back, 0.0, 1.0)
-                H_ind = H_ind[:, :3] + np.pi * world[None, :] * (1.0 - covered)[:, None]
+            H_ind = np.zeros((len(pts), 3))
+            H_ind[visible] = H_vis
+            for key, val in st.items():
+                report.texels[key] = report.texels.get(key, 0) + val
         with _stage(report, "lights"):
             H_light, stats = light_irradiance(
                 pts, nrm, scene.lights, tracer, offset, 4.0 * diag, settings.direct_rays, rng
@@ -519,11 +556,10 @@ def bake(scene: Scene, settings: BakeSettings, progress: Progress | None = None)
             emitting_maps[oi][samples.pixel] = (emission[tri] > 0).any(axis=1)
             emitting_maps[oi] = emitting_maps[oi].reshape(h, w)
             labels = np.full(h * w, -1, dtype=np.int64)
-            labels[samples.pixel] = uv_islands(scene.uvs[tris])[samples.tri]
+            labels[samples.pixel] = island
             known = samples.coverage
             if settings.fix_hidden:
                 # texels inside other geometry take their visible neighbours' values
-                hidden = hidden_samples(pts, nrm, tracer, offset, HIDDEN_REACH * diag)
                 if hidden.any():
                     known = known.copy().reshape(-1)
                     known[samples.pixel[hidden]] = False

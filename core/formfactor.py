@@ -76,10 +76,12 @@ def triangle_rule(points: int) -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------------------------
 
 
-def _contour(R) -> np.ndarray:
+def _contour(R, normal=None) -> np.ndarray:
     """Contour-integral form factor of the polygon ``R`` (K, 3, ...) in the local frame.
 
-    ``R`` may also be nested sequences ``R[vertex][component]`` of broadcastable arrays.
+    ``R`` may also be nested sequences ``R[vertex][component]`` of broadcastable arrays. With
+    ``normal`` (3, ...) the corners are in any frame (world space) and ``normal`` is the
+    receiver's unit normal there; without it the frame's z axis is the normal.
 
     ``theta = 2 atan(|a x b| / (|a||b| + a.b))`` (accurate for every angle); zero-length edges
     (repeated vertices) and edges through the point contribute 0 and never NaN.
@@ -96,6 +98,8 @@ def _contour(R) -> np.ndarray:
             cy = az * bx - ax * bz
             cz = ax * by - ay * bx
             s = np.sqrt(cx * cx + cy * cy + cz * cz)
+            if normal is not None:  # the normal component of a x b
+                cz = normal[0] * cx + normal[1] * cy + normal[2] * cz
             den = lengths[e] * lengths[f]
             den += ax * bx + ay * by + az * bz
             np.abs(den, out=den)
@@ -230,12 +234,26 @@ def point_triangle_factor(points, normals, triangles) -> np.ndarray:
     x = np.where(ok[:, None], x, 0.0)
     n = np.where(ok[:, None], n, 0.0)
     V = np.where(ok[:, None, None], V, 0.0)
-    M = _frames(n)
+    nn = np.sqrt((n * n).sum(axis=1))
+    n = n / np.where(nn > 0, nn, 1.0)[:, None]
     Rw = V - x[:, None, :]  # (p, 3 vertices, 3)
-    R = np.ascontiguousarray(np.einsum("pab,pvb->vap", M, Rw))  # (3, 3, p) local frame
     N = np.cross(V[:, 1] - V[:, 0], V[:, 2] - V[:, 0])
-    front = -(N * Rw[:, 0]).sum(axis=1) > _front_tol(N)
-    F = _kernel(R, front & ok)
+    front = (-(N * Rw[:, 0]).sum(axis=1) > _front_tol(N)) & ok
+    R = np.ascontiguousarray(Rw.transpose(1, 2, 0))  # (3 vertices, 3, p), world frame
+    nT = np.ascontiguousarray(n.T)
+    # heights of the corners above the tangent plane; a relative hair below counts as on it
+    d = [nT[0] * R[v, 0] + nT[1] * R[v, 1] + nT[2] * R[v, 2] for v in range(3)]
+    h = -1e-12 * np.sqrt(R[0, 0] * R[0, 0] + R[0, 1] * R[0, 1] + R[0, 2] * R[0, 2])
+    full = front & (d[0] >= h) & (d[1] >= h) & (d[2] >= h)
+    F = np.zeros(len(x))
+    if full.any():  # wholly above the horizon: the contour integral in world space
+        F[full] = _contour(R[:, :, full], nT[:, full])
+    part = front & ~full & ((d[0] > 0) | (d[1] > 0) | (d[2] > 0))
+    if part.any():  # straddling the horizon: clip in the receiver's local frame
+        M = _frames(n[part])
+        Rl = np.ascontiguousarray(np.einsum("pab,pvb->vap", M, Rw[part]))
+        F[part] = _contour(_clip(Rl))
+    np.maximum(F, 0.0, out=F)  # round-off only: a front-facing polygon gives F >= 0
     F[~ok] = 0.0
     return F
 

@@ -255,6 +255,12 @@ class BakeSettings:
         At most this share of the patches is split per level.
     sky_rays : int
         Rays per point that look for back faces hiding the world (only with a world colour).
+    interpolate_tolerance : float
+        Indirect light is gathered exactly on a lattice of every ``2**interpolate_levels``-th
+        texel and filled in between by cubic interpolation (same island, same plane) where
+        the estimated error of a fill is at most this share of its value; elsewhere exactly
+        (:func:`core.adaptive.adaptive_evaluate`). 0: every texel exactly.
+    interpolate_levels : int
     tolerance : float
         Relative residual at which the solver stops.
     max_iterations : int
@@ -288,6 +294,8 @@ class BakeSettings:
     refine_spread: float = 0.5
     refine_budget: float = 0.25
     sky_rays: int = 64
+    interpolate_tolerance: float = 0.01
+    interpolate_levels: int = 2
     tolerance: float = 1e-4
     max_iterations: int = 10_000
     mode: str = "radiance"
@@ -306,23 +314,31 @@ class BakeSettings:
 
 _PRESETS = {
     "draft": dict(
-        patch_size_rel=0.08,
+        patch_size_rel=0.2,
         receiver_points=3,
         visibility_rays=8,
         direct_rays=16,
         indirect_rays=32,
-        refine_levels=0,
+        refine_levels=1,
+        interpolate_tolerance=0.03,
     ),
     "default": dict(
-        patch_size_rel=0.04, receiver_points=6, visibility_rays=16, direct_rays=32, indirect_rays=64
+        patch_size_rel=0.12,
+        receiver_points=6,
+        visibility_rays=16,
+        direct_rays=32,
+        indirect_rays=64,
+        refine_levels=2,
+        interpolate_tolerance=0.01,
     ),
     "high": dict(
-        patch_size_rel=0.025,
+        patch_size_rel=0.04,
         receiver_points=12,
         visibility_rays=32,
         direct_rays=64,
         indirect_rays=256,
         refine_levels=3,
+        interpolate_tolerance=0.0,
     ),
 }
 
@@ -352,6 +368,7 @@ class BakeReport:
     memory: dict = field(default_factory=dict)
     seams: dict = field(default_factory=dict)
     hidden_texels: dict = field(default_factory=dict)
+    texels: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:

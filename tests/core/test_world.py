@@ -42,7 +42,7 @@ def test_a_black_plate_above_occludes_exactly_its_form_factor():
     plate = quad_grid([0.25, 0.25, 0.5], [0, 0.5, 0], [0.5, 0, 0], 1)  # faces down
     world = np.array([1.0, 1.0, 1.0])
     scene = _scene([floor, plate], [[0.5] * 3, [0.0] * 3], world, res=16, bake_mask=[True, False])
-    img = bake(scene, preset("default")).images[0]
+    img = bake(scene, preset("default", interpolate_tolerance=0.0)).images[0]
     ys, xs = np.nonzero(img[..., 3] == 1)
     pts = np.c_[(xs + 0.5) / 16, (ys + 0.5) / 16, np.zeros(len(xs))]
     up = np.tile([0.0, 0.0, 1.0], (len(pts), 1))

@@ -1,0 +1,139 @@
+"""Adaptive texel evaluation: compute a smooth field exactly on a coarse lattice of texels and
+fill the texels between by cubic interpolation wherever the lattice says it is smooth.
+
+Irradiance caching in texel space. The field (the indirect irradiance) is evaluated exactly
+at every ``2**levels``-th texel of each row and column. Then, level by level and first along
+rows, then along columns, each texel half way between two known ones is filled from the four
+known texels around it on its row (column), at -3, -1, +1, +3 half-spacings, by the cubic
+(Catmull-Rom) midpoint rule ``(-a + 9 b + 9 c - d) / 16``; the difference to the linear
+midpoint ``(b + c) / 2``, ``(-a + b + c - d) / 16``, estimates the fill's error (it is the
+curvature term), and the third difference ``(d - 3 c + 3 b - a) / 16`` catches a step
+between the two middle ones. A texel is filled only when all four lie on its UV island and
+plane and those estimates sum to at most ``tolerance`` of its value; otherwise it is
+evaluated exactly. Contact
+shadows, creases and chart borders therefore keep per-texel evaluation; flat, slowly varying
+regions cost a fraction.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+#: Normals of interpolated texels and of the texels they are filled from agree this closely.
+_SAME_PLANE_COS = 0.9995
+
+
+def adaptive_evaluate(
+    xy: np.ndarray,
+    label: np.ndarray,
+    normal: np.ndarray,
+    exact_only: np.ndarray,
+    evaluate: Callable[[np.ndarray], np.ndarray],
+    tolerance: float,
+    levels: int = 2,
+) -> tuple[np.ndarray, dict]:
+    """Values of a field at texel samples, most of them interpolated where it is smooth.
+
+    Parameters
+    ----------
+    xy : (s, 2) int
+        Texel coordinates of the samples (unique).
+    label : (s,) int
+        UV island of each sample; values are never interpolated across islands.
+    normal : (s, 3) float
+        Unit surface normal at each sample; values are interpolated only within a plane.
+    exact_only : (s,) bool
+        Samples that are always evaluated (and never used to interpolate from): border texels
+        sampled off their centre, samples moved away from an edge.
+    evaluate : callable
+        ``evaluate(indices) -> (k, c)`` exact values at the given sample indices.
+    tolerance : float
+        Largest accepted error estimate of a fill relative to its value (summed over
+        channels). 0 evaluates every sample exactly.
+    levels : int
+        The lattice spacing is ``2**levels`` texels.
+
+    Returns
+    -------
+    values : (s, c) float
+    stats : dict
+        ``evaluated`` and ``interpolated`` sample counts.
+    """
+    s = len(xy)
+    if s == 0:
+        return evaluate(np.zeros(0, dtype=np.int64)), {"evaluated": 0, "interpolated": 0}
+    if tolerance <= 0 or levels < 1:
+        return evaluate(np.arange(s)), {"evaluated": s, "interpolated": 0}
+    xy = np.asarray(xy, dtype=np.int64)
+    x, y = xy[:, 0], xy[:, 1]
+    w, h = int(x.max()) + 1, int(y.max()) + 1
+    grid = np.full((h, w), -1, dtype=np.int64)
+    grid[y, x] = np.arange(s)
+    known = np.zeros(s, dtype=bool)
+    source = ~exact_only  # may serve to interpolate from
+    values = None
+
+    def run_exact(idx):
+        nonlocal values
+        if len(idx) == 0:
+            return
+        v = evaluate(idx)
+        if values is None:
+            values = np.zeros((s, v.shape[1]))
+        values[idx] = v
+        known[idx] = True
+
+    def neighbour(todo, dx, dy):
+        """Index of the sample at offset (dx, dy) of each ``todo`` sample, and whether it can
+        be interpolated from (known, same island, same plane)."""
+        nx, ny = x[todo] + dx, y[todo] + dy
+        inside = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < h)
+        c = np.where(inside, grid[np.clip(ny, 0, h - 1), np.clip(nx, 0, w - 1)], -1)
+        cc = np.maximum(c, 0)
+        good = (
+            (c >= 0)
+            & known[cc]
+            & source[cc]
+            & (label[cc] == label[todo])
+            & (np.einsum("ij,ij->i", normal[cc], normal[todo]) > _SAME_PLANE_COS)
+        )
+        return cc, good
+
+    step = 1 << levels
+    run_exact(np.flatnonzero(((x % step == 0) & (y % step == 0)) | exact_only))
+    if values is None:  # nothing on the lattice: evaluate everything
+        run_exact(np.arange(s))
+        return values, {"evaluated": s, "interpolated": 0}
+    filled = 0
+    for lev in range(levels - 1, -1, -1):
+        sp = 1 << lev
+        # along rows (points on the coarse rows), then along columns (every point of this level)
+        for axis in (0, 1):
+            if axis == 0:
+                sel = (x % (2 * sp) == sp) & (y % (2 * sp) == 0)
+            else:
+                sel = (y % (2 * sp) == sp) & (x % sp == 0)
+            todo = np.flatnonzero(sel & ~known)
+            if len(todo) == 0:
+                continue
+            ok = np.ones(len(todo), dtype=bool)
+            taps = []
+            for k in (-3, -1, 1, 3):
+                dx, dy = (k * sp, 0) if axis == 0 else (0, k * sp)
+                c, good = neighbour(todo, dx, dy)
+                ok &= good
+                taps.append(values[c])
+            a, b, c, d = taps
+            cubic = (9.0 * (b + c) - a - d) / 16.0
+            # the curvature (even) and the asymmetry (odd, a step between b and c) terms: both
+            # vanish for a linear field
+            err = (np.abs(b + c - a - d) + np.abs(d - 3.0 * c + 3.0 * b - a)).sum(axis=1) / 16.0
+            fill = ok & (err <= tolerance * np.abs(cubic.sum(axis=1)))
+            values[todo[fill]] = cubic[fill]
+            known[todo[fill]] = True
+            filled += int(fill.sum())
+            run_exact(todo[~fill])
+    run_exact(np.flatnonzero(~known))
+    return values, {"evaluated": s - filled, "interpolated": filled}

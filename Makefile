@@ -36,8 +36,10 @@ test: setup lint
 accuracy: setup
 	$(PY) bench/accuracy.py --resolution 64 --samples 1024 --preset default
 
-# the time-versus-error benchmark is still to come (issue 4); for now the accuracy table
-bench: accuracy
+# time versus error against Cycles (issue 4): about 2 hours on 2 cores, mostly Cycles at 4096
+# samples (cached in bench/out/cycles_cache, re-runs ~15 min); writes bench/out/speed.md/.json/.png
+bench: setup
+	$(PY) bench/speed.py
 
 clean:
 	rm -rf out .pytest_cache

@@ -7,10 +7,10 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import xatlas
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from . import xatlas_worker
 from .raster import _bbox_cells, _pair_chunks
 from .types import InputError
 
@@ -254,51 +254,41 @@ def _chart_pass(positions, tri_vertices, valid, scale, total_area):
     t0 = time.perf_counter()
     t = len(tri_vertices)
     idx = np.flatnonzero(valid)
-    atlas = xatlas.Atlas()
-    atlas.add_mesh(
-        np.ascontiguousarray(positions, dtype=np.float32),
-        np.ascontiguousarray(tri_vertices[idx], dtype=np.uint32),
-    )
-    pack = xatlas.PackOptions()
-    pack.resolution = 0
-    pack.texels_per_unit = float(scale)
-    pack.padding = 1
-    options = xatlas.ChartOptions()
     # Without a limit xatlas grows long, strongly stretched strips on dense curved meshes
     # (Suzanne at subdivision 3: 13 % of the area off by more than 2x in texel density, and a
     # 7:1 chart that wastes most of a square atlas). Planar regions are not affected.
-    options.max_boundary_length = float(BOUNDARY_LIMIT * math.sqrt(total_area))
-    atlas.generate(options, pack)
-    _, ind, uv = atlas[0]
-    _, chart_of_vertex = atlas.get_mesh_vertex_assignment(0)
+    atlas = xatlas_worker.run(
+        "chart",
+        positions=np.asarray(positions, dtype=np.float32),
+        tri_vertices=np.asarray(tri_vertices[idx], dtype=np.uint32),
+        texels_per_unit=float(scale),
+        max_boundary_length=float(BOUNDARY_LIMIT * math.sqrt(total_area)),
+    )
+    ind, uv, chart_of_vertex = atlas["indices"], atlas["uv"], atlas["chart_of_vertex"]
     chart = np.full(t, -1, dtype=np.int64)
     c = chart_of_vertex[ind[:, 0]].astype(np.int64)
     c[c == 0xFFFFFFFF] = -1  # faces xatlas ignored
     chart[idx] = c
     corner = np.zeros((t, 3, 2))
-    size = np.array([atlas.width, atlas.height], dtype=np.float64)
-    corner[idx] = uv[ind].astype(np.float64) * size / float(atlas.texels_per_unit)
+    size = np.array([atlas["width"], atlas["height"]], dtype=np.float64)
+    corner[idx] = uv[ind].astype(np.float64) * size / float(atlas["texels_per_unit"])
     return chart, corner, time.perf_counter() - t0
 
 
 def _pack_pass(uv, tri, material, resolution, padding, tpu):
-    """xatlas packing of a UV mesh (scene units) at ``tpu`` texels per unit."""
-    atlas = xatlas.Atlas()
-    atlas.add_uv_mesh(
-        np.ascontiguousarray(uv, dtype=np.float32),
-        np.ascontiguousarray(tri, dtype=np.uint32),
-        np.ascontiguousarray(material, dtype=np.uint32).reshape(-1, 1),
+    """xatlas packing of a UV mesh (scene units) at ``tpu`` texels per unit.
+
+    Returns the plain result of :func:`xatlas_worker.pack` (``indices``, ``uv``,
+    ``chart_of_vertex``, ``width``, ``height``, ``atlas_count``, ``chart_count``).
+    """
+    return xatlas_worker.run(
+        "pack",
+        uv=np.asarray(uv, dtype=np.float32),
+        tri=np.asarray(tri, dtype=np.uint32),
+        material=np.asarray(material, dtype=np.uint32),
+        texels_per_unit=float(tpu),
+        padding=int(padding),
     )
-    pack = xatlas.PackOptions()
-    pack.resolution = 0
-    pack.texels_per_unit = float(tpu)
-    pack.padding = int(padding)
-    pack.bilinear = True
-    atlas.generate(xatlas.ChartOptions(), pack)
-    return atlas
-
-
-# --------------------------------------------------------------------------------------------
 
 
 def _check_inputs(positions, tri_vertices, tri_loops, n_loops, resolution, padding):
@@ -549,8 +539,8 @@ def unwrap(
     for _ in range(MAX_PACK_ATTEMPTS):
         atlas = _pack_pass(mesh_uv, inv, material, resolution, padding, tpu)
         stats["xatlas_calls"] += 1
-        size = max(atlas.width, atlas.height)
-        if atlas.atlas_count == 1 and size <= resolution:
+        size = max(atlas["width"], atlas["height"])
+        if atlas["atlas_count"] == 1 and size <= resolution:
             if best is None or tpu > best[1]:
                 best = (atlas, tpu)
             if size >= 0.95 * target:
@@ -563,9 +553,8 @@ def unwrap(
     if best is None:
         raise InputError(f"xatlas could not pack the charts into {resolution} x {resolution}")
     atlas, tpu = best
-    _, ind, out = atlas[0]
-    px = out.astype(np.float64)[ind] * [atlas.width, atlas.height]
-    _, chart_of_vertex = atlas.get_mesh_vertex_assignment(0)
+    ind, out, chart_of_vertex = atlas["indices"], atlas["uv"], atlas["chart_of_vertex"]
+    px = out.astype(np.float64)[ind] * [atlas["width"], atlas["height"]]
     corner_ok = (chart_of_vertex[ind] != 0xFFFFFFFF) & area_ok[:, None]
     pre = loop_uv.copy()
     loop_ok = np.zeros(n_loops, dtype=bool)
@@ -581,12 +570,12 @@ def unwrap(
         warnings.append(f"{lost} loops of degenerate triangles could not be placed: UV (0, 0)")
     loop_uv /= resolution
     stats["time_pack"] = time.perf_counter() - t0
-    stats["atlas_size"] = (int(atlas.width), int(atlas.height))
+    stats["atlas_size"] = (int(atlas["width"]), int(atlas["height"]))
     loop_uv = np.clip(loop_uv, 0.0, 1.0)
     final_area = float(np.abs(_signed_area(loop_uv[tri_loops])).sum())
     return Unwrap(
         loop_uvs=loop_uv.astype(np.float32),
-        charts=int(atlas.chart_count),
+        charts=int(atlas["chart_count"]),
         utilization=final_area,
         texels_per_unit=float(tpu),
         warnings=warnings,

@@ -1,0 +1,62 @@
+"""xatlas runs in a helper process that never destroys an atlas (destroying can hang)."""
+
+import numpy as np
+import pytest
+from radiosity_baker.core import xatlas_worker
+
+from .scenes import closed_cube
+
+
+def _mesh():
+    tris = np.concatenate(closed_cube(2))  # (t, 3, 3)
+    pos, inv = np.unique(tris.reshape(-1, 3), axis=0, return_inverse=True)
+    return pos, inv.reshape(-1, 3)
+
+
+def _chart(pos, tv):
+    return xatlas_worker.run(
+        "chart", positions=pos, tri_vertices=tv, texels_per_unit=8.0, max_boundary_length=10.0
+    )
+
+
+@pytest.fixture
+def helper():
+    xatlas_worker.shutdown()
+    yield
+    xatlas_worker.shutdown()
+
+
+def test_helper_results_equal_in_process_results(helper):
+    pos, tv = _mesh()
+    remote = _chart(pos, tv)
+    assert xatlas_worker._helper is not None  # it really ran in the helper
+    local, atlas = xatlas_worker.chart(pos, tv, 8.0, 10.0)
+    for key, value in local.items():
+        np.testing.assert_array_equal(remote[key], value, err_msg=key)
+    assert remote["chart_count"] >= 6 and remote["atlas_count"] == 1
+    packed = xatlas_worker.run(
+        "pack",
+        uv=remote["uv"][:, :2] * 10.0,
+        tri=remote["indices"],
+        material=np.zeros(len(remote["indices"]), np.uint32),
+        texels_per_unit=4.0,
+        padding=2,
+    )
+    assert packed["atlas_count"] == 1 and packed["width"] > 0
+
+
+def test_a_dead_helper_is_replaced_and_a_full_one_recycled(helper, monkeypatch):
+    pos, tv = _mesh()
+    first = _chart(pos, tv)
+    pid = xatlas_worker._helper.proc.pid
+    xatlas_worker._helper.proc.kill()
+    xatlas_worker._helper.proc.wait()
+    again = _chart(pos, tv)
+    np.testing.assert_array_equal(first["uv"], again["uv"])
+    assert xatlas_worker._helper.proc.pid != pid
+    monkeypatch.setattr(xatlas_worker, "RECYCLE_ATLASES", 1)
+    pid = xatlas_worker._helper.proc.pid
+    old = xatlas_worker._helper.proc
+    _chart(pos, tv)
+    assert xatlas_worker._helper.proc.pid != pid
+    assert old.poll() == 0  # the replaced helper left cleanly (os._exit, no destructors)

@@ -25,8 +25,8 @@ PROG = "radiosity_baker"
 BLEND_MAGIC = (b"BLENDER", b"\x1f\x8b", b"\x28\xb5\x2f\xfd")
 """Uncompressed, gzip- and zstd-compressed .blend files start with one of these."""
 MIN_RESOLUTION, MAX_RESOLUTION = 8, 8192
-REPORT_KEYS = ("objects", "timings", "rays", "patches", "solver", "energy", "settings",
-               "warnings")
+REPORT_KEYS = ("objects", "timings", "rays", "patches", "solver", "energy", "cache",
+               "settings", "warnings")
 
 
 class UsageError(Exception):
@@ -79,6 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
                       help="bake only these objects (all others still occlude and reflect)")
     bake.add_argument("--mode", choices=("radiance", "irradiance"),
                       help="what the texels store (default: the file's setting)")
+    bake.add_argument("--cache", action="store_true",
+                      help="keep geometry terms in DIR/.cache: a re-bake whose geometry, UVs "
+                           "and light layout did not change (only light colours / powers, "
+                           "emission, albedo, world colour) casts no rays")
     return parser
 
 
@@ -200,7 +204,12 @@ def _bake_one(args, path: str, stem: str, out: str) -> None:
         raise UsageError(f"refusing to write {sub!r} outside {out!r}")
 
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    result, images, report = pipeline.bake_scene(scene, depsgraph, objects, sub)
+    cache = None
+    if args.cache:
+        from ..core.cache import GeometryCache  # noqa: TID252
+
+        cache = GeometryCache(directory=paths.child_path(out, ".cache"))
+    result, images, report = pipeline.bake_scene(scene, depsgraph, objects, sub, cache=cache)
 
     for name, entry in report["objects"].items():
         image = entry["image"]

@@ -52,7 +52,8 @@ class RADIOSITY_OT_bake(bpy.types.Operator):
             wm.progress_begin(0.0, 1.0)
         try:
             result, images, report = pipeline.bake_scene(
-                scene, context.evaluated_depsgraph_get(), None, out_dir, progress
+                scene, context.evaluated_depsgraph_get(), None, out_dir, progress,
+                cache=pipeline.session_cache(),
             )
         except RadiosityError as e:
             self.report({"ERROR"}, str(e))

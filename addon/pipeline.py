@@ -18,9 +18,23 @@ def settings_from_props(props):
     return preset(props.preset, mode=props.mode, tolerance=float(f"{props.tolerance:.6g}"))
 
 
+_SESSION_CACHE = None
+
+
+def session_cache():
+    """The add-on's in-memory geometry cache (one per Blender session): re-baking a scene
+    whose geometry did not change re-shades it without casting rays."""
+    global _SESSION_CACHE
+    if _SESSION_CACHE is None:
+        from ..core.cache import GeometryCache  # noqa: TID252
+
+        _SESSION_CACHE = GeometryCache(max_bytes=1024**3, max_entries=1)
+    return _SESSION_CACHE
+
+
 def bake_scene(
     context_scene, depsgraph, objects=None, out_dir: str | None = None,
-    progress: Progress | None = None,
+    progress: Progress | None = None, cache=None,
 ) -> tuple[BakeResult, dict, dict]:
     """Unwrap, read, bake and write the lightmaps of ``objects`` in ``context_scene``.
 
@@ -35,6 +49,9 @@ def bake_scene(
     out_dir : str, optional
         Folder for one EXR per object; None keeps the images in the blend file only.
     progress : Progress, optional
+    cache : core.cache.GeometryCache, optional
+        Geometry terms of earlier bakes (:func:`session_cache` in Blender, a folder with
+        ``--cache`` on the command line); None bakes from scratch.
 
     Returns
     -------
@@ -62,7 +79,7 @@ def bake_scene(
     t1 = time.perf_counter()
     scene, info = bridge.read_scene(depsgraph, objects, props)
     t2 = time.perf_counter()
-    result = bake(scene, settings, progress)
+    result = bake(scene, settings, progress, cache=cache)
     t3 = time.perf_counter()
     images = bridge.write_images(result, info, out_dir)
     t4 = time.perf_counter()

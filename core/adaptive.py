@@ -33,6 +33,7 @@ def adaptive_evaluate(
     evaluate: Callable[[np.ndarray], np.ndarray],
     tolerance: float,
     levels: int = 2,
+    plan: list | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Values of a field at texel samples, most of them interpolated where it is smooth.
 
@@ -54,6 +55,9 @@ def adaptive_evaluate(
         channels). 0 evaluates every sample exactly.
     levels : int
         The lattice spacing is ``2**levels`` texels.
+    plan : list, optional
+        Receives the fills in order, ``(filled, a, b, c, d)`` index arrays, so that
+        :func:`replay` can rebuild the same values from new exact ones.
 
     Returns
     -------
@@ -119,12 +123,13 @@ def adaptive_evaluate(
             if len(todo) == 0:
                 continue
             ok = np.ones(len(todo), dtype=bool)
-            taps = []
+            taps, tap_idx = [], []
             for k in (-3, -1, 1, 3):
                 dx, dy = (k * sp, 0) if axis == 0 else (0, k * sp)
                 c, good = neighbour(todo, dx, dy)
                 ok &= good
                 taps.append(values[c])
+                tap_idx.append(c)
             a, b, c, d = taps
             cubic = (9.0 * (b + c) - a - d) / 16.0
             # the curvature (even) and the asymmetry (odd, a step between b and c) terms: both
@@ -133,7 +138,17 @@ def adaptive_evaluate(
             fill = ok & (err <= tolerance * np.abs(cubic.sum(axis=1)))
             values[todo[fill]] = cubic[fill]
             known[todo[fill]] = True
+            if plan is not None and fill.any():
+                plan.append((todo[fill], *(t[fill] for t in tap_idx)))
             filled += int(fill.sum())
             run_exact(todo[~fill])
     run_exact(np.flatnonzero(~known))
     return values, {"evaluated": s - filled, "interpolated": filled}
+
+
+def replay(plan: list, values: np.ndarray) -> np.ndarray:
+    """Fill ``values`` (s, c) in place by the recorded ``plan`` of :func:`adaptive_evaluate`
+    (its exact entries already set); returns ``values``."""
+    for filled, a, b, c, d in plan:
+        values[filled] = (9.0 * (values[b] + values[c]) - values[a] - values[d]) / 16.0
+    return values

@@ -4,15 +4,22 @@ from __future__ import annotations
 
 import time
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from .adaptive import adaptive_evaluate
+from .adaptive import adaptive_evaluate, replay
 from .dilate import dilate
 from .formfactor import patch_factor_matrix, visibility_matrix
-from .gather import gather_irradiance, point_in_triangles, r2_sequence, row_sums
+from .gather import (
+    gather_irradiance,
+    point_in_triangles,
+    r2_sequence,
+    regather,
+    row_sums,
+)
 from .hidden import backface_fraction, hidden_samples
 from .lights import light_irradiance
 from .patches import (
@@ -276,7 +283,65 @@ def _pull_inside(
     return (1.0 - lam) * b + lam / 3.0
 
 
-def bake(scene: Scene, settings: BakeSettings, progress: Progress | None = None) -> BakeResult:
+@dataclass
+class _ObjectTerms:
+    """What the texels of one object need besides the lights' values (all geometry)."""
+
+    w: int
+    h: int
+    tris: np.ndarray  # the object's valid triangles
+    samples: object  # TexelSamples
+    tri: np.ndarray  # (s,) triangle of each sample
+    bary: np.ndarray  # (s, 3) sample barycentrics (pulled inside)
+    island: np.ndarray  # (s,) UV island
+    hidden: np.ndarray  # (s,) inside other geometry
+    direct: np.ndarray  # (s, G) irradiance per emitter group at unit luminance
+    lights: np.ndarray  # (k, s) irradiance per light at unit colour
+    visible: np.ndarray  # (v,) indices of the samples not hidden
+    exact: np.ndarray  # (q,) indices into ``visible`` gathered exactly
+    record: dict  # the indirect gather of the exact ones (gather.regather)
+    open_sky: np.ndarray | None  # (q,) share of the hemisphere that sees the world
+    plan: list  # the adaptive fills (adaptive.replay)
+    seams: tuple | None  # (ua, ub) texel pairs to stitch
+
+
+@dataclass
+class GeometryTerms:
+    """Everything a bake computes that depends on geometry only (cacheable).
+
+    Re-shading these with other light colours or powers, emission values, albedos, world
+    colours or mode casts no ray (:func:`shade`).
+    """
+
+    patches: object  # Patches (after refinement)
+    F: np.ndarray  # (m, m) form factors with visibility, hidden parts corrected
+    area: np.ndarray  # (m,) visible area
+    light_patch: np.ndarray  # (k, m) patches' mean irradiance per light at unit colour
+    escape: np.ndarray | None  # (m,) the patches' share of the hemisphere open to the world
+    emitter_tri: np.ndarray  # (g,) a triangle of each emitter group (for its emission)
+    emitter_patches: np.ndarray  # (e,) emitting patches
+    emitter_group: np.ndarray  # (e,) their group
+    objects: dict  # object index -> _ObjectTerms
+    rays: dict = field(default_factory=dict)
+    nbytes: int = 0
+
+
+def emitter_groups(emission: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Group id per triangle: triangles of equal emission share one, -1 for non-emitters."""
+    group = np.full(len(emission), -1, dtype=np.int64)
+    emits = np.flatnonzero(valid & (emission > 0).any(axis=1))
+    if len(emits):
+        _, inv = np.unique(emission[emits], axis=0, return_inverse=True)
+        group[emits] = inv.ravel()
+    return group
+
+
+def bake(
+    scene: Scene,
+    settings: BakeSettings,
+    progress: Progress | None = None,
+    cache=None,
+) -> BakeResult:
     """Bake lightmaps for every object of ``scene`` with ``ObjectInfo.bake`` set.
 
     Parameters
@@ -285,6 +350,9 @@ def bake(scene: Scene, settings: BakeSettings, progress: Progress | None = None)
     settings : BakeSettings
     progress : Progress, optional
         Receives ``update(stage, fraction)``; cancelling raises :class:`BakeCancelled`.
+    cache : core.cache.GeometryCache, optional
+        Geometry terms of earlier bakes: a scene whose geometry (and light layout) is unchanged
+        is re-shaded from them without casting a ray.
 
     Returns
     -------
@@ -296,14 +364,41 @@ def bake(scene: Scene, settings: BakeSettings, progress: Progress | None = None)
     report = BakeReport(triangles=int(len(scene.triangles)))
     report.warnings.extend(scene.warnings)
     t_total = time.perf_counter()
+    with _stage(report, "validate"):
+        valid = _check_inputs(scene, settings, report)
+    geo = None
+    key = None
+    if cache is not None:
+        with _stage(report, "cache"):
+            from .cache import geometry_key  # noqa: PLC0415 - cycle: cache imports bake
+
+            key = geometry_key(scene, settings, valid)
+            geo = cache.get(key)
+        report.cache = {"key": key, "hit": geo is not None}
+    if geo is None:
+        geo = geometry(scene, settings, valid, report, progress)
+        if cache is not None:
+            stored = cache.put(key, geo)
+            report.cache["stored"] = bool(stored)
+    else:
+        report.rays.update({k: 0 for k in geo.rays})
+        report.patches = len(geo.patches)
+    result = shade(scene, settings, valid, geo, report, progress)
+    report.rays["total"] = int(sum(v for k, v in report.rays.items() if k != "total"))
+    report.timings["total"] = time.perf_counter() - t_total
+    return result
+
+
+def geometry(
+    scene: Scene, settings: BakeSettings, valid: np.ndarray, report: BakeReport, progress
+) -> GeometryTerms:
+    """All ray casting and form factors of a bake: patches, visibility, texel samples, and the
+    light-independent parts of every light term (see :class:`GeometryTerms`)."""
     rng = np.random.default_rng(settings.seed)
     diag = scene.diagonal
     offset = settings.tolerances.ray_offset * diag
-
-    with _stage(report, "validate"):
-        valid = _check_inputs(scene, settings, report)
-        albedo = np.clip(np.nan_to_num(scene.albedo, nan=0.0), 0.0, ALBEDO_MAX)
-        emission = np.where(np.isfinite(scene.emission), np.maximum(scene.emission, 0.0), 0.0)
+    albedo = np.clip(np.nan_to_num(scene.albedo, nan=0.0), 0.0, ALBEDO_MAX)
+    emission = np.where(np.isfinite(scene.emission), np.maximum(scene.emission, 0.0), 0.0)
     progress.check("patches", 0.0)
 
     with _stage(report, "ray_setup"):
@@ -324,14 +419,6 @@ def bake(scene: Scene, settings: BakeSettings, progress: Progress | None = None)
             patches = refine_patches(patches, split)
             report.patches_refined = report.patches_refined + int(split.sum())
     with _stage(report, "patches"):
-        if scene.textures is not None:
-            # bounces see each patch's mean texture colour
-            patch_bary = barycentric(scene.triangles[patches.tri], patches.corners)
-            patches.albedo = np.clip(
-                patch_mean(scene.textures, patches.tri, patch_bary, fallback=albedo),
-                0.0,
-                ALBEDO_MAX,
-            )
         m = len(patches)
         report.patches = m
         need = estimate_memory(m)
@@ -358,8 +445,6 @@ def bake(scene: Scene, settings: BakeSettings, progress: Progress | None = None)
         report.rays["visibility"] = int(tracer.rays_cast - rays_before)
     progress.check("solve", 0.5)
 
-    E = np.pi * patches.emission  # exitance of emissive surfaces
-    m = len(patches)
     q = len(THREE_POINT_RULE)
     qp = np.einsum("qb,mbx->mqx", THREE_POINT_RULE, patches.corners).reshape(-1, 3)
     qn = np.repeat(patches.normal, q, axis=0)
@@ -405,58 +490,56 @@ def bake(scene: Scene, settings: BakeSettings, progress: Progress | None = None)
             report.patches_partly_hidden = int(partial.sum())
     with _stage(report, "lights_patches"):
         # first bounce of the Blender lights: the patches' mean irradiance over their visible
-        # evaluation points, reflected
-        E_lights = np.zeros_like(E)
+        # evaluation points, per light at unit colour
+        light_patch = np.zeros((len(scene.lights), m))
         if len(scene.lights):
-            H_ev, st = light_irradiance(
+            unit, st = light_irradiance(
                 ev_pts, ev_nrm, scene.lights, tracer, offset, 4.0 * diag,
-                settings.patch_light_rays, rng,
+                settings.patch_light_rays, rng, per_light=True,
             )
-            E_lights = patches.albedo * row_sums(ev_owner, H_ev * ev_w[:, None], m)
+            light_patch = row_sums(ev_owner, (unit * ev_w[None, :]).T, m).T
             report.rays["lights_patches"] = st["rays"]
+    escape = None
     with _stage(report, "world_patches"):
-        # the world lights what each patch sees of it: the open part of its hemisphere
-        E_world = np.zeros_like(E)
         if world_on:
-            # the sky is what neither front faces (the form factors) nor back faces cover
+            # the world lights what each patch sees of it: what neither front faces (the form
+            # factors) nor back faces cover
             back_c = backface_fraction(centre_pts, centre_nrm, tracer, offset, settings.sky_rays)
             cnt = np.maximum(np.bincount(centre_owner, minlength=m), 1)
             back = np.bincount(centre_owner, weights=back_c, minlength=m) / cnt
             escape = np.clip(1.0 - F.sum(axis=1) - back, 0.0, 1.0)
-            E_world = patches.albedo * (np.pi * world)[None, :] * escape[:, None]
+
+    # the indirect gather's sources need a radiosity to importance-sample by: the solution
+    # for this scene's lights (other lights re-weight the same rays, gather.regather)
+    groups = emitter_groups(emission, valid)
+    emitters = np.flatnonzero(groups[patches.tri] >= 0)
+    emitter_group = groups[patches.tri[emitters]]
+    n_groups = int(groups.max(initial=-1)) + 1
+    emitter_tri = np.array(
+        [np.flatnonzero(groups == g)[0] for g in range(n_groups)], dtype=np.int64
+    )
+    geo = GeometryTerms(
+        patches=patches, F=F, area=area, light_patch=light_patch, escape=escape,
+        emitter_tri=emitter_tri, emitter_patches=emitters, emitter_group=emitter_group,
+        objects={},
+    )
     with _stage(report, "solve"):
-        E_total = E + E_lights + E_world
-        sol = solve(F, area, patches.albedo, E_total, settings.tolerance, settings.max_iterations)
-        B = sol.radiosity
-        report.solver = {
-            "method": sol.method,
-            "iterations": sol.iterations,
-            "residual": sol.residual,
-            "tolerance": settings.tolerance,
-            "converged": sol.converged,
-        }
-        if not sol.converged:
-            report.warnings.append(
-                f"solver stopped at {sol.iterations} iterations with residual {sol.residual:.2e}"
-            )
-        report.energy = energy_balance(F, area, patches.albedo, E_total, B)
-        del F
+        B_first = _solve(scene, settings, geo, albedo, emission, report)[0]
+    reflected = B_first - np.pi * patches.emission
+    level = max(float(reflected.sum(axis=1).mean()), 1e-12)
     progress.check("texels", 0.6)
 
-    emitters = np.flatnonzero((patches.emission > 0).any(axis=1))
     _, tri_normal = triangle_areas_normals(np.where(valid[:, None, None], scene.triangles, 0.0))
     edge_open = open_edges(
         np.where(valid[:, None, None], scene.triangles, 0.0),
         tri_normal,
         settings.tolerances.weld * diag,
     )
-    images: dict[int, np.ndarray] = {}
-    hidden_maps: dict[int, np.ndarray] = {}
-    emitting_maps: dict[int, np.ndarray] = {}
-    report.rays["direct"] = 0
-    report.rays["indirect"] = 0
-    report.rays["lights"] = 0
-    reflected = B - E  # radiosity from reflection alone; the texel gather adds emission exactly
+    # luminance of each emitter group: the direct gather's channels (importance weights)
+    lum = np.pi * emission[emitter_tri].mean(axis=1) if n_groups else np.zeros(0)
+    src_direct = np.zeros((len(emitters), n_groups))
+    src_direct[np.arange(len(emitters)), emitter_group] = lum[emitter_group]
+    report.rays.update(direct=0, indirect=0, lights=0)
     baked = [i for i, o in enumerate(scene.objects) if o.bake]
     for count, oi in enumerate(baked):
         info = scene.objects[oi]
@@ -471,77 +554,200 @@ def bake(scene: Scene, settings: BakeSettings, progress: Progress | None = None)
             island = uv_islands(scene.uvs[tris])[samples.tri]
         with _stage(report, "direct"):
             H_dir, stats = gather_irradiance(
-                pts,
-                nrm,
-                patches.corners[emitters],
-                E[emitters],
-                tracer,
-                offset,
-                settings.direct_rays,
-                rng,
-                near=DIRECT_NEAR,
+                pts, nrm, patches.corners[emitters], src_direct, tracer, offset,
+                settings.direct_rays, rng, near=DIRECT_NEAR,
             )
+            H_dir /= np.maximum(lum, 1e-300)[None, :]
             report.rays["direct"] += stats["rays"]
         hidden = np.zeros(len(pts), dtype=bool)
         if settings.fix_hidden:
             with _stage(report, "hidden_texels"):
                 # texels inside other geometry are never seen: they are filled from their
-                # visible neighbours below, so their indirect light is not gathered
+                # visible neighbours, so their indirect light is not gathered
                 hidden = hidden_samples(pts, nrm, tracer, offset, HIDDEN_REACH * diag)
         with _stage(report, "indirect"):
             src = reflected
-            level = 1.0
             if world_on:
                 # a 4th channel of constant radiosity measures how much of the hemisphere the
                 # patches cover (with visibility); the world fills the rest. Its weight also
                 # spreads the shadow rays over all patches, not only the bright ones.
-                level = max(float(reflected.sum(axis=1).mean()), 1e-12)
-                src = np.concatenate([reflected, np.full((len(reflected), 1), level)], axis=1)
+                src = np.concatenate([reflected, np.full((m, 1), level)], axis=1)
             visible = np.flatnonzero(~hidden)
             ind_seed = int(rng.integers(1 << 62))
+            parts = []
 
-            def indirect(idx, src=src, level=level, visible=visible, pts=pts, nrm=nrm,
-                         ind_seed=ind_seed):
+            def indirect(idx, src=src, visible=visible, pts=pts, nrm=nrm, seed=ind_seed,
+                         parts=parts):
                 k = visible[idx]
+                rec = {}
                 # one sample pattern for every call: lattice and fill-in texels agree
                 H, st = gather_irradiance(
                     pts[k], nrm[k], patches.corners, src, tracer, offset,
-                    settings.indirect_rays, np.random.default_rng(ind_seed),
+                    settings.indirect_rays, np.random.default_rng(seed), record=rec,
                 )
                 report.rays["indirect"] += st["rays"]
+                parts.append((np.asarray(idx), rec))
                 if world_on:
                     back = backface_fraction(pts[k], nrm[k], tracer, offset, settings.sky_rays)
                     covered = np.clip(H[:, 3] / level + back, 0.0, 1.0)
-                    H = H[:, :3] + np.pi * world[None, :] * (1.0 - covered)[:, None]
+                    rec["open"] = 1.0 - covered
+                    H = H[:, :3] + np.pi * world[None, :] * rec["open"][:, None]
                 return H
 
             moved = (np.abs(bary - samples.bary) > 1e-12).any(axis=1) | ~samples.inside
-            H_vis, st = adaptive_evaluate(
-                samples.xy[visible],
-                island[visible],
-                nrm[visible],
-                moved[visible],
-                indirect,
-                settings.interpolate_tolerance,
-                settings.interpolate_levels,
+            plan = []
+            _, st = adaptive_evaluate(
+                samples.xy[visible], island[visible], nrm[visible], moved[visible], indirect,
+                settings.interpolate_tolerance, settings.interpolate_levels, plan=plan,
             )
-            H_ind = np.zeros((len(pts), 3))
-            H_ind[visible] = H_vis
             for key, val in st.items():
                 report.texels[key] = report.texels.get(key, 0) + val
+            exact, record, open_sky = _merge_records(parts, m, world_on)
         with _stage(report, "lights"):
-            H_light, stats = light_irradiance(
-                pts, nrm, scene.lights, tracer, offset, 4.0 * diag, settings.direct_rays, rng
+            unit, stats = light_irradiance(
+                pts, nrm, scene.lights, tracer, offset, 4.0 * diag, settings.direct_rays, rng,
+                per_light=True,
             )
             report.rays["lights"] += stats["rays"]
+        with _stage(report, "seams"):
+            seams = None
+            if settings.stitch_seams:
+                _, material = np.unique(
+                    np.concatenate([albedo[tris], emission[tris]], axis=1),
+                    axis=0,
+                    return_inverse=True,
+                )
+                seams = seam_edges(
+                    scene.triangles[tris],
+                    scene.uvs[tris],
+                    tri_normal[tris],
+                    settings.tolerances.weld * diag,
+                    SMOOTH_COS,
+                    group=material.ravel(),
+                )
+        geo.objects[oi] = _ObjectTerms(
+            w=w, h=h, tris=tris, samples=samples, tri=tri, bary=bary, island=island,
+            hidden=hidden, direct=H_dir, lights=unit, visible=visible, exact=exact,
+            record=record, open_sky=open_sky, plan=plan, seams=seams,
+        )
+        progress.check("texels", 0.6 + 0.3 * (count + 1) / max(1, len(baked)))
+    # hidden-point probes, sky and back-face rays
+    report.rays["other"] = int(tracer.rays_cast - sum(report.rays.values()))
+    geo.rays = dict(report.rays)
+    geo.nbytes = _nbytes(geo)
+    return geo
+
+
+def _merge_records(parts, m, world_on):
+    """One record (gather.regather) for all exactly gathered samples of an object."""
+    if not parts:
+        empty = {"F": np.zeros((0, m), np.float32), "point": np.zeros(0, np.int64),
+                 "source": np.zeros(0, np.int64), "visible": np.zeros(0, bool),
+                 "weight": np.ones(m)}
+        return np.zeros(0, np.int64), empty, (np.zeros(0) if world_on else None)
+    exact = np.concatenate([idx for idx, _ in parts])
+    offsets = np.cumsum([0] + [len(idx) for idx, _ in parts])
+    weight = parts[0][1]["weight"]
+    merged = {
+        "F": np.concatenate([rec["F"] for _, rec in parts]),
+        "point": np.concatenate(
+            [rec["point"] + o for (_, rec), o in zip(parts, offsets[:-1], strict=True)]
+        ),
+        "source": np.concatenate([rec["source"] for _, rec in parts]),
+        "visible": np.concatenate([rec["visible"] for _, rec in parts]),
+        "weight": weight,
+    }
+    open_sky = np.concatenate([rec["open"] for _, rec in parts]) if world_on else None
+    return exact, merged, open_sky
+
+
+def _nbytes(geo: GeometryTerms) -> int:
+    total = geo.F.nbytes + geo.light_patch.nbytes
+    for ob in geo.objects.values():
+        total += ob.record["F"].nbytes + ob.direct.nbytes + ob.lights.nbytes
+        total += ob.record["point"].nbytes + ob.record["source"].nbytes
+    return int(total)
+
+
+def _patch_albedo(scene: Scene, patches, albedo: np.ndarray) -> np.ndarray:
+    if scene.textures is None:
+        return albedo[patches.tri]
+    # bounces see each patch's mean texture colour
+    patch_bary = barycentric(scene.triangles[patches.tri], patches.corners)
+    return np.clip(
+        patch_mean(scene.textures, patches.tri, patch_bary, fallback=albedo), 0.0, ALBEDO_MAX
+    )
+
+
+def _solve(scene, settings, geo, albedo, emission, report):
+    """The patch radiosity for this scene's lights, emission and albedo; returns (B, rho, E)."""
+    patches = geo.patches
+    rho = _patch_albedo(scene, patches, albedo)
+    E = np.pi * emission[patches.tri]
+    E_total = E.copy()
+    if len(scene.lights):
+        E_total += rho * (geo.light_patch.T @ scene.lights.color)
+    world = np.clip(np.nan_to_num(scene.world_color), 0.0, None)
+    if geo.escape is not None:
+        E_total += rho * (np.pi * world)[None, :] * geo.escape[:, None]
+    sol = solve(geo.F, geo.area, rho, E_total, settings.tolerance, settings.max_iterations)
+    report.solver = {
+        "method": sol.method,
+        "iterations": sol.iterations,
+        "residual": sol.residual,
+        "tolerance": settings.tolerance,
+        "converged": sol.converged,
+    }
+    if not sol.converged:
+        report.warnings.append(
+            f"solver stopped at {sol.iterations} iterations with residual {sol.residual:.2e}"
+        )
+    report.energy = energy_balance(geo.F, geo.area, rho, E_total, sol.radiosity)
+    return sol.radiosity, rho, E
+
+
+def shade(
+    scene: Scene,
+    settings: BakeSettings,
+    valid: np.ndarray,
+    geo: GeometryTerms,
+    report: BakeReport,
+    progress=None,
+) -> BakeResult:
+    """Images from geometry terms and this scene's light values: no ray is cast."""
+    progress = progress or Progress()
+    albedo = np.clip(np.nan_to_num(scene.albedo, nan=0.0), 0.0, ALBEDO_MAX)
+    emission = np.where(np.isfinite(scene.emission), np.maximum(scene.emission, 0.0), 0.0)
+    world = np.clip(np.nan_to_num(scene.world_color), 0.0, None)
+    with _stage(report, "solve"):
+        B, _, E = _solve(scene, settings, geo, albedo, emission, report)
+    reflected = B - E  # radiosity from reflection alone; the texel gather adds emission exactly
+    group_exitance = np.pi * emission[geo.emitter_tri]  # (G, 3)
+    images: dict[int, np.ndarray] = {}
+    hidden_maps: dict[int, np.ndarray] = {}
+    emitting_maps: dict[int, np.ndarray] = {}
+    for count, (oi, ob) in enumerate(sorted(geo.objects.items())):
+        info = scene.objects[oi]
+        w, h, samples, tri = ob.w, ob.h, ob.samples, ob.tri
         with _stage(report, "texels"):
+            H_dir = ob.direct @ group_exitance if len(group_exitance) else 0.0
+            H_light = ob.lights.T @ scene.lights.color if len(scene.lights) else 0.0
+            vals = np.zeros((len(ob.visible), 3))
+            if len(ob.exact):
+                exact_vals = regather(ob.record, reflected)
+                if ob.open_sky is not None:
+                    exact_vals = exact_vals + np.pi * world[None, :] * ob.open_sky[:, None]
+                vals[ob.exact] = exact_vals
+            replay(ob.plan, vals)
+            H_ind = np.zeros((len(tri), 3))
+            H_ind[ob.visible] = vals
             H = H_dir + H_light + H_ind
             if settings.mode == "radiance":
                 alb = albedo[tri]
                 if scene.textures is not None:
                     # the texture's mean over each lightmap texel's footprint
                     alb = np.clip(
-                        texel_mean(scene.textures, tri, bary, scene.uvs[tri], (w, h), albedo),
+                        texel_mean(scene.textures, tri, ob.bary, scene.uvs[tri], (w, h), albedo),
                         0.0,
                         ALBEDO_MAX,
                     )
@@ -552,47 +758,31 @@ def bake(scene: Scene, settings: BakeSettings, progress: Progress | None = None)
             flat = img.reshape(-1, 4)
             flat[samples.pixel, :3] = rgb
             flat[samples.pixel, 3] = 1.0
-            emitting_maps[oi] = np.zeros(h * w, dtype=bool)
-            emitting_maps[oi][samples.pixel] = (emission[tri] > 0).any(axis=1)
-            emitting_maps[oi] = emitting_maps[oi].reshape(h, w)
+            emitting = np.zeros(h * w, dtype=bool)
+            emitting[samples.pixel] = (emission[tri] > 0).any(axis=1)
+            emitting_maps[oi] = emitting.reshape(h, w)
             labels = np.full(h * w, -1, dtype=np.int64)
-            labels[samples.pixel] = island
+            labels[samples.pixel] = ob.island
             known = samples.coverage
             if settings.fix_hidden:
                 # texels inside other geometry take their visible neighbours' values
-                if hidden.any():
+                if ob.hidden.any():
                     known = known.copy().reshape(-1)
-                    known[samples.pixel[hidden]] = False
+                    known[samples.pixel[ob.hidden]] = False
                     known = known.reshape(h, w)
-                report.hidden_texels[info.name] = int(hidden.sum())
-                hidden_maps[oi] = np.zeros(h * w, dtype=bool)
-                hidden_maps[oi][samples.pixel[hidden]] = True
-                hidden_maps[oi] = hidden_maps[oi].reshape(h, w)
+                report.hidden_texels[info.name] = int(ob.hidden.sum())
+                hidden_map = np.zeros(h * w, dtype=bool)
+                hidden_map[samples.pixel[ob.hidden]] = True
+                hidden_maps[oi] = hidden_map.reshape(h, w)
             img[..., :3] = dilate(
                 img[..., :3], known, settings.padding + HIDDEN_FILL, labels.reshape(h, w)
             )
         with _stage(report, "seams"):
-            if settings.stitch_seams:
-                _, material = np.unique(
-                    np.concatenate([albedo[tris], emission[tris]], axis=1),
-                    axis=0,
-                    return_inverse=True,
-                )
-                ua, ub = seam_edges(
-                    scene.triangles[tris],
-                    scene.uvs[tris],
-                    tri_normal[tris],
-                    settings.tolerances.weld * diag,
-                    SMOOTH_COS,
-                    group=material.ravel(),
-                )
-                img[..., :3], st = stitch(img[..., :3], samples.coverage, ua, ub)
+            if ob.seams is not None:
+                img[..., :3], st = stitch(img[..., :3], samples.coverage, *ob.seams)
                 report.seams[info.name] = st
             images[oi] = img.astype(np.float32)
-        progress.check("texels", 0.6 + 0.4 * (count + 1) / max(1, len(baked)))
-
-    report.rays["total"] = int(tracer.rays_cast)
-    report.timings["total"] = time.perf_counter() - t_total
+        progress.check("texels", 0.9 + 0.1 * (count + 1) / max(1, len(geo.objects)))
     return BakeResult(
         images=images,
         report=report,

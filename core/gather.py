@@ -122,6 +122,7 @@ def gather_irradiance(
     near: float | None = 3.0,
     refine_factor: int = 4,
     chunk_pairs: int = 2_000_000,
+    record: dict | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Irradiance ``H(x) = sum_j F(x -> j) V(x, j) W_j`` at surface points, with shadows.
 
@@ -156,6 +157,12 @@ def gather_irradiance(
     refine_factor : int
     chunk_pairs : int
         Bound on point x source pairs held at once.
+    record : dict, optional
+        Keep what is needed to evaluate the same estimator for other source radiosities
+        without tracing again (:func:`regather`): every source is kept (zero ones too, with a
+        small defensive sampling weight), and the dict receives ``F`` (s, e) float32
+        unoccluded factors, ``point``, ``source`` and ``visible`` per ray, and ``weight``
+        (e,) the sampling weight of each source.
 
     Returns
     -------
@@ -166,8 +173,16 @@ def gather_irradiance(
     s = len(points)
     H = np.zeros((s, src_radiosity.shape[1]))
     stats = {"rays": 0, "penumbra_points": 0}
-    keep = np.flatnonzero(src_radiosity.max(axis=1) > 0)
+    keep = np.flatnonzero((src_radiosity > 0).any(axis=1))
+    if record is not None:
+        keep = np.arange(len(src_radiosity))
+        record.update(
+            F=np.zeros((s, len(keep)), dtype=np.float32),
+            point=[], source=[], visible=[], weight=np.zeros(len(keep)),
+        )
     if s == 0 or len(keep) == 0:
+        if record is not None:
+            _finish_record(record)
         return H, stats
     corners = src_corners[keep]
     W_src = src_radiosity[keep]
@@ -184,6 +199,10 @@ def gather_irradiance(
     origin = points.mean(axis=0)
     e = len(corners)
     weight_e = W_src.sum(axis=1)  # importance weight per unit factor
+    if record is not None:
+        # defensive: every source keeps a share, so other radiosities stay estimable
+        weight_e = weight_e + 1e-3 * max(float(weight_e.mean()), 1e-300)
+        record["weight"] = weight_e
     per_chunk = max(1, chunk_pairs // e)
     starts = list(range(0, s, per_chunk))
 
@@ -214,8 +233,47 @@ def gather_irradiance(
                 refine_factor,
                 stats,
                 H,
+                record,
             )
+    if record is not None:
+        _finish_record(record)
     return H, stats
+
+
+def _finish_record(record: dict) -> None:
+    for key, dtype in (("point", np.int64), ("source", np.int64), ("visible", bool)):
+        parts = record[key]
+        record[key] = np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
+
+
+def regather(record: dict, src_radiosity: np.ndarray) -> np.ndarray:
+    """The estimator of a recorded :func:`gather_irradiance` call for other source radiosities.
+
+    The same rays (their visibility is geometry), re-weighted by the new radiosity over the
+    sampling weights they were drawn with: a ratio estimator of the same kind, exact where a
+    point's sources were all visible or all hidden.
+
+    Parameters
+    ----------
+    record : dict
+        Filled by ``gather_irradiance(..., record=record)``.
+    src_radiosity : (e, c) float
+
+    Returns
+    -------
+    (s, c) float
+    """
+    F = record["F"]
+    W = np.asarray(src_radiosity, dtype=np.float64)
+    H = (F @ W.astype(np.float32)).astype(np.float64)
+    if len(record["point"]):
+        j = record["source"]
+        w_ray = W[j] / record["weight"][j][:, None]
+        tot = row_sums(record["point"], w_ray, len(F))
+        vis = row_sums(record["point"], w_ray * record["visible"][:, None], len(F))
+        frac = np.divide(vis, tot, out=np.ones_like(vis), where=tot > 0)
+        H *= frac
+    return H
 
 
 def _gather_chunk(
@@ -233,11 +291,14 @@ def _gather_chunk(
     refine_factor,
     stats,
     H,
+    record=None,
 ):
     """Visibility-weighted irradiance of one chunk of points, written into ``H``."""
     x = points[start : start + len(F)]
     n = normals[start : start + len(F)]
     H_unocc = F @ W_src  # (c, 3)
+    if record is not None:
+        record["F"][start : start + len(F)] = F
     if tracer is None:  # no shadows (a light with shadows off)
         H[start : start + len(F)] = H_unocc
         return
@@ -246,8 +307,9 @@ def _gather_chunk(
     if not lit.any():
         return
     idx = np.flatnonzero(lit)
+    rec = None if record is None else (record, start + idx)
     vis_w, all_w, mixed = _visibility_pass(
-        x[idx], n[idx], Wt[idx], src, W_src, weight_e, tracer, offset, rays, rng, stats
+        x[idx], n[idx], Wt[idx], src, W_src, weight_e, tracer, offset, rays, rng, stats, rec
     )
     if refine_factor > 1 and mixed.any():
         m_idx = np.flatnonzero(mixed)
@@ -264,6 +326,7 @@ def _gather_chunk(
             rays * refine_factor,
             rng,
             stats,
+            None if record is None else (record, start + idx[m_idx]),
         )
         vis_w[m_idx] += v2
         all_w[m_idx] += a2
@@ -271,7 +334,9 @@ def _gather_chunk(
     H[start + idx] = H_unocc[idx] * frac
 
 
-def _visibility_pass(x, n, W, src, src_radiosity, weight_e, tracer, offset, rays, rng, stats):
+def _visibility_pass(
+    x, n, W, src, src_radiosity, weight_e, tracer, offset, rays, rng, stats, rec=None
+):
     """Cast ``rays`` shadow rays per point; return weighted visible and total sums per channel.
 
     Both ends of every segment are lifted ``offset`` off their surfaces along the normals (and
@@ -307,6 +372,11 @@ def _visibility_pass(x, n, W, src, src_radiosity, weight_e, tracer, offset, rays
     if valid.any():
         occluded[valid] = tracer.segments_occluded(xo[valid], yo[valid], offset)
     stats["rays"] += int(valid.sum())
+    if rec is not None:  # (record, global index of each point of the pass)
+        record, global_index = rec
+        record["point"].append(global_index[point_of[valid]])
+        record["source"].append(j[valid])
+        record["visible"].append(~occluded[valid])
     # channel weight of each ray: W_c / w_j (the sampling pdf is proportional to F w)
     w_ray = src_radiosity[j] / np.maximum(weight_e[j], 1e-300)[:, None]
     w_ray *= valid[:, None]

@@ -88,6 +88,7 @@ def light_irradiance(
     far: float,
     rays: int,
     rng: np.random.Generator,
+    per_light: bool = False,
 ) -> tuple[np.ndarray, dict]:
     """Irradiance from every light at surface points, with (soft) shadows.
 
@@ -111,22 +112,24 @@ def light_irradiance(
     rays : int
         Shadow rays per point for soft lights.
     rng : numpy.random.Generator
+    per_light : bool
+        Return each light's irradiance for a unit colour instead, ``(k, s)``: the shadows
+        are geometry, the colour and power a factor (``H = sum_k unit[k] * color[k]``).
 
     Returns
     -------
-    H : (s, 3) float
+    H : (s, 3) float, or (k, s) with ``per_light``
     stats : dict
         ``rays`` cast and ``skipped`` point-light pairs that needed no ray.
     """
     s = len(points)
-    H = np.zeros((s, 3))
+    unit = np.zeros((len(lights), s))
     stats = {"rays": 0, "skipped": 0}
     if s == 0 or len(lights) == 0:
-        return H, stats
+        return (unit if per_light else np.zeros((s, 3))), stats
     origin = points + normals * offset
     for li in range(len(lights)):
         kind = lights.kind[li]
-        color = lights.color[li]
         if kind == AREA:
             tris = area_light_triangles(lights, li)
             area = (
@@ -135,7 +138,7 @@ def light_irradiance(
                     np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1
                 ).sum()
             )
-            radiosity = np.broadcast_to(color / max(area, 1e-300), (len(tris), 3))  # pi L
+            radiosity = np.full((len(tris), 1), 1.0 / max(area, 1e-300))  # pi L, unit colour
             h, st = gather_irradiance(
                 points,
                 normals,
@@ -148,7 +151,7 @@ def light_irradiance(
                 near=None,
                 refine_factor=1,
             )
-            H += h
+            unit[li] = h[:, 0]
             stats["rays"] += st["rays"]
             continue
         if kind == SUN:
@@ -223,8 +226,10 @@ def light_irradiance(
                 stats["rays"] += blocked.size
                 weight = weight * ~blocked
             vis = weight.mean(axis=1)
-        H[lit] += (scalar[lit] * vis)[:, None] * color[None, :]
-    return H, stats
+        unit[li, lit] = scalar[lit] * vis
+    if per_light:
+        return unit, stats
+    return unit.T @ lights.color, stats
 
 
 __all__ = ["light_irradiance", "spot_mask", "area_light_triangles", "POINT", "SPOT", "SUN", "AREA"]

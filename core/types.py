@@ -369,6 +369,7 @@ class BakeReport:
     seams: dict = field(default_factory=dict)
     hidden_texels: dict = field(default_factory=dict)
     texels: dict = field(default_factory=dict)
+    cache: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:

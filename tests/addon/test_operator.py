@@ -93,3 +93,25 @@ def test_bake_operator_unsaved_file_keeps_images_in_memory(addon, build, tmp_pat
     assert bpy.ops.radiosity.bake() == {"FINISHED"}
     assert sorted(os.listdir(tmp_path / "lightmaps")) == ["Box.exr", "Floor.exr", "Lamp.exr"]
     assert floor.radiosity.image.filepath == "//lightmaps/Floor.exr"
+
+
+def test_rebake_after_a_light_change_reuses_the_geometry(addon, build):
+    floor, box, lamp = build.tiny_room(resolution=16)
+    assert bpy.ops.radiosity.bake() == {"FINISHED"}
+    before = _pixels(floor.radiosity.image).copy()
+    from radiosity_baker.addon import pipeline
+
+    cache = pipeline.session_cache()
+    assert len(cache._mem) == 1
+    node = lamp.data.materials[0].node_tree.nodes["Principled BSDF"]
+    node.inputs["Emission Strength"].default_value *= 3.0
+    assert bpy.ops.radiosity.bake() == {"FINISHED"}
+    after = _pixels(floor.radiosity.image)
+    cov = before[..., 3] == 1
+    # one emitter and nothing else: the floor scales with it, and no ray was cast
+    np.testing.assert_allclose(after[cov, :3], 3.0 * before[cov, :3], rtol=1e-5, atol=1e-7)
+    # moving an object changes the geometry: a fresh bake, not the cached one
+    box.location.x += 0.25
+    assert bpy.ops.radiosity.bake() == {"FINISHED"}
+    moved = _pixels(floor.radiosity.image)
+    assert not np.allclose(moved[cov, :3], after[cov, :3])

@@ -1,0 +1,117 @@
+"""Cached geometry terms: re-shading with new light values casts no ray and stays right."""
+
+import dataclasses
+
+import numpy as np
+from radiosity_baker.core import preset
+from radiosity_baker.core.bake import bake
+from radiosity_baker.core.cache import GeometryCache, geometry_key
+from radiosity_baker.core.types import Lights
+
+from .scenes import closed_cube, quad_grid
+from .test_bake_core import F_PARALLEL, _mean_covered, _scene
+
+
+def _squares():
+    receiver = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 2)
+    emitter = quad_grid([0, 0, 1], [0, 1, 0], [1, 0, 0], 2)
+    return _scene(
+        [receiver, emitter], [[0.5] * 3, [0.0] * 3], [[0.0] * 3, [1.0] * 3], [True, True], res=32
+    )
+
+
+def test_identical_rebake_is_a_hit_with_no_rays_and_the_same_images():
+    scene = _squares()
+    cache = GeometryCache()
+    first = bake(scene, preset("default"), cache=cache)
+    assert first.report.cache["hit"] is False and first.report.rays["total"] > 0
+    again = bake(scene, preset("default"), cache=cache)
+    assert again.report.cache["hit"] is True
+    assert again.report.rays["total"] == 0
+    for oi, img in first.images.items():
+        np.testing.assert_array_equal(again.images[oi], img)
+
+
+def test_new_emission_and_albedo_match_the_closed_form_without_rays():
+    scene = _squares()
+    cache = GeometryCache()
+    bake(scene, preset("default"), cache=cache)
+    scene.emission[scene.object_index == 1] = [3.0, 2.0, 0.5]
+    scene.albedo[scene.object_index == 0] = [0.8, 0.2, 0.4]
+    result = bake(scene, preset("default"), cache=cache)
+    assert result.report.cache["hit"] and result.report.rays["total"] == 0
+    expect = np.array([0.8, 0.2, 0.4]) * F_PARALLEL * np.array([3.0, 2.0, 0.5])
+    np.testing.assert_allclose(_mean_covered(result.images[0]), expect, rtol=0.02)
+    np.testing.assert_allclose(_mean_covered(result.images[1]), [3.0, 2.0, 0.5], rtol=1e-6)
+
+
+def test_furnace_rebaked_at_other_albedos_from_the_cache():
+    faces = closed_cube(2)
+    scene = _scene(faces, [[0.5] * 3] * 6, [[1.0] * 3] * 6, [True] * 6, res=16)
+    cache = GeometryCache()
+    bake(scene, preset("draft", patch_size=0.25), cache=cache)
+    for rho in (0.9, 0.99):
+        scene.albedo[:] = rho
+        result = bake(scene, preset("draft", patch_size=0.25), cache=cache)
+        assert result.report.cache["hit"]
+        for oi in range(6):
+            np.testing.assert_allclose(_mean_covered(result.images[oi]), 1 / (1 - rho),
+                                       rtol=0.005)
+
+
+def _lit_floor(color):
+    floor = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 2)
+    wall = quad_grid([0, 1, 0], [1, 0, 0], [0, 0, 1], 2)[:, ::-1]  # y = 1, facing -y
+    scene = _scene([floor, wall], [[0.5] * 3] * 2, [[0.0] * 3] * 2, [True, True], res=16)
+    scene.lights = Lights(
+        kind=np.array([0]), position=np.array([[0.5, 0.3, 0.8]]),
+        direction=np.array([[0.0, 0.0, -1.0]]), axis_u=np.array([[1.0, 0, 0]]),
+        axis_v=np.array([[0, 1.0, 0]]), color=np.array([color], float),
+        radius=np.array([0.05]), spot_size=np.array([0.0]), spot_blend=np.array([0.0]),
+        shape=np.array([0]), size=np.zeros((1, 2)), cast_shadow=np.array([True]),
+        name=["Point"],
+    )
+    return scene
+
+
+def test_light_power_and_colour_are_a_factor_and_the_layout_is_geometry():
+    cache = GeometryCache()
+    scene = _lit_floor([100.0, 100.0, 100.0])
+    first = bake(scene, preset("default"), cache=cache)
+    scene.lights.color = np.array([[300.0, 50.0, 10.0]])
+    result = bake(scene, preset("default"), cache=cache)
+    assert result.report.cache["hit"] and result.report.rays["total"] == 0
+    # a single light: every texel's light (direct and bounced) scales per channel
+    for oi, img in first.images.items():
+        cov = img[..., 3] == 1
+        np.testing.assert_allclose(result.images[oi][cov, :3],
+                                   img[cov, :3] * [3.0, 0.5, 0.1], rtol=1e-5, atol=1e-7)
+    # moving the light is a new key: baked afresh
+    scene.lights.position = np.array([[0.5, 0.3, 0.7]])
+    moved = bake(scene, preset("default"), cache=cache)
+    assert moved.report.cache["hit"] is False and moved.report.rays["total"] > 0
+
+
+def test_the_key_follows_geometry_uvs_layout_and_settings_only():
+    scene = _lit_floor([100.0, 100.0, 100.0])
+    valid = np.ones(len(scene.triangles), bool)
+    key = geometry_key(scene, preset("default"), valid)
+    same = dataclasses.replace(scene, albedo=scene.albedo * 0.5)
+    assert geometry_key(same, preset("default", mode="irradiance", tolerance=1e-6), valid) == key
+    moved = dataclasses.replace(scene, triangles=scene.triangles + 1e-6)
+    assert geometry_key(moved, preset("default"), valid) != key
+    uvs = dataclasses.replace(scene, uvs=scene.uvs * 0.5)
+    assert geometry_key(uvs, preset("default"), valid) != key
+    assert geometry_key(scene, preset("draft"), valid) != key
+    lit = dataclasses.replace(scene, emission=scene.emission + (scene.object_index == 1)[:, None])
+    assert geometry_key(lit, preset("default"), valid) != key  # a new emitter
+
+
+def test_disk_cache_survives_a_new_process_object(tmp_path):
+    scene = _squares()
+    bake(scene, preset("draft"), cache=GeometryCache(directory=str(tmp_path)))
+    files = list(tmp_path.iterdir())
+    assert len(files) == 1 and files[0].name.startswith("geometry-")
+    fresh = GeometryCache(directory=str(tmp_path))
+    result = bake(scene, preset("draft"), cache=fresh)
+    assert result.report.cache["hit"] and result.report.rays["total"] == 0

@@ -119,7 +119,7 @@ def gather_irradiance(
     offset: float,
     rays: int,
     rng: np.random.Generator,
-    near: float | None = 3.0,
+    near: float | None = 2.0,
     refine_factor: int = 4,
     chunk_pairs: int = 2_000_000,
     record: dict | None = None,

@@ -641,8 +641,8 @@ def geometry(
 def _merge_records(parts, m, world_on):
     """One record (gather.regather) for all exactly gathered samples of an object."""
     if not parts:
-        empty = {"F": np.zeros((0, m), np.float32), "point": np.zeros(0, np.int64),
-                 "source": np.zeros(0, np.int64), "visible": np.zeros(0, bool),
+        empty = {"F": np.zeros((0, m), np.float32), "point": np.zeros(0, np.int32),
+                 "source": np.zeros(0, np.int32), "visible": np.zeros(0, bool),
                  "weight": np.ones(m)}
         return np.zeros(0, np.int64), empty, (np.zeros(0) if world_on else None)
     exact = np.concatenate([idx for idx, _ in parts])
@@ -652,7 +652,7 @@ def _merge_records(parts, m, world_on):
         "F": np.concatenate([rec["F"] for _, rec in parts]),
         "point": np.concatenate(
             [rec["point"] + o for (_, rec), o in zip(parts, offsets[:-1], strict=True)]
-        ),
+        ).astype(np.int32),
         "source": np.concatenate([rec["source"] for _, rec in parts]),
         "visible": np.concatenate([rec["visible"] for _, rec in parts]),
         "weight": weight,

@@ -113,6 +113,9 @@ class GeometryCache:
             try:
                 with os.fdopen(fd, "wb") as f:
                     pickle.dump((CACHE_VERSION, key, geo), f, protocol=pickle.HIGHEST_PROTOCOL)
+                umask = os.umask(0)
+                os.umask(umask)
+                os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private
                 os.replace(tmp, self._path(key))
                 kept = True
             except BaseException:

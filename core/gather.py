@@ -241,7 +241,8 @@ def gather_irradiance(
 
 
 def _finish_record(record: dict) -> None:
-    for key, dtype in (("point", np.int64), ("source", np.int64), ("visible", bool)):
+    # int32 indices: the cache keeps millions of rays
+    for key, dtype in (("point", np.int32), ("source", np.int32), ("visible", bool)):
         parts = record[key]
         record[key] = np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
 

@@ -241,6 +241,78 @@ def _lex_less(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
+def _varying_texels(xy, island, values, hidden, w, h, spread):
+    """Samples whose value differs from a 4-neighbour's (same island) by more than ``spread``
+    of the larger one, or that have a hidden neighbour: shadow edges and contacts."""
+    s = len(xy)
+    grid = np.full((h, w), -1, dtype=np.int64)
+    grid[xy[:, 1], xy[:, 0]] = np.arange(s)
+    flag = np.zeros(s, dtype=bool)
+    for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        nx, ny = xy[:, 0] + dx, xy[:, 1] + dy
+        ok = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < h)
+        j = np.where(ok, grid[np.clip(ny, 0, h - 1), np.clip(nx, 0, w - 1)], -1)
+        jj = np.maximum(j, 0)
+        has = (j >= 0) & (island[jj] == island)
+        differs = np.abs(values - values[jj]) > spread * np.maximum(values, values[jj])
+        flag |= has & (differs | hidden[jj])
+    return flag & ~hidden
+
+
+# The texel filter: Cycles bakes with its film's pixel filter (Blackman-Harris, width 1.5
+# texels) jittering the samples. Its 3-point Gauss rule (nodes 0, +-0.3445 texel; weights
+# 0.636, 0.182: exact to degree 5 for that weight) in x and y gives 9 points; the centre is the
+# texel's own sample.
+_BH_NODE, _BH_W0, _BH_W1 = 0.34451, 0.63632, 0.18184
+FOOTPRINT_OFFSETS = np.array(
+    [(dx, dy) for dx in (-_BH_NODE, 0.0, _BH_NODE) for dy in (-_BH_NODE, 0.0, _BH_NODE)
+     if (dx, dy) != (0.0, 0.0)]
+)
+FOOTPRINT_WEIGHTS = np.array(
+    [(_BH_W0 if dx == 0 else _BH_W1) * (_BH_W0 if dy == 0 else _BH_W1)
+     for dx, dy in FOOTPRINT_OFFSETS]
+)
+FOOTPRINT_CENTRE = _BH_W0 * _BH_W0
+
+
+def _footprint_bary(xy, uvs, w, h):
+    """Barycentrics of the :data:`FOOTPRINT_OFFSETS` points of each texel's footprint in its
+    triangle, ``(s * 8, 3)``. Points outside the triangle are mirrored back across the edge
+    they crossed (as Cycles folds its jittered bake samples)."""
+    t = uvs * np.array([w, h], dtype=np.float64)  # (s, 3, 2) texel units
+    k = len(FOOTPRINT_OFFSETS)
+    p = (xy[:, None, :] + 0.5) + FOOTPRINT_OFFSETS[None]  # (s, k, 2)
+    tt = np.repeat(t, k, axis=0)  # (s k, 3, 2)
+    p = p.reshape(-1, 2)
+    for _ in range(2):  # a point may cross two edges near a corner
+        for e in range(3):
+            a, b, c = tt[:, (e + 1) % 3], tt[:, (e + 2) % 3], tt[:, e]
+            d = b - a
+            n = np.stack([-d[:, 1], d[:, 0]], axis=1)
+            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+            side_c = ((c - a) * n).sum(axis=1)
+            n *= np.where(side_c < 0, -1.0, 1.0)[:, None]  # inward
+            dist = ((p - a) * n).sum(axis=1)
+            out = dist < 0
+            p[out] -= 2.0 * dist[out, None] * n[out]
+    e1 = tt[:, 1] - tt[:, 0]
+    e2 = tt[:, 2] - tt[:, 0]
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    det = np.where(np.abs(det) > 1e-300, det, 1e-300)
+    d = p - tt[:, 0]
+    b1 = (d[:, 0] * e2[:, 1] - d[:, 1] * e2[:, 0]) / det
+    b2 = (e1[:, 0] * d[:, 1] - e1[:, 1] * d[:, 0]) / det
+    bary = np.clip(np.stack([1.0 - b1 - b2, b1, b2], axis=1), 0.0, None)
+    return bary / np.maximum(bary.sum(axis=1, keepdims=True), 1e-300)
+
+
+@dataclass
+class _Bary:
+    """Just the barycentrics, for :func:`_pull_inside`."""
+
+    bary: np.ndarray
+
+
 def _pull_inside(
     samples, uvs: np.ndarray, w: int, h: int, open_edge: np.ndarray, depth: float = 0.25
 ) -> np.ndarray:
@@ -303,6 +375,9 @@ class _ObjectTerms:
     open_sky: np.ndarray | None  # (q,) share of the hemisphere that sees the world
     plan: list  # the adaptive fills (adaptive.replay)
     seams: tuple | None  # (ua, ub) texel pairs to stitch
+    sub_parent: np.ndarray  # (8 f,) texel of each footprint point (shadow edges, contacts)
+    sub_direct: np.ndarray  # (8 f, G) their ``direct``
+    sub_lights: np.ndarray  # (k, 8 f) their ``lights``
 
 
 @dataclass
@@ -609,6 +684,43 @@ def geometry(
                 per_light=True,
             )
             report.rays["lights"] += stats["rays"]
+        sub_parent = np.zeros(0, dtype=np.int64)
+        sub_direct = np.zeros((0, n_groups))
+        sub_lights = np.zeros((len(scene.lights), 0))
+        if settings.footprint_spread > 0:
+            with _stage(report, "footprint"):
+                # texels on shadow edges and contacts filter their direct light over their
+                # footprint (Cycles' pixel filter, 9 points); elsewhere the centre stands for
+                # the texel
+                lum_now = np.zeros(len(pts))
+                if n_groups:
+                    lum_now += H_dir @ (np.pi * emission[emitter_tri]).sum(axis=1)
+                if len(scene.lights):
+                    lum_now += unit.T @ scene.lights.color.sum(axis=1)
+                flag = _varying_texels(
+                    samples.xy, island, lum_now, hidden, w, h, settings.footprint_spread
+                )
+                sub_parent = np.repeat(np.flatnonzero(flag), len(FOOTPRINT_OFFSETS))
+                if len(sub_parent):
+                    sb = _footprint_bary(samples.xy[flag], scene.uvs[tri[flag]], w, h)
+                    sb = _pull_inside(
+                        _Bary(sb), scene.uvs[tri[sub_parent]], w, h, edge_open[tri[sub_parent]],
+                        depth=0.125,
+                    )
+                    sp = np.einsum("sb,sbx->sx", sb, scene.triangles[tri[sub_parent]])
+                    sn = nrm[sub_parent]
+                    sub_direct, st = gather_irradiance(
+                        sp, sn, patches.corners[emitters], src_direct, tracer, offset,
+                        settings.direct_rays, rng, near=DIRECT_NEAR,
+                    )
+                    sub_direct /= np.maximum(lum, 1e-300)[None, :]
+                    report.rays["direct"] += st["rays"]
+                    sub_lights, st = light_irradiance(
+                        sp, sn, scene.lights, tracer, offset, 4.0 * diag, settings.direct_rays,
+                        rng, per_light=True,
+                    )
+                    report.rays["lights"] += st["rays"]
+                report.texels["footprint"] = report.texels.get("footprint", 0) + int(flag.sum())
         with _stage(report, "seams"):
             seams = None
             if settings.stitch_seams:
@@ -628,7 +740,8 @@ def geometry(
         geo.objects[oi] = _ObjectTerms(
             w=w, h=h, tris=tris, samples=samples, tri=tri, bary=bary, island=island,
             hidden=hidden, direct=H_dir, lights=unit, visible=visible, exact=exact,
-            record=record, open_sky=open_sky, plan=plan, seams=seams,
+            record=record, open_sky=open_sky, plan=plan, seams=seams, sub_parent=sub_parent,
+            sub_direct=sub_direct, sub_lights=sub_lights,
         )
         progress.check("texels", 0.6 + 0.3 * (count + 1) / max(1, len(baked)))
     # hidden-point probes, sky and back-face rays
@@ -730,8 +843,22 @@ def shade(
         info = scene.objects[oi]
         w, h, samples, tri = ob.w, ob.h, ob.samples, ob.tri
         with _stage(report, "texels"):
-            H_dir = ob.direct @ group_exitance if len(group_exitance) else 0.0
-            H_light = ob.lights.T @ scene.lights.color if len(scene.lights) else 0.0
+            direct, lights_unit = ob.direct, ob.lights
+            if len(ob.sub_parent):
+                # footprint-filtered direct light on shadow-edge and contact texels
+                k = len(FOOTPRINT_OFFSETS)
+                flagged = ob.sub_parent[::k]
+                direct = direct.copy()
+                direct[flagged] = FOOTPRINT_CENTRE * direct[flagged] + np.einsum(
+                    "k,fkg->fg", FOOTPRINT_WEIGHTS, ob.sub_direct.reshape(len(flagged), k, -1)
+                )
+                lights_unit = lights_unit.copy()
+                lights_unit[:, flagged] = FOOTPRINT_CENTRE * lights_unit[:, flagged] + np.einsum(
+                    "k,lfk->lf", FOOTPRINT_WEIGHTS,
+                    ob.sub_lights.reshape(len(lights_unit), len(flagged), k),
+                )
+            H_dir = direct @ group_exitance if len(group_exitance) else 0.0
+            H_light = lights_unit.T @ scene.lights.color if len(scene.lights) else 0.0
             vals = np.zeros((len(ob.visible), 3))
             if len(ob.exact):
                 exact_vals = regather(ob.record, reflected)

@@ -261,6 +261,10 @@ class BakeSettings:
         the estimated error of a fill is at most this share of its value; elsewhere exactly
         (:func:`core.adaptive.adaptive_evaluate`). 0: every texel exactly.
     interpolate_levels : int
+    footprint_spread : float
+        Texels whose direct light differs from a 4-neighbour's by more than this share of the
+        larger (shadow edges), or that border hidden texels (contacts), average their direct
+        light over 2 x 2 points of their footprint. 0: centre samples only.
     tolerance : float
         Relative residual at which the solver stops.
     max_iterations : int
@@ -296,6 +300,7 @@ class BakeSettings:
     sky_rays: int = 64
     interpolate_tolerance: float = 0.01
     interpolate_levels: int = 2
+    footprint_spread: float = 0.1
     tolerance: float = 1e-4
     max_iterations: int = 10_000
     mode: str = "radiance"

@@ -1,0 +1,67 @@
+"""Texel footprints: Cycles' pixel filter (Blackman-Harris, width 1.5) as a 9-point rule."""
+
+import numpy as np
+from radiosity_baker.core.bake import (
+    FOOTPRINT_CENTRE,
+    FOOTPRINT_OFFSETS,
+    FOOTPRINT_WEIGHTS,
+    _footprint_bary,
+    _varying_texels,
+)
+
+
+def _blackman_harris(x, width=1.5):
+    t = x / width + 0.5
+    return (0.35875 - 0.48829 * np.cos(2 * np.pi * t) + 0.14128 * np.cos(4 * np.pi * t)
+            - 0.01168 * np.cos(6 * np.pi * t))
+
+
+def test_the_rule_integrates_the_filter_exactly_to_degree_five():
+    x = np.linspace(-0.75, 0.75, 400001)
+    w = _blackman_harris(x)
+    w /= np.trapz(w, x)
+    nodes = np.r_[FOOTPRINT_OFFSETS[:, 0], 0.0]
+    weights = np.r_[FOOTPRINT_WEIGHTS, FOOTPRINT_CENTRE]
+    assert abs(weights.sum() - 1.0) < 1e-12
+    for k in (2, 4):  # odd moments vanish by symmetry
+        exact = np.trapz(w * x**k, x)
+        # marginal in x of the tensor rule
+        assert abs((weights * nodes**k).sum() - exact) < 1e-4 * max(exact, 1e-3)
+    # a step 0.2 texel from the centre: the rule's share beyond it is the filter's own
+    beyond = np.trapz(np.where(x > 0.2, w, 0.0), x)
+    rule = weights[nodes > 0.2].sum()
+    assert abs(rule - beyond) < 0.05
+
+
+def test_footprint_points_stay_in_the_triangle_mirrored_at_edges():
+    uv = np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]])  # the lower-left half of the image
+    w = h = 16
+    inside = _footprint_bary(np.array([[3, 3]]), uv, w, h)
+    pos = inside @ (uv[0] * 16)
+    np.testing.assert_allclose(pos, 3.5 + FOOTPRINT_OFFSETS, atol=1e-9)
+    # a texel on the diagonal edge: the points beyond it are mirrored back across it
+    edge = _footprint_bary(np.array([[7, 8]]), uv, w, h)
+    assert (edge >= 0).all()
+    np.testing.assert_allclose(edge.sum(axis=1), 1.0)
+    p = edge @ (uv[0] * 16)
+    raw = np.array([7.5, 8.5]) + FOOTPRINT_OFFSETS
+    beyond = raw.sum(axis=1) > 16
+    mirrored = raw[beyond] - (raw[beyond].sum(axis=1, keepdims=True) - 16)  # across x + y = 16
+    np.testing.assert_allclose(p[beyond], mirrored, atol=1e-9)
+    np.testing.assert_allclose(p[~beyond], raw[~beyond], atol=1e-9)
+
+
+def test_only_texels_next_to_a_jump_or_a_hidden_texel_are_flagged():
+    y, x = np.mgrid[0:8, 0:8]
+    xy = np.c_[x.ravel(), y.ravel()]
+    values = np.where(xy[:, 0] < 4, 1.0, 0.2)  # a shadow edge between columns 3 and 4
+    hidden = np.zeros(64, bool)
+    hidden[(xy[:, 0] == 0) & (xy[:, 1] == 0)] = True
+    island = np.zeros(64, int)
+    flag = _varying_texels(xy, island, values, hidden, 8, 8, 0.1)
+    expect = np.isin(xy[:, 0], (3, 4))
+    expect |= ((xy[:, 0] == 1) & (xy[:, 1] == 0)) | ((xy[:, 0] == 0) & (xy[:, 1] == 1))
+    np.testing.assert_array_equal(flag, expect)
+    # another island is never a neighbour
+    island = (xy[:, 0] >= 4).astype(int)
+    assert not _varying_texels(xy, island, values, np.zeros(64, bool), 8, 8, 0.1).any()

@@ -275,14 +275,17 @@ FOOTPRINT_WEIGHTS = np.array(
 FOOTPRINT_CENTRE = _BH_W0 * _BH_W0
 
 
-def _footprint_bary(xy, uvs, w, h):
+def _footprint_bary(xy, uvs, w, h, open_edge=None):
     """Barycentrics of the :data:`FOOTPRINT_OFFSETS` points of each texel's footprint in its
-    triangle, ``(s * 8, 3)``. Points outside the triangle are mirrored back across the edge
-    they crossed (as Cycles folds its jittered bake samples)."""
+    triangle, ``(s * 8, 3)``. Points beyond an open edge (the surface ends or folds there,
+    ``open_edge`` (s, 3), edge k opposite corner k; default all) are mirrored back across it,
+    as Cycles folds its jittered bake samples; beyond an edge shared with a coplanar
+    neighbour they stay where they are, on the same plane (negative barycentrics)."""
     t = uvs * np.array([w, h], dtype=np.float64)  # (s, 3, 2) texel units
     k = len(FOOTPRINT_OFFSETS)
     p = (xy[:, None, :] + 0.5) + FOOTPRINT_OFFSETS[None]  # (s, k, 2)
     tt = np.repeat(t, k, axis=0)  # (s k, 3, 2)
+    opened = np.ones((len(tt), 3), bool) if open_edge is None else np.repeat(open_edge, k, 0)
     p = p.reshape(-1, 2)
     for _ in range(2):  # a point may cross two edges near a corner
         for e in range(3):
@@ -293,7 +296,7 @@ def _footprint_bary(xy, uvs, w, h):
             side_c = ((c - a) * n).sum(axis=1)
             n *= np.where(side_c < 0, -1.0, 1.0)[:, None]  # inward
             dist = ((p - a) * n).sum(axis=1)
-            out = dist < 0
+            out = (dist < 0) & opened[:, e]
             p[out] -= 2.0 * dist[out, None] * n[out]
     e1 = tt[:, 1] - tt[:, 0]
     e2 = tt[:, 2] - tt[:, 0]
@@ -302,8 +305,7 @@ def _footprint_bary(xy, uvs, w, h):
     d = p - tt[:, 0]
     b1 = (d[:, 0] * e2[:, 1] - d[:, 1] * e2[:, 0]) / det
     b2 = (e1[:, 0] * d[:, 1] - e1[:, 1] * d[:, 0]) / det
-    bary = np.clip(np.stack([1.0 - b1 - b2, b1, b2], axis=1), 0.0, None)
-    return bary / np.maximum(bary.sum(axis=1, keepdims=True), 1e-300)
+    return np.stack([1.0 - b1 - b2, b1, b2], axis=1)
 
 
 @dataclass
@@ -697,15 +699,20 @@ def geometry(
                     lum_now += H_dir @ (np.pi * emission[emitter_tri]).sum(axis=1)
                 if len(scene.lights):
                     lum_now += unit.T @ scene.lights.color.sum(axis=1)
+                # (border texels, sampled at the triangle's closest point to their centre, keep
+                # that sample: their footprint lies mostly outside the triangle)
                 flag = _varying_texels(
                     samples.xy, island, lum_now, hidden, w, h, settings.footprint_spread
-                )
+                ) & samples.inside
                 sub_parent = np.repeat(np.flatnonzero(flag), len(FOOTPRINT_OFFSETS))
                 if len(sub_parent):
-                    sb = _footprint_bary(samples.xy[flag], scene.uvs[tri[flag]], w, h)
-                    sb = _pull_inside(
-                        _Bary(sb), scene.uvs[tri[sub_parent]], w, h, edge_open[tri[sub_parent]],
-                        depth=0.125,
+                    sb = _footprint_bary(
+                        samples.xy[flag], scene.uvs[tri[flag]], w, h, edge_open[tri[flag]]
+                    )
+                    inside_tri = (sb >= -1e-12).all(axis=1)  # others lie on a coplanar neighbour
+                    sb[inside_tri] = _pull_inside(
+                        _Bary(sb[inside_tri]), scene.uvs[tri[sub_parent[inside_tri]]], w, h,
+                        edge_open[tri[sub_parent[inside_tri]]], depth=0.125,
                     )
                     sp = np.einsum("sb,sbx->sx", sb, scene.triangles[tri[sub_parent]])
                     sn = nrm[sub_parent]

@@ -182,6 +182,38 @@ def _line_samples(results):
             m["b"][sel, :3].mean(axis=1))
 
 
+def _line_closed_form_texels(results):
+    """The closed form per selected texel: Cycles' pixel filter (the baker's 9-point rule) over
+    the texel footprint where ours filters (interior texels whose closed-form value differs
+    from a neighbour's by > 10 %), the centre value elsewhere. The footprint's world-space
+    axes come from the neighbouring texels' centres."""
+    from radiosity_baker.core.bake import FOOTPRINT_CENTRE, FOOTPRINT_OFFSETS, FOOTPRINT_WEIGHTS
+
+    m = results["line_emitter"]["floor_maps"]
+    pos = m["pos"]
+    h, w = pos.shape[:2]
+    centre = line_floor_radiance(np.nan_to_num(pos.reshape(-1, 3))).reshape(h, w)
+    value = centre.copy()
+    for y in range(1, h - 1):
+        for x in range(1, w - 1):
+            nb = pos[[y, y, y - 1, y + 1], [x - 1, x + 1, x, x]]
+            if not np.isfinite(nb).all() or not np.isfinite(pos[y, x]).all():
+                continue
+            vals = centre[[y, y, y - 1, y + 1], [x - 1, x + 1, x, x]]
+            if not (np.abs(vals - centre[y, x]) > 0.1 * np.maximum(vals, centre[y, x])).any():
+                continue
+            du = 0.5 * (pos[y, x + 1] - pos[y, x - 1])
+            dv = 0.5 * (pos[y + 1, x] - pos[y - 1, x])
+            pts = pos[y, x] + FOOTPRINT_OFFSETS[:, :1] * du + FOOTPRINT_OFFSETS[:, 1:] * dv
+            value[y, x] = FOOTPRINT_CENTRE * centre[y, x] + FOOTPRINT_WEIGHTS @ \
+                line_floor_radiance(pts)
+    cov = ((m["ours"][..., 3] == 1) & (m["a"][..., 3] == 1) & (m["b"][..., 3] == 1)
+           & np.isfinite(pos[..., 0]))
+    sel = cov & (np.abs(pos[..., 0]) <= 1.0) & (np.abs(pos[..., 1]) >= 0.3) \
+        & (np.abs(pos[..., 1]) <= 1.5)
+    return value[sel]
+
+
 def test_line_emitter_closed_form_sanity():
     """The closed form itself: an infinite thin line gives exactly 1/D (k = albedo L_e side / 2)."""
     y = np.linspace(0.3, 1.5, 7)
@@ -205,8 +237,9 @@ def test_line_emitter_ours_one_over_r(results):
     assert means.max() / means.min() < 1.02, means
     np.testing.assert_allclose(means, 0.25, rtol=0.02)
     # texel by texel against the closed form (our direct light from an unoccluded emitter is
-    # analytic, no noise; measured within 1e-4)
-    ratio = ours / line_floor_radiance(pos)
+    # analytic, no noise): at the texel centre, or, where the field varies by more than 10 %
+    # between texels, filtered by Cycles' pixel filter as ours then is. Measured within 0.5 %.
+    ratio = ours / _line_closed_form_texels(results)
     assert np.abs(ratio - 1.0).max() < 0.01, (ratio.min(), ratio.max())
 
 

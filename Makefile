@@ -36,10 +36,11 @@ test: setup lint
 accuracy: setup
 	$(PY) bench/accuracy.py --resolution 64 --samples 1024 --preset default
 
-# time versus error against Cycles (issue 4): about 2 hours on 2 cores, mostly Cycles at 4096
-# samples (cached in bench/out/cycles_cache, re-runs ~15 min); writes bench/out/speed.md/.json/.png
+# time versus error against Cycles (issue 4): about 45 minutes on 2 cores with a cold Cycles
+# cache (bench/out/cycles_cache; re-runs about 7 minutes); writes bench/out/speed.md/.json/.png
 bench: setup
-	$(PY) bench/speed.py
+	$(PY) bench/speed.py --resolution 64 --presets draft default high \
+		--samples 16 64 256 1024 --ref-samples 2048
 
 clean:
 	rm -rf out .pytest_cache

@@ -3,17 +3,22 @@
 Usage::
 
     .venv/bin/python bench/hierarchy_gather.py TRIANGLES POINTS [--reference]
+    .venv/bin/python bench/hierarchy_gather.py --tree TRIANGLES [--patches]
 
 Builds the hall scene of about ``TRIANGLES`` triangles (``bench/hall.py``), patches of 1 m,
 a radiosity field (the emitter panels 50x their emission, the rest their albedo) and
 ``POINTS`` random floor points, then gathers their shadowed irradiance with
 ``core.gather.gather_irradiance`` (every patch) and ``core.hierarchy.cut_gather`` (the cut),
 64 rays each. ``--reference`` adds a 1024-ray dense gather and prints both errors against it.
+
+``--tree`` times ``build_tree`` alone on one patch per triangle of the hall scene (with
+``--patches``, on the 1 m patches), and prints the peak resident memory.
 """
 
 from __future__ import annotations
 
 import os
+import resource
 import sys
 import time
 
@@ -29,8 +34,33 @@ from radiosity_baker.core.rays import make_tracer  # noqa: E402
 from radiosity_baker.core.shaft import plane_groups  # noqa: E402
 
 
+def tree_only(triangles: int, patches: bool) -> int:
+    s = hall(triangles)
+    tris = s.triangles
+    if patches:
+        p = make_patches(tris, s.albedo, s.emission, 1.0)
+        _, tn = triangle_areas_normals(tris)
+        corners, normals, area = p.corners, p.normal, p.area
+        groups = plane_groups(tris, tn, s.object_index, 1e-6 * s.diagonal)[p.tri]
+    else:
+        cross = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+        length = np.linalg.norm(cross, axis=1)
+        corners, normals, area = tris, cross / length[:, None], 0.5 * length
+        groups = plane_groups(tris, normals, s.object_index, 1e-6 * s.diagonal)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    t0 = time.perf_counter()
+    tree = hierarchy.build_tree(corners, normals, area, groups)
+    t = time.perf_counter() - t0
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"{len(area)} patches, {len(np.unique(groups))} plane groups: build_tree {t:.2f} s, "
+          f"{len(tree)} nodes; peak RSS {rss:.0f} MB (before the build {rss0:.0f} MB)")
+    return 0
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv[0] == "--tree":
+        return tree_only(int(argv[1]), "--patches" in argv)
     triangles, count = int(argv[0]), int(argv[1])
     s = hall(triangles)
     p = make_patches(s.triangles, s.albedo, s.emission, 1.0)

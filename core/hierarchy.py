@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Tree", "Weighted", "build_tree", "weight_table", "node_estimate", "gather_cut",
-           "cut_gather"]
+           "CutGatherer", "cut_gather"]
 
 KAPPA = 4.0  # second-order error constant of the centre kernel (measured on planar groups)
 
@@ -347,10 +347,124 @@ def gather_cut(tree: Tree, x, n, table, eps: float = 0.01, max_pairs: int = 50_0
     return (cat(acc_p), cat(acc_k), cat(acc_f)), (cat(near_p), cat(near_k))
 
 
+class CutGatherer:
+    """The shadowed gather through the cut for one source radiosity ``src``, called many times.
+
+    The weight tables (luminance, each channel) and the leaf cumulative weights are built once
+    here; :meth:`gather` then costs only the cuts and the rays, so a bake can call it per
+    object and per refinement level with the same source radiosity.
+
+    Parameters
+    ----------
+    tree : Tree
+        Over the source patches ``corners`` / ``normals`` / ``area``.
+    src : (m, c) float
+        Radiosity of each patch per channel, >= 0.
+    eps : float
+        The cut's relative error bound (:func:`gather_cut`).
+    """
+
+    def __init__(self, tree: Tree, corners, normals, area, src, eps: float = 0.03):
+        self.tree = tree
+        self.corners = np.asarray(corners, dtype=np.float64).reshape(-1, 3, 3)
+        self.normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        area = np.asarray(area, dtype=np.float64).ravel()
+        self.src = np.asarray(src, dtype=np.float64)
+        self.eps = eps
+        lum = self.src.sum(axis=1)
+        self.t_lum = weight_table(tree, self.corners, self.normals, area, lum)
+        self.t_ch = [weight_table(tree, self.corners, self.normals, area, self.src[:, c])
+                     for c in range(self.src.shape[1])]
+        self.cw = np.concatenate([[0.0], np.cumsum((area * lum)[tree.order])])
+
+    def gather(self, points, point_normals, tracer, offset: float, rays: int,
+               rng: np.random.Generator, refine_factor: int = 4, chunk: int = 2048,
+               check=None):
+        """``(H, stats)`` at the points, as :func:`cut_gather`; ``check()`` (if given) is
+        called once per chunk of points, e.g. to raise on cancellation."""
+        from .formfactor import point_triangle_factor
+        from .gather import point_in_triangles, r2_sequence
+
+        tree, corners, normals, src, cw = self.tree, self.corners, self.normals, self.src, self.cw
+        t_lum, t_ch, eps = self.t_lum, self.t_ch, self.eps
+        C = src.shape[1]
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        pn = np.asarray(point_normals, dtype=np.float64).reshape(-1, 3)
+        H = np.zeros((len(pts), C))
+        stats = {"rays": 0, "entries": 0}
+        for s0 in range(0, len(pts), chunk):
+            if check is not None:
+                check()
+            x, n = pts[s0 : s0 + chunk], pn[s0 : s0 + chunk]
+            c = len(x)
+            (ap, ak, _), (np_, nk) = gather_cut(tree, x, n, t_lum, eps)
+            # entries: accepted nodes and near leaves, with per-channel values h and patch ranges
+            h_nodes = np.stack([node_estimate(tree, ak, x[ap], n[ap], t)[0] for t in t_ch], axis=1)
+            leaf = tree.order[tree.start[nk]]
+            F_near = point_triangle_factor(x[np_], n[np_], corners[leaf])
+            h = np.concatenate([h_nodes, F_near[:, None] * src[leaf]])
+            ep = np.concatenate([ap, np_])
+            lo = np.concatenate([tree.start[ak], tree.start[nk]])
+            hi = np.concatenate([tree.end[ak], tree.end[nk]])
+            w = h.sum(axis=1)
+            stats["entries"] += len(ep)
+            H_unocc = np.stack([np.bincount(ep, weights=h[:, ch], minlength=c)
+                                for ch in range(C)], axis=1)
+            vis_w = np.zeros((c, C))
+            all_w = np.zeros((c, C))
+            order = np.argsort(ep, kind="stable")
+            ep, h, lo, hi, w = ep[order], h[order], lo[order], hi[order], w[order]
+            count = np.bincount(ep, minlength=c)
+            first = np.concatenate([[0], np.cumsum(count)[:-1]])
+            total = np.bincount(ep, weights=w, minlength=c)
+            # a per-point normalised CDF in one flat array, each point shifted into [2p, 2p + 1]
+            cdf = np.cumsum(w)
+            cdf -= np.repeat(np.concatenate([[0.0], np.cumsum(total)[:-1]]), count)
+            cdf = cdf / np.maximum(np.repeat(total, count), 1e-300) + 2.0 * ep
+            todo = np.flatnonzero(total > 0)
+            n_rays = rays
+            for _pass in range(2):
+                if len(todo) == 0:
+                    break
+                R = n_rays
+                point_of = np.repeat(todo, R)
+                u = (np.tile(np.arange(R), len(todo)) + rng.random()) / R
+                e = np.searchsorted(cdf, u + 2.0 * point_of, side="right")
+                e = np.clip(e, first[point_of], first[point_of] + count[point_of] - 1)
+                # a patch of the entry, proportional to A B, then a point on it
+                v = rng.random(len(e))
+                target = cw[lo[e]] + v * (cw[hi[e]] - cw[lo[e]])
+                pos = np.clip(np.searchsorted(cw, target, side="right") - 1, lo[e], hi[e] - 1)
+                j = tree.order[pos]
+                uv = (r2_sequence(R) + rng.random(2)) % 1.0
+                y = point_in_triangles(corners[j], np.tile(uv, (len(todo), 1)))
+                xo = x[point_of] + n[point_of] * offset
+                yo = y + normals[j] * offset
+                valid = np.einsum("ij,ij->i", y - x[point_of], n[point_of]) > 0
+                blocked = np.zeros(len(e), dtype=bool)
+                if valid.any():
+                    blocked[valid] = tracer.segments_occluded(xo[valid], yo[valid], offset)
+                stats["rays"] += int(valid.sum())
+                wr = h[e] / np.maximum(w[e], 1e-300)[:, None] * valid[:, None]
+                for ch in range(C):
+                    all_w[:, ch] += np.bincount(point_of, weights=wr[:, ch], minlength=c)
+                    vis_w[:, ch] += np.bincount(point_of, weights=wr[:, ch] * ~blocked, minlength=c)
+                seen = np.bincount(point_of, weights=valid & ~blocked, minlength=c)
+                cast = np.bincount(point_of, weights=valid, minlength=c)
+                todo = np.flatnonzero((seen > 0) & (seen < cast)) if refine_factor > 1 else []
+                n_rays = rays * refine_factor
+            frac = np.divide(vis_w, all_w, out=np.ones_like(vis_w), where=all_w > 0)
+            H[s0 : s0 + c] = H_unocc * frac
+        return H, stats
+
+
 def cut_gather(tree: Tree, corners, normals, area, src, points, point_normals, tracer,
                offset: float, rays: int, rng: np.random.Generator, eps: float = 0.03,
                refine_factor: int = 4, chunk: int = 2048):
     """Irradiance ``H(x) = sum_j F(x, j) V(x, j) B_j`` at points, gathered through the cut.
+
+    ``CutGatherer(tree, corners, normals, area, src, eps).gather(...)`` for one call; a bake
+    gathering the same ``src`` many times keeps the :class:`CutGatherer` (its tables).
 
     The unoccluded part comes from the cut of :func:`gather_cut` (node estimates per channel,
     exact contour integrals for the near-field leaves). Visibility: ``rays`` shadow rays per
@@ -387,81 +501,5 @@ def cut_gather(tree: Tree, corners, normals, area, src, points, point_normals, t
     The next step is one cut per texel cluster (Lightcuts' reconstruction cuts), dividing the
     per-point cost by the cluster size.
     """
-    from .formfactor import point_triangle_factor
-    from .gather import point_in_triangles, r2_sequence
-
-    corners = np.asarray(corners, dtype=np.float64).reshape(-1, 3, 3)
-    normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
-    src = np.asarray(src, dtype=np.float64)
-    C = src.shape[1]
-    lum = src.sum(axis=1)
-    t_lum = weight_table(tree, corners, normals, area, lum)
-    t_ch = [weight_table(tree, corners, normals, area, src[:, c]) for c in range(C)]
-    leaf_w = (np.asarray(area, dtype=np.float64) * lum)[tree.order]
-    cw = np.concatenate([[0.0], np.cumsum(leaf_w)])
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    pn = np.asarray(point_normals, dtype=np.float64).reshape(-1, 3)
-    H = np.zeros((len(pts), C))
-    stats = {"rays": 0, "entries": 0}
-    for s0 in range(0, len(pts), chunk):
-        x, n = pts[s0 : s0 + chunk], pn[s0 : s0 + chunk]
-        c = len(x)
-        (ap, ak, _), (np_, nk) = gather_cut(tree, x, n, t_lum, eps)
-        # entries: accepted nodes and near leaves, with per-channel values h and patch ranges
-        h_nodes = np.stack([node_estimate(tree, ak, x[ap], n[ap], t)[0] for t in t_ch], axis=1)
-        leaf = tree.order[tree.start[nk]]
-        F_near = point_triangle_factor(x[np_], n[np_], corners[leaf])
-        h = np.concatenate([h_nodes, F_near[:, None] * src[leaf]])
-        ep = np.concatenate([ap, np_])
-        lo = np.concatenate([tree.start[ak], tree.start[nk]])
-        hi = np.concatenate([tree.end[ak], tree.end[nk]])
-        w = h.sum(axis=1)
-        stats["entries"] += len(ep)
-        H_unocc = np.stack([np.bincount(ep, weights=h[:, ch], minlength=c)
-                            for ch in range(C)], axis=1)
-        vis_w = np.zeros((c, C))
-        all_w = np.zeros((c, C))
-        order = np.argsort(ep, kind="stable")
-        ep, h, lo, hi, w = ep[order], h[order], lo[order], hi[order], w[order]
-        count = np.bincount(ep, minlength=c)
-        first = np.concatenate([[0], np.cumsum(count)[:-1]])
-        total = np.bincount(ep, weights=w, minlength=c)
-        # a per-point normalised CDF in one flat array, each point shifted into [2p, 2p + 1]
-        cdf = np.cumsum(w)
-        cdf -= np.repeat(np.concatenate([[0.0], np.cumsum(total)[:-1]]), count)
-        cdf = cdf / np.maximum(np.repeat(total, count), 1e-300) + 2.0 * ep
-        todo = np.flatnonzero(total > 0)
-        n_rays = rays
-        for _pass in range(2):
-            if len(todo) == 0:
-                break
-            R = n_rays
-            point_of = np.repeat(todo, R)
-            u = (np.tile(np.arange(R), len(todo)) + rng.random()) / R
-            e = np.searchsorted(cdf, u + 2.0 * point_of, side="right")
-            e = np.clip(e, first[point_of], first[point_of] + count[point_of] - 1)
-            # a patch of the entry, proportional to A B, then a point on it
-            v = rng.random(len(e))
-            target = cw[lo[e]] + v * (cw[hi[e]] - cw[lo[e]])
-            pos = np.clip(np.searchsorted(cw, target, side="right") - 1, lo[e], hi[e] - 1)
-            j = tree.order[pos]
-            uv = (r2_sequence(R) + rng.random(2)) % 1.0
-            y = point_in_triangles(corners[j], np.tile(uv, (len(todo), 1)))
-            xo = x[point_of] + n[point_of] * offset
-            yo = y + normals[j] * offset
-            valid = np.einsum("ij,ij->i", y - x[point_of], n[point_of]) > 0
-            blocked = np.zeros(len(e), dtype=bool)
-            if valid.any():
-                blocked[valid] = tracer.segments_occluded(xo[valid], yo[valid], offset)
-            stats["rays"] += int(valid.sum())
-            wr = h[e] / np.maximum(w[e], 1e-300)[:, None] * valid[:, None]
-            for ch in range(C):
-                all_w[:, ch] += np.bincount(point_of, weights=wr[:, ch], minlength=c)
-                vis_w[:, ch] += np.bincount(point_of, weights=wr[:, ch] * ~blocked, minlength=c)
-            seen = np.bincount(point_of, weights=valid & ~blocked, minlength=c)
-            cast = np.bincount(point_of, weights=valid, minlength=c)
-            todo = np.flatnonzero((seen > 0) & (seen < cast)) if refine_factor > 1 else []
-            n_rays = rays * refine_factor
-        frac = np.divide(vis_w, all_w, out=np.ones_like(vis_w), where=all_w > 0)
-        H[s0 : s0 + c] = H_unocc * frac
-    return H, stats
+    return CutGatherer(tree, corners, normals, area, src, eps).gather(
+        points, point_normals, tracer, offset, rays, rng, refine_factor, chunk)

@@ -162,7 +162,7 @@ def test_level_built_tree_is_a_valid_tree_and_matches_the_recursion():
     # the same ranges and leaf order as the one-node-at-a-time recursion
     order, ranges = _reference_ranges(p.corners, p.area, groups)
     np.testing.assert_array_equal(tree.order, order)
-    assert set(zip(tree.start.tolist(), tree.end.tolist())) == ranges
+    assert set(zip(tree.start.tolist(), tree.end.tolist(), strict=True)) == ranges
     g = groups[tree.order]
     for k in inner:
         idx = tree.order[tree.start[k] : tree.end[k]]
@@ -182,3 +182,32 @@ def test_level_built_tree_is_a_valid_tree_and_matches_the_recursion():
         np.testing.assert_allclose(tree.area[k], a.sum(), rtol=1e-9)
         np.testing.assert_allclose(tree.centre[k], (a[:, None] * p.corners[idx].mean(1)).sum(0)
                                    / a.sum(), rtol=1e-9, atol=1e-12)
+
+
+def test_cut_gatherer_reuses_its_tables_and_matches_cut_gather():
+    from radiosity_baker.core.hierarchy import CutGatherer, cut_gather
+    from radiosity_baker.core.rays import make_tracer
+
+    s, p, groups = _patches(1000, size=1.0)
+    tree = build_tree(p.corners, p.normal, p.area, groups)
+    src = 50.0 * p.emission + p.albedo
+    tracer = make_tracer(s.triangles)
+    offset = 3e-7 * s.diagonal
+    x, n = _floor_points(s, 40, np.random.default_rng(4))
+    g = CutGatherer(tree, p.corners, p.normal, p.area, src)
+    calls = []
+    H1, st1 = g.gather(x, n, tracer, offset, 16, np.random.default_rng(1), chunk=16,
+                       check=lambda: calls.append(1))
+    assert len(calls) == 3  # once per chunk of 16 points
+    H2, st2 = g.gather(x, n, tracer, offset, 16, np.random.default_rng(1), chunk=16)
+    np.testing.assert_array_equal(H1, H2)
+    assert st1 == st2
+    H3, st3 = cut_gather(tree, p.corners, p.normal, p.area, src, x, n, tracer, offset, 16,
+                         np.random.default_rng(1), chunk=16)
+    np.testing.assert_array_equal(H1, H3)
+
+    def cancel():
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        g.gather(x, n, tracer, offset, 16, np.random.default_rng(1), check=cancel)

@@ -10,9 +10,10 @@ Measured against the dense exact gather (``tests/core/test_hierarchy.py``, hall 
 17,554 and 15,776 patches, 24 floor points, eps = 0.03): at worst 0.06 % error with 351 and 274
 nodes per point (2 % of the patches).
 
-Tree: plane groups (coplanar patches of one object) stay whole as long as possible: nodes
-holding several groups are split between groups (median of the group centroids along the
-longest axis), a node of one group is split between its patches. Each node stores its area,
+Tree (built level by level, :func:`build_tree`): plane groups (coplanar patches of one
+object) stay whole as long as possible: nodes holding several groups are split between groups
+(the median group by group centroid along the centroids' longest axis), a node of one group
+is split at its median patch. Each node stores its area,
 area-weighted centroid, the radius of a sphere about that centroid holding all its corners,
 and its *projected-area table* ``P[k, +/-] = sum_j A_j max(+/- n_jk, 0)``: the area the node
 shows towards a direction ``w`` is ``sum_j A_j max(n_j . w, 0) <= sum_k P[k, sign(w_k)] |w_k|``,
@@ -247,6 +248,50 @@ def weight_table(tree: Tree, corners, normals, area, values) -> Weighted:
     return Weighted(table, _sigma_points(corners, w, tree.order, tree.start, tree.end))
 
 
+def _kernel(sig, P, x, n):
+    """The kernel ``cos_x shown(-u) / (pi r^2)`` averaged over sigma points ``sig``
+    (p, ..., Q, 3) of tables ``P`` (p, ..., 3, 2), at points ``x`` / normals ``n`` (p, 3).
+
+    With ``v = s - x`` and ``P = Pavg +- Pdiff``: ``shown(-u) = (Pavg . |v| - Pdiff . v) / |v|``
+    and ``cos_x = max(n . v, 0) / |v|``, so a sigma point adds
+    ``max(n . v, 0) (Pavg . |v| - Pdiff . v) / (pi |v|^4)`` (no square root)."""
+    xs = x.reshape((len(x),) + (1,) * (sig.ndim - 2) + (3,))
+    vs = sig - xs
+    ds2 = np.einsum("...k,...k->...", vs, vs)
+    np.maximum(ds2, 1e-150, out=ds2)
+    nv = np.einsum("p...k,pk->p...", vs, n)
+    np.maximum(nv, 0.0, out=nv)
+    Pavg = (P[..., 0] + P[..., 1])[..., None, :]  # twice the mean; halved below
+    Pdiff = (P[..., 0] - P[..., 1])[..., None, :]
+    sh = np.einsum("...k,...k->...", np.abs(vs), Pavg)
+    sh -= np.einsum("...k,...k->...", vs, Pdiff)
+    ds2 *= ds2
+    nv *= sh
+    nv /= ds2
+    return nv.sum(axis=-1) / (2.0 * np.pi * sig.shape[-2])
+
+
+def _geometry(tree: Tree, nodes, x, n, F, total_shown):
+    """``(ok, err)`` of :func:`node_estimate`: ``ok`` False where the node is behind the
+    point (its estimate must be 0); ``err`` the error estimate of the estimate ``F``."""
+    v = tree.centre[nodes] - x
+    d = np.sqrt(np.maximum(np.einsum("pk,pk->p", v, v), 1e-300))
+    R = tree.radius[nodes]
+    above = np.einsum("pk,pk->p", n, v)  # height of the centre over x's tangent plane
+    Pa = tree.proj[nodes]  # the area table: a plane group's unit normal, whatever the table
+    normal = (Pa[:, :, 0] - Pa[:, :, 1]) / np.maximum(tree.area[nodes], 1e-300)[:, None]
+    h = -np.einsum("pk,pk->p", normal, v)  # height of x over a plane group's plane
+    planar = tree.planar[nodes]
+    behind = (above <= -R) | (planar & (h <= 0.0))
+    rough = (np.abs(above) < R) | (planar & (h < R))
+    # (d - R) may vanish in the near field: those pairs get err = inf below anyway
+    upper = total_shown / (np.pi * np.maximum(d - R, 1e-150) ** 2)
+    err = np.where(rough, upper, KAPPA * (R / d) ** 3 * F)
+    err = np.where(d > 1.5 * R, err, np.inf)
+    err = np.where(behind, 0.0, err)
+    return ~behind, err
+
+
 def node_estimate(tree: Tree, nodes, x, n, table=None):
     """Centre-kernel estimates of ``nodes`` at points ``x`` (normals ``n``): the form factor,
     or with ``table`` (:func:`weight_table`) the factor-weighted sum of its values.
@@ -262,36 +307,11 @@ def node_estimate(tree: Tree, nodes, x, n, table=None):
         group, the point is within R of its plane) the factor's upper bound
         ``shown / (pi (d - R)^2)``; ``inf`` in the near field (``d <= 1.5 R``).
     """
-    v = tree.centre[nodes] - x
-    d = np.sqrt(np.maximum(np.einsum("pk,pk->p", v, v), 1e-300))
-    R = tree.radius[nodes]
-    above = np.einsum("pk,pk->p", n, v)  # height of the centre over x's tangent plane
-    P = (tree.proj if table is None else table.table)[nodes]  # (p, 3, 2)
-    sig = (tree.sigma if table is None else table.sigma)[nodes]
-    # the kernel cos_x * shown(-u) / (pi r^2) averaged over the 6 sigma points
-    vs = sig - x[:, None, :]  # (p, 6, 3)
-    ds2 = np.maximum(np.einsum("pqk,pqk->pq", vs, vs), 1e-300)
-    ds = np.sqrt(ds2)
-    us = vs / ds[..., None]
-    cxs = np.maximum(np.einsum("pk,pqk->pq", n, us), 0.0)
-    ws = -us
-    # sum_k P[k, +] max(w_k, 0) + P[k, -] max(-w_k, 0)
-    shown_s = (np.einsum("pqk,pk->pq", np.maximum(ws, 0.0), P[:, :, 0])
-               + np.einsum("pqk,pk->pq", np.maximum(-ws, 0.0), P[:, :, 1]))
-    F = (cxs * shown_s / (np.pi * ds2)).mean(axis=1)
-    Pa = tree.proj[nodes]  # the area table: a plane group's unit normal, whatever ``table``
-    normal = (Pa[:, :, 0] - Pa[:, :, 1]) / np.maximum(tree.area[nodes], 1e-300)[:, None]
-    h = -np.einsum("pk,pk->p", normal, v)  # height of x over a plane group's plane
-    planar = tree.planar[nodes]
-    behind = (above <= -R) | (planar & (h <= 0.0))
-    rough = (np.abs(above) < R) | (planar & (h < R))
-    total_shown = P.sum(axis=(1, 2))
-    # (d - R) may vanish in the near field: those pairs get err = inf below anyway
-    upper = total_shown / (np.pi * np.maximum(d - R, 1e-150) ** 2)
-    err = np.where(rough, upper, KAPPA * (R / d) ** 3 * F)
-    err = np.where(d > 1.5 * R, err, np.inf)
-    F = np.where(behind, 0.0, F)
-    err = np.where(behind, 0.0, err)
+    F = _kernel((tree.sigma if table is None else table.sigma)[nodes],
+                (tree.proj if table is None else table.table)[nodes], x, n)
+    ok, err = _geometry(tree, nodes, x, n, F,
+                        (tree.proj if table is None else table.table)[nodes].sum(axis=(1, 2)))
+    F = np.where(ok, F, 0.0)
     return F, err
 
 
@@ -376,6 +396,9 @@ class CutGatherer:
         self.t_ch = [weight_table(tree, self.corners, self.normals, area, self.src[:, c])
                      for c in range(self.src.shape[1])]
         self.cw = np.concatenate([[0.0], np.cumsum((area * lum)[tree.order])])
+        # every channel's sigma points and table side by side: one kernel pass for all
+        self.sig_ch = np.stack([t.sigma for t in self.t_ch], axis=1)  # (K, C, 6, 3)
+        self.tab_ch = np.stack([t.table for t in self.t_ch], axis=1)  # (K, C, 3, 2)
 
     def gather(self, points, point_normals, tracer, offset: float, rays: int,
                rng: np.random.Generator, refine_factor: int = 4, chunk: int = 2048,
@@ -386,7 +409,7 @@ class CutGatherer:
         from .gather import point_in_triangles, r2_sequence
 
         tree, corners, normals, src, cw = self.tree, self.corners, self.normals, self.src, self.cw
-        t_lum, t_ch, eps = self.t_lum, self.t_ch, self.eps
+        t_lum, eps = self.t_lum, self.eps
         C = src.shape[1]
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         pn = np.asarray(point_normals, dtype=np.float64).reshape(-1, 3)
@@ -399,7 +422,12 @@ class CutGatherer:
             c = len(x)
             (ap, ak, _), (np_, nk) = gather_cut(tree, x, n, t_lum, eps)
             # entries: accepted nodes and near leaves, with per-channel values h and patch ranges
-            h_nodes = np.stack([node_estimate(tree, ak, x[ap], n[ap], t)[0] for t in t_ch], axis=1)
+            # (accepted nodes are never behind their point: no mask needed)
+            h_nodes = np.empty((len(ak), C))
+            for b0 in range(0, len(ak), 65536):
+                sl = slice(b0, b0 + 65536)
+                k = ak[sl]
+                h_nodes[sl] = _kernel(self.sig_ch[k], self.tab_ch[k], x[ap[sl]], n[ap[sl]])
             leaf = tree.order[tree.start[nk]]
             F_near = point_triangle_factor(x[np_], n[np_], corners[leaf])
             h = np.concatenate([h_nodes, F_near[:, None] * src[leaf]])
@@ -493,13 +521,16 @@ def cut_gather(tree: Tree, corners, normals, area, src, points, point_normals, t
     stats : dict
         ``rays`` cast and ``entries`` (cut nodes and leaves per point, summed).
 
-    Measured (hall scenes, 300 floor points, 64 rays, against a 1024-ray dense gather): mean
-    error 2.5 % against the dense 64-ray gather's 1.9 %, bias -0.5 % against -0.2 %. Speed
-    for 3,000 points: 8.1 s against the dense gather's 11.0 s at 116,168 patches, but 3.4 s
-    against 1.2 s at 5,966: the tables cost 2.3 s once (116k patches) and a cut about 1.9 ms
-    per point in numpy rounds, while the dense far field is a few float32 matrix products.
-    The next step is one cut per texel cluster (Lightcuts' reconstruction cuts), dividing the
-    per-point cost by the cluster size.
+    Measured (``bench/hierarchy_gather.py TRIANGLES 3000 --reference``: 3,000 floor points,
+    64 rays, against a 1024-ray dense gather): mean error 2.56 % / 2.78 % (5,966 / 116,168
+    patches) against the dense 64-ray gather's 2.11 % / 2.14 %, bias -0.60 % / -0.68 %
+    against -0.03 %. Time: 2.9 s against the dense 1.7 s at 5,966 patches, 6.9 s against
+    13.6 s at 116,168, of which the tables (:class:`CutGatherer`, once per ``src``) take
+    2.6 s; the gather itself about 0.9 ms per point at 6k patches and 1.4 ms at 116k (was 1.35
+    and 1.95 ms before the kernel without square roots and the one pass over all channels),
+    about half of it the cut's numpy rounds, a third the per-channel estimates of the accepted
+    nodes. The next step is one cut per texel cluster (Lightcuts' reconstruction cuts),
+    dividing the per-point cost by the cluster size.
     """
     return CutGatherer(tree, corners, normals, area, src, eps).gather(
         points, point_normals, tracer, offset, rays, rng, refine_factor, chunk)

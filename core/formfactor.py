@@ -725,3 +725,99 @@ def _trace_pairs(C, I, J, shift, base, tracer, offset, chunk_rays, check=None) -
             if check is not None:
                 check((n + 1) / len(starts))
     return out
+
+
+def pair_factors(
+    corners,
+    I,
+    J,
+    receiver_points: int = 6,
+    near: float = 3.0,
+    tol: float = 1e-5,
+    max_level: int = 6,
+    threads: int = 2,
+) -> np.ndarray:
+    """``A_i F_ij`` (unoccluded, reciprocity enforced) for listed patch pairs only.
+
+    The pairwise form of :func:`patch_factor_matrix`, with the same integration: far pairs once
+    over the smaller patch, near pairs in both directions with adaptive receiver refinement,
+    averaged. Used by the hierarchical solver for the near-field leaf links, where a dense
+    matrix is out of the question.
+
+    Parameters
+    ----------
+    corners : (m, 3, 3) float
+    I, J : (k,) int
+        Pairs, ``I[p] != J[p]``.
+
+    Returns
+    -------
+    G : (k,) float
+        ``A_i F_ij = A_j F_ji``; 0 for pairs that do not face each other.
+    """
+    I = np.asarray(I, dtype=np.int64).ravel()
+    J = np.asarray(J, dtype=np.int64).ravel()
+    out = np.zeros(len(I))
+    if len(I) == 0:
+        return out
+    used, inv = np.unique(np.concatenate([I, J]), return_inverse=True)
+    I, J = inv[: len(I)], inv[len(I):]
+    V = np.ascontiguousarray(corners, dtype=np.float64).reshape(-1, 3, 3)[used]
+    bad = ~np.isfinite(V).all(axis=(1, 2))
+    V = np.where(bad[:, None, None], 0.0, V)
+    N, unit, area = _normals_areas(V)
+    area[bad] = 0.0
+    unit[area <= 0] = 0.0
+    M = _frames(unit)
+    cent = V.mean(axis=1)
+    # facing: some corner of each strictly in front of the other's plane
+    pts = V.reshape(-1, 3)
+    eps = 1e-9 * float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)) or 1.0)
+    offs = (unit * cent).sum(axis=1)
+    fi = np.einsum("kx,kvx->kv", unit[I], V[J]).max(axis=1) - offs[I] > eps
+    fj = np.einsum("kx,kvx->kv", unit[J], V[I]).max(axis=1) - offs[J] > eps
+    face = np.flatnonzero(fi & fj & (area[I] > 0) & (area[J] > 0))
+    if len(face) == 0:
+        return out
+    I, J = I[face], J[face]
+    diam = np.sqrt(((V - np.roll(V, 1, axis=1)) ** 2).sum(axis=2)).max(axis=1)
+    dist = np.sqrt(((cent[I] - cent[J]) ** 2).sum(axis=1))
+    close = dist < near * np.maximum(diam[I], diam[J])
+    far = np.flatnonzero(~close)
+    swap = area[J[far]] < area[I[far]]
+    ri = np.where(swap, J[far], I[far])  # receiver: the smaller patch
+    rj = np.where(swap, I[far], J[far])
+    ni, nj = I[close], J[close]
+    RI = np.concatenate([ri, ni, nj])
+    RJ = np.concatenate([rj, nj, ni])
+    bary, w = triangle_rule(receiver_points)
+    q = len(w)
+    zc = (M[:, 2] * V[:, 0]).sum(axis=1)
+    rows = max(1024, int(16 * 1024**2) // (8 * 32))
+    step = max(1, rows // q)
+    vals = np.empty(len(RI))
+
+    def work(s):
+        e = min(s + step, len(RI))
+        i, j = RI[s:e], RJ[s:e]
+        X = np.einsum("qa,kax->kqx", bary, V[i])
+        vals[s:e] = _pair_values(_local_xy(M[i], X), zc[i], M[i], V[i], V[j], N[j]) @ w
+
+    _run(work, range(0, len(RI), step), threads)
+    n_far = len(far)
+    if len(RI) > n_far:
+        near_idx = np.arange(n_far, len(RI))
+        parts = np.array_split(near_idx, max(1, min(4 * int(threads), len(near_idx) // 64)))
+
+        def rwork(idx):
+            vals[idx] = _refine(V, N, M, zc, RI[idx], RJ[idx], vals[idx], bary, w, tol,
+                                max_level, rows)
+
+        _run(rwork, parts, threads)
+    G = area[RI] * vals
+    res = np.zeros(len(face))
+    res[far] = G[:n_far]
+    k = len(ni)
+    res[np.flatnonzero(close)] = 0.5 * (G[n_far : n_far + k] + G[n_far + k :])
+    out[face] = res
+    return out

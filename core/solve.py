@@ -81,8 +81,9 @@ def solve(
 
     Parameters
     ----------
-    F : (m, m) float
-        Form factors with visibility; ``area[:, None] * F`` must be symmetric.
+    F : (m, m) float or core.hr.HierarchicalOperator
+        Form factors with visibility; ``area[:, None] * F`` must be symmetric. An operator
+        gives ``F.power(X) = A F X`` (symmetric) and ``F @ X`` matrix-free.
     area : (m,) float
     rho : (m, 3) float
         Albedo in [0, 1).
@@ -96,7 +97,9 @@ def solve(
     -------
     Solution
     """
-    F = np.asarray(F, dtype=np.float64)
+    dense = isinstance(F, np.ndarray)
+    if dense:
+        F = np.asarray(F, dtype=np.float64)
     E = np.asarray(E, dtype=np.float64)
     rho = np.asarray(rho, dtype=np.float64)
     if np.any(rho < 0) or np.any(rho >= 1):
@@ -116,12 +119,16 @@ def solve(
     safe_rho = np.where(active, rho, 1.0)
     d = np.where(active, area[:, None] / safe_rho, 1.0)  # diagonal of the SPD matrix
     b = np.where(active, area[:, None] * rhs_orig / safe_rho, 0.0)
-    G = area[:, None] * F  # symmetric
+    if dense:
+        G = area[:, None] * F  # symmetric
+        gather = G.__matmul__
+    else:
+        gather = F.power  # a matrix-free symmetric operator (core.hr)
 
     def matvec(X):
         # (diag(A/rho) - G) restricted to active rows/cols of each channel
         Xa = X * mask
-        return (d * Xa - G @ Xa) * mask
+        return (d * Xa - gather(Xa)) * mask
 
     x = np.where(active, rhs_orig, 0.0)
     r = b - matvec(x)

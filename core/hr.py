@@ -1,0 +1,535 @@
+"""Hierarchical radiosity with clustering: links between nodes of a cluster tree.
+
+The dense path stores a form factor for every pair of patches (N^2 memory and work). Here the
+interaction between two groups of patches far enough apart, or dim enough, is one *link*
+between two nodes of the cluster tree (:func:`core.hierarchy.build_tree`), as in Hanrahan,
+Salzman & Aupperle (1991) with the clusters of Smits, Arvo & Greenberg (1994) and Sillion
+(1995). A link is refined (replaced by the links of the larger node's children) while its
+estimated error ``B x F`` exceeds the tolerance, while its visibility is partial and its
+transport large (shadow boundaries), and where the nodes' bounding spheres come too close
+(near field). Two leaves that still fail get an exact link: the patch pair's contour-integral
+factor (:func:`core.formfactor.pair_factors`) times its ray-traced visibility.
+
+Transport kernel of a link between nodes ``p`` and ``q`` (centres ``d`` apart, ``u`` the unit
+vector from ``p`` to ``q``, visibility ``V``): the power patch ``i`` of ``p`` gathers from patch
+``j`` of ``q`` is
+
+    K_ij = V / (pi d^2) * A_i k_i(u) * A_j k_j(-u) * B_j
+
+with ``k_i(u) = max(n_i . u, 0)`` when the node is one plane group (exact) and
+``k_i(u) = sum_a |u_a| max(sign(u_a) n_ia, 0)`` (the projected-area table, exact for
+axis-aligned normals, an upper bound otherwise) for a cluster of several groups. The same
+link serves both directions with the same ``V / (pi d^2)``, so the leaf operator ``K`` is
+symmetric: ``(diag(A / rho) - K) B = A E / rho`` stays SPD and :func:`core.solve.solve` runs
+conjugate gradients on it matrix-free. Push-pull in 7 channels: the pull sums ``A_j B_j`` times
+the leaf's basis ``[1, max(n_x, 0), max(-n_x, 0), ...]`` over each node by prefix sums in leaf
+order; the links move them into the receivers' channels; the push adds every node's channels
+to its leaves by a difference array (O(N + links) per product, no Python loop).
+
+Error criterion, per direction: the largest irradiance the link brings to a patch of the
+receiver is ``H = V / (pi d^2) k_p S_q`` (``S_q`` the source's kernel-weighted power); its
+error is estimated as ``KAPPA ((R_p + R_q) / d)^2 H`` and must be at most
+``eps * H_ref``, ``H_ref`` the scene's area-mean radiosity. Refinement runs twice: once with
+an estimate of the radiosity before the solve (exitance, first bounce of the lights and an
+ambient term), then again with the solved radiosity, re-splitting the links that fail with
+it (Hanrahan's iteration).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .formfactor import pair_factors
+from .hierarchy import Tree
+
+__all__ = ["HierarchicalOperator", "LinkSettings", "build_operator", "BYTES_PER_LINK"]
+
+KAPPA = 2.0  # second-order error constant of the centre kernel
+CHANNELS = 7  # 0: a plane node's own cosine; 1 + 2 a + s: max(+-n_a, 0)
+# memory of one link: both directed copies (node ids, kernel, 3 + 3 channel terms) plus the
+# temporaries of one operator product
+BYTES_PER_LINK = 2 * (4 + 4 + 4 + 3 + 12 + 3 + 12) + 2 * 3 * 8 * 4
+
+
+@dataclass
+class LinkSettings:
+    """Tolerances of the link refinement.
+
+    eps : float
+        A link's estimated irradiance error must be at most ``eps`` times the scene's mean
+        radiosity.
+    theta : float
+        Largest ``(R_p + R_q) / d`` of a node link (bounding spheres this far apart at least).
+    vis_rays, vis_refine_rays : int
+        Rays per link; links whose rays disagree get ``vis_refine_rays`` more.
+    vis_eps : float
+        A partly visible link is split (shadow boundary) while its irradiance exceeds
+        ``vis_eps`` times the mean radiosity.
+    budget_bytes : int
+        Memory of the links; when the refinement would pass it, the remaining pairs are
+        linked where they are and the report states the error bound reached instead.
+    """
+
+    eps: float = 0.002
+    theta: float = 0.6
+    vis_rays: int = 4
+    vis_refine_rays: int = 12
+    vis_eps: float = 0.01
+    budget_bytes: int = 4 * 1024**3
+    threads: int = 2
+
+
+@dataclass
+class HierarchicalOperator:
+    """The leaf transport operator ``K`` (power gathered per patch), from links.
+
+    ``op.power(B)`` is ``K B`` (``(m, c) -> (m, c)``, in watts per patch), ``op @ B`` is the
+    irradiance ``K B / area`` and ``op.sum(axis=1)`` the row sums of the implied ``F`` (the
+    duck type :func:`core.solve.solve` and :func:`core.solve.energy_balance` use in place of a
+    dense matrix). ``area`` is the patches' (visible) area.
+    """
+
+    tree: Tree
+    area: np.ndarray
+    basis: np.ndarray  # (m, 7) per patch, in leaf order: A_j [1, max(+-n_ja, 0)]
+    rec: np.ndarray
+    src: np.ndarray
+    g: np.ndarray
+    rch: np.ndarray
+    rco: np.ndarray
+    sch: np.ndarray
+    sco: np.ndarray
+    exact: object  # scipy.sparse symmetric (m, m): A_i F_ij V_ij of the near-field leaf pairs
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def shape(self):
+        m = len(self.area)
+        return (m, m)
+
+    @property
+    def nbytes(self) -> int:
+        arrays = (self.rec, self.src, self.g, self.rch, self.rco, self.sch, self.sco, self.basis)
+        ex = self.exact
+        return int(sum(a.nbytes for a in arrays) + ex.data.nbytes + ex.indices.nbytes
+                   + ex.indptr.nbytes)
+
+    def power(self, B: np.ndarray) -> np.ndarray:
+        B = np.asarray(B, dtype=np.float64)
+        one = B.ndim == 1
+        if one:
+            B = B[:, None]
+        t = self.tree
+        m, c = B.shape
+        K = len(t)
+        out = np.asarray(self.exact @ B).reshape(m, c)
+        if len(self.rec):
+            # pull: per node and channel, sum of A_j B_j basis_j over its patches
+            leaf = self.basis[:, :, None] * B[t.order][:, None, :]  # (m, 7, c)
+            cs = np.zeros((m + 1, CHANNELS, c))
+            np.cumsum(leaf, axis=0, out=cs[1:])
+            del leaf
+            node = cs[t.end] - cs[t.start]  # (K, 7, c)
+            del cs
+            flat = node.reshape(K * CHANNELS, c)
+            S = np.zeros((len(self.src), c))
+            for k in range(3):
+                S += self.sco[:, k, None] * flat[self.src * CHANNELS + self.sch[:, k]]
+            S *= self.g[:, None]
+            # receive, then push: every node's channels added to all of its leaves
+            R = np.zeros((K * CHANNELS, c))
+            for k in range(3):
+                idx = self.rec * CHANNELS + self.rch[:, k]
+                for ch in range(c):
+                    R[:, ch] += np.bincount(idx, weights=self.rco[:, k] * S[:, ch],
+                                            minlength=K * CHANNELS)
+            R = R.reshape(K, CHANNELS, c)
+            D = np.zeros((m + 1, CHANNELS * c))
+            Rf = R.reshape(K, CHANNELS * c)
+            for col in range(CHANNELS * c):
+                D[:, col] = (np.bincount(t.start, weights=Rf[:, col], minlength=m + 1)
+                             - np.bincount(t.end, weights=Rf[:, col], minlength=m + 1))
+            acc = np.cumsum(D[:m], axis=0).reshape(m, CHANNELS, c)
+            leaf_power = np.einsum("lk,lkc->lc", self.basis, acc)
+            out[t.order] += leaf_power
+        return out[:, 0] if one else out
+
+    def __matmul__(self, B):
+        B = np.asarray(B, dtype=np.float64)
+        P = self.power(B)
+        inv = np.divide(1.0, self.area, out=np.zeros_like(self.area), where=self.area > 0)
+        return P * (inv if P.ndim == 1 else inv[:, None])
+
+    def sum(self, axis=1):
+        if axis != 1:
+            raise ValueError("only row sums")
+        return self @ np.ones(len(self.area))
+
+
+def _node_normals(tree: Tree) -> np.ndarray:
+    P = tree.proj
+    return (P[:, :, 0] - P[:, :, 1]) / np.maximum(tree.area, 1e-300)[:, None]
+
+
+def _leaf_basis(normals, area, order) -> np.ndarray:
+    n = np.asarray(normals, dtype=np.float64)[order]
+    a = np.asarray(area, dtype=np.float64)[order]
+    b = np.empty((len(order), CHANNELS))
+    b[:, 0] = 1.0
+    for ax in range(3):
+        b[:, 1 + 2 * ax] = np.maximum(n[:, ax], 0.0)
+        b[:, 2 + 2 * ax] = np.maximum(-n[:, ax], 0.0)
+    return b * a[:, None]
+
+
+def _kernel_terms(planar, normal, u):
+    """Channels (L, 3) and coefficients (L, 3) of ``k(u)`` at nodes (see the module doc)."""
+    L = len(u)
+    ch = np.zeros((L, 3), dtype=np.int64)
+    co = np.zeros((L, 3))
+    cos = np.maximum(np.einsum("lk,lk->l", normal, u), 0.0)
+    for a in range(3):
+        ch[:, a] = np.where(planar, 0, 1 + 2 * a + (u[:, a] < 0))
+        co[:, a] = np.where(planar, 0.0, np.abs(u[:, a]))
+    co[:, 0] = np.where(planar, cos, co[:, 0])
+    return ch, co
+
+
+class _Builder:
+    """The link refinement (see the module docstring); state between the two passes."""
+
+    def __init__(self, tree, corners, normals, area, tracer, offset, rng, settings, check):
+        self.t = tree
+        self.corners = np.asarray(corners, dtype=np.float64).reshape(-1, 3, 3)
+        self.normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        self.area = np.asarray(area, dtype=np.float64).ravel()
+        self.tracer = tracer
+        self.offset = float(offset)
+        self.rng = rng
+        self.s = settings
+        self.check = check or (lambda f: None)
+        self.nn = _node_normals(tree)
+        self.basis = _leaf_basis(self.normals, self.area, tree.order)
+        lo = tree.centre - tree.radius[:, None]
+        self.size = float(np.linalg.norm(tree.centre[0] + tree.radius[0] - lo[0])) or 1.0
+        self.plane_tol = 1e-7 * self.size
+        self.cw = np.concatenate([[0.0], np.cumsum(self.area[tree.order])])
+        # accepted node links (undirected) and exact leaf links
+        self.P = np.zeros(0, np.int64)
+        self.Q = np.zeros(0, np.int64)
+        self.V = np.zeros(0)
+        self.EI, self.EJ, self.EC = [], [], []
+        self.n_exact = 0
+        self.stats = {"rays": 0, "rounds": 0, "candidates": 0, "forced": 0, "split_visibility": 0,
+                      "split_error": 0, "split_near": 0, "resplit": 0}
+        self.worst = 0.0
+
+    # -- node tables -------------------------------------------------------------------------
+    def tables(self, lum):
+        """Per node, the 7 channels of ``sum A_j B_j basis_j`` for a luminance ``lum`` (m,)."""
+        t = self.t
+        leaf = self.basis * np.asarray(lum, dtype=np.float64)[t.order][:, None]
+        cs = np.concatenate([np.zeros((1, CHANNELS)), np.cumsum(leaf, axis=0)])
+        return cs[t.end] - cs[t.start]
+
+    def _source(self, table, nodes, u):
+        ch, co = _kernel_terms(self.t.planar[nodes], self.nn[nodes], u)
+        return (co * np.take_along_axis(table[nodes], ch, axis=1)).sum(axis=1)
+
+    def _recv(self, nodes, u):
+        """Largest kernel of a patch of the receiver towards ``u``."""
+        cos = np.maximum(np.einsum("lk,lk->l", self.nn[nodes], u), 0.0)
+        return np.where(self.t.planar[nodes], cos, 1.0)
+
+    def irradiance(self, table, P, Q):
+        """Largest irradiance each direction of links ``(P, Q)`` brings, unoccluded, and the
+        separation ``(R_P + R_Q) / d``."""
+        t = self.t
+        v = t.centre[Q] - t.centre[P]
+        d2 = np.maximum(np.einsum("lk,lk->l", v, v), 1e-300)
+        d = np.sqrt(d2)
+        u = v / d[:, None]
+        sep = (t.radius[P] + t.radius[Q]) / d
+        g = self.unscented(P, Q, u, d2) / (np.pi * np.maximum(d2, (t.radius[P] + t.radius[Q]) ** 2))
+        h_pq = g * self._recv(P, u) * self._source(table, Q, -u)
+        h_qp = g * self._recv(Q, -u) * self._source(table, P, u)
+        return np.maximum(h_pq, h_qp), sep
+
+    def _shown(self, nodes, w):
+        """Projected area of nodes towards unit directions ``w`` (..., L, 3) per unit area:
+        the plane's cosine, or a cluster's projected-area table."""
+        t = self.t
+        cos = np.maximum(np.einsum("lk,...lk->...l", self.nn[nodes], w), 0.0)
+        P = t.proj[nodes] / np.maximum(t.area[nodes], 1e-300)[:, None, None]
+        tab = (np.einsum("...lk,lk->...l", np.maximum(w, 0.0), P[:, :, 0])
+               + np.einsum("...lk,lk->...l", np.maximum(-w, 0.0), P[:, :, 1]))
+        return np.where(t.planar[nodes], cos, tab)
+
+    def unscented(self, P, Q, u, d2):
+        """Ratio of the kernel ``shown_P(w) shown_Q(-w) / r^2`` averaged over the 6 x 6 sigma
+        point pairs of the two nodes to its value at their centres: the centre kernel misses
+        the second-order (Jensen) term, which has one sign for every far link and would add
+        up over a receiver's links; the average integrates quadratics exactly."""
+        out = np.ones(len(P))
+        t = self.t
+        step = 65536
+        for s0 in range(0, len(P), step):
+            p, q = P[s0 : s0 + step], Q[s0 : s0 + step]
+            a = t.sigma[p][:, :, None, :]
+            b = t.sigma[q][:, None, :, :]
+            v = (b - a).reshape(len(p), 36, 3).transpose(1, 0, 2)  # (36, L, 3)
+            r2 = np.maximum(np.einsum("slk,slk->sl", v, v), 1e-300)
+            w = v / np.sqrt(r2)[..., None]
+            k = (self._shown(p, w) * self._shown(q, -w) / r2).mean(axis=0)
+            uu = u[s0 : s0 + step]
+            k0 = self._shown(p, uu) * self._shown(q, -uu) / d2[s0 : s0 + step]
+            out[s0 : s0 + step] = np.divide(k, k0, out=np.ones_like(k), where=k0 > 0)
+        return out
+
+    # -- culling -----------------------------------------------------------------------------
+    def _heights(self, P, Q):
+        """For plane nodes P: the height of Q's centre over P's plane and the extent of Q
+        across it (NaN-free; meaningless where P is a cluster)."""
+        t = self.t
+        n = self.nn[P]
+        h = np.einsum("lk,lk->l", n, t.centre[Q] - t.centre[P])
+        dot = np.einsum("lk,lk->l", n, self.nn[Q])
+        ext = np.where(t.planar[Q], t.radius[Q] * np.sqrt(np.maximum(0.0, 1.0 - dot**2)),
+                       t.radius[Q])
+        return h, ext
+
+    def _behind(self, P, Q):
+        """Q lies wholly behind (or in) the plane of a plane node P."""
+        h, ext = self._heights(P, Q)
+        return self.t.planar[P] & (h + ext <= self.plane_tol)
+
+    def _straddles(self, P, Q):
+        """Q reaches across the plane of a plane node P: the centre kernel cannot stand for
+        the pair (part of Q is behind P)."""
+        h, ext = self._heights(P, Q)
+        return self.t.planar[P] & (h - ext <= self.plane_tol)
+
+    # -- visibility --------------------------------------------------------------------------
+    def _points(self, nodes, r):
+        """``r`` area-uniform points (and normals) per node: a patch by area, then a point."""
+        t = self.t
+        k = len(nodes)
+        lo, hi = self.cw[t.start[nodes]], self.cw[t.end[nodes]]
+        strata = (np.arange(r)[None, :] + self.rng.random((k, r))) / r
+        target = lo[:, None] + strata * (hi - lo)[:, None]
+        pos = np.searchsorted(self.cw, target.ravel(), side="right") - 1
+        pos = np.clip(pos, np.repeat(t.start[nodes], r), np.repeat(t.end[nodes] - 1, r))
+        j = t.order[pos]
+        a, b = self.rng.random((2, k * r))
+        s = np.sqrt(a)
+        w1, w2 = s * (1.0 - b), s * b
+        C = self.corners[j]
+        x = C[:, 0] + w1[:, None] * (C[:, 1] - C[:, 0]) + w2[:, None] * (C[:, 2] - C[:, 0])
+        return x, self.normals[j]
+
+    def visibility(self, P, Q, r):
+        """(unblocked, valid) segment counts of ``r`` rays per pair; a segment is valid when it
+        leaves the front of both ends."""
+        if self.tracer is None:  # unoccluded (tests of the kernel)
+            return np.full(len(P), float(r)), np.full(len(P), float(r))
+        unblocked = np.zeros(len(P))
+        valid = np.zeros(len(P))
+        step = max(1, (1 << 18) // max(r, 1))
+        for s0 in range(0, len(P), step):
+            p, q = P[s0 : s0 + step], Q[s0 : s0 + step]
+            a, na = self._points(p, r)
+            b, nb = self._points(q, r)
+            seg = b - a
+            ok = (np.einsum("ij,ij->i", na, seg) > 0) & (np.einsum("ij,ij->i", nb, seg) < 0)
+            blocked = np.ones(len(a), dtype=bool)
+            if ok.any():
+                blocked[ok] = self.tracer.segments_occluded(
+                    a[ok] + na[ok] * self.offset, b[ok] + nb[ok] * self.offset, self.offset
+                )
+            self.stats["rays"] += int(ok.sum())
+            owner = np.repeat(np.arange(len(p)), r)
+            valid[s0 : s0 + step] = np.bincount(owner, weights=ok, minlength=len(p))
+            unblocked[s0 : s0 + step] = np.bincount(owner, weights=ok & ~blocked,
+                                                    minlength=len(p))
+        return unblocked, valid
+
+    # -- the refinement ----------------------------------------------------------------------
+    def refine(self, P, Q, table, h_ref, forced_budget=None):
+        t = self.t
+        s = self.s
+        eps_abs = s.eps * h_ref
+        vis_abs = s.vis_eps * h_ref
+        max_links = max(1, int(s.budget_bytes // BYTES_PER_LINK))
+        P = np.asarray(P, dtype=np.int64)
+        Q = np.asarray(Q, dtype=np.int64)
+        newP, newQ, newV = [], [], []
+        while len(P):
+            self.stats["rounds"] += 1
+            self.stats["candidates"] += len(P)
+            self.check(min(0.99, self.stats["rounds"] / 80.0))
+            leafP, leafQ = t.is_leaf[P], t.is_leaf[Q]
+            # a node with itself: its children's pairs (a plane node sees nothing of itself)
+            same = P == Q
+            sp = P[same & ~leafP & ~t.planar[P]]
+            nxtP = [t.left[sp], t.right[sp], t.left[sp]]
+            nxtQ = [t.left[sp], t.right[sp], t.right[sp]]
+            keep = ~same & ~self._behind(P, Q) & ~self._behind(Q, P)
+            P, Q, leafP, leafQ = P[keep], Q[keep], leafP[keep], leafQ[keep]
+            h, sep = self.irradiance(table, P, Q)
+            strad = self._straddles(P, Q) | self._straddles(Q, P)
+            # nothing moves between them: the centre kernel is zero and trustworthy
+            live = (h > 0) | strad | (sep > s.theta)
+            P, Q, leafP, leafQ, h, sep, strad = (
+                a[live] for a in (P, Q, leafP, leafQ, h, sep, strad))
+            err = KAPPA * sep**2 * h
+            ok = (sep <= s.theta) & (err <= eps_abs) & ~strad
+            both = leafP & leafQ
+            n_links = len(self.P) + sum(len(a) for a in newP) + self.n_exact
+            force = n_links + 2 * len(P) > max_links
+            if force:
+                # over the budget: link everything where it is
+                self.stats["forced"] += int((~ok & ~both).sum())
+                ok = ok | ~both
+            self.worst = max(self.worst, float((err[ok & ~both] / h_ref).max(initial=0.0)))
+            # exact links: leaf pairs that fail
+            ex = ~ok & both
+            if ex.any():
+                self._exact(P[ex], Q[ex])
+            # node links: visibility, and splits of partly visible bright ones
+            acc = np.flatnonzero(ok)
+            split = ~ok & ~both
+            if len(acc):
+                un, va = self.visibility(P[acc], Q[acc], s.vis_rays)
+                partial = ((un > 0) & (un < va)) | (va == 0)
+                bright = partial & (h[acc] > vis_abs) & ~both[acc] & (not force)
+                self.stats["split_visibility"] += int(bright.sum())
+                split[acc[bright]] = True
+                keep_acc = ~bright
+                acc, un, va, partial = acc[keep_acc], un[keep_acc], va[keep_acc], partial[keep_acc]
+                more = np.flatnonzero(partial & (va > 0))
+                if len(more) and s.vis_refine_rays > 0:
+                    u2, v2 = self.visibility(P[acc[more]], Q[acc[more]], s.vis_refine_rays)
+                    un[more] += u2
+                    va[more] += v2
+                vis = np.divide(un, va, out=np.zeros_like(un), where=va > 0)
+                newP.append(P[acc])
+                newQ.append(Q[acc])
+                newV.append(vis)
+            self.stats["split_error"] += int((split & (sep <= s.theta)).sum())
+            self.stats["split_near"] += int((split & (sep > s.theta)).sum())
+            # split the larger node of each failing pair (a leaf cannot be split)
+            sp_idx = np.flatnonzero(split)
+            p, q = P[sp_idx], Q[sp_idx]
+            first = ~t.is_leaf[p] & (t.is_leaf[q] | (t.radius[p] >= t.radius[q]))
+            a, b = np.where(first, p, q), np.where(first, q, p)
+            nxtP += [t.left[a], t.right[a]]
+            nxtQ += [b, b]
+            P = np.concatenate(nxtP)
+            Q = np.concatenate(nxtQ)
+        if newP:
+            self.P = np.concatenate([self.P] + newP)
+            self.Q = np.concatenate([self.Q] + newQ)
+            self.V = np.concatenate([self.V] + newV)
+
+    def _exact(self, P, Q):
+        t = self.t
+        i, j = t.order[t.start[P]], t.order[t.start[Q]]
+        G = pair_factors(self.corners, i, j, threads=self.s.threads)
+        live = G > 0
+        i, j, G = i[live], j[live], G[live]
+        if len(i) == 0:
+            return
+        pn, qn = P[live], Q[live]  # leaf nodes: visibility between the two patches
+        r0, r1 = self.s.vis_rays, self.s.vis_refine_rays
+        un, va = self.visibility(pn, qn, r0 + r1 // 3)
+        partial = (un > 0) & (un < va)
+        if partial.any() and r1 > 0:
+            u2, v2 = self.visibility(pn[partial], qn[partial], r1)
+            un[partial] += u2
+            va[partial] += v2
+        vis = np.divide(un, va, out=np.ones_like(un), where=va > 0)
+        self.EI.append(i)
+        self.EJ.append(j)
+        self.EC.append(G * vis)
+        self.n_exact += len(i)
+
+    def resplit(self, table, h_ref):
+        """Second pass: links that fail the error test with the solved radiosity ``table``
+        are removed and refined again."""
+        if len(self.P) == 0:
+            return 0
+        h, sep = self.irradiance(table, self.P, self.Q)
+        err = KAPPA * sep**2 * h
+        both = self.t.is_leaf[self.P] & self.t.is_leaf[self.Q]
+        bad = (err > self.s.eps * h_ref) & ~both
+        n = int(bad.sum())
+        if n:
+            P, Q = self.P[bad], self.Q[bad]
+            self.P, self.Q, self.V = self.P[~bad], self.Q[~bad], self.V[~bad]
+            self.stats["resplit"] += n
+            self.worst = 0.0
+            # re-enter one level down: the larger node split
+            t = self.t
+            first = ~t.is_leaf[P] & (t.is_leaf[Q] | (t.radius[P] >= t.radius[Q]))
+            a, b = np.where(first, P, Q), np.where(first, Q, P)
+            self.refine(np.concatenate([t.left[a], t.right[a]]), np.concatenate([b, b]),
+                        table, h_ref)
+            h, sep = self.irradiance(table, self.P, self.Q)
+            both = self.t.is_leaf[self.P] & self.t.is_leaf[self.Q]
+            self.worst = float((KAPPA * sep**2 * h / h_ref)[~both].max(initial=0.0))
+        return n
+
+    def operator(self, area_eff) -> HierarchicalOperator:
+        from scipy.sparse import coo_matrix
+
+        t = self.t
+        m = len(self.area)
+        P = np.concatenate([self.P, self.Q])
+        Q = np.concatenate([self.Q, self.P])
+        V = np.concatenate([self.V, self.V])
+        live = V > 0
+        P, Q, V = P[live], Q[live], V[live]
+        v = t.centre[Q] - t.centre[P]
+        d2 = np.maximum(np.einsum("lk,lk->l", v, v), 1e-300)
+        u = v / np.sqrt(d2)[:, None]
+        g = V * self.unscented(P, Q, u, d2) / (
+            np.pi * np.maximum(d2, (t.radius[P] + t.radius[Q]) ** 2))
+        rch, rco = _kernel_terms(t.planar[P], self.nn[P], u)
+        sch, sco = _kernel_terms(t.planar[Q], self.nn[Q], -u)
+        if self.EI:
+            i, j, c = (np.concatenate(a) for a in (self.EI, self.EJ, self.EC))
+        else:
+            i = j = np.zeros(0, np.int64)
+            c = np.zeros(0)
+        ex = coo_matrix((np.concatenate([c, c]), (np.concatenate([i, j]), np.concatenate([j, i]))),
+                        shape=(m, m)).tocsr()
+        stats = dict(self.stats)
+        stats.update(node_links=int(len(self.P)), exact_links=int(len(c)),
+                     error_bound=float(self.worst), eps=float(self.s.eps))
+        op = HierarchicalOperator(
+            tree=t, area=np.asarray(area_eff, dtype=np.float64), basis=self.basis,
+            rec=P.astype(np.int32), src=Q.astype(np.int32), g=g,
+            rch=rch.astype(np.int8), rco=rco.astype(np.float32),
+            sch=sch.astype(np.int8), sco=sco.astype(np.float32), exact=ex, stats=stats,
+        )
+        op.stats["bytes"] = op.nbytes
+        return op
+
+
+def build_operator(tree, corners, normals, area, lum, tracer, offset, rng,
+                   settings: LinkSettings | None = None, check=None):
+    """Links for a first radiosity estimate ``lum`` (m,) (luminance per patch); returns the
+    builder (call ``.operator(area)``; ``.resplit(...)`` after a solve)."""
+    settings = settings or LinkSettings()
+    b = _Builder(tree, corners, normals, area, tracer, offset, rng, settings, check)
+    table = b.tables(lum)
+    h_ref = h_reference(area, lum)
+    b.refine(np.array([0]), np.array([0]), table, h_ref)
+    return b
+
+
+def h_reference(area, lum) -> float:
+    area = np.asarray(area, dtype=np.float64)
+    return max(float((area * lum).sum() / max(area.sum(), 1e-300)), 1e-300)

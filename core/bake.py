@@ -21,6 +21,8 @@ from .gather import (
     row_sums,
 )
 from .hidden import backface_fraction, hidden_samples
+from .hierarchy import CutGatherer, build_tree
+from .hr import LinkSettings, build_operator, h_reference
 from .lights import light_irradiance
 from .patches import (
     THREE_POINT_RULE,
@@ -55,18 +57,63 @@ HIDDEN_PROBES = 16  # probe points of patches with a hidden rule point
 SHAFT_LEAF = 16  # texels per shaft-culling cluster
 HIDDEN_FILL = 12  # extra dilation rings that fill hidden texels from visible neighbours
 BYTES_PER_PAIR = 8 + 4 + 8 + 8  # F, V, A*F (solver), one temporary
+# hierarchical solver, per patch: 2 tree nodes (ranges, centre, radius, tables, 6 sigma
+# points), the 7-channel basis and the push-pull temporaries of 4 channels, solver vectors
+HIER_BYTES_PER_PATCH = 2 * (5 * 8 + 4 * 8 + 6 * 8 + 18 * 8) + 7 * 8 + 3 * 7 * 4 * 8 + 20 * 24
 
 
-def _check_memory(m: int, settings: BakeSettings, report: BakeReport) -> None:
-    """Refuse, before allocating, a bake whose dense form factors exceed the budget."""
+def available_memory() -> int:
+    """Bytes of memory free now (Linux: MemAvailable; elsewhere the free physical pages)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        import os  # noqa: PLC0415
+
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return 8 * 1024**3
+
+
+def memory_budget(settings: BakeSettings) -> int:
+    """The bake's budget in bytes: ``settings.memory_budget``, or half of the free memory."""
+    if settings.memory_budget and settings.memory_budget > 0:
+        return int(settings.memory_budget)
+    return max(1, available_memory() // 2)
+
+
+def _check_memory(m: int, settings: BakeSettings, report: BakeReport) -> bool:
+    """Choose the solver for ``m`` patches and refuse, before allocating, a bake over the
+    budget. Returns True for the hierarchical solver."""
+    budget = memory_budget(settings)
     need = estimate_memory(m)
-    report.memory = {"form_factor_bytes": need, "budget_bytes": int(settings.memory_budget)}
-    if need > settings.memory_budget:
+    dense = settings.solver == "dense" or (
+        settings.solver == "auto" and m <= settings.hierarchy_patches and need <= budget
+    )
+    if settings.solver not in ("auto", "dense", "hierarchical"):
+        raise InputError(f"unknown solver {settings.solver!r}; choose auto, dense or hierarchical")
+    if dense:
+        report.memory = {"solver": "dense", "form_factor_bytes": need, "budget_bytes": budget}
+        if need > budget:
+            raise MemoryBudgetError(
+                f"{m} patches need {need / 2**30:.1f} GiB of form factors, over the "
+                f"{budget / 2**30:.1f} GiB budget: use a coarser preset "
+                "(--preset draft), a larger patch size or the hierarchical solver"
+            )
+        return False
+    need = HIER_BYTES_PER_PATCH * m
+    report.memory = {"solver": "hierarchical", "node_bytes": need, "budget_bytes": budget}
+    if need > budget:
         raise MemoryBudgetError(
-            f"{m} patches need {need / 2**30:.1f} GiB of form factors, over the "
-            f"{settings.memory_budget / 2**30:.1f} GiB budget: use a coarser preset "
+            f"{m} patches need at least {need / 2**30:.2f} GiB for the hierarchical solver's "
+            f"nodes, over the {budget / 2**30:.2f} GiB budget: use a coarser preset "
             "(--preset draft) or a larger patch size"
         )
+    return True
 
 
 def estimate_memory(n_patches: int) -> int:
@@ -468,6 +515,7 @@ class GeometryTerms:
     objects: dict  # object index -> _ObjectTerms
     rays: dict = field(default_factory=dict)
     nbytes: int = 0
+    reusable: bool = True  # False: shade() cannot re-light it (the hierarchical gather)
 
 
 def emitter_groups(emission: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -524,7 +572,9 @@ def bake(
     if geo is None:
         geo = geometry(scene, settings, valid, report, progress)
         if cache is not None:
-            stored = cache.put(key, geo)
+            # the hierarchical gather holds values for this bake's radiosity, not re-usable
+            # ray weights: such geometry is not cached
+            stored = geo.reusable and cache.put(key, geo)
             report.cache["stored"] = bool(stored)
     else:
         report.rays.update({k: 0 for k in geo.rays})
@@ -559,7 +609,7 @@ def geometry(
         size = settings.patch_size if settings.patch_size else settings.patch_size_rel * diag
         patches = make_patches(scene.triangles, albedo, emission, size, valid=valid)
         # refinement only adds patches: a scene already over the budget is refused before it
-        _check_memory(len(patches), settings, report)
+        hier = _check_memory(len(patches), settings, report)
     with _stage(report, "refine"):
         for _ in range(settings.refine_levels):
             split = _varying_patches(
@@ -572,35 +622,47 @@ def geometry(
     with _stage(report, "patches"):
         m = len(patches)
         report.patches = m
-        _check_memory(m, settings, report)
+        hier = _check_memory(m, settings, report)
     progress.check("rays", 0.05)
+    _, tri_normal = triangle_areas_normals(np.where(valid[:, None, None], scene.triangles, 0.0))
+    planes = plane_groups(
+        np.where(valid[:, None, None], scene.triangles, 0.0), tri_normal, scene.object_index,
+        1e-6 * diag,
+    )
+    F = None
+    tree = builder = None
+    if hier:
+        with _stage(report, "tree"):
+            tree = build_tree(patches.corners, patches.normal, patches.area, planes[patches.tri])
 
-    with _stage(report, "form_factors"):
-        F = patch_factor_matrix(
-            patches.corners, receiver_points=settings.receiver_points, threads=settings.threads,
-            check=lambda f: progress.check("rays", 0.05 + 0.15 * f),
-        )
-    progress.check("visibility", 0.2)
+    if not hier:
+        with _stage(report, "form_factors"):
+            F = patch_factor_matrix(
+                patches.corners, receiver_points=settings.receiver_points,
+                threads=settings.threads,
+                check=lambda f: progress.check("rays", 0.05 + 0.15 * f),
+            )
+        progress.check("visibility", 0.2)
 
-    with _stage(report, "visibility"):
-        rays_before = tracer.rays_cast
-        # (shaft culling is not used here: on the Cornell box it proves 28 % of the pairs
-        # clear, but the proof costs 0.38 s against 0.07 s for their 4 first-pass rays)
-        vstats = {}
-        mask = F > 0
-        V = visibility_matrix(
-            patches.corners, mask, tracer, settings.visibility_rays, rng, offset, stats=vstats,
-            check=lambda f: progress.check("visibility", 0.2 + 0.3 * f),
-        )
-        F *= V
-        del V
-        report.rays["visibility"] = int(tracer.rays_cast - rays_before)
-        report.skipped.update(
-            pairs=m * (m - 1) // 2,
-            pairs_facing_away=m * (m - 1) // 2 - vstats.get("pairs", 0),
-            pairs_one_pass=vstats.get("pairs", 0) - vstats.get("mixed", 0),
-        )
-        del mask
+        with _stage(report, "visibility"):
+            rays_before = tracer.rays_cast
+            # (shaft culling is not used here: on the Cornell box it proves 28 % of the pairs
+            # clear, but the proof costs 0.38 s against 0.07 s for their 4 first-pass rays)
+            vstats = {}
+            mask = F > 0
+            V = visibility_matrix(
+                patches.corners, mask, tracer, settings.visibility_rays, rng, offset,
+                stats=vstats, check=lambda f: progress.check("visibility", 0.2 + 0.3 * f),
+            )
+            F *= V
+            del V
+            report.rays["visibility"] = int(tracer.rays_cast - rays_before)
+            report.skipped.update(
+                pairs=m * (m - 1) // 2,
+                pairs_facing_away=m * (m - 1) // 2 - vstats.get("pairs", 0),
+                pairs_one_pass=vstats.get("pairs", 0) - vstats.get("mixed", 0),
+            )
+            del mask
     progress.check("solve", 0.5)
 
     q = len(THREE_POINT_RULE)
@@ -643,7 +705,9 @@ def geometry(
                 ev_w = 1.0 / np.maximum(np.bincount(ev_owner, minlength=m), 1)[ev_owner]
                 report.patches_probed = int(len(suspect))
             partial = (f > 0) & (f < 1)
-            F[partial] /= f[partial, None]
+            if F is not None:
+                # (the hierarchical operator keeps A F as it is: only the area changes)
+                F[partial] /= f[partial, None]
             area = np.where(partial, area * f, area)
             report.patches_partly_hidden = int(partial.sum())
     with _stage(report, "lights_patches"):
@@ -657,6 +721,28 @@ def geometry(
             )
             light_patch = row_sums(ev_owner, (unit * ev_w[None, :]).T, m).T
             report.rays["lights_patches"] = st["rays"]
+    world_col = np.pi * world
+    if hier:
+        with _stage(report, "links"):
+            rays_before = tracer.rays_cast
+            rho_p = _patch_albedo(scene, patches, albedo)
+            E_first = np.pi * patches.emission + rho_p * (light_patch.T @ scene.lights.color)
+            if world_on:
+                E_first = E_first + rho_p * world_col[None, :]  # an upper bound of the sky
+            lum_e = E_first.sum(axis=1)
+            # ambient: the furnace estimate of the reflected light, spread by the albedo
+            rho_mean = float((patches.area * rho_p.mean(axis=1)).sum() / patches.area.sum())
+            ambient = h_reference(patches.area, lum_e) * rho_mean / max(1.0 - rho_mean, 0.05)
+            lum_hat = lum_e + rho_p.mean(axis=1) * ambient
+            budget = memory_budget(settings) - HIER_BYTES_PER_PATCH * m
+            lset = LinkSettings(eps=settings.link_eps, budget_bytes=max(budget, 0),
+                                threads=settings.threads)
+            builder = build_operator(
+                tree, patches.corners, patches.normal, patches.area, lum_hat, tracer, offset,
+                rng, lset, check=lambda f: progress.check("links", 0.05 + 0.45 * f),
+            )
+            F = builder.operator(area)
+            report.rays["links"] = int(tracer.rays_cast - rays_before)
     escape = None
     with _stage(report, "world_patches"):
         if world_on:
@@ -683,11 +769,26 @@ def geometry(
     )
     with _stage(report, "solve"):
         B_first = _solve(scene, settings, geo, albedo, emission, report)[0]
+    if hier:
+        with _stage(report, "links"):
+            # Hanrahan's iteration: links whose error fails with the solved radiosity are
+            # refined, then the solve is repeated
+            rays_before = tracer.rays_cast
+            lum_b = B_first.sum(axis=1)
+            resplit = builder.resplit(builder.tables(lum_b), h_reference(patches.area, lum_b))
+            report.rays["links"] += int(tracer.rays_cast - rays_before)
+        if resplit:
+            geo.F = builder.operator(area)
+            if world_on:
+                geo.escape = np.clip(1.0 - geo.F.sum(axis=1) - back, 0.0, 1.0)
+            with _stage(report, "solve"):
+                B_first = _solve(scene, settings, geo, albedo, emission, report)[0]
+        report.hierarchy = dict(geo.F.stats, nodes=len(tree), resplit=int(resplit))
+        report.memory["link_bytes"] = int(geo.F.nbytes)
     reflected = B_first - np.pi * patches.emission
     level = max(float(reflected.sum(axis=1).mean()), 1e-12)
     progress.check("texels", 0.6)
 
-    _, tri_normal = triangle_areas_normals(np.where(valid[:, None, None], scene.triangles, 0.0))
     edge_open = open_edges(
         np.where(valid[:, None, None], scene.triangles, 0.0),
         tri_normal,
@@ -699,10 +800,6 @@ def geometry(
     src_direct[np.arange(len(emitters)), emitter_group] = lum[emitter_group]
     report.rays.update(direct=0, indirect=0, lights=0)
     occluders = scene.triangles[occluding]
-    planes = plane_groups(
-        np.where(valid[:, None, None], scene.triangles, 0.0), tri_normal, scene.object_index,
-        1e-6 * diag,
-    )
 
     def shafts(points, normals, tri_index):
         """Shaft-culling clusters of texel points (lifted as the rays start)."""
@@ -716,6 +813,7 @@ def geometry(
         sk[key] = sk.get(key, 0) + int(stats.get("clear_points", stats.get("clear", 0)))
 
     baked = [i for i, o in enumerate(scene.objects) if o.bake]
+    gatherer = None
     for count, oi in enumerate(baked):
         info = scene.objects[oi]
 
@@ -759,16 +857,30 @@ def geometry(
             ind_seed = int(rng.integers(1 << 62))
             parts = []
 
+            if hier and gatherer is None:
+                # the texel gather through the cluster tree (one set of tables per bake)
+                gatherer = CutGatherer(tree, patches.corners, patches.normal, patches.area,
+                                       src, eps=settings.gather_eps)
+
             def indirect(idx, src=src, visible=visible, pts=pts, nrm=nrm, seed=ind_seed,
-                         parts=parts):
+                         parts=parts, gatherer=gatherer):
                 k = visible[idx]
                 rec = {}
                 # one sample pattern for every call: lattice and fill-in texels agree
-                H, st = gather_irradiance(
-                    pts[k], nrm[k], patches.corners, src, tracer, offset,
-                    settings.indirect_rays, np.random.default_rng(seed), record=rec,
-                    check=tcheck,
-                )
+                if hier:
+                    H, st = gatherer.gather(
+                        pts[k], nrm[k], tracer, offset, settings.indirect_rays,
+                        np.random.default_rng(seed), check=tcheck,
+                    )
+                    rec["values"] = H[:, :3]
+                    report.hierarchy["gather_entries"] = (
+                        report.hierarchy.get("gather_entries", 0) + int(st["entries"]))
+                else:
+                    H, st = gather_irradiance(
+                        pts[k], nrm[k], patches.corners, src, tracer, offset,
+                        settings.indirect_rays, np.random.default_rng(seed), record=rec,
+                        check=tcheck,
+                    )
                 report.rays["indirect"] += st["rays"]
                 parts.append((np.asarray(idx), rec))
                 if world_on:
@@ -870,6 +982,7 @@ def geometry(
     report.rays["other"] = int(tracer.rays_cast - sum(report.rays.values()))
     geo.rays = dict(report.rays)
     geo.nbytes = _nbytes(geo)
+    geo.reusable = not hier
     return geo
 
 
@@ -881,6 +994,9 @@ def _merge_records(parts, m, world_on):
                  "weight": np.ones(m)}
         return np.zeros(0, np.int64), empty, (np.zeros(0) if world_on else None)
     exact = np.concatenate([idx for idx, _ in parts])
+    open_sky = np.concatenate([rec["open"] for _, rec in parts]) if world_on else None
+    if "values" in parts[0][1]:  # the hierarchical gather: values for this radiosity only
+        return exact, {"values": np.concatenate([rec["values"] for _, rec in parts])}, open_sky
     offsets = np.cumsum([0] + [len(idx) for idx, _ in parts])
     weight = parts[0][1]["weight"]
     merged = {
@@ -892,15 +1008,14 @@ def _merge_records(parts, m, world_on):
         "visible": np.concatenate([rec["visible"] for _, rec in parts]),
         "weight": weight,
     }
-    open_sky = np.concatenate([rec["open"] for _, rec in parts]) if world_on else None
     return exact, merged, open_sky
 
 
 def _nbytes(geo: GeometryTerms) -> int:
     total = geo.F.nbytes + geo.light_patch.nbytes
     for ob in geo.objects.values():
-        total += ob.record["F"].nbytes + ob.direct.nbytes + ob.lights.nbytes
-        total += ob.record["point"].nbytes + ob.record["source"].nbytes
+        total += ob.direct.nbytes + ob.lights.nbytes
+        total += sum(v.nbytes for v in ob.record.values() if isinstance(v, np.ndarray))
     return int(total)
 
 
@@ -983,7 +1098,10 @@ def shade(
             H_light = lights_unit.T @ scene.lights.color if len(scene.lights) else 0.0
             vals = np.zeros((len(ob.visible), 3))
             if len(ob.exact):
-                exact_vals = regather(ob.record, reflected)
+                if "values" in ob.record:  # hierarchical: gathered for this radiosity
+                    exact_vals = ob.record["values"]
+                else:
+                    exact_vals = regather(ob.record, reflected)
                 if ob.open_sky is not None:
                     exact_vals = exact_vals + np.pi * world[None, :] * ob.open_sky[:, None]
                 vals[ob.exact] = exact_vals

@@ -670,34 +670,46 @@ def visibility_matrix(
     shift = rng.random((len(I), 4))
     if stats is not None:
         stats.update(pairs=len(I), mixed=0)
-    blocked0 = _trace_pairs(C, I, J, shift, base[:, :, :r0], tracer, offset, chunk_rays,
-                            check and (lambda f: check(0.5 * f)))
-    vis = 1.0 - blocked0 / r0
+    blocked0, valid0 = _trace_pairs(C, I, J, shift, base[:, :, :r0], tracer, offset, chunk_rays,
+                                    check and (lambda f: check(0.5 * f)))
+    blocked, valid = blocked0, valid0
     if r > r0:
-        mixed = np.flatnonzero((blocked0 > 0) & (blocked0 < r0))
+        # second pass: pairs whose rays disagree, and pairs reaching behind each other's
+        # planes (some segments invalid: one patch straddles the other's plane)
+        mixed = np.flatnonzero(((blocked0 > 0) & (blocked0 < valid0)) | (valid0 < r0))
         if stats is not None:
             stats["mixed"] = len(mixed)
         if len(mixed):
-            blocked1 = _trace_pairs(
+            blocked1, valid1 = _trace_pairs(
                 C, I[mixed], J[mixed], shift[mixed], base[:, :, r0:], tracer, offset, chunk_rays,
                 check and (lambda f: check(0.5 + 0.5 * f)),
             )
-            vis[mixed] = 1.0 - (blocked0[mixed] + blocked1) / r
+            blocked, valid = blocked0.copy(), valid0.copy()
+            blocked[mixed] += blocked1
+            valid[mixed] += valid1
+    # the share of the *valid* segments that is clear: a segment leaving the back of either
+    # patch carries no light (the unoccluded factor already clips those parts), so it must
+    # not count as blocked either (it would darken a floor patch reaching under a box for
+    # the light of that box's own faces)
+    vis = np.divide(valid - blocked, valid, out=np.ones_like(valid), where=valid > 0)
     Vis[I, J] = vis
     Vis[J, I] = vis
     return Vis
 
 
-def _trace_pairs(C, I, J, shift, base, tracer, offset, chunk_rays, check=None) -> np.ndarray:
-    """Number of blocked segments per pair ``(I[k], J[k])`` for the point set ``base + shift``.
+def _trace_pairs(C, I, J, shift, base, tracer, offset, chunk_rays, check=None):
+    """Blocked and valid segment counts per pair ``(I[k], J[k])`` for the point set
+    ``base + shift``; a segment is valid when it leaves the front of both patches (only those
+    are traced).
 
     Returns
     -------
-    (len(I),) float
+    blocked, valid : (len(I),) float
     """
     r = base.shape[2]
     step = max(1, int(chunk_rays) // r)
     out = np.zeros(len(I))
+    valid = np.zeros(len(I))
 
     # lift both ends off their patches along the normals: segments between patches that meet
     # at an edge would otherwise graze the neighbouring surfaces and count as occluded
@@ -708,23 +720,32 @@ def _trace_pairs(C, I, J, shift, base, tracer, offset, chunk_rays, check=None) -
         i, j = I[s : s + step], J[s : s + step]
         u = base + shift[s : s + step].T[:, :, None]  # (4, k, r)
         u -= np.floor(u)
-        a = _sample(C[i], u[0], u[1]) + lift[i][:, None, :]
-        b = _sample(C[j], u[2], u[3]) + lift[j][:, None, :]
-        return a.reshape(-1, 3), b.reshape(-1, 3)
+        a = _sample(C[i], u[0], u[1])
+        b = _sample(C[j], u[2], u[3])
+        seg = b - a
+        ok = (np.einsum("kx,krx->kr", unit[i], seg) > 0) & (
+            np.einsum("kx,krx->kr", unit[j], seg) < 0)
+        a = a + lift[i][:, None, :]
+        b = b + lift[j][:, None, :]
+        return a.reshape(-1, 3), b.reshape(-1, 3), ok.reshape(-1)
 
     # Build the next chunk's segments on a helper thread while the tracer runs this one.
     starts = list(range(0, len(I), step))
     with ThreadPoolExecutor(1) as pool:
         nxt = pool.submit(segments, 0)
         for n, s in enumerate(starts):
-            a, b = nxt.result()
+            a, b, ok = nxt.result()
             if n + 1 < len(starts):
                 nxt = pool.submit(segments, starts[n + 1])
             k = min(step, len(I) - s)
-            out[s : s + k] = tracer.segments_occluded(a, b, offset).reshape(k, r).sum(axis=1)
+            hit = np.zeros(len(ok), dtype=bool)
+            if ok.any():
+                hit[ok] = tracer.segments_occluded(a[ok], b[ok], offset)
+            out[s : s + k] = hit.reshape(k, r).sum(axis=1)
+            valid[s : s + k] = ok.reshape(k, r).sum(axis=1)
             if check is not None:
                 check((n + 1) / len(starts))
-    return out
+    return out, valid
 
 
 def pair_factors(

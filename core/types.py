@@ -287,7 +287,22 @@ class BakeSettings:
         Skip the rays of patch pairs, and of texels towards sources, whose shaft (the convex
         hull of both ends) provably contains no occluder (:mod:`core.shaft`).
     memory_budget : int
-        Bytes the form-factor storage may use.
+        Bytes the patch interactions may use: the dense form factors, or the hierarchical
+        solver's links. 0 (the default): half of the memory free when the bake starts.
+    solver : {"auto", "dense", "hierarchical"}
+        How patches interact. ``dense``: every pair's form factor (N^2 memory, exact to the
+        rays). ``hierarchical``: links between clusters of patches refined by their estimated
+        B x F error (:mod:`core.hr`; memory and time about N log N) and the texel gather
+        through the cluster tree. ``auto``: dense up to ``hierarchy_patches`` patches while
+        the dense matrix fits the budget, hierarchical beyond.
+    hierarchy_patches : int
+        Patch count above which ``auto`` chooses the hierarchical solver.
+    link_eps : float
+        Hierarchical solver: a link's estimated irradiance error may be at most this share of
+        the scene's mean radiosity (smaller: more links, closer to the dense result).
+    gather_eps : float
+        Hierarchical texel gather: a cluster of the cut may contribute at most this share of
+        the point's gathered light as estimated error.
     seed : int
         Seed of every random stream of the bake.
     threads : int
@@ -317,7 +332,11 @@ class BakeSettings:
     fix_hidden: bool = True
     two_sided_emission: bool = True
     shaft_culling: bool = True
-    memory_budget: int = 4 * 1024**3
+    memory_budget: int = 0
+    solver: str = "auto"
+    hierarchy_patches: int = 12_000
+    link_eps: float = 0.002
+    gather_eps: float = 0.03
     seed: int = 0
     threads: int = 2
     preset: str = "default"
@@ -389,6 +408,7 @@ class BakeReport:
     texels: dict = field(default_factory=dict)
     cache: dict = field(default_factory=dict)
     skipped: dict = field(default_factory=dict)
+    hierarchy: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:

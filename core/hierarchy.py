@@ -448,7 +448,11 @@ class CutGatherer:
             # a per-point normalised CDF in one flat array, each point shifted into [2p, 2p + 1]
             cdf = np.cumsum(w)
             cdf -= np.repeat(np.concatenate([[0.0], np.cumsum(total)[:-1]]), count)
-            cdf = cdf / np.maximum(np.repeat(total, count), 1e-300) + 2.0 * ep
+            # (points whose total is 0 keep their rounding residue out of the array: divided
+            # by 1e-300 it would break the order every later point's search relies on)
+            tot_e = np.repeat(total, count)
+            cdf = np.clip(np.divide(cdf, tot_e, out=np.zeros_like(cdf), where=tot_e > 0),
+                          0.0, 1.0) + 2.0 * ep
             todo = np.flatnonzero(total > 0)
             n_rays = rays
             for _pass in range(2):
@@ -468,7 +472,12 @@ class CutGatherer:
                 y = point_in_triangles(corners[j], np.tile(uv, (len(todo), 1)))
                 xo = x[point_of] + n[point_of] * offset
                 yo = y + normals[j] * offset
-                valid = np.einsum("ij,ij->i", y - x[point_of], n[point_of]) > 0
+                # a segment carries light when it leaves the front of both ends: points on
+                # patches of the node facing away from x (the far side of a box) would read
+                # as blocked and darken the estimate
+                seg = y - x[point_of]
+                valid = (np.einsum("ij,ij->i", seg, n[point_of]) > 0) & (
+                    np.einsum("ij,ij->i", seg, normals[j]) < 0)
                 blocked = np.zeros(len(e), dtype=bool)
                 if valid.any():
                     blocked[valid] = tracer.segments_occluded(xo[valid], yo[valid], offset)

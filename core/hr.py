@@ -216,6 +216,14 @@ class _Builder:
         self.size = float(np.linalg.norm(tree.centre[0] + tree.radius[0] - lo[0])) or 1.0
         self.plane_tol = 1e-7 * self.size
         self.cw = np.concatenate([[0.0], np.cumsum(self.area[tree.order])])
+        # how far a cluster's projected-area table may overstate a patch's cosine: for a
+        # unit normal, sum_a max(u_a n_a, 0) - max(n . u, 0) <= (|n|_1^2 - 1) / 2 (0 for
+        # axis-aligned normals, 0.28 for a wall turned by 17 degrees); area-weighted per node
+        n1 = np.abs(self.normals).sum(axis=1)
+        excess = self.area * np.maximum(n1 * n1 - 1.0, 0.0) / 2.0
+        cs = np.concatenate([[0.0], np.cumsum(excess[tree.order])])
+        self.xi = np.where(tree.planar, 0.0,
+                           (cs[tree.end] - cs[tree.start]) / np.maximum(tree.area, 1e-300))
         # accepted node links (undirected) and exact leaf links
         self.P = np.zeros(0, np.int64)
         self.Q = np.zeros(0, np.int64)
@@ -287,6 +295,11 @@ class _Builder:
             k0 = self._shown(p, uu) * self._shown(q, -uu) / d2[s0 : s0 + step]
             out[s0 : s0 + step] = np.divide(k, k0, out=np.ones_like(k), where=k0 > 0)
         return out
+
+    def error(self, P, Q, h, sep):
+        """Estimated irradiance error of links: the centre kernel's second-order term and
+        what the clusters' tables may overstate of tilted normals."""
+        return (KAPPA * sep**2 + self.xi[P] + self.xi[Q]) * h
 
     # -- culling -----------------------------------------------------------------------------
     def _heights(self, P, Q):
@@ -383,7 +396,7 @@ class _Builder:
             live = (h > 0) | strad | (sep > s.theta)
             P, Q, leafP, leafQ, h, sep, strad = (
                 a[live] for a in (P, Q, leafP, leafQ, h, sep, strad))
-            err = KAPPA * sep**2 * h
+            err = self.error(P, Q, h, sep)
             ok = (sep <= s.theta) & (err <= eps_abs) & ~strad
             both = leafP & leafQ
             n_links = len(self.P) + sum(len(a) for a in newP) + self.n_exact
@@ -461,7 +474,7 @@ class _Builder:
         if len(self.P) == 0:
             return 0
         h, sep = self.irradiance(table, self.P, self.Q)
-        err = KAPPA * sep**2 * h
+        err = self.error(self.P, self.Q, h, sep)
         both = self.t.is_leaf[self.P] & self.t.is_leaf[self.Q]
         bad = (err > self.s.eps * h_ref) & ~both
         n = int(bad.sum())
@@ -478,7 +491,8 @@ class _Builder:
                         table, h_ref)
             h, sep = self.irradiance(table, self.P, self.Q)
             both = self.t.is_leaf[self.P] & self.t.is_leaf[self.Q]
-            self.worst = float((KAPPA * sep**2 * h / h_ref)[~both].max(initial=0.0))
+            err = self.error(self.P, self.Q, h, sep)
+            self.worst = float((err / h_ref)[~both].max(initial=0.0))
         return n
 
     def operator(self, area_eff) -> HierarchicalOperator:

@@ -49,3 +49,62 @@ def closed_cube(n: int, size: float = 1.0) -> list[np.ndarray]:
         quad_grid(o + X, Z, Y, n),  # x = s, normal -x
     ]
     return faces
+
+
+def _box_faces(lo, size, angle: float = 0.0):
+    """Outward faces (quad grids of 2 x 2) of a box at ``lo`` of ``size``, turned by ``angle``
+    (radians) about the vertical axis through its centre; with per-corner UVs in a 3 x 2
+    cell layout."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "hall", Path(__file__).resolve().parents[2] / "bench" / "hall.py")
+    hall = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hall)
+    t, uv = hall._box(np.zeros(3), np.ones(3), 2)
+    t = t * np.asarray(size, float)
+    c = np.asarray(size, float) * np.array([0.5, 0.5, 0.0])
+    ca, sa = np.cos(angle), np.sin(angle)
+    R = np.array([[ca, -sa, 0.0], [sa, ca, 0.0], [0.0, 0.0, 1.0]])
+    t = (t - c) @ R.T + c + np.asarray(lo, float)
+    return t, uv
+
+
+def cornell_scene(res: int = 24, n: int = 4):
+    """A Cornell box in numpy: a 2 m room (floor, ceiling, back, red left and green right
+    walls; open front), a ceiling lamp 0.5 m wide facing down, and two blocks turned by
+    +-17 degrees (non-axis-aligned normals, contacts with the floor).
+
+    Returns a core ``Scene`` with analytic lightmap UVs (every object bakes at ``res``^2).
+    """
+    from radiosity_baker.core import ObjectInfo, Scene
+
+    s = 2.0
+    X, Y, Z = np.eye(3) * s
+    o = np.zeros(3)
+    parts = [
+        ("Floor", quad_grid(o, X, Y, n), (0.73, 0.73, 0.73), 0.0),
+        ("Ceiling", quad_grid(o + Z, Y, X, n), (0.73, 0.73, 0.73), 0.0),
+        ("Back", quad_grid(o + Y, X, Z, n), (0.73, 0.73, 0.73), 0.0),
+        ("Left", quad_grid(o, Y, Z, n), (0.63, 0.07, 0.05), 0.0),
+        ("Right", quad_grid(o + X, Z, Y, n), (0.14, 0.45, 0.09), 0.0),
+        ("Lamp", quad_grid([0.75, 0.75, s - 0.01], [0, 0.5, 0], [0.5, 0, 0], 1),
+         (0.0, 0.0, 0.0), 15.0),
+    ]
+    uv = [quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], n)[:, :, :2]] * 5
+    uv.append(quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 1)[:, :, :2])
+    tall, tall_uv = _box_faces([0.35, 0.9, 0.0], [0.6, 0.6, 1.2], np.radians(17))
+    short, short_uv = _box_faces([1.1, 0.3, 0.0], [0.6, 0.6, 0.6], np.radians(-17))
+    parts += [("Tall", tall, (0.73, 0.73, 0.73), 0.0), ("Short", short, (0.73, 0.73, 0.73), 0.0)]
+    uv += [tall_uv, short_uv]
+    tris = np.concatenate([p[1] for p in parts])
+    counts = [len(p[1]) for p in parts]
+    return Scene(
+        triangles=tris,
+        albedo=np.repeat([p[2] for p in parts], counts, axis=0),
+        emission=np.repeat([[p[3]] * 3 for p in parts], counts, axis=0),
+        object_index=np.repeat(np.arange(len(parts)), counts),
+        uvs=np.concatenate(uv),
+        objects=[ObjectInfo(p[0], p[0] != "Lamp", (res, res)) for p in parts],
+    )

@@ -735,7 +735,11 @@ def geometry(
             ambient = h_reference(patches.area, lum_e) * rho_mean / max(1.0 - rho_mean, 0.05)
             lum_hat = lum_e + rho_p.mean(axis=1) * ambient
             budget = memory_budget(settings) - HIER_BYTES_PER_PATCH * m
-            lset = LinkSettings(eps=settings.link_eps, budget_bytes=max(budget, 0),
+            # errors of the transport grow by the bounces, about 1 / (1 - rho): bright
+            # rooms get a tighter link tolerance (measured on the furnace at rho 0.9: eps
+            # 0.005 left +0.84 %, 0.001 +0.18 %)
+            gain = float(np.clip((1.0 - rho_mean) / 0.5, 0.02, 1.0))
+            lset = LinkSettings(eps=settings.link_eps * gain, budget_bytes=max(budget, 0),
                                 threads=settings.threads)
             builder = build_operator(
                 tree, patches.corners, patches.normal, patches.area, lum_hat, tracer, offset,

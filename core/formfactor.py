@@ -803,7 +803,27 @@ def pair_factors(
     I, J = I[face], J[face]
     diam = np.sqrt(((V - np.roll(V, 1, axis=1)) ** 2).sum(axis=2)).max(axis=1)
     dist = np.sqrt(((cent[I] - cent[J]) ** 2).sum(axis=1))
-    close = dist < near * np.maximum(diam[I], diam[J])
+    # The receiver rule (over the smaller patch; the larger is integrated exactly by its
+    # contour) is accurate when the smaller patch is small against its distance to the other:
+    # ``reach`` bounds that distance from below (the larger patch lies in its plane, within
+    # ``rad`` of its centroid). Pairs of very different sizes (a floor patch and the small
+    # patches of a box on it) stay cheap, unlike with the dense matrix's max-diameter test.
+    small = np.where(area[I] <= area[J], I, J)
+    large = np.where(area[I] <= area[J], J, I)
+    rad = np.sqrt(((V - cent[:, None, :]) ** 2).sum(axis=2)).max(axis=1)
+    height = np.abs(np.einsum("kx,kx->k", unit[large], cent[small] - cent[large]))
+    reach = np.maximum(height, dist - rad[large])
+    # (the larger patch crossing the smaller one's horizon makes the cosine there vary
+    # faster than the rule resolves: such pairs are refined as well)
+    below = (np.einsum("kx,kvx->kv", unit[small], V[large] - cent[small][:, None, :])
+             < 0).any(axis=1)
+    close = (reach < near * diam[small]) | below
+    # pairs of very different sizes are integrated over the smaller one only (refined when
+    # close): the larger one's rule would need to resolve the small one's whole footprint
+    uneven = np.maximum(area[I], area[J]) > 4.0 * np.minimum(area[I], area[J])
+    close = close & ~uneven
+    near_one = np.flatnonzero((reach < near * diam[small]) | below)
+    near_one = near_one[uneven[near_one]]
     far = np.flatnonzero(~close)
     swap = area[J[far]] < area[I[far]]
     ri = np.where(swap, J[far], I[far])  # receiver: the smaller patch
@@ -826,8 +846,9 @@ def pair_factors(
 
     _run(work, range(0, len(RI), step), threads)
     n_far = len(far)
-    if len(RI) > n_far:
-        near_idx = np.arange(n_far, len(RI))
+    # refined: near pairs of like sizes (both directions) and of uneven ones (one direction)
+    near_idx = np.concatenate([np.searchsorted(far, near_one), np.arange(n_far, len(RI))])
+    if len(near_idx):
         parts = np.array_split(near_idx, max(1, min(4 * int(threads), len(near_idx) // 64)))
 
         def rwork(idx):

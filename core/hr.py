@@ -72,7 +72,7 @@ class LinkSettings:
         linked where they are and the report states the error bound reached instead.
     """
 
-    eps: float = 0.002
+    eps: float = 0.005
     theta: float = 0.6
     vis_rays: int = 4
     vis_refine_rays: int = 12
@@ -260,7 +260,8 @@ class _Builder:
         d = np.sqrt(d2)
         u = v / d[:, None]
         sep = (t.radius[P] + t.radius[Q]) / d
-        g = self.unscented(P, Q, u, d2) / (np.pi * np.maximum(d2, (t.radius[P] + t.radius[Q]) ** 2))
+        # (the centre kernel is good enough to decide; accepted links get the unscented one)
+        g = 1.0 / (np.pi * np.maximum(d2, (t.radius[P] + t.radius[Q]) ** 2))
         h_pq = g * self._recv(P, u) * self._source(table, Q, -u)
         h_qp = g * self._recv(Q, -u) * self._source(table, P, u)
         return np.maximum(h_pq, h_qp), sep
@@ -400,7 +401,9 @@ class _Builder:
             ok = (sep <= s.theta) & (err <= eps_abs) & ~strad
             both = leafP & leafQ
             n_links = len(self.P) + sum(len(a) for a in newP) + self.n_exact
-            force = n_links + 2 * len(P) > max_links
+            # (a round at most triples the frontier and links at most all of it: stopping
+            # when the next round could pass the budget keeps every link inside it)
+            force = n_links + 4 * len(P) > max_links
             if force:
                 # over the budget: link everything where it is
                 self.stats["forced"] += int((~ok & ~both).sum())

@@ -335,7 +335,7 @@ class BakeSettings:
     memory_budget: int = 0
     solver: str = "auto"
     hierarchy_patches: int = 12_000
-    link_eps: float = 0.002
+    link_eps: float = 0.005
     gather_eps: float = 0.03
     seed: int = 0
     threads: int = 2

@@ -1,0 +1,135 @@
+"""Hierarchical radiosity (core.hr): the link operator against independent references, and
+hierarchical bakes against the dense path and closed forms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from radiosity_baker.core import MemoryBudgetError, preset
+from radiosity_baker.core import hr
+from radiosity_baker.core.bake import bake
+from radiosity_baker.core.formfactor import patch_factor_matrix
+from radiosity_baker.core.hierarchy import build_tree
+from radiosity_baker.core.patches import make_patches, triangle_areas_normals
+from radiosity_baker.core.shaft import plane_groups
+
+from .scenes import closed_cube, cornell_scene
+from .test_bake_core import _mean_covered, _scene
+
+
+def _patched(scene, size):
+    diag = scene.diagonal
+    P = make_patches(scene.triangles, np.clip(scene.albedo, 0, 0.9999), scene.emission,
+                     size * diag)
+    _, tn = triangle_areas_normals(scene.triangles)
+    grp = plane_groups(scene.triangles, tn, scene.object_index, 1e-6 * diag)[P.tri]
+    return P, build_tree(P.corners, P.normal, P.area, grp)
+
+
+def _links(P, tree, lum, tracer=None, **kw):
+    b = hr.build_operator(tree, P.corners, P.normal, P.area, lum, tracer, 1e-7,
+                          np.random.default_rng(0), hr.LinkSettings(**kw))
+    return b, b.operator(P.area)
+
+
+def _implied(op, P, tree):
+    """The leaf matrix the links stand for, written out pair by pair (a deliberately simple
+    reference for the push-pull product)."""
+    t = tree
+    K = op.exact.toarray()
+    nn = hr._node_normals(t)
+
+    def kern(node, idx, u):
+        n = P.normal[idx]
+        if t.planar[node]:
+            return P.area[idx] * np.maximum(nn[node] @ u, 0.0)
+        pos = np.where(u[None, :] >= 0, np.maximum(n, 0.0), np.maximum(-n, 0.0))
+        return P.area[idx] * (np.abs(u)[None, :] * pos).sum(axis=1)
+
+    for rec, src, g in zip(op.rec, op.src, op.g, strict=True):
+        a = t.order[t.start[rec] : t.end[rec]]
+        c = t.order[t.start[src] : t.end[src]]
+        v = t.centre[src] - t.centre[rec]
+        u = v / np.linalg.norm(v)
+        K[np.ix_(a, c)] += g * np.outer(kern(rec, a, u), kern(src, c, -u))
+    return K
+
+
+def test_links_cover_every_pair_once_and_the_product_is_the_implied_matrix():
+    scene = cornell_scene(n=2)
+    P, tree = _patched(scene, 0.15)
+    m = len(P.area)
+    b, op = _links(P, tree, np.pi * P.emission.sum(axis=1) + 1.0)
+    t = tree
+    cover = np.zeros((m, m), dtype=np.int64)
+    for p, q in zip(b.P, b.Q, strict=True):
+        a = t.order[t.start[p] : t.end[p]]
+        c = t.order[t.start[q] : t.end[q]]
+        cover[np.ix_(a, c)] += 1
+        cover[np.ix_(c, a)] += 1
+    ei, ej = np.concatenate(b.EI), np.concatenate(b.EJ)
+    np.add.at(cover, (ei, ej), 1)
+    np.add.at(cover, (ej, ei), 1)
+    assert cover.max() == 1 and np.diag(cover).max() == 0
+    K = _implied(op, P, tree)
+    np.testing.assert_allclose(K, K.T, atol=1e-12 * np.abs(K).max())
+    x = np.random.default_rng(1).random((m, 3))
+    np.testing.assert_allclose(op.power(x), K @ x, rtol=1e-9, atol=1e-12 * np.abs(K @ x).max())
+
+
+def test_unoccluded_rows_in_a_closed_cube_sum_to_one():
+    # inside a closed convex room every patch sees the whole hemisphere: sum_j F_ij = 1
+    faces = closed_cube(4)
+    scene = _scene(faces, [[0.5] * 3] * 6, [[1.0] * 3] * 6, [True] * 6)
+    P, tree = _patched(scene, 0.07)
+    _, op = _links(P, tree, np.ones(len(P.area)), eps=0.002)
+    rows = op.sum(axis=1)
+    dense = patch_factor_matrix(P.corners).sum(axis=1)
+    assert abs(np.average(rows, weights=P.area) - 1.0) < 2e-3
+    assert np.abs(rows - dense).max() < 0.02
+    assert op.stats["node_links"] > 0 and op.stats["exact_links"] > 0
+
+
+def test_cornell_box_hierarchical_within_half_a_percent_of_dense():
+    scene = cornell_scene()
+    dense = bake(scene, preset("default", solver="dense"))
+    hier = bake(scene, preset("default", solver="hierarchical"))
+    rep = hier.report.hierarchy
+    assert rep["node_links"] > 0 and rep["exact_links"] > 0
+    assert hier.report.memory["solver"] == "hierarchical" and rep["bytes"] > 0
+    for oi, img in dense.images.items():
+        cov = img[..., 3] > 0
+        a = img[..., :3][cov].sum(axis=1).mean()
+        b = hier.images[oi][..., :3][cov].sum(axis=1).mean()
+        assert abs(b / a - 1) < 0.005, (scene.objects[oi].name, b / a - 1)
+
+
+@pytest.mark.parametrize("rho", [0.5, 0.9])
+def test_furnace_hierarchical_reaches_le_over_one_minus_rho(rho):
+    faces = closed_cube(4)
+    scene = _scene(faces, [[rho] * 3] * 6, [[1.0] * 3] * 6, [True] * 6, res=16)
+    result = bake(scene, preset("draft", patch_size=0.125, solver="hierarchical"))
+    for oi in range(6):
+        np.testing.assert_allclose(_mean_covered(result.images[oi]), 1 / (1 - rho), rtol=0.005)
+
+
+def test_link_budget_is_respected_and_reported():
+    scene = cornell_scene(n=2)
+    P, tree = _patched(scene, 0.1)
+    lum = np.pi * P.emission.sum(axis=1) + 1.0
+    free, op_free = _links(P, tree, lum)
+    budget = op_free.stats["node_links"] * hr.BYTES_PER_LINK // 4
+    tight, op = _links(P, tree, lum, budget_bytes=budget)
+    assert op.stats["forced"] > 0
+    assert op.stats["node_links"] + op.stats["exact_links"] <= budget // hr.BYTES_PER_LINK + 1
+    assert op.stats["error_bound"] > op_free.stats["error_bound"]
+
+
+def test_auto_chooses_the_hierarchy_above_the_patch_threshold_and_refuses_below_its_nodes():
+    scene = cornell_scene(n=2, res=8)
+    small = bake(scene, preset("draft", hierarchy_patches=10**6))
+    assert small.report.memory["solver"] == "dense" and not small.report.hierarchy
+    big = bake(scene, preset("draft", hierarchy_patches=10))
+    assert big.report.memory["solver"] == "hierarchical" and big.report.hierarchy["node_links"]
+    with pytest.raises(MemoryBudgetError, match="hierarchical solver.*budget"):
+        bake(scene, preset("draft", solver="hierarchical", memory_budget=10_000))

@@ -130,7 +130,20 @@ def _stage(report: BakeReport, name: str):
         report.timings[name] = report.timings.get(name, 0.0) + time.perf_counter() - t0
 
 
-def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng) -> np.ndarray:
+def _texel_area(scene: Scene, valid: np.ndarray) -> np.ndarray:
+    """Per triangle, the surface area one lightmap texel of its object covers (0 for objects
+    not baked): the object's area over its texel count."""
+    area, _ = triangle_areas_normals(np.where(valid[:, None, None], scene.triangles, 0.0))
+    n_obj = len(scene.objects)
+    obj_area = np.bincount(scene.object_index, weights=area, minlength=n_obj)
+    texels = np.array([int(o.resolution[0]) * int(o.resolution[1]) if o.bake else 0
+                       for o in scene.objects], dtype=np.float64)
+    per = np.divide(obj_area, texels, out=np.zeros(n_obj), where=texels > 0)
+    return per[scene.object_index]
+
+
+def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng,
+                     candidates=None) -> np.ndarray:
     """Patches whose direct light changes strongly across them (shadow edges, contacts).
 
     The direct irradiance from emitters, lights and the world is evaluated at
@@ -145,11 +158,15 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
     -------
     (m,) bool
     """
-    m = len(patches)
+    m_all = len(patches)
+    cand = np.arange(m_all) if candidates is None else np.flatnonzero(candidates)
+    m = len(cand)
+    if m == 0:
+        return np.zeros(m_all, dtype=bool)
     q = REFINE_PROBES
     uv = np.tile((r2_sequence(q) + 0.5) % 1.0, (m, 1))
-    qp = point_in_triangles(np.repeat(patches.corners, q, axis=0), uv)
-    qn = np.repeat(patches.normal, q, axis=0)
+    qp = point_in_triangles(np.repeat(patches.corners[cand], q, axis=0), uv)
+    qn = np.repeat(patches.normal[cand], q, axis=0)
     H = np.zeros((m * q, 3))
     emitters = np.flatnonzero((patches.emission > 0).any(axis=1))
     if len(emitters):
@@ -182,12 +199,14 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
     mean = lum.mean(axis=1)
     score = spread / np.maximum(mean, 1e-300)
     split = (score > settings.refine_spread) & (spread > 0.01 * lum.max(initial=0.0))
-    budget = int(settings.refine_budget * m)
+    budget = int(settings.refine_budget * m_all)
     if split.sum() > budget:
         order = np.argsort(-np.where(split, spread, -1.0))
         split = np.zeros(m, dtype=bool)
         split[order[:budget]] = True
-    return split
+    out = np.zeros(m_all, dtype=bool)
+    out[cand] = split
+    return out
 
 
 def _check_inputs(scene: Scene, settings: BakeSettings, report: BakeReport) -> np.ndarray:
@@ -611,9 +630,16 @@ def geometry(
         # refinement only adds patches: a scene already over the budget is refused before it
         hier = _check_memory(len(patches), settings, report)
     with _stage(report, "refine"):
+        # patches already smaller than a texel of their object are not split: the texel
+        # gather resolves their direct light itself (the refinement sharpens the indirect
+        # sources; in a large scene of small triangles it would cost more than the bake)
+        texel_area = _texel_area(scene, valid)
         for _ in range(settings.refine_levels):
+            candidates = patches.area > texel_area[patches.tri]
+            report.skipped["patches_below_texel"] = int((~candidates).sum())
             split = _varying_patches(
-                patches, scene.lights, world, tracer, offset, diag, settings, rng
+                patches, scene.lights, world, tracer, offset, diag, settings, rng,
+                candidates=candidates,
             )
             if not split.any():
                 break
@@ -740,6 +766,7 @@ def geometry(
             # 0.005 left +0.84 %, 0.001 +0.18 %)
             gain = float(np.clip((1.0 - rho_mean) / 0.5, 0.02, 1.0))
             lset = LinkSettings(eps=settings.link_eps * gain, budget_bytes=max(budget, 0),
+                                vis_refine_rays=max(settings.visibility_rays - 4, 0),
                                 threads=settings.threads)
             builder = build_operator(
                 tree, patches.corners, patches.normal, patches.area, lum_hat, tracer, offset,

@@ -817,13 +817,14 @@ def pair_factors(
     # faster than the rule resolves: such pairs are refined as well)
     below = (np.einsum("kx,kvx->kv", unit[small], V[large] - cent[small][:, None, :])
              < 0).any(axis=1)
-    close = (reach < near * diam[small]) | below
+    near_small = (reach < near * diam[small]) | below
+    # like sizes: the dense matrix's test (both directions when within ``near`` diameters)
+    close = near_small | (dist < near * np.maximum(diam[I], diam[J]))
     # pairs of very different sizes are integrated over the smaller one only (refined when
     # close): the larger one's rule would need to resolve the small one's whole footprint
     uneven = np.maximum(area[I], area[J]) > 4.0 * np.minimum(area[I], area[J])
     close = close & ~uneven
-    near_one = np.flatnonzero((reach < near * diam[small]) | below)
-    near_one = near_one[uneven[near_one]]
+    near_one = np.flatnonzero(near_small & uneven)
     far = np.flatnonzero(~close)
     swap = area[J[far]] < area[I[far]]
     ri = np.where(swap, J[far], I[far])  # receiver: the smaller patch

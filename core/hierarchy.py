@@ -286,7 +286,7 @@ def _geometry(tree: Tree, nodes, x, n, F, total_shown):
     rough = (np.abs(above) < R) | (planar & (h < R))
     # (d - R) may vanish in the near field: those pairs get err = inf below anyway
     upper = total_shown / (np.pi * np.maximum(d - R, 1e-150) ** 2)
-    err = np.where(rough, upper, KAPPA * (R / d) ** 3 * F)
+    err = np.where(rough, upper, KAPPA * np.minimum(R / d, 1e3) ** 3 * F)  # (d -> 0: near field)
     err = np.where(d > 1.5 * R, err, np.inf)
     err = np.where(behind, 0.0, err)
     return ~behind, err

@@ -41,12 +41,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .formfactor import pair_factors
+from .formfactor import _r4, _trace_pairs, pair_factors
 from .hierarchy import Tree
 
 __all__ = ["HierarchicalOperator", "LinkSettings", "build_operator", "BYTES_PER_LINK"]
 
-KAPPA = 2.0  # second-order error constant of the centre kernel
+KAPPA = 2.0
+CLIP_THETA = 0.35  # largest separation of a leaf pair the clipped centre kernel may serve
 CHANNELS = 7  # 0: a plane node's own cosine; 1 + 2 a + s: max(+-n_a, 0)
 # memory of one link: both directed copies (node ids, kernel, 3 + 3 channel terms) plus the
 # temporaries of one operator product
@@ -411,6 +412,13 @@ class _Builder:
             self.worst = max(self.worst, float((err[ok & ~both] / h_ref).max(initial=0.0)))
             # exact links: leaf pairs that fail
             ex = ~ok & both
+            clip = ex & strad & (sep <= CLIP_THETA)
+            if clip.any():
+                # leaf pairs across each other's planes but well apart: the kernel of their
+                # parts in front of each other (most near-field pairs of a large scene)
+                done = self._clipped(P[clip], Q[clip], table, eps_abs)
+                ex[np.flatnonzero(clip)[done]] = False
+                self.stats["clipped"] = self.stats.get("clipped", 0) + int(done.sum())
             if ex.any():
                 self._exact(P[ex], Q[ex])
             # node links: visibility, and splits of partly visible bright ones
@@ -449,6 +457,89 @@ class _Builder:
             self.Q = np.concatenate([self.Q] + newQ)
             self.V = np.concatenate([self.V] + newV)
 
+    def _front(self, tri, n, c):
+        """Area and centroid of the part of triangles ``tri`` (k, 3, 3) in front of the planes
+        through ``c`` with normals ``n``."""
+        h = np.einsum("kvx,kx->kv", tri - c[:, None, :], n)
+        front = h > 0
+        k = front.sum(axis=1)
+        e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        A = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+        cen = tri.mean(axis=1)
+        area = np.where(k == 3, A, 0.0)
+        out_c = cen.copy()
+        # one vertex in front: the triangle it cuts off; two: all but the one behind's corner
+        odd = np.where(k == 1, np.argmax(front, axis=1), np.argmax(~front, axis=1))
+        roll = (odd[:, None] + np.arange(3)[None, :]) % 3
+        v = np.take_along_axis(tri, roll[:, :, None], axis=1)
+        hv = np.take_along_axis(h, roll, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1 = np.clip(hv[:, 0] / (hv[:, 0] - hv[:, 1]), 0.0, 1.0)
+            t2 = np.clip(hv[:, 0] / (hv[:, 0] - hv[:, 2]), 0.0, 1.0)
+        a1 = v[:, 0] + t1[:, None] * (v[:, 1] - v[:, 0])
+        a2 = v[:, 0] + t2[:, None] * (v[:, 2] - v[:, 0])
+        corner_area = A * t1 * t2
+        corner_c = (v[:, 0] + a1 + a2) / 3.0
+        one, two = k == 1, k == 2
+        area = np.where(one, corner_area, area)
+        out_c = np.where(one[:, None], corner_c, out_c)
+        rest = np.maximum(A - corner_area, 1e-300)
+        area = np.where(two, A - corner_area, area)
+        out_c = np.where(two[:, None],
+                         (A[:, None] * cen - corner_area[:, None] * corner_c) / rest[:, None],
+                         out_c)
+        return area, out_c
+
+    def _clipped(self, P, Q, table, eps_abs):
+        """Leaf pairs by the centre kernel of their parts in front of each other; returns
+        which were accepted (the rest need the exact factor)."""
+        t = self.t
+        i, j = t.order[t.start[P]], t.order[t.start[Q]]
+        ni, nj = self.normals[i], self.normals[j]
+        ci, cj = self.corners[i].mean(axis=1), self.corners[j].mean(axis=1)
+        Ai, ca = self._front(self.corners[i], nj, cj)
+        Aj, cb = self._front(self.corners[j], ni, ci)
+        v = cb - ca
+        d2 = np.maximum(np.einsum("kx,kx->k", v, v), 1e-300)
+        u = v / np.sqrt(d2)[:, None]
+        G = Ai * Aj * np.maximum(np.einsum("kx,kx->k", ni, u), 0.0) * np.maximum(
+            -np.einsum("kx,kx->k", nj, u), 0.0) / (np.pi * d2)
+        sep = (t.radius[P] + t.radius[Q]) / np.sqrt(d2)
+        lum_i = table[P, 0] / np.maximum(self.area[i], 1e-300)
+        lum_j = table[Q, 0] / np.maximum(self.area[j], 1e-300)
+        h = G * np.maximum(lum_j / np.maximum(self.area[i], 1e-300),
+                           lum_i / np.maximum(self.area[j], 1e-300))
+        ok = (sep <= CLIP_THETA) & (KAPPA * sep**2 * h <= eps_abs)
+        keep = np.flatnonzero(ok & (G > 0))
+        if len(keep):
+            self._store_exact(P[keep], Q[keep], i[keep], j[keep], G[keep])
+        return ok
+
+    def _store_exact(self, pn, qn, i, j, G):
+        """Leaf links with their patch-pair visibility."""
+        # the dense path's pair tracer: stratified 4-D points, the next chunk built while
+        # Embree traces this one
+        r0, r1 = self.s.vis_rays, self.s.vis_refine_rays
+        base = _r4(r0 + r1).T[:, None, :]
+        shift = self.rng.random((len(i), 4))
+        if self.tracer is None:
+            vis = np.ones(len(i))
+        else:
+            bl, va = _trace_pairs(self.corners, i, j, shift, base[:, :, :r0], self.tracer,
+                                  self.offset, 1 << 18)
+            partial = np.flatnonzero(((bl > 0) & (bl < va)) | (va < r0))
+            if len(partial) and r1 > 0:
+                b2, v2 = _trace_pairs(self.corners, i[partial], j[partial], shift[partial],
+                                      base[:, :, r0:], self.tracer, self.offset, 1 << 18)
+                bl[partial] += b2
+                va[partial] += v2
+            self.stats["rays"] += int(va.sum())
+            vis = np.divide(va - bl, va, out=np.ones_like(va), where=va > 0)
+        self.EI.append(i)
+        self.EJ.append(j)
+        self.EC.append(G * vis)
+        self.n_exact += len(i)
+
     def _exact(self, P, Q):
         t = self.t
         i, j = t.order[t.start[P]], t.order[t.start[Q]]
@@ -457,19 +548,7 @@ class _Builder:
         i, j, G = i[live], j[live], G[live]
         if len(i) == 0:
             return
-        pn, qn = P[live], Q[live]  # leaf nodes: visibility between the two patches
-        r0, r1 = self.s.vis_rays, self.s.vis_refine_rays
-        un, va = self.visibility(pn, qn, r0 + r1 // 3)
-        partial = (un > 0) & (un < va)
-        if partial.any() and r1 > 0:
-            u2, v2 = self.visibility(pn[partial], qn[partial], r1)
-            un[partial] += u2
-            va[partial] += v2
-        vis = np.divide(un, va, out=np.ones_like(un), where=va > 0)
-        self.EI.append(i)
-        self.EJ.append(j)
-        self.EC.append(G * vis)
-        self.n_exact += len(i)
+        self._store_exact(P[live], Q[live], i, j, G)
 
     def resplit(self, table, h_ref):
         """Second pass: links that fail the error test with the solved radiosity ``table``

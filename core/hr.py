@@ -104,6 +104,8 @@ class HierarchicalOperator:
     sco: np.ndarray
     exact: object  # scipy.sparse symmetric (m, m): A_i F_ij V_ij of the near-field leaf pairs
     stats: dict = field(default_factory=dict)
+    _links: object = None
+    _has_links: bool = False
 
     @property
     def shape(self):
@@ -112,10 +114,35 @@ class HierarchicalOperator:
 
     @property
     def nbytes(self) -> int:
-        arrays = (self.rec, self.src, self.g, self.rch, self.rco, self.sch, self.sco, self.basis)
-        ex = self.exact
-        return int(sum(a.nbytes for a in arrays) + ex.data.nbytes + ex.indices.nbytes
-                   + ex.indptr.nbytes)
+        return int(self.basis.nbytes + sum(
+            x.data.nbytes + x.indices.nbytes + x.indptr.nbytes for x in (self.exact, self.links)))
+
+    @property
+    def links(self):
+        """The node links as one sparse matrix from source channels (``node * 7 + ch``) to
+        receiver channels: ``rco g sco`` per pair of terms (one entry for two plane nodes)."""
+        if self._links is None:
+            from scipy.sparse import coo_matrix
+
+            K = len(self.tree)
+            rows, cols, vals = [], [], []
+            for a in range(3):
+                for b in range(3):
+                    v = self.rco[:, a].astype(np.float64) * self.g * self.sco[:, b]
+                    nz = np.flatnonzero(v)
+                    rows.append(self.rec[nz].astype(np.int64) * CHANNELS + self.rch[nz, a])
+                    cols.append(self.src[nz].astype(np.int64) * CHANNELS + self.sch[nz, b])
+                    vals.append(v[nz])
+            self._links = coo_matrix(
+                (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                shape=(K * CHANNELS, K * CHANNELS)).tocsr()
+            # the per-link arrays are not needed any more
+            self.rec = self.src = self.rch = self.sch = np.zeros(0, np.int32)
+            self.rco = self.sco = np.zeros((0, 3), np.float32)
+            self.g = np.zeros(0)
+            self._has_links = True
+            self.stats["bytes"] = self.nbytes
+        return self._links
 
     def power(self, B: np.ndarray) -> np.ndarray:
         B = np.asarray(B, dtype=np.float64)
@@ -126,7 +153,7 @@ class HierarchicalOperator:
         m, c = B.shape
         K = len(t)
         out = np.asarray(self.exact @ B).reshape(m, c)
-        if len(self.rec):
+        if self._has_links or len(self.rec):
             # pull: per node and channel, sum of A_j B_j basis_j over its patches
             leaf = self.basis[:, :, None] * B[t.order][:, None, :]  # (m, 7, c)
             cs = np.zeros((m + 1, CHANNELS, c))
@@ -134,18 +161,8 @@ class HierarchicalOperator:
             del leaf
             node = cs[t.end] - cs[t.start]  # (K, 7, c)
             del cs
-            flat = node.reshape(K * CHANNELS, c)
-            S = np.zeros((len(self.src), c))
-            for k in range(3):
-                S += self.sco[:, k, None] * flat[self.src * CHANNELS + self.sch[:, k]]
-            S *= self.g[:, None]
-            # receive, then push: every node's channels added to all of its leaves
-            R = np.zeros((K * CHANNELS, c))
-            for k in range(3):
-                idx = self.rec * CHANNELS + self.rch[:, k]
-                for ch in range(c):
-                    R[:, ch] += np.bincount(idx, weights=self.rco[:, k] * S[:, ch],
-                                            minlength=K * CHANNELS)
+            # the links: one sparse product from the sources' channels to the receivers'
+            R = self.links @ node.reshape(K * CHANNELS, c)
             R = R.reshape(K, CHANNELS, c)
             D = np.zeros((m + 1, CHANNELS * c))
             Rf = R.reshape(K, CHANNELS * c)
@@ -610,7 +627,8 @@ class _Builder:
             rch=rch.astype(np.int8), rco=rco.astype(np.float32),
             sch=sch.astype(np.int8), sco=sco.astype(np.float32), exact=ex, stats=stats,
         )
-        op.stats["bytes"] = op.nbytes
+        # (the sparse link matrix is built at the first product, which frees the per-link
+        # arrays; ``stats["bytes"]`` is filled then)
         return op
 
 

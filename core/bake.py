@@ -814,7 +814,7 @@ def geometry(
                 geo.escape = np.clip(1.0 - geo.F.sum(axis=1) - back, 0.0, 1.0)
             with _stage(report, "solve"):
                 B_first = _solve(scene, settings, geo, albedo, emission, report)[0]
-        report.hierarchy = dict(geo.F.stats, nodes=len(tree), resplit=int(resplit))
+        report.hierarchy.update(geo.F.stats, nodes=len(tree), resplit=int(resplit))
         report.memory["link_bytes"] = int(geo.F.nbytes)
     reflected = B_first - np.pi * patches.emission
     level = max(float(reflected.sum(axis=1).mean()), 1e-12)
@@ -1071,7 +1071,19 @@ def _solve(scene, settings, geo, albedo, emission, report):
     world = np.clip(np.nan_to_num(scene.world_color), 0.0, None)
     if geo.escape is not None:
         E_total += rho * (np.pi * world)[None, :] * geo.escape[:, None]
-    sol = solve(geo.F, geo.area, rho, E_total, settings.tolerance, settings.max_iterations)
+    rho_solve = rho
+    if not isinstance(geo.F, np.ndarray):
+        # A link gives all of its receiver the same irradiance, so a patch at the edge of its
+        # receiver nodes can be credited with more than its hemisphere (row sums up to 1.14
+        # measured on the hall); reflecting more than it receives would make the system
+        # indefinite. Such patches reflect at most 0.999 of what their rows allow.
+        rows = geo.F.sum(axis=1)
+        cap = np.divide(0.999, rows, out=np.ones_like(rows), where=rows > 0)
+        rho_solve = np.minimum(rho, cap[:, None])
+        capped = int((rho_solve < rho).any(axis=1).sum())
+        if capped:
+            report.hierarchy["albedo_capped"] = capped
+    sol = solve(geo.F, geo.area, rho_solve, E_total, settings.tolerance, settings.max_iterations)
     report.solver = {
         "method": sol.method,
         "iterations": sol.iterations,
@@ -1083,7 +1095,7 @@ def _solve(scene, settings, geo, albedo, emission, report):
         report.warnings.append(
             f"solver stopped at {sol.iterations} iterations with residual {sol.residual:.2e}"
         )
-    report.energy = energy_balance(geo.F, geo.area, rho, E_total, sol.radiosity)
+    report.energy = energy_balance(geo.F, geo.area, rho_solve, E_total, sol.radiosity)
     return sol.radiosity, rho, E
 
 

@@ -105,6 +105,14 @@ def _add_bake_arguments(bake: argparse.ArgumentParser) -> None:
     bake.add_argument("--objects", nargs="+", metavar="NAME",
                       help="bake only these mesh objects (all others still occlude and "
                            "reflect); every input must have them")
+    bake.add_argument("--solver", choices=("auto", "dense", "hierarchical"),
+                      help="dense form factors, hierarchical links between clusters (large "
+                           "scenes: memory and time about N log N), or auto: dense up to "
+                           "12,000 patches within the memory budget (default: the file's "
+                           "setting, else auto)")
+    bake.add_argument("--memory-budget", type=_density, metavar="GIB",
+                      help="memory in GiB the patch interactions may use (default: the file's "
+                           "setting, else half of the free memory)")
     bake.add_argument("--mode", choices=("radiance", "irradiance"),
                       help="what the texels store: outgoing radiance, or irradiance / pi "
                            "without albedo and emission (default: the file's setting)")
@@ -269,6 +277,10 @@ def _bake_one(args, path: str, stem: str, out: str, progress: _FileProgress) -> 
         props.preset = args.preset
     if args.mode is not None:
         props.mode = args.mode
+    if getattr(args, "solver", None) is not None:
+        props.solver = args.solver.upper()
+    if getattr(args, "memory_budget", None) is not None:
+        props.memory_budget_gib = args.memory_budget
     if getattr(args, "format", None) is not None:
         props.output_format = FORMAT_NAMES[args.format]
     if getattr(args, "atlas", False):

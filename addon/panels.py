@@ -116,6 +116,7 @@ class RENDER_PT_radiosity_baker_advanced(bpy.types.Panel):
         layout.prop(props, "reuse_uv")
         layout.prop(props, "threads")
         layout.prop(props, "seed")
+        layout.prop(props, "solver")
         layout.prop(props, "memory_budget_gib")
 
 

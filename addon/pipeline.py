@@ -40,8 +40,9 @@ def settings_from_props(props):
         overrides["threads"] = threads
     overrides["seed"] = int(getattr(props, "seed", 0) or 0)
     budget = float(getattr(props, "memory_budget_gib", 0.0) or 0.0)
-    if budget > 0:
+    if budget > 0:  # 0: the core's default, half of the free memory
         overrides["memory_budget"] = int(round(budget * 1024**3))
+    overrides["solver"] = str(getattr(props, "solver", "AUTO")).lower()
     return preset(props.preset, **overrides)
 
 

@@ -147,12 +147,25 @@ class RadiositySceneSettings(bpy.types.PropertyGroup):
         default=0,
         min=0,
     )
+    solver: EnumProperty(
+        name="Solver",
+        description="How patches exchange light",
+        items=(
+            ("AUTO", "Automatic", "Dense form factors for small scenes, the hierarchical "
+             "solver for large ones (over 12,000 patches or over the memory budget)"),
+            ("DENSE", "Dense", "A form factor for every pair of patches: memory grows with "
+             "the square of the patch count"),
+            ("HIERARCHICAL", "Hierarchical", "Links between clusters of patches, refined by "
+             "their estimated error: memory and time grow about as N log N"),
+        ),
+        default="AUTO",
+    )
     memory_budget_gib: FloatProperty(
         name="Memory Budget",
-        description="Memory in GiB the form factors may use; a bake that would need more is "
-        "refused before it starts (use a coarser preset then)",
-        default=4.0,
-        min=0.01,
+        description="Memory in GiB the patch interactions may use (form factors or links); "
+        "a bake that would need more is refused before it starts. 0: half of the free memory",
+        default=0.0,
+        min=0.0,
         soft_max=64.0,
         precision=2,
         unit="NONE",

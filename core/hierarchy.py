@@ -389,7 +389,9 @@ class CutGatherer:
         self.corners = np.asarray(corners, dtype=np.float64).reshape(-1, 3, 3)
         self.normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
         area = np.asarray(area, dtype=np.float64).ravel()
-        self.src = np.asarray(src, dtype=np.float64)
+        # (a solved radiosity may dip below 0 by its residual: negative weights would break
+        # the tables and the sampling)
+        self.src = np.maximum(np.asarray(src, dtype=np.float64), 0.0)
         self.eps = eps
         lum = self.src.sum(axis=1)
         self.t_lum = weight_table(tree, self.corners, self.normals, area, lum)

@@ -531,7 +531,9 @@ def test_scene_over_the_memory_budget_is_refused_before_allocating(addon, build,
     build.tiny_room(resolution=16)
     _tiny_budget(monkeypatch)
     before = snapshot_file()
-    _bake_error(r"GiB of form factors, over the .* budget: use a coarser preset")
+    # (the default solver turns to the hierarchy over the dense budget, and its nodes do not
+    # fit 4 KiB either)
+    _bake_error(r"over the .* budget: use a coarser preset")
     assert snapshot_file() == before
 
 

@@ -63,7 +63,7 @@ def test_render_panel_draws_settings_and_the_four_buttons(addon, build):
     names = [name for owner, name in draw_panel(panels.RENDER_PT_radiosity_baker).props]
     assert "resolution" in names and "texels_per_meter" not in names
     adv = draw_panel(panels.RENDER_PT_radiosity_baker_advanced)
-    assert [name for owner, name in adv.props] == ["reuse_uv", "threads", "seed",
+    assert [name for owner, name in adv.props] == ["reuse_uv", "threads", "seed", "solver",
                                                    "memory_budget_gib"]
     # every scene setting is drawn somewhere
     drawn = {name for owner, name in layout.props + adv.props} | {"resolution"}

@@ -1071,20 +1071,19 @@ def _solve(scene, settings, geo, albedo, emission, report):
     world = np.clip(np.nan_to_num(scene.world_color), 0.0, None)
     if geo.escape is not None:
         E_total += rho * (np.pi * world)[None, :] * geo.escape[:, None]
-    rho_solve = rho
-    if not isinstance(geo.F, np.ndarray):
-        # A link gives all of its receiver the same irradiance, so a patch at the edge of its
-        # receiver nodes can be credited with more than its hemisphere (row sums up to 1.14
-        # measured on the hall); reflecting more than it receives would make the system
-        # indefinite. Such patches reflect at most 0.999 of what their rows allow.
-        rows = geo.F.sum(axis=1)
-        cap = np.divide(0.999, rows, out=np.ones_like(rows), where=rows > 0)
-        rho_solve = np.minimum(rho, cap[:, None])
-        capped = int((rho_solve < rho).any(axis=1).sum())
-        if capped:
-            report.hierarchy["albedo_capped"] = capped
+    # A patch cannot gather more than its hemisphere, but its row of F can say so: a link
+    # gives all of its receiver the same irradiance, so a patch at the edge of its receiver
+    # nodes is credited with more (row sums up to 1.14 measured on the hall), and a partly
+    # hidden patch's row is divided by its visible share (dense and hierarchical). Reflecting
+    # more than it receives would make the system indefinite (CG would not converge): such
+    # patches reflect at most 0.999 of what their rows allow.
+    rows = geo.F.sum(axis=1)
+    cap = np.divide(0.999, rows, out=np.ones_like(rows), where=rows > 0)
+    rho_solve = np.minimum(rho, cap[:, None])
+    capped = int((rho_solve < rho).any(axis=1).sum())
     sol = solve(geo.F, geo.area, rho_solve, E_total, settings.tolerance, settings.max_iterations)
     report.solver = {
+        "albedo_capped": capped,
         "method": sol.method,
         "iterations": sol.iterations,
         "residual": sol.residual,

@@ -450,6 +450,17 @@ def _refine(V, N, M, zc, I, J, coarse, bary, w, tol, max_level, rows):
     return out
 
 
+def _clean_geometry(V: np.ndarray):
+    """Non-finite patches zeroed; returns (V, N, unit, area, frames, centroids), degenerate and
+    non-finite patches with zero area and normal."""
+    bad = ~np.isfinite(V).all(axis=(1, 2))
+    V = np.where(bad[:, None, None], 0.0, V)
+    N, unit, area = _normals_areas(V)
+    area[bad] = 0.0
+    unit[area <= 0] = 0.0
+    return V, N, unit, area, _frames(unit), V.mean(axis=1)
+
+
 def patch_factor_matrix(
     corners,
     receiver_points: int = 6,
@@ -505,13 +516,7 @@ def patch_factor_matrix(
     G = np.zeros((m, m))
     if m == 0:
         return G
-    bad = ~np.isfinite(V).all(axis=(1, 2))
-    V = np.where(bad[:, None, None], 0.0, V)
-    N, unit, area = _normals_areas(V)
-    area[bad] = 0.0
-    unit[area <= 0] = 0.0
-    M = _frames(unit)
-    cent = V.mean(axis=1)
+    V, N, unit, area, M, cent = _clean_geometry(V)
     iu, ju = np.nonzero(np.triu(facing_mask(cent, unit, V), 1))
     if len(iu) == 0:
         return G
@@ -783,14 +788,8 @@ def pair_factors(
         return out
     used, inv = np.unique(np.concatenate([I, J]), return_inverse=True)
     I, J = inv[: len(I)], inv[len(I):]
-    V = np.ascontiguousarray(corners, dtype=np.float64).reshape(-1, 3, 3)[used]
-    bad = ~np.isfinite(V).all(axis=(1, 2))
-    V = np.where(bad[:, None, None], 0.0, V)
-    N, unit, area = _normals_areas(V)
-    area[bad] = 0.0
-    unit[area <= 0] = 0.0
-    M = _frames(unit)
-    cent = V.mean(axis=1)
+    V, N, unit, area, M, cent = _clean_geometry(
+        np.ascontiguousarray(corners, dtype=np.float64).reshape(-1, 3, 3)[used])
     # facing: some corner of each strictly in front of the other's plane
     pts = V.reshape(-1, 3)
     eps = 1e-9 * float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)) or 1.0)

@@ -145,3 +145,28 @@ def test_auto_chooses_the_hierarchy_above_the_patch_threshold_and_refuses_below_
     assert big.report.memory["solver"] == "hierarchical" and big.report.hierarchy["node_links"]
     with pytest.raises(MemoryBudgetError, match="hierarchical solver.*budget"):
         bake(scene, preset("draft", solver="hierarchical", memory_budget=10_000))
+
+
+def test_pair_factors_match_the_dense_matrix():
+    from radiosity_baker.core.formfactor import _normals_areas, pair_factors
+
+    rng = np.random.default_rng(3)
+    soup = rng.random((60, 3, 3))
+    A = _normals_areas(soup)[2]
+    G = A[:, None] * patch_factor_matrix(soup)
+    I, J = np.triu_indices(60, 1)
+    got = pair_factors(soup, I, J)
+    assert abs(got.sum() / G[I, J].sum() - 1) < 1e-3
+    assert np.abs(got - G[I, J]).max() < 0.01 * G.max()
+    # uneven sizes (a floor and small patches over it): one direction, over the small one,
+    # against the dense matrix refined further
+    big = np.array([[[0, 0, 0], [4, 0, 0], [0, 4, 0]]], float)
+    small = rng.random((200, 3, 3)) * 0.2 + 0.5 + rng.random((200, 1, 3)) * [2, 2, 1]
+    small[..., 2] -= 0.2
+    C = np.concatenate([big, small])
+    A = _normals_areas(C)[2]
+    ref = (A[:, None] * patch_factor_matrix(C, max_level=8, tol=1e-7))[0, 1:]
+    got = pair_factors(C, np.zeros(200, int), np.arange(1, 201))
+    assert abs(got.sum() / ref.sum() - 1) < 1e-3
+    big_ones = ref > 1e-4
+    np.testing.assert_allclose(got[big_ones], ref[big_ones], rtol=0.02)

@@ -28,8 +28,12 @@ to its leaves by a difference array (O(N + links) per product, no Python loop).
 
 Error criterion, per direction: the largest irradiance the link brings to a patch of the
 receiver is ``H = V / (pi d^2) k_p S_q`` (``S_q`` the source's kernel-weighted power); its
-error is estimated as ``KAPPA ((R_p + R_q) / d)^2 H`` and must be at most
-``eps * H_ref``, ``H_ref`` the scene's area-mean radiosity. Refinement runs twice: once with
+error is estimated as ``(KAPPA ((R_p + R_q) / d)^2 + xi_p + xi_q) H`` (``xi``: how much a
+cluster's table may overstate its tilted normals, 0 for plane nodes and axis-aligned
+clusters) and must be at most ``eps * H_ref``, ``H_ref`` the scene's area-mean radiosity.
+Leaf pairs that only reach across each other's planes while well apart get the centre kernel
+of their parts in front of each other. Accepted node links get the unscented kernel (the
+average over the two nodes' 6 x 6 sigma-point pairs). Refinement runs twice: once with
 an estimate of the radiosity before the solve (exitance, first bounce of the lights and an
 ambient term), then again with the solved radiosity, re-splitting the links that fail with
 it (Hanrahan's iteration).

@@ -3,13 +3,16 @@
 Usage::
 
     .venv/bin/python bench/hierarchy_gather.py TRIANGLES POINTS [--reference]
+        [--lattice SPACING] [--group EXTENT]
     .venv/bin/python bench/hierarchy_gather.py --tree TRIANGLES [--patches]
 
 Builds the hall scene of about ``TRIANGLES`` triangles (``bench/hall.py``), patches of 1 m,
 a radiosity field (the emitter panels 50x their emission, the rest their albedo) and
-``POINTS`` random floor points, then gathers their shadowed irradiance with
+``POINTS`` random floor points (``--lattice``: a square block of them at that spacing, like
+texels), then gathers their shadowed irradiance with
 ``core.gather.gather_irradiance`` (every patch) and ``core.hierarchy.cut_gather`` (the cut),
-64 rays each. ``--reference`` adds a 1024-ray dense gather and prints both errors against it.
+64 rays each (``--group``: the cut gather's far field once per group of points within cubes
+of that edge). ``--reference`` adds a 1024-ray dense gather and prints both errors against it.
 
 ``--tree`` times ``build_tree`` alone on one patch per triangle of the hall scene (with
 ``--patches``, on the 1 m patches), and prints the peak resident memory.
@@ -62,6 +65,7 @@ def main(argv=None) -> int:
     if argv[0] == "--tree":
         return tree_only(int(argv[1]), "--patches" in argv)
     triangles, count = int(argv[0]), int(argv[1])
+    group = float(argv[argv.index("--group") + 1]) if "--group" in argv else 0.0
     s = hall(triangles)
     p = make_patches(s.triangles, s.albedo, s.emission, 1.0)
     _, tn = triangle_areas_normals(s.triangles)
@@ -75,13 +79,19 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(3)
     side = s.triangles[s.object_index == 0].reshape(-1, 3).max(axis=0)[0]
     x = np.column_stack([rng.random(count) * side, rng.random(count) * side, np.zeros(count)])
+    if "--lattice" in argv:  # a square block of texel-like points at this spacing
+        h = float(argv[argv.index("--lattice") + 1])
+        k = int(np.ceil(np.sqrt(count)))
+        gx, gy = np.meshgrid(np.arange(k) * h, np.arange(k) * h)
+        x = np.column_stack([side / 3 + gx.ravel(), side / 3 + gy.ravel(), np.zeros(k * k)])
+        x = x[:count]
     n = np.tile([0.0, 0.0, 1.0], (count, 1))
     t0 = time.perf_counter()
     Hd, sd = gather_irradiance(x, n, p.corners, src, tracer, offset, 64, np.random.default_rng(1))
     t_dense = time.perf_counter() - t0
     t0 = time.perf_counter()
     Hc, sc = hierarchy.cut_gather(tree, p.corners, p.normal, p.area, src, x, n, tracer, offset,
-                                  64, np.random.default_rng(1))
+                                  64, np.random.default_rng(1), group_extent=group)
     t_cut = time.perf_counter() - t0
     print(f"{len(s.triangles)} triangles, {len(p.area)} patches, {count} points: tree "
           f"{t_tree:.1f} s; dense {t_dense:.2f} s ({sd['rays']} rays); cut {t_cut:.2f} s "

@@ -21,7 +21,7 @@ from .gather import (
     row_sums,
 )
 from .hidden import backface_fraction, hidden_samples
-from .hierarchy import CutGatherer, build_tree
+from .hierarchy import CutGatherer, build_tree, point_spacing
 from .hr import LinkSettings, build_operator, h_reference
 from .lights import light_irradiance
 from .patches import (
@@ -56,6 +56,10 @@ REFINE_PROBES = 12  # points per patch at which the refinement looks for varying
 HIDDEN_PROBES = 16  # probe points of patches with a hidden rule point
 SHAFT_LEAF = 16  # texels per shaft-culling cluster
 HIDDEN_FILL = 12  # extra dilation rings that fill hidden texels from visible neighbours
+# the texel gather's groups sharing a far field (CutGatherer.gather): cubes of this many
+# spacings of the gathered texels (the lattice's or the fill-ins'), at most so many texels
+GROUP_SPAN = 4.0
+GROUP_TEXELS = 8.0
 BYTES_PER_PAIR = 8 + 4 + 8 + 8  # F, V, A*F (solver), one temporary
 # hierarchical solver, per patch: 2 tree nodes (ranges, centre, radius, tables, 6 sigma
 # points), the 7-channel basis and the push-pull temporaries of 4 channels, solver vectors
@@ -893,8 +897,11 @@ def geometry(
                 gatherer = CutGatherer(tree, patches.corners, patches.normal, patches.area,
                                        src, eps=settings.gather_eps)
 
+            texel = np.sqrt(triangle_areas_normals(scene.triangles[tris])[0].sum()
+                            / max(1, w * h))
+
             def indirect(idx, src=src, visible=visible, pts=pts, nrm=nrm, seed=ind_seed,
-                         parts=parts, gatherer=gatherer):
+                         parts=parts, gatherer=gatherer, texel=texel):
                 k = visible[idx]
                 rec = {}
                 # one sample pattern for every call: lattice and fill-in texels agree
@@ -902,10 +909,15 @@ def geometry(
                     H, st = gatherer.gather(
                         pts[k], nrm[k], tracer, offset, settings.indirect_rays,
                         np.random.default_rng(seed), check=tcheck,
+                        group_extent=min(GROUP_SPAN * point_spacing(pts[k]),
+                                         GROUP_TEXELS * texel),
                     )
                     rec["values"] = H[:, :3]
-                    report.hierarchy["gather_entries"] = (
-                        report.hierarchy.get("gather_entries", 0) + int(st["entries"]))
+                    for key in ("entries", "groups"):
+                        report.hierarchy[f"gather_{key}"] = (
+                            report.hierarchy.get(f"gather_{key}", 0) + int(st[key]))
+                    report.hierarchy["gather_points"] = (
+                        report.hierarchy.get("gather_points", 0) + len(k))
                 else:
                     H, st = gather_irradiance(
                         pts[k], nrm[k], patches.corners, src, tracer, offset,

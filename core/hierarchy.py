@@ -37,9 +37,13 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Tree", "Weighted", "build_tree", "weight_table", "node_estimate", "gather_cut",
-           "CutGatherer", "cut_gather"]
+           "CutGatherer", "cut_gather", "group_points", "point_spacing"]
 
 KAPPA = 4.0  # second-order error constant of the centre kernel (measured on planar groups)
+#: Error constant of a linear interpolation of a node's kernel across a disc of radius r at
+#: distance d: the kernel falls as 1 / d^2, whose second derivative is 6 / d^2 times it, and a
+#: linear fit through a circle's points misses half of that times r^2.
+KLIN = 3.0
 
 
 @dataclass
@@ -225,12 +229,8 @@ class Weighted:
     sigma: np.ndarray
 
 
-def weight_table(tree: Tree, corners, normals, area, values) -> Weighted:
-    """Projected table of ``values`` per node: ``T[k, a, 0] = sum_j A_j v_j max(n_ja, 0)``
-    (``[..., 1]`` for -n), so ``node_estimate(..., table=T)`` estimates ``sum_j F_j v_j``.
-    With ``values = 1`` this is ``tree.proj``; with the patch radiosity it gives irradiance
-    estimates that stay right when the radiosity varies inside a node (an emitter panel next to
-    a dark ceiling)."""
+def _table(tree: Tree, normals, area, values) -> np.ndarray:
+    """(K, 3, 2) projected table of ``values`` per node (:func:`weight_table`)."""
     v = np.asarray(values, dtype=np.float64).ravel()
     pa = (np.asarray(area, dtype=np.float64) * v)[tree.order]
     pn = np.asarray(normals, dtype=np.float64)[tree.order]
@@ -239,8 +239,18 @@ def weight_table(tree: Tree, corners, normals, area, values) -> Weighted:
         cs = np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, axis=0)])
         return cs[tree.end] - cs[tree.start]
 
-    table = np.stack([range_sum(pa[:, None] * np.maximum(pn, 0.0)),
-                      range_sum(pa[:, None] * np.maximum(-pn, 0.0))], axis=-1)
+    return np.stack([range_sum(pa[:, None] * np.maximum(pn, 0.0)),
+                     range_sum(pa[:, None] * np.maximum(-pn, 0.0))], axis=-1)
+
+
+def weight_table(tree: Tree, corners, normals, area, values) -> Weighted:
+    """Projected table of ``values`` per node: ``T[k, a, 0] = sum_j A_j v_j max(n_ja, 0)``
+    (``[..., 1]`` for -n), so ``node_estimate(..., table=T)`` estimates ``sum_j F_j v_j``.
+    With ``values = 1`` this is ``tree.proj``; with the patch radiosity it gives irradiance
+    estimates that stay right when the radiosity varies inside a node (an emitter panel next to
+    a dark ceiling)."""
+    v = np.asarray(values, dtype=np.float64).ravel()
+    table = _table(tree, normals, area, v)
     corners = np.asarray(corners, dtype=np.float64).reshape(-1, 3, 3)
     # the sigma points follow where the values are (an emitter panel inside a dark node),
     # with a little of the area so a node of zero values keeps sensible points
@@ -271,9 +281,14 @@ def _kernel(sig, P, x, n):
     return nv.sum(axis=-1) / (2.0 * np.pi * sig.shape[-2])
 
 
-def _geometry(tree: Tree, nodes, x, n, F, total_shown):
+def _geometry(tree: Tree, nodes, x, n, F, total_shown, pad=0.0):
     """``(ok, err)`` of :func:`node_estimate`: ``ok`` False where the node is behind the
-    point (its estimate must be 0); ``err`` the error estimate of the estimate ``F``."""
+    point (its estimate must be 0); ``err`` the error estimate of the estimate ``F``.
+
+    ``pad`` (per pair, or 0) is the radius of a disc of coplanar points about ``x`` that the
+    estimate must serve (a group of texels, :meth:`CutGatherer.gather`): the node must be
+    behind, or clear of the near field, for all of them, and ``err`` adds the error of a linear
+    interpolation of the kernel across the disc, ``KLIN (pad / d)^2 F``."""
     v = tree.centre[nodes] - x
     d = np.sqrt(np.maximum(np.einsum("pk,pk->p", v, v), 1e-300))
     R = tree.radius[nodes]
@@ -282,17 +297,26 @@ def _geometry(tree: Tree, nodes, x, n, F, total_shown):
     normal = (Pa[:, :, 0] - Pa[:, :, 1]) / np.maximum(tree.area[nodes], 1e-300)[:, None]
     h = -np.einsum("pk,pk->p", normal, v)  # height of x over a plane group's plane
     planar = tree.planar[nodes]
-    behind = (above <= -R) | (planar & (h <= 0.0))
-    rough = (np.abs(above) < R) | (planar & (h < R))
-    # (d - R) may vanish in the near field: those pairs get err = inf below anyway
-    upper = total_shown / (np.pi * np.maximum(d - R, 1e-150) ** 2)
-    err = np.where(rough, upper, KAPPA * np.minimum(R / d, 1e3) ** 3 * F)  # (d -> 0: near field)
-    err = np.where(d > 1.5 * R, err, np.inf)
+    # (the points of a disc share the tangent plane, so ``above`` is theirs too; their
+    # heights over a plane group's plane differ from ``h`` by at most ``pad``)
+    behind = (above <= -R) | (planar & (h + pad <= 0.0))
+    rough = (np.abs(above) < R) | (planar & (h < R + pad))
+    # (d - R) may vanish in the near field: those pairs get err = inf below anyway. A node
+    # straddling the point's horizon shows itself at a cosine of at most (above + R) / (d - R)
+    # (the highest point of its sphere over the tangent plane, seen from the nearest distance):
+    # far objects standing on the receiver's plane are bounded by their low elevation, not by
+    # the whole hemisphere
+    gap = np.maximum(d - R - pad, 1e-150)
+    cos_max = np.clip((above + R) / gap, 0.0, 1.0)
+    upper = total_shown * cos_max / (np.pi * gap**2)
+    smooth = (KAPPA * np.minimum(R / d, 1e3) ** 3 + KLIN * np.minimum(pad / d, 1e3) ** 2) * F
+    err = np.where(rough, upper, smooth)
+    err = np.where(d > 1.5 * (R + pad), err, np.inf)  # (d -> 0: the near field)
     err = np.where(behind, 0.0, err)
     return ~behind, err
 
 
-def node_estimate(tree: Tree, nodes, x, n, table=None):
+def node_estimate(tree: Tree, nodes, x, n, table=None, pad=0.0):
     """Centre-kernel estimates of ``nodes`` at points ``x`` (normals ``n``): the form factor,
     or with ``table`` (:func:`weight_table`) the factor-weighted sum of its values.
 
@@ -310,12 +334,14 @@ def node_estimate(tree: Tree, nodes, x, n, table=None):
     F = _kernel((tree.sigma if table is None else table.sigma)[nodes],
                 (tree.proj if table is None else table.table)[nodes], x, n)
     ok, err = _geometry(tree, nodes, x, n, F,
-                        (tree.proj if table is None else table.table)[nodes].sum(axis=(1, 2)))
+                        (tree.proj if table is None else table.table)[nodes].sum(axis=(1, 2)),
+                        pad)
     F = np.where(ok, F, 0.0)
     return F, err
 
 
-def gather_cut(tree: Tree, x, n, table, eps: float = 0.01, max_pairs: int = 50_000_000):
+def gather_cut(tree: Tree, x, n, table, eps: float = 0.01, max_pairs: int = 50_000_000,
+               pad=None, start=None, base=None):
     """The gather cut of every point (see the module docstring).
 
     Parameters
@@ -327,23 +353,38 @@ def gather_cut(tree: Tree, x, n, table, eps: float = 0.01, max_pairs: int = 50_0
         :func:`weight_table` of the patch radiosity (luminance): what the cut must resolve.
     eps : float
         Each accepted node's estimated error is at most ``eps`` times its point's total.
+    pad : (s,) float, optional
+        Each "point" stands for a disc of coplanar points of this radius about it (a group of
+        texels): a node is accepted only when its estimate, interpolated linearly across the
+        disc, meets the bound for all of them (:func:`_geometry`), and a failing node no
+        larger than the disc is left for the disc's points instead of split.
+    start : (p, k) int arrays, optional
+        The starting frontier of (point, node) pairs; by default every point at the root.
+    base : (s,) float, optional
+        Irradiance each point has already accounted for elsewhere: it adds to the total the
+        criterion is relative to.
 
     Returns
     -------
     (point, node, H) for the accepted nodes, ``H`` the estimate of ``sum_j F_j B_j`` over
-    the node, and (point, leaf) for the near-field leaves (to be evaluated exactly).
+    the node, and (point, node) for the nodes left over: near-field leaves (to be evaluated
+    exactly) and, with ``pad``, the nodes left for the disc's points.
     """
     x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
     n = np.asarray(n, dtype=np.float64).reshape(-1, 3)
     s = len(x)
-    p = np.arange(s)
-    k = np.zeros(s, dtype=np.int64)
+    if start is None:
+        p = np.arange(s)
+        k = np.zeros(s, dtype=np.int64)
+    else:
+        p, k = (np.asarray(a, dtype=np.int64) for a in start)
+    pad = np.zeros(s) if pad is None else np.asarray(pad, dtype=np.float64)
     acc_p, acc_k, acc_f, near_p, near_k = [], [], [], [], []
-    accepted_total = np.zeros(s)
+    accepted_total = np.zeros(s) if base is None else np.asarray(base, dtype=np.float64).copy()
     while len(p):
         if len(p) > max_pairs:
             raise MemoryError(f"the gather cut needs more than {max_pairs} point-node pairs")
-        contrib, err = node_estimate(tree, k, x[p], n[p], table)
+        contrib, err = node_estimate(tree, k, x[p], n[p], table, pad[p])
         finite = np.isfinite(err)
         # the point's total: what it accepted so far plus its frontier's estimates
         total = accepted_total + np.bincount(p, weights=np.where(finite, contrib, 0.0),
@@ -356,15 +397,63 @@ def gather_cut(tree: Tree, x, n, table, eps: float = 0.01, max_pairs: int = 50_0
         acc_f.append(contrib[acc])
         accepted_total += np.bincount(p[acc], weights=contrib[acc], minlength=s)
         split = ~keep
-        leaf = tree.is_leaf[k]
-        near = split & leaf
+        left = tree.is_leaf[k] | (tree.radius[k] <= pad[p])
+        near = split & left
         near_p.append(p[near])
         near_k.append(k[near])
-        go = split & ~leaf
+        go = split & ~left
         p = np.concatenate([p[go], p[go]])
         k = np.concatenate([tree.left[k[go]], tree.right[k[go]]])
     cat = np.concatenate
     return (cat(acc_p), cat(acc_k), cat(acc_f)), (cat(near_p), cat(near_k))
+
+
+def _kernel_channels(sig, P, x, n):
+    """:func:`_kernel` of several tables at once, with one set of sigma points: ``sig``
+    (p, Q, 3), tables ``P`` (p, C, 3, 2), points ``x`` / normals ``n`` (p, 3); returns (p, C).
+
+    The kernel is linear in the table, so the sigma points' geometry is reduced to two
+    moments first: ``sum_s w_s |v_s|`` and ``sum_s w_s v_s`` with
+    ``w_s = max(n . v_s, 0) / |v_s|^4``."""
+    vs = sig - x[:, None, :]
+    ds2 = np.einsum("psk,psk->ps", vs, vs)
+    np.maximum(ds2, 1e-150, out=ds2)
+    w = np.einsum("psk,pk->ps", vs, n)
+    np.maximum(w, 0.0, out=w)
+    ds2 *= ds2
+    w /= ds2
+    m_abs = np.einsum("ps,psk->pk", w, np.abs(vs))
+    m_vec = np.einsum("ps,psk->pk", w, vs)
+    out = np.einsum("pk,pck->pc", m_abs, P[..., 0] + P[..., 1])
+    out -= np.einsum("pk,pck->pc", m_vec, P[..., 0] - P[..., 1])
+    return out / (2.0 * np.pi * sig.shape[1])
+
+
+def point_spacing(x) -> float:
+    """Median distance of points (s, 3) to their nearest neighbour (0 for fewer than 2)."""
+    from scipy.spatial import cKDTree
+
+    x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
+    if len(x) < 2:
+        return 0.0
+    d, _ = cKDTree(x).query(x, k=2)
+    return float(np.median(d[:, 1]))
+
+
+def group_points(x, n, extent: float) -> np.ndarray:
+    """Labels of groups of coplanar points within cubes of edge ``extent``: the same normal
+    (to 1e-3) and plane offset (to 1e-3 ``extent``). ``extent <= 0``: every point alone."""
+    x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
+    n = np.asarray(n, dtype=np.float64).reshape(-1, 3)
+    if extent <= 0 or len(x) == 0:
+        return np.arange(len(x))
+    key = np.column_stack([
+        np.round(n * 1e3),
+        np.round(np.einsum("pk,pk->p", n, x) / (1e-3 * extent)),
+        np.floor(x / extent),
+    ]).astype(np.int64)
+    _, label = np.unique(key, axis=0, return_inverse=True)
+    return label.ravel()
 
 
 class CutGatherer:
@@ -395,111 +484,236 @@ class CutGatherer:
         self.eps = eps
         lum = self.src.sum(axis=1)
         self.t_lum = weight_table(tree, self.corners, self.normals, area, lum)
-        self.t_ch = [weight_table(tree, self.corners, self.normals, area, self.src[:, c])
-                     for c in range(self.src.shape[1])]
         self.cw = np.concatenate([[0.0], np.cumsum((area * lum)[tree.order])])
-        # every channel's sigma points and table side by side: one kernel pass for all
-        self.sig_ch = np.stack([t.sigma for t in self.t_ch], axis=1)  # (K, C, 6, 3)
-        self.tab_ch = np.stack([t.table for t in self.t_ch], axis=1)  # (K, C, 3, 2)
+        # every channel's table beside the luminance's sigma points: one kernel pass gives all
+        # channels (an accepted node's kernel hardly varies over it, so where in the node the
+        # sigma points sit matters to second order only)
+        self.tab_ch = np.stack([_table(tree, self.normals, area, self.src[:, c])
+                                for c in range(self.src.shape[1])], axis=1)  # (K, C, 3, 2)
+
+    def _channels(self, nodes, x, n):
+        """(p, C) estimates of ``sum_j F_j B_jc`` over ``nodes`` at points ``x`` / ``n``."""
+        out = np.empty((len(nodes), self.src.shape[1]))
+        for b0 in range(0, len(nodes), 65536):
+            sl = slice(b0, b0 + 65536)
+            k = nodes[sl]
+            out[sl] = _kernel_channels(self.t_lum.sigma[k], self.tab_ch[k], x[sl], n[sl])
+        return out
 
     def gather(self, points, point_normals, tracer, offset: float, rays: int,
                rng: np.random.Generator, refine_factor: int = 4, chunk: int = 2048,
-               check=None):
+               check=None, group_extent: float = 0.0):
         """``(H, stats)`` at the points, as :func:`cut_gather`; ``check()`` (if given) is
-        called once per chunk of points, e.g. to raise on cancellation."""
-        from .formfactor import point_triangle_factor
-        from .gather import point_in_triangles, r2_sequence
+        called once per chunk of points, e.g. to raise on cancellation.
 
-        tree, corners, normals, src, cw = self.tree, self.corners, self.normals, self.src, self.cw
-        t_lum, eps = self.t_lum, self.eps
-        C = src.shape[1]
+        ``group_extent > 0`` gathers the far field once per group of coplanar points within
+        cubes of that edge (:func:`group_points`; a few texels): the group's cut, with the
+        bound holding across the group's disc, is evaluated at 3 points of the disc and
+        interpolated linearly to each point; only the nodes too close for that are cut per
+        point. Shadow rays stay per point."""
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         pn = np.asarray(point_normals, dtype=np.float64).reshape(-1, 3)
+        C = self.src.shape[1]
         H = np.zeros((len(pts), C))
-        stats = {"rays": 0, "entries": 0}
-        for s0 in range(0, len(pts), chunk):
+        stats = {"rays": 0, "entries": 0, "groups": 0}
+        label = group_points(pts, pn, group_extent)
+        order = np.argsort(label, kind="stable")
+        n_groups = int(label.max()) + 1 if len(label) else 0
+        gstart = np.concatenate([[0], np.cumsum(np.bincount(label, minlength=n_groups))])
+        g0 = 0
+        while g0 < n_groups:
             if check is not None:
                 check()
-            x, n = pts[s0 : s0 + chunk], pn[s0 : s0 + chunk]
-            c = len(x)
-            (ap, ak, _), (np_, nk) = gather_cut(tree, x, n, t_lum, eps)
-            # entries: accepted nodes and near leaves, with per-channel values h and patch ranges
-            # (accepted nodes are never behind their point: no mask needed)
-            h_nodes = np.empty((len(ak), C))
-            for b0 in range(0, len(ak), 65536):
-                sl = slice(b0, b0 + 65536)
-                k = ak[sl]
-                h_nodes[sl] = _kernel(self.sig_ch[k], self.tab_ch[k], x[ap[sl]], n[ap[sl]])
-            leaf = tree.order[tree.start[nk]]
-            F_near = point_triangle_factor(x[np_], n[np_], corners[leaf])
-            h = np.concatenate([h_nodes, F_near[:, None] * src[leaf]])
-            ep = np.concatenate([ap, np_])
-            lo = np.concatenate([tree.start[ak], tree.start[nk]])
-            hi = np.concatenate([tree.end[ak], tree.end[nk]])
-            w = h.sum(axis=1)
-            stats["entries"] += len(ep)
-            H_unocc = np.stack([np.bincount(ep, weights=h[:, ch], minlength=c)
-                                for ch in range(C)], axis=1)
-            vis_w = np.zeros((c, C))
-            all_w = np.zeros((c, C))
-            order = np.argsort(ep, kind="stable")
-            ep, h, lo, hi, w = ep[order], h[order], lo[order], hi[order], w[order]
-            count = np.bincount(ep, minlength=c)
-            first = np.concatenate([[0], np.cumsum(count)[:-1]])
-            total = np.bincount(ep, weights=w, minlength=c)
-            # a per-point normalised CDF in one flat array, each point shifted into [2p, 2p + 1]
-            cdf = np.cumsum(w)
-            cdf -= np.repeat(np.concatenate([[0.0], np.cumsum(total)[:-1]]), count)
-            # (points whose total is 0 keep their rounding residue out of the array: divided
-            # by 1e-300 it would break the order every later point's search relies on)
-            tot_e = np.repeat(total, count)
-            cdf = np.clip(np.divide(cdf, tot_e, out=np.zeros_like(cdf), where=tot_e > 0),
-                          0.0, 1.0) + 2.0 * ep
-            todo = np.flatnonzero(total > 0)
-            n_rays = rays
-            for _pass in range(2):
-                if len(todo) == 0:
-                    break
-                R = n_rays
-                point_of = np.repeat(todo, R)
-                u = (np.tile(np.arange(R), len(todo)) + rng.random()) / R
-                e = np.searchsorted(cdf, u + 2.0 * point_of, side="right")
-                e = np.clip(e, first[point_of], first[point_of] + count[point_of] - 1)
-                # a patch of the entry, proportional to A B, then a point on it
-                v = rng.random(len(e))
-                target = cw[lo[e]] + v * (cw[hi[e]] - cw[lo[e]])
-                pos = np.clip(np.searchsorted(cw, target, side="right") - 1, lo[e], hi[e] - 1)
-                j = tree.order[pos]
-                uv = (r2_sequence(R) + rng.random(2)) % 1.0
-                y = point_in_triangles(corners[j], np.tile(uv, (len(todo), 1)))
-                xo = x[point_of] + n[point_of] * offset
-                yo = y + normals[j] * offset
-                # a segment carries light when it leaves the front of both ends: points on
-                # patches of the node facing away from x (the far side of a box) would read
-                # as blocked and darken the estimate
-                seg = y - x[point_of]
-                valid = (np.einsum("ij,ij->i", seg, n[point_of]) > 0) & (
-                    np.einsum("ij,ij->i", seg, normals[j]) < 0)
-                blocked = np.zeros(len(e), dtype=bool)
-                if valid.any():
-                    blocked[valid] = tracer.segments_occluded(xo[valid], yo[valid], offset)
-                stats["rays"] += int(valid.sum())
-                wr = h[e] / np.maximum(w[e], 1e-300)[:, None] * valid[:, None]
-                for ch in range(C):
-                    all_w[:, ch] += np.bincount(point_of, weights=wr[:, ch], minlength=c)
-                    vis_w[:, ch] += np.bincount(point_of, weights=wr[:, ch] * ~blocked, minlength=c)
-                seen = np.bincount(point_of, weights=valid & ~blocked, minlength=c)
-                cast = np.bincount(point_of, weights=valid, minlength=c)
-                todo = np.flatnonzero((seen > 0) & (seen < cast)) if refine_factor > 1 else []
-                n_rays = rays * refine_factor
-            frac = np.divide(vis_w, all_w, out=np.ones_like(vis_w), where=all_w > 0)
-            H[s0 : s0 + c] = H_unocc * frac
+            # whole groups, about ``chunk`` points
+            g1 = max(g0 + 1, int(np.searchsorted(gstart, gstart[g0] + chunk, side="right")) - 1)
+            g1 = min(g1, n_groups)
+            idx = order[gstart[g0] : gstart[g1]]
+            H[idx] = self._gather_chunk(pts[idx], pn[idx], label[idx] - g0, tracer, offset,
+                                        rays, rng, refine_factor, stats)
+            g0 = g1
         return H, stats
+
+    def _gather_chunk(self, x, n, gl, tracer, offset, rays, rng, refine_factor, stats):
+        """The gather of one chunk of points ``x`` / ``n`` sorted by their group ``gl``."""
+        from .formfactor import point_triangle_factor
+
+        tree, corners, src = self.tree, self.corners, self.src
+        C = src.shape[1]
+        c = len(x)
+        G = int(gl.max()) + 1
+        cnt = np.bincount(gl, minlength=G)
+        first_pt = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+        cg = np.stack([np.bincount(gl, weights=x[:, a], minlength=G) for a in range(3)], 1)
+        cg /= cnt[:, None]
+        ng = np.stack([np.bincount(gl, weights=n[:, a], minlength=G) for a in range(3)], 1)
+        ng /= np.maximum(np.linalg.norm(ng, axis=1), 1e-300)[:, None]
+        rg = np.zeros(G)
+        np.maximum.at(rg, gl, np.linalg.norm(x - cg[gl], axis=1))
+        rg[cnt == 1] = 0.0
+        stats["groups"] += G
+
+        # -- the far field per group: its cut, evaluated at the disc's centre and 3 points of
+        # its rim and fitted by a plane plus a radial quadratic term --
+        (fg, fk, _), (hg, hk) = gather_cut(tree, cg, ng, self.t_lum, self.eps, pad=rg)
+        e1, e2 = _tangents(ng)
+        disc = rg > 0
+        na = np.where(disc, 4, 1)[fg]
+        ent = np.repeat(np.arange(len(fk)), na)
+        # anchor 3 is the centre (a single point's only one); 0, 1, 2 on the rim
+        j = np.arange(len(ent)) - np.repeat(np.cumsum(na) - na, na) + 3 * (na == 1)[ent]
+        theta = 2.0 * np.pi * j / 3.0
+        g_of = fg[ent]
+        rim = rg[g_of] * (j < 3)
+        xa = cg[g_of] + rim[:, None] * (np.cos(theta)[:, None] * e1[g_of]
+                                        + np.sin(theta)[:, None] * e2[g_of])
+        ha = self._channels(fk[ent], xa, ng[g_of])
+        at_centre = j == 3
+        h_far = np.zeros((len(fk), C))
+        h_far[ent[at_centre]] = ha[at_centre]
+        slot = g_of * 4 + j
+        Hs = np.stack([np.bincount(slot, weights=ha[:, ch], minlength=4 * G)
+                       for ch in range(C)], axis=1).reshape(G, 4, C)
+        # with rim values v_k = f0 + b . (cos, sin)_k + c: b = 2/3 sum_k v_k (cos, sin)_k and
+        # c = mean_k v_k - f0 (the isotropic curvature; a convex kernel's linear fit would
+        # overstate every node of the disc alike)
+        ang = 2.0 * np.pi * np.arange(3) / 3.0
+        f0 = Hs[:, 3]
+        curv = np.where(disc[:, None], Hs[:, :3].mean(axis=1) - f0, 0.0)
+        beta_s = np.where(disc[:, None], (2.0 / 3.0) * np.einsum("gjc,j->gc", Hs[:, :3], np.cos(ang)), 0)
+        beta_t = np.where(disc[:, None], (2.0 / 3.0) * np.einsum("gjc,j->gc", Hs[:, :3], np.sin(ang)), 0)
+        dx = x - cg[gl]
+        inv = np.divide(1.0, rg, out=np.zeros(G), where=disc)[gl]
+        s_ = np.einsum("pk,pk->p", dx, e1[gl]) * inv
+        t_ = np.einsum("pk,pk->p", dx, e2[gl]) * inv
+        H_far = np.maximum(f0[gl] + beta_s[gl] * s_[:, None] + beta_t[gl] * t_[:, None]
+                           + curv[gl] * (s_ * s_ + t_ * t_)[:, None], 0.0)
+
+        # -- the rest per point: the nodes left by the group's cut, for each of its points --
+        rep = cnt[hg]
+        hp = np.repeat(first_pt[hg], rep) + (np.arange(rep.sum()) - np.repeat(np.cumsum(rep) - rep, rep))
+        (ap, ak, _), (np_, nk) = gather_cut(tree, x, n, self.t_lum, self.eps,
+                                            start=(hp, np.repeat(hk, rep)),
+                                            base=H_far.sum(axis=1))
+        leaf = tree.order[tree.start[nk]]
+        F_near = point_triangle_factor(x[np_], n[np_], corners[leaf])
+        h_pt = np.concatenate([self._channels(ak, x[ap], n[ap]), F_near[:, None] * src[leaf]])
+        e_pt = np.concatenate([ap, np_])
+        k_pt = np.concatenate([ak, nk])
+        stats["entries"] += len(fk) + len(e_pt)
+        H_near = np.stack([np.bincount(e_pt, weights=h_pt[:, ch], minlength=c)
+                           for ch in range(C)], axis=1)
+
+        # -- shadow rays per point, to the far entries of its group and to its own --
+        sets = [_RaySet(fg, fk, h_far, tree, G, shared=cnt > 1),
+                _RaySet(e_pt, k_pt, h_pt, tree, c)]
+        key = [gl, np.arange(c)]
+        wf, wn = H_far.sum(axis=1), H_near.sum(axis=1)
+        share = np.divide(wf, wf + wn, out=np.zeros(c), where=wf + wn > 0)
+        vis_w = [np.zeros((c, C)), np.zeros((c, C))]
+        all_w = [np.zeros((c, C)), np.zeros((c, C))]
+        todo = np.flatnonzero(wf + wn > 0)
+        n_rays = rays
+        for _pass in range(2):
+            if len(todo) == 0:
+                break
+            r_far = np.where(wf[todo] > 0, np.clip(np.rint(n_rays * share[todo]), 1, n_rays), 0)
+            r_near = np.where(wn[todo] > 0, np.maximum(n_rays - r_far, 1), 0)
+            seen = np.zeros(c)
+            cast = np.zeros(c)
+            for si, r in enumerate((r_far, r_near)):
+                r = r.astype(np.int64)
+                owner = np.repeat(todo, r)
+                if len(owner) == 0:
+                    continue
+                jj = np.arange(len(owner)) - np.repeat(np.cumsum(r) - r, r)
+                u = (jj + rng.random()) / np.repeat(r, r)
+                wr, valid, blocked = self._cast(sets[si], key[si][owner], u, jj, x[owner],
+                                                n[owner], tracer, offset, rng, stats)
+                for ch in range(C):
+                    all_w[si][:, ch] += np.bincount(owner, weights=wr[:, ch], minlength=c)
+                    vis_w[si][:, ch] += np.bincount(owner, weights=wr[:, ch] * ~blocked,
+                                                    minlength=c)
+                seen += np.bincount(owner, weights=valid & ~blocked, minlength=c)
+                cast += np.bincount(owner, weights=valid, minlength=c)
+            todo = np.flatnonzero((seen > 0) & (seen < cast)) if refine_factor > 1 else []
+            n_rays = rays * refine_factor
+        frac = [np.divide(v, a, out=np.ones_like(v), where=a > 0) for v, a in zip(vis_w, all_w)]
+        return H_far * frac[0] + H_near * frac[1]
+
+    def _cast(self, rs, key, u, jj, x, n, tracer, offset, rng, stats):
+        """Shadow rays from points ``x`` (normals ``n``) to entries of ray set ``rs`` drawn by
+        systematic sampling ``u`` of the CDF of their owner ``key``: an entry by its
+        estimate, one of its patches by ``A_j B_j``, a point on it by the R-sequence ``jj``.
+        Returns the rays' ratio weights (valid only), validity and blocking."""
+        from .gather import point_in_triangles, r2_sequence
+
+        tree, corners, normals, cw = self.tree, self.corners, self.normals, self.cw
+        e = np.searchsorted(rs.cdf, u + 2.0 * key, side="right")
+        e = np.clip(e, rs.first[key], rs.first[key] + rs.count[key] - 1)
+        v = rng.random(len(e))
+        lo, hi = rs.lo[e], rs.hi[e]
+        target = cw[lo] + v * (cw[hi] - cw[lo])
+        pos = np.clip(np.searchsorted(cw, target, side="right") - 1, lo, hi - 1)
+        j = tree.order[pos]
+        uv = (r2_sequence(int(jj.max()) + 1)[jj] + rng.random(2)) % 1.0
+        y = point_in_triangles(corners[j], uv)
+        # a segment carries light when it leaves the front of both ends: points on patches of
+        # the node facing away from x (the far side of a box) would read as blocked and
+        # darken the estimate
+        seg = y - x
+        valid = (np.einsum("ij,ij->i", seg, n) > 0) & (np.einsum("ij,ij->i", seg, normals[j]) < 0)
+        blocked = np.zeros(len(e), dtype=bool)
+        if valid.any():
+            blocked[valid] = tracer.segments_occluded(
+                x[valid] + n[valid] * offset, y[valid] + normals[j[valid]] * offset, offset)
+        stats["rays"] += int(valid.sum())
+        # the ray's weight: the entry's estimate at this point over its sampling weight (a
+        # group's far entries are sampled by their estimates at the group's disc, but each
+        # point's visible share must weight them as that point sees them)
+        h = rs.h[e]
+        if rs.shared is not None:
+            sh = np.flatnonzero(rs.shared[key])
+            h[sh] = self._channels(rs.node[e[sh]], x[sh], n[sh])
+        wr = h / np.maximum(rs.w[e], 1e-300)[:, None] * valid[:, None]
+        return wr, valid, blocked
+
+
+class _RaySet:
+    """Entries ``(owner, node, h)`` sorted by owner, with each owner's normalised CDF of the
+    entries' luminance in one flat array (owner ``o`` shifted into ``[2 o, 2 o + 1]``)."""
+
+    def __init__(self, owner, node, h, tree: Tree, n_owners: int, shared=None):
+        # (n_owners,) bool, optional: owners that are groups of several points, whose own
+        # estimates differ from the entries' ``h``
+        self.shared = shared
+        order = np.argsort(owner, kind="stable")
+        owner, self.node, self.h = owner[order], node[order], h[order]
+        node = self.node
+        self.lo, self.hi = tree.start[node], tree.end[node]
+        self.w = self.h.sum(axis=1)
+        self.count = np.bincount(owner, minlength=n_owners)
+        self.first = np.concatenate([[0], np.cumsum(self.count)[:-1]])
+        total = np.bincount(owner, weights=self.w, minlength=n_owners)
+        cdf = np.cumsum(self.w)
+        cdf -= np.repeat(np.concatenate([[0.0], np.cumsum(total)[:-1]]), self.count)
+        # (owners whose total is 0 keep their rounding residue out of the array: divided by
+        # 1e-300 it would break the order every later owner's search relies on)
+        tot_e = np.repeat(total, self.count)
+        self.cdf = np.clip(np.divide(cdf, tot_e, out=np.zeros_like(cdf), where=tot_e > 0),
+                           0.0, 1.0) + 2.0 * owner
+
+
+def _tangents(n):
+    """Two unit vectors spanning the plane normal to each unit ``n`` (p, 3)."""
+    helper = np.where((np.abs(n[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    e1 = np.cross(n, helper)
+    e1 /= np.maximum(np.linalg.norm(e1, axis=1), 1e-300)[:, None]
+    return e1, np.cross(n, e1)
 
 
 def cut_gather(tree: Tree, corners, normals, area, src, points, point_normals, tracer,
                offset: float, rays: int, rng: np.random.Generator, eps: float = 0.03,
-               refine_factor: int = 4, chunk: int = 2048):
+               refine_factor: int = 4, chunk: int = 2048, group_extent: float = 0.0):
     """Irradiance ``H(x) = sum_j F(x, j) V(x, j) B_j`` at points, gathered through the cut.
 
     ``CutGatherer(tree, corners, normals, area, src, eps).gather(...)`` for one call; a bake
@@ -544,4 +758,5 @@ def cut_gather(tree: Tree, corners, normals, area, src, points, point_normals, t
     dividing the per-point cost by the cluster size.
     """
     return CutGatherer(tree, corners, normals, area, src, eps).gather(
-        points, point_normals, tracer, offset, rays, rng, refine_factor, chunk)
+        points, point_normals, tracer, offset, rays, rng, refine_factor, chunk,
+        group_extent=group_extent)

@@ -324,6 +324,36 @@ class _Builder:
         what the clusters' tables may overstate of tilted normals."""
         return (KAPPA * sep**2 + self.xi[P] + self.xi[Q]) * h
 
+    def link_error(self, table, P, Q, h, sep, strad=None):
+        """:meth:`error`, or for pairs reaching across a plane node's plane, whose kernel may
+        be anything up to it, :meth:`_straddle_bound`."""
+        if strad is None:
+            strad = self._straddles(P, Q) | self._straddles(Q, P)
+        err = self.error(P, Q, h, sep)
+        if strad.any():
+            err[strad] = self._straddle_bound(table, P[strad], Q[strad])
+        return err
+
+    def _straddle_bound(self, table, P, Q):
+        """Upper bound of the irradiance either node of each pair brings to a patch of the
+        other, for pairs that reach across a plane node's plane: a receiving plane's points
+        see the source's points at a cosine of at most (their height over the plane) /
+        (the nearest distance), ``(h + ext) / (d - R_P - R_Q)``; a cluster receiver at 1."""
+        t = self.t
+        d = np.sqrt(np.einsum("lk,lk->l", t.centre[Q] - t.centre[P], t.centre[Q] - t.centre[P]))
+        gap = np.maximum(d - t.radius[P] - t.radius[Q], 1e-150)
+
+        def cos_max(A, B):
+            hgt, ext = self._heights(A, B)
+            return np.where(t.planar[A], np.clip((hgt + ext) / gap, 0.0, 1.0), 1.0)
+
+        def source_max(nodes):  # the largest kernel-weighted power towards any direction
+            tab = table[nodes]
+            return np.where(t.planar[nodes], tab[:, 0], tab[:, 1:].sum(axis=1))
+
+        return np.maximum(source_max(Q) * cos_max(P, Q),
+                          source_max(P) * cos_max(Q, P)) / (np.pi * gap**2)
+
     # -- culling -----------------------------------------------------------------------------
     def _heights(self, P, Q):
         """For plane nodes P: the height of Q's centre over P's plane and the extent of Q
@@ -419,8 +449,8 @@ class _Builder:
             live = (h > 0) | strad | (sep > s.theta)
             P, Q, leafP, leafQ, h, sep, strad = (
                 a[live] for a in (P, Q, leafP, leafQ, h, sep, strad))
-            err = self.error(P, Q, h, sep)
-            ok = (sep <= s.theta) & (err <= eps_abs) & ~strad
+            err = self.link_error(table, P, Q, h, sep, strad)
+            ok = (sep <= s.theta) & (err <= eps_abs)
             both = leafP & leafQ
             n_links = len(self.P) + sum(len(a) for a in newP) + self.n_exact
             # (a round at most triples the frontier and links at most all of it: stopping
@@ -577,7 +607,7 @@ class _Builder:
         if len(self.P) == 0:
             return 0
         h, sep = self.irradiance(table, self.P, self.Q)
-        err = self.error(self.P, self.Q, h, sep)
+        err = self.link_error(table, self.P, self.Q, h, sep)
         both = self.t.is_leaf[self.P] & self.t.is_leaf[self.Q]
         bad = (err > self.s.eps * h_ref) & ~both
         n = int(bad.sum())
@@ -594,7 +624,7 @@ class _Builder:
                         table, h_ref)
             h, sep = self.irradiance(table, self.P, self.Q)
             both = self.t.is_leaf[self.P] & self.t.is_leaf[self.Q]
-            err = self.error(self.P, self.Q, h, sep)
+            err = self.link_error(table, self.P, self.Q, h, sep)
             self.worst = float((err / h_ref)[~both].max(initial=0.0))
         return n
 

@@ -211,3 +211,70 @@ def test_cut_gatherer_reuses_its_tables_and_matches_cut_gather():
 
     with pytest.raises(KeyboardInterrupt):
         g.gather(x, n, tracer, offset, 16, np.random.default_rng(1), check=cancel)
+
+
+class _Clear:
+    """A tracer that never blocks: the gather's unoccluded part alone."""
+
+    def segments_occluded(self, a, b, offset):
+        return np.zeros(len(a), dtype=bool)
+
+
+def _floor_lattice(s, spacing, k):
+    side = s.triangles[s.object_index == 0].reshape(-1, 3).max(axis=0)[0]
+    gx, gy = np.meshgrid(np.arange(k) * spacing, np.arange(k) * spacing)
+    x = np.column_stack([side / 3 + gx.ravel(), side / 3 + gy.ravel(), np.zeros(k * k)])
+    return x, np.tile([0.0, 0.0, 1.0], (k * k, 1))
+
+
+def test_grouped_far_field_matches_the_exact_unoccluded_sum():
+    # texel-like points share their far field in groups (a 4-spacing cube: up to 16 points);
+    # against the exact contour-integral sum over every patch, unoccluded
+    from radiosity_baker.core.hierarchy import CutGatherer, group_points
+
+    s, p, groups = _patches(1000, size=0.5)
+    tree = build_tree(p.corners, p.normal, p.area, groups)
+    src = 50.0 * p.emission + p.albedo
+    x, n = _floor_lattice(s, 0.1, 24)
+    g = CutGatherer(tree, p.corners, p.normal, p.area, src)
+    dense = _exact(x, n, p.corners) @ src
+    out = {}
+    for ext in (0.0, 0.4):
+        H, st = g.gather(x, n, _Clear(), 1e-6, 8, np.random.default_rng(1), group_extent=ext)
+        out[ext] = (H, st)
+        rel = np.abs(H / dense - 1)
+        # measured: ungrouped at most 0.03 %; grouped mean 0.03 %, at most 0.2 %
+        assert rel.mean() < 0.002 and rel.max() < 0.01, (ext, rel.mean(), rel.max())
+        assert abs(H.sum() / dense.sum() - 1) < 0.001, ext
+    assert out[0.4][1]["groups"] == len(np.unique(group_points(x, n, 0.4)))
+    assert out[0.4][1]["groups"] < len(x) / 8
+    # the point of the groups: far fewer cut entries per point
+    assert out[0.4][1]["entries"] < 0.5 * out[0.0][1]["entries"]
+
+
+def test_grouped_gather_with_shadows_is_as_accurate_as_per_point():
+    # each point's visible share weights the group's far entries as the point sees them: the
+    # error against a 1024-ray gather stays that of the per-point cut (measured at 30k
+    # triangles: 2.67 % both, two seeds each)
+    from radiosity_baker.core.hierarchy import CutGatherer
+    from radiosity_baker.core.rays import make_tracer
+
+    s, p, groups = _patches(1000, size=1.0)
+    tree = build_tree(p.corners, p.normal, p.area, groups)
+    src = 50.0 * p.emission + p.albedo
+    tracer = make_tracer(s.triangles)
+    offset = 3e-7 * s.diagonal
+    x, n = _floor_lattice(s, 0.1, 30)
+    g = CutGatherer(tree, p.corners, p.normal, p.area, src)
+    ref, _ = g.gather(x, n, tracer, offset, 1024, np.random.default_rng(7), refine_factor=1)
+    ok = ref[:, 0] > 1e-3 * ref[:, 0].max()
+    err = {}
+    for ext in (0.0, 0.4):
+        e = []
+        for seed in (1, 2):
+            H, _ = g.gather(x, n, tracer, offset, 64, np.random.default_rng(seed),
+                            group_extent=ext)
+            e.append(np.abs(H[ok] / ref[ok] - 1).mean())
+            assert abs(H[ok].sum() / ref[ok].sum() - 1) < 0.01, (ext, seed)
+        err[ext] = np.mean(e)
+    assert err[0.4] < 1.15 * err[0.0] + 0.002, err

@@ -73,8 +73,11 @@ def adaptive_evaluate(
     xy = np.asarray(xy, dtype=np.int64)
     x, y = xy[:, 0], xy[:, 1]
     w, h = int(x.max()) + 1, int(y.max()) + 1
-    grid = np.full((h, w), -1, dtype=np.int64)
-    grid[y, x] = np.arange(s)
+    # the samples by texel key, for neighbour lookups by binary search (no dense grid: a
+    # bake's objects side by side make one wide, sparse texel plane)
+    keys = y * w + x
+    by_key = np.argsort(keys, kind="stable")
+    sorted_keys = keys[by_key]
     known = np.zeros(s, dtype=bool)
     source = ~exact_only  # may serve to interpolate from
     values = None
@@ -94,7 +97,9 @@ def adaptive_evaluate(
         be interpolated from (known, same island, same plane)."""
         nx, ny = x[todo] + dx, y[todo] + dy
         inside = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < h)
-        c = np.where(inside, grid[np.clip(ny, 0, h - 1), np.clip(nx, 0, w - 1)], -1)
+        want = ny * w + nx
+        pos = np.minimum(np.searchsorted(sorted_keys, want), s - 1)
+        c = np.where(inside & (sorted_keys[pos] == want), by_key[pos], -1)
         cc = np.maximum(c, 0)
         good = (
             (c >= 0)

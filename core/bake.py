@@ -21,7 +21,7 @@ from .gather import (
     row_sums,
 )
 from .hidden import backface_fraction, hidden_samples
-from .hierarchy import CutGatherer, build_tree, point_spacing
+from .hierarchy import CutGatherer, build_tree, nearest_distance
 from .hr import LinkSettings, build_operator, h_reference
 from .lights import light_irradiance
 from .patches import (
@@ -848,7 +848,18 @@ def geometry(
         sk[key] = sk.get(key, 0) + int(stats.get("clear_points", stats.get("clear", 0)))
 
     baked = [i for i, o in enumerate(scene.objects) if o.bake]
-    gatherer = None
+    src = reflected
+    if world_on:
+        # a 4th channel of constant radiosity measures how much of the hemisphere the patches
+        # cover (with visibility); the world fills the rest. Its weight also spreads the
+        # shadow rays over all patches, not only the bright ones.
+        src = np.concatenate([reflected, np.full((m, 1), level)], axis=1)
+
+    def _open_sky(H, p, n):
+        back = backface_fraction(p, n, tracer, offset, settings.sky_rays)
+        return 1.0 - np.clip(H[:, 3] / level + back, 0.0, 1.0)
+
+    hier_in = []  # per object: what the hierarchical gather after the loop needs
     for count, oi in enumerate(baked):
         info = scene.objects[oi]
 
@@ -882,66 +893,45 @@ def geometry(
                 # visible neighbours, so their indirect light is not gathered
                 hidden = hidden_samples(pts, nrm, tracer, offset, HIDDEN_REACH * diag)
         with _stage(report, "indirect"):
-            src = reflected
-            if world_on:
-                # a 4th channel of constant radiosity measures how much of the hemisphere the
-                # patches cover (with visibility); the world fills the rest. Its weight also
-                # spreads the shadow rays over all patches, not only the bright ones.
-                src = np.concatenate([reflected, np.full((m, 1), level)], axis=1)
             visible = np.flatnonzero(~hidden)
-            ind_seed = int(rng.integers(1 << 62))
-            parts = []
+            moved = (np.abs(bary - samples.bary) > 1e-12).any(axis=1) | ~samples.inside
+            plan = []
+            if hier:
+                # gathered for every object at once after this loop (few large calls)
+                exact = record = open_sky = None
+                texel = np.sqrt(triangle_areas_normals(scene.triangles[tris])[0].sum()
+                                / max(1, w * h))
+                hier_in.append((oi, pts[visible], nrm[visible], samples.xy[visible],
+                                island[visible], moved[visible], texel))
+            else:
+                ind_seed = int(rng.integers(1 << 62))
+                parts = []
 
-            if hier and gatherer is None:
-                # the texel gather through the cluster tree (one set of tables per bake)
-                gatherer = CutGatherer(tree, patches.corners, patches.normal, patches.area,
-                                       src, eps=settings.gather_eps)
-
-            texel = np.sqrt(triangle_areas_normals(scene.triangles[tris])[0].sum()
-                            / max(1, w * h))
-
-            def indirect(idx, src=src, visible=visible, pts=pts, nrm=nrm, seed=ind_seed,
-                         parts=parts, gatherer=gatherer, texel=texel):
-                k = visible[idx]
-                rec = {}
-                # one sample pattern for every call: lattice and fill-in texels agree
-                if hier:
-                    H, st = gatherer.gather(
-                        pts[k], nrm[k], tracer, offset, settings.indirect_rays,
-                        np.random.default_rng(seed), check=tcheck,
-                        group_extent=min(GROUP_SPAN * point_spacing(pts[k]),
-                                         GROUP_TEXELS * texel),
-                    )
-                    rec["values"] = H[:, :3]
-                    for key in ("entries", "groups"):
-                        report.hierarchy[f"gather_{key}"] = (
-                            report.hierarchy.get(f"gather_{key}", 0) + int(st[key]))
-                    report.hierarchy["gather_points"] = (
-                        report.hierarchy.get("gather_points", 0) + len(k))
-                else:
+                def indirect(idx, src=src, visible=visible, pts=pts, nrm=nrm, seed=ind_seed,
+                             parts=parts):
+                    k = visible[idx]
+                    rec = {}
+                    # one sample pattern for every call: lattice and fill-in texels agree
                     H, st = gather_irradiance(
                         pts[k], nrm[k], patches.corners, src, tracer, offset,
                         settings.indirect_rays, np.random.default_rng(seed), record=rec,
                         check=tcheck,
                     )
-                report.rays["indirect"] += st["rays"]
-                parts.append((np.asarray(idx), rec))
-                if world_on:
-                    back = backface_fraction(pts[k], nrm[k], tracer, offset, settings.sky_rays)
-                    covered = np.clip(H[:, 3] / level + back, 0.0, 1.0)
-                    rec["open"] = 1.0 - covered
-                    H = H[:, :3] + np.pi * world[None, :] * rec["open"][:, None]
-                return H
+                    report.rays["indirect"] += st["rays"]
+                    parts.append((np.asarray(idx), rec))
+                    if world_on:
+                        rec["open"] = _open_sky(H, pts[k], nrm[k])
+                        H = H[:, :3] + np.pi * world[None, :] * rec["open"][:, None]
+                    return H
 
-            moved = (np.abs(bary - samples.bary) > 1e-12).any(axis=1) | ~samples.inside
-            plan = []
-            _, st = adaptive_evaluate(
-                samples.xy[visible], island[visible], nrm[visible], moved[visible], indirect,
-                settings.interpolate_tolerance, settings.interpolate_levels, plan=plan,
-            )
-            for key, val in st.items():
-                report.texels[key] = report.texels.get(key, 0) + val
-            exact, record, open_sky = _merge_records(parts, m, world_on)
+                _, st = adaptive_evaluate(
+                    samples.xy[visible], island[visible], nrm[visible], moved[visible],
+                    indirect, settings.interpolate_tolerance, settings.interpolate_levels,
+                    plan=plan,
+                )
+                for key, val in st.items():
+                    report.texels[key] = report.texels.get(key, 0) + val
+                exact, record, open_sky = _merge_records(parts, m, world_on)
         with _stage(report, "lights"):
             unit, stats = light_irradiance(
                 pts, nrm, scene.lights, tracer, offset, 4.0 * diag, settings.direct_rays, rng,
@@ -1021,12 +1011,89 @@ def geometry(
             sub_direct=sub_direct, sub_lights=sub_lights,
         )
         progress.check("texels", 0.6 + 0.3 * (count + 1) / max(1, len(baked)))
+    if hier_in:
+        with _stage(report, "indirect"):
+            # the texel gather through the cluster tree, for all objects' texels in one
+            # adaptive evaluation: few, large calls (a scene of a thousand small objects
+            # would otherwise pay each call's fixed cost many times)
+            gatherer = CutGatherer(tree, patches.corners, patches.normal, patches.area, src,
+                                   eps=settings.gather_eps)
+            per_object = _hier_indirect(hier_in, gatherer, tracer, offset, settings, report,
+                                        lambda: progress.check("texels", 0.9),
+                                        int(rng.integers(1 << 62)),
+                                        _open_sky if world_on else None, world)
+            for oi, (exact, values, open_sky, plan) in per_object.items():
+                ob = geo.objects[oi]
+                ob.exact, ob.record, ob.open_sky, ob.plan = (exact, {"values": values},
+                                                             open_sky, plan)
     # hidden-point probes, sky and back-face rays
     report.rays["other"] = int(tracer.rays_cast - sum(report.rays.values()))
     geo.rays = dict(report.rays)
     geo.nbytes = _nbytes(geo)
     geo.reusable = not hier
     return geo
+
+
+def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, seed,
+                   open_sky, world):
+    """The hierarchical texel gather of every object at once.
+
+    ``objects``: ``(oi, points, normals, xy, island, moved, texel)`` of each object's visible
+    samples. Their texels are laid side by side in one texel plane (islands numbered apart)
+    for one :func:`adaptive_evaluate`, so each lattice level is one call over all objects.
+    Returns per object ``(exact, values, open_sky, plan)`` in its own sample indices."""
+    sizes = np.array([len(o[1]) for o in objects])
+    start = np.concatenate([[0], np.cumsum(sizes)])
+    pts = np.concatenate([o[1] for o in objects])
+    nrm = np.concatenate([o[2] for o in objects])
+    shift_x, shift_label, xy, label = 0, 0, [], []
+    for o in objects:
+        xy.append(o[3] + np.array([shift_x, 0]))
+        label.append(o[4] + shift_label)
+        shift_x += int(o[3][:, 0].max(initial=-1)) + 1 + 8
+        shift_label += int(o[4].max(initial=-1)) + 1
+    xy, label = np.concatenate(xy), np.concatenate(label)
+    moved = np.concatenate([o[5] for o in objects])
+    texel = np.repeat([o[6] for o in objects], sizes)
+    parts = []
+
+    def indirect(idx):
+        # one sample pattern for every call: lattice and fill-in texels agree
+        p, n = pts[idx], nrm[idx]
+        extent = np.minimum(GROUP_SPAN * nearest_distance(p), GROUP_TEXELS * texel[idx])
+        H, st = gatherer.gather(p, n, tracer, offset, settings.indirect_rays,
+                                np.random.default_rng(seed), check=check, group_extent=extent)
+        for key in ("entries", "groups"):
+            report.hierarchy[f"gather_{key}"] = (
+                report.hierarchy.get(f"gather_{key}", 0) + int(st[key]))
+        report.hierarchy["gather_points"] = report.hierarchy.get("gather_points", 0) + len(idx)
+        report.rays["indirect"] += st["rays"]
+        sky = open_sky(H, p, n) if open_sky is not None else None
+        parts.append((np.asarray(idx), H[:, :3], sky))
+        if sky is not None:
+            return H[:, :3] + np.pi * world[None, :] * sky[:, None]
+        return H
+
+    plan = []
+    _, st = adaptive_evaluate(xy, label, nrm, moved, indirect, settings.interpolate_tolerance,
+                              settings.interpolate_levels, plan=plan)
+    for key, val in st.items():
+        report.texels[key] = report.texels.get(key, 0) + val
+    idx = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
+    values = np.concatenate([p[1] for p in parts]) if parts else np.zeros((0, 3))
+    sky = (np.concatenate([p[2] for p in parts]) if parts and open_sky is not None else None)
+    owner = np.searchsorted(start, idx, side="right") - 1
+    out = {}
+    for i, o in enumerate(objects):
+        mine = owner == i
+        steps = []
+        for step in plan:
+            sel = (step[0] >= start[i]) & (step[0] < start[i + 1])
+            if sel.any():  # (a fill's taps lie on its island, so in its object)
+                steps.append(tuple(a[sel] - start[i] for a in step))
+        out[o[0]] = (idx[mine] - start[i], values[mine],
+                     sky[mine] if sky is not None else None, steps)
+    return out
 
 
 def _merge_records(parts, m, world_on):

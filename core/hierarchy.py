@@ -1,10 +1,11 @@
-"""A cluster hierarchy over patches and a lightcut-style gather cut (issue 7 groundwork).
+"""A cluster hierarchy over patches and a lightcut-style gather cut.
 
 Hierarchical radiosity with clustering (Hanrahan, Salzman & Aupperle 1991; Smits, Arvo &
 Greenberg 1994) needs, for a receiving point, the *cut* of a cluster tree at which each node's
 contribution is known well enough, so that a gather touches a few hundred nodes instead of
-every patch. This module builds the tree and computes that cut; it is not yet used by
-``core.bake`` (the dense path still is).
+every patch. This module builds the tree (which ``core.hr`` links) and gathers the texels'
+indirect light through cuts of it (:class:`CutGatherer`, used by ``core.bake`` with the
+hierarchical solver).
 
 Measured against the dense exact gather (``tests/core/test_hierarchy.py``, hall scenes of
 17,554 and 15,776 patches, 24 floor points, eps = 0.03): at worst 0.06 % error with 351 and 274
@@ -24,10 +25,23 @@ Estimate of a node's factor at a point x (normal n), d = |c - x|, u = (c - x) / 
     F(x, B) ~ max(n . u, 0) * Proj_B(-u) / (pi d^2)
 
 which is exact up to O((R / d)^2) for a plane group (the first-order terms vanish about the
-area centroid). Cut (as in Lightcuts, Walter et al. 2005): a node is accepted when its error
-estimate ``kappa (R / d)^2 F W`` is at most ``eps`` times the point's current total estimate
-``sum F W`` over its cut (W: the node's area-weighted mean radiosity); otherwise it is split.
-Leaves that still fail (the near field, d < 1.5 R) are returned for exact evaluation.
+area centroid); the estimate used averages the kernel over 6 sigma points of the node's
+radiosity-weighted area. Cut (as in Lightcuts, Walter et al. 2005): a node is accepted when its
+error estimate is at most ``eps`` times the point's current total estimate over its cut,
+otherwise it is split. The estimate is ``KAPPA (R / d)^3 F``, or, where the node's sphere
+reaches across the point's tangent plane, the factor's bound with the cosine limited by the
+sphere's highest point over that plane. Leaves that still fail (the near field, d < 1.5 R) are
+returned for exact evaluation.
+
+Texel groups (Lightcuts' reconstruction cuts, in the spirit of irradiance caching): coplanar
+texels within a cube of a few texel spacings share one cut of the far field, accepted only when
+the bound also holds for a linear fit across the group's disc (``KLIN (r / d)^2 F``). That cut
+is evaluated at the disc's centre and at 3 points of its rim and fitted per point by a plane
+plus a radial quadratic term (a convex kernel's plain linear fit would overstate every node
+alike: +0.36 % at 8-texel groups, +0.01 % with the quadratic term); the nodes too close for
+the group (no larger than its disc) are cut per point. Shadow rays stay per point: to the
+group's far entries, drawn by their estimates at the centre and weighted by the point's own
+estimate of the drawn entry, and to the point's own entries.
 """
 
 from __future__ import annotations
@@ -37,7 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Tree", "Weighted", "build_tree", "weight_table", "node_estimate", "gather_cut",
-           "CutGatherer", "cut_gather", "group_points", "point_spacing"]
+           "CutGatherer", "cut_gather", "group_points", "nearest_distance"]
 
 KAPPA = 4.0  # second-order error constant of the centre kernel (measured on planar groups)
 #: Error constant of a linear interpolation of a node's kernel across a disc of radius r at
@@ -70,6 +84,8 @@ class Tree:
         the principal axes ``e_a`` of its second moment (variances ``s_a^2``). Their mean of
         a kernel integrates every quadratic exactly, so the estimate's first and second
         order terms vanish (unscented quadrature).
+    lo, hi : (K, 3) float
+        The bounding box of the node's corners.
     """
 
     order: np.ndarray
@@ -83,13 +99,19 @@ class Tree:
     proj: np.ndarray
     planar: np.ndarray
     sigma: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
 
     def __len__(self) -> int:
         return len(self.start)
 
     @property
     def is_leaf(self) -> np.ndarray:
-        return self.left < 0
+        # (kept: the cuts ask for it every round, and the tree's arrays do not change)
+        leaf = self.__dict__.get("_is_leaf")
+        if leaf is None or len(leaf) != len(self.left):
+            leaf = self.__dict__["_is_leaf"] = self.left < 0
+        return leaf
 
 
 def build_tree(corners, normals, area, group) -> Tree:
@@ -186,13 +208,18 @@ def build_tree(corners, normals, area, group) -> Tree:
     leaves = np.flatnonzero(left < 0)
     lc = corners[order[start[leaves]]] if m else np.zeros((len(leaves), 3, 3))
     radius[leaves] = np.sqrt(((lc - centre[leaves][:, None, :]) ** 2).sum(axis=2).max(axis=1))
+    lo, hi = np.zeros((K, 3)), np.zeros((K, 3))
+    if m:
+        lo[leaves], hi[leaves] = cmin[order[start[leaves]]], cmax[order[start[leaves]]]
     for k in reversed(levels):
         cl, cr = left[k], right[k]
         radius[k] = np.maximum(
             np.sqrt(((centre[cl] - centre[k]) ** 2).sum(axis=1)) + radius[cl],
             np.sqrt(((centre[cr] - centre[k]) ** 2).sum(axis=1)) + radius[cr])
+        lo[k], hi[k] = np.minimum(lo[cl], lo[cr]), np.maximum(hi[cl], hi[cr])
     sigma = _sigma_points(corners, area, order, start, end)
-    return Tree(order, start, end, left, right, node_area, centre, radius, proj, planar, sigma)
+    return Tree(order, start, end, left, right, node_area, centre, radius, proj, planar, sigma,
+                lo, hi)
 
 
 def _sigma_points(corners, weight, order, start, end) -> np.ndarray:
@@ -292,22 +319,28 @@ def _geometry(tree: Tree, nodes, x, n, F, total_shown, pad=0.0):
     v = tree.centre[nodes] - x
     d = np.sqrt(np.maximum(np.einsum("pk,pk->p", v, v), 1e-300))
     R = tree.radius[nodes]
-    above = np.einsum("pk,pk->p", n, v)  # height of the centre over x's tangent plane
+    # the lowest and highest point of the node's bounding box over x's tangent plane (tighter
+    # than its sphere: boxes standing on the floor do not reach below the floor's plane)
+    lo, hi = tree.lo[nodes], tree.hi[nodes]
+    mid = np.einsum("pk,pk->p", n, 0.5 * (lo + hi) - x)
+    spread = np.einsum("pk,pk->p", np.abs(n), 0.5 * (hi - lo))
+    low, high = mid - spread, mid + spread
+    tol = 1e-9 * R
     Pa = tree.proj[nodes]  # the area table: a plane group's unit normal, whatever the table
     normal = (Pa[:, :, 0] - Pa[:, :, 1]) / np.maximum(tree.area[nodes], 1e-300)[:, None]
     h = -np.einsum("pk,pk->p", normal, v)  # height of x over a plane group's plane
     planar = tree.planar[nodes]
     # (the points of a disc share the tangent plane, so ``above`` is theirs too; their
     # heights over a plane group's plane differ from ``h`` by at most ``pad``)
-    behind = (above <= -R) | (planar & (h + pad <= 0.0))
-    rough = (np.abs(above) < R) | (planar & (h < R + pad))
+    behind = (high <= tol) | (planar & (h + pad <= 0.0))
+    rough = (low < -tol) | (planar & (h < R + pad))
     # (d - R) may vanish in the near field: those pairs get err = inf below anyway. A node
-    # straddling the point's horizon shows itself at a cosine of at most (above + R) / (d - R)
-    # (the highest point of its sphere over the tangent plane, seen from the nearest distance):
-    # far objects standing on the receiver's plane are bounded by their low elevation, not by
-    # the whole hemisphere
+    # straddling the point's horizon shows itself at a cosine of at most high / (d - R) (its
+    # highest point over the tangent plane, seen from the nearest distance): far objects
+    # standing on the receiver's plane are bounded by their low elevation, not by the whole
+    # hemisphere
     gap = np.maximum(d - R - pad, 1e-150)
-    cos_max = np.clip((above + R) / gap, 0.0, 1.0)
+    cos_max = np.clip(high / gap, 0.0, 1.0)
     upper = total_shown * cos_max / (np.pi * gap**2)
     smooth = (KAPPA * np.minimum(R / d, 1e3) ** 3 + KLIN * np.minimum(pad / d, 1e3) ** 2) * F
     err = np.where(rough, upper, smooth)
@@ -429,29 +462,40 @@ def _kernel_channels(sig, P, x, n):
     return out / (2.0 * np.pi * sig.shape[1])
 
 
-def point_spacing(x) -> float:
-    """Median distance of points (s, 3) to their nearest neighbour (0 for fewer than 2)."""
+def nearest_distance(x) -> np.ndarray:
+    """(s,) distance of each point (s, 3) to its nearest other point (inf when alone)."""
     from scipy.spatial import cKDTree
 
     x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
     if len(x) < 2:
-        return 0.0
+        return np.full(len(x), np.inf)
     d, _ = cKDTree(x).query(x, k=2)
-    return float(np.median(d[:, 1]))
+    return d[:, 1]
 
 
-def group_points(x, n, extent: float) -> np.ndarray:
-    """Labels of groups of coplanar points within cubes of edge ``extent``: the same normal
-    (to 1e-3) and plane offset (to 1e-3 ``extent``). ``extent <= 0``: every point alone."""
+def group_points(x, n, extent) -> np.ndarray:
+    """Labels of groups of coplanar points within cubes of edge ``extent`` (a scalar, or one
+    per point, rounded up to a power of 2 so points of one cube agree): the same normal (to
+    1e-3) and plane offset (to 1e-3 of the cube). Points of extent <= 0 stay alone."""
     x = np.asarray(x, dtype=np.float64).reshape(-1, 3)
     n = np.asarray(n, dtype=np.float64).reshape(-1, 3)
-    if extent <= 0 or len(x) == 0:
-        return np.arange(len(x))
+    s = len(x)
+    ext = np.broadcast_to(np.asarray(extent, dtype=np.float64), (s,))
+    alone = ~(np.isfinite(ext) & (ext > 0))
+    if s == 0 or alone.all():
+        return np.arange(s)
+    level = np.where(alone, 0, np.ceil(np.log2(np.where(alone, 1.0, ext)))).astype(np.int64)
+    cube = np.ldexp(1.0, level)
+    tag = np.zeros(s, dtype=np.int64)
+    tag[alone] = 1 + np.arange(int(alone.sum()))  # each its own group
     key = np.column_stack([
+        tag,
+        level,
         np.round(n * 1e3),
-        np.round(np.einsum("pk,pk->p", n, x) / (1e-3 * extent)),
-        np.floor(x / extent),
+        np.round(np.einsum("pk,pk->p", n, x) / (1e-3 * cube)),
+        np.floor(x / cube[:, None]),
     ]).astype(np.int64)
+    key[alone, 1:] = 0
     _, label = np.unique(key, axis=0, return_inverse=True)
     return label.ravel()
 
@@ -502,12 +546,13 @@ class CutGatherer:
 
     def gather(self, points, point_normals, tracer, offset: float, rays: int,
                rng: np.random.Generator, refine_factor: int = 4, chunk: int = 2048,
-               check=None, group_extent: float = 0.0):
+               check=None, group_extent=0.0):
         """``(H, stats)`` at the points, as :func:`cut_gather`; ``check()`` (if given) is
         called once per chunk of points, e.g. to raise on cancellation.
 
-        ``group_extent > 0`` gathers the far field once per group of coplanar points within
-        cubes of that edge (:func:`group_points`; a few texels): the group's cut, with the
+        ``group_extent > 0`` (a scalar or one per point) gathers the far field once per group
+        of coplanar points within cubes of that edge (:func:`group_points`; a few texels): the
+        group's cut, with the
         bound holding across the group's disc, is evaluated at 3 points of the disc and
         interpolated linearly to each point; only the nodes too close for that are cut per
         point. Shadow rays stay per point."""
@@ -579,8 +624,9 @@ class CutGatherer:
         ang = 2.0 * np.pi * np.arange(3) / 3.0
         f0 = Hs[:, 3]
         curv = np.where(disc[:, None], Hs[:, :3].mean(axis=1) - f0, 0.0)
-        beta_s = np.where(disc[:, None], (2.0 / 3.0) * np.einsum("gjc,j->gc", Hs[:, :3], np.cos(ang)), 0)
-        beta_t = np.where(disc[:, None], (2.0 / 3.0) * np.einsum("gjc,j->gc", Hs[:, :3], np.sin(ang)), 0)
+        rim3 = Hs[:, :3] * disc[:, None, None]
+        beta_s = (2.0 / 3.0) * np.einsum("gjc,j->gc", rim3, np.cos(ang))
+        beta_t = (2.0 / 3.0) * np.einsum("gjc,j->gc", rim3, np.sin(ang))
         dx = x - cg[gl]
         inv = np.divide(1.0, rg, out=np.zeros(G), where=disc)[gl]
         s_ = np.einsum("pk,pk->p", dx, e1[gl]) * inv
@@ -590,7 +636,8 @@ class CutGatherer:
 
         # -- the rest per point: the nodes left by the group's cut, for each of its points --
         rep = cnt[hg]
-        hp = np.repeat(first_pt[hg], rep) + (np.arange(rep.sum()) - np.repeat(np.cumsum(rep) - rep, rep))
+        hp = np.repeat(first_pt[hg], rep) + (np.arange(rep.sum())
+                                             - np.repeat(np.cumsum(rep) - rep, rep))
         (ap, ak, _), (np_, nk) = gather_cut(tree, x, n, self.t_lum, self.eps,
                                             start=(hp, np.repeat(hk, rep)),
                                             base=H_far.sum(axis=1))
@@ -637,7 +684,8 @@ class CutGatherer:
                 cast += np.bincount(owner, weights=valid, minlength=c)
             todo = np.flatnonzero((seen > 0) & (seen < cast)) if refine_factor > 1 else []
             n_rays = rays * refine_factor
-        frac = [np.divide(v, a, out=np.ones_like(v), where=a > 0) for v, a in zip(vis_w, all_w)]
+        frac = [np.divide(v, a, out=np.ones_like(v), where=a > 0)
+                for v, a in zip(vis_w, all_w, strict=True)]
         return H_far * frac[0] + H_near * frac[1]
 
     def _cast(self, rs, key, u, jj, x, n, tracer, offset, rng, stats):

@@ -31,9 +31,13 @@ receiver is ``H = V / (pi d^2) k_p S_q`` (``S_q`` the source's kernel-weighted p
 error is estimated as ``(KAPPA ((R_p + R_q) / d)^2 + xi_p + xi_q) H`` (``xi``: how much a
 cluster's table may overstate its tilted normals, 0 for plane nodes and axis-aligned
 clusters) and must be at most ``eps * H_ref``, ``H_ref`` the scene's area-mean radiosity.
-Leaf pairs that only reach across each other's planes while well apart get the centre kernel
-of their parts in front of each other. Accepted node links get the unscented kernel (the
-average over the two nodes' 6 x 6 sigma-point pairs). Refinement runs twice: once with
+A pair reaching across a plane node's plane (a box standing on the floor, seen from the floor)
+may have any kernel up to its bound, so there the error is that bound: the irradiance with the
+receiving plane's cosine at most (the source's height over the plane) / (the nearest distance).
+Far and low pairs pass it; the others are split. Leaf pairs that only reach across each
+other's planes while well apart get the centre kernel of their parts in front of each other.
+Accepted node links get the unscented kernel (the average over the two nodes' 6 x 6
+sigma-point pairs). Refinement runs twice: once with
 an estimate of the radiosity before the solve (exitance, first bounce of the lights and an
 ambient term), then again with the solved radiosity, re-splitting the links that fail with
 it (Hanrahan's iteration).

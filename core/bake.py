@@ -62,8 +62,10 @@ GROUP_SPAN = 4.0
 GROUP_TEXELS = 8.0
 BYTES_PER_PAIR = 8 + 4 + 8 + 8  # F, V, A*F (solver), one temporary
 # hierarchical solver, per patch: 2 tree nodes (ranges, centre, radius, tables, 6 sigma
-# points), the 7-channel basis and the push-pull temporaries of 4 channels, solver vectors
-HIER_BYTES_PER_PATCH = 2 * (5 * 8 + 4 * 8 + 6 * 8 + 18 * 8) + 7 * 8 + 3 * 7 * 4 * 8 + 20 * 24
+# points, bounding box), the 7-channel basis and the push-pull temporaries of 4 channels,
+# solver vectors
+HIER_BYTES_PER_PATCH = (2 * (5 * 8 + 4 * 8 + 6 * 8 + 18 * 8 + 6 * 8) + 7 * 8 + 3 * 7 * 4 * 8
+                        + 20 * 24)
 
 
 def available_memory() -> int:

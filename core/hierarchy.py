@@ -412,7 +412,8 @@ def gather_cut(tree: Tree, x, n, table, eps: float = 0.01, max_pairs: int = 50_0
     else:
         p, k = (np.asarray(a, dtype=np.int64) for a in start)
     pad = np.zeros(s) if pad is None else np.asarray(pad, dtype=np.float64)
-    acc_p, acc_k, acc_f, near_p, near_k = [], [], [], [], []
+    none = np.zeros(0, dtype=np.int64)
+    acc_p, acc_k, acc_f, near_p, near_k = [none], [none], [np.zeros(0)], [none], [none]
     accepted_total = np.zeros(s) if base is None else np.asarray(base, dtype=np.float64).copy()
     while len(p):
         if len(p) > max_pairs:

@@ -278,3 +278,15 @@ def test_grouped_gather_with_shadows_is_as_accurate_as_per_point():
             assert abs(H[ok].sum() / ref[ok].sum() - 1) < 0.01, (ext, seed)
         err[ext] = np.mean(e)
     assert err[0.4] < 1.15 * err[0.0] + 0.002, err
+
+
+def test_gather_cut_from_an_empty_frontier_returns_empty_cuts():
+    # a chunk whose groups leave nothing to their points
+    s, p, groups = _patches(1000)
+    tree = build_tree(p.corners, p.normal, p.area, groups)
+    table = weight_table(tree, p.corners, p.normal, p.area, np.ones(len(p.area)))
+    x, n = _floor_points(s, 3, np.random.default_rng(0))
+    empty = np.zeros(0, dtype=np.int64)
+    (ap, ak, af), (np_, nk) = gather_cut(tree, x, n, table, start=(empty, empty),
+                                         base=np.ones(3))
+    assert len(ap) == len(ak) == len(af) == len(np_) == len(nk) == 0

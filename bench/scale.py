@@ -117,6 +117,8 @@ def write(rows, args) -> None:
         hz = r.get("hierarchy") or {}
         links = (f"{hz['node_links']:,} + {hz['exact_links']:,}" if "node_links" in hz else "")
         bound = f"{hz['error_bound']:.4f}" if "error_bound" in hz else ""
+        if hz.get("forced_links"):
+            bound += f" ({hz['forced_links']:,} links forced by the budget)"
         tm = r.get("timings") or {}
         stages = (f"{tm.get('links', 0):.0f}, {tm.get('solve', 0):.0f}, "
                   f"{tm.get('indirect', 0):.0f}" if tm else "")

@@ -23,6 +23,13 @@ def tangent_frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t, np.cross(n, t)
 
 
+def _hit_normals(tris: np.ndarray, hit: np.ndarray) -> np.ndarray:
+    """Unnormalised normals of the hit triangles only (a scene's million triangles would
+    cost more than the rays)."""
+    t = tris[hit]
+    return np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+
+
 def hidden_samples(
     points: np.ndarray,
     normals: np.ndarray,
@@ -75,10 +82,8 @@ def hidden_samples(
     d = d.reshape(-1, 3)
     tri, dist = tracer.intersect(origins, d)
     hit = (tri >= 0) & (dist < length)
-    tris = tracer.triangles
-    tn = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
     facing = np.zeros(len(tri))
-    facing[hit] = np.einsum("ij,ij->i", tn[tri[hit]], d[hit])
+    facing[hit] = np.einsum("ij,ij->i", _hit_normals(tracer.triangles, tri[hit]), d[hit])
     back = hit & (facing > 0)
     enclosed = back.reshape(s, directions).sum(axis=1) >= min_back
     if hemisphere_rays > 0:
@@ -133,9 +138,7 @@ def backface_fraction(
     origins = np.repeat(points + n * offset, rays, axis=0)
     tri, _ = tracer.intersect(origins, d)
     hit = tri >= 0
-    tris = tracer.triangles
-    tn = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
     facing = np.zeros(len(tri))
-    facing[hit] = np.einsum("ij,ij->i", tn[tri[hit]], d[hit])
+    facing[hit] = np.einsum("ij,ij->i", _hit_normals(tracer.triangles, tri[hit]), d[hit])
     counted = hit if any_face else hit & (facing > 0)
     return counted.reshape(s, rays).mean(axis=1)

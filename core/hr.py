@@ -254,6 +254,7 @@ class _Builder:
         self.P = np.zeros(0, np.int64)
         self.Q = np.zeros(0, np.int64)
         self.V = np.zeros(0)
+        self.F = np.zeros(0, dtype=bool)  # links made where they were by the memory budget
         self.EI, self.EJ, self.EC = [], [], []
         self.n_exact = 0
         self.stats = {"rays": 0, "rounds": 0, "candidates": 0, "forced": 0, "split_visibility": 0,
@@ -434,7 +435,7 @@ class _Builder:
         max_links = max(1, int(s.budget_bytes // BYTES_PER_LINK))
         P = np.asarray(P, dtype=np.int64)
         Q = np.asarray(Q, dtype=np.int64)
-        newP, newQ, newV = [], [], []
+        newP, newQ, newV, newF = [], [], [], []
         while len(P):
             self.stats["rounds"] += 1
             self.stats["candidates"] += len(P)
@@ -460,11 +461,16 @@ class _Builder:
             # (a round at most triples the frontier and links at most all of it: stopping
             # when the next round could pass the budget keeps every link inside it)
             force = n_links + 4 * len(P) > max_links
+            forced = np.zeros(len(P), dtype=bool)
             if force:
                 # over the budget: link everything where it is
-                self.stats["forced"] += int((~ok & ~both).sum())
+                forced = ~ok & ~both
+                self.stats["forced"] += int(forced.sum())
                 ok = ok | ~both
-            self.worst = max(self.worst, float((err[ok & ~both] / h_ref).max(initial=0.0)))
+            # (the bound reached where the budget let the refinement decide; forced links are
+            # counted apart)
+            reached = err[ok & ~both & ~forced] / h_ref
+            self.worst = max(self.worst, float(reached.max(initial=0.0)))
             # exact links: leaf pairs that fail
             ex = ~ok & both
             clip = ex & strad & (sep <= CLIP_THETA)
@@ -496,6 +502,7 @@ class _Builder:
                 newP.append(P[acc])
                 newQ.append(Q[acc])
                 newV.append(vis)
+                newF.append(forced[acc])
             self.stats["split_error"] += int((split & (sep <= s.theta)).sum())
             self.stats["split_near"] += int((split & (sep > s.theta)).sum())
             # split the larger node of each failing pair (a leaf cannot be split)
@@ -511,6 +518,7 @@ class _Builder:
             self.P = np.concatenate([self.P] + newP)
             self.Q = np.concatenate([self.Q] + newQ)
             self.V = np.concatenate([self.V] + newV)
+            self.F = np.concatenate([self.F] + newF)
 
     def _front(self, tri, n, c):
         """Area and centroid of the part of triangles ``tri`` (k, 3, 3) in front of the planes
@@ -617,7 +625,7 @@ class _Builder:
         n = int(bad.sum())
         if n:
             P, Q = self.P[bad], self.Q[bad]
-            self.P, self.Q, self.V = self.P[~bad], self.Q[~bad], self.V[~bad]
+            self.P, self.Q, self.V, self.F = (a[~bad] for a in (self.P, self.Q, self.V, self.F))
             self.stats["resplit"] += n
             self.worst = 0.0
             # re-enter one level down: the larger node split
@@ -629,7 +637,7 @@ class _Builder:
             h, sep = self.irradiance(table, self.P, self.Q)
             both = self.t.is_leaf[self.P] & self.t.is_leaf[self.Q]
             err = self.link_error(table, self.P, self.Q, h, sep)
-            self.worst = float((err / h_ref)[~both].max(initial=0.0))
+            self.worst = float((err / h_ref)[~both & ~self.F].max(initial=0.0))
         return n
 
     def operator(self, area_eff) -> HierarchicalOperator:
@@ -658,7 +666,8 @@ class _Builder:
                         shape=(m, m)).tocsr()
         stats = dict(self.stats)
         stats.update(node_links=int(len(self.P)), exact_links=int(len(c)),
-                     error_bound=float(self.worst), eps=float(self.s.eps))
+                     error_bound=float(self.worst), eps=float(self.s.eps),
+                     forced_links=int(self.F.sum()))
         op = HierarchicalOperator(
             tree=t, area=np.asarray(area_eff, dtype=np.float64), basis=self.basis,
             rec=P.astype(np.int32), src=Q.astype(np.int32), g=g,

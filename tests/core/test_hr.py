@@ -134,7 +134,10 @@ def test_link_budget_is_respected_and_reported():
     tight, op = _links(P, tree, lum, budget_bytes=budget)
     assert op.stats["forced"] > 0
     assert op.stats["node_links"] + op.stats["exact_links"] <= budget // hr.BYTES_PER_LINK + 1
-    assert op.stats["error_bound"] > op_free.stats["error_bound"]
+    # the links the budget made where they were are counted apart; the others meet the bound
+    assert op.stats["forced_links"] > 0 and op_free.stats["forced_links"] == 0
+    for o in (op, op_free):
+        assert o.stats["error_bound"] <= o.stats["eps"] * (1 + 1e-9)
 
 
 def test_auto_chooses_the_hierarchy_above_the_patch_threshold_and_refuses_below_its_nodes():

@@ -645,18 +645,30 @@ class _Builder:
 
         t = self.t
         m = len(self.area)
-        P = np.concatenate([self.P, self.Q])
-        Q = np.concatenate([self.Q, self.P])
-        V = np.concatenate([self.V, self.V])
-        live = V > 0
-        P, Q, V = P[live], Q[live], V[live]
-        v = t.centre[Q] - t.centre[P]
-        d2 = np.maximum(np.einsum("lk,lk->l", v, v), 1e-300)
-        u = v / np.sqrt(d2)[:, None]
-        g = V * self.unscented(P, Q, u, d2) / (
-            np.pi * np.maximum(d2, (t.radius[P] + t.radius[Q]) ** 2))
-        rch, rco = _kernel_terms(t.planar[P], self.nn[P], u)
-        sch, sco = _kernel_terms(t.planar[Q], self.nn[Q], -u)
+        live = self.V > 0
+        # both directions of every visible link, in the operator's compact types, built in
+        # blocks: full-length float64 temporaries of 50M directed links would pass the memory
+        # the links themselves take many times over
+        P = np.concatenate([self.P[live], self.Q[live]]).astype(np.int32)
+        Q = np.concatenate([self.Q[live], self.P[live]]).astype(np.int32)
+        V = np.concatenate([self.V[live], self.V[live]])
+        L = len(P)
+        g = np.empty(L)
+        rch, sch = np.empty((L, 3), np.int8), np.empty((L, 3), np.int8)
+        rco, sco = np.empty((L, 3), np.float32), np.empty((L, 3), np.float32)
+        for b0 in range(0, L, 1 << 20):
+            sl = slice(b0, b0 + (1 << 20))
+            p, q = P[sl], Q[sl]
+            v = t.centre[q] - t.centre[p]
+            d2 = np.maximum(np.einsum("lk,lk->l", v, v), 1e-300)
+            u = v / np.sqrt(d2)[:, None]
+            g[sl] = V[sl] * self.unscented(p, q, u, d2) / (
+                np.pi * np.maximum(d2, (t.radius[p] + t.radius[q]) ** 2))
+            ch, co = _kernel_terms(t.planar[p], self.nn[p], u)
+            rch[sl], rco[sl] = ch, co
+            ch, co = _kernel_terms(t.planar[q], self.nn[q], -u)
+            sch[sl], sco[sl] = ch, co
+        del V
         if self.EI:
             i, j, c = (np.concatenate(a) for a in (self.EI, self.EJ, self.EC))
         else:
@@ -670,9 +682,7 @@ class _Builder:
                      forced_links=int(self.F.sum()))
         op = HierarchicalOperator(
             tree=t, area=np.asarray(area_eff, dtype=np.float64), basis=self.basis,
-            rec=P.astype(np.int32), src=Q.astype(np.int32), g=g,
-            rch=rch.astype(np.int8), rco=rco.astype(np.float32),
-            sch=sch.astype(np.int8), sco=sco.astype(np.float32), exact=ex, stats=stats,
+            rec=P, src=Q, g=g, rch=rch, rco=rco, sch=sch, sco=sco, exact=ex, stats=stats,
         )
         # (the sparse link matrix is built at the first product, which frees the per-link
         # arrays; ``stats["bytes"]`` is filled then)

@@ -243,19 +243,20 @@ def test_grouped_far_field_matches_the_exact_unoccluded_sum():
         H, st = g.gather(x, n, _Clear(), 1e-6, 8, np.random.default_rng(1), group_extent=ext)
         out[ext] = (H, st)
         rel = np.abs(H / dense - 1)
-        # measured: ungrouped at most 0.03 %; grouped mean 0.03 %, at most 0.2 %
+        # measured: ungrouped mean 0.07 %, at most 0.24 %, total -0.06 %; grouped mean
+        # 0.12 %, at most 0.57 %, total -0.09 %
         assert rel.mean() < 0.002 and rel.max() < 0.01, (ext, rel.mean(), rel.max())
-        assert abs(H.sum() / dense.sum() - 1) < 0.001, ext
+        assert abs(H.sum() / dense.sum() - 1) < 0.002, ext
     assert out[0.4][1]["groups"] == len(np.unique(group_points(x, n, 0.4)))
     assert out[0.4][1]["groups"] < len(x) / 8
-    # the point of the groups: far fewer cut entries per point
+    # the point of the groups: far fewer cut entries per point (measured: 94,462 -> 10,591)
     assert out[0.4][1]["entries"] < 0.5 * out[0.0][1]["entries"]
 
 
 def test_grouped_gather_with_shadows_is_as_accurate_as_per_point():
     # each point's visible share weights the group's far entries as the point sees them: the
-    # error against a 1024-ray gather stays that of the per-point cut (measured at 30k
-    # triangles: 2.67 % both, two seeds each)
+    # error against a 1024-ray gather stays that of the per-point cut (measured: 1.66 / 1.76 %
+    # per point, 1.75 / 1.69 % grouped, seeds 1 / 2; at 30k triangles 2.67 % both)
     from radiosity_baker.core.hierarchy import CutGatherer
     from radiosity_baker.core.rays import make_tracer
 

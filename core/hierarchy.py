@@ -795,16 +795,13 @@ def cut_gather(tree: Tree, corners, normals, area, src, points, point_normals, t
     stats : dict
         ``rays`` cast and ``entries`` (cut nodes and leaves per point, summed).
 
-    Measured (``bench/hierarchy_gather.py TRIANGLES 3000 --reference``: 3,000 floor points,
-    64 rays, against a 1024-ray dense gather): mean error 2.56 % / 2.78 % (5,966 / 116,168
-    patches) against the dense 64-ray gather's 2.11 % / 2.14 %, bias -0.60 % / -0.68 %
-    against -0.03 %. Time: 2.9 s against the dense 1.7 s at 5,966 patches, 6.9 s against
-    13.6 s at 116,168, of which the tables (:class:`CutGatherer`, once per ``src``) take
-    2.6 s; the gather itself about 0.9 ms per point at 6k patches and 1.4 ms at 116k (was 1.35
-    and 1.95 ms before the kernel without square roots and the one pass over all channels),
-    about half of it the cut's numpy rounds, a third the per-channel estimates of the accepted
-    nodes. The next step is one cut per texel cluster (Lightcuts' reconstruction cuts),
-    dividing the per-point cost by the cluster size.
+    Measured on this code (``tests/core/test_hierarchy.py``, 1k-triangle hall, floor lattice
+    at 0.1 m): unoccluded against the exact sum over every patch, mean 0.07 % (at most
+    0.24 %) per point and 0.12 % (at most 0.57 %) with 0.4 m groups, whose cuts hold 9x fewer
+    entries; with shadows against a 1024-ray gather, 1.66 / 1.76 % per point and
+    1.75 / 1.69 % grouped (64 rays, two seeds). At 996,168 triangles (999k patches, 1,000
+    random surface points, no groups): 260 entries and 1.1 ms per point (1,087 entries and
+    4.6 ms before the horizon tests used the nodes' bounding boxes); the tables take 7 s.
     """
     return CutGatherer(tree, corners, normals, area, src, eps).gather(
         points, point_normals, tracer, offset, rays, rng, refine_factor, chunk,

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+# points traced at a time: the rays, their hits and normals of a 1M-patch scene's 3M points
+# at 16 rays each held 8 GiB at once
+POINT_CHUNK = 1 << 16
+
 
 def tangent_frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors perpendicular to the unit rows ``n`` and to each other.
@@ -69,6 +73,11 @@ def hidden_samples(
     s = len(points)
     if s == 0 or len(tracer.triangles) == 0:
         return np.zeros(s, dtype=bool)
+    if s > POINT_CHUNK:
+        return np.concatenate([
+            hidden_samples(points[c : c + POINT_CHUNK], normals[c : c + POINT_CHUNK], tracer,
+                           offset, length, directions, min_back, hemisphere_rays)
+            for c in range(0, s, POINT_CHUNK)])
     n = normals
     t, b = tangent_frame(n)
     phi = 2.0 * np.pi * (np.arange(directions) + 0.5) / directions
@@ -123,6 +132,11 @@ def backface_fraction(
     s = len(points)
     if s == 0 or len(tracer.triangles) == 0:
         return np.zeros(s)
+    if s > POINT_CHUNK:
+        return np.concatenate([
+            backface_fraction(points[c : c + POINT_CHUNK], normals[c : c + POINT_CHUNK], tracer,
+                              offset, rays, any_face)
+            for c in range(0, s, POINT_CHUNK)])
     n = normals
     t, b = tangent_frame(n)
     k = np.arange(rays) + 0.5

@@ -55,6 +55,7 @@ from .hierarchy import Tree
 __all__ = ["HierarchicalOperator", "LinkSettings", "build_operator", "BYTES_PER_LINK"]
 
 KAPPA = 2.0
+REFINE_CHUNK = 1 << 19  # candidate pairs the refinement takes at a time
 CLIP_THETA = 0.35  # largest separation of a leaf pair the clipped centre kernel may serve
 CHANNELS = 7  # 0: a plane node's own cosine; 1 + 2 a + s: max(+-n_a, 0)
 # memory of one link: both directed copies (node ids, kernel, 3 + 3 channel terms) plus the
@@ -251,15 +252,17 @@ class _Builder:
         self.xi = np.where(tree.planar, 0.0,
                            (cs[tree.end] - cs[tree.start]) / np.maximum(tree.area, 1e-300))
         # accepted node links (undirected) and exact leaf links
-        self.P = np.zeros(0, np.int64)
-        self.Q = np.zeros(0, np.int64)
+        self.P = np.zeros(0, np.int32)
+        self.Q = np.zeros(0, np.int32)
         self.V = np.zeros(0)
         self.F = np.zeros(0, dtype=bool)  # links made where they were by the memory budget
+        self.G = np.zeros(0)  # a link's kernel once the operator has computed it (NaN before)
         self.EI, self.EJ, self.EC = [], [], []
         self.n_exact = 0
         self.stats = {"rays": 0, "rounds": 0, "candidates": 0, "forced": 0, "split_visibility": 0,
                       "split_error": 0, "split_near": 0, "resplit": 0}
         self.worst = 0.0
+        self.progress = 0.0
 
     # -- node tables -------------------------------------------------------------------------
     def tables(self, lum):
@@ -433,13 +436,24 @@ class _Builder:
         eps_abs = s.eps * h_ref
         vis_abs = s.vis_eps * h_ref
         max_links = max(1, int(s.budget_bytes // BYTES_PER_LINK))
-        P = np.asarray(P, dtype=np.int64)
-        Q = np.asarray(Q, dtype=np.int64)
         newP, newQ, newV, newF = [], [], [], []
-        while len(P):
+        # the candidate pairs wait on a stack and are taken REFINE_CHUNK at a time, children
+        # first (depth first): the temporaries of one chunk and the waiting pairs stay small
+        # where a breadth-first round of a 1M-patch scene held 10M pairs at once
+        stack = [(np.asarray(P, dtype=np.int32), np.asarray(Q, dtype=np.int32))]
+        waiting = len(stack[0][0])
+        taken = 0
+        while stack:
+            P, Q = stack.pop()
+            if len(P) > REFINE_CHUNK:
+                stack.append((P[REFINE_CHUNK:], Q[REFINE_CHUNK:]))
+                P, Q = P[:REFINE_CHUNK], Q[:REFINE_CHUNK]
+            waiting -= len(P)
+            taken += len(P)
             self.stats["rounds"] += 1
             self.stats["candidates"] += len(P)
-            self.check(min(0.99, self.stats["rounds"] / 80.0))
+            self.progress = max(self.progress, taken / (taken + waiting + 1.0))
+            self.check(min(0.99, self.progress))
             leafP, leafQ = t.is_leaf[P], t.is_leaf[Q]
             # a node with itself: its children's pairs (a plane node sees nothing of itself)
             same = P == Q
@@ -458,9 +472,10 @@ class _Builder:
             ok = (sep <= s.theta) & (err <= eps_abs)
             both = leafP & leafQ
             n_links = len(self.P) + sum(len(a) for a in newP) + self.n_exact
-            # (a round at most triples the frontier and links at most all of it: stopping
-            # when the next round could pass the budget keeps every link inside it)
-            force = n_links + 4 * len(P) > max_links
+            # (this chunk's children are at most 3 per pair, and once forced every pair,
+            # waiting or not, makes at most one link: forcing when the links could pass the
+            # budget after this chunk keeps every link inside it)
+            force = n_links + 4 * len(P) + waiting > max_links
             forced = np.zeros(len(P), dtype=bool)
             if force:
                 # over the budget: link everything where it is
@@ -512,13 +527,16 @@ class _Builder:
             a, b = np.where(first, p, q), np.where(first, q, p)
             nxtP += [t.left[a], t.right[a]]
             nxtQ += [b, b]
-            P = np.concatenate(nxtP)
-            Q = np.concatenate(nxtQ)
+            P = np.concatenate(nxtP).astype(np.int32)
+            if len(P):
+                stack.append((P, np.concatenate(nxtQ).astype(np.int32)))
+                waiting += len(P)
         if newP:
             self.P = np.concatenate([self.P] + newP)
             self.Q = np.concatenate([self.Q] + newQ)
             self.V = np.concatenate([self.V] + newV)
             self.F = np.concatenate([self.F] + newF)
+            self.G = np.concatenate([self.G, np.full(len(self.P) - len(self.G), np.nan)])
 
     def _front(self, tri, n, c):
         """Area and centroid of the part of triangles ``tri`` (k, 3, 3) in front of the planes
@@ -613,19 +631,29 @@ class _Builder:
             return
         self._store_exact(P[live], Q[live], i, j, G)
 
+    def _link_errors(self, table):
+        """:meth:`link_error` of every accepted link, in blocks (the temporaries of 25M links
+        at once took 6 GiB)."""
+        err = np.empty(len(self.P))
+        for b0 in range(0, len(self.P), REFINE_CHUNK):
+            P, Q = self.P[b0 : b0 + REFINE_CHUNK], self.Q[b0 : b0 + REFINE_CHUNK]
+            h, sep = self.irradiance(table, P, Q)
+            err[b0 : b0 + REFINE_CHUNK] = self.link_error(table, P, Q, h, sep)
+        return err
+
     def resplit(self, table, h_ref):
         """Second pass: links that fail the error test with the solved radiosity ``table``
         are removed and refined again."""
         if len(self.P) == 0:
             return 0
-        h, sep = self.irradiance(table, self.P, self.Q)
-        err = self.link_error(table, self.P, self.Q, h, sep)
+        err = self._link_errors(table)
         both = self.t.is_leaf[self.P] & self.t.is_leaf[self.Q]
         bad = (err > self.s.eps * h_ref) & ~both
         n = int(bad.sum())
         if n:
             P, Q = self.P[bad], self.Q[bad]
-            self.P, self.Q, self.V, self.F = (a[~bad] for a in (self.P, self.Q, self.V, self.F))
+            self.P, self.Q, self.V, self.F, self.G = (
+                a[~bad] for a in (self.P, self.Q, self.V, self.F, self.G))
             self.stats["resplit"] += n
             self.worst = 0.0
             # re-enter one level down: the larger node split
@@ -634,9 +662,8 @@ class _Builder:
             a, b = np.where(first, P, Q), np.where(first, Q, P)
             self.refine(np.concatenate([t.left[a], t.right[a]]), np.concatenate([b, b]),
                         table, h_ref)
-            h, sep = self.irradiance(table, self.P, self.Q)
             both = self.t.is_leaf[self.P] & self.t.is_leaf[self.Q]
-            err = self.link_error(table, self.P, self.Q, h, sep)
+            err = self._link_errors(table)
             self.worst = float((err / h_ref)[~both & ~self.F].max(initial=0.0))
         return n
 
@@ -645,30 +672,40 @@ class _Builder:
 
         t = self.t
         m = len(self.area)
-        live = self.V > 0
-        # both directions of every visible link, in the operator's compact types, built in
-        # blocks: full-length float64 temporaries of 50M directed links would pass the memory
-        # the links themselves take many times over
-        P = np.concatenate([self.P[live], self.Q[live]]).astype(np.int32)
-        Q = np.concatenate([self.Q[live], self.P[live]]).astype(np.int32)
-        V = np.concatenate([self.V[live], self.V[live]])
-        L = len(P)
-        g = np.empty(L)
-        rch, sch = np.empty((L, 3), np.int8), np.empty((L, 3), np.int8)
-        rco, sco = np.empty((L, 3), np.float32), np.empty((L, 3), np.float32)
-        for b0 in range(0, L, 1 << 20):
-            sl = slice(b0, b0 + (1 << 20))
-            p, q = P[sl], Q[sl]
+        # the kernel of each visible link, once: it serves both directions (the unscented
+        # average is symmetric in its two nodes) and both operators (the second, after the
+        # re-split, computes only the new links). Built in blocks: full-length float64
+        # temporaries of 25M links would pass the memory the links themselves take.
+        live = np.flatnonzero(self.V > 0)
+        need = live[np.isnan(self.G[live])]
+        for b0 in range(0, len(need), 1 << 20):
+            k = need[b0 : b0 + (1 << 20)]
+            p, q = self.P[k], self.Q[k]
             v = t.centre[q] - t.centre[p]
             d2 = np.maximum(np.einsum("lk,lk->l", v, v), 1e-300)
             u = v / np.sqrt(d2)[:, None]
-            g[sl] = V[sl] * self.unscented(p, q, u, d2) / (
+            self.G[k] = self.V[k] * self.unscented(p, q, u, d2) / (
                 np.pi * np.maximum(d2, (t.radius[p] + t.radius[q]) ** 2))
+        # both directions in the operator's compact types: the terms of p towards u and of q
+        # towards -u, swapped for the reverse copy
+        n = len(live)
+        P = np.empty(2 * n, np.int32)
+        Q = np.empty(2 * n, np.int32)
+        g = np.empty(2 * n)
+        rch, sch = np.empty((2 * n, 3), np.int8), np.empty((2 * n, 3), np.int8)
+        rco, sco = np.empty((2 * n, 3), np.float32), np.empty((2 * n, 3), np.float32)
+        for b0 in range(0, n, 1 << 20):
+            k = live[b0 : b0 + (1 << 20)]
+            fw, bw = slice(b0, b0 + len(k)), slice(n + b0, n + b0 + len(k))
+            p, q = self.P[k], self.Q[k]
+            P[fw], Q[fw], P[bw], Q[bw] = p, q, q, p
+            g[fw] = g[bw] = self.G[k]
+            v = t.centre[q] - t.centre[p]
+            u = v / np.sqrt(np.maximum(np.einsum("lk,lk->l", v, v), 1e-300))[:, None]
             ch, co = _kernel_terms(t.planar[p], self.nn[p], u)
-            rch[sl], rco[sl] = ch, co
+            rch[fw], rco[fw], sch[bw], sco[bw] = ch, co, ch, co
             ch, co = _kernel_terms(t.planar[q], self.nn[q], -u)
-            sch[sl], sco[sl] = ch, co
-        del V
+            sch[fw], sco[fw], rch[bw], rco[bw] = ch, co, ch, co
         if self.EI:
             i, j, c = (np.concatenate(a) for a in (self.EI, self.EJ, self.EC))
         else:

@@ -47,3 +47,22 @@ def test_floor_under_a_wide_box_is_hidden_beyond_the_ray_length():
     # without the hemisphere test most of the inside is missed (what the test adds)
     short = hidden_samples(pts, up, tracer, 1e-6, 0.1, hemisphere_rays=0)
     assert short[inside].mean() < 0.5
+
+
+def test_points_in_chunks_give_the_same_answer(monkeypatch):
+    # large point sets are traced POINT_CHUNK at a time (memory): the answer must not depend
+    # on the chunk size (the rays are a fixed pattern per point)
+    from radiosity_baker.core import hidden
+
+    box = [f[:, ::-1] for f in (f * 0.4 + [0.8, 0.8, 0.0] for f in closed_cube(1)[1:])]
+    floor = quad_grid([0, 0, 0], [2, 0, 0], [0, 2, 0], 4)
+    tracer = make_tracer(np.concatenate([floor] + box))
+    rng = np.random.default_rng(5)
+    pts = np.c_[rng.random((500, 2)) * 2, np.zeros(500)]
+    up = np.tile([0.0, 0.0, 1.0], (500, 1))
+    whole = hidden.hidden_samples(pts, up, tracer, 1e-6, 0.3)
+    frac = hidden.backface_fraction(pts, up, tracer, 1e-6, 16)
+    assert whole.any() and not whole.all() and (frac > 0).any()
+    monkeypatch.setattr(hidden, "POINT_CHUNK", 37)
+    np.testing.assert_array_equal(hidden.hidden_samples(pts, up, tracer, 1e-6, 0.3), whole)
+    np.testing.assert_array_equal(hidden.backface_fraction(pts, up, tracer, 1e-6, 16), frac)

@@ -173,3 +173,35 @@ def test_pair_factors_match_the_dense_matrix():
     assert abs(got.sum() / ref.sum() - 1) < 1e-3
     big_ones = ref > 1e-4
     np.testing.assert_allclose(got[big_ones], ref[big_ones], rtol=0.02)
+
+
+def test_refinement_in_small_chunks_makes_the_same_links(monkeypatch):
+    # the refinement takes its candidate pairs depth first, REFINE_CHUNK at a time: every
+    # pair's decision is its own, so the chunk size must not change which links are made
+    # (nor, without a tracer, their kernels); here 7 pairs at a time instead of 2^19
+    scene = cornell_scene(n=2)
+    P, tree = _patched(scene, 0.15)
+    lum = np.pi * P.emission.sum(axis=1) + 1.0
+    b1, op1 = _links(P, tree, lum)
+    monkeypatch.setattr(hr, "REFINE_CHUNK", 7)
+    b2, op2 = _links(P, tree, lum)
+    assert b2.stats["rounds"] > 10 * b1.stats["rounds"]
+    key = lambda b: np.sort(b.P.astype(np.int64) * len(tree) + b.Q)  # noqa: E731
+    np.testing.assert_array_equal(key(b1), key(b2))
+    assert b1.n_exact == b2.n_exact > 0
+    x = np.random.default_rng(3).random((len(P.area), 3))
+    np.testing.assert_allclose(op2.power(x), op1.power(x), rtol=1e-12, atol=1e-15)
+
+
+def test_budget_counts_the_waiting_pairs_of_a_chunked_refinement(monkeypatch):
+    # in small chunks most candidates wait on the stack; once forced, each becomes at most one
+    # link, so the budget still holds
+    scene = cornell_scene(n=2)
+    P, tree = _patched(scene, 0.1)
+    lum = np.pi * P.emission.sum(axis=1) + 1.0
+    monkeypatch.setattr(hr, "REFINE_CHUNK", 16)
+    _, op_free = _links(P, tree, lum)
+    budget = op_free.stats["node_links"] * hr.BYTES_PER_LINK // 4
+    _, op = _links(P, tree, lum, budget_bytes=budget)
+    assert op.stats["forced_links"] > 0
+    assert op.stats["node_links"] + op.stats["exact_links"] <= budget // hr.BYTES_PER_LINK + 1

@@ -224,6 +224,52 @@ def _kernel_terms(planar, normal, u):
     return ch, co
 
 
+class _Pairs:
+    """Geometry of node pairs ``(P, Q)``, gathered once and shared by every test of them:
+    centre offset ``u`` and distance ``d``, the nodes' normals, radii and plane flags, each
+    centre's height over the other's plane (``hPQ``: Q's over P's) and each node's extent
+    across the other's plane (``eQ``: Q's across P's; a plane node's disc tilted against the
+    plane reaches ``R sin``, a cluster ``R``; meaningless where the other is a cluster)."""
+
+    FIELDS = ("P", "Q", "plP", "plQ", "nP", "nQ", "rP", "rQ", "d2", "d", "u", "hPQ", "hQP",
+              "eP", "eQ")
+
+    def __init__(self, b, P, Q):
+        if b is None:
+            return
+        t = b.t
+        self.P, self.Q = P, Q
+        self.plP, self.plQ = t.planar[P], t.planar[Q]
+        self.nP, self.nQ = b.nn[P], b.nn[Q]
+        self.rP, self.rQ = t.radius[P], t.radius[Q]
+        v = t.centre[Q] - t.centre[P]
+        self.d2 = np.maximum(np.einsum("lk,lk->l", v, v), 1e-300)
+        self.d = np.sqrt(self.d2)
+        self.u = v / self.d[:, None]
+        self.hPQ = np.einsum("lk,lk->l", self.nP, v)
+        self.hQP = -np.einsum("lk,lk->l", self.nQ, v)
+        sin = np.sqrt(np.maximum(0.0, 1.0 - np.einsum("lk,lk->l", self.nP, self.nQ) ** 2))
+        self.eQ = np.where(self.plQ, self.rQ * sin, self.rQ)
+        self.eP = np.where(self.plP, self.rP * sin, self.rP)
+
+    def take(self, idx):
+        out = _Pairs(None, None, None)
+        for f in self.FIELDS:
+            setattr(out, f, getattr(self, f)[idx])
+        return out
+
+    def behind(self, tol):
+        """One node lies wholly behind (or in) the plane of the other, a plane node."""
+        return ((self.plP & (self.hPQ + self.eQ <= tol))
+                | (self.plQ & (self.hQP + self.eP <= tol)))
+
+    def straddles(self, tol):
+        """One node reaches across the plane of the other, a plane node: the centre kernel
+        cannot stand for the pair (part of it is behind the plane)."""
+        return ((self.plP & (self.hPQ - self.eQ <= tol))
+                | (self.plQ & (self.hQP - self.eP <= tol)))
+
+
 class _Builder:
     """The link refinement (see the module docstring); state between the two passes."""
 
@@ -272,28 +318,33 @@ class _Builder:
         cs = np.concatenate([np.zeros((1, CHANNELS)), np.cumsum(leaf, axis=0)])
         return cs[t.end] - cs[t.start]
 
-    def _source(self, table, nodes, u):
-        ch, co = _kernel_terms(self.t.planar[nodes], self.nn[nodes], u)
-        return (co * np.take_along_axis(table[nodes], ch, axis=1)).sum(axis=1)
+    def assess(self, table, pr):
+        """Largest unoccluded irradiance either direction of the pairs ``pr`` brings, the
+        separation ``(R_P + R_Q) / d``, which pairs reach across a plane node's plane
+        (``strad``) and the estimated error (:meth:`link_error`)."""
+        h, sep = self.irradiance(table, pr)
+        strad = pr.straddles(self.plane_tol)
+        return h, sep, strad, self.link_error(table, pr, h, sep, strad)
 
-    def _recv(self, nodes, u):
-        """Largest kernel of a patch of the receiver towards ``u``."""
-        cos = np.maximum(np.einsum("lk,lk->l", self.nn[nodes], u), 0.0)
-        return np.where(self.t.planar[nodes], cos, 1.0)
-
-    def irradiance(self, table, P, Q):
-        """Largest irradiance each direction of links ``(P, Q)`` brings, unoccluded, and the
-        separation ``(R_P + R_Q) / d``."""
-        t = self.t
-        v = t.centre[Q] - t.centre[P]
-        d2 = np.maximum(np.einsum("lk,lk->l", v, v), 1e-300)
-        d = np.sqrt(d2)
-        u = v / d[:, None]
-        sep = (t.radius[P] + t.radius[Q]) / d
+    def irradiance(self, table, pr):
+        """Largest irradiance each direction of the pairs ``pr`` brings, unoccluded, and the
+        separation ``(R_P + R_Q) / d``. A receiving plane node's patches take its cosine, a
+        cluster's at most 1; a source sends its kernel-weighted power (the plane's cosine
+        times its power, or the cluster's projected-area table)."""
+        u = pr.u
+        sep = (pr.rP + pr.rQ) / pr.d
         # (the centre kernel is good enough to decide; accepted links get the unscented one)
-        g = 1.0 / (np.pi * np.maximum(d2, (t.radius[P] + t.radius[Q]) ** 2))
-        h_pq = g * self._recv(P, u) * self._source(table, Q, -u)
-        h_qp = g * self._recv(Q, -u) * self._source(table, P, u)
+        g = 1.0 / (np.pi * np.maximum(pr.d2, (pr.rP + pr.rQ) ** 2))
+        cP = np.maximum(np.einsum("lk,lk->l", pr.nP, u), 0.0)
+        cQ = np.maximum(-np.einsum("lk,lk->l", pr.nQ, u), 0.0)
+        TP, TQ = table[pr.P], table[pr.Q]
+        pos, neg = np.maximum(u, 0.0), np.maximum(-u, 0.0)
+        src_P = np.where(pr.plP, cP * TP[:, 0], np.einsum("lk,lk->l", pos, TP[:, 1::2])
+                         + np.einsum("lk,lk->l", neg, TP[:, 2::2]))
+        src_Q = np.where(pr.plQ, cQ * TQ[:, 0], np.einsum("lk,lk->l", neg, TQ[:, 1::2])
+                         + np.einsum("lk,lk->l", pos, TQ[:, 2::2]))
+        h_pq = g * np.where(pr.plP, cP, 1.0) * src_Q
+        h_qp = g * np.where(pr.plQ, cQ, 1.0) * src_P
         return np.maximum(h_pq, h_qp), sep
 
     def _shown(self, nodes, w):
@@ -332,58 +383,27 @@ class _Builder:
         what the clusters' tables may overstate of tilted normals."""
         return (KAPPA * sep**2 + self.xi[P] + self.xi[Q]) * h
 
-    def link_error(self, table, P, Q, h, sep, strad=None):
+    def link_error(self, table, pr, h, sep, strad):
         """:meth:`error`, or for pairs reaching across a plane node's plane, whose kernel may
         be anything up to it, :meth:`_straddle_bound`."""
-        if strad is None:
-            strad = self._straddles(P, Q) | self._straddles(Q, P)
-        err = self.error(P, Q, h, sep)
+        err = self.error(pr.P, pr.Q, h, sep)
         if strad.any():
-            err[strad] = self._straddle_bound(table, P[strad], Q[strad])
+            err[strad] = self._straddle_bound(table, pr.take(strad))
         return err
 
-    def _straddle_bound(self, table, P, Q):
+    def _straddle_bound(self, table, pr):
         """Upper bound of the irradiance either node of each pair brings to a patch of the
         other, for pairs that reach across a plane node's plane: a receiving plane's points
         see the source's points at a cosine of at most (their height over the plane) /
         (the nearest distance), ``(h + ext) / (d - R_P - R_Q)``; a cluster receiver at 1."""
-        t = self.t
-        d = np.sqrt(np.einsum("lk,lk->l", t.centre[Q] - t.centre[P], t.centre[Q] - t.centre[P]))
-        gap = np.maximum(d - t.radius[P] - t.radius[Q], 1e-150)
-
-        def cos_max(A, B):
-            hgt, ext = self._heights(A, B)
-            return np.where(t.planar[A], np.clip((hgt + ext) / gap, 0.0, 1.0), 1.0)
-
-        def source_max(nodes):  # the largest kernel-weighted power towards any direction
-            tab = table[nodes]
-            return np.where(t.planar[nodes], tab[:, 0], tab[:, 1:].sum(axis=1))
-
-        return np.maximum(source_max(Q) * cos_max(P, Q),
-                          source_max(P) * cos_max(Q, P)) / (np.pi * gap**2)
-
-    # -- culling -----------------------------------------------------------------------------
-    def _heights(self, P, Q):
-        """For plane nodes P: the height of Q's centre over P's plane and the extent of Q
-        across it (NaN-free; meaningless where P is a cluster)."""
-        t = self.t
-        n = self.nn[P]
-        h = np.einsum("lk,lk->l", n, t.centre[Q] - t.centre[P])
-        dot = np.einsum("lk,lk->l", n, self.nn[Q])
-        ext = np.where(t.planar[Q], t.radius[Q] * np.sqrt(np.maximum(0.0, 1.0 - dot**2)),
-                       t.radius[Q])
-        return h, ext
-
-    def _behind(self, P, Q):
-        """Q lies wholly behind (or in) the plane of a plane node P."""
-        h, ext = self._heights(P, Q)
-        return self.t.planar[P] & (h + ext <= self.plane_tol)
-
-    def _straddles(self, P, Q):
-        """Q reaches across the plane of a plane node P: the centre kernel cannot stand for
-        the pair (part of Q is behind P)."""
-        h, ext = self._heights(P, Q)
-        return self.t.planar[P] & (h - ext <= self.plane_tol)
+        gap = np.maximum(pr.d - pr.rP - pr.rQ, 1e-150)
+        cos_P = np.where(pr.plP, np.clip((pr.hPQ + pr.eQ) / gap, 0.0, 1.0), 1.0)
+        cos_Q = np.where(pr.plQ, np.clip((pr.hQP + pr.eP) / gap, 0.0, 1.0), 1.0)
+        # the largest kernel-weighted power of a source towards any direction
+        TP, TQ = table[pr.P], table[pr.Q]
+        max_P = np.where(pr.plP, TP[:, 0], TP[:, 1:].sum(axis=1))
+        max_Q = np.where(pr.plQ, TQ[:, 0], TQ[:, 1:].sum(axis=1))
+        return np.maximum(max_Q * cos_P, max_P * cos_Q) / (np.pi * gap**2)
 
     # -- visibility --------------------------------------------------------------------------
     def _points(self, nodes, r):
@@ -460,15 +480,17 @@ class _Builder:
             sp = P[same & ~leafP & ~t.planar[P]]
             nxtP = [t.left[sp], t.right[sp], t.left[sp]]
             nxtQ = [t.left[sp], t.right[sp], t.right[sp]]
-            keep = ~same & ~self._behind(P, Q) & ~self._behind(Q, P)
-            P, Q, leafP, leafQ = P[keep], Q[keep], leafP[keep], leafQ[keep]
-            h, sep = self.irradiance(table, P, Q)
-            strad = self._straddles(P, Q) | self._straddles(Q, P)
-            # nothing moves between them: the centre kernel is zero and trustworthy
-            live = (h > 0) | strad | (sep > s.theta)
+            # the pairs' geometry, gathered once for every test below
+            pr = _Pairs(self, P, Q)
+            h, sep = self.irradiance(table, pr)
+            strad = pr.straddles(self.plane_tol)
+            # (nothing moves between them: the centre kernel is zero and trustworthy)
+            keep = ~same & ~pr.behind(self.plane_tol) & ((h > 0) | strad | (sep > s.theta))
+            pr = pr.take(keep)
             P, Q, leafP, leafQ, h, sep, strad = (
-                a[live] for a in (P, Q, leafP, leafQ, h, sep, strad))
-            err = self.link_error(table, P, Q, h, sep, strad)
+                a[keep] for a in (P, Q, leafP, leafQ, h, sep, strad))
+            err = self.link_error(table, pr, h, sep, strad)
+            del pr
             ok = (sep <= s.theta) & (err <= eps_abs)
             both = leafP & leafQ
             n_links = len(self.P) + sum(len(a) for a in newP) + self.n_exact
@@ -636,9 +658,8 @@ class _Builder:
         at once took 6 GiB)."""
         err = np.empty(len(self.P))
         for b0 in range(0, len(self.P), REFINE_CHUNK):
-            P, Q = self.P[b0 : b0 + REFINE_CHUNK], self.Q[b0 : b0 + REFINE_CHUNK]
-            h, sep = self.irradiance(table, P, Q)
-            err[b0 : b0 + REFINE_CHUNK] = self.link_error(table, P, Q, h, sep)
+            pr = _Pairs(self, self.P[b0 : b0 + REFINE_CHUNK], self.Q[b0 : b0 + REFINE_CHUNK])
+            err[b0 : b0 + REFINE_CHUNK] = self.assess(table, pr)[3]
         return err
 
     def resplit(self, table, h_ref):

@@ -23,7 +23,7 @@ from .gather import (
 from .hidden import backface_fraction, hidden_samples
 from .hierarchy import CutGatherer, build_tree, nearest_distance
 from .hr import LinkSettings, build_operator, h_reference
-from .lights import light_irradiance
+from .lights import area_light_triangles, light_irradiance
 from .patches import (
     THREE_POINT_RULE,
     make_patches,
@@ -34,10 +34,11 @@ from .patches import (
 from .raster import rasterize
 from .rays import make_tracer
 from .seams import seam_edges, stitch
-from .shaft import make_clusters, plane_groups
+from .shaft import SHAFT_WORK, make_clusters, plane_groups
 from .solve import energy_balance, solve
 from .textures import Textures, barycentric, patch_mean, texel_mean
 from .types import (
+    AREA,
     BakeReport,
     BakeResult,
     BakeSettings,
@@ -56,6 +57,7 @@ REFINE_PROBES = 12  # points per patch at which the refinement looks for varying
 HIDDEN_PROBES = 16  # probe points of patches with a hidden rule point
 SHAFT_LEAF = 16  # texels per shaft-culling cluster
 HIDDEN_FILL = 12  # extra dilation rings that fill hidden texels from visible neighbours
+TEXEL_BATCH = 1 << 17  # texel points per batched ray-casting call at most (its temporaries)
 # the texel gather's groups sharing a far field (CutGatherer.gather): cubes of this many
 # spacings of the gathered texels (the lattice's or the fill-ins'), at most so many texels
 GROUP_SPAN = 4.0
@@ -497,6 +499,121 @@ def _pull_inside(
 
 
 @dataclass
+class _ObjectTexels:
+    """One object's texel samples while :func:`geometry` casts all objects' rays at once."""
+
+    oi: int
+    w: int
+    h: int
+    tris: np.ndarray
+    samples: object
+    tri: np.ndarray
+    bary: np.ndarray
+    pts: np.ndarray
+    nrm: np.ndarray
+    island: np.ndarray
+    direct: np.ndarray | None = None
+    hidden: np.ndarray | None = None
+    lights: np.ndarray | None = None
+    visible: np.ndarray | None = None
+    exact: np.ndarray | None = None
+    record: dict | None = None
+    open_sky: np.ndarray | None = None
+    plan: list | None = None
+    sub_parent: np.ndarray | None = None
+    sub_direct: np.ndarray | None = None
+    sub_lights: np.ndarray | None = None
+
+
+def _object_clusters(group: np.ndarray, owner: np.ndarray, n: int, leaf: int) -> np.ndarray:
+    """Per owner (object), how many clusters :func:`core.shaft.make_clusters` forms of its
+    items alone: ``ceil(count / leaf)`` per ``group`` (plane groups never span objects).
+
+    Parameters
+    ----------
+    group, owner : (s,) int
+    n : int
+        Owners.
+    leaf : int
+
+    Returns
+    -------
+    (n,) int
+    """
+    if not len(group):
+        return np.zeros(n, dtype=np.int64)
+    _, first, counts = np.unique(group, return_index=True, return_counts=True)
+    return np.bincount(owner[first], weights=-(-counts // leaf), minlength=n).astype(np.int64)
+
+
+def _source_clusters(corners: np.ndarray, eps: float, leaf: int = 8) -> int:
+    """How many clusters :func:`core.gather.source_shafts` forms of these source triangles
+    (``(e, 3, 3)``): its culling gives up on a call whose point clusters times these times
+    the occluders exceed ``SHAFT_WORK``."""
+    if not len(corners):
+        return 0
+    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    normals = cross / np.maximum(np.linalg.norm(cross, axis=1), 1e-300)[:, None]
+    groups = plane_groups(corners, normals, np.zeros(len(corners)), max(eps, 1e-300) * 10.0)
+    return int((-(-np.bincount(groups) // leaf)).sum())
+
+
+def _light_caps(lights, eps: float, occluders: int):
+    """``(strict, loose)``: the most point clusters one :func:`light_irradiance` call may hold
+    and still be shaft-culled for its strictest and its most lenient shadow-casting light
+    (None: no light casts shadows)."""
+    caps = []
+    for li in range(len(lights)):
+        if not lights.cast_shadow[li]:
+            continue
+        k = 1  # a point, spot or sun light: one source cluster
+        if lights.kind[li] == AREA:  # gather_irradiance over the light's triangles
+            k = _source_clusters(area_light_triangles(lights, li), eps)
+        caps.append(SHAFT_WORK / (max(k, 1) * occluders))
+    return (min(caps), max(caps)) if caps else None
+
+
+def _batches(sizes, clusters, caps, limit: int = TEXEL_BATCH) -> list:
+    """Batches of objects for one ray-casting call each: ``[(objects, cull)]``.
+
+    Shaft culling gives up on a call whose point clusters exceed its work bound, so batching
+    must not turn off the culling objects would have alone. With ``caps = (strict, loose)``,
+    the bounds on one call's clusters for the strictest and the most lenient source: objects
+    within ``strict`` share culled batches of at most ``strict`` clusters, objects within
+    ``loose`` are culled alone, and the rest (culled by no source alone) share batches without
+    culling. ``caps`` None: no culling. A batch holds at most ``limit`` points, unless one
+    object alone has more.
+
+    Parameters
+    ----------
+    sizes, clusters : (n,) int
+        Points and shaft clusters per object.
+    caps : (float, float) or None
+    limit : int
+
+    Returns
+    -------
+    list of (list of int, bool)
+    """
+    strict, loose = caps if caps is not None else (-1.0, -1.0)
+    out, current = [], {}
+    for i, (s, c) in enumerate(zip(sizes, clusters, strict=True)):
+        if strict < c <= loose:
+            out.append(([i], True))
+            continue
+        cull = bool(c <= strict)
+        cur = current.get(cull)
+        if (cur is None or cur[1] + s > limit
+                or (cull and cur[2] + c > strict)):
+            cur = current[cull] = [[], 0, 0]
+            out.append((cur[0], cull))
+        cur[0].append(i)
+        cur[1] += int(s)
+        cur[2] += int(c)
+    return out
+
+
+@dataclass
 class _ObjectTerms:
     """What the texels of one object need besides the lights' values (all geometry)."""
 
@@ -862,136 +979,222 @@ def geometry(
         return 1.0 - np.clip(H[:, 3] / level + back, 0.0, 1.0)
 
     hier_in = []  # per object: what the hierarchical gather after the loop needs
-    for count, oi in enumerate(baked):
-        info = scene.objects[oi]
 
-        frac_now = 0.6 + 0.3 * count / max(1, len(baked))
+    def tcheck_at(f):
+        return lambda: progress.check("texels", f)
 
-        def tcheck(f=frac_now):
-            progress.check("texels", f)
-
-        w, h = (int(v) for v in info.resolution)
-        tris = np.flatnonzero((scene.object_index == oi) & valid)
-        with _stage(report, "raster"):
+    # The texels' ray casting runs over all objects' texels at once, in a few large calls (a
+    # scene of a thousand small objects would otherwise pay each call's fixed cost many
+    # times); what needs an object's own lightmap (rasterising, islands, footprints, seams)
+    # stays per object. (1) per object: texel samples on the surface
+    objs = []
+    with _stage(report, "raster"):
+        for oi in baked:
+            info = scene.objects[oi]
+            w, h = (int(v) for v in info.resolution)
+            tris = np.flatnonzero((scene.object_index == oi) & valid)
             samples = rasterize(scene.uvs[tris], w, h)
             tri = tris[samples.tri]
             bary = _pull_inside(samples, scene.uvs[tri], w, h, edge_open[tri])
-            pts = np.einsum("sb,sbx->sx", bary, scene.triangles[tri])
-            nrm = tri_normal[tri]
-            island = uv_islands(scene.uvs[tris])[samples.tri]
-        with _stage(report, "direct"):
-            texel_shafts = shafts(pts, nrm, tri)
-            H_dir, stats = gather_irradiance(
-                pts, nrm, patches.corners[emitters], src_direct, tracer, offset,
-                settings.direct_rays, rng, near=DIRECT_NEAR, shafts=texel_shafts, check=tcheck,
+            objs.append(_ObjectTexels(
+                oi=oi, w=w, h=h, tris=tris, samples=samples, tri=tri, bary=bary,
+                pts=np.einsum("sb,sbx->sx", bary, scene.triangles[tri]), nrm=tri_normal[tri],
+                island=uv_islands(scene.uvs[tris])[samples.tri],
+            ))
+    progress.check("texels", 0.62)
+    all_pts = np.concatenate([o.pts for o in objs]) if objs else np.zeros((0, 3))
+    all_nrm = np.concatenate([o.nrm for o in objs]) if objs else np.zeros((0, 3))
+    all_tri = np.concatenate([o.tri for o in objs]) if objs else np.zeros(0, np.int64)
+    start = np.concatenate([[0], np.cumsum([len(o.pts) for o in objs])]).astype(np.int64)
+    weld = settings.tolerances.weld * diag
+    n_occ = max(len(occluders), 1)
+    # the calls' batches: each object keeps the shaft culling it would have had alone
+    direct_cap = light_caps = None
+    if settings.shaft_culling:
+        k_src = _source_clusters(patches.corners[emitters][(src_direct > 0).any(axis=1)], weld)
+        direct_cap = (SHAFT_WORK / (k_src * n_occ),) * 2 if k_src else None
+        light_caps = _light_caps(scene.lights, weld, n_occ)
+
+    def cast(points, normals, tris, run_start, caps, at, call):
+        """``call(sel, shafts, check)`` for each batch of the objects' ``points`` (object i
+        owns ``points[run_start[i]:run_start[i + 1]]``), with the batch's shaft clusters."""
+        n_obj = len(run_start) - 1
+        clusters = np.zeros(n_obj, dtype=np.int64)
+        if caps is not None:
+            owner = np.repeat(np.arange(n_obj), np.diff(run_start))
+            clusters = _object_clusters(planes[tris], owner, n_obj, SHAFT_LEAF)
+        runs = _batches(np.diff(run_start), clusters, caps)
+        for r, (items, cull) in enumerate(runs):
+            sel = np.concatenate([np.arange(run_start[i], run_start[i + 1]) for i in items])
+            check = tcheck_at(at + 0.02 * (r + 1) / len(runs))
+            call(sel, shafts(points[sel], normals[sel], tris[sel]) if cull else None, check)
+
+    # (2) the direct light, hidden texels and lights of every object's texels
+    H_all = np.zeros((len(all_pts), n_groups))
+    with _stage(report, "direct"):
+        def direct_call(sel, sh, check):
+            H, stats = gather_irradiance(
+                all_pts[sel], all_nrm[sel], patches.corners[emitters], src_direct, tracer,
+                offset, settings.direct_rays, rng, near=DIRECT_NEAR, shafts=sh, check=check,
             )
-            H_dir /= np.maximum(lum, 1e-300)[None, :]
+            H_all[sel] = H / np.maximum(lum, 1e-300)[None, :]
             report.rays["direct"] += stats["rays"]
             tally(stats, "texels_emitters_clear")
-        hidden = np.zeros(len(pts), dtype=bool)
-        if settings.fix_hidden:
-            with _stage(report, "hidden_texels"):
-                # texels inside other geometry are never seen: they are filled from their
-                # visible neighbours, so their indirect light is not gathered
-                hidden = hidden_samples(pts, nrm, tracer, offset, HIDDEN_REACH * diag)
-        with _stage(report, "indirect"):
-            visible = np.flatnonzero(~hidden)
-            moved = (np.abs(bary - samples.bary) > 1e-12).any(axis=1) | ~samples.inside
-            plan = []
-            if hier:
-                # gathered for every object at once after this loop (few large calls)
-                exact = record = open_sky = None
-                texel = np.sqrt(triangle_areas_normals(scene.triangles[tris])[0].sum()
-                                / max(1, w * h))
-                hier_in.append((oi, pts[visible], nrm[visible], samples.xy[visible],
-                                island[visible], moved[visible], texel))
-            else:
-                ind_seed = int(rng.integers(1 << 62))
-                parts = []
 
-                def indirect(idx, src=src, visible=visible, pts=pts, nrm=nrm, seed=ind_seed,
-                             parts=parts):
-                    k = visible[idx]
-                    rec = {}
-                    # one sample pattern for every call: lattice and fill-in texels agree
-                    H, st = gather_irradiance(
-                        pts[k], nrm[k], patches.corners, src, tracer, offset,
-                        settings.indirect_rays, np.random.default_rng(seed), record=rec,
-                        check=tcheck,
-                    )
-                    report.rays["indirect"] += st["rays"]
-                    parts.append((np.asarray(idx), rec))
-                    if world_on:
-                        rec["open"] = _open_sky(H, pts[k], nrm[k])
-                        H = H[:, :3] + np.pi * world[None, :] * rec["open"][:, None]
-                    return H
-
-                _, st = adaptive_evaluate(
-                    samples.xy[visible], island[visible], nrm[visible], moved[visible],
-                    indirect, settings.interpolate_tolerance, settings.interpolate_levels,
-                    plan=plan,
-                )
-                for key, val in st.items():
-                    report.texels[key] = report.texels.get(key, 0) + val
-                exact, record, open_sky = _merge_records(parts, m, world_on)
-        with _stage(report, "lights"):
+        cast(all_pts, all_nrm, all_tri, start, direct_cap, 0.62, direct_call)
+    hidden_all = np.zeros(len(all_pts), dtype=bool)
+    if settings.fix_hidden:
+        with _stage(report, "hidden_texels"):
+            # texels inside other geometry are never seen: they are filled from their
+            # visible neighbours, so their indirect light is not gathered
+            for a in range(0, len(all_pts), TEXEL_BATCH):
+                sl = slice(a, a + TEXEL_BATCH)
+                hidden_all[sl] = hidden_samples(all_pts[sl], all_nrm[sl], tracer, offset,
+                                                HIDDEN_REACH * diag)
+    unit_all = np.zeros((len(scene.lights), len(all_pts)))
+    with _stage(report, "lights"):
+        def lights_call(sel, sh, check):
             unit, stats = light_irradiance(
-                pts, nrm, scene.lights, tracer, offset, 4.0 * diag, settings.direct_rays, rng,
-                per_light=True, shafts=texel_shafts,
+                all_pts[sel], all_nrm[sel], scene.lights, tracer, offset, 4.0 * diag,
+                settings.direct_rays, rng, per_light=True, shafts=sh,
             )
+            unit_all[:, sel] = unit
             report.rays["lights"] += stats["rays"]
             tally(stats, "texel_lights_clear")
             report.skipped["texel_lights_unreachable"] = (
                 report.skipped.get("texel_lights_unreachable", 0) + stats["skipped"]
             )
-        sub_parent = np.zeros(0, dtype=np.int64)
-        sub_direct = np.zeros((0, n_groups))
-        sub_lights = np.zeros((len(scene.lights), 0))
-        if settings.footprint_spread > 0:
-            with _stage(report, "footprint"):
-                # texels on shadow edges and contacts filter their direct light over their
-                # footprint (Cycles' pixel filter, 9 points); elsewhere the centre stands for
-                # the texel
-                lum_now = np.zeros(len(pts))
+            check()
+
+        cast(all_pts, all_nrm, all_tri, start, light_caps, 0.64, lights_call)
+    for i, o in enumerate(objs):
+        sl = slice(start[i], start[i + 1])
+        o.direct, o.hidden, o.lights = H_all[sl], hidden_all[sl], unit_all[:, sl].copy()
+    # per object: the indirect light of the dense solver (the hierarchical one gathers every
+    # object's texels at once after this)
+    with _stage(report, "indirect"):
+        for count, o in enumerate(objs):
+            tcheck = tcheck_at(0.66 + 0.14 * count / max(1, len(objs)))
+            samples, pts, nrm, w, h = o.samples, o.pts, o.nrm, o.w, o.h
+            o.visible = visible = np.flatnonzero(~o.hidden)
+            moved = (np.abs(o.bary - samples.bary) > 1e-12).any(axis=1) | ~samples.inside
+            o.plan = plan = []
+            if hier:
+                o.exact = o.record = o.open_sky = None
+                texel = np.sqrt(triangle_areas_normals(scene.triangles[o.tris])[0].sum()
+                                / max(1, w * h))
+                hier_in.append((o.oi, pts[visible], nrm[visible], samples.xy[visible],
+                                o.island[visible], moved[visible], texel))
+                continue
+            ind_seed = int(rng.integers(1 << 62))
+            parts = []
+
+            def indirect(idx, src=src, visible=visible, pts=pts, nrm=nrm, seed=ind_seed,
+                         parts=parts, tcheck=tcheck):
+                k = visible[idx]
+                rec = {}
+                # one sample pattern for every call: lattice and fill-in texels agree
+                H, st = gather_irradiance(
+                    pts[k], nrm[k], patches.corners, src, tracer, offset,
+                    settings.indirect_rays, np.random.default_rng(seed), record=rec,
+                    check=tcheck,
+                )
+                report.rays["indirect"] += st["rays"]
+                parts.append((np.asarray(idx), rec))
+                if world_on:
+                    rec["open"] = _open_sky(H, pts[k], nrm[k])
+                    H = H[:, :3] + np.pi * world[None, :] * rec["open"][:, None]
+                return H
+
+            _, st = adaptive_evaluate(
+                samples.xy[visible], o.island[visible], nrm[visible], moved[visible],
+                indirect, settings.interpolate_tolerance, settings.interpolate_levels,
+                plan=plan,
+            )
+            for key, val in st.items():
+                report.texels[key] = report.texels.get(key, 0) + val
+            o.exact, o.record, o.open_sky = _merge_records(parts, m, world_on)
+            tcheck()
+    k_sub = len(FOOTPRINT_OFFSETS)
+    for o in objs:
+        o.sub_parent = np.zeros(0, dtype=np.int64)
+        o.sub_direct = np.zeros((0, n_groups))
+        o.sub_lights = np.zeros((len(scene.lights), 0))
+    if settings.footprint_spread > 0:
+        with _stage(report, "footprint"):
+            # (3) texels on shadow edges and contacts filter their direct light over their
+            # footprint (Cycles' pixel filter, 9 points); elsewhere the centre stands for the
+            # texel
+            sub = []
+            for o in objs:
+                samples, tri = o.samples, o.tri
+                lum_now = np.zeros(len(o.pts))
                 if n_groups:
-                    lum_now += H_dir @ (np.pi * emission[emitter_tri]).sum(axis=1)
+                    lum_now += o.direct @ (np.pi * emission[emitter_tri]).sum(axis=1)
                 if len(scene.lights):
-                    lum_now += unit.T @ scene.lights.color.sum(axis=1)
-                # (border texels, sampled at the triangle's closest point to their centre, keep
-                # that sample: their footprint lies mostly outside the triangle)
+                    lum_now += o.lights.T @ scene.lights.color.sum(axis=1)
+                # (border texels, sampled at the triangle's closest point to their centre,
+                # keep that sample: their footprint lies mostly outside the triangle)
                 flag = _varying_texels(
-                    samples.xy, island, lum_now, hidden, w, h, settings.footprint_spread
+                    samples.xy, o.island, lum_now, o.hidden, o.w, o.h, settings.footprint_spread
                 ) & samples.inside
-                sub_parent = np.repeat(np.flatnonzero(flag), len(FOOTPRINT_OFFSETS))
-                if len(sub_parent):
-                    sb = _footprint_bary(
-                        samples.xy[flag], scene.uvs[tri[flag]], w, h, edge_open[tri[flag]]
+                o.sub_parent = sub_parent = np.repeat(np.flatnonzero(flag), k_sub)
+                report.texels["footprint"] = report.texels.get("footprint", 0) + int(flag.sum())
+                if not len(sub_parent):
+                    sub.append((np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)))
+                    continue
+                sb = _footprint_bary(
+                    samples.xy[flag], scene.uvs[tri[flag]], o.w, o.h, edge_open[tri[flag]]
+                )
+                inside_tri = (sb >= -1e-12).all(axis=1)  # others lie on a coplanar neighbour
+                sb[inside_tri] = _pull_inside(
+                    _Bary(sb[inside_tri]), scene.uvs[tri[sub_parent[inside_tri]]], o.w, o.h,
+                    edge_open[tri[sub_parent[inside_tri]]], depth=0.125,
+                )
+                st_ = tri[sub_parent]
+                sub.append((np.einsum("sb,sbx->sx", sb, scene.triangles[st_]),
+                            o.nrm[sub_parent], st_))
+            # (4) their direct light and lights, all objects' footprint points at once
+            sub_start = np.concatenate([[0], np.cumsum([len(s[0]) for s in sub])]).astype(
+                np.int64)
+            if sub_start[-1]:
+                sp = np.concatenate([s[0] for s in sub])
+                sn = np.concatenate([s[1] for s in sub])
+                s_tri = np.concatenate([s[2] for s in sub])
+                sub_direct = np.zeros((len(sp), n_groups))
+                sub_lights = np.zeros((len(scene.lights), len(sp)))
+
+                def sub_direct_call(sel, sh, check):
+                    H, st = gather_irradiance(
+                        sp[sel], sn[sel], patches.corners[emitters], src_direct, tracer,
+                        offset, settings.direct_rays, rng, near=DIRECT_NEAR, shafts=sh,
+                        check=check,
                     )
-                    inside_tri = (sb >= -1e-12).all(axis=1)  # others lie on a coplanar neighbour
-                    sb[inside_tri] = _pull_inside(
-                        _Bary(sb[inside_tri]), scene.uvs[tri[sub_parent[inside_tri]]], w, h,
-                        edge_open[tri[sub_parent[inside_tri]]], depth=0.125,
-                    )
-                    sp = np.einsum("sb,sbx->sx", sb, scene.triangles[tri[sub_parent]])
-                    sn = nrm[sub_parent]
-                    sub_shafts = shafts(sp, sn, tri[sub_parent])
-                    sub_direct, st = gather_irradiance(
-                        sp, sn, patches.corners[emitters], src_direct, tracer, offset,
-                        settings.direct_rays, rng, near=DIRECT_NEAR, shafts=sub_shafts,
-                        check=tcheck,
-                    )
-                    sub_direct /= np.maximum(lum, 1e-300)[None, :]
+                    sub_direct[sel] = H / np.maximum(lum, 1e-300)[None, :]
                     report.rays["direct"] += st["rays"]
                     tally(st, "texels_emitters_clear")
-                    sub_lights, st = light_irradiance(
-                        sp, sn, scene.lights, tracer, offset, 4.0 * diag, settings.direct_rays,
-                        rng, per_light=True, shafts=sub_shafts,
+
+                def sub_lights_call(sel, sh, check):
+                    unit, st = light_irradiance(
+                        sp[sel], sn[sel], scene.lights, tracer, offset, 4.0 * diag,
+                        settings.direct_rays, rng, per_light=True, shafts=sh,
                     )
+                    sub_lights[:, sel] = unit
                     report.rays["lights"] += st["rays"]
                     tally(st, "texel_lights_clear")
-                report.texels["footprint"] = report.texels.get("footprint", 0) + int(flag.sum())
+                    check()
+
+                cast(sp, sn, s_tri, sub_start, direct_cap, 0.82, sub_direct_call)
+                cast(sp, sn, s_tri, sub_start, light_caps, 0.86, sub_lights_call)
+                for i, o in enumerate(objs):
+                    sl = slice(sub_start[i], sub_start[i + 1])
+                    if sub_start[i + 1] > sub_start[i]:
+                        o.sub_direct, o.sub_lights = sub_direct[sl], sub_lights[:, sl].copy()
+    # (5) per object: seams and the object's terms
+    for count, o in enumerate(objs):
         with _stage(report, "seams"):
             seams = None
+            tris = o.tris
             if settings.stitch_seams:
                 _, material = np.unique(
                     np.concatenate([albedo[tris], emission[tris]], axis=1),
@@ -1002,17 +1205,19 @@ def geometry(
                     scene.triangles[tris],
                     scene.uvs[tris],
                     tri_normal[tris],
-                    settings.tolerances.weld * diag,
+                    weld,
                     SMOOTH_COS,
                     group=material.ravel(),
                 )
-        geo.objects[oi] = _ObjectTerms(
-            w=w, h=h, tris=tris, samples=samples, tri=tri, bary=bary, island=island,
-            hidden=hidden, direct=H_dir, lights=unit, visible=visible, exact=exact,
-            record=record, open_sky=open_sky, plan=plan, seams=seams, sub_parent=sub_parent,
-            sub_direct=sub_direct, sub_lights=sub_lights,
+        geo.objects[o.oi] = _ObjectTerms(
+            w=o.w, h=o.h, tris=tris, samples=o.samples, tri=o.tri, bary=o.bary,
+            island=o.island, hidden=o.hidden, direct=o.direct, lights=o.lights,
+            visible=o.visible, exact=o.exact, record=o.record, open_sky=o.open_sky,
+            plan=o.plan, seams=seams, sub_parent=o.sub_parent, sub_direct=o.sub_direct,
+            sub_lights=o.sub_lights,
         )
-        progress.check("texels", 0.6 + 0.3 * (count + 1) / max(1, len(baked)))
+        progress.check("texels", 0.88 + 0.02 * (count + 1) / max(1, len(objs)))
+    del objs
     if hier_in:
         with _stage(report, "indirect"):
             # the texel gather through the cluster tree, for all objects' texels in one

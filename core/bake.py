@@ -658,6 +658,9 @@ class GeometryTerms:
     rays: dict = field(default_factory=dict)
     nbytes: int = 0
     reusable: bool = True  # False: shade() cannot re-light it (the hierarchical gather)
+    # the patch radiosity solved for the scene's own lights while the terms were made (not
+    # stored in the cache: a re-lit scene needs its own solve)
+    solved: np.ndarray | None = None
 
 
 def emitter_groups(emission: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -704,6 +707,7 @@ def bake(
             scene, valid = _with_back_emitters(scene, valid, settings)
     geo = None
     key = None
+    solved = None
     if cache is not None:
         with _stage(report, "cache"):
             from .cache import geometry_key  # noqa: PLC0415 - cycle: cache imports bake
@@ -713,6 +717,8 @@ def bake(
         report.cache = {"key": key, "hit": geo is not None}
     if geo is None:
         geo = geometry(scene, settings, valid, report, progress)
+        # (geometry() solved this scene already; report.solver and .energy hold that solve)
+        solved, geo.solved = geo.solved, None
         if cache is not None:
             # the hierarchical gather holds values for this bake's radiosity, not re-usable
             # ray weights: such geometry is not cached
@@ -721,7 +727,7 @@ def bake(
     else:
         report.rays.update({k: 0 for k in geo.rays})
         report.patches = len(geo.patches)
-    result = shade(scene, settings, valid, geo, report, progress)
+    result = shade(scene, settings, valid, geo, report, progress, solved=solved)
     report.rays["total"] = int(sum(v for k, v in report.rays.items() if k != "total"))
     report.timings["total"] = time.perf_counter() - t_total
     return result
@@ -939,6 +945,7 @@ def geometry(
                 B_first = _solve(scene, settings, geo, albedo, emission, report)[0]
         report.hierarchy.update(geo.F.stats, nodes=len(tree), resplit=int(resplit))
         report.memory["link_bytes"] = int(geo.F.nbytes)
+    geo.solved = B_first
     reflected = B_first - np.pi * patches.emission
     level = max(float(reflected.sum(axis=1).mean()), 1e-12)
     progress.check("texels", 0.6)
@@ -1391,14 +1398,21 @@ def shade(
     geo: GeometryTerms,
     report: BakeReport,
     progress=None,
+    solved: np.ndarray | None = None,
 ) -> BakeResult:
-    """Images from geometry terms and this scene's light values: no ray is cast."""
+    """Images from geometry terms and this scene's light values: no ray is cast.
+
+    ``solved``: the patch radiosity :func:`geometry` already solved for these very lights
+    (``report.solver`` and ``report.energy`` hold that solve); otherwise solved here."""
     progress = progress or Progress()
     albedo = np.clip(np.nan_to_num(scene.albedo, nan=0.0), 0.0, ALBEDO_MAX)
     emission = np.where(np.isfinite(scene.emission), np.maximum(scene.emission, 0.0), 0.0)
     world = np.clip(np.nan_to_num(scene.world_color), 0.0, None)
-    with _stage(report, "solve"):
-        B, _, E = _solve(scene, settings, geo, albedo, emission, report)
+    if solved is None:
+        with _stage(report, "solve"):
+            B, _, E = _solve(scene, settings, geo, albedo, emission, report)
+    else:
+        B, E = solved, np.pi * emission[geo.patches.tri]
     reflected = B - E  # radiosity from reflection alone; the texel gather adds emission exactly
     group_exitance = np.pi * emission[geo.emitter_tri]  # (G, 3)
     images: dict[int, np.ndarray] = {}

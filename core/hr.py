@@ -289,6 +289,9 @@ class _Builder:
         self.size = float(np.linalg.norm(tree.centre[0] + tree.radius[0] - lo[0])) or 1.0
         self.plane_tol = 1e-7 * self.size
         self.cw = np.concatenate([[0.0], np.cumsum(self.area[tree.order])])
+        # the patches in leaf order (a node's points are drawn from its contiguous range)
+        self.corners_lo = self.corners[tree.order]
+        self.normals_lo = self.normals[tree.order]
         # how far a cluster's projected-area table may overstate a patch's cosine: for a
         # unit normal, sum_a max(u_a n_a, 0) - max(n . u, 0) <= (|n|_1^2 - 1) / 2 (0 for
         # axis-aligned normals, 0.28 for a wall turned by 17 degrees); area-weighted per node
@@ -410,18 +413,20 @@ class _Builder:
         """``r`` area-uniform points (and normals) per node: a patch by area, then a point."""
         t = self.t
         k = len(nodes)
-        lo, hi = self.cw[t.start[nodes]], self.cw[t.end[nodes]]
+        first = t.start[nodes]
+        lo, hi = self.cw[first], self.cw[t.end[nodes]]
         strata = (np.arange(r)[None, :] + self.rng.random((k, r))) / r
-        target = lo[:, None] + strata * (hi - lo)[:, None]
-        pos = np.searchsorted(self.cw, target.ravel(), side="right") - 1
-        pos = np.clip(pos, np.repeat(t.start[nodes], r), np.repeat(t.end[nodes] - 1, r))
-        j = t.order[pos]
+        pos = np.repeat(first, r)
+        # (a leaf is its one patch; the others search their patch by area, in leaf order)
+        many = np.repeat(~t.is_leaf[nodes], r)
+        if many.any():
+            target = (lo[:, None] + strata * (hi - lo)[:, None]).ravel()[many]
+            found = np.searchsorted(self.cw, target, side="right") - 1
+            pos[many] = np.clip(found, pos[many], np.repeat(t.end[nodes] - 1, r)[many])
         a, b = self.rng.random((2, k * r))
         s = np.sqrt(a)
-        w1, w2 = s * (1.0 - b), s * b
-        C = self.corners[j]
-        x = C[:, 0] + w1[:, None] * (C[:, 1] - C[:, 0]) + w2[:, None] * (C[:, 2] - C[:, 0])
-        return x, self.normals[j]
+        W = np.stack([1.0 - s, s * (1.0 - b), s * b], axis=1)
+        return np.einsum("nk,nkx->nx", W, self.corners_lo[pos]), self.normals_lo[pos]
 
     def visibility(self, P, Q, r):
         """(unblocked, valid) segment counts of ``r`` rays per pair; a segment is valid when it

@@ -942,7 +942,7 @@ def geometry(
             if world_on:
                 geo.escape = np.clip(1.0 - geo.F.sum(axis=1) - back, 0.0, 1.0)
             with _stage(report, "solve"):
-                B_first = _solve(scene, settings, geo, albedo, emission, report)[0]
+                B_first = _solve(scene, settings, geo, albedo, emission, report, B_first)[0]
         report.hierarchy.update(geo.F.stats, nodes=len(tree), resplit=int(resplit))
         report.memory["link_bytes"] = int(geo.F.nbytes)
     geo.solved = B_first
@@ -1353,8 +1353,9 @@ def _patch_albedo(scene: Scene, patches, albedo: np.ndarray) -> np.ndarray:
     )
 
 
-def _solve(scene, settings, geo, albedo, emission, report):
-    """The patch radiosity for this scene's lights, emission and albedo; returns (B, rho, E)."""
+def _solve(scene, settings, geo, albedo, emission, report, x0=None):
+    """The patch radiosity for this scene's lights, emission and albedo; returns (B, rho, E).
+    ``x0``: a starting radiosity (the solution before the links were refined again)."""
     patches = geo.patches
     rho = _patch_albedo(scene, patches, albedo)
     E = np.pi * emission[patches.tri]
@@ -1374,7 +1375,8 @@ def _solve(scene, settings, geo, albedo, emission, report):
     cap = np.divide(0.999, rows, out=np.ones_like(rows), where=rows > 0)
     rho_solve = np.minimum(rho, cap[:, None])
     capped = int((rho_solve < rho).any(axis=1).sum())
-    sol = solve(geo.F, geo.area, rho_solve, E_total, settings.tolerance, settings.max_iterations)
+    sol = solve(geo.F, geo.area, rho_solve, E_total, settings.tolerance, settings.max_iterations,
+                x0=x0)
     report.solver = {
         "albedo_capped": capped,
         "method": sol.method,

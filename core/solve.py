@@ -68,6 +68,7 @@ def solve(
     E: np.ndarray,
     tolerance: float = 1e-4,
     max_iterations: int = 10_000,
+    x0: np.ndarray | None = None,
 ) -> Solution:
     """Solve for radiosity with preconditioned conjugate gradients.
 
@@ -92,6 +93,8 @@ def solve(
     tolerance : float
         Stop when every channel's relative residual ``||E - (I - rho F) B|| / ||E||`` is below it.
     max_iterations : int
+    x0 : (m, 3) float, optional
+        Starting radiosity (a solution of a nearby system); the exitance by default.
 
     Returns
     -------
@@ -130,7 +133,7 @@ def solve(
         Xa = X * mask
         return (d * Xa - gather(Xa)) * mask
 
-    x = np.where(active, rhs_orig, 0.0)
+    x = np.where(active, rhs_orig if x0 is None else np.asarray(x0, dtype=np.float64), 0.0)
     r = b - matvec(x)
     z = r / d
     p = z.copy()

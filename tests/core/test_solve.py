@@ -69,3 +69,30 @@ def test_cg_matches_dense_reference_on_open_scene():
 def test_no_emission_gives_zero():
     sol = solve(np.zeros((3, 3)), np.ones(3), np.full((3, 3), 0.5), np.zeros((3, 3)))
     assert not sol.radiosity.any() and sol.iterations == 0
+
+
+def test_a_warm_start_reaches_the_same_solution_in_fewer_iterations():
+    # the hierarchical bake solves again after re-splitting links, from the first solution
+    rng = np.random.default_rng(4)
+    m = 200
+    A = rng.random(m) + 0.1
+    K = rng.random((m, m)) ** 4
+    K = K + K.T
+    np.fill_diagonal(K, 0)
+    F = K / A[:, None]
+    F /= F.sum(axis=1).max() * 1.01
+    rho = rng.random((m, 3)) * 0.3 + 0.65
+    rho[:10] = 0.0
+    E = np.zeros((m, 3))
+    E[rng.integers(10, m, 10)] = rng.random((10, 3)) * 10
+    ref = reference_solve(F, rho, E)
+    cold = solve(F, A, rho, E, tolerance=1e-8)
+    # a nearby system's solution (the operator changed by 1 %) as the start
+    near = solve(F * 0.99, A, rho, E, tolerance=1e-8).radiosity
+    warm = solve(F, A, rho, E, tolerance=1e-8, x0=near)
+    for s in (cold, warm):
+        np.testing.assert_allclose(s.radiosity, ref, rtol=1e-6, atol=1e-9)
+    assert warm.iterations < cold.iterations
+    # black patches keep their exitance whatever the start says
+    wild = solve(F, A, rho, E, tolerance=1e-8, x0=np.full((m, 3), 7.0))
+    np.testing.assert_allclose(wild.radiosity, ref, rtol=1e-6, atol=1e-9)

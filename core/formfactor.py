@@ -716,22 +716,22 @@ def _trace_pairs(C, I, J, shift, base, tracer, offset, chunk_rays, check=None):
     out = np.zeros(len(I))
     valid = np.zeros(len(I))
 
-    # lift both ends off their patches along the normals: segments between patches that meet
-    # at an edge would otherwise graze the neighbouring surfaces and count as occluded
-    _, unit, _ = _normals_areas(C)
-    lift = unit * offset
-
     def segments(s):
         i, j = I[s : s + step], J[s : s + step]
+        Ci, Cj = C[i], C[j]
         u = base + shift[s : s + step].T[:, :, None]  # (4, k, r)
         u -= np.floor(u)
-        a = _sample(C[i], u[0], u[1])
-        b = _sample(C[j], u[2], u[3])
+        a = _sample(Ci, u[0], u[1])
+        b = _sample(Cj, u[2], u[3])
         seg = b - a
-        ok = (np.einsum("kx,krx->kr", unit[i], seg) > 0) & (
-            np.einsum("kx,krx->kr", unit[j], seg) < 0)
-        a = a + lift[i][:, None, :]
-        b = b + lift[j][:, None, :]
+        # (the normals of this chunk's patches only: the hierarchical solver calls this for
+        # small batches of a million-patch scene)
+        ui, uj = _normals_areas(Ci)[1], _normals_areas(Cj)[1]
+        ok = (np.einsum("kx,krx->kr", ui, seg) > 0) & (np.einsum("kx,krx->kr", uj, seg) < 0)
+        # lift both ends off their patches along the normals: segments between patches that
+        # meet at an edge would otherwise graze the neighbouring surfaces and count as occluded
+        a = a + (ui * offset)[:, None, :]
+        b = b + (uj * offset)[:, None, :]
         return a.reshape(-1, 3), b.reshape(-1, 3), ok.reshape(-1)
 
     # Build the next chunk's segments on a helper thread while the tracer runs this one.

@@ -55,12 +55,22 @@ from .hierarchy import Tree
 __all__ = ["HierarchicalOperator", "LinkSettings", "build_operator", "BYTES_PER_LINK"]
 
 KAPPA = 2.0
-REFINE_CHUNK = 1 << 19  # candidate pairs the refinement takes at a time
+REFINE_CHUNK = 1 << 18  # candidate pairs the refinement takes at a time
 CLIP_THETA = 0.35  # largest separation of a leaf pair the clipped centre kernel may serve
 CHANNELS = 7  # 0: a plane node's own cosine; 1 + 2 a + s: max(+-n_a, 0)
-# memory of one link: both directed copies (node ids, kernel, 3 + 3 channel terms) plus the
-# temporaries of one operator product
-BYTES_PER_LINK = 2 * (4 + 4 + 4 + 3 + 12 + 3 + 12) + 2 * 3 * 8 * 4
+# Memory of the links at the operator's peak, in bytes. Every accepted node link keeps its
+# nodes, visibility, flag and kernel (4 + 4 + 8 + 1 + 8); a visible one adds its two directed
+# copies in the operator's types (2 x (4 + 4 + 8 + 3 + 3 + 12 + 12)) and, per direction, one
+# sparse entry per pair of kernel terms (1 for two plane nodes, up to 3 x 3 for two
+# clusters): 16 bytes in the COO being built plus 12 in the CSR it becomes.
+NODE_LINK_BYTES = 25
+VISIBLE_LINK_BYTES = 92
+ENTRY_BYTES = 2 * 28
+# an exact link: patch pair and factor in the builder (3 x 8), concatenated once (24), both
+# directions in a COO (2 x 24) and the CSR (2 x 12)
+EXACT_LINK_BYTES = 120
+# the most one link can take (two visible clusters)
+BYTES_PER_LINK = NODE_LINK_BYTES + VISIBLE_LINK_BYTES + 9 * ENTRY_BYTES
 
 
 @dataclass
@@ -78,8 +88,10 @@ class LinkSettings:
         A partly visible link is split (shadow boundary) while its irradiance exceeds
         ``vis_eps`` times the mean radiosity.
     budget_bytes : int
-        Memory of the links; when the refinement would pass it, the remaining pairs are
-        linked where they are and the report states the error bound reached instead.
+        Memory of the links (as the operator will hold them at its peak, see
+        ``NODE_LINK_BYTES``); when the refinement could pass it, it stops refining: the
+        remaining pairs are linked where they are (``forced_links``) and the error bound is
+        stated for the others.
     """
 
     eps: float = 0.005
@@ -134,17 +146,26 @@ class HierarchicalOperator:
             from scipy.sparse import coo_matrix
 
             K = len(self.tree)
-            rows, cols, vals = [], [], []
-            for a in range(3):
-                for b in range(3):
-                    v = self.rco[:, a].astype(np.float64) * self.g * self.sco[:, b]
-                    nz = np.flatnonzero(v)
-                    rows.append(self.rec[nz].astype(np.int64) * CHANNELS + self.rch[nz, a])
-                    cols.append(self.src[nz].astype(np.int64) * CHANNELS + self.sch[nz, b])
-                    vals.append(v[nz])
-            self._links = coo_matrix(
-                (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                shape=(K * CHANNELS, K * CHANNELS)).tocsr()
+            idx = np.int32 if K * CHANNELS < 2**31 else np.int64
+            # one entry per nonzero pair of terms, written into arrays of their final size
+            # (lists and a concatenation would hold every entry twice more)
+            terms = [(a, b) for a in range(3) for b in range(3)]
+            live = [(self.rco[:, a] != 0) & (self.g != 0) & (self.sco[:, b] != 0)
+                    for a, b in terms]
+            n = sum(int(x.sum()) for x in live)
+            rows, cols, vals = np.empty(n, idx), np.empty(n, idx), np.empty(n)
+            at = 0
+            for (a, b), x in zip(terms, live, strict=True):
+                nz = np.flatnonzero(x)
+                e = at + len(nz)
+                rows[at:e] = self.rec[nz].astype(idx) * CHANNELS + self.rch[nz, a]
+                cols[at:e] = self.src[nz].astype(idx) * CHANNELS + self.sch[nz, b]
+                vals[at:e] = self.rco[nz, a].astype(np.float64) * self.g[nz] * self.sco[nz, b]
+                at = e
+            del live
+            self._links = coo_matrix((vals, (rows, cols)),
+                                     shape=(K * CHANNELS, K * CHANNELS)).tocsr()
+            del rows, cols, vals
             # the per-link arrays are not needed any more
             self.rec = self.src = self.rch = self.sch = np.zeros(0, np.int32)
             self.rco = self.sco = np.zeros((0, 3), np.float32)
@@ -312,6 +333,8 @@ class _Builder:
                       "split_error": 0, "split_near": 0, "resplit": 0}
         self.worst = 0.0
         self.progress = 0.0
+        self.bytes = 0.0  # memory of the links made (``NODE_LINK_BYTES``)
+        self.forcing = False  # the budget stopped the refinement
 
     # -- node tables -------------------------------------------------------------------------
     def tables(self, lum):
@@ -455,18 +478,30 @@ class _Builder:
         return unblocked, valid
 
     # -- the refinement ----------------------------------------------------------------------
+    def _link_bytes(self, P, Q, vis):
+        """Memory of node links ``(P, Q)`` with visibility ``vis`` (``NODE_LINK_BYTES``)."""
+        t = self.t
+        e = np.where(t.planar[P], 1, 3) * np.where(t.planar[Q], 1, 3)
+        return NODE_LINK_BYTES + (vis > 0) * (VISIBLE_LINK_BYTES + ENTRY_BYTES * e)
+
+    def _worst_bytes(self, P, Q):
+        """The most pairs ``(P, Q)`` could take as links where they are (visible, or an exact
+        link if both are leaves, which takes less)."""
+        return self._link_bytes(P, Q, np.ones(len(P)))
+
     def refine(self, P, Q, table, h_ref, forced_budget=None):
         t = self.t
         s = self.s
         eps_abs = s.eps * h_ref
         vis_abs = s.vis_eps * h_ref
-        max_links = max(1, int(s.budget_bytes // BYTES_PER_LINK))
         newP, newQ, newV, newF = [], [], [], []
         # the candidate pairs wait on a stack and are taken REFINE_CHUNK at a time, children
         # first (depth first): the temporaries of one chunk and the waiting pairs stay small
         # where a breadth-first round of a 1M-patch scene held 10M pairs at once
         stack = [(np.asarray(P, dtype=np.int32), np.asarray(Q, dtype=np.int32))]
         waiting = len(stack[0][0])
+        # the most the waiting pairs could take as links, each where it is
+        waiting_bytes = float(self._worst_bytes(*stack[0]).sum())
         taken = 0
         while stack:
             P, Q = stack.pop()
@@ -474,6 +509,16 @@ class _Builder:
                 stack.append((P[REFINE_CHUNK:], Q[REFINE_CHUNK:]))
                 P, Q = P[:REFINE_CHUNK], Q[:REFINE_CHUNK]
             waiting -= len(P)
+            chunk_bytes = float(self._worst_bytes(P, Q).sum())
+            waiting_bytes -= chunk_bytes
+            # Stop refining for good when the links could pass the budget: the links made so
+            # far, this chunk's pairs each linked where it is, its children (at most 3 per
+            # pair) and every waiting pair linked where it is. Linking everything from then on
+            # keeps the links inside the budget.
+            if not self.forcing and (self.bytes + chunk_bytes + waiting_bytes
+                                     + 3 * len(P) * BYTES_PER_LINK > s.budget_bytes):
+                self.forcing = True
+            force = self.forcing
             taken += len(P)
             self.stats["rounds"] += 1
             self.stats["candidates"] += len(P)
@@ -498,11 +543,6 @@ class _Builder:
             del pr
             ok = (sep <= s.theta) & (err <= eps_abs)
             both = leafP & leafQ
-            n_links = len(self.P) + sum(len(a) for a in newP) + self.n_exact
-            # (this chunk's children are at most 3 per pair, and once forced every pair,
-            # waiting or not, makes at most one link: forcing when the links could pass the
-            # budget after this chunk keeps every link inside it)
-            force = n_links + 4 * len(P) + waiting > max_links
             forced = np.zeros(len(P), dtype=bool)
             if force:
                 # over the budget: link everything where it is
@@ -545,6 +585,7 @@ class _Builder:
                 newQ.append(Q[acc])
                 newV.append(vis)
                 newF.append(forced[acc])
+                self.bytes += float(self._link_bytes(P[acc], Q[acc], vis).sum())
             self.stats["split_error"] += int((split & (sep <= s.theta)).sum())
             self.stats["split_near"] += int((split & (sep > s.theta)).sum())
             # split the larger node of each failing pair (a leaf cannot be split)
@@ -556,8 +597,10 @@ class _Builder:
             nxtQ += [b, b]
             P = np.concatenate(nxtP).astype(np.int32)
             if len(P):
-                stack.append((P, np.concatenate(nxtQ).astype(np.int32)))
+                Q = np.concatenate(nxtQ).astype(np.int32)
+                stack.append((P, Q))
                 waiting += len(P)
+                waiting_bytes += float(self._worst_bytes(P, Q).sum())
         if newP:
             self.P = np.concatenate([self.P] + newP)
             self.Q = np.concatenate([self.Q] + newQ)
@@ -647,6 +690,7 @@ class _Builder:
         self.EJ.append(j)
         self.EC.append(G * vis)
         self.n_exact += len(i)
+        self.bytes += EXACT_LINK_BYTES * len(i)
 
     def _exact(self, P, Q):
         t = self.t
@@ -678,6 +722,7 @@ class _Builder:
         n = int(bad.sum())
         if n:
             P, Q = self.P[bad], self.Q[bad]
+            self.bytes -= float(self._link_bytes(P, Q, self.V[bad]).sum())
             self.P, self.Q, self.V, self.F, self.G = (
                 a[~bad] for a in (self.P, self.Q, self.V, self.F, self.G))
             self.stats["resplit"] += n
@@ -742,7 +787,8 @@ class _Builder:
         stats = dict(self.stats)
         stats.update(node_links=int(len(self.P)), exact_links=int(len(c)),
                      error_bound=float(self.worst), eps=float(self.s.eps),
-                     forced_links=int(self.F.sum()))
+                     forced_links=int(self.F.sum()), link_bytes_estimate=int(self.bytes),
+                     budget_bytes=int(self.s.budget_bytes))
         op = HierarchicalOperator(
             tree=t, area=np.asarray(area_eff, dtype=np.float64), basis=self.basis,
             rec=P, src=Q, g=g, rch=rch, rco=rco, sch=sch, sco=sco, exact=ex, stats=stats,

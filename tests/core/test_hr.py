@@ -130,10 +130,14 @@ def test_link_budget_is_respected_and_reported():
     P, tree = _patched(scene, 0.1)
     lum = np.pi * P.emission.sum(axis=1) + 1.0
     free, op_free = _links(P, tree, lum)
-    budget = op_free.stats["node_links"] * hr.BYTES_PER_LINK // 4
+    budget = op_free.stats["link_bytes_estimate"] // 4
     tight, op = _links(P, tree, lum, budget_bytes=budget)
     assert op.stats["forced"] > 0
-    assert op.stats["node_links"] + op.stats["exact_links"] <= budget // hr.BYTES_PER_LINK + 1
+    assert op.stats["link_bytes_estimate"] <= budget
+    # the estimate is what the operator holds at least: its sparse matrices once built
+    for o in (op, op_free):
+        o.power(np.ones((len(P.area), 3)))
+        assert 0 < o.stats["bytes"] - o.basis.nbytes <= o.stats["link_bytes_estimate"]
     # the links the budget made where they were are counted apart; the others meet the bound
     assert op.stats["forced_links"] > 0 and op_free.stats["forced_links"] == 0
     for o in (op, op_free):
@@ -201,7 +205,7 @@ def test_budget_counts_the_waiting_pairs_of_a_chunked_refinement(monkeypatch):
     lum = np.pi * P.emission.sum(axis=1) + 1.0
     monkeypatch.setattr(hr, "REFINE_CHUNK", 16)
     _, op_free = _links(P, tree, lum)
-    budget = op_free.stats["node_links"] * hr.BYTES_PER_LINK // 4
+    budget = op_free.stats["link_bytes_estimate"] // 4
     _, op = _links(P, tree, lum, budget_bytes=budget)
     assert op.stats["forced_links"] > 0
-    assert op.stats["node_links"] + op.stats["exact_links"] <= budget // hr.BYTES_PER_LINK + 1
+    assert op.stats["link_bytes_estimate"] <= budget

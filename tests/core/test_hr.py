@@ -111,7 +111,7 @@ def test_cornell_box_hierarchical_within_half_a_percent_of_dense():
         a = img[..., :3][cov].sum(axis=1)
         b = hier.images[oi][..., :3][cov].sum(axis=1)
         tot_a, tot_b = tot_a + a.sum(), tot_b + b.sum()
-        # per object (measured: within 0.8 %, the short block -0.73 %; the total -0.19 %)
+        # per object (measured: within 0.7 %, the short block -0.69 %; the total -0.19 %)
         assert abs(b.mean() / a.mean() - 1) < 0.01, (scene.objects[oi].name, b.mean() / a.mean())
     assert abs(tot_b / tot_a - 1) < 0.005
 

@@ -4,9 +4,11 @@ Usage::
 
     .venv/bin/python bench/speed.py [--scenes cornell_box light_point ...] [--resolution 64]
         [--presets draft default high] [--samples 16 64 256 1024 4096] [--ref-samples 4096]
-        [--out bench/out] [--quick]
+        [--out bench/out] [--solver auto] [--cycles-cache DIR] [--quick]
 
-``--quick`` (smoke test) means ``--resolution 16 --samples 16 64 --ref-samples 256 --presets
+``--solver`` picks our solver (``--solver hierarchical`` measures the hierarchical path on
+the small scenes against the same Cycles references; ``--cycles-cache bench/out/cycles_cache``
+reuses the references of a full run). ``--quick`` (smoke test) means ``--resolution 16 --samples 16 64 --ref-samples 256 --presets
 draft default``; options given explicitly win over it.
 
 Scenes (``--scenes``, stems): ``sample_blends/<stem>.blend``, plus two that this script builds
@@ -296,13 +298,13 @@ def run_child(cmd: list[str], log: str) -> tuple[float, float]:
     return seconds, float(usage.ru_maxrss)
 
 
-def run_ours(blend: str, preset: str, resolution: int, tmp: str) -> dict:
+def run_ours(blend: str, preset: str, resolution: int, tmp: str, solver: str = "auto") -> dict:
     """Our CLI on ``blend`` with ``preset``; returns timings, memory, report and output paths."""
     stem = os.path.splitext(os.path.basename(blend))[0]
     out = os.path.join(tmp, preset)
     os.makedirs(out, exist_ok=True)
     cmd = [sys.executable, "-m", "radiosity_baker", "bake", blend, "--out", out,
-           "--resolution", str(resolution), "--preset", preset]
+           "--resolution", str(resolution), "--preset", preset, "--solver", solver]
     seconds, peak = run_child(cmd, os.path.join(tmp, f"ours_{preset}.log"))
     sub = os.path.join(out, stem)
     with open(os.path.join(sub, "report.json")) as f:
@@ -482,7 +484,7 @@ def bench_scene(stem: str, args, tmp: str) -> dict:
     runs = {}
     for preset in args.presets:
         try:
-            runs[preset] = run_ours(blend, preset, args.resolution, tmp)
+            runs[preset] = run_ours(blend, preset, args.resolution, tmp, args.solver)
         except BenchError as e:
             log(f"ours {preset} FAILED: {e}")
             res["failures"].append({"method": f"ours {preset}", "error": str(e)})
@@ -523,7 +525,7 @@ def bench_scene(stem: str, args, tmp: str) -> dict:
 
     key = hashlib.sha256(
         f"{scene_key}|{uv_hash}|{sorted(res_of.items())}".encode()).hexdigest()[:20]
-    cache = os.path.join(args.out, "cycles_cache")
+    cache = args.cycles_cache or os.path.join(args.out, "cycles_cache")
     cyc_blend = runs[base]["blend"]
 
     def cycles(samples, seed):
@@ -751,6 +753,10 @@ def parse_args(argv=None):
     ap.add_argument("--ref-samples", type=int)
     ap.add_argument("--presets", nargs="+", choices=("draft", "default", "high"))
     ap.add_argument("--out", default=OUT)
+    ap.add_argument("--solver", choices=("auto", "dense", "hierarchical"), default="auto",
+                    help="our bakes' solver (passed to the command line)")
+    ap.add_argument("--cycles-cache", default=None,
+                    help="directory of cached Cycles bakes (default: <out>/cycles_cache)")
     ap.add_argument("--quick", action="store_true",
                     help="resolution 16, samples 16 64, reference 256, presets draft default")
     args = ap.parse_args(argv)
@@ -768,7 +774,7 @@ def main(argv=None) -> int:
     os.makedirs(args.out, exist_ok=True)
     settings = {"resolution": args.resolution, "samples": args.samples,
                 "ref_samples": args.ref_samples, "presets": args.presets,
-                "scenes": args.scenes, "quick": args.quick,
+                "scenes": args.scenes, "quick": args.quick, "solver": args.solver,
                 "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, Python "
                            f"{platform.python_version()}, bpy {bpy.app.version_string}"}
     from radiosity_baker.addon import is_registered

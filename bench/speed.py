@@ -8,7 +8,9 @@ Usage::
 
 ``--solver`` picks our solver (``--solver hierarchical`` measures the hierarchical path on
 the small scenes against the same Cycles references; ``--cycles-cache bench/out/cycles_cache``
-reuses the references of a full run). ``--quick`` (smoke test) means ``--resolution 16 --samples 16 64 --ref-samples 256 --presets
+reuses the references of a full run).
+
+``--quick`` (smoke test) means ``--resolution 16 --samples 16 64 --ref-samples 256 --presets
 draft default``; options given explicitly win over it.
 
 Scenes (``--scenes``, stems): ``sample_blends/<stem>.blend``, plus two that this script builds

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-# points traced at a time: the rays, their hits and normals of a 1M-patch scene's 3M points
-# at 16 rays each held 8 GiB at once
+# points traced at a time: the rays, hits and normals of a 1M-patch scene's 3M rule points
+# at 16 rays each, traced at once, were the 1M bake's peak (14.5 GiB RSS, sampled)
 POINT_CHUNK = 1 << 16
 
 

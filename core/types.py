@@ -373,6 +373,10 @@ _PRESETS = {
         indirect_rays=256,
         refine_levels=3,
         interpolate_tolerance=0.0,
+        # (the hierarchical texel gather's cut: on the benchmark Cornell box at this preset
+        # 1.32 % -> 1.21 % RMSE against Cycles for 4 % more time; link_eps 0.00125 on top
+        # gave 1.18 %, 0.0005 no more)
+        gather_eps=0.0075,
     ),
 }
 

@@ -48,7 +48,11 @@ from . import paths
 
 UV_LAYER = "Lightmap"
 UV_MARK = "radiosity_baker_uv"
-"""Mesh custom property marking a "Lightmap" UV layer that Radiosity Baker created."""
+"""Mesh custom property marking a "Lightmap" UV layer that Radiosity Baker created. Its value
+is 1, or the lightmap side the layer was laid out for where the unwrap had to grow the
+lightmap to fit the charts (every object using the mesh then gets that side)."""
+MAX_GROWN_RESOLUTION = 4096
+"""Largest side an object's lightmap grows to when its charts do not fit the size asked."""
 IMAGE_MARK = "radiosity_baker"
 """Image custom property marking an image that Radiosity Baker created (and may replace)."""
 IMAGE_PREFIX = "Lightmap_"
@@ -191,7 +195,32 @@ def world_area(obj, depsgraph) -> float:
     return _area(_to_world(co, obj_eval.matrix_world)[tri_v])
 
 
-def object_resolution(obj, props, area: float) -> int:
+def lightmap_density(objects, props, depsgraph) -> float | None:
+    """Texel density (texels per metre) for the objects sized by area, or None (fixed size).
+
+    - ``DENSITY``: ``props.texels_per_meter``.
+    - ``AUTO``: ``props.texels_per_meter``, lowered so that all lightmaps together stay
+      within ``props.texel_budget`` texels (:func:`core.uv.budget_density`); objects with a
+      resolution override keep it and their texels count against the budget.
+    - ``FIXED``: None.
+    """
+    if props.resolution_mode == "FIXED":
+        return None
+    density = float(props.texels_per_meter)
+    if props.resolution_mode != "AUTO":
+        return density
+    budget = float(props.texel_budget)
+    area = 0.0
+    for obj in objects:
+        own = int(getattr(getattr(obj, "radiosity", None), "resolution", 0) or 0)
+        if own > 0:
+            budget -= own * own
+        elif obj.type == "MESH":
+            area += world_area(obj, depsgraph)
+    return _core_uv().budget_density(area, budget, density)
+
+
+def object_resolution(obj, props, area: float, density: float | None = None) -> int:
     """Lightmap width = height for ``obj``: its own override, the fixed size or the density one.
 
     Parameters
@@ -201,13 +230,23 @@ def object_resolution(obj, props, area: float) -> int:
         ``texels_per_meter``)
     area : float
         World surface area of the evaluated object (m^2).
+    density : float, optional
+        Texels per metre (:func:`lightmap_density`); default ``props.texels_per_meter``.
     """
     own = int(getattr(getattr(obj, "radiosity", None), "resolution", 0) or 0)
     if own > 0:
         return own
     if props.resolution_mode == "FIXED":
         return int(props.resolution)
-    return int(_core_uv().resolution_for_area(area, float(props.texels_per_meter)))
+    if density is None:
+        density = float(props.texels_per_meter)
+    return int(_core_uv().resolution_for_area(area, density))
+
+
+def grown_resolution(mesh) -> int:
+    """Side the unwrap grew ``mesh``'s lightmap to (:data:`UV_MARK`), 0 if it did not grow."""
+    mark = mesh.get(UV_MARK) if mesh is not None else None
+    return int(mark) if isinstance(mark, int) and mark > 1 else 0
 
 
 # --------------------------------------------------------------------------------------------
@@ -225,7 +264,7 @@ def _check_editable(obj) -> None:
         )
 
 
-def ensure_lightmap_uvs(objects, props, depsgraph) -> list[str]:
+def ensure_lightmap_uvs(objects, props, depsgraph, density=None) -> list[str]:
     """Give every mesh of ``objects`` a "Lightmap" UV layer made by xatlas.
 
     Each original mesh datablock is unwrapped once (linked duplicates share it), at the largest
@@ -242,6 +281,12 @@ def ensure_lightmap_uvs(objects, props, depsgraph) -> list[str]:
     depsgraph : bpy.types.Depsgraph
         Evaluated state used for the world surface areas (texel density). After this call the
         caller must update it (``depsgraph.update()``) before reading the scene.
+    density : float, optional
+        Texels per metre (:func:`lightmap_density`); default ``props.texels_per_meter``.
+
+    Charts that do not fit the size asked grow the mesh's lightmap (up to
+    :data:`MAX_GROWN_RESOLUTION`, with a warning naming the mesh and the size); the side is
+    kept in :data:`UV_MARK` for :func:`read_scene`.
 
     Returns
     -------
@@ -278,7 +323,7 @@ def ensure_lightmap_uvs(objects, props, depsgraph) -> list[str]:
         mesh = users[0].data
         layer = mesh.uv_layers.get(UV_LAYER)
         resolution = max(
-            object_resolution(o, props, world_area(o, depsgraph)) for o in users
+            object_resolution(o, props, world_area(o, depsgraph), density) for o in users
         )
         co, tri_v, tri_l, tri_mat = _mesh_geometry(mesh)
         n_loops = len(mesh.loops)
@@ -307,6 +352,7 @@ def ensure_lightmap_uvs(objects, props, depsgraph) -> list[str]:
             unwrap = _core_uv().unwrap(
                 positions, tri_v, tri_l, n_loops, resolution,
                 padding=chart_padding(resolution), tri_group=group,
+                max_resolution=max(MAX_GROWN_RESOLUTION, resolution),
             )
         except InputError as e:
             raise InputError(f"mesh '{mesh.name}': {e}") from None
@@ -327,7 +373,8 @@ def ensure_lightmap_uvs(objects, props, depsgraph) -> list[str]:
                 mesh.uv_layers.active_index = active_index
                 if render_name is not None:
                     mesh.uv_layers[render_name].active_render = True
-            mesh[UV_MARK] = 1
+        grown = int(getattr(unwrap, "resolution", resolution) or resolution)
+        mesh[UV_MARK] = grown if grown > resolution else 1
         if n_loops:
             layer.uv.foreach_set("vector", loop_uvs.ravel())
         mesh.update()
@@ -1024,7 +1071,9 @@ def is_linked(obj) -> bool:
     )
 
 
-def read_scene(depsgraph, bake_objects=None, props=None) -> tuple[Scene, ReadInfo]:
+def read_scene(
+    depsgraph, bake_objects=None, props=None, density=None
+) -> tuple[Scene, ReadInfo]:
     """Read the evaluated depsgraph into a :class:`Scene`.
 
     Modifiers are applied, instances expanded (``depsgraph.object_instances``) and world
@@ -1045,6 +1094,9 @@ def read_scene(depsgraph, bake_objects=None, props=None) -> tuple[Scene, ReadInf
         Default: :func:`default_bake_objects` of the depsgraph's view layer.
     props : scene.radiosity, optional
         Resolution settings; default the depsgraph scene's ``radiosity``.
+    density : float, optional
+        Texels per metre of the objects sized by area (:func:`lightmap_density`); default
+        ``props.texels_per_meter``.
 
     Returns
     -------
@@ -1195,7 +1247,8 @@ def read_scene(depsgraph, bake_objects=None, props=None) -> tuple[Scene, ReadInf
         oi = len(objects)
         if bake:
             area = _area(world)
-            res = object_resolution(original, props, area)
+            res = max(object_resolution(original, props, area, density),
+                      grown_resolution(getattr(original, "data", None)))
             objects.append(ObjectInfo(name=name, bake=True, resolution=(res, res)))
         else:
             objects.append(ObjectInfo(name=name, bake=False, resolution=(1, 1)))

@@ -27,7 +27,12 @@ import bpy
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
 from ..core.encode import CLI_NAMES as FORMAT_NAMES  # noqa: TID252
-from ..core.types import Progress, RadiosityError  # noqa: TID252
+from ..core.types import (  # noqa: TID252
+    DEFAULT_TEXEL_BUDGET,
+    MIN_TEXEL_BUDGET,
+    Progress,
+    RadiosityError,
+)
 from . import bridge, paths, pipeline
 
 PROG = "radiosity_baker"
@@ -57,6 +62,18 @@ def _resolution(text: str) -> int:
             f"{value} is outside {MIN_RESOLUTION}..{MAX_RESOLUTION}"
         )
     return value
+
+
+def _budget(text: str) -> int:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and MIN_TEXEL_BUDGET <= value <= 2**31 - 1):
+        raise argparse.ArgumentTypeError(
+            f"must be a number of texels from {MIN_TEXEL_BUDGET} to {2**31 - 1}, not {text!r}"
+        )
+    return int(value)
 
 
 def _density(text: str) -> float:
@@ -100,8 +117,13 @@ def _add_bake_arguments(bake: argparse.ArgumentParser) -> None:
                       help=f"every baked object's lightmap is N x N texels "
                            f"({MIN_RESOLUTION}..{MAX_RESOLUTION}; overrides per-object sizes)")
     size.add_argument("--texels-per-meter", type=_density, metavar="T",
-                      help="size each lightmap from the object's surface area (the default; "
-                           "default T: the file's setting)")
+                      help="size each lightmap from the object's surface area at T texels per "
+                           "metre, with no texel budget (default: the file's setting, "
+                           "automatic: its density within its texel budget)")
+    bake.add_argument("--texel-budget", type=_budget, metavar="N",
+                      help="automatic size: texel density lowered where needed so that all "
+                           "lightmaps together hold at most about N texels (default: the "
+                           f"file's setting, {DEFAULT_TEXEL_BUDGET:,} in a new file)")
     bake.add_argument("--objects", nargs="+", metavar="NAME",
                       help="bake only these mesh objects (all others still occlude and "
                            "reflect); every input must have them")
@@ -291,6 +313,11 @@ def _bake_one(args, path: str, stem: str, out: str, progress: _FileProgress) -> 
         for obj in bpy.data.objects:  # --resolution beats per-object sizes (in the copy only)
             if obj.library is None:
                 obj.radiosity.resolution = 0
+    elif getattr(args, "texel_budget", None) is not None:
+        props.resolution_mode = "AUTO"
+        props.texel_budget = args.texel_budget
+        if args.texels_per_meter is not None:
+            props.texels_per_meter = args.texels_per_meter
     elif args.texels_per_meter is not None:
         props.resolution_mode = "DENSITY"
         props.texels_per_meter = args.texels_per_meter

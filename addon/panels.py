@@ -25,6 +25,8 @@ def draw_size(layout, props) -> None:
         col.prop(props, "resolution")
     else:
         col.prop(props, "texels_per_meter")
+        if props.resolution_mode == "AUTO":
+            col.prop(props, "texel_budget")
 
 
 def draw_progress(layout, context) -> bool:

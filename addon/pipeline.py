@@ -84,6 +84,7 @@ class PreparedBake:
     preview_was_on: bool = False
     timings: dict = field(default_factory=dict)
     rolled_back: bool = False
+    density: float | None = None  # texels per metre chosen for the objects sized by area
 
 
 _CORE_LOCK = threading.Lock()
@@ -143,10 +144,11 @@ def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = N
         if prep.preview_was_on:
             preview.disable()
         t0 = time.perf_counter()
-        prep.warnings += bridge.ensure_lightmap_uvs(objects, props, depsgraph)
+        prep.density = bridge.lightmap_density(objects, props, depsgraph)
+        prep.warnings += bridge.ensure_lightmap_uvs(objects, props, depsgraph, prep.density)
         depsgraph.update()
         t1 = time.perf_counter()
-        prep.scene, prep.info = bridge.read_scene(depsgraph, objects, props)
+        prep.scene, prep.info = bridge.read_scene(depsgraph, objects, props, prep.density)
         if bridge.output_options(props)["atlas"]:
             # refuse what the atlas cannot do before the long core bake, not after it
             bridge.check_atlas(prep.info)
@@ -232,6 +234,13 @@ def finish_bake(prep: PreparedBake, result: BakeResult) -> tuple[BakeResult, dic
         entries[entry.name] = {"image": path, "resolution": [int(w), int(h)],
                                "triangles": int(entry.triangles)}
     report["objects"] = entries
+    props = prep.context_scene.radiosity
+    report["lightmap_size"] = {
+        "mode": str(props.resolution_mode).lower(),
+        "texels_per_meter": None if prep.density is None else round(float(prep.density), 4),
+        "texel_budget": int(props.texel_budget) if props.resolution_mode == "AUTO" else None,
+        "texels": int(sum(e["resolution"][0] * e["resolution"][1] for e in entries.values())),
+    }
     report["settings"] = prep.settings.to_dict()
     merged = []
     for w in prep.warnings + list(report.get("warnings", [])):

@@ -12,6 +12,7 @@ from bpy.props import (
     StringProperty,
 )
 
+from ..core.types import DEFAULT_TEXEL_BUDGET, MIN_TEXEL_BUDGET  # noqa: TID252
 from . import preview
 
 # Blender 4.5+ warns when "//" is assigned to a path property without this flag; older
@@ -24,6 +25,12 @@ PRESET_ITEMS = (
     ("high", "High", "Fine patches and many rays: final bakes"),
 )
 RESOLUTION_MODE_ITEMS = (
+    (
+        "AUTO",
+        "Automatic",
+        "Size each lightmap from the object's surface area at Texels per Meter, lowered "
+        "where needed so that all lightmaps together stay within the Texel Budget",
+    ),
     ("FIXED", "Fixed", "Every baked object gets a Resolution x Resolution lightmap"),
     ("DENSITY", "Texel Density", "Size each lightmap from the object's world surface area"),
 )
@@ -73,7 +80,7 @@ class RadiositySceneSettings(bpy.types.PropertyGroup):
         name="Size",
         description="How the size of each object's lightmap is chosen",
         items=RESOLUTION_MODE_ITEMS,
-        default="DENSITY",
+        default="AUTO",
     )
     resolution: IntProperty(
         name="Resolution",
@@ -91,6 +98,14 @@ class RadiositySceneSettings(bpy.types.PropertyGroup):
         default=32.0,
         min=0.01,
         soft_max=1024.0,
+    )
+    texel_budget: IntProperty(
+        name="Texel Budget",
+        description="Most lightmap texels of all baked objects together (Automatic size): "
+        "large scenes get a lower texel density instead of tens of millions of texels",
+        default=DEFAULT_TEXEL_BUDGET,
+        min=MIN_TEXEL_BUDGET,
+        soft_max=64_000_000,
     )
     mode: EnumProperty(
         name="Store",

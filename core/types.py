@@ -12,6 +12,14 @@ if TYPE_CHECKING:
     from .textures import Textures
 
 
+DEFAULT_TEXEL_BUDGET = 1_000_000
+"""Lightmap texels of all baked objects together in the default (automatic) sizing: about one
+1024 x 1024 page; a level-sized scene gets a lower texel density rather than tens of millions
+of texels (29,000 m^2 at 32 texels/m would be 30 M texels)."""
+MIN_TEXEL_BUDGET = 4096
+"""Smallest texel budget accepted (one 64 x 64 lightmap)."""
+
+
 class RadiosityError(Exception):
     """Base class of every domain error the core raises (the add-on catches exactly these)."""
 

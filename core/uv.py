@@ -87,6 +87,38 @@ def resolution_for_area(
     return int(min(max(n, int(minimum)), int(maximum)))
 
 
+def budget_density(area: float, budget: float, max_density: float) -> float:
+    """Texels per metre that give a scene of surface ``area`` about ``budget`` lightmap texels.
+
+    Lightmaps sized by :func:`resolution_for_area` hold ``area * T^2 / UTILIZATION_GUESS``
+    texels at density ``T``, so ``T = sqrt(UTILIZATION_GUESS * budget / area)``, capped at
+    ``max_density`` (small scenes keep the density asked for). Per-object clamps and rounding
+    make the real total differ a little; the report gives it.
+
+    Parameters
+    ----------
+    area : float
+        Surface area (m^2) of the objects sized by area.
+    budget : float
+        Texels those objects may use together (what per-object overrides leave; at or below
+        zero every object gets the smallest lightmap).
+    max_density : float
+        Texels per metre asked for.
+
+    Returns
+    -------
+    float
+    """
+    area, budget, tpm = float(area), float(budget), float(max_density)
+    if not math.isfinite(tpm) or tpm <= 0:
+        raise InputError(f"texels per metre must be positive, got {max_density}")
+    if not math.isfinite(budget):
+        raise InputError(f"texel budget must be finite, got {budget}")
+    if not math.isfinite(area) or area <= 0:
+        return tpm
+    return min(tpm, math.sqrt(UTILIZATION_GUESS * max(budget, 1.0) / area))
+
+
 # --------------------------------------------------------------------------------------------
 # small vectorised helpers
 
@@ -328,7 +360,8 @@ def _check_inputs(positions, tri_vertices, tri_loops, n_loops, resolution, paddi
 
 
 def unwrap(
-    positions, tri_vertices, tri_loops, n_loops, resolution, padding=2, tri_group=None
+    positions, tri_vertices, tri_loops, n_loops, resolution, padding=2, tri_group=None,
+    max_resolution=None,
 ) -> Unwrap:
     """Lightmap UVs per loop: xatlas charts made polygon-consistent, packed into N x N texels.
 
@@ -339,6 +372,10 @@ def unwrap(
        overlap its chart is detached into a chart of its own.
     3. The per-loop UV charts are re-packed by xatlas (packing only) with ``padding`` and
        bilinear margins; texels per unit shrink until the atlas fits ``resolution``.
+    4. Charts that cannot fit ``resolution`` at any scale (each chart takes at least its
+       padding and margins, so thousands of small fragments need room of their own) grow
+       the lightmap, up to ``max_resolution``, to the size they need at the texel density
+       ``resolution`` asked for; a warning names the size chosen.
 
     Parameters
     ----------
@@ -356,6 +393,10 @@ def unwrap(
     tri_group : (t,) int, optional
         Group of each triangle (e.g. its material): no chart crosses a group boundary, so
         bilinear filtering never blends, say, an emitter's texels into its surroundings.
+    max_resolution : int, optional
+        Largest side the lightmap may grow to when its charts do not fit ``resolution``
+        (``Unwrap.resolution`` is then the side chosen). Default: no growth, an
+        :class:`InputError` instead.
 
     Returns
     -------
@@ -533,25 +574,21 @@ def unwrap(
     center = 0.5 * (mesh_uv.min(axis=0) + mesh_uv.max(axis=0))
     mesh_uv = mesh_uv - center
     uv_total = float(np.abs(_signed_area(tri_uv)).sum()) or total_area
-    target = resolution - 1
-    tpu = resolution * math.sqrt(0.75 / uv_total)
-    best = None
-    for _ in range(MAX_PACK_ATTEMPTS):
-        atlas = _pack_pass(mesh_uv, inv, material, resolution, padding, tpu)
-        stats["xatlas_calls"] += 1
-        size = max(atlas["width"], atlas["height"])
-        if atlas["atlas_count"] == 1 and size <= resolution:
-            if best is None or tpu > best[1]:
-                best = (atlas, tpu)
-            if size >= 0.95 * target:
-                break
-            tpu *= 0.5 * (1.0 + target / size)  # grow half-way towards the full size
-        elif best is not None:
-            break  # a larger attempt failed: keep the last one that fitted
-        else:
-            tpu *= 0.98 * target / max(size, 1)
+    requested = resolution
+    best = _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats)
+    if best is None and max_resolution is not None and max_resolution > resolution:
+        best, resolution = _grow(
+            mesh_uv, inv, material, resolution, padding, uv_total, max_resolution, stats
+        )
+        if best is not None:
+            warnings.append(
+                f"{int(best[0]['chart_count'])} charts do not fit {requested} x {requested} "
+                f"with their padding: lightmap grown to {resolution} x {resolution}"
+            )
     if best is None:
-        raise InputError(f"xatlas could not pack the charts into {resolution} x {resolution}")
+        raise InputError(
+            f"xatlas could not pack the charts into {resolution} x {resolution}"
+        )
     atlas, tpu = best
     ind, out, chart_of_vertex = atlas["indices"], atlas["uv"], atlas["chart_of_vertex"]
     px = out.astype(np.float64)[ind] * [atlas["width"], atlas["height"]]
@@ -582,6 +619,61 @@ def unwrap(
         resolution=resolution,
         stats=stats,
     )
+
+
+def _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats, tpu=None):
+    """Pack at the largest texels-per-unit that fits ``resolution`` (within 5 %).
+
+    Starts at ``tpu`` (default: the density that would fill 75 % of the image), shrinks it
+    while the atlas is too large and grows it half-way to the full size while it fits, in at
+    most :data:`MAX_PACK_ATTEMPTS` xatlas calls. Returns ``(atlas, tpu)`` of the largest
+    fitting attempt, or None if none fitted.
+    """
+    target = resolution - 1
+    if tpu is None:
+        tpu = resolution * math.sqrt(0.75 / uv_total)
+    best = None
+    for _ in range(MAX_PACK_ATTEMPTS):
+        atlas = _pack_pass(mesh_uv, inv, material, resolution, padding, tpu)
+        stats["xatlas_calls"] += 1
+        size = max(atlas["width"], atlas["height"])
+        if atlas["atlas_count"] == 1 and size <= resolution:
+            if best is None or tpu > best[1]:
+                best = (atlas, tpu)
+            if size >= 0.95 * target:
+                break
+            tpu *= 0.5 * (1.0 + target / size)  # grow half-way towards the full size
+        elif best is not None:
+            break  # a larger attempt failed: keep the last one that fitted
+        else:
+            tpu *= 0.98 * target / max(size, 1)
+    return best
+
+
+def _grow(mesh_uv, inv, material, resolution, padding, uv_total, max_resolution, stats):
+    """Smallest lightmap side, up to ``max_resolution``, that the charts fit at the density
+    ``resolution`` asked for (or at the largest density that fits ``max_resolution``).
+
+    xatlas packs once with no size limit at the asked density; the side it needs (a multiple
+    of 4) is tried first, then sides 1.5 times larger. Returns ``((atlas, tpu), side)``, or
+    ``(None, max_resolution)`` if the charts fit nowhere.
+    """
+    tpu = resolution * math.sqrt(0.75 / uv_total)
+    free = _pack_pass(mesh_uv, inv, material, 0, padding, tpu)
+    stats["xatlas_calls"] += 1
+    need = max(free["width"], free["height"]) + 1
+    side = min(max(_ceil4(need), _ceil4(1.25 * resolution)), int(max_resolution))
+    while True:
+        best = _fit(mesh_uv, inv, material, side, padding, uv_total, stats, tpu=tpu)
+        if best is not None or side >= max_resolution:
+            stats["grown_from"] = int(resolution)
+            return best, side
+        side = min(_ceil4(1.5 * side), int(max_resolution))
+        tpu = None  # past the size the asked density needs: the largest that fits
+
+
+def _ceil4(x: float) -> int:
+    return int(4 * math.ceil(x / 4.0 - 1e-9))
 
 
 def _uv_islands(tri_uv, material):

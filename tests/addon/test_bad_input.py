@@ -102,11 +102,23 @@ def test_object_without_faces_is_skipped_with_a_warning(addon, build, capfd):
     assert bpy.data.objects["Floor"].radiosity.image is not None
 
 
-def test_charts_that_do_not_fit_name_the_mesh(addon, build):
-    build.tiny_room(resolution=8)  # the cube's six charts and their padding need more room
-    before = snapshot_file()
-    _bake_error("mesh 'BoxMesh': xatlas could not pack the charts into 8 x 8")
-    assert snapshot_file() == before
+def test_charts_that_do_not_fit_grow_the_lightmap_with_a_warning(addon, build, capfd):
+    floor, cube, _ = build.tiny_room(resolution=8)  # six charts and their padding need more
+    warnings = _bake_ok(capfd)
+    grown = [w for w in warnings if w.startswith("BoxMesh: ") and "grown to" in w]
+    assert len(grown) == 1, warnings
+    side = int(grown[0].split("grown to ")[1].split(" x ")[0])
+    assert 8 < side <= 64
+    assert tuple(cube.radiosity.image.size) == (side, side)
+    assert tuple(floor.radiosity.image.size) == (8, 8)  # the floor's one chart fits
+    # every triangle of the cube is covered by texels of its own lightmap, charts apart
+    uv = np.empty(len(cube.data.loops) * 2, np.float32)
+    cube.data.uv_layers["Lightmap"].uv.foreach_get("vector", uv)
+    assert uv.min() >= 0.0 and uv.max() <= 1.0
+    px = _pixels(cube.radiosity.image)
+    assert (px[..., 3] == 1).sum() >= 6  # at least a texel per face
+    lit = (px[px[..., 3] == 1, :3] > 0).all(axis=1)
+    assert np.isfinite(px).all() and lit.mean() > 0.6  # all but the face on the floor
 
 
 def test_only_faceless_objects_is_a_clear_error(addon, build):

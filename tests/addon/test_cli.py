@@ -259,5 +259,30 @@ def test_cli_density_objects_and_mode(baked, tmp_path):
     assert sorted(os.listdir(out / "other")) == ["Ground.exr", "other.blend", "report.json"]
 
 
+def test_cli_texel_budget_sets_the_density_of_a_large_scene(tmp_path):
+    level = tmp_path / "level.blend"
+    with _building():
+        ground = bpy.data.objects.new("Ground", plane_mesh("GroundMesh", 30.0))  # 3,600 m^2
+        bpy.context.scene.collection.objects.link(ground)
+        emissive_lamp("Lamp", z=3.0, half=1.0, strength=3.0)
+        props = bpy.context.scene.radiosity
+        assert props.resolution_mode == "AUTO" and props.texel_budget == 1_000_000
+        props.texels_per_meter = 32.0
+        _save(level)
+    out = tmp_path / "out"
+    proc = run_cli("bake", level, "--out", out, "--preset", "draft", "--objects", "Ground",
+                   "--texel-budget", "4e4", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads((out / "level" / "report.json").read_text(encoding="utf-8"))
+    density = (0.7 * 4e4 / 3600.0) ** 0.5  # 2.79 texels/m instead of 32
+    side = resolution_for_area(3600.0, density)
+    assert report["objects"]["Ground"]["resolution"] == [side, side]
+    assert report["lightmap_size"] == {
+        "mode": "auto", "texels_per_meter": pytest.approx(density, abs=1e-4),
+        "texel_budget": 40000, "texels": side * side,
+    }
+    assert side * side == pytest.approx(4e4, rel=0.05)
+
+
 def test_cli_tests_leave_the_addon_unregistered(baked):
     assert not is_registered()

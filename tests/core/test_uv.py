@@ -246,3 +246,68 @@ def test_bad_input():
         unwrap(pos, tv[:, :2], tl, nl, 64)
     with pytest.raises(InputError):
         unwrap(pos, tv, tl, nl, 2)
+
+
+def _fragments(n=600, size=0.02, seed=0):
+    """A 4 m x 4 m quad plus ``n`` tiny disconnected quads (one chart each): many charts."""
+    rng = np.random.default_rng(seed)
+    corners = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=float)
+    pos = [corners * 4.0] + [rng.uniform(0, 4, 3) + corners * size for _ in range(n)]
+    pos = np.concatenate(pos)
+    base = 4 * np.arange(n + 1)[:, None]
+    tri = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]])
+    return pos, tri
+
+
+def test_many_small_charts_grow_the_lightmap_instead_of_failing():
+    pos, tri = _fragments()
+    loops = np.arange(tri.size).reshape(-1, 3)
+    area = 16.0 + 600 * 0.02**2
+    res = resolution_for_area(area, 32.0)
+    with pytest.raises(InputError, match=f"could not pack the charts into {res} x {res}"):
+        unwrap(pos, tri, loops, tri.size, res, padding=4)  # no growth allowed: the old error
+    u = unwrap(pos, tri, loops, tri.size, res, padding=4, max_resolution=4096)
+    assert u.charts == 601 and u.resolution > res and u.resolution % 4 == 0
+    assert u.warnings == [
+        f"601 charts do not fit {res} x {res} with their padding: lightmap grown to "
+        f"{u.resolution} x {u.resolution}"
+    ]
+    # the texel density the area asked for is kept (not shrunk to squeeze the charts in)
+    px = u.loop_uvs[loops] * u.resolution
+    e1, e2 = px[:, 1] - px[:, 0], px[:, 2] - px[:, 0]
+    texels = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    big = texels[0] + texels[601]  # the 4 m quad's two triangles
+    assert big / 16.0 == pytest.approx(32.0**2, rel=0.25)
+    # charts do not overlap: every texel centre is inside at most one triangle
+    _assert_no_overlap(px)
+    # growth stops at the cap: the error names the largest size tried
+    with pytest.raises(InputError, match="into 64 x 64"):
+        unwrap(pos, tri, loops, tri.size, 32, padding=4, max_resolution=64)
+
+
+def _assert_no_overlap(px):
+    """No texel centre inside triangles of two different quads (rows t and t + q share one)."""
+    q = len(px) // 2
+    owner = {}
+    for i, t in enumerate(px):  # a plain reference: each triangle's bounding box of centres
+        lo, hi = np.floor(t.min(0)).astype(int), np.ceil(t.max(0)).astype(int)
+        ys, xs = np.mgrid[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1] + 0.5
+        p = np.stack([xs.ravel(), ys.ravel()], 1)
+        d = [np.cross(t[(k + 1) % 3] - t[k], p - t[k]) for k in range(3)]
+        inside = ((d[0] > 0) & (d[1] > 0) & (d[2] > 0)) | ((d[0] < 0) & (d[1] < 0) & (d[2] < 0))
+        for key in map(tuple, np.floor(p[inside]).astype(int)):
+            assert owner.setdefault(key, i % q) == i % q, f"texel {key} in two charts"
+
+
+def test_budget_density():
+    from radiosity_baker.core.uv import budget_density
+
+    assert budget_density(30.0, 1e6, 32.0) == 32.0  # a room keeps the density asked for
+    # a 29,000 m^2 level: sqrt(0.7 * 1e6 / 29,000) = 4.91 texels/m
+    t = budget_density(29_000.0, 1e6, 32.0)
+    assert t == pytest.approx(4.913, abs=1e-3)
+    assert 29_000.0 * t**2 / 0.7 == pytest.approx(1e6)
+    assert budget_density(0.0, 1e6, 8.0) == 8.0
+    assert 0 < budget_density(1e4, -5.0, 32.0) < 0.01  # overrides ate the budget
+    with pytest.raises(InputError):
+        budget_density(10.0, 1e6, 0.0)

@@ -47,6 +47,7 @@ from .types import (
     ObjectInfo,
     Progress,
     Scene,
+    Span,
 )
 
 ALBEDO_MAX = 0.9999
@@ -818,7 +819,7 @@ def geometry(
                 pairs_one_pass=vstats.get("pairs", 0) - vstats.get("mixed", 0),
             )
             del mask
-    progress.check("solve", 0.5)
+        progress.check("solve", 0.5)
 
     q = len(THREE_POINT_RULE)
     qp = np.einsum("qb,mbx->mqx", THREE_POINT_RULE, patches.corners).reshape(-1, 3)
@@ -899,7 +900,7 @@ def geometry(
                                 threads=settings.threads)
             builder = build_operator(
                 tree, patches.corners, patches.normal, patches.area, lum_hat, tracer, offset,
-                rng, lset, check=lambda f: progress.check("links", 0.05 + 0.45 * f),
+                rng, lset, check=Span(progress, "links", 0.05, 0.45),
             )
             F = builder.operator(area)
             report.rays["links"] = int(tracer.rays_cast - rays_before)
@@ -927,6 +928,7 @@ def geometry(
         emitter_tri=emitter_tri, emitter_patches=emitters, emitter_group=emitter_group,
         objects={},
     )
+    progress.check("solve", 0.45 if hier else 0.5)
     with _stage(report, "solve"):
         B_first = _solve(scene, settings, geo, albedo, emission, report)[0]
     if hier:
@@ -935,12 +937,14 @@ def geometry(
             # refined, then the solve is repeated
             rays_before = tracer.rays_cast
             lum_b = B_first.sum(axis=1)
-            resplit = builder.resplit(builder.tables(lum_b), h_reference(patches.area, lum_b))
+            resplit = builder.resplit(builder.tables(lum_b), h_reference(patches.area, lum_b),
+                                      check=Span(progress, "links", 0.5, 0.58))
             report.rays["links"] += int(tracer.rays_cast - rays_before)
         if resplit:
             geo.F = builder.operator(area)
             if world_on:
                 geo.escape = np.clip(1.0 - geo.F.sum(axis=1) - back, 0.0, 1.0)
+            progress.check("solve", 0.58)
             with _stage(report, "solve"):
                 B_first = _solve(scene, settings, geo, albedo, emission, report, B_first)[0]
         report.hierarchy.update(geo.F.stats, nodes=len(tree), resplit=int(resplit))
@@ -987,8 +991,19 @@ def geometry(
 
     hier_in = []  # per object: what the hierarchical gather after the loop needs
 
-    def tcheck_at(f):
-        return lambda: progress.check("texels", f)
+    # the texel stages' parts of the progress (the hierarchical gather runs after the
+    # per-object loop, so the loop's indirect part is small there)
+    ind_end = 0.7 if hier else 0.8
+    texel_span = {
+        "direct": Span(progress, "texels", 0.62, 0.64),
+        "hidden": Span(progress, "texels", 0.64, 0.65),
+        "lights": Span(progress, "texels", 0.65, 0.66),
+        "indirect": Span(progress, "texels", 0.66, ind_end),
+        "footprint_direct": Span(progress, "texels", ind_end, ind_end + 0.04),
+        "footprint_lights": Span(progress, "texels", ind_end + 0.04, ind_end + 0.08),
+        "terms": Span(progress, "texels", ind_end + 0.08, ind_end + 0.1),
+        "hier_indirect": Span(progress, "texels", 0.8, 0.9),
+    }
 
     # The texels' ray casting runs over all objects' texels at once, in a few large calls (a
     # scene of a thousand small objects would otherwise pay each call's fixed cost many
@@ -1022,18 +1037,21 @@ def geometry(
         direct_cap = (SHAFT_WORK / (k_src * n_occ),) * 2 if k_src else None
         light_caps = _light_caps(scene.lights, weld, n_occ)
 
-    def cast(points, normals, tris, run_start, caps, at, call):
+    def cast(points, normals, tris, run_start, caps, span, call):
         """``call(sel, shafts, check)`` for each batch of the objects' ``points`` (object i
-        owns ``points[run_start[i]:run_start[i + 1]]``), with the batch's shaft clusters."""
+        owns ``points[run_start[i]:run_start[i + 1]]``), with the batch's shaft clusters and
+        its part of ``span`` (the batch's share of the points)."""
         n_obj = len(run_start) - 1
         clusters = np.zeros(n_obj, dtype=np.int64)
         if caps is not None:
             owner = np.repeat(np.arange(n_obj), np.diff(run_start))
             clusters = _object_clusters(planes[tris], owner, n_obj, SHAFT_LEAF)
         runs = _batches(np.diff(run_start), clusters, caps)
-        for r, (items, cull) in enumerate(runs):
+        total, done = max(int(run_start[-1]), 1), 0
+        for items, cull in runs:
             sel = np.concatenate([np.arange(run_start[i], run_start[i + 1]) for i in items])
-            check = tcheck_at(at + 0.02 * (r + 1) / len(runs))
+            check = span.part(done / total, (done + len(sel)) / total)
+            done += len(sel)
             call(sel, shafts(points[sel], normals[sel], tris[sel]) if cull else None, check)
 
     # (2) the direct light, hidden texels and lights of every object's texels
@@ -1048,7 +1066,7 @@ def geometry(
             report.rays["direct"] += stats["rays"]
             tally(stats, "texels_emitters_clear")
 
-        cast(all_pts, all_nrm, all_tri, start, direct_cap, 0.62, direct_call)
+        cast(all_pts, all_nrm, all_tri, start, direct_cap, texel_span["direct"], direct_call)
     hidden_all = np.zeros(len(all_pts), dtype=bool)
     if settings.fix_hidden:
         with _stage(report, "hidden_texels"):
@@ -1058,6 +1076,7 @@ def geometry(
                 sl = slice(a, a + TEXEL_BATCH)
                 hidden_all[sl] = hidden_samples(all_pts[sl], all_nrm[sl], tracer, offset,
                                                 HIDDEN_REACH * diag)
+                texel_span["hidden"]((a + TEXEL_BATCH) / len(all_pts))
     unit_all = np.zeros((len(scene.lights), len(all_pts)))
     with _stage(report, "lights"):
         def lights_call(sel, sh, check):
@@ -1071,17 +1090,18 @@ def geometry(
             report.skipped["texel_lights_unreachable"] = (
                 report.skipped.get("texel_lights_unreachable", 0) + stats["skipped"]
             )
-            check()
+            check(1.0)
 
-        cast(all_pts, all_nrm, all_tri, start, light_caps, 0.64, lights_call)
+        cast(all_pts, all_nrm, all_tri, start, light_caps, texel_span["lights"], lights_call)
     for i, o in enumerate(objs):
         sl = slice(start[i], start[i + 1])
         o.direct, o.hidden, o.lights = H_all[sl], hidden_all[sl], unit_all[:, sl].copy()
     # per object: the indirect light of the dense solver (the hierarchical one gathers every
     # object's texels at once after this)
     with _stage(report, "indirect"):
+        n_all = max(len(all_pts), 1)
         for count, o in enumerate(objs):
-            tcheck = tcheck_at(0.66 + 0.14 * count / max(1, len(objs)))
+            tcheck = texel_span["indirect"].part(start[count] / n_all, start[count + 1] / n_all)
             samples, pts, nrm, w, h = o.samples, o.pts, o.nrm, o.w, o.h
             o.visible = visible = np.flatnonzero(~o.hidden)
             moved = (np.abs(o.bary - samples.bary) > 1e-12).any(axis=1) | ~samples.inside
@@ -1104,7 +1124,8 @@ def geometry(
                 H, st = gather_irradiance(
                     pts[k], nrm[k], patches.corners, src, tracer, offset,
                     settings.indirect_rays, np.random.default_rng(seed), record=rec,
-                    check=tcheck,
+                    check=_share(tcheck, sum(len(q[0]) for q in parts), len(k),
+                                 max(len(visible), 1)),
                 )
                 report.rays["indirect"] += st["rays"]
                 parts.append((np.asarray(idx), rec))
@@ -1121,7 +1142,7 @@ def geometry(
             for key, val in st.items():
                 report.texels[key] = report.texels.get(key, 0) + val
             o.exact, o.record, o.open_sky = _merge_records(parts, m, world_on)
-            tcheck()
+            tcheck(1.0)
     k_sub = len(FOOTPRINT_OFFSETS)
     for o in objs:
         o.sub_parent = np.zeros(0, dtype=np.int64)
@@ -1189,10 +1210,12 @@ def geometry(
                     sub_lights[:, sel] = unit
                     report.rays["lights"] += st["rays"]
                     tally(st, "texel_lights_clear")
-                    check()
+                    check(1.0)
 
-                cast(sp, sn, s_tri, sub_start, direct_cap, 0.82, sub_direct_call)
-                cast(sp, sn, s_tri, sub_start, light_caps, 0.86, sub_lights_call)
+                cast(sp, sn, s_tri, sub_start, direct_cap, texel_span["footprint_direct"],
+                     sub_direct_call)
+                cast(sp, sn, s_tri, sub_start, light_caps, texel_span["footprint_lights"],
+                     sub_lights_call)
                 for i, o in enumerate(objs):
                     sl = slice(sub_start[i], sub_start[i + 1])
                     if sub_start[i + 1] > sub_start[i]:
@@ -1223,7 +1246,7 @@ def geometry(
             plan=o.plan, seams=seams, sub_parent=o.sub_parent, sub_direct=o.sub_direct,
             sub_lights=o.sub_lights,
         )
-        progress.check("texels", 0.88 + 0.02 * (count + 1) / max(1, len(objs)))
+        texel_span["terms"]((count + 1) / max(1, len(objs)))
     del objs
     if hier_in:
         with _stage(report, "indirect"):
@@ -1233,7 +1256,7 @@ def geometry(
             gatherer = CutGatherer(tree, patches.corners, patches.normal, patches.area, src,
                                    eps=settings.gather_eps)
             per_object = _hier_indirect(hier_in, gatherer, tracer, offset, settings, report,
-                                        lambda: progress.check("texels", 0.9),
+                                        texel_span["hier_indirect"],
                                         int(rng.integers(1 << 62)),
                                         _open_sky if world_on else None, world)
             for oi, (exact, values, open_sky, plan) in per_object.items():
@@ -1246,6 +1269,12 @@ def geometry(
     geo.nbytes = _nbytes(geo)
     geo.reusable = not hier
     return geo
+
+
+def _share(check, done: int, size: int, total: int):
+    """``check`` of a whole job, for a call doing items ``done .. done + size`` of ``total``:
+    the call's own fraction ``f`` becomes ``(done + f size) / total`` of the job."""
+    return lambda f=None: check(None if f is None else (done + f * size) / total)
 
 
 def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, seed,
@@ -1275,8 +1304,11 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
         # one sample pattern for every call: lattice and fill-in texels agree
         p, n = pts[idx], nrm[idx]
         extent = np.minimum(GROUP_SPAN * nearest_distance(p), GROUP_TEXELS * texel[idx])
+        done = sum(len(q[0]) for q in parts)
         H, st = gatherer.gather(p, n, tracer, offset, settings.indirect_rays,
-                                np.random.default_rng(seed), check=check, group_extent=extent)
+                                np.random.default_rng(seed),
+                                check=_share(check, done, len(idx), max(len(pts), 1)),
+                                group_extent=extent)
         for key in ("entries", "groups"):
             report.hierarchy[f"gather_{key}"] = (
                 report.hierarchy.get(f"gather_{key}", 0) + int(st[key]))

@@ -172,7 +172,8 @@ def gather_irradiance(
         rays go to the other sources only. Skipped when the test would exceed
         ``core.shaft.SHAFT_WORK``.
     check : callable, optional
-        ``check()`` after every chunk of points (it may raise to cancel the bake).
+        ``check(fraction)`` after every chunk of points, with the share of the points done
+        (progress; it may raise to cancel the bake).
 
     Returns
     -------
@@ -253,7 +254,7 @@ def gather_irradiance(
                 shaft,
             )
             if check is not None:
-                check()
+                check((k + 1) / len(starts))
     if record is not None:
         if shaft is not None:
             record["shaft"] = shaft

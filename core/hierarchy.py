@@ -548,8 +548,9 @@ class CutGatherer:
     def gather(self, points, point_normals, tracer, offset: float, rays: int,
                rng: np.random.Generator, refine_factor: int = 4, chunk: int = 2048,
                check=None, group_extent=0.0):
-        """``(H, stats)`` at the points, as :func:`cut_gather`; ``check()`` (if given) is
-        called once per chunk of points, e.g. to raise on cancellation.
+        """``(H, stats)`` at the points, as :func:`cut_gather`; ``check(fraction)`` (if given)
+        is called once per chunk of points with the share of the points done (progress; it
+        may raise to cancel).
 
         ``group_extent > 0`` (a scalar or one per point) gathers the far field once per group
         of coplanar points within cubes of that edge (:func:`group_points`; a few texels): the
@@ -569,7 +570,7 @@ class CutGatherer:
         g0 = 0
         while g0 < n_groups:
             if check is not None:
-                check()
+                check(gstart[g0] / max(len(pts), 1))
             # whole groups, about ``chunk`` points
             g1 = max(g0 + 1, int(np.searchsorted(gstart, gstart[g0] + chunk, side="right")) - 1)
             g1 = min(g1, n_groups)

@@ -484,6 +484,11 @@ class _Builder:
         e = np.where(t.planar[P], 1, 3) * np.where(t.planar[Q], 1, 3)
         return NODE_LINK_BYTES + (vis > 0) * (VISIBLE_LINK_BYTES + ENTRY_BYTES * e)
 
+    def _mass(self, P, Q):
+        """Interaction mass of node pairs: ``A_P A_Q``, twice for two nodes (both directions)."""
+        a = self.t.area
+        return a[P] * a[Q] * np.where(P == Q, 1.0, 2.0)
+
     def _worst_bytes(self, P, Q):
         """The most pairs ``(P, Q)`` could take as links where they are (visible, or an exact
         link if both are leaves, which takes less)."""
@@ -500,6 +505,12 @@ class _Builder:
         # where a breadth-first round of a 1M-patch scene held 10M pairs at once
         stack = [(np.asarray(P, dtype=np.int32), np.asarray(Q, dtype=np.int32))]
         waiting = len(stack[0][0])
+        # progress: the share of the pairs' interaction mass (A_P A_Q, both directions) that
+        # is linked or dropped; a split hands its mass on to its children, so the share only
+        # grows, and it grows with every chunk
+        total_mass = max(float(self._mass(*stack[0]).sum()), 1e-300)
+        waiting_mass = total_mass
+        self.progress = 0.0
         # the most the waiting pairs could take as links, each where it is
         waiting_bytes = float(self._worst_bytes(*stack[0]).sum())
         taken = 0
@@ -509,6 +520,7 @@ class _Builder:
                 stack.append((P[REFINE_CHUNK:], Q[REFINE_CHUNK:]))
                 P, Q = P[:REFINE_CHUNK], Q[:REFINE_CHUNK]
             waiting -= len(P)
+            waiting_mass -= float(self._mass(P, Q).sum())
             chunk_bytes = float(self._worst_bytes(P, Q).sum())
             waiting_bytes -= chunk_bytes
             # Stop refining for good when the links could pass the budget: the links made so
@@ -522,7 +534,6 @@ class _Builder:
             taken += len(P)
             self.stats["rounds"] += 1
             self.stats["candidates"] += len(P)
-            self.progress = max(self.progress, taken / (taken + waiting + 1.0))
             self.check(min(0.99, self.progress))
             leafP, leafQ = t.is_leaf[P], t.is_leaf[Q]
             # a node with itself: its children's pairs (a plane node sees nothing of itself)
@@ -601,6 +612,8 @@ class _Builder:
                 stack.append((P, Q))
                 waiting += len(P)
                 waiting_bytes += float(self._worst_bytes(P, Q).sum())
+                waiting_mass += float(self._mass(P, Q).sum())
+            self.progress = max(self.progress, 1.0 - max(waiting_mass, 0.0) / total_mass)
         if newP:
             self.P = np.concatenate([self.P] + newP)
             self.Q = np.concatenate([self.Q] + newQ)
@@ -711,9 +724,11 @@ class _Builder:
             err[b0 : b0 + REFINE_CHUNK] = self.assess(table, pr)[3]
         return err
 
-    def resplit(self, table, h_ref):
+    def resplit(self, table, h_ref, check=None):
         """Second pass: links that fail the error test with the solved radiosity ``table``
-        are removed and refined again."""
+        are removed and refined again; ``check(fraction)`` reports its progress."""
+        if check is not None:
+            self.check = check
         if len(self.P) == 0:
             return 0
         err = self._link_errors(table)

@@ -56,6 +56,29 @@ class Progress:
             raise BakeCancelled(f"bake cancelled during {stage}")
 
 
+class Span:
+    """One stage's part ``[lo, hi]`` of the bake's progress fraction.
+
+    ``span(f)`` reports ``lo + (hi - lo) * f`` for the stage's own fraction ``f`` in [0, 1]
+    (never going back); ``span()`` repeats the last one (a cancellation check only). Long
+    loops call it once per chunk with the share of their work done, so the fraction moves
+    inside every stage. ``span.part(a, b)`` is the sub-span ``[a, b]`` of this one.
+    """
+
+    def __init__(self, progress: Progress, stage: str, lo: float, hi: float):
+        self.progress, self.stage, self.lo, self.hi = progress, stage, float(lo), float(hi)
+        self.done = 0.0
+
+    def __call__(self, fraction: float | None = None) -> None:
+        if fraction is not None:
+            self.done = max(self.done, min(max(float(fraction), 0.0), 1.0))
+        self.progress.check(self.stage, self.lo + (self.hi - self.lo) * self.done)
+
+    def part(self, a: float, b: float) -> Span:
+        w = self.hi - self.lo
+        return Span(self.progress, self.stage, self.lo + w * a, self.lo + w * b)
+
+
 @dataclass
 class Tolerances:
     """Scale-relative tolerances; absolute values are ``rel * scene_size``.

@@ -197,8 +197,8 @@ def test_cut_gatherer_reuses_its_tables_and_matches_cut_gather():
     g = CutGatherer(tree, p.corners, p.normal, p.area, src)
     calls = []
     H1, st1 = g.gather(x, n, tracer, offset, 16, np.random.default_rng(1), chunk=16,
-                       check=lambda: calls.append(1))
-    assert len(calls) == 3  # once per chunk of 16 points
+                       check=calls.append)
+    assert calls == [0.0, 0.4, 0.8]  # once per chunk of 16 points, with the share done
     H2, st2 = g.gather(x, n, tracer, offset, 16, np.random.default_rng(1), chunk=16)
     np.testing.assert_array_equal(H1, H2)
     assert st1 == st2
@@ -206,7 +206,7 @@ def test_cut_gatherer_reuses_its_tables_and_matches_cut_gather():
                          np.random.default_rng(1), chunk=16)
     np.testing.assert_array_equal(H1, H3)
 
-    def cancel():
+    def cancel(fraction):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):

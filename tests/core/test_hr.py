@@ -209,3 +209,46 @@ def test_budget_counts_the_waiting_pairs_of_a_chunked_refinement(monkeypatch):
     _, op = _links(P, tree, lum, budget_bytes=budget)
     assert op.stats["forced_links"] > 0
     assert op.stats["link_bytes_estimate"] <= budget
+
+
+def test_refinement_progress_is_the_share_of_interaction_mass_done(monkeypatch):
+    # progress of the links stage: the share of sum A_P A_Q (both directions) linked or
+    # dropped. Every split hands its mass on, so with small chunks the share rises chunk by
+    # chunk from 0 and ends at 1 exactly when the stack is empty
+    scene = cornell_scene(n=2)
+    P, tree = _patched(scene, 0.15)
+    lum = np.pi * P.emission.sum(axis=1) + 1.0
+    monkeypatch.setattr(hr, "REFINE_CHUNK", 7)
+    seen = []
+    b = hr.build_operator(tree, P.corners, P.normal, P.area, lum, None, 1e-7,
+                          np.random.default_rng(0), hr.LinkSettings(), check=seen.append)
+    assert seen[0] == 0.0 and np.all(np.diff(seen) >= 0)
+    assert len(set(seen)) > 0.5 * len(seen) > 10  # it moves on nearly every chunk
+    assert b.progress == pytest.approx(1.0, abs=1e-9)
+    # the root pair's mass is the squared total area: what the links cover, each undirected
+    # node pair twice, plus the exact leaf links
+    a = tree.area
+    linked = (a[b.P] * a[b.Q] * np.where(b.P == b.Q, 1.0, 2.0)).sum()
+    assert linked <= a[0] ** 2 * (1 + 1e-9)
+
+
+def test_hierarchical_bake_progress_moves_inside_links_and_texel_gather(monkeypatch):
+    from radiosity_baker.core import Progress
+
+    class Record(Progress):
+        def __init__(self):
+            self.seen = []
+
+        def update(self, stage, fraction):
+            self.seen.append((stage, fraction))
+
+    monkeypatch.setattr(hr, "REFINE_CHUNK", 64)
+    scene = cornell_scene(n=2)
+    rec = Record()
+    bake(scene, preset("draft", solver="hierarchical"), rec)
+    fr = [f for _, f in rec.seen]
+    assert np.all(np.diff(fr) >= 0) and fr[-1] == pytest.approx(1.0)
+    links = {f for s, f in rec.seen if s == "links"}
+    assert len({f for f in links if f < 0.45}) > 5  # the first refinement
+    texels = sorted({f for s, f in rec.seen if s == "texels"})
+    assert len([f for f in texels if 0.8 <= f < 0.9]) > 1  # inside the hierarchical gather

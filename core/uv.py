@@ -307,8 +307,20 @@ def _chart_pass(positions, tri_vertices, valid, scale, total_area):
     return chart, corner, time.perf_counter() - t0
 
 
+def xatlas_padding(gap: int) -> int:
+    """xatlas ``PackOptions.padding`` that leaves at least ``gap`` empty texels between the
+    texels any two charts touch.
+
+    With bilinear margins xatlas pads every chart on each side, so charts end ``2 p + 1``
+    texels apart (measured: p = 1, 2, 4 give 3, 5, 9); wherever the chart edges fall inside
+    their texels, ``gap + 1`` apart leaves ``gap`` untouched texels: ``p = ceil(gap / 2)``.
+    """
+    return max(0, math.ceil(int(gap) / 2))
+
+
 def _pack_pass(uv, tri, material, resolution, padding, tpu):
-    """xatlas packing of a UV mesh (scene units) at ``tpu`` texels per unit.
+    """xatlas packing of a UV mesh (scene units) at ``tpu`` texels per unit, charts at least
+    ``padding`` texels apart.
 
     Returns the plain result of :func:`xatlas_worker.pack` (``indices``, ``uv``,
     ``chart_of_vertex``, ``width``, ``height``, ``atlas_count``, ``chart_count``).
@@ -319,7 +331,7 @@ def _pack_pass(uv, tri, material, resolution, padding, tpu):
         tri=np.asarray(tri, dtype=np.uint32),
         material=np.asarray(material, dtype=np.uint32),
         texels_per_unit=float(tpu),
-        padding=int(padding),
+        padding=xatlas_padding(padding),
     )
 
 
@@ -575,10 +587,14 @@ def unwrap(
     mesh_uv = mesh_uv - center
     uv_total = float(np.abs(_signed_area(tri_uv)).sum()) or total_area
     requested = resolution
-    best = _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats)
+    first = _pack_pass(mesh_uv, inv, material, resolution, padding,
+                       resolution * math.sqrt(0.75 / uv_total))
+    stats["xatlas_calls"] += 1
+    best = _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats, first=first)
     if best is None and max_resolution is not None and max_resolution > resolution:
         best, resolution = _grow(
-            mesh_uv, inv, material, resolution, padding, uv_total, max_resolution, stats
+            mesh_uv, inv, material, resolution, padding, uv_total, max_resolution, stats,
+            first,
         )
         if best is not None:
             warnings.append(
@@ -621,50 +637,75 @@ def unwrap(
     )
 
 
-def _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats, tpu=None):
+def _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats, tpu=None,
+         first=None):
     """Pack at the largest texels-per-unit that fits ``resolution`` (within 5 %).
 
-    Starts at ``tpu`` (default: the density that would fill 75 % of the image), shrinks it
-    while the atlas is too large and grows it half-way to the full size while it fits, in at
-    most :data:`MAX_PACK_ATTEMPTS` xatlas calls. Returns ``(atlas, tpu)`` of the largest
-    fitting attempt, or None if none fitted.
+    Starts at ``tpu`` (default: the density that would fill 75 % of the image; ``first`` is
+    the packing already made there) and searches the density in at most
+    :data:`MAX_PACK_ATTEMPTS` packings (each one of a large mesh takes seconds). The side of a
+    packing follows ``side^2 = a tpu^2 + b``: the charts' area scales with the density, their
+    padding (``b``) does not. The last two packings give ``a`` and ``b`` and so the next
+    density to try; where ``b`` alone fills the image no density fits and the search stops.
+    Returns ``(atlas, tpu)`` of the largest fitting attempt, or None if none fitted.
     """
     target = resolution - 1
+    goal = 0.98 * target
     if tpu is None:
         tpu = resolution * math.sqrt(0.75 / uv_total)
-    best = None
-    for _ in range(MAX_PACK_ATTEMPTS):
-        atlas = _pack_pass(mesh_uv, inv, material, resolution, padding, tpu)
-        stats["xatlas_calls"] += 1
-        size = max(atlas["width"], atlas["height"])
+    best, seen, fail = None, [], None  # fail: the smallest (tpu, side) that did not fit
+    for attempt in range(MAX_PACK_ATTEMPTS):
+        if attempt == 0 and first is not None:
+            atlas = first
+        else:
+            atlas = _pack_pass(mesh_uv, inv, material, resolution, padding, tpu)
+            stats["xatlas_calls"] += 1
+        size = float(max(atlas["width"], atlas["height"]))
         if atlas["atlas_count"] == 1 and size <= resolution:
             if best is None or tpu > best[1]:
-                best = (atlas, tpu)
+                best = (atlas, tpu, size)
             if size >= 0.95 * target:
                 break
-            tpu *= 0.5 * (1.0 + target / size)  # grow half-way towards the full size
-        elif best is not None:
-            break  # a larger attempt failed: keep the last one that fitted
+        elif fail is None or tpu < fail[0]:
+            fail = (tpu, size)
+        seen.append((tpu, size))
+        # the two points to interpolate between: the bracket once there is one
+        pts = [(best[1], best[2]), fail] if best is not None and fail is not None else seen[-2:]
+        if len(pts) == 2 and pts[0][0] != pts[1][0]:
+            (t1, s1), (t2, s2) = pts
+            a = (s1 * s1 - s2 * s2) / (t1 * t1 - t2 * t2)
+            b = s1 * s1 - a * t1 * t1
+            if a <= 0.0 or b >= goal * goal:
+                break  # the padding of the charts alone fills the image: no density gains
+            nxt = math.sqrt((goal * goal - b) / a)
         else:
-            tpu *= 0.98 * target / max(size, 1)
+            nxt = tpu * goal / max(size, 1.0)
+        if best is not None and fail is not None:
+            lo, hi = best[1], fail[0]
+            if hi <= 1.03 * lo:
+                break
+            nxt = min(max(nxt, lo + 0.1 * (hi - lo)), hi - 0.1 * (hi - lo))
+        tpu = nxt
+    return None if best is None else best[:2]
     return best
 
 
-def _grow(mesh_uv, inv, material, resolution, padding, uv_total, max_resolution, stats):
+def _grow(mesh_uv, inv, material, resolution, padding, uv_total, max_resolution, stats,
+          first):
     """Smallest lightmap side, up to ``max_resolution``, that the charts fit at the density
     ``resolution`` asked for (or at the largest density that fits ``max_resolution``).
 
-    xatlas packs once with no size limit at the asked density; the side it needs (a multiple
-    of 4) is tried first, then sides 1.5 times larger. Returns ``((atlas, tpu), side)``, or
-    ``(None, max_resolution)`` if the charts fit nowhere.
+    ``first`` is the packing at the asked density with no size limit: the side it needs (a
+    multiple of 4) is tried first, then sides 1.5 times larger. Returns
+    ``((atlas, tpu), side)``, or ``(None, max_resolution)`` if the charts fit nowhere.
     """
     tpu = resolution * math.sqrt(0.75 / uv_total)
-    free = _pack_pass(mesh_uv, inv, material, 0, padding, tpu)
-    stats["xatlas_calls"] += 1
-    need = max(free["width"], free["height"]) + 1
+    need = max(first["width"], first["height"]) + 1
     side = min(max(_ceil4(need), _ceil4(1.25 * resolution)), int(max_resolution))
     while True:
-        best = _fit(mesh_uv, inv, material, side, padding, uv_total, stats, tpu=tpu)
+        fits_first = side >= need
+        best = _fit(mesh_uv, inv, material, side, padding, uv_total, stats, tpu=tpu,
+                    first=first if fits_first else None)
         if best is not None or side >= max_resolution:
             stats["grown_from"] = int(resolution)
             return best, side

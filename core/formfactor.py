@@ -412,8 +412,10 @@ def _refine(V, N, M, zc, I, J, coarse, bary, w, tol, max_level, rows):
     Each work item is a sub-triangle of receiver ``I[p]`` (a fraction ``4 frac`` of its area)
     with its current estimate.  It is split in four; the children's sum is accepted when it
     differs from the parent's estimate by at most ``tol * 4 frac`` (or at ``max_level``),
-    otherwise the children become work items.  Returns the refined ``F_ij`` per pair.
+    otherwise the children become work items.  ``tol`` is a scalar or one per pair.
+    Returns the refined ``F_ij`` per pair.
     """
+    tol = np.broadcast_to(np.asarray(tol, dtype=np.float64), (len(I),))
     out = np.zeros(len(I))
     pair = np.arange(len(I))
     S = V[I]
@@ -433,7 +435,7 @@ def _refine(V, N, M, zc, I, J, coarse, bary, w, tol, max_level, rows):
             vals = _pair_values(xl, zc[i], M[i], V[i], V[j], N[j]).reshape(k, 4, q)
             child = frac * (vals @ w)  # (k, 4)
             ref = child.sum(axis=1)
-            done = np.abs(ref - est[s : s + step]) <= tol * 4 * frac
+            done = np.abs(ref - est[s : s + step]) <= tol[p] * 4 * frac
             if level == max_level:
                 done[:] = True
             np.add.at(out, p[done], ref[done])
@@ -775,6 +777,10 @@ def pair_factors(
     corners : (m, 3, 3) float
     I, J : (k,) int
         Pairs, ``I[p] != J[p]``.
+    tol : float or (k,) float
+        Absolute error allowed on ``F_ij`` and ``F_ji`` by the near pairs' adaptive
+        refinement, for all pairs or per pair (a pair whose light matters little may be
+        integrated coarsely).
 
     Returns
     -------
@@ -786,6 +792,7 @@ def pair_factors(
     out = np.zeros(len(I))
     if len(I) == 0:
         return out
+    tol = np.broadcast_to(np.asarray(tol, dtype=np.float64), (len(I),))
     used, inv = np.unique(np.concatenate([I, J]), return_inverse=True)
     I, J = inv[: len(I)], inv[len(I):]
     V, N, unit, area, M, cent = _clean_geometry(
@@ -799,7 +806,7 @@ def pair_factors(
     face = np.flatnonzero(fi & fj & (area[I] > 0) & (area[J] > 0))
     if len(face) == 0:
         return out
-    I, J = I[face], J[face]
+    I, J, tol = I[face], J[face], tol[face]
     diam = np.sqrt(((V - np.roll(V, 1, axis=1)) ** 2).sum(axis=2)).max(axis=1)
     dist = np.sqrt(((cent[I] - cent[J]) ** 2).sum(axis=1))
     # The receiver rule (over the smaller patch; the larger is integrated exactly by its
@@ -831,6 +838,7 @@ def pair_factors(
     ni, nj = I[close], J[close]
     RI = np.concatenate([ri, ni, nj])
     RJ = np.concatenate([rj, nj, ni])
+    tol_r = np.concatenate([tol[far], tol[close], tol[close]])
     bary, w = triangle_rule(receiver_points)
     q = len(w)
     zc = (M[:, 2] * V[:, 0]).sum(axis=1)
@@ -852,8 +860,8 @@ def pair_factors(
         parts = np.array_split(near_idx, max(1, min(4 * int(threads), len(near_idx) // 64)))
 
         def rwork(idx):
-            vals[idx] = _refine(V, N, M, zc, RI[idx], RJ[idx], vals[idx], bary, w, tol,
-                                max_level, rows)
+            vals[idx] = _refine(V, N, M, zc, RI[idx], RJ[idx], vals[idx], bary, w,
+                                tol_r[idx], max_level, rows)
 
         _run(rwork, parts, threads)
     G = area[RI] * vals

@@ -57,6 +57,11 @@ __all__ = ["HierarchicalOperator", "LinkSettings", "build_operator", "BYTES_PER_
 KAPPA = 2.0
 REFINE_CHUNK = 1 << 18  # candidate pairs the refinement takes at a time
 CLIP_THETA = 0.35  # largest separation of a leaf pair the clipped centre kernel may serve
+# An exact leaf pair's factors are integrated (adaptive receiver refinement) to an error of at
+# most this share of a link's tolerance in the irradiance either patch gets from the other,
+# and to PAIR_TOL on F (the dense matrix's tolerance) where that is coarser
+EXACT_SHARE = 0.25
+PAIR_TOL = 1e-5
 CHANNELS = 7  # 0: a plane node's own cosine; 1 + 2 a + s: max(+-n_a, 0)
 # Memory of the links at the operator's peak, in bytes. Every accepted node link keeps its
 # nodes, visibility, flag and kernel (4 + 4 + 8 + 1 + 8); a visible one adds its two directed
@@ -574,7 +579,7 @@ class _Builder:
                 ex[np.flatnonzero(clip)[done]] = False
                 self.stats["clipped"] = self.stats.get("clipped", 0) + int(done.sum())
             if ex.any():
-                self._exact(P[ex], Q[ex])
+                self._exact(P[ex], Q[ex], table, eps_abs)
             # node links: visibility, and splits of partly visible bright ones
             acc = np.flatnonzero(ok)
             split = ~ok & ~both
@@ -705,10 +710,18 @@ class _Builder:
         self.n_exact += len(i)
         self.bytes += EXACT_LINK_BYTES * len(i)
 
-    def _exact(self, P, Q):
+    def _exact(self, P, Q, table=None, eps_abs=0.0):
+        """Exact links of leaf pairs: contour-integral factors integrated to
+        ``EXACT_SHARE * eps_abs`` of irradiance (``F`` error times the brighter patch's
+        radiosity from ``table``), times ray-traced visibility."""
         t = self.t
         i, j = t.order[t.start[P]], t.order[t.start[Q]]
-        G = pair_factors(self.corners, i, j, threads=self.s.threads)
+        tol = PAIR_TOL
+        if table is not None and eps_abs > 0:
+            lum = np.maximum(table[P, 0] / np.maximum(self.area[i], 1e-300),
+                             table[Q, 0] / np.maximum(self.area[j], 1e-300))
+            tol = np.maximum(PAIR_TOL, EXACT_SHARE * eps_abs / np.maximum(lum, 1e-300))
+        G = pair_factors(self.corners, i, j, tol=tol, threads=self.s.threads)
         live = G > 0
         i, j, G = i[live], j[live], G[live]
         if len(i) == 0:

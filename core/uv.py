@@ -671,15 +671,18 @@ def _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats, tpu=None,
         seen.append((tpu, size))
         # the two points to interpolate between: the bracket once there is one
         pts = [(best[1], best[2]), fail] if best is not None and fail is not None else seen[-2:]
+        nxt = tpu * goal / max(size, 1.0)  # as if the side were proportional to the density
         if len(pts) == 2 and pts[0][0] != pts[1][0]:
             (t1, s1), (t2, s2) = pts
             a = (s1 * s1 - s2 * s2) / (t1 * t1 - t2 * t2)
             b = s1 * s1 - a * t1 * t1
-            if a <= 0.0 or b >= goal * goal:
-                break  # the padding of the charts alone fills the image: no density gains
-            nxt = math.sqrt((goal * goal - b) / a)
-        else:
-            nxt = tpu * goal / max(size, 1.0)
+            if 0.0 < a and b < goal * goal:
+                nxt = math.sqrt((goal * goal - b) / a)
+            elif best is None and min(t1, t2) <= 0.7 * max(t1, t2) and min(s1, s2) > 0.9 * max(
+                    s1, s2):
+                break  # 30 % less density, under 10 % smaller: the charts' padding fills it
+            else:
+                nxt = 0.5 * min(t1, t2)
         if best is not None and fail is not None:
             lo, hi = best[1], fail[0]
             if hi <= 1.03 * lo:
@@ -687,7 +690,6 @@ def _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats, tpu=None,
             nxt = min(max(nxt, lo + 0.1 * (hi - lo)), hi - 0.1 * (hi - lo))
         tpu = nxt
     return None if best is None else best[:2]
-    return best
 
 
 def _grow(mesh_uv, inv, material, resolution, padding, uv_total, max_resolution, stats,

@@ -47,8 +47,8 @@ def test_render_panel_draws_settings_and_the_four_buttons(addon, build):
     props = bpy.context.scene.radiosity
     layout = draw_panel(panels.RENDER_PT_radiosity_baker)
     names = [name for owner, name in layout.props]
-    assert names == ["preset", "resolution_mode", "texels_per_meter", "mode", "output_dir",
-                     "output_format", "atlas", "tolerance"]
+    assert names == ["preset", "resolution_mode", "texels_per_meter", "texel_budget", "mode",
+                     "output_dir", "output_format", "atlas", "tolerance"]
     assert _ops(layout) == [
         ("radiosity.bake", {"selected_only": False}),
         ("radiosity.bake", {"selected_only": True}),

@@ -48,7 +48,7 @@ def test_properties_defaults_and_tooltips(addon):
     scene = bpy.context.scene
     props = scene.radiosity
     assert props.preset == "default"
-    assert props.resolution_mode == "DENSITY"
+    assert props.resolution_mode == "AUTO" and props.texel_budget == 1_000_000
     assert props.mode == "radiance"
     assert props.reuse_uv is False
     assert {i.identifier for i in props.bl_rna.properties["preset"].enum_items} == {

@@ -481,3 +481,26 @@ def test_visibility_inside_an_empty_box_is_exactly_one():
     )
     assert (V == 1).all()
     assert np.abs((F * V).sum(axis=1) - 1).max() < 1e-5
+
+
+def test_pair_factors_per_pair_tolerance_against_the_closed_form():
+    # two unit squares sharing an edge at 90 degrees (Howell C-14: F = 0.20004), as two
+    # triangles each: the four cross pairs touch, so each is integrated adaptively
+    from radiosity_baker.core.formfactor import pair_factors
+
+    floor = [[[0, 0, 0], [1, 0, 0], [1, 1, 0]], [[0, 0, 0], [1, 1, 0], [0, 1, 0]]]
+    wall = [[[0, 0, 0], [0, 1, 0], [0, 1, 1]], [[0, 0, 0], [0, 1, 1], [0, 0, 1]]]  # faces +x
+    C = np.array(floor + wall, dtype=float)
+    I, J = np.array([0, 0, 1, 1]), np.array([2, 3, 2, 3])
+    exact = perpendicular_rectangles(1, 1, 1)
+    tight = pair_factors(C, I, J, tol=1e-5)
+    assert tight.sum() == pytest.approx(exact, abs=1e-4)  # the floor's area is 1
+    for tol in (1e-3, 1e-2):
+        loose = pair_factors(C, I, J, tol=tol)
+        # each F within its tolerance (G = A F, the triangles' area is 1/2)
+        assert np.abs(loose - tight).max() <= 0.5 * tol + 1e-5
+        assert abs(loose.sum() - exact) <= 2 * tol
+    # the tolerance applies per pair: the tight pair is the same as in the all-tight call
+    mixed = pair_factors(C, I, J, tol=np.array([1e-5, 1e-2, 1e-2, 1e-2]))
+    assert mixed[0] == tight[0]
+    np.testing.assert_array_equal(mixed[1:], pair_factors(C, I, J, tol=1e-2)[1:])

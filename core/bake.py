@@ -55,6 +55,7 @@ SMOOTH_COS = 0.99  # UV seams between triangles this close to coplanar are stitc
 HIDDEN_REACH = 0.05  # rays looking for enclosing back faces, relative to the scene diagonal
 DIRECT_NEAR = 3.0  # emitters closer than this many sizes get the exact contour integral
 REFINE_PROBES = 12  # points per patch at which the refinement looks for varying direct light
+PROBE_BLOCK = 16384  # patches probed at once by the refinement (progress between blocks)
 HIDDEN_PROBES = 16  # probe points of patches with a hidden rule point
 SHAFT_LEAF = 16  # texels per shaft-culling cluster
 HIDDEN_FILL = 12  # extra dilation rings that fill hidden texels from visible neighbours
@@ -151,27 +152,10 @@ def _texel_area(scene: Scene, valid: np.ndarray) -> np.ndarray:
     return per[scene.object_index]
 
 
-def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng,
-                     candidates=None) -> np.ndarray:
-    """Patches whose direct light changes strongly across them (shadow edges, contacts).
-
-    The direct irradiance from emitters, lights and the world is evaluated at
-    ``REFINE_PROBES`` stratified points of every patch (enough to catch the thin shadow strip
-    along a contact, which 3 points miss), and hidden points count as unlit; a patch whose
-    values spread by more than
-    ``settings.refine_spread`` of their mean (and by more than 1 % of the brightest patch) is
-    split. At most ``settings.refine_budget`` times the patch count are split per level, the
-    most varying first.
-
-    Returns
-    -------
-    (m,) bool
-    """
-    m_all = len(patches)
-    cand = np.arange(m_all) if candidates is None else np.flatnonzero(candidates)
+def _probe_light(patches, cand, lights, world, tracer, offset, diag, settings, rng):
+    """Direct light (emitters, lights, world; hidden points unlit) at the
+    :data:`REFINE_PROBES` stratified points of the patches ``cand``: ``(len(cand), q)``."""
     m = len(cand)
-    if m == 0:
-        return np.zeros(m_all, dtype=bool)
     q = REFINE_PROBES
     uv = np.tile((r2_sequence(q) + 0.5) % 1.0, (m, 1))
     qp = point_in_triangles(np.repeat(patches.corners[cand], q, axis=0), uv)
@@ -203,7 +187,38 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
         H += np.pi * world[None, :] * (1.0 - covered)[:, None]
     if settings.fix_hidden:
         H[hidden_samples(qp, qn, tracer, offset, HIDDEN_REACH * diag)] = 0.0
-    lum = H.sum(axis=1).reshape(m, q)
+    return H.sum(axis=1).reshape(m, q)
+
+
+def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng,
+                     candidates=None, check=None) -> np.ndarray:
+    """Patches whose direct light changes strongly across them (shadow edges, contacts).
+
+    The direct irradiance from emitters, lights and the world is evaluated at
+    ``REFINE_PROBES`` stratified points of every patch (enough to catch the thin shadow strip
+    along a contact, which 3 points miss), and hidden points count as unlit; a patch whose
+    values spread by more than
+    ``settings.refine_spread`` of their mean (and by more than 1 % of the brightest patch) is
+    split. At most ``settings.refine_budget`` times the patch count are split per level, the
+    most varying first. The probes run in blocks of :data:`PROBE_BLOCK` patches, each followed
+    by ``check(fraction done)``.
+
+    Returns
+    -------
+    (m,) bool
+    """
+    m_all = len(patches)
+    cand = np.arange(m_all) if candidates is None else np.flatnonzero(candidates)
+    m = len(cand)
+    if m == 0:
+        return np.zeros(m_all, dtype=bool)
+    lum = np.empty((m, REFINE_PROBES))
+    for b0 in range(0, m, PROBE_BLOCK):
+        blk = cand[b0 : b0 + PROBE_BLOCK]
+        lum[b0 : b0 + len(blk)] = _probe_light(patches, blk, lights, world, tracer, offset,
+                                               diag, settings, rng)
+        if check is not None:
+            check(min(b0 + PROBE_BLOCK, m) / m)
     spread = lum.max(axis=1) - lum.min(axis=1)
     mean = lum.mean(axis=1)
     score = spread / np.maximum(mean, 1e-300)
@@ -764,12 +779,15 @@ def geometry(
         # gather resolves their direct light itself (the refinement sharpens the indirect
         # sources; in a large scene of small triangles it would cost more than the bake)
         texel_area = _texel_area(scene, valid)
-        for _ in range(settings.refine_levels):
+        levels = max(settings.refine_levels, 1)
+        for level in range(settings.refine_levels):
             candidates = patches.area > texel_area[patches.tri]
             report.skipped["patches_below_texel"] = int((~candidates).sum())
             split = _varying_patches(
                 patches, scene.lights, world, tracer, offset, diag, settings, rng,
                 candidates=candidates,
+                check=Span(progress, "patches", 0.05 * level / levels,
+                           0.05 * (level + 1) / levels),
             )
             if not split.any():
                 break

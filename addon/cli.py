@@ -32,6 +32,7 @@ from ..core.types import (  # noqa: TID252
     MIN_TEXEL_BUDGET,
     Progress,
     RadiosityError,
+    eta_seconds,
 )
 from . import bridge, paths, pipeline
 
@@ -518,7 +519,9 @@ class _FileProgress(Progress):
     PREPARE = 0.02
     CORE = (0.05, 0.95)
     MIN_STEP = 0.01
-    """JSON progress events are sent when the stage changes or the fraction rose this much."""
+    """JSON progress events are sent when the stage changes or the fraction rose this much,"""
+    MAX_QUIET = 5.0
+    """or it rose at all and the last event is this many seconds old."""
 
     def __init__(self, run: _Run, file: str, label: str):
         self.run = run
@@ -527,7 +530,7 @@ class _FileProgress(Progress):
         self.t0 = time.perf_counter()
         self.fraction = 0.0
         self.stage = None
-        self._sent = (None, -1.0)
+        self._sent = (None, -1.0, 0.0)
         self._bar = None
         self._lock = threading.Lock()
 
@@ -543,13 +546,16 @@ class _FileProgress(Progress):
             changed = stage != self.stage
             self.fraction, self.stage = fraction, stage
             if self.run.mode == "json":
-                last = self._sent[1]
+                _, last, when = self._sent
+                now = time.perf_counter() - self.t0
                 finished = fraction == 1.0 and last < 1.0
-                if changed or finished or fraction - last >= self.MIN_STEP:
-                    self._sent = (stage, fraction)
+                quiet = now - when >= self.MAX_QUIET and fraction > last
+                if changed or finished or quiet or fraction - last >= self.MIN_STEP:
+                    self._sent = (stage, fraction, now)
+                    eta = eta_seconds(now, fraction)
                     self.run.event(event="progress", file=self.file, stage=stage,
-                                   fraction=round(fraction, 4),
-                                   elapsed=round(time.perf_counter() - self.t0, 3))
+                                   fraction=round(fraction, 4), elapsed=round(now, 3),
+                                   eta=None if eta is None else round(eta, 1))
             elif self.run.mode == "bars" and stage != "open":
                 # not during "open": Blender prints "Read blend: ..." on stdout meanwhile
                 self._draw(stage, fraction, changed)

@@ -26,6 +26,7 @@ from ..core.types import (  # noqa: TID252
     BakeSettings,
     InputError,
     Progress,
+    eta_seconds,
     preset,
 )
 from . import bridge, paths, preview
@@ -327,9 +328,7 @@ class ThreadProgress(Progress):
         (None until there is a fraction to extrapolate from)."""
         with self._lock:
             stage, f = self.stage, self.fraction
-        elapsed = self._clock() - self.started
-        eta = elapsed * (1.0 - f) / f if f > 0.0 else None
-        return stage, f, eta
+        return stage, f, eta_seconds(self._clock() - self.started, f)
 
 
 class BakeJob:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -54,6 +55,14 @@ class Progress:
         self.update(stage, float(fraction))
         if self.cancelled():
             raise BakeCancelled(f"bake cancelled during {stage}")
+
+
+def eta_seconds(elapsed: float, fraction: float) -> float | None:
+    """Seconds left by linear extrapolation of the progress fraction; None before any."""
+    f = float(fraction)
+    if not (f > 0.0) or not math.isfinite(f):
+        return None
+    return max(0.0, float(elapsed) * (1.0 - min(f, 1.0)) / f)
 
 
 class Span:

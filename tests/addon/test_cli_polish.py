@@ -22,7 +22,7 @@ from .test_cli import _building, _save, run_cli
 
 SAMPLES = Path(radiosity_baker.__file__).parent / "sample_blends"
 FAST = ("--preset", "draft", "--resolution", 8)
-STAGES = {"open", "prepare", "patches", "rays", "visibility", "solve", "texels", "save"}
+STAGES = {"open", "prepare", "patches", "rays", "visibility", "links", "solve", "texels", "save"}
 
 
 @pytest.fixture(scope="module")
@@ -86,6 +86,14 @@ def test_json_progress_lines(scenes, tmp_path):
         assert all(b >= a for a, b in zip(fractions, fractions[1:], strict=False))
         elapsed = [e["elapsed"] for e in progress]
         assert all(b >= a for a, b in zip(elapsed, elapsed[1:], strict=False))
+        # the ETA extrapolates the fraction: elapsed (1 - f) / f, none before any progress
+        for e in progress:
+            if e["fraction"] == 0.0:
+                assert e["eta"] is None
+            else:
+                want = e["elapsed"] * (1 - e["fraction"]) / e["fraction"]
+                assert e["eta"] == pytest.approx(want, abs=0.06 + 2e-3 * want)
+        assert progress[-1]["eta"] == 0.0
         stages = [e["stage"] for e in progress]
         assert set(stages) <= STAGES and stages[0] == "open" and stages[-1] == "save"
         assert {"patches", "solve", "texels"} <= set(stages)  # the core's stages

@@ -20,7 +20,7 @@ from .gather import (
     regather,
     row_sums,
 )
-from .hidden import backface_fraction, hidden_samples
+from .hidden import backface_fraction, hidden_samples, tangent_frame
 from .hierarchy import CutGatherer, build_tree, nearest_distance
 from .hr import LinkSettings, build_operator, h_reference
 from .lights import area_light_triangles, light_irradiance
@@ -39,6 +39,7 @@ from .solve import energy_balance, solve
 from .textures import Textures, barycentric, patch_mean, texel_mean
 from .types import (
     AREA,
+    SUN,
     BakeReport,
     BakeResult,
     BakeSettings,
@@ -258,27 +259,137 @@ def _check_inputs(scene: Scene, settings: BakeSettings, report: BakeReport) -> n
     return valid
 
 
-BACK_EMITTERS = "<back sides of emitters>"
+BACK_EMITTERS = "<back sides>"
+BACK_PROBES = ((1 / 3, 1 / 3, 1 / 3), (2 / 3, 1 / 6, 1 / 6), (1 / 6, 2 / 3, 1 / 6),
+               (1 / 6, 1 / 6, 2 / 3))  # barycentric probe points of a back side
+BACK_RAYS = 16  # cosine-distributed rays per probe point
+BACK_CONTACT = 0.005  # a back side whose every ray ends this close (x diagonal) is in contact
 
 
-def _with_back_emitters(scene: Scene, valid: np.ndarray, settings: BakeSettings):
-    """The scene with the back side of every emitting triangle as an emitter, as in Cycles
-    (mesh emission and diffuse reflection are two-sided): a reversed copy with the same
-    radiance and albedo, in an extra object that gets no lightmap. Back sides enclosed by the
-    scene's geometry (the inside of an emissive sphere, a lamp face on a closed fixture) see
-    only back faces and light nothing: they are left out, so they cost no patches, rays or
-    noise."""
-    em = np.flatnonzero(valid & (np.nan_to_num(scene.emission) > 0).any(axis=1))
-    if len(em) == 0:
+def _back_sides_in_use(scene: Scene, valid: np.ndarray, tris: np.ndarray, tracer,
+                       offset: float) -> np.ndarray:
+    """Which reflecting triangles' back sides can pass light on (``(len(tris),)`` bool).
+
+    From points of the back side, cosine-distributed rays must hit a front face, or a face of
+    another object (a back side that sees only the sky and its own object's back faces can
+    light no front face). And the back side must not be enclosed in the one-sided sense of
+    :func:`hidden_samples` (the inside of a closed or bottomless box: its floor stays hidden,
+    so contact edges are not darkened), unless a source is in direct view of it: an emitter,
+    or a Blender light (a room whose walls' normals point outwards, lit from inside). Back
+    sides in contact with other geometry (every ray ends within :data:`BACK_CONTACT` of the
+    scene's diagonal: a plate lying on the floor) get no light and are left out too."""
+    if len(tris) == 0:
+        return np.zeros(0, dtype=bool)
+    tri_obj = scene.object_index[np.flatnonzero(valid)]  # object of each tracer triangle
+    tri_emits = (np.nan_to_num(scene.emission[valid]) > 0).any(axis=1)
+    probes = np.array(BACK_PROBES)
+    p = len(probes)
+    corners = scene.triangles[tris][:, ::-1]  # the back side: corners reversed
+    _, n = triangle_areas_normals(corners)
+    pts = np.einsum("pb,tbx->tpx", probes, corners).reshape(-1, 3)
+    nrm = np.repeat(n, p, axis=0)
+    t, b = tangent_frame(nrm)
+    k = np.arange(BACK_RAYS) + 0.5
+    r = np.sqrt(k / BACK_RAYS)
+    phi = k * np.pi * (3.0 - np.sqrt(5.0))
+    x, y, z = r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(1.0 - r * r, 0.0))
+    sees = np.zeros(len(tris), dtype=bool)
+    lit = np.zeros(len(tris), dtype=bool)
+    sealed = np.zeros(len(tris), dtype=bool)
+    contact = BACK_CONTACT * scene.diagonal
+    owner = np.repeat(scene.object_index[tris], p)
+    step = max(p, ((1 << 18) // BACK_RAYS) // p * p)
+    for c in range(0, len(pts), step):
+        sl = slice(c, c + step)
+        d = (x[None, :, None] * t[sl, None, :] + y[None, :, None] * b[sl, None, :]
+             + z[None, :, None] * nrm[sl, None, :]).reshape(-1, 3)
+        origins = np.repeat(pts[sl] + nrm[sl] * offset, BACK_RAYS, axis=0)
+        hit, dist = tracer.intersect(origins, d)
+        ok = hit >= 0
+        front = np.zeros(len(hit), dtype=bool)
+        h = tracer.triangles[hit[ok]]
+        front[ok] = np.einsum("ij,ij->i", np.cross(h[:, 1] - h[:, 0], h[:, 2] - h[:, 0]),
+                              d[ok]) < 0
+        other = np.zeros(len(hit), dtype=bool)
+        other[ok] = tri_obj[hit[ok]] != np.repeat(owner[sl], BACK_RAYS)[ok]
+        emits = np.zeros(len(hit), dtype=bool)
+        emits[ok] = tri_emits[hit[ok]]
+        first = c // p
+        rows = (front | other) & ok
+        sees[first:first + len(rows) // (BACK_RAYS * p)] = rows.reshape(-1, p * BACK_RAYS).any(1)
+        lit[first:first + len(emits) // (BACK_RAYS * p)] = emits.reshape(-1, p * BACK_RAYS).any(1)
+        near = ok & (dist < contact)
+        sealed[first:first + len(near) // (BACK_RAYS * p)] = near.reshape(-1, p * BACK_RAYS).all(1)
+    sees &= ~sealed
+    if not sees.any():
+        return sees
+    cand = np.flatnonzero(sees)
+    cp = np.repeat(cand * p, p) + np.tile(np.arange(p), len(cand))
+    one_sided, tracer.two_sided = tracer.two_sided, None
+    try:
+        enclosed = hidden_samples(pts[cp], nrm[cp], tracer, offset,
+                                  HIDDEN_REACH * scene.diagonal).reshape(-1, p).all(axis=1)
+    finally:
+        tracer.two_sided = one_sided
+    lights = scene.lights
+    check = cand[enclosed & ~lit[cand]]
+    if len(check) and len(lights):
+        cp = np.repeat(check * p, p) + np.tile(np.arange(p), len(check))
+        o = pts[cp] + nrm[cp] * offset
+        seen = np.zeros(len(cp), dtype=bool)
+        for i in range(len(lights)):
+            if lights.kind[i] == SUN:
+                to = np.broadcast_to(-lights.direction[i], o.shape)
+                dist = np.full(len(o), 4.0 * scene.diagonal)
+            else:
+                to = lights.position[i] - o
+                dist = np.linalg.norm(to, axis=1)
+                to = to / np.maximum(dist, 1e-300)[:, None]
+            facing = (to * nrm[cp]).sum(axis=1) > 0
+            if facing.any():
+                free = ~tracer.occluded(o[facing], to[facing], dist[facing] - offset)
+                seen[np.flatnonzero(facing)[free]] = True
+        lit[check] |= seen.reshape(-1, p).any(axis=1)
+    enclosed_all = np.zeros(len(tris), dtype=bool)
+    enclosed_all[cand] = enclosed
+    return sees & (~enclosed_all | lit)
+
+
+def _with_back_sides(scene: Scene, valid: np.ndarray, settings: BakeSettings,
+                     report: BakeReport | None = None):
+    """The scene with the back sides that Cycles lights and sees as extra triangles: reversed
+    copies with the same albedo (and texture) in an extra object that gets no lightmap.
+
+    Mesh emission is two-sided in Cycles, and so is diffuse reflection: every emitting
+    triangle's back side emits (``two_sided_emission``), and the back side of a reflecting
+    triangle reflects what reaches it (``two_sided_reflection``), so a single-sided plane lit
+    from behind, or a room whose walls' normals point outwards, bounces light as in Cycles.
+    Back sides enclosed by the scene's geometry (the inside of an emissive sphere, a lamp face
+    on a closed fixture) see only back faces and light nothing: emitters' are left out; of
+    the reflecting triangles only the back sides that see a front face or another object are
+    added (:func:`_back_sides_in_use`), so closed, consistently oriented scenes cost no extra
+    patches."""
+    emitting = valid & (np.nan_to_num(scene.emission) > 0).any(axis=1)
+    em = np.flatnonzero(emitting) if settings.two_sided_emission else np.zeros(0, np.int64)
+    refl = (np.flatnonzero(valid & ~emitting) if settings.two_sided_reflection
+            else np.zeros(0, np.int64))
+    if len(em) + len(refl) == 0:
         return scene, valid
-    back = scene.triangles[em][:, ::-1].copy()
     diag = scene.diagonal
     offset = settings.tolerances.ray_offset * diag
-    _, n = triangle_areas_normals(back)
     tracer = make_tracer(scene.triangles[valid], threads=settings.threads)
-    enclosed = hidden_samples(back.mean(axis=1) + offset * n, n, tracer, offset,
-                              HIDDEN_REACH * diag)
-    keep = em[~enclosed]
+    keep_em = em
+    if len(em):
+        back = scene.triangles[em][:, ::-1].copy()
+        _, n = triangle_areas_normals(back)
+        enclosed = hidden_samples(back.mean(axis=1) + offset * n, n, tracer, offset,
+                                  HIDDEN_REACH * diag)
+        keep_em = em[~enclosed]
+    keep_refl = refl[_back_sides_in_use(scene, valid, refl, tracer, offset)]
+    if report is not None and len(refl):
+        # back sides of reflecting triangles that see nothing they could light
+        report.skipped["back_sides"] = int(len(refl) - len(keep_refl))
+    keep = np.sort(np.concatenate([keep_em, keep_refl]))
     if len(keep) == 0:
         return scene, valid
     k = len(keep)
@@ -307,8 +418,19 @@ def _with_back_emitters(scene: Scene, valid: np.ndarray, settings: BakeSettings)
     return out, np.concatenate([valid, np.ones(k, dtype=bool)])
 
 
+def _has_back_side(triangles: np.ndarray, backs: np.ndarray) -> np.ndarray | None:
+    """(n,) bool: which of ``triangles`` have one of ``backs`` (added back sides, corners
+    reversed) as their back side; None if there are no back sides."""
+    if len(backs) == 0:
+        return None
+    def rows(a):
+        a = np.ascontiguousarray(a, dtype=np.float64).reshape(len(a), 9)
+        return a.view(np.dtype((np.void, 72))).ravel()
+    return np.isin(rows(triangles), rows(backs[:, ::-1]))
+
+
 def _back_emitter_mask(scene: Scene) -> np.ndarray:
-    """Triangles that are the added back sides of emitters (:func:`_with_back_emitters`)."""
+    """Triangles that are the added back sides (:func:`_with_back_sides`)."""
     back = [i for i, o in enumerate(scene.objects) if o.name == BACK_EMITTERS and not o.bake]
     return np.isin(scene.object_index, back)
 
@@ -703,8 +825,7 @@ def bake(
     t_total = time.perf_counter()
     with _stage(report, "validate"):
         valid = _check_inputs(scene, settings, report)
-        if settings.two_sided_emission:
-            scene, valid = _with_back_emitters(scene, valid, settings)
+        scene, valid = _with_back_sides(scene, valid, settings, report)
     geo = None
     key = None
     solved = None
@@ -748,8 +869,10 @@ def geometry(
     with _stage(report, "ray_setup"):
         # the back sides of emitters lie on their front sides: they emit, but the front
         # triangles already block every ray that would reach them
-        occluding = valid & ~_back_emitter_mask(scene)
+        back_mask = _back_emitter_mask(scene)
+        occluding = valid & ~back_mask
         tracer = make_tracer(scene.triangles[occluding], threads=settings.threads)
+        tracer.two_sided = _has_back_side(scene.triangles[occluding], scene.triangles[back_mask])
     world = np.clip(np.nan_to_num(scene.world_color), 0.0, None)
     world_on = bool((world > 0).any())
 

@@ -27,6 +27,17 @@ def tangent_frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t, np.cross(n, t)
 
 
+def _back_hits(tracer, tri: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(r,) bool: rays that hit the back of a one-sided triangle (``tri`` -1 for a miss)."""
+    hit = tri >= 0
+    facing = np.zeros(len(tri))
+    facing[hit] = np.einsum("ij,ij->i", _hit_normals(tracer.triangles, tri[hit]), d[hit])
+    back = hit & (facing > 0)
+    if tracer.two_sided is not None and back.any():
+        back[back] = ~tracer.two_sided[tri[back]]
+    return back
+
+
 def _hit_normals(tris: np.ndarray, hit: np.ndarray) -> np.ndarray:
     """Unnormalised normals of the hit triangles only (a scene's million triangles would
     cost more than the rays)."""
@@ -91,9 +102,7 @@ def hidden_samples(
     d = d.reshape(-1, 3)
     tri, dist = tracer.intersect(origins, d)
     hit = (tri >= 0) & (dist < length)
-    facing = np.zeros(len(tri))
-    facing[hit] = np.einsum("ij,ij->i", _hit_normals(tracer.triangles, tri[hit]), d[hit])
-    back = hit & (facing > 0)
+    back = hit & _back_hits(tracer, tri, d)
     enclosed = back.reshape(s, directions).sum(axis=1) >= min_back
     if hemisphere_rays > 0:
         enclosed |= backface_fraction(points, normals, tracer, offset, hemisphere_rays) >= 0.5
@@ -151,8 +160,5 @@ def backface_fraction(
     ).reshape(-1, 3)
     origins = np.repeat(points + n * offset, rays, axis=0)
     tri, _ = tracer.intersect(origins, d)
-    hit = tri >= 0
-    facing = np.zeros(len(tri))
-    facing[hit] = np.einsum("ij,ij->i", _hit_normals(tracer.triangles, tri[hit]), d[hit])
-    counted = hit if any_face else hit & (facing > 0)
+    counted = (tri >= 0) if any_face else _back_hits(tracer, tri, d)
     return counted.reshape(s, rays).mean(axis=1)

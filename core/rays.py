@@ -23,11 +23,16 @@ class Tracer:
         The scene the tracer was built from (world space).
     rays_cast : int
         Number of rays cast so far (each segment counts as one ray).
+    two_sided : (n,) bool or None
+        Triangles whose back side is a surface of the scene too (a reflecting or emitting
+        back side): the tests for points inside closed geometry (:mod:`core.hidden`) do not
+        count hits on their back as enclosing back faces. None: no such triangle.
     """
 
     def __init__(self, triangles: np.ndarray):
         self.triangles = np.ascontiguousarray(triangles, dtype=np.float64).reshape(-1, 3, 3)
         self.rays_cast = 0
+        self.two_sided = None
 
     def occluded(self, origins, directions, tmax) -> np.ndarray:
         """Whether each ray hits any triangle at a distance ``0 < t < tmax``.

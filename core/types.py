@@ -283,6 +283,11 @@ class BakeSettings:
     two_sided_emission : bool
         Emissive triangles emit (and reflect) from both sides, as Cycles' mesh lights do
         (back sides enclosed by geometry are left out); False: the front side only.
+    two_sided_reflection : bool
+        The back sides of reflecting triangles reflect too, as Cycles' diffuse BSDF does on
+        both sides (a single-sided plane lit from behind, walls whose normals point out of
+        the room); only back sides that see other geometry are added. Lightmaps hold the
+        front side, as Cycles' bake does. False: surfaces reflect on their front side only.
     shaft_culling : bool
         Skip the rays of patch pairs, and of texels towards sources, whose shaft (the convex
         hull of both ends) provably contains no occluder (:mod:`core.shaft`).
@@ -331,6 +336,7 @@ class BakeSettings:
     stitch_seams: bool = True
     fix_hidden: bool = True
     two_sided_emission: bool = True
+    two_sided_reflection: bool = True
     shaft_culling: bool = True
     memory_budget: int = 0
     solver: str = "auto"

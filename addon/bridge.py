@@ -473,9 +473,18 @@ class TextureRef:
     uv_map: str
     wrap: int
     interpolation: int
+    transform: tuple = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
+    """Affine map of the UVs before the lookup, rows ``(a, b, c)``: ``u' = a u + b v + c``
+    (Mapping nodes between the UV source and the image; the identity without)."""
 
     def key(self) -> tuple:
-        return (self.image.as_pointer(), self.uv_map, self.wrap, self.interpolation)
+        return (self.image.as_pointer(), self.uv_map, self.wrap, self.interpolation,
+                self.transform)
+
+    def apply(self, uv: np.ndarray) -> np.ndarray:
+        """``uv`` (..., 2) through :attr:`transform`."""
+        m = np.asarray(self.transform, dtype=np.float64)
+        return uv @ m[:, :2].T + m[:, 2]
 
 
 @dataclass
@@ -584,24 +593,79 @@ def _image_texture(node, out_sock, what: str) -> _Color:
     if w * h == 0:
         raise _Unsupported(f"has an image '{image.name}' without pixels (missing file?) on "
                            f"its {what}")
-    uv_map = ""
-    vec = node.inputs.get("Vector")
-    if vec is not None and vec.is_linked:
-        src, src_sock = _from_node(vec, what)
-        if src is None:
-            pass
-        elif src.bl_idname == "ShaderNodeUVMap":
-            uv_map = str(src.uv_map)
-        elif src.bl_idname == "ShaderNodeTexCoord" and src_sock.identifier == "UV":
-            uv_map = ""
-        else:
-            raise _Unsupported(
-                f"feeds the Vector of '{node.name}' from a '{src.name}' ({src.bl_idname}) node "
-                "(only UV Map or Texture Coordinate > UV)"
-            )
+    uv_map, affine = _uv_source(node.inputs.get("Vector"), node, what)
     interp = CLOSEST if node.interpolation == "Closest" else LINEAR
+    # UVs are (u, v, 0): only the first two columns and the translation act on them
+    transform = tuple(tuple(float(x) for x in row) for row in affine[:2][:, [0, 1, 3]])
     return _Color(np.zeros(3), np.ones(3),
-                  TextureRef(image, uv_map, _WRAPS.get(node.extension, REPEAT), interp))
+                  TextureRef(image, uv_map, _WRAPS.get(node.extension, REPEAT), interp,
+                             transform))
+
+
+def _mapping_affine(node, what: str) -> np.ndarray:
+    """(3, 4) affine map ``out = M @ (x, y, z, 1)`` of a Mapping node (Cycles' formulas:
+    Point ``R (s v) + t``, Texture ``R^T (v - t) / s``, Vector ``R (s v)``)."""
+    from mathutils import Euler  # noqa: PLC0415 - bpy's own module
+
+    kind = node.vector_type
+    if kind == "NORMAL":
+        raise _Unsupported(f"uses a Normal-type Mapping node '{node.name}' on its {what}")
+    values = {}
+    for name in ("Location", "Rotation", "Scale"):
+        sock = _input(node, name)
+        if sock is None:
+            values[name] = np.zeros(3) if name != "Scale" else np.ones(3)
+            continue
+        if sock.is_linked:
+            raise _Unsupported(f"has a linked {name} on the Mapping node '{node.name}' of its "
+                               f"{what}")
+        values[name] = np.array(sock.default_value[:3], dtype=np.float64)
+    rot = np.array(Euler(values["Rotation"], "XYZ").to_matrix(), dtype=np.float64)
+    scale, loc = values["Scale"], values["Location"]
+    m = np.zeros((3, 4))
+    if kind == "POINT":
+        m[:, :3] = rot * scale[None, :]
+        m[:, 3] = loc
+    elif kind == "VECTOR":
+        m[:, :3] = rot * scale[None, :]
+    else:  # TEXTURE: the inverse of POINT (Cycles' safe division: 0 where a scale is 0)
+        inv_s = np.divide(1.0, scale, out=np.zeros(3), where=scale != 0)
+        m[:, :3] = inv_s[:, None] * rot.T
+        m[:, 3] = -m[:, :3] @ loc
+    return m
+
+
+def _uv_source(sock, node, what: str, depth: int = 0) -> tuple[str, np.ndarray]:
+    """The UV layer an image's Vector input reads and the affine map applied to it on the
+    way: ``(uv_map, (3, 4) M)`` with the texture looked up at ``M @ (u, v, 0, 1)`` ("" = the
+    mesh's active render UV layer). Nothing linked, a UV Map node or Texture Coordinate > UV,
+    through any chain of Mapping nodes (Point, Texture, Vector; constant settings)."""
+    identity = np.eye(3, 4)
+    if sock is None or not sock.is_linked:
+        if depth == 0:  # an image's own Vector: the default UVs
+            return "", identity
+        # a Mapping node's unlinked Vector is the constant it holds
+        m = np.zeros((3, 4))
+        m[:, 3] = np.array(sock.default_value[:3], dtype=np.float64) if sock else 0.0
+        return "", m
+    if depth > 16:
+        raise _Unsupported(f"has too long a chain of Mapping nodes on its {what}")
+    src, src_sock = _from_node(sock, what)
+    if src is None:
+        return "", identity
+    if src.bl_idname == "ShaderNodeUVMap":
+        return str(src.uv_map), identity
+    if src.bl_idname == "ShaderNodeTexCoord" and src_sock.identifier == "UV":
+        return "", identity
+    if src.bl_idname == "ShaderNodeMapping":
+        uv_map, inner = _uv_source(_input(src, "Vector"), src, what, depth + 1)
+        outer = _mapping_affine(src, what)
+        inner4 = np.vstack([inner, [0.0, 0.0, 0.0, 1.0]])
+        return uv_map, outer @ inner4
+    raise _Unsupported(
+        f"feeds the Vector of '{node.name}' from a '{src.name}' ({src.bl_idname}) node "
+        "(only UV Map, Texture Coordinate > UV and Mapping nodes)"
+    )
 
 
 def _color_input(sock, what: str, depth: int = 0) -> _Color:
@@ -698,7 +762,8 @@ def material_info(mat) -> MaterialInfo:
     (Color), Emission (Color x Strength, albedo 0), and Add / Mix Shaders (constant factor) of
     those (Mix: ``(1 - f)`` of its first shader plus ``f`` of its second). A colour input may
     be a constant, an RGB node, an Image Texture (flat projection, its Vector from nothing,
-    a UV Map node or Texture Coordinate > UV), or a Mix Color / MixRGB node (Mix or Multiply,
+    a UV Map node or Texture Coordinate > UV, through any Point / Texture / Vector Mapping
+    nodes with constant settings), or a Mix Color / MixRGB node (Mix or Multiply,
     constant factor) of those with at most one image. Anything else falls back to the
     viewport Display Color without emission, with a warning naming the material. No material:
     0.8 grey.
@@ -739,8 +804,15 @@ def material_info(mat) -> MaterialInfo:
                         warning)
 
 
-def _image_pixels(image) -> np.ndarray:
-    """(h, w, 3) float32 linear RGB of ``image`` (y = 0 the bottom row).
+def _is_srgb_bytes(image) -> bool:
+    """Byte images that are not in a linear colour space: read as sRGB-encoded."""
+    return not image.is_float and image.colorspace_settings.name not in _LINEAR_SPACES
+
+
+def _image_pixels(image, decode: bool = True) -> np.ndarray:
+    """(h, w, 3) float32 RGB of ``image`` (y = 0 the bottom row), linear unless ``decode`` is
+    False and the image is an sRGB byte image (:func:`_is_srgb_bytes`: then as stored, for a
+    lookup that decodes after interpolating, as Cycles does).
 
     Float images are linear in Blender's memory already (their file is converted on load and
     Cycles uses them as they are, whatever their colour space says); byte images are converted
@@ -754,7 +826,7 @@ def _image_pixels(image) -> np.ndarray:
         image.pixels.foreach_get(buf)
     a = buf.reshape(h, w, ch)
     rgb = a[..., :3] if ch >= 3 else np.repeat(a[..., :1], 3, axis=2)
-    if not image.is_float and image.colorspace_settings.name not in _LINEAR_SPACES:
+    if decode and _is_srgb_bytes(image):
         rgb = srgb_to_linear(rgb)
     return np.ascontiguousarray(rgb, dtype=np.float32)
 
@@ -1186,9 +1258,11 @@ def read_scene(depsgraph, bake_objects=None, props=None) -> tuple[Scene, ReadInf
                         "does"
                     )
             loop_tex_uv = tex_uv_cache[ukey]
+            sel = tri_tex == t
             if loop_tex_uv is not None:
-                sel = tri_tex == t
-                tex_uv[sel] = loop_tex_uv[tri_l[sel]]
+                tex_uv[sel] = ref.apply(loop_tex_uv[tri_l[sel]])
+            else:
+                tex_uv[sel] = ref.apply(np.zeros((int(sel.sum()), 3, 2)))
         if flipped:
             tex_uv = tex_uv[:, (0, 2, 1)]
 
@@ -1241,7 +1315,7 @@ def read_scene(depsgraph, bake_objects=None, props=None) -> tuple[Scene, ReadInf
         for ref in texture_refs:
             ptr = ref.image.as_pointer()
             if ptr not in pixels:
-                pixels[ptr] = _image_pixels(ref.image)
+                pixels[ptr] = _image_pixels(ref.image, decode=False)
         textures = Textures(
             images=[pixels[r.image.as_pointer()] for r in texture_refs],
             tri_texture=np.concatenate(tex_parts),
@@ -1250,6 +1324,7 @@ def read_scene(depsgraph, bake_objects=None, props=None) -> tuple[Scene, ReadInf
             interpolation=np.array([r.interpolation for r in texture_refs], dtype=np.int64),
             tri_scale=np.concatenate(scale_parts),
             tri_offset=albedo,
+            srgb=np.array([_is_srgb_bytes(r.image) for r in texture_refs], dtype=bool),
         )
         # code that ignores the textures still gets each triangle's mean colour
         albedo = triangle_mean(textures, fallback=albedo)

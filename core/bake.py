@@ -403,6 +403,7 @@ def _with_back_sides(scene: Scene, valid: np.ndarray, settings: BakeSettings,
             interpolation=textures.interpolation,
             tri_scale=np.concatenate([textures.tri_scale, textures.tri_scale[keep]]),
             tri_offset=np.concatenate([textures.tri_offset, textures.tri_offset[keep]]),
+            srgb=textures.srgb,
         )
     out = Scene(
         triangles=np.concatenate([scene.triangles, scene.triangles[keep][:, ::-1]]),
@@ -1579,9 +1580,11 @@ def shade(
             if settings.mode == "radiance":
                 alb = albedo[tri]
                 if scene.textures is not None:
-                    # the texture's mean over each lightmap texel's footprint
+                    # the texture's mean over each lightmap texel's footprint, around the
+                    # texel's centre as in Cycles (not the sample pulled inside for the light)
                     alb = np.clip(
-                        texel_mean(scene.textures, tri, ob.bary, scene.uvs[tri], (w, h), albedo),
+                        texel_mean(scene.textures, tri, samples.bary, scene.uvs[tri], (w, h),
+                                   albedo),
                         0.0,
                         ALBEDO_MAX,
                     )

@@ -40,6 +40,9 @@ class Textures:
         Colour the texture is multiplied by (a Multiply mix, a Mix Shader weight); default 1.
     tri_offset : (n, 3) float, optional
         Constant added to the scaled texture (the other side of a Mix); default 0.
+    srgb : (k,) bool, optional
+        Images that hold sRGB-encoded values (8-bit sRGB files): interpolated as stored and
+        decoded after the lookup, as Cycles does with such images; default all False (linear).
     """
 
     images: list
@@ -49,6 +52,7 @@ class Textures:
     interpolation: np.ndarray
     tri_scale: np.ndarray | None = None
     tri_offset: np.ndarray | None = None
+    srgb: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.images = [
@@ -70,6 +74,8 @@ class Textures:
             np.zeros((n, 3)) if self.tri_offset is None
             else np.asarray(self.tri_offset, dtype=np.float64).reshape(n, 3)
         )
+        self.srgb = (np.zeros(k, dtype=bool) if self.srgb is None
+                     else np.broadcast_to(np.asarray(self.srgb, dtype=bool), (k,)).copy())
         if ((self.tri_texture < -1) | (self.tri_texture >= k)).any():
             raise ValueError("tri_texture refers to an image that does not exist")
 
@@ -108,13 +114,16 @@ def _and(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
 
 
 def sample_image(
-    image: np.ndarray, uv: np.ndarray, wrap: int = REPEAT, interpolation: int = LINEAR
+    image: np.ndarray, uv: np.ndarray, wrap: int = REPEAT, interpolation: int = LINEAR,
+    srgb: bool = False,
 ) -> np.ndarray:
     """Look up one image at texture coordinates, as Cycles' Image Texture node does.
 
     Texel ``(x, y)`` covers ``u in [x / w, (x + 1) / w]``, ``v in [y / h, (y + 1) / h]``; LINEAR
     interpolates bilinearly between texel centres, CLOSEST takes the texel under the point. With
-    CLIP, texels outside the image are black (and so is every point outside [0, 1]^2).
+    CLIP, texels outside the image are black (and so is every point outside [0, 1]^2). With
+    ``srgb`` the image holds sRGB-encoded values: they are interpolated as they are and the
+    result decoded (:func:`srgb_to_linear`), as Cycles looks up 8-bit sRGB images.
 
     Parameters
     ----------
@@ -138,7 +147,7 @@ def sample_image(
         y = np.where(bad, 0.0, y)
 
     def tex(yi, xi, ok):
-        v = flat[yi * w + xi].astype(np.float64)
+        v = np.take(flat, yi * w + xi, axis=0).astype(np.float64)  # (faster than flat[i])
         if ok is not None:
             v *= ok[:, None]
         return v
@@ -166,6 +175,8 @@ def sample_image(
         outside = (uv[:, 0] < 0) | (uv[:, 0] > 1) | (uv[:, 1] < 0) | (uv[:, 1] > 1)
         out[outside] = 0.0
     out[bad] = 0.0
+    if srgb:
+        out = srgb_to_linear(out)
     return out
 
 
@@ -202,7 +213,8 @@ def sample(
         t = tri[sel]
         uv = np.einsum("sb,sbx->sx", bary[sel], textures.tri_uv[t])
         val = sample_image(
-            textures.images[k], uv, int(textures.wrap[k]), int(textures.interpolation[k])
+            textures.images[k], uv, int(textures.wrap[k]), int(textures.interpolation[k]),
+            bool(textures.srgb[k]),
         )
         out[sel] = np.clip(textures.tri_offset[t] + textures.tri_scale[t] * val, 0.0, 1.0)
     return out
@@ -374,6 +386,65 @@ def patch_mean(
     return region_mean(textures, patch_tri, patch_corner_bary, fallback, texel_density, max_steps)
 
 
+TEXEL_JITTER = 0.5
+"""Width in lightmap texels of the square over which Cycles' bake jitters the samples of a
+texel (uniformly; measured in bpy 5.0.1: its film's pixel filter and width do not enter, and
+the pixel differentials it jitters by are half a texel)."""
+TEXEL_MAX_STEPS = 8
+"""Most filter points per axis and lightmap texel (64 lookups per texel)."""
+TEXEL_BUDGET = 4_000_000
+"""Most lookups one call of :func:`texel_mean` makes (the point counts are lowered to fit)."""
+
+
+def filter_points(k: int, width: float = TEXEL_JITTER) -> np.ndarray:
+    """``k`` equal-weight offsets (texels) that stratify Cycles' bake jitter along one axis:
+    the centres of ``k`` equal parts of ``[-width / 2, width / 2]``."""
+    return ((np.arange(k) + 0.5) / k - 0.5) * width
+
+
+def _mirror_repeat(x: np.ndarray, size) -> np.ndarray:
+    """``x`` folded into ``[0, size]`` by mirrored repetition (Cycles' bake sample fold)."""
+    size = np.asarray(size, dtype=np.float64)
+    safe = np.where(size > 0, size, 1.0)
+    y = x / safe
+    f = np.floor(y)
+    y = y - f
+    y = np.where(np.mod(f, 2.0) == 1.0, 1.0 - y, y)
+    return np.where(size > 0, y * size, 0.0)
+
+
+def texel_steps(
+    textures: Textures, tri: np.ndarray, lightmap_uv: np.ndarray, resolution: tuple[int, int]
+) -> np.ndarray:
+    """Filter points per axis for each sample: enough that neighbouring points lie about one
+    texture pixel apart where the filter is densest (``(s,)`` int, 1 for untextured rows and
+    degenerate UVs, at most :data:`TEXEL_MAX_STEPS`)."""
+    tri = np.asarray(tri, dtype=np.int64).reshape(-1)
+    steps = np.ones(len(tri), dtype=np.int64)
+    tex = textures.tri_texture[tri]
+    rows = np.flatnonzero(tex >= 0)
+    if len(rows) == 0:
+        return steps
+    w, h = (float(v) for v in resolution)
+    lm = np.asarray(lightmap_uv, dtype=np.float64).reshape(-1, 3, 2)[rows] * [w, h]
+    sizes = np.array([im.shape[1::-1] for im in textures.images], dtype=np.float64)
+    tx = textures.tri_uv[tri[rows]] * sizes[tex[rows]][:, None, :]
+    Jl = np.stack([lm[:, 1] - lm[:, 0], lm[:, 2] - lm[:, 0]], axis=2)  # texels / bary
+    Jt = np.stack([tx[:, 1] - tx[:, 0], tx[:, 2] - tx[:, 0]], axis=2)  # pixels / bary
+    det = Jl[:, 0, 0] * Jl[:, 1, 1] - Jl[:, 0, 1] * Jl[:, 1, 0]
+    ok = np.abs(det) > 1e-300
+    inv = np.stack([np.stack([Jl[:, 1, 1], -Jl[:, 0, 1]], 1),
+                    np.stack([-Jl[:, 1, 0], Jl[:, 0, 0]], 1)], 1) / np.where(ok, det, 1.0)[
+        :, None, None]
+    M = np.einsum("rij,rjk->rik", Jt, inv)  # texture pixels per lightmap texel
+    ratio = np.sqrt((M**2).sum(axis=(1, 2)))  # Frobenius: >= the largest stretch
+    # k points lie width / k texels apart: about one texture pixel for k = ratio * width
+    k = np.ceil(ratio * TEXEL_JITTER)
+    k = np.where(ok & np.isfinite(k), k, 1.0)
+    steps[rows] = np.clip(k, 2, TEXEL_MAX_STEPS).astype(np.int64)
+    return steps
+
+
 def texel_mean(
     textures: Textures,
     tri: np.ndarray,
@@ -381,14 +452,21 @@ def texel_mean(
     lightmap_uv: np.ndarray,
     resolution: tuple[int, int],
     fallback: np.ndarray | None = None,
-    n: int = 2,
+    n: int | None = None,
+    budget: int = TEXEL_BUDGET,
 ) -> np.ndarray:
-    """Albedo averaged over the footprint of one lightmap texel around each point.
+    """Albedo filtered over the footprint of one lightmap texel around each point, as Cycles'
+    bake sees it.
 
-    A lightmap texel that spans many texture texels sees their mean (as Cycles' bake does with
-    its jittered samples); points are spread on an ``n x n`` grid over the texel square,
+    Cycles bakes a texel with samples jittered uniformly over a square :data:`TEXEL_JITTER`
+    texels wide around its centre, so a texel that spans many texture pixels holds their
+    mean over that square. Here the square is stratified (:func:`filter_points`) by a
+    ``k x k`` grid in lightmap space,
     mapped into the triangle's barycentrics through its lightmap UVs (linearly extended past
-    its edges). Triangles with a degenerate lightmap UV triangle are sampled at the point.
+    its edges); ``k`` follows the texture's density on the lightmap (:func:`texel_steps`), so
+    fine textures are integrated instead of aliased by a few regular points (which showed a
+    moire of the stone joints on a floor whose texture repeats ten times). Triangles with a
+    degenerate lightmap UV triangle are sampled at the point.
 
     Parameters
     ----------
@@ -401,7 +479,10 @@ def texel_mean(
     resolution : (int, int)
         Lightmap ``(w, h)``.
     fallback : (n, 3) float, optional
-    n : int
+    n : int, optional
+        Points per axis for every sample instead of :func:`texel_steps`.
+    budget : int
+        Most lookups; the point counts are lowered together to fit.
 
     Returns
     -------
@@ -418,7 +499,15 @@ def texel_mean(
     if len(rows) == 0:
         return out
     w, h = (float(v) for v in resolution)
-    uv = np.asarray(lightmap_uv, dtype=np.float64).reshape(-1, 3, 2)[rows]
+    lmuv = np.asarray(lightmap_uv, dtype=np.float64).reshape(-1, 3, 2)
+    if n is None:
+        steps = texel_steps(textures, tri[rows], lmuv[rows], resolution)
+    else:
+        steps = np.full(len(rows), int(n), dtype=np.int64)
+    total = float((steps**2).sum())
+    if total > budget:
+        steps = np.maximum(np.floor(steps * np.sqrt(budget / total)), 1).astype(np.int64)
+    uv = lmuv[rows]
     J = np.stack([uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]], axis=2)  # d uv / d (b1, b2)
     det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
     ok = np.abs(det) > 1e-300
@@ -427,12 +516,37 @@ def texel_mean(
         [np.stack([J[:, 1, 1], -J[:, 0, 1]], 1), np.stack([-J[:, 1, 0], J[:, 0, 0]], 1)], 1
     ) / safe[:, None, None]
     inv[~ok] = 0.0
-    g = (np.arange(n) + 0.5) / n - 0.5
-    du = np.stack(np.meshgrid(g / w, g / h, indexing="ij"), -1).reshape(-1, 2)  # (q, 2)
-    db = np.einsum("rij,qj->rqi", inv, du)  # (r, q, 2) change of (b1, b2)
-    b = np.repeat(bary[rows][:, None, :], len(du), axis=1)
-    b[..., 1:] += db
-    b[..., 0] -= db.sum(axis=-1)
-    val = sample(textures, np.repeat(tri[rows], len(du)), b.reshape(-1, 3))
-    out[rows] = val.reshape(len(rows), len(du), 3).mean(axis=1)
+    t_rows = tri[rows]
+    tuv = textures.tri_uv[t_rows]  # (r, 3, 2) texture UVs of the corners
+    tex = textures.tri_texture[t_rows]
+    off = textures.tri_offset[t_rows]
+    scl = textures.tri_scale[t_rows]
+    for k in np.unique(steps):
+        g = filter_points(int(k)) if k > 1 else np.zeros(1)
+        du = np.stack(np.meshgrid(g / w, g / h, indexing="ij"), -1).reshape(-1, 2)  # (q, 2)
+        q = len(du)
+        per_chunk = max(1, _CHUNK // q)
+        for img in np.unique(tex[steps == k]):
+            sel = np.flatnonzero((steps == k) & (tex == img))
+            for start in range(0, len(sel), per_chunk):
+                part = sel[start:start + per_chunk]
+                m = inv[part]  # d (b1, b2) / d lightmap uv
+                b0 = bary[rows[part]]
+                b1 = (b0[:, None, 1] + m[:, None, 0, 0] * du[None, :, 0]
+                      + m[:, None, 0, 1] * du[None, :, 1])  # (r, q)
+                b2 = (b0[:, None, 2] + m[:, None, 1, 0] * du[None, :, 0]
+                      + m[:, None, 1, 1] * du[None, :, 1])
+                # points past an edge are folded back into the triangle as Cycles folds its
+                # jittered bake samples (mirrored repeat of its barycentrics u, v)
+                u = _mirror_repeat(1.0 - b1 - b2, 1.0)
+                v = _mirror_repeat(b1, 1.0 - u)
+                w2 = 1.0 - u - v
+                t = tuv[part]
+                uvq = (u[..., None] * t[:, None, 0] + v[..., None] * t[:, None, 1]
+                       + w2[..., None] * t[:, None, 2])  # (r, q, 2)
+                val = sample_image(textures.images[img], uvq.reshape(-1, 2),
+                                   int(textures.wrap[img]), int(textures.interpolation[img]),
+                                   bool(textures.srgb[img]))
+                val = off[part, None, :] + scl[part, None, :] * val.reshape(len(part), q, 3)
+                out[rows[part]] = np.clip(val, 0.0, 1.0).mean(axis=1)
     return out

@@ -5,7 +5,7 @@ import bpy
 import numpy as np
 import pytest
 from radiosity_baker.addon import bridge, pipeline
-from radiosity_baker.core.textures import CLIP, CLOSEST, LINEAR, REPEAT, srgb_to_linear
+from radiosity_baker.core.textures import CLIP, CLOSEST, LINEAR, REPEAT
 
 SQUARE_UV = [(0, 0), (1, 0), (1, 1), (0, 1)]
 
@@ -168,11 +168,14 @@ def test_srgb_byte_images_are_linearised_float_images_are_not(lit_plane):
     floor.data.materials.append(_textured("ByteMat", byte))
     s, _ = _read()
     value = 128 / 255  # what the byte image stores
-    np.testing.assert_allclose(s.textures.images[0], srgb_to_linear(value), atol=1e-6)
+    # kept as stored and decoded after the lookup (Cycles interpolates sRGB bytes as stored)
+    assert s.textures.srgb[0]
+    np.testing.assert_allclose(s.textures.images[0], value, atol=1e-6)
     np.testing.assert_allclose(s.albedo[_rows(s, "Plane")], 0.2158605, atol=1e-4)
     # Non-Color byte images and float images (whatever their tag) are used as they are
     byte.colorspace_settings.name = "Non-Color"
     s, _ = _read()
+    assert not s.textures.srgb[0]
     np.testing.assert_allclose(s.textures.images[0], value, atol=1e-6)
     flt = _image("Float", rgb, float_buffer=True, colorspace="sRGB")
     floor.data.materials[0].node_tree.nodes["Image Texture"].image = flt
@@ -297,14 +300,21 @@ def test_unsupported_set_ups_fall_back_with_a_warning(addon, build):
     info = bridge.material_info(mat)
     assert "Factor" in info.warning and "Display Color" in info.warning
     np.testing.assert_allclose(info.offset, [0.1, 0.2, 0.3])
-    # a Mapping node on the texture's Vector
+    # Generated texture coordinates (through a Mapping node) on the texture's Vector
     img = _image("T", np.full((2, 2, 3), 0.5, np.float32))
     mat = _textured("Mapped", img)
     nt = mat.node_tree
     mapping = nt.nodes.new("ShaderNodeMapping")
     nt.links.new(mapping.outputs[0], nt.nodes["Image Texture"].inputs["Vector"])
+    coords = nt.nodes.new("ShaderNodeTexCoord")
+    nt.links.new(coords.outputs["Generated"], mapping.inputs["Vector"])
     info = bridge.material_info(mat)
     assert info.texture is None and "Vector" in info.warning
+    # a Normal-type Mapping node
+    nt.links.new(coords.outputs["UV"], mapping.inputs["Vector"])
+    mapping.vector_type = "NORMAL"
+    info = bridge.material_info(mat)
+    assert info.texture is None and "Normal-type Mapping" in info.warning
     # a Glossy shader inside an Add
     mat = _mix_material("Gloss", "ShaderNodeAddShader", DIFFUSE, ("ShaderNodeBsdfGlossy", {}))
     assert "Glossy" in bridge.material_info(mat).warning

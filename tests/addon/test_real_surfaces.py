@@ -1,0 +1,284 @@
+"""Surfaces as real files bring them, against Cycles bakes on the same Lightmap UVs.
+
+An OBJ-importer-like floor (Principled BSDF, Image Texture without a Vector input, so the
+active render UV map; UVs from -4.9 to 5.9 with Repeat; a non-square image; a second UV
+layer), Mapping / UV Map nodes, a room whose walls' normals point outwards, a single-sided
+plane lit from behind, and one mesh with many materials and degenerate / duplicate triangles.
+Each compares our lightmap with two Cycles bakes (seeds 1, 2) with the noise-aware relative
+RMSE of ``bench/cycles_ref.py``.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _load(name: str, path: Path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+cycles_ref = _load("cycles_ref", REPO / "bench" / "cycles_ref.py")
+
+
+def _pixels(image):
+    w, h = image.size
+    buf = np.empty(w * h * 4, np.float32)
+    image.pixels.foreach_get(buf)
+    return buf.reshape(h, w, 4)
+
+
+def _bake_and_compare(objs, res, samples, max_bounces=128, preset="default"):
+    """Our bake of every mesh, then two Cycles bakes of ``objs``; the relative RMSE dicts."""
+    props = bpy.context.scene.radiosity
+    props.preset, props.resolution_mode, props.resolution, props.output_dir = (
+        preset, "FIXED", res, "")
+    bpy.context.view_layer.update()
+    assert bpy.ops.radiosity.bake() == {"FINISHED"}
+    ours = {o.name: _pixels(o.radiosity.image) for o in objs}
+    refs = [cycles_ref.bake_cycles([o.name for o in objs], samples, seed,
+                                   {o.name: (res, res) for o in objs},
+                                   max_bounces=max_bounces)[0] for seed in (1, 2)]
+    return {o.name: cycles_ref.relative_rmse(ours[o.name], refs[0][o.name], refs[1][o.name])
+            for o in objs}, ours, refs
+
+
+def _link(name, mesh):
+    obj = bpy.data.objects.new(name, mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def _mesh(name, verts, faces):
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata([tuple(v) for v in verts], [], [tuple(f) for f in faces])
+    mesh.update()
+    return mesh
+
+
+def _set_uv(mesh, name, uv_of_vertex):
+    layer = mesh.uv_layers.get(name) or mesh.uv_layers.new(name=name)
+    vi = np.empty(len(mesh.loops), np.int32)
+    mesh.loops.foreach_get("vertex_index", vi)
+    layer.uv.foreach_set("vector", np.asarray(uv_of_vertex, np.float32)[vi].ravel())
+    return layer
+
+
+def _grey(name, c=0.7):
+    mat = bpy.data.materials.new(name)
+    bsdf = mat.node_tree.nodes["Principled BSDF"]
+    bsdf.inputs["Base Color"].default_value = (c, c, c, 1.0)
+    bsdf.inputs["Specular IOR Level"].default_value = 0.0
+    return mat
+
+
+def _sun(strength=3.0, rotation=(0.0, 0.0, 0.0)):
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    sun.data.energy = strength
+    sun.data.angle = 0.0
+    sun.rotation_euler = rotation
+    bpy.context.scene.collection.objects.link(sun)
+    return sun
+
+
+def _black_world():
+    world = bpy.data.worlds.new("Black")
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0, 0, 0, 1)
+    bpy.context.scene.world = world
+
+
+def _stone_image(w=80, h=59, seed=0):
+    """A distinctive non-square sRGB byte image: slabs of random tone with dark joints."""
+    rng = np.random.default_rng(seed)
+    y, x = np.mgrid[0:h, 0:w]
+    row = y // 8
+    col = (x + 5 * (row % 2)) // 11
+    tone = rng.uniform(0.45, 0.95, (row.max() + 1, col.max() + 2, 3))[row, col]
+    joint = ((y % 8) == 0) | (((x + 5 * (row % 2)) % 11) == 0)
+    rgb = np.where(joint[..., None], 0.08, tone).astype(np.float32)
+    img = bpy.data.images.new("Stone", w, h, alpha=True, float_buffer=False)
+    px = np.ones((h, w, 4), np.float32)
+    px[..., :3] = rgb
+    img.pixels.foreach_set(px.ravel())
+    img.update()
+    img.pack()
+    return img
+
+
+def _textured_floor(half=2.0, lo=-4.9, hi=5.9, vector=None, image=None):
+    """A floor whose Principled Base Color is an Image Texture; ``vector(nt, tex)`` may link
+    its Vector input. UV layers: "Extra" (active, not render) and "UVMap" (active render)."""
+    mesh = _mesh("FloorMesh", [(-half, -half, 0), (half, -half, 0), (half, half, 0),
+                               (-half, half, 0)], [(0, 1, 2, 3)])
+    _set_uv(mesh, "Extra", [(0, 0), (1, 0), (1, 1), (0, 1)])
+    _set_uv(mesh, "UVMap", [(lo, lo), (hi, lo), (hi, hi), (lo, hi)])
+    mesh.uv_layers["UVMap"].active_render = True
+    mesh.uv_layers.active_index = 0
+    mat = bpy.data.materials.new("Stone")
+    nt = mat.node_tree
+    bsdf = nt.nodes["Principled BSDF"]
+    bsdf.inputs["Specular IOR Level"].default_value = 0.0
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = image if image is not None else _stone_image()
+    nt.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+    if vector is not None:
+        vector(nt, tex)
+    mesh.materials.append(mat)
+    return _link("Floor", mesh)
+
+
+def test_obj_like_texture_on_default_uvs_far_outside_the_unit_square(addon):
+    """The Sponza floor's set-up: the texture repeats 10.8 times across the floor, about 6.5
+    texture pixels per lightmap texel. Cycles' bake jitters each texel's samples with its
+    pixel filter; ours filters the texture over the same footprint. Before the footprint
+    filter (4 regular points per texel) the joints showed a moire: 8.3 % here."""
+    floor = _textured_floor()
+    _sun()
+    _black_world()
+    r, ours, refs = _bake_and_compare([floor], 128, 32, max_bounces=0)
+    err = r["Floor"]
+    assert err["relative_rmse"] < 0.03, err
+    # the pattern itself, not only its mean: ours correlates with Cycles texel by texel
+    ref = (refs[0]["Floor"] + refs[1]["Floor"]) / 2
+    m = (ours["Floor"][..., 3] == 1) & (ref[..., 3] == 1)
+    a, b = ours["Floor"][m, :3].ravel(), ref[m, :3].ravel()
+    assert np.corrcoef(a, b)[0, 1] > 0.97
+    assert abs(a.mean() / b.mean() - 1) < 0.01
+
+
+def _mapping(kind, loc, rot, scale, source="UV"):
+    def link(nt, tex):
+        mp = nt.nodes.new("ShaderNodeMapping")
+        mp.vector_type = kind
+        if kind != "VECTOR":  # (a Vector mapping has no Location)
+            mp.inputs["Location"].default_value = loc
+        mp.inputs["Rotation"].default_value = rot
+        mp.inputs["Scale"].default_value = scale
+        if source == "UV":
+            co = nt.nodes.new("ShaderNodeTexCoord")
+            nt.links.new(co.outputs["UV"], mp.inputs["Vector"])
+        else:
+            uvmap = nt.nodes.new("ShaderNodeUVMap")
+            uvmap.uv_map = source
+            nt.links.new(uvmap.outputs["UV"], mp.inputs["Vector"])
+        nt.links.new(mp.outputs["Vector"], tex.inputs["Vector"])
+    return link
+
+
+@pytest.mark.parametrize("kind, loc, rot, scale, source", [
+    ("POINT", (0.3, -0.2, 0.0), (0.0, 0.0, 0.5), (0.5, 0.8, 1.0), "UV"),
+    ("TEXTURE", (0.1, 0.4, 0.0), (0.0, 0.0, -0.3), (2.0, 1.5, 1.0), "Extra"),
+    ("VECTOR", (5.0, 5.0, 0.0), (0.0, 0.0, 1.0), (0.4, 0.4, 1.0), "UV"),
+])
+def test_mapping_and_uv_map_nodes_match_cycles(addon, kind, loc, rot, scale, source):
+    """Mapping nodes (Point, Texture, Vector) on Texture Coordinate > UV or a UV Map node
+    naming the non-render layer (they fell back to the Display Color before)."""
+    floor = _textured_floor(vector=_mapping(kind, loc, rot, scale, source))
+    _sun()
+    _black_world()
+    r, _, _ = _bake_and_compare([floor], 64, 32, max_bounces=0)
+    assert r["Floor"]["relative_rmse"] < 0.03, r["Floor"]
+
+
+def _box(name, half, z0, outward=True):
+    h = half
+    v = [(-h, -h, z0), (h, -h, z0), (h, h, z0), (-h, h, z0),
+         (-h, -h, z0 + 2 * h), (h, -h, z0 + 2 * h), (h, h, z0 + 2 * h), (-h, h, z0 + 2 * h)]
+    f = [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)]
+    if not outward:
+        f = [tuple(reversed(q)) for q in f]
+    return _mesh(name, v, f)
+
+
+def test_room_with_outward_normals_reflects_like_cycles(addon):
+    """A closed room modelled from outside (walls' normals point out) with a table inside,
+    lit by a point light: Cycles' diffuse reflects on both sides, so the walls' insides
+    light the table. Before back sides reflected, the table got its direct light only:
+    65 % relative RMSE (mean 1.33 against Cycles' 3.85)."""
+    room = _link("Room", _box("RoomMesh", 1.0, 0.0, outward=True))
+    room.data.materials.append(_grey("Walls"))
+    table = _link("Table", _mesh("TableMesh", [(-.4, -.4, .5), (.4, -.4, .5), (.4, .4, .5),
+                                              (-.4, .4, .5)], [(0, 1, 2, 3)]))
+    table.data.materials.append(_grey("Top"))
+    light = bpy.data.objects.new("Light", bpy.data.lights.new("Light", "POINT"))
+    light.data.energy = 100.0
+    light.location = (0.3, 0.2, 1.5)
+    bpy.context.scene.collection.objects.link(light)
+    _black_world()
+    r, ours, refs = _bake_and_compare([table], 32, 64)
+    assert r["Table"]["relative_rmse"] < 0.03, r["Table"]
+    m = (ours["Table"][..., 3] == 1) & (refs[0]["Table"][..., 3] == 1)
+    ref = (refs[0]["Table"] + refs[1]["Table"]) / 2
+    assert abs(ours["Table"][m, :3].mean() / ref[m, :3].mean() - 1) < 0.02
+
+
+def test_single_sided_plane_lit_from_behind_bounces_like_cycles(addon):
+    """A floor under a single-sided plane that faces away from it (up), a spot light
+    between them pointing down: the floor outside the cone is lit only by the plane's back
+    side. Before, that back side was black (floor 98 % black texels)."""
+    plane = _link("Plane", _mesh("PlaneMesh", [(-1, -1, .6), (1, -1, .6), (1, 1, .6),
+                                              (-1, 1, .6)], [(0, 1, 2, 3)]))
+    plane.data.materials.append(_grey("PlaneMat", 0.8))
+    floor = _link("Floor", _mesh("FloorMesh", [(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)],
+                                 [(0, 1, 2, 3)]))
+    floor.data.materials.append(_grey("FloorMat"))
+    spot = bpy.data.objects.new("Spot", bpy.data.lights.new("Spot", "SPOT"))
+    spot.data.energy = 50.0
+    spot.data.spot_size = 1.0
+    spot.location = (0, 0, 0.3)
+    bpy.context.scene.collection.objects.link(spot)
+    _black_world()
+    r, ours, refs = _bake_and_compare([floor], 32, 64)
+    assert r["Floor"]["relative_rmse"] < 0.10, r["Floor"]
+    m = (ours["Floor"][..., 3] == 1) & (refs[0]["Floor"][..., 3] == 1)
+    ref = (refs[0]["Floor"] + refs[1]["Floor"]) / 2
+    assert abs(ours["Floor"][m, :3].mean() / ref[m, :3].mean() - 1) < 0.03
+
+
+def test_many_materials_and_a_degenerate_triangle(addon, capfd):
+    """One mesh with six materials (one per face of a box standing on a floor, lit by a
+    sun and a grey sky) and a zero-area face on the floor: the degenerate face is skipped
+    with a warning and every face keeps its own colour, as in Cycles. (Measured at 32 x 32:
+    box 7.1 %, floor 17 % relative RMSE, both mostly the sun's hard shadow edges; the same
+    scene with one material: 7.6 % and 16.5 %.)"""
+    colours = [(0.8, 0.2, 0.2), (0.2, 0.8, 0.2), (0.2, 0.2, 0.8), (0.8, 0.8, 0.2),
+               (0.2, 0.8, 0.8), (0.8, 0.2, 0.8)]
+    box = _box("BoxMesh", 0.4, 0.0)
+    for k, c in enumerate(colours):
+        mat = _grey(f"M{k}")
+        mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (*c, 1)
+        box.materials.append(mat)
+    box.polygons.foreach_set("material_index", np.arange(6, dtype=np.int32))
+    box.update()
+    obj = _link("Box", box)
+    floor = _link("Floor", _mesh("FloorMesh", [(-2, -2, 0), (2, -2, 0), (2, 2, 0), (-2, 2, 0),
+                                               (0, 0, 0.5), (0.3, 0, 0.5), (0.6, 0, 0.5)],
+                                 [(0, 1, 2, 3), (4, 5, 6)]))
+    floor.data.materials.append(_grey("FloorMat"))
+    _sun(3.0, (math.radians(30), 0.0, math.radians(20)))
+    world = bpy.data.worlds.new("Sky")
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.1, 0.1, 0.1, 1)
+    bpy.context.scene.world = world
+    r, ours, refs = _bake_and_compare([obj, floor], 32, 64)
+    warnings = "".join(capfd.readouterr())
+    assert "degenerate" in warnings, warnings
+    assert r["Box"]["relative_rmse"] < 0.10, r["Box"]
+    assert r["Floor"]["relative_rmse"] < 0.22, r["Floor"]
+    for name in ("Box", "Floor"):
+        m = (ours[name][..., 3] == 1) & (refs[0][name][..., 3] == 1)
+        ref = (refs[0][name] + refs[1][name]) / 2
+        np.testing.assert_allclose(ours[name][m, :3].mean(axis=0), ref[m, :3].mean(axis=0),
+                                   rtol=0.09)

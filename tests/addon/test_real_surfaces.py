@@ -142,9 +142,11 @@ def _textured_floor(half=2.0, lo=-4.9, hi=5.9, vector=None, image=None):
 
 def test_obj_like_texture_on_default_uvs_far_outside_the_unit_square(addon):
     """The Sponza floor's set-up: the texture repeats 10.8 times across the floor, about 6.5
-    texture pixels per lightmap texel. Cycles' bake jitters each texel's samples with its
-    pixel filter; ours filters the texture over the same footprint. Before the footprint
-    filter (4 regular points per texel) the joints showed a moire: 8.3 % here."""
+    texture pixels per lightmap texel. Cycles' bake jitters each texel's samples uniformly
+    over half a texel around its centre and interpolates the 8-bit sRGB image before
+    decoding it; ours averages the texture over the same square. Before (4 points over a
+    whole texel, around the sample pulled inside, the image decoded before interpolating):
+    34.6 % relative RMSE here, a moire of the joints; now 1.8 %."""
     floor = _textured_floor()
     _sun()
     _black_world()

@@ -183,3 +183,51 @@ def test_bad_texture_index_is_refused():
     with pytest.raises(ValueError):
         Textures([np.zeros((2, 2, 3))], [1], np.zeros((1, 3, 2)), [REPEAT], [LINEAR])
     assert CLIP != EXTEND
+
+
+def test_texel_mean_matches_a_monte_carlo_of_cycles_bake_jitter():
+    """Independent reference: Cycles' bake jitter as plain Monte Carlo (each texel's samples
+    uniform over the half-texel square around its centre; an 8-bit sRGB image interpolated as
+    stored, then decoded), 4096 seeded samples per texel, against the stratified filter of
+    :func:`texel_mean` on a fine non-square texture with UVs from -4.9 to 5.9."""
+    rng = np.random.default_rng(7)
+    h, w = 59, 80
+    image = rng.integers(0, 256, (h, w, 3)).astype(np.float32) / 255.0  # sRGB-encoded
+    uv = np.array([[[-4.9, -4.9], [5.9, -4.9], [5.9, 5.9]], [[-4.9, -4.9], [5.9, 5.9],
+                                                          [-4.9, 5.9]]])
+    tex = Textures([image], [0, 0], uv, [REPEAT], [LINEAR], srgb=[True])
+    lm = np.array([[[0.05, 0.05], [0.95, 0.05], [0.95, 0.95]],
+                   [[0.05, 0.05], [0.95, 0.95], [0.05, 0.95]]])
+    res = 128  # about 6 texture pixels per lightmap texel
+    # texel centres well inside triangle 0 (below its diagonal, away from its edges)
+    cx, cy = np.meshgrid(np.arange(30, 90), np.arange(20, 40))
+    cx, cy = cx[cx - cy > 4] + 0.5, cy[cx - cy > 4] + 0.5
+    centres = np.stack([cx, cy], 1) / res
+
+    def bary_of(p):  # in triangle 0: p = a + b1 (b - a) + b2 (c - a)
+        a, b, c = lm[0]
+        m = np.stack([b - a, c - a], 1)
+        b12 = np.linalg.solve(m, (p - a).T).T
+        return np.stack([1 - b12[:, 0] - b12[:, 1], b12[:, 0], b12[:, 1]], 1)
+
+    ours = texel_mean(tex, np.zeros(len(centres), int), bary_of(centres),
+                      np.repeat(lm[[0]], len(centres), 0), (res, res))
+    k = 4096
+    jit = (rng.random((len(centres), k, 2)) - 0.5) * 0.5 / res
+    pts = (centres[:, None, :] + jit).reshape(-1, 2)
+    tuv = bary_of(pts) @ uv[0]
+    stored = sample_image(image, tuv, REPEAT, LINEAR)  # interpolated as stored
+    ref = srgb_to_linear(stored).reshape(len(centres), k, 3).mean(axis=1)
+    mc = np.sqrt(srgb_to_linear(stored).reshape(len(centres), k, 3).var(axis=1) / k)
+    err = np.sqrt(((ours - ref) ** 2).mean()) / np.sqrt((ref**2).mean())
+    # the reference's own noise is 1.0 % (relative RMS); measured 1.4 %
+    assert err < 0.02, err
+    assert np.abs(ours - ref).max() < 6 * mc.max() + 0.01
+    # the texture varies a lot within a texel: a point sample or decoding before the
+    # interpolation would be far off
+    point = sample(tex, np.zeros(len(centres), int), bary_of(centres))
+    assert np.sqrt(((point - ref) ** 2).mean()) / np.sqrt((ref**2).mean()) > 5 * err
+    linear_first = Textures([srgb_to_linear(image)], [0, 0], uv, [REPEAT], [LINEAR])
+    decoded = texel_mean(linear_first, np.zeros(len(centres), int), bary_of(centres),
+                         np.repeat(lm[[0]], len(centres), 0), (res, res))
+    assert np.sqrt(((decoded - ref) ** 2).mean()) / np.sqrt((ref**2).mean()) > 2 * err

@@ -275,8 +275,19 @@ def scene_blend(stem: str, out: str, tmp: str) -> str:
 # child processes
 
 
-def run_child(cmd: list[str], log: str) -> tuple[float, float]:
+class BenchTimeout(BenchError):
+    """A child process ran past its time limit and was killed; ``seconds`` is the limit."""
+
+    def __init__(self, message: str, seconds: float, peak_kib: float):
+        super().__init__(message)
+        self.seconds, self.peak_kib = seconds, peak_kib
+
+
+def run_child(cmd: list[str], log: str, timeout: float | None = None) -> tuple[float, float]:
     """Run ``cmd`` (cwd = the repository) to completion; stdout and stderr go to ``log``.
+
+    With ``timeout`` (seconds), a child still running then is killed (its whole process
+    group) and :class:`BenchTimeout` is raised.
 
     Returns
     -------
@@ -285,29 +296,70 @@ def run_child(cmd: list[str], log: str) -> tuple[float, float]:
     peak_kib : float
         The child's peak resident set size (``ru_maxrss``, KiB on Linux), from ``os.wait4``.
     """
+    import signal
+    import threading
+
+    killed = []
+
+    def kill(pid):
+        killed.append(True)
+        try:
+            os.killpg(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
     with open(log, "w") as f:
         t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT)
-        _, status, usage = os.wait4(proc.pid, 0)
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT,
+                                start_new_session=timeout is not None)
+        timer = None
+        if timeout is not None:
+            timer = threading.Timer(timeout, kill, (proc.pid,))
+            timer.daemon = True
+            timer.start()
+        try:
+            _, status, usage = os.wait4(proc.pid, 0)
+        finally:
+            if timer is not None:
+                timer.cancel()
         seconds = time.perf_counter() - t0
     proc.returncode = os.waitstatus_to_exitcode(status)
+    what = " ".join(os.path.basename(c) for c in cmd[1:4])
+    if killed:
+        raise BenchTimeout(f"{what} ... timed out after {timeout:.0f} s (killed)", timeout,
+                           float(usage.ru_maxrss))
     if proc.returncode != 0:
         with open(log) as f:
             lines = [ln.strip() for ln in f if ln.strip()]
         last = lines[-1] if lines else "(no output)"
-        what = " ".join(os.path.basename(c) for c in cmd[1:4])
         raise BenchError(f"{what} ... exited with {proc.returncode}: {last}")
     return seconds, float(usage.ru_maxrss)
 
 
-def run_ours(blend: str, preset: str, resolution: int, tmp: str, solver: str = "auto") -> dict:
-    """Our CLI on ``blend`` with ``preset``; returns timings, memory, report and output paths."""
+def run_ours(blend: str, preset: str | None, resolution: int | None, tmp: str,
+             solver: str | None = "auto", extra: list[str] | None = None,
+             label: str | None = None,
+             timeout: float | None = None) -> dict:
+    """Our CLI on ``blend`` with ``preset``; returns timings, memory, report and output paths.
+
+    ``preset`` / ``resolution`` / ``solver`` None leave those options out (the file's
+    settings: what a bake "with no options" does); ``extra`` are further CLI arguments;
+    ``label`` names the output folder and log (default: the preset); ``timeout`` see
+    :func:`run_child`.
+    """
     stem = os.path.splitext(os.path.basename(blend))[0]
-    out = os.path.join(tmp, preset)
+    label = label or preset or "defaults"
+    out = os.path.join(tmp, label)
     os.makedirs(out, exist_ok=True)
-    cmd = [sys.executable, "-m", "radiosity_baker", "bake", blend, "--out", out,
-           "--resolution", str(resolution), "--preset", preset, "--solver", solver]
-    seconds, peak = run_child(cmd, os.path.join(tmp, f"ours_{preset}.log"))
+    cmd = [sys.executable, "-m", "radiosity_baker", "bake", blend, "--out", out]
+    if resolution is not None:
+        cmd += ["--resolution", str(resolution)]
+    if preset is not None:
+        cmd += ["--preset", preset]
+    if solver is not None:
+        cmd += ["--solver", solver]
+    cmd += list(extra or [])
+    seconds, peak = run_child(cmd, os.path.join(tmp, f"ours_{label}.log"), timeout)
     sub = os.path.join(out, stem)
     with open(os.path.join(sub, "report.json")) as f:
         report = json.load(f)
@@ -382,7 +434,8 @@ def _cycles_worker(argv) -> int:
 
 
 def cycles_bake(blend: str, names: list[str], res_of: dict, samples: int, seed: int,
-                key: str, uv_hash: str, cache: str, tmp: str) -> dict:
+                key: str, uv_hash: str, cache: str, tmp: str,
+                timeout: float | None = None) -> dict:
     """One Cycles bake of ``names`` on ``blend`` in a child process, cached in ``cache``.
 
     Returns
@@ -402,7 +455,7 @@ def cycles_bake(blend: str, names: list[str], res_of: dict, samples: int, seed: 
     with open(spec_path, "w") as f:
         json.dump(spec, f)
     wall, peak = run_child([sys.executable, os.path.abspath(__file__), "_cycles", spec_path],
-                           spec_path[:-5] + ".log")
+                           spec_path[:-5] + ".log", timeout)
     data = np.load(spec["out"])
     if str(data["__uv_hash__"]) != uv_hash:
         raise BenchError(f"{blend}: the Cycles child saw other UVs than this process")

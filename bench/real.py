@@ -1,0 +1,343 @@
+"""Real-scene benchmark (issue 15 item 8): the corpus baked with the defaults and a density.
+
+Usage::
+
+    .venv/bin/python bench/real.py [--corpus bench/real_scenes] [--scenes zdm2_sun ...]
+        [--density 2] [--rows defaults density] [--samples 16 64] [--ref-samples 256]
+        [--timeout 1200] [--cycles-timeout 1200] [--no-cycles] [--out bench/out/real]
+
+The corpus is built first by ``bench/real_scenes.py`` (see there and the README: the scenes
+come from fetched snapshots and are never committed). ``--scenes`` takes the stems of the
+corpus .blend files (default: every ``*.blend`` in ``--corpus``).
+
+For each scene, two rows:
+
+* ``defaults``: ``python -m radiosity_baker bake SCENE.blend --out DIR`` with no option at
+  all (the file's settings: default preset, 32 texels per metre);
+* ``density T``: the same with ``--texels-per-meter T`` (``--density``).
+
+Each bake is one child process (``bench/speed.py`` ``run_ours``): wall time of the whole
+process, peak RSS (``ru_maxrss``), and from ``report.json`` the texels (sum of the
+lightmaps' w x h), the rays (``rays.total``), patches and triangles. A bake that exits
+non-zero is a row with its error line; one still running after ``--timeout`` seconds is
+killed and recorded as a timeout.
+
+Against Cycles (unless ``--no-cycles``), on the row's own Lightmap UVs (each row has its own
+unwrap): the masks of emitting texels and texels inside geometry are recomputed as
+``bench/speed.py`` does (``baker_masks``), Cycles bakes COMBINED twice at ``--ref-samples``
+(seeds 1, 2) as the reference and once per ``--samples`` (seed 3) as its time-versus-error
+ladder, one child process each (``speed.cycles_bake``, cached in ``<out>/cycles_cache``,
+killed after ``--cycles-timeout``). The error is ``cycles_ref.relative_rmse``: relative RMSE
+against the mean of the two references with their noise subtracted, pooled over every
+covered texel that is neither emitting nor hidden; the Cycles time at our error is read off
+the fit ``error = a t^-0.5`` to the ladder (``speed.cycles_fit`` / ``speed.crossover``).
+
+Writes ``<out>/real.md``, ``<out>/real.json`` and ``<out>/real.png`` after every row (a partial
+run still leaves a table). Exit code 0 even when rows fail: failures are results here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import hashlib
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+import speed  # noqa: E402
+
+CORPUS = os.path.join(HERE, "real_scenes")
+OUT = os.path.join(HERE, "out", "real")
+KIB = 1024.0
+
+
+def report_summary(report: dict) -> dict:
+    """The figures a row takes from our ``report.json``."""
+    objects = report.get("objects", {})
+    texels = sum(int(o["resolution"][0]) * int(o["resolution"][1]) for o in objects.values())
+    tris = report.get("triangles")
+    if tris is None:
+        tris = sum(int(o.get("triangles", 0)) for o in objects.values())
+    rays = report.get("rays", {})
+    solver = report.get("solver") or {}
+    return {"lightmaps": len(objects), "texels": texels,
+            "max_resolution": max((max(o["resolution"]) for o in objects.values()), default=0),
+            "rays": rays.get("total") if isinstance(rays, dict) else rays,
+            "patches": report.get("patches"), "triangles": tris,
+            "solver": solver.get("method") if isinstance(solver, dict) else solver,
+            "pipeline_seconds": (report.get("timings") or {}).get("pipeline"),
+            "warnings": len(report.get("warnings") or [])}
+
+
+def row_args(row: str, density: float) -> list[str]:
+    """CLI arguments of a row: none for ``defaults``, ``--texels-per-meter T`` for density."""
+    if row == "defaults":
+        return []
+    if row == "density":
+        return ["--texels-per-meter", f"{density:g}"]
+    raise ValueError(f"unknown row {row!r}")
+
+
+def versus_cycles(run: dict, args, tmp: str) -> dict:
+    """Our row's error against Cycles on its own UVs, and the Cycles ladder."""
+    import bpy
+
+    with open(run["blend"], "rb") as f:
+        scene_key = hashlib.sha256(f.read()).hexdigest()[:12]
+    uv_hash, ours = speed.load_output(run)
+    names = sorted(run["report"]["objects"])
+    res_of = {n: tuple(run["report"]["objects"][n]["resolution"]) for n in names}
+    bpy.ops.wm.open_mainfile(filepath=run["blend"], load_ui=False, use_scripts=False)
+    t0 = time.perf_counter()
+    emitting, hidden = speed.baker_masks(names)
+    mask_seconds = time.perf_counter() - t0
+    key = hashlib.sha256(
+        f"real|{scene_key}|{uv_hash}|{sorted(res_of.items())}".encode()).hexdigest()[:20]
+    cache = os.path.join(args.out, "cycles_cache")
+
+    def cycles(samples, seed):
+        c = speed.cycles_bake(run["blend"], names, res_of, samples, seed, key, uv_hash, cache,
+                              tmp, args.cycles_timeout)
+        print(f"    Cycles {samples} samples seed {seed}: {c['seconds']:.1f} s"
+              + (" (cached)" if c["cached"] else ""), flush=True)
+        return c
+
+    refs = [cycles(args.ref_samples, seed) for seed in speed.REF_SEEDS]
+    ladder = {s: cycles(s, speed.LADDER_SEED) for s in args.samples}
+    mask = {}
+    for n in names:
+        m = ~emitting[n] & ~hidden[n] & (ours[n][..., 3] >= 1.0 - 1e-6)
+        for c in ladder.values():
+            m &= c["images"][n][..., 3] >= 1.0 - 1e-6
+        mask[n] = m
+    ref_a, ref_b = refs[0]["images"], refs[1]["images"]
+    pooled, _ = speed.score({"ours": ours},
+                            {f"Cycles {s}": c["images"] for s, c in ladder.items()},
+                            ref_a, ref_b, mask)
+    ours_err = pooled["ours"]
+    cyc = [{"samples": s, "seconds": c["seconds"], "peak_mib": c["peak_kib"] / KIB,
+            "relative_rmse": pooled[f"Cycles {s}"]["relative_rmse"]}
+           for s, c in ladder.items()]
+    fit = speed.cycles_fit([r["seconds"] for r in cyc], [r["relative_rmse"] for r in cyc])
+    cross = speed.crossover(fit, {"preset": "row", "relative_rmse": ours_err["relative_rmse"],
+                                  "error": ours_err, "seconds": run["seconds"]})
+    return {"status": "ok", "relative_rmse": ours_err["relative_rmse"],
+            "upper_bound": speed.upper_bound(ours_err), "error": ours_err,
+            "n_texels": ours_err["n_texels"], "ref_noise_relative": ours_err["ref_noise_relative"],
+            "masked": {"emitting": int(sum(m.sum() for m in emitting.values())),
+                       "hidden": int(sum(m.sum() for m in hidden.values()))},
+            "mask_seconds": mask_seconds,
+            "reference": {"samples": args.ref_samples, "seeds": list(speed.REF_SEEDS),
+                          "seconds": [r["seconds"] for r in refs],
+                          "peak_mib": [r["peak_kib"] / KIB for r in refs]},
+            "ladder": cyc, "fit": fit, "crossover": cross}
+
+
+def bench_row(blend: str, row: str, args, tmp: str) -> dict:
+    """One row: our bake (timed, in a child) and, if it worked, the comparison with Cycles."""
+    stem = os.path.splitext(os.path.basename(blend))[0]
+    extra = row_args(row, args.density)
+    label = row if row == "defaults" else f"tpm{args.density:g}"
+    out = {"scene": stem, "row": row if row == "defaults" else f"density {args.density:g}",
+           "cli_args": extra}
+    try:
+        run = speed.run_ours(blend, None, None, tmp, solver=None, extra=extra, label=label,
+                             timeout=args.timeout)
+    except speed.BenchTimeout as e:
+        out.update(status="timeout", seconds=e.seconds, peak_mib=e.peak_kib / KIB,
+                   message=str(e))
+        return out
+    except speed.BenchError as e:
+        out.update(status="failed", message=str(e))
+        return out
+    out.update(status="ok", seconds=run["seconds"], peak_mib=run["peak_kib"] / KIB,
+               **report_summary(run["report"]))
+    if args.no_cycles:
+        return out
+    try:
+        out["cycles"] = versus_cycles(run, args, tmp)
+    except speed.BenchTimeout as e:
+        out["cycles"] = {"status": "timeout", "message": str(e)}
+    except speed.BenchError as e:
+        out["cycles"] = {"status": "failed", "message": str(e)}
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# output
+
+
+def _pct(x) -> str:
+    return speed._pct(x)
+
+
+def _num(x, fmt="{:,}") -> str:
+    return "" if x is None else fmt.format(x)
+
+
+def markdown(rows: list[dict], settings: dict) -> str:
+    lines = [
+        "# Real scenes: Radiosity Baker with the defaults and a chosen density, against Cycles",
+        "",
+        "Ours: `python -m radiosity_baker bake SCENE --out DIR` with no options (`defaults`) "
+        f"or `--texels-per-meter {settings['density']:g}`, a child process each, time = the "
+        "whole process, memory = its peak RSS; texels = sum of the lightmaps' w x h, rays = "
+        "report.json `rays.total`. Error: relative RMSE against two Cycles COMBINED bakes at "
+        f"{settings['ref_samples']} samples (seeds 1, 2) on the row's own Lightmap UVs, their "
+        "noise subtracted (`cycles_ref.relative_rmse`), emitting texels and texels inside "
+        "geometry left out. Cycles ladder (seed 3): "
+        + ", ".join(str(s) for s in settings["samples"]) + " samples, time = the bake call. "
+        f"\"Cycles at equal error\": the fit error = a t^-0.5 to the ladder. Timeouts: ours "
+        f"{settings['timeout']:.0f} s, each Cycles bake {settings['cycles_timeout']:.0f} s. "
+        f"Machine: {settings['machine']}.",
+        "",
+        "| scene | row | status | time (s) | peak (MiB) | lightmaps / texels | rays | "
+        "error vs Cycles (%) | Cycles noise (%) | Cycles ladder: samples, s, error % | "
+        "Cycles at equal error (s) | speed-up |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|",
+    ]
+    notes = []
+    for r in rows:
+        status = r["status"]
+        if status != "ok":
+            notes.append(f"- {r['scene']} / {r['row']}: {status}: {r.get('message', '')}")
+        c = r.get("cycles") or {}
+        if c and c.get("status") != "ok":
+            notes.append(f"- {r['scene']} / {r['row']}: Cycles comparison {c['status']}: "
+                         f"{c.get('message', '')}")
+        err = noise = ladder = eq = sp = ""
+        if c.get("status") == "ok":
+            err = _pct(c["relative_rmse"])
+            if c["relative_rmse"] <= 0:
+                err += f" (<= {_pct(c['upper_bound'])})"
+            noise = _pct(c["ref_noise_relative"])
+            ladder = "; ".join(f"{x['samples']}: {x['seconds']:.0f} s, "
+                               f"{_pct(x['relative_rmse'])}" for x in c["ladder"])
+            cr = c["crossover"]
+            more = ">" if cr["lower_bound"] else ""
+            eq = f"{more}{cr['cycles_seconds']:.3g}"
+            sp = f"{more}{cr['speedup']:.2g}x"
+        tex = (f"{r['lightmaps']} / {r['texels']:,}" if r.get("texels") is not None else "")
+        secs = f"{r['seconds']:.0f}" if r.get("seconds") is not None else ""
+        peak = f"{r['peak_mib']:.0f}" if r.get("peak_mib") is not None else ""
+        lines.append(f"| {r['scene']} | {r['row']} | {status} | {secs} | {peak} | {tex} | "
+                     f"{_num(r.get('rays'))} | {err} | {noise} | {ladder} | {eq} | {sp} |")
+    if notes:
+        lines += ["", "Failures:", ""] + notes
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def plot(rows: list[dict], path: str) -> None:
+    """Error (%) versus time (s), log-log: ours per row, and each row's Cycles ladder."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(7.5, 5.0))
+    drawn = False
+    for i, r in enumerate(rows):
+        c = r.get("cycles") or {}
+        if c.get("status") != "ok":
+            continue
+        colour = f"C{i % 10}"
+        tag = f"{r['scene']} {r['row']}"
+        e = c["relative_rmse"] if c["relative_rmse"] > 0 else c["upper_bound"]
+        ax.plot([r["seconds"]], [100 * e], "o", color=colour, label=f"ours: {tag}")
+        t = np.array([x["seconds"] for x in c["ladder"]])
+        y = np.array([100 * x["relative_rmse"] for x in c["ladder"]])
+        ok = (t > 0) & (y > 0)
+        if ok.any():
+            ax.plot(t[ok], y[ok], "s--", color=colour, alpha=0.7, label=f"Cycles: {tag}")
+        drawn = True
+    if not drawn:
+        ax.text(0.5, 0.5, "no row compared with Cycles", ha="center", va="center",
+                transform=ax.transAxes)
+    else:
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.legend(fontsize=7)
+    ax.set_xlabel("time (s): ours whole process, Cycles bake call")
+    ax.set_ylabel("relative RMSE vs Cycles reference (%)")
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_outputs(rows: list[dict], settings: dict, out: str) -> None:
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, "real.json"), "w") as f:
+        json.dump(speed._clean({"settings": settings, "rows": rows}), f, indent=1)
+    with open(os.path.join(out, "real.md"), "w") as f:
+        f.write(markdown(rows, settings))
+    plot(rows, os.path.join(out, "real.png"))
+
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--corpus", default=CORPUS)
+    ap.add_argument("--scenes", nargs="+", metavar="STEM")
+    ap.add_argument("--rows", nargs="+", default=["defaults", "density"],
+                    choices=["defaults", "density"])
+    ap.add_argument("--density", type=float, default=2.0,
+                    help="texels per metre of the density row (default 2)")
+    ap.add_argument("--samples", type=int, nargs="+", default=[16, 64])
+    ap.add_argument("--ref-samples", type=int, default=256)
+    ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per bake of ours")
+    ap.add_argument("--cycles-timeout", type=float, default=1200.0,
+                    help="seconds per Cycles bake")
+    ap.add_argument("--no-cycles", action="store_true")
+    ap.add_argument("--out", default=OUT)
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    args.out = os.path.abspath(args.out)
+    if args.scenes:
+        blends = [os.path.join(args.corpus, f"{s}.blend") for s in args.scenes]
+    else:
+        blends = sorted(glob.glob(os.path.join(args.corpus, "*.blend")))
+    if not blends:
+        print(f"no corpus .blend files in {args.corpus}: run bench/real_scenes.py first",
+              file=sys.stderr)
+        return 2
+    settings = {"density": args.density, "rows": args.rows, "samples": args.samples,
+                "ref_samples": args.ref_samples, "timeout": args.timeout,
+                "cycles_timeout": args.cycles_timeout, "cycles": not args.no_cycles,
+                "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
+                           f"{platform.python_version()}",
+                "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+    rows = []
+    for blend in blends:
+        if not os.path.isfile(blend):
+            rows.append({"scene": os.path.basename(blend), "row": "-", "status": "failed",
+                         "message": f"{blend}: no such file"})
+            continue
+        for row in args.rows:
+            with tempfile.TemporaryDirectory(prefix="real_") as tmp:
+                print(f"{os.path.basename(blend)} {row} ...", flush=True)
+                r = bench_row(blend, row, args, tmp)
+            rows.append(r)
+            c = r.get("cycles") or {}
+            print(f"  {r['status']}: " + (f"{r['seconds']:.0f} s, {r['peak_mib']:.0f} MiB"
+                                           if r.get("seconds") is not None else "")
+                  + (f", {r['texels']:,} texels, {r['rays']:,} rays" if r.get("texels") else "")
+                  + (f", error {100 * c['relative_rmse']:.2f} %" if c.get("status") == "ok"
+                     else "") + (f" -- {r['message']}" if r.get("message") else ""), flush=True)
+            write_outputs(rows, settings, args.out)
+    write_outputs(rows, settings, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

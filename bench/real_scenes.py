@@ -16,7 +16,10 @@ on top, the same for every scene:
 
 * **Scale**: the importer's scale factor :data:`SCENES` gives, so the scene is in metres as a
   user would have it (Cube 2 maps: 1 unit = 0.125 m, the engine's player eye height of 14
-  units being 1.75 m), applied to the mesh data.
+  units being 1.75 m), applied to the mesh data. A source of unknown units (``scale=None``:
+  Sponza, whose OBJ copies come in centimetres or metres) is taken as centimetres if its
+  longest horizontal extent is over 300 units, else as metres (:func:`auto_scale`); the
+  manifest records the scale used.
 * **Missing textures**: an Image Texture node whose file the snapshot does not hold (the
   Cube 2 maps reference the game's texture packages, which are not in the repository) is
   removed, so the surface shows the material's own base colour (what the MTL ``Kd`` gave,
@@ -71,7 +74,7 @@ class Source:
     path: str  # the model file inside the repository
     licence: str
     kind: str  # "obj" or "gltf"
-    scale: float  # importer scale to metres
+    scale: float | None  # importer scale to metres; None: 0.01 if over 300 units long, else 1
     note: str = ""
     extra: tuple = field(default_factory=tuple)  # further files to copy (licence texts)
 
@@ -88,6 +91,21 @@ SCENES = {
         note="Cube 2: Sauerbraten deathmatch map, exported with /writeobj; its textures "
              "are the game's and not in the repository",
         extra=("sauerbraten/zdm2.txt", "README.md"),
+    ),
+    "sponza": Source(
+        repo="keijiro/DabrovicSponza",
+        commit="366f16584d3e5c6a84d94dfa4c9ac19673030388",
+        path="Packages/jp.keijiro.dabrovic-sponza/DabrovicSponza/sponza.obj",
+        licence="no explicit licence from the author (Marko Dabrovic, 2002); free for "
+                "non-commercial use with attribution, McGuire's refined model CC BY-NC "
+                "(the repository's README and copyright.txt)",
+        kind="obj",
+        scale=None,
+        note="Dabrovic's Sponza atrium (McGuire's refined OBJ, 18 textured materials); "
+             "sponza.obj is 4 MiB or more, so a fetched snapshot lacks it: this scene "
+             "needs a full clone of the repository",
+        extra=("LICENSE", "Packages/jp.keijiro.dabrovic-sponza/DabrovicSponza/copyright.txt",
+               "Packages/jp.keijiro.dabrovic-sponza/README.md"),
     ),
     "truck_town": Source(
         repo="godotengine/godot-demo-projects",
@@ -190,12 +208,19 @@ def extract(name: str, src: Source, snapshots: str, dest: str) -> dict:
 # building (bpy; one child process per .blend)
 
 
-def _import(model: str, kind: str, scale: float):
+def auto_scale(lo, hi) -> float:
+    """Units to metres for a model of unknown units: centimetres (0.01) if its longest
+    horizontal extent is over 300 units, else metres (1)."""
+    return 0.01 if max(hi[0] - lo[0], hi[1] - lo[1]) > 300.0 else 1.0
+
+
+def _import(model: str, kind: str, scale: float | None):
+    """Import ``model``; returns its mesh objects and the scale used."""
     import bpy
 
     before = set(bpy.data.objects)
     if kind == "obj":
-        bpy.ops.wm.obj_import(filepath=model, global_scale=scale)
+        bpy.ops.wm.obj_import(filepath=model, global_scale=1.0 if scale is None else scale)
     else:
         bpy.ops.import_scene.gltf(filepath=model)
     new = [ob for ob in bpy.data.objects if ob not in before]
@@ -211,14 +236,31 @@ def _import(model: str, kind: str, scale: float):
     for ob in new:
         if ob.type != "MESH":
             bpy.data.objects.remove(ob)
-    if kind != "obj" and scale != 1.0:
+    applied = 1.0 if kind == "obj" else scale  # OBJ: the importer applied it
+    if scale is None:
+        bpy.context.view_layer.update()
+        lo, hi = _world_bounds(meshes)
+        scale = applied = auto_scale(lo, hi)
+    if applied is not None and applied != 1.0:
         for ob in meshes:
-            ob.scale = [s * scale for s in ob.scale]
-            ob.location = [c * scale for c in ob.location]
+            ob.scale = [s * applied for s in ob.scale]
+            ob.location = [c * applied for c in ob.location]
     # make multi-user meshes (glTF instancing) single-user so transforms can be applied
     bpy.ops.object.make_single_user(object=True, obdata=True)
     bpy.ops.object.transform_apply(location=False, rotation=True, scale=True)
-    return meshes
+    return meshes, scale
+
+
+def _world_bounds(meshes):
+    import numpy as np
+
+    pts = []
+    for ob in meshes:
+        m = np.array(ob.matrix_world)
+        for corner in ob.bound_box:
+            pts.append((m @ np.array([*corner, 1.0]))[:3])
+    pts = np.array(pts)
+    return pts.min(axis=0), pts.max(axis=0)
 
 
 def _drop_missing_textures() -> list[str]:
@@ -389,7 +431,7 @@ def build_blend(model: str, kind: str, scale: float, variant: str, path: str) ->
     import bpy
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    meshes = _import(model, kind, scale)
+    meshes, scale = _import(model, kind, scale)
     removed = _drop_missing_textures()
     base = stats()
     _add_camera(meshes)
@@ -409,12 +451,13 @@ def build_blend(model: str, kind: str, scale: float, variant: str, path: str) ->
         os.remove(path)  # no .blend1 backup
     bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(path), compress=True)
     return {"variant": variant, "blend": os.path.basename(path), "panels": panels,
+            "scale": scale,
             "removed_textures": removed, **base}
 
 
 def _build_worker(argv) -> int:
     model, kind, scale, variant, path = argv
-    info = build_blend(model, kind, float(scale), variant, path)
+    info = build_blend(model, kind, None if scale == "None" else float(scale), variant, path)
     print("RESULT " + json.dumps(info), flush=True)
     return 0
 
@@ -459,6 +502,9 @@ def main(argv=None) -> int:
             manifest[name] = build_scene(name, SCENES[name], args.snapshots, args.out)
         except (BuildError, subprocess.TimeoutExpired) as e:
             print(f"{name}: {e}", file=sys.stderr)
+            manifest[name] = {"source": asdict(SCENES[name]), "error": str(e)}
+            with open(manifest_path, "w") as f:
+                json.dump(manifest, f, indent=1)
             status = 1
             continue
         for v, info in manifest[name]["variants"].items():

@@ -166,6 +166,12 @@ def test_panel_positions_free_height():
     assert len(got) == 3 and all(p[2] == pytest.approx(1.5) for p in got)
 
 
+def test_auto_scale():
+    """Unknown units: over 300 units long is centimetres, else metres."""
+    assert real_scenes.auto_scale((0, 0, 0), (3500.0, 1500.0, 1500.0)) == 0.01
+    assert real_scenes.auto_scale((-17, -8, 0), (18.0, 8.0, 15.0)) == 1.0
+
+
 def test_report_summary():
     report = {"objects": {"a": {"resolution": [64, 32], "triangles": 10},
                           "b": {"resolution": [16, 16], "triangles": 2}},

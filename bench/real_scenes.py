@@ -32,9 +32,11 @@ on top, the same for every scene:
     elevation 50 deg, azimuth 30 deg) and a uniform world colour :data:`SKY_COLOUR`;
   - **emissive-only**: black world, no lights, and up to 9 emissive panels (1 m x 1 m,
     facing down, Emission strength :data:`PANEL_STRENGTH`): on a 3 x 3 grid over the middle
-    60 % of the scene's ground plan, a ray straight down from above the scene finds the
-    surface below; the panel hangs ``min(2.5 m, half the free height above it)`` over it
-    (skipped where that is under 0.8 m or the surface is not facing up).
+    60 % of the ground plan of where the triangles are (2nd to 98th percentile of their
+    centroids, so a huge ground plane around a level does not spread the grid), a ray
+    straight down from above the scene finds the surface below; the panel hangs
+    ``min(2.5 m, half the free height above it)`` over it (skipped where that is under
+    0.8 m or the surface is not facing up).
 
 Writes ``<out>/<scene>_sun.blend``, ``<out>/<scene>_emissive.blend`` and
 ``<out>/manifest.json`` (source repository, commit, paths, licence, and per .blend the
@@ -322,13 +324,35 @@ def scene_bounds(meshes):
     return pts.min(axis=0), pts.max(axis=0)
 
 
-def panel_positions(ray_cast, lo, hi) -> list[tuple]:
-    """Centres of the emissive panels: 3 x 3 grid over the middle 60 % of the ground plan.
+def content_bounds(meshes, q: float = 2.0):
+    """The ``q``-th and ``100 - q``-th percentiles of the triangle centroids (x, y, z): the
+    extent of where the geometry is, not of a few huge ground triangles around it."""
+    import numpy as np
+
+    cents = []
+    for ob in meshes:
+        me = ob.data
+        me.calc_loop_triangles()
+        n = len(me.loop_triangles)
+        if not n:
+            continue
+        tv = np.empty(3 * n, dtype=np.int64)
+        me.loop_triangles.foreach_get("vertices", tv)
+        co = np.empty(3 * len(me.vertices))
+        me.vertices.foreach_get("co", co)
+        cents.append(co.reshape(-1, 3)[tv.reshape(-1, 3)].mean(axis=1))
+    cents = np.concatenate(cents)
+    return np.percentile(cents, q, axis=0), np.percentile(cents, 100.0 - q, axis=0)
+
+
+def panel_positions(ray_cast, lo, hi, top: float | None = None) -> list[tuple]:
+    """Centres of the emissive panels: 3 x 3 grid over the middle 60 % of the box ``lo`` -
+    ``hi``'s ground plan, each over the surface a ray down from ``top`` finds.
 
     ``ray_cast(origin, direction)`` -> (hit, location, normal) as ``scene.ray_cast`` gives.
     """
     out = []
-    top = hi[2] + 1.0
+    top = hi[2] + 1.0 if top is None else top
     for fx in (0.2, 0.5, 0.8):
         for fy in (0.2, 0.5, 0.8):
             x = lo[0] + fx * (hi[0] - lo[0])
@@ -348,7 +372,8 @@ def panel_positions(ray_cast, lo, hi) -> list[tuple]:
 def _add_panels(meshes) -> int:
     import bpy
 
-    lo, hi = scene_bounds(meshes)
+    lo, hi = content_bounds(meshes)
+    top = scene_bounds(meshes)[1][2] + 1.0
     deps = bpy.context.evaluated_depsgraph_get()
     scene = bpy.context.scene
 
@@ -356,7 +381,7 @@ def _add_panels(meshes) -> int:
         hit, loc, nor, *_ = scene.ray_cast(deps, origin, direction)
         return hit, tuple(loc), tuple(nor)
 
-    centres = panel_positions(cast, lo, hi)
+    centres = panel_positions(cast, lo, hi, top)
     if len(centres) < 3:
         raise BuildError(f"only {len(centres)} emissive panels found room (need 3)")
     mat = bpy.data.materials.new("Panel Emission")

@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup bake preview test lint accuracy bench samples extension clean
+.PHONY: setup bake preview test lint accuracy bench samples extension clean real-scenes bench-real
 
 setup: $(STAMP)
 
@@ -41,6 +41,16 @@ accuracy: setup
 bench: setup
 	$(PY) bench/speed.py --resolution 64 --presets draft default high \
 		--samples 16 64 256 1024 --ref-samples 2048
+
+# real-scene corpus (README "Real scenes"): builds bench/real_scenes/*.blend from fetched
+# snapshots of the source repositories (SNAPSHOTS = folder of <owner>+<name>/repo git dirs);
+# then the real-scene benchmark: writes bench/out/real/real.md/.json/.png
+SNAPSHOTS ?= /work/.mirror
+real-scenes: setup
+	$(PY) bench/real_scenes.py --snapshots $(SNAPSHOTS)
+
+bench-real: setup
+	$(PY) bench/real.py
 
 # Blender extension zips, one per platform, with the scipy / embreex / xatlas wheels for
 # Python 3.11 and 3.13 (wheels cached in build/wheels): dist/radiosity_baker-<version>-<platform>.zip

@@ -4,7 +4,8 @@ Usage::
 
     .venv/bin/python bench/real.py [--corpus bench/real_scenes] [--scenes zdm2_sun ...]
         [--density 2] [--rows defaults density] [--samples 16 64] [--ref-samples 256]
-        [--timeout 1200] [--cycles-timeout 1200] [--no-cycles] [--out bench/out/real]
+        [--timeout 1200] [--cycles-timeout 1200] [--no-cycles] [--keep] [--out bench/out/real]
+    .venv/bin/python bench/real.py --combine A/real.json B/real.json [--out bench/out/real]
 
 The corpus is built first by ``bench/real_scenes.py`` (see there and the README: the scenes
 come from fetched snapshots and are never committed). ``--scenes`` takes the stems of the
@@ -32,8 +33,10 @@ against the mean of the two references with their noise subtracted, pooled over 
 covered texel that is neither emitting nor hidden; the Cycles time at our error is read off
 the fit ``error = a t^-0.5`` to the ladder (``speed.cycles_fit`` / ``speed.crossover``).
 
-Writes ``<out>/real.md``, ``<out>/real.json`` and ``<out>/real.png`` after every row (a partial
-run still leaves a table). Exit code 0 even when rows fail: failures are results here.
+``--keep`` keeps our outputs (EXRs, the baked copy, report.json, logs) in
+``<out>/runs/<scene>/`` (e.g. for ``scripts/render_preview.py``). Writes ``<out>/real.md``,
+``<out>/real.json`` and ``<out>/real.png`` after every row (a partial run still leaves a
+table). Exit code 0 even when rows fail: failures are results here.
 """
 
 from __future__ import annotations
@@ -187,7 +190,7 @@ def markdown(rows: list[dict], settings: dict) -> str:
         "# Real scenes: Radiosity Baker with the defaults and a chosen density, against Cycles",
         "",
         "Ours: `python -m radiosity_baker bake SCENE --out DIR` with no options (`defaults`) "
-        f"or `--texels-per-meter {settings['density']:g}`, a child process each, time = the "
+        "or the row's `--texels-per-meter T` (`density T`), a child process each, time = the "
         "whole process, memory = its peak RSS; texels = sum of the lightmaps' w x h, rays = "
         "report.json `rays.total`. Error: relative RMSE against two Cycles COMBINED bakes at "
         f"{settings['ref_samples']} samples (seeds 1, 2) on the row's own Lightmap UVs, their "
@@ -296,13 +299,36 @@ def parse_args(argv=None):
     ap.add_argument("--cycles-timeout", type=float, default=1200.0,
                     help="seconds per Cycles bake")
     ap.add_argument("--no-cycles", action="store_true")
+    ap.add_argument("--keep", action="store_true",
+                    help="keep our outputs in <out>/runs/<scene>/ instead of a temporary folder")
+    ap.add_argument("--combine", nargs="+", metavar="JSON",
+                    help="only merge the rows of earlier runs' real.json files into <out>")
     ap.add_argument("--out", default=OUT)
     return ap.parse_args(argv)
+
+
+def combine(paths: list[str], out: str) -> int:
+    """Merge the rows of several ``real.json`` files (later files win for the same scene and
+    row) and write the outputs; the settings are the first file's, with each file's own
+    settings kept under ``"runs"``."""
+    rows, settings, runs = {}, None, []
+    for path in paths:
+        with open(path) as f:
+            data = json.load(f)
+        settings = settings or dict(data["settings"])
+        runs.append({"file": path, **data["settings"]})
+        for r in data["rows"]:
+            rows[(r["scene"], r["row"])] = r
+    settings["runs"] = runs
+    write_outputs(list(rows.values()), settings, out)
+    return 0
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     args.out = os.path.abspath(args.out)
+    if args.combine:
+        return combine(args.combine, args.out)
     if args.scenes:
         blends = [os.path.join(args.corpus, f"{s}.blend") for s in args.scenes]
     else:
@@ -323,10 +349,16 @@ def main(argv=None) -> int:
             rows.append({"scene": os.path.basename(blend), "row": "-", "status": "failed",
                          "message": f"{blend}: no such file"})
             continue
+        stem = os.path.splitext(os.path.basename(blend))[0]
         for row in args.rows:
-            with tempfile.TemporaryDirectory(prefix="real_") as tmp:
-                print(f"{os.path.basename(blend)} {row} ...", flush=True)
+            print(f"{stem} {row} ...", flush=True)
+            if args.keep:
+                tmp = os.path.join(args.out, "runs", stem)
+                os.makedirs(tmp, exist_ok=True)
                 r = bench_row(blend, row, args, tmp)
+            else:
+                with tempfile.TemporaryDirectory(prefix="real_") as tmp:
+                    r = bench_row(blend, row, args, tmp)
             rows.append(r)
             c = r.get("cycles") or {}
             print(f"  {r['status']}: " + (f"{r['seconds']:.0f} s, {r['peak_mib']:.0f} MiB"

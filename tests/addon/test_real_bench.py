@@ -7,6 +7,7 @@ fetched snapshot; the figures are checked against the room's closed-form area an
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -213,3 +214,27 @@ def test_failed_bake_is_a_row(tmp_path):
     md = real.markdown([row], {"density": 4.0, "ref_samples": 8, "samples": [4],
                                "timeout": 300.0, "cycles_timeout": 300.0, "machine": "x"})
     assert "| dark | density 4 | failed |" in md and "no emitters" in md
+
+
+def test_combine_runs(tmp_path):
+    """Rows of two runs merge into one table; a later run's row replaces the same row."""
+    settings = {"density": 8.0, "ref_samples": 64, "samples": [8, 32], "timeout": 600.0,
+                "cycles_timeout": 600.0, "machine": "x"}
+    a = {"settings": settings, "rows": [
+        {"scene": "s1", "row": "defaults", "status": "timeout", "seconds": 600.0,
+         "peak_mib": 900.0, "message": "timed out after 600 s (killed)"}]}
+    b = {"settings": settings, "rows": [
+        {"scene": "s1", "row": "defaults", "status": "failed", "message": "xatlas could not"},
+        {"scene": "s2", "row": "density 8", "status": "ok", "seconds": 12.0, "peak_mib": 50.0,
+         "lightmaps": 2, "texels": 4096, "rays": 99}]}
+    paths = []
+    for name, data in (("a.json", a), ("b.json", b)):
+        (tmp_path / name).write_text(json.dumps(data))
+        paths.append(str(tmp_path / name))
+    assert real.main(["--combine", *paths, "--out", str(tmp_path / "out")]) == 0
+    md = (tmp_path / "out" / "real.md").read_text()
+    assert "| s1 | defaults | failed |" in md and "timed out" not in md
+    assert "| s2 | density 8 | ok | 12 | 50 | 2 / 4,096 | 99 |" in md
+    assert (tmp_path / "out" / "real.png").stat().st_size > 0
+    data = json.loads((tmp_path / "out" / "real.json").read_text())
+    assert len(data["rows"]) == 2 and len(data["settings"]["runs"]) == 2

@@ -34,7 +34,9 @@ covered texel that is neither emitting nor hidden; the Cycles time at our error 
 the fit ``error = a t^-0.5`` to the ladder (``speed.cycles_fit`` / ``speed.crossover``).
 
 ``--keep`` keeps our outputs (EXRs, the baked copy, report.json, logs) in
-``<out>/runs/<scene>/`` (e.g. for ``scripts/render_preview.py``). Writes ``<out>/real.md``,
+``<out>/runs/<scene>/`` (e.g. for ``scripts/render_preview.py``); ``--keep --reuse`` then
+takes a kept row's bake and figures instead of baking again (to redo only the Cycles part
+with other sample counts; the row is marked ``reused``). Writes ``<out>/real.md``,
 ``<out>/real.json`` and ``<out>/real.png`` after every row (a partial run still leaves a
 table). Exit code 0 even when rows fail: failures are results here.
 """
@@ -150,18 +152,31 @@ def bench_row(blend: str, row: str, args, tmp: str) -> dict:
     label = row if row == "defaults" else f"tpm{args.density:g}"
     out = {"scene": stem, "row": row if row == "defaults" else f"density {args.density:g}",
            "cli_args": extra}
-    try:
-        run = speed.run_ours(blend, None, None, tmp, solver=None, extra=extra, label=label,
-                             timeout=args.timeout)
-    except speed.BenchTimeout as e:
-        out.update(status="timeout", seconds=e.seconds, peak_mib=e.peak_kib / KIB,
-                   message=str(e))
-        return out
-    except speed.BenchError as e:
-        out.update(status="failed", message=str(e))
-        return out
-    out.update(status="ok", seconds=run["seconds"], peak_mib=run["peak_kib"] / KIB,
-               **report_summary(run["report"]))
+    saved = os.path.join(tmp, label, "row.json")
+    if getattr(args, "reuse", False) and os.path.isfile(saved):
+        with open(saved) as f:
+            done = json.load(f)  # an earlier --keep run of this row: its bake and figures
+        run, figures = done["run"], done["row"]
+        out.update(figures, reused=True)
+        if figures["status"] != "ok":
+            return out
+    else:
+        try:
+            run = speed.run_ours(blend, None, None, tmp, solver=None, extra=extra, label=label,
+                                 timeout=args.timeout)
+        except speed.BenchTimeout as e:
+            out.update(status="timeout", seconds=e.seconds, peak_mib=e.peak_kib / KIB,
+                       message=str(e))
+            return out
+        except speed.BenchError as e:
+            out.update(status="failed", message=str(e))
+            return out
+        out.update(status="ok", seconds=run["seconds"], peak_mib=run["peak_kib"] / KIB,
+                   **report_summary(run["report"]))
+        if getattr(args, "keep", False):
+            with open(saved, "w") as f:
+                json.dump({"run": run, "row": {k: v for k, v in out.items()
+                                               if k not in ("scene", "row", "cli_args")}}, f)
     if args.no_cycles:
         return out
     try:
@@ -301,6 +316,9 @@ def parse_args(argv=None):
     ap.add_argument("--no-cycles", action="store_true")
     ap.add_argument("--keep", action="store_true",
                     help="keep our outputs in <out>/runs/<scene>/ instead of a temporary folder")
+    ap.add_argument("--reuse", action="store_true",
+                    help="with --keep: a row whose bake an earlier --keep run saved is not baked "
+                         "again (its time, memory and outputs are reused; Cycles still runs)")
     ap.add_argument("--combine", nargs="+", metavar="JSON",
                     help="only merge the rows of earlier runs' real.json files into <out>")
     ap.add_argument("--out", default=OUT)

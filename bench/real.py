@@ -236,7 +236,7 @@ def markdown(rows: list[dict], settings: dict) -> str:
             if c["relative_rmse"] <= 0:
                 err += f" (<= {_pct(c['upper_bound'])})"
             noise = _pct(c["ref_noise_relative"])
-            ladder = "; ".join(f"{x['samples']}: {x['seconds']:.0f} s, "
+            ladder = "; ".join(f"{x['samples']}: {x['seconds']:.3g} s, "
                                f"{_pct(x['relative_rmse'])}" for x in c["ladder"])
             cr = c["crossover"]
             more = ">" if cr["lower_bound"] else ""

@@ -81,6 +81,30 @@ def report_summary(report: dict) -> dict:
             "warnings": len(report.get("warnings") or [])}
 
 
+def log_progress(path: str) -> dict:
+    """The last ``progress`` event (stage, fraction, elapsed) and the ``error`` event's message
+    in a ``--json-progress`` log of our CLI; None where there is none."""
+    last, error = None, None
+    try:
+        with open(path, errors="replace") as f:
+            lines = f.readlines()
+    except OSError:
+        lines = []
+    for line in lines:
+        line = line.strip()
+        if not line.startswith("{"):
+            continue
+        try:
+            ev = json.loads(line)
+        except ValueError:
+            continue
+        if ev.get("event") == "progress":
+            last = {k: ev.get(k) for k in ("stage", "fraction", "elapsed")}
+        elif ev.get("event") == "error":
+            error = ev.get("message")
+    return {"last_progress": last, "error_message": error}
+
+
 def row_args(row: str, density: float) -> list[str]:
     """CLI arguments of a row: none for ``defaults``, ``--texels-per-meter T`` for density."""
     if row == "defaults":
@@ -161,15 +185,21 @@ def bench_row(blend: str, row: str, args, tmp: str) -> dict:
         if figures["status"] != "ok":
             return out
     else:
+        # --json-progress only adds progress lines to the log (the stage a killed bake was in)
+        log = os.path.join(tmp, f"ours_{label}.log")
         try:
-            run = speed.run_ours(blend, None, None, tmp, solver=None, extra=extra, label=label,
+            run = speed.run_ours(blend, None, None, tmp, solver=None,
+                                 extra=extra + ["--json-progress"], label=label,
                                  timeout=args.timeout)
         except speed.BenchTimeout as e:
+            prog = log_progress(log)
             out.update(status="timeout", seconds=e.seconds, peak_mib=e.peak_kib / KIB,
-                       message=str(e))
+                       message=str(e), last_progress=prog["last_progress"])
             return out
         except speed.BenchError as e:
-            out.update(status="failed", message=str(e))
+            prog = log_progress(log)
+            out.update(status="failed", message=prog["error_message"] or str(e),
+                       last_progress=prog["last_progress"])
             return out
         out.update(status="ok", seconds=run["seconds"], peak_mib=run["peak_kib"] / KIB,
                    **report_summary(run["report"]))
@@ -225,7 +255,11 @@ def markdown(rows: list[dict], settings: dict) -> str:
     for r in rows:
         status = r["status"]
         if status != "ok":
-            notes.append(f"- {r['scene']} / {r['row']}: {status}: {r.get('message', '')}")
+            lp = r.get("last_progress") or {}
+            where = (f" (last progress: stage `{lp.get('stage')}`, "
+                     f"{100 * (lp.get('fraction') or 0):.0f} % at {lp.get('elapsed') or 0:.0f} s)"
+                     if lp else "")
+            notes.append(f"- {r['scene']} / {r['row']}: {status}: {r.get('message', '')}{where}")
         c = r.get("cycles") or {}
         if c and c.get("status") != "ok":
             notes.append(f"- {r['scene']} / {r['row']}: Cycles comparison {c['status']}: "

@@ -187,6 +187,25 @@ def test_report_summary():
     assert real.row_args("density", 2.5) == ["--texels-per-meter", "2.5"]
 
 
+def test_log_progress(tmp_path):
+    log = tmp_path / "ours.log"
+    log.write_text("\n".join([
+        "00:01.3  blend | Read blend",
+        json.dumps({"event": "start", "file": "x.blend", "index": 1, "count": 1}),
+        json.dumps({"event": "progress", "file": "x.blend", "stage": "rays", "fraction": 0.2,
+                    "elapsed": 10.0}),
+        json.dumps({"event": "progress", "file": "x.blend", "stage": "solve", "fraction": 0.5,
+                    "elapsed": 30.0}),
+        "{not json",
+        json.dumps({"event": "error", "file": "x.blend", "message": "boom", "code": 1}),
+    ]))
+    got = real.log_progress(str(log))
+    assert got == {"last_progress": {"stage": "solve", "fraction": 0.5, "elapsed": 30.0},
+                   "error_message": "boom"}
+    assert real.log_progress(str(tmp_path / "none.log")) == {"last_progress": None,
+                                                              "error_message": None}
+
+
 def test_run_child_timeout(tmp_path):
     t0 = time.perf_counter()
     with pytest.raises(speed.BenchTimeout, match="timed out after 1 s"):

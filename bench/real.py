@@ -230,21 +230,34 @@ def _num(x, fmt="{:,}") -> str:
     return "" if x is None else fmt.format(x)
 
 
+def _run_line(st: dict) -> str:
+    cyc = (f"Cycles reference 2 x {st['ref_samples']} samples (seeds 1, 2), ladder (seed 3) "
+           + ", ".join(str(x) for x in st["samples"]) + " samples, each Cycles bake limited to "
+           f"{st['cycles_timeout']:.0f} s" if st.get("cycles") else "no Cycles comparison")
+    rows = st.get("rows") or []
+    return (f"rows {', '.join(rows)}" + (f" (T = {st['density']:g})" if "density" in rows
+                                          else "")
+            + f"; our bakes limited to {st['timeout']:.0f} s; {cyc}; {st.get('date', '')}")
+
+
 def markdown(rows: list[dict], settings: dict) -> str:
+    runs = settings.get("runs") or [settings]
     lines = [
         "# Real scenes: Radiosity Baker with the defaults and a chosen density, against Cycles",
         "",
         "Ours: `python -m radiosity_baker bake SCENE --out DIR` with no options (`defaults`) "
         "or the row's `--texels-per-meter T` (`density T`), a child process each, time = the "
-        "whole process, memory = its peak RSS; texels = sum of the lightmaps' w x h, rays = "
-        "report.json `rays.total`. Error: relative RMSE against two Cycles COMBINED bakes at "
-        f"{settings['ref_samples']} samples (seeds 1, 2) on the row's own Lightmap UVs, their "
-        "noise subtracted (`cycles_ref.relative_rmse`), emitting texels and texels inside "
-        "geometry left out. Cycles ladder (seed 3): "
-        + ", ".join(str(s) for s in settings["samples"]) + " samples, time = the bake call. "
-        f"\"Cycles at equal error\": the fit error = a t^-0.5 to the ladder. Timeouts: ours "
-        f"{settings['timeout']:.0f} s, each Cycles bake {settings['cycles_timeout']:.0f} s. "
+        "whole process (a timeout row: the limit it was killed at), memory = its peak RSS; "
+        "texels = sum of the lightmaps' w x h, rays = report.json `rays.total`. Error: "
+        "relative RMSE against the mean of two Cycles COMBINED bakes on the row's own "
+        "Lightmap UVs, their noise subtracted (`cycles_ref.relative_rmse`), emitting texels "
+        "and texels inside geometry left out; Cycles time = the bake call; \"Cycles at equal "
+        "error\": the fit error = a t^-0.5 to its ladder. "
         f"Machine: {settings['machine']}.",
+        "",
+        "Runs:",
+        "",
+    ] + [f"- {_run_line(st)}" for st in runs] + [
         "",
         "| scene | row | status | time (s) | peak (MiB) | lightmaps / texels | rays | "
         "error vs Cycles (%) | Cycles noise (%) | Cycles ladder: samples, s, error % | "

@@ -47,8 +47,15 @@ def _box(lo, size, n):
     return np.concatenate(tris), np.concatenate(uvs)
 
 
-def hall(triangles: int, box_resolution: int = 16, room_resolution: int = 128) -> Scene:
-    """A hall of about ``triangles`` triangles (see the module docstring)."""
+def hall(triangles: int, box_resolution: int = 16, room_resolution: int = 128,
+         panels: int | None = None, texels_per_meter: float | None = None) -> Scene:
+    """A hall of about ``triangles`` triangles (see the module docstring).
+
+    ``panels``: a ``panels x panels`` grid of emissive panels spread evenly over the ceiling
+    instead of one over every other box row (the same boxes: an emitter-count sweep at fixed
+    geometry). ``texels_per_meter``: size every lightmap by its object's area
+    (``core.uv.resolution_for_area``, as the add-on does) instead of the fixed resolutions.
+    """
     # boxes per side k and face subdivision n with 12 n^2 k^2 ~ triangles (n <= 8 keeps the
     # boxes many rather than finely diced)
     n = int(np.clip(np.round(np.sqrt(triangles / 12.0) / 8.0), 1, 8))
@@ -79,12 +86,22 @@ def hall(triangles: int, box_resolution: int = 16, room_resolution: int = 128) -
             t, uv = _box((2.0 * a + 0.5, 2.0 * b + 0.5, 0.0), (1.0, 1.0, h), n)
             rho = 0.3 + 0.6 * rng.random(3)
             add(f"Box_{a}_{b}", t, uv, rho, (0, 0, 0), box_resolution)
-    # emissive panels 0.5 m below the ceiling over every other box row, facing down
-    for a in range(0, k, 2):
-        for b in range(0, k, 2):
-            t, st = _grid((2.0 * a + 0.75, 2.0 * b + 0.75, height - 0.01), (0, 0.5, 0),
-                          (0.5, 0, 0), 1)
-            add(f"Panel_{a}_{b}", t, st, (0.0, 0.0, 0.0), (8.0, 7.5, 7.0), 4, bake=False)
+    # emissive panels 1 cm below the ceiling over every other box row, facing down
+    if panels is None:
+        at = [(2.0 * a + 0.75, 2.0 * b + 0.75) for a in range(0, k, 2) for b in range(0, k, 2)]
+    else:
+        c = (np.arange(panels) + 0.5) * side / panels - 0.25
+        at = [(x, y) for x in c for y in c]
+    for x, y in at:
+        t, st = _grid((x, y, height - 0.01), (0, 0.5, 0), (0.5, 0, 0), 1)
+        add(f"Panel_{x:.2f}_{y:.2f}", t, st, (0.0, 0.0, 0.0), (8.0, 7.5, 7.0), 4, bake=False)
+    if texels_per_meter is not None:
+        from radiosity_baker.core.patches import triangle_areas_normals
+        from radiosity_baker.core.uv import resolution_for_area
+
+        objs = [(o[0], o[1], o[2], resolution_for_area(
+            triangle_areas_normals(o[1])[0].sum(), texels_per_meter, minimum=8), o[4])
+            if o[4] else o for o in objs]
     tris = np.concatenate([o[1] for o in objs])
     counts = [len(o[1]) for o in objs]
     return Scene(

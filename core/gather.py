@@ -110,6 +110,46 @@ def _unoccluded_factors(x, n, src, near, origin, mid=6.0):
     return F
 
 
+class _Channels:
+    """Source radiosity ``(e, c)`` for the products a gather needs.
+
+    When every source feeds at most one channel (the direct gather: one channel per emitter
+    group, so ``c`` grows with the emitters) the products go through the one channel index of
+    each source and cost ``O(pairs + rays)`` instead of ``O((pairs + rays) c)``; the values
+    are the same sums, added in another order."""
+
+    def __init__(self, W: np.ndarray):
+        self.W = W
+        self.e, self.c = W.shape
+        nz = W > 0
+        self.one_hot = self.c > 4 and bool((nz.sum(axis=1) <= 1).all())
+        if self.one_hot:
+            from scipy.sparse import csr_matrix
+
+            self.ch = np.argmax(nz, axis=1)
+            self.val = W[np.arange(self.e), self.ch]
+            self.S = csr_matrix((self.val, (np.arange(self.e), self.ch)), shape=W.shape)
+            self.I = csr_matrix((np.ones(self.e), (np.arange(self.e), self.ch)), shape=W.shape)
+
+    def times(self, F: np.ndarray) -> np.ndarray:
+        """``F @ W`` for (p, e) ``F``."""
+        if not self.one_hot:
+            return F @ self.W
+        return np.asarray((self.S.T @ F.T).T)
+
+    def group_sums(self, F: np.ndarray) -> np.ndarray:
+        """(p, channels): the columns of (p, e) ``F`` summed by their source's channel."""
+        return np.asarray((self.I.T @ F.T).T)
+
+    def ray_sums(self, point_of, j, w, c: int) -> np.ndarray:
+        """``out[i] = sum over rays r of point i of w_r W[j_r] / weight`` as (c, channels),
+        for ray weights ``w`` that already include the division by the sampling weight."""
+        if not self.one_hot:
+            return row_sums(point_of, self.W[j] * w[:, None], c)
+        return np.bincount(point_of * self.c + self.ch[j], weights=self.val[j] * w,
+                           minlength=c * self.c).reshape(c, self.c)
+
+
 def gather_irradiance(
     points: np.ndarray,
     normals: np.ndarray,
@@ -199,6 +239,7 @@ def gather_irradiance(
         return H, stats
     corners = src_corners[keep]
     W_src = src_radiosity[keep]
+    chan = _Channels(W_src)
     cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     norm = np.linalg.norm(cross, axis=1)
     src = (
@@ -240,7 +281,7 @@ def gather_irradiance(
                 points,
                 normals,
                 src,
-                W_src,
+                chan,
                 weight_e,
                 tracer,
                 offset,
@@ -337,7 +378,7 @@ def _gather_chunk(
     points,
     normals,
     src,
-    W_src,
+    chan,
     weight_e,
     tracer,
     offset,
@@ -355,19 +396,19 @@ def _gather_chunk(
     if record is not None:
         record["F"][start : start + len(F)] = F
     if tracer is None:  # no shadows (a light with shadows off)
-        H[start : start + len(F)] = F @ W_src
+        H[start : start + len(F)] = chan.times(F)
         return
     H_clear = 0.0
     if shaft is not None:
         pc, sc, M = shaft
         clear = M[pc[start : start + len(F)]][:, sc]
         Fc = np.where(clear, F, 0.0)
-        H_clear = Fc @ W_src
+        H_clear = chan.times(Fc)
         F = F - Fc
         wc = (Fc * weight_e[None, :]).sum(axis=1)
         stats["clear_weight"] += float(wc.sum())
         stats["weight"] += float(wc.sum())
-    H_unocc = F @ W_src  # (c, 3)
+    H_unocc = chan.times(F)  # (c, channels)
     H[start : start + len(F)] = H_clear
     Wt = F * weight_e[None, :]
     lit = Wt.sum(axis=1) > 0
@@ -378,8 +419,13 @@ def _gather_chunk(
         return
     idx = np.flatnonzero(lit)
     rec = None if record is None else (record, start + idx)
+    if chan.one_hot:
+        _one_hot_visibility(x[idx], n[idx], Wt[idx], H_unocc[idx], src, chan, weight_e,
+                            tracer, offset, rays, rng, refine_factor, stats, H, start + idx,
+                            rec)
+        return
     vis_w, all_w, mixed = _visibility_pass(
-        x[idx], n[idx], Wt[idx], src, W_src, weight_e, tracer, offset, rays, rng, stats, rec
+        x[idx], n[idx], Wt[idx], src, chan, weight_e, tracer, offset, rays, rng, stats, rec
     )
     if refine_factor > 1 and mixed.any():
         m_idx = np.flatnonzero(mixed)
@@ -389,7 +435,7 @@ def _gather_chunk(
             n[idx[m_idx]],
             Wt[idx[m_idx]],
             src,
-            W_src,
+            chan,
             weight_e,
             tracer,
             offset,
@@ -404,10 +450,67 @@ def _gather_chunk(
     H[start + idx] += H_unocc[idx] * frac
 
 
+def _one_hot_visibility(x, n, Wt, U, src, chan, weight_e, tracer, offset, rays, rng,
+                        refine_factor, stats, H, rows, rec):
+    """Visibility of sources of one channel each (the direct gather: a channel per emitter
+    group), writing ``H[rows] += U * visible share``.
+
+    The ``rays`` per point are spread over all sources by importance (as everywhere); the
+    estimate is kept per *important* group (one expected to get at least one ray: its own
+    ratio estimator, exact when its rays agree) and for the *remainder* of the groups
+    together (one ratio estimator of their pooled visibility, shared by each of them), so the
+    rays per point do not grow with the number of groups and a far group that drew no ray
+    is not taken as fully visible. Points whose rays disagree within an important group or
+    within the remainder get more rays at those sources only, in proportion to their share
+    of the point's light (``refine_factor * rays`` for all of it, at least ``rays / 4``).
+    Keys no ray reached (a remainder drawn no ray) take the visible share of the point's
+    other light."""
+    C = chan.c
+    Wg = chan.group_sums(Wt)
+    imp = rays * Wg >= Wg.sum(axis=1, keepdims=True)
+    key = np.where(imp, np.arange(C)[None, :], C)  # (k, C) -> C + 1 keys
+    vis_w, all_w, mixed = _visibility_pass(x, n, Wt, src, chan, weight_e, tracer, offset,
+                                           rays, rng, stats, rec, key=key)
+    if refine_factor > 1 and mixed.any():
+        m_idx = np.flatnonzero(mixed.any(axis=1))
+        stats["penumbra_points"] += len(m_idx)
+        src_key = key[m_idx][:, chan.ch]  # (k2, e)
+        W2 = Wt[m_idx] * np.take_along_axis(mixed[m_idx], src_key, axis=1)
+        share = W2.sum(axis=1) / np.maximum(Wt[m_idx].sum(axis=1), 1e-300)
+        top = rays * refine_factor
+        levels = [top >> k for k in range(8) if (top >> k) >= max(rays // 4, 4)]
+        need = np.ceil(top * share)
+        level = np.zeros(len(m_idx), dtype=np.int64)
+        for k, r in enumerate(levels):
+            level[need <= r] = k
+        for k, r in enumerate(levels):
+            sel = np.flatnonzero(level == k)
+            if not len(sel):
+                continue
+            pi = m_idx[sel]
+            v2, a2, _ = _visibility_pass(
+                x[pi], n[pi], W2[sel], src, chan, weight_e, tracer, offset, r, rng, stats,
+                None if rec is None else (rec[0], rec[1][pi]), key=key[pi],
+            )
+            vis_w[pi] += v2
+            all_w[pi] += a2
+    got = all_w > 0
+    f = np.divide(vis_w, all_w, out=np.zeros_like(vis_w), where=got)
+    fk = np.take_along_axis(f, key, axis=1)  # (k, C)
+    gk = np.take_along_axis(got, key, axis=1)
+    tot = (U * gk).sum(axis=1)
+    pooled = np.divide((U * fk).sum(axis=1), tot, out=np.ones(len(U)), where=tot > 0)
+    H[rows] += U * np.where(gk, fk, pooled[:, None])
+
+
 def _visibility_pass(
-    x, n, W, src, src_radiosity, weight_e, tracer, offset, rays, rng, stats, rec=None
+    x, n, W, src, chan, weight_e, tracer, offset, rays, rng, stats, rec=None, key=None
 ):
     """Cast ``rays`` shadow rays per point; return weighted visible and total sums per channel.
+
+    With ``key`` (c, channels) int (one channel per source only): the sums are kept per key
+    instead, ``(c, keys)``: a ray to a source of channel ``g`` of point ``i`` counts in key
+    ``key[i, g]`` (several channels may share one key).
 
     Both ends of every segment are lifted ``offset`` off their surfaces along the normals (and
     the tracer shortens the segment by ``offset`` at both ends), so rays between surfaces that
@@ -448,10 +551,18 @@ def _visibility_pass(
         record["source"].append(j[valid])
         record["visible"].append(~occluded[valid])
     # channel weight of each ray: W_c / w_j (the sampling pdf is proportional to F w)
-    w_ray = src_radiosity[j] / np.maximum(weight_e[j], 1e-300)[:, None]
-    w_ray *= valid[:, None]
-    tot = row_sums(point_of, w_ray, c)
-    vis = row_sums(point_of, w_ray * (~occluded)[:, None], c)
+    w_ray = valid / np.maximum(weight_e[j], 1e-300)
+    if key is not None:
+        nk = int(key.max(initial=0)) + 1
+        slot = point_of * nk + key[point_of, chan.ch[j]]
+        w_ray = w_ray * chan.val[j]
+        tot = np.bincount(slot, weights=w_ray, minlength=c * nk).reshape(c, nk)
+        vis = np.bincount(slot, weights=w_ray * ~occluded, minlength=c * nk).reshape(c, nk)
+        v_count = np.bincount(slot, weights=valid & ~occluded, minlength=c * nk).reshape(c, nk)
+        t_count = np.bincount(slot, weights=valid, minlength=c * nk).reshape(c, nk)
+        return vis, tot, (v_count > 0.5) & (v_count < t_count - 0.5)
+    tot = chan.ray_sums(point_of, j, w_ray, c)
+    vis = chan.ray_sums(point_of, j, w_ray * ~occluded, c)
     v_count = np.bincount(point_of, weights=(valid & ~occluded), minlength=c)
     t_count = np.bincount(point_of, weights=valid, minlength=c)
     mixed = (v_count > 0) & (v_count < t_count)

@@ -4,7 +4,7 @@ Usage::
 
     .venv/bin/python bench/many_lights.py [--panels 2 5 10] [--triangles 12000]
         [--texels-per-meter 12] [--preset default] [--solver hierarchical]
-        [--save DIR] [--compare DIR] [--out bench/out/many_lights]
+        [--save DIR] [--compare DIR] [--code DIR ...] [--out bench/out/many_lights]
 
 The hall of ``bench/hall.py`` with the same boxes (``--triangles``) under a ``p x p`` grid of
 emissive panels for each ``p`` of ``--panels`` (4, 25, 100 emitters for 2, 5, 10), every
@@ -12,7 +12,12 @@ lightmap sized by its area at ``--texels-per-meter``. Each bake runs in its own 
 (time from the ``bake`` call; the scene is built before). The table gives the time and the
 rays per covered texel, the main stages per texel, and with ``--compare DIR`` the difference
 from images saved earlier by ``--save DIR`` (another version of the code, e.g. the exact
-per-emitter path): relative L1 over covered texels and the total.
+per-emitter path): relative L1 over covered texels and the total. ``--code DIR ...`` bakes
+each panel count with each given copy of the package (a directory holding a
+``radiosity_baker`` package, put first on the child's ``PYTHONPATH``; ``.`` = this tree), in
+turn for each panel count, so that versions are timed back to back under the same load; the
+table then has one row per version and count. CPU seconds (user + system of the child) are
+given beside the wall time: on a shared machine they move less with the load.
 Writes ``<out>.md`` and ``<out>.json``.
 """
 
@@ -21,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import time
@@ -43,7 +49,9 @@ def worker(panels: int, triangles: int, tpm: float, preset_name: str, solver: st
     seconds = time.perf_counter() - t0
     rep = result.report
     texels = int(sum((img[..., 3] > 0).sum() for img in result.images.values()))
-    out = {"panels": panels * panels, "triangles": int(len(scene.triangles)),
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    out = {"panels": panels * panels, "cpu": ru.ru_utime + ru.ru_stime,
+           "triangles": int(len(scene.triangles)),
            "texels": texels, "seconds": seconds, "rays": dict(rep.rays),
            "timings": {k: round(v, 3) for k, v in rep.timings.items()},
            "footprint_texels": int(rep.texels.get("footprint", 0))}
@@ -82,34 +90,42 @@ def main(argv=None) -> int:
     ap.add_argument("--save", default="")
     ap.add_argument("--compare", default="")
     ap.add_argument("--label", default="")
+    ap.add_argument("--code", nargs="+", default=["."])
     ap.add_argument("--out", default=os.path.join(HERE, "out", "many_lights"))
     args = ap.parse_args(argv)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     rows = []
     for p in args.panels:
-        cmd = [sys.executable, os.path.abspath(__file__), "--worker", str(p),
-               str(args.triangles), str(args.texels_per_meter), args.preset, args.solver,
-               args.save, args.compare]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
-        if proc.returncode or not lines:
-            print(proc.stderr[-3000:], file=sys.stderr)
-            return 1
-        rows.append(json.loads(lines[-1]))
-        r = rows[-1]
-        print(f"{r['panels']:>4} emitters: {r['seconds']:.1f} s, {r['texels']:,} texels",
-              flush=True)
-    base = rows[0]["seconds"] / rows[0]["texels"]
+        for code in args.code:
+            env = dict(os.environ)
+            if code != ".":
+                env["PYTHONPATH"] = os.path.abspath(code) + os.pathsep + env.get("PYTHONPATH", "")
+            cmd = [sys.executable, os.path.abspath(__file__), "--worker", str(p),
+                   str(args.triangles), str(args.texels_per_meter), args.preset, args.solver,
+                   args.save if code == args.code[-1] else "", args.compare]
+            proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+            lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+            if proc.returncode or not lines:
+                print(proc.stderr[-3000:], file=sys.stderr)
+                return 1
+            rows.append({"code": code, **json.loads(lines[-1])})
+            r = rows[-1]
+            print(f"{code}: {r['panels']:>4} emitters: {r['seconds']:.1f} s "
+                  f"(cpu {r['cpu']:.1f} s), {r['texels']:,} texels", flush=True)
+    first = {}
+    for r in rows:
+        first.setdefault(r["code"], r)
     lines = [
         f"Emitter-count sweep {args.label}: hall of {rows[0]['triangles']:,} triangles "
         f"(`--triangles {args.triangles}`), {args.texels_per_meter:g} texels/m, preset "
         f"`{args.preset}`, solver `{args.solver}`. Command: `.venv/bin/python "
         f"bench/many_lights.py {' '.join(argv if argv is not None else sys.argv[1:])}`",
         "",
-        "| emitters | texels | bake (s) | us / texel | vs first | direct rays / texel "
-        "| all rays / texel | direct, footprint, indirect, links (us / texel) "
+        "| code | emitters | texels | bake (s) | us / texel | vs first | CPU us / texel "
+        "| vs first | direct rays / texel | all rays / texel "
+        "| direct, footprint, indirect, links (us / texel) "
         "| footprint texels | vs saved: texel L1, total, worst object |",
-        "|---:|---:|---:|---:|---:|---:|---:|---|---:|---|",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---|",
     ]
     for r in rows:
         n = r["texels"]
@@ -118,9 +134,13 @@ def main(argv=None) -> int:
         vs = r.get("vs")
         cmp_ = (f"{100 * vs['texel_l1']:.2f} %, {100 * vs['total']:+.2f} %, "
                 f"{100 * vs['object_worst']:.2f} %" if vs else "")
+        f0 = first[r["code"]]
+        base, cbase = f0["seconds"] / f0["texels"], f0["cpu"] / f0["texels"]
         lines.append(
-            f"| {r['panels']} | {n:,} | {r['seconds']:.1f} | {1e6 * r['seconds'] / n:.0f} | "
-            f"{r['seconds'] / n / base:.2f}x | {r['rays'].get('direct', 0) / n:.1f} | "
+            f"| {r['code']} | {r['panels']} | {n:,} | {r['seconds']:.1f} | "
+            f"{1e6 * r['seconds'] / n:.0f} | {r['seconds'] / n / base:.2f}x | "
+            f"{1e6 * r['cpu'] / n:.0f} | {r['cpu'] / n / cbase:.2f}x | "
+            f"{r['rays'].get('direct', 0) / n:.1f} | "
             f"{r['rays'].get('total', 0) / n:.1f} | {per} | {r['footprint_texels']:,} | "
             f"{cmp_} |")
     with open(args.out + ".md", "w") as f:

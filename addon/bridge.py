@@ -6,6 +6,7 @@ Everything that is read from or written to Blender data goes through bulk ``fore
 
 from __future__ import annotations
 
+import math
 import os
 import uuid
 from dataclasses import dataclass, field
@@ -32,6 +33,7 @@ from ..core.types import (  # noqa: TID252
     AREA,
     DISK,
     ELLIPSE,
+    MAX_OBJECT_SHARE,
     POINT,
     RECTANGLE,
     SPOT,
@@ -195,12 +197,28 @@ def world_area(obj, depsgraph) -> float:
     return _area(_to_world(co, obj_eval.matrix_world)[tri_v])
 
 
-def lightmap_density(objects, props, depsgraph) -> float | None:
-    """Texel density (texels per metre) for the objects sized by area, or None (fixed size).
+@dataclass(frozen=True)
+class LightmapSizing:
+    """How the objects sized by area get their lightmaps (:func:`lightmap_sizing`).
 
-    - ``DENSITY``: ``props.texels_per_meter``.
+    density : float
+        Texels per metre.
+    cap : int or None
+        Largest side of one object's lightmap (automatic sizing), None for no cap.
+    """
+
+    density: float
+    cap: int | None = None
+
+
+def lightmap_sizing(objects, props, depsgraph) -> LightmapSizing | None:
+    """Texel density and per-object cap for the objects sized by area; None for fixed sizes.
+
+    - ``DENSITY``: ``props.texels_per_meter``, no cap.
     - ``AUTO``: ``props.texels_per_meter``, lowered so that all lightmaps together stay
-      within ``props.texel_budget`` texels (:func:`core.uv.budget_density`); objects with a
+      within ``props.texel_budget`` texels (:func:`core.uv.budget_density`), an object taking
+      more than ``MAX_OBJECT_SHARE`` of the budget only what the others leave (a ground skirt
+      of square kilometres does not take the texels of the town on it); objects with a
       resolution override keep it and their texels count against the budget.
     - ``FIXED``: None.
     """
@@ -208,20 +226,24 @@ def lightmap_density(objects, props, depsgraph) -> float | None:
         return None
     density = float(props.texels_per_meter)
     if props.resolution_mode != "AUTO":
-        return density
+        return LightmapSizing(density)
     budget = float(props.texel_budget)
-    area = 0.0
+    areas = []
     for obj in objects:
         own = int(getattr(getattr(obj, "radiosity", None), "resolution", 0) or 0)
         if own > 0:
             budget -= own * own
         elif obj.type == "MESH":
-            area += world_area(obj, depsgraph)
-    return _core_uv().budget_density(area, budget, density)
+            areas.append(world_area(obj, depsgraph))
+    density, cap = _core_uv().budget_density(
+        areas, budget, density, MAX_OBJECT_SHARE * float(props.texel_budget))
+    side = None if not math.isfinite(cap) else max(16, 4 * int(math.sqrt(cap) // 4))
+    return LightmapSizing(density, side)
 
 
-def object_resolution(obj, props, area: float, density: float | None = None) -> int:
-    """Lightmap width = height for ``obj``: its own override, the fixed size or the density one.
+def object_resolution(obj, props, area: float, sizing: LightmapSizing | None = None) -> int:
+    """Lightmap width = height for ``obj``: its own override, the fixed size or the density one
+    (at most ``sizing.cap``).
 
     Parameters
     ----------
@@ -230,17 +252,18 @@ def object_resolution(obj, props, area: float, density: float | None = None) -> 
         ``texels_per_meter``)
     area : float
         World surface area of the evaluated object (m^2).
-    density : float, optional
-        Texels per metre (:func:`lightmap_density`); default ``props.texels_per_meter``.
+    sizing : LightmapSizing, optional
+        :func:`lightmap_sizing`; default ``props.texels_per_meter`` and no cap.
     """
     own = int(getattr(getattr(obj, "radiosity", None), "resolution", 0) or 0)
     if own > 0:
         return own
     if props.resolution_mode == "FIXED":
         return int(props.resolution)
-    if density is None:
-        density = float(props.texels_per_meter)
-    return int(_core_uv().resolution_for_area(area, density))
+    if sizing is None:
+        sizing = LightmapSizing(float(props.texels_per_meter))
+    side = int(_core_uv().resolution_for_area(area, sizing.density))
+    return side if sizing.cap is None else min(side, sizing.cap)
 
 
 def grown_resolution(mesh) -> int:
@@ -264,7 +287,7 @@ def _check_editable(obj) -> None:
         )
 
 
-def ensure_lightmap_uvs(objects, props, depsgraph, density=None) -> list[str]:
+def ensure_lightmap_uvs(objects, props, depsgraph, sizing=None) -> list[str]:
     """Give every mesh of ``objects`` a "Lightmap" UV layer made by xatlas.
 
     Each original mesh datablock is unwrapped once (linked duplicates share it), at the largest
@@ -281,8 +304,8 @@ def ensure_lightmap_uvs(objects, props, depsgraph, density=None) -> list[str]:
     depsgraph : bpy.types.Depsgraph
         Evaluated state used for the world surface areas (texel density). After this call the
         caller must update it (``depsgraph.update()``) before reading the scene.
-    density : float, optional
-        Texels per metre (:func:`lightmap_density`); default ``props.texels_per_meter``.
+    sizing : LightmapSizing, optional
+        :func:`lightmap_sizing`; default ``props.texels_per_meter`` and no cap.
 
     Charts that do not fit the size asked grow the mesh's lightmap (up to
     :data:`MAX_GROWN_RESOLUTION`, with a warning naming the mesh and the size); the side is
@@ -323,7 +346,7 @@ def ensure_lightmap_uvs(objects, props, depsgraph, density=None) -> list[str]:
         mesh = users[0].data
         layer = mesh.uv_layers.get(UV_LAYER)
         resolution = max(
-            object_resolution(o, props, world_area(o, depsgraph), density) for o in users
+            object_resolution(o, props, world_area(o, depsgraph), sizing) for o in users
         )
         co, tri_v, tri_l, tri_mat = _mesh_geometry(mesh)
         n_loops = len(mesh.loops)
@@ -1144,7 +1167,7 @@ def is_linked(obj) -> bool:
 
 
 def read_scene(
-    depsgraph, bake_objects=None, props=None, density=None
+    depsgraph, bake_objects=None, props=None, sizing=None
 ) -> tuple[Scene, ReadInfo]:
     """Read the evaluated depsgraph into a :class:`Scene`.
 
@@ -1166,9 +1189,9 @@ def read_scene(
         Default: :func:`default_bake_objects` of the depsgraph's view layer.
     props : scene.radiosity, optional
         Resolution settings; default the depsgraph scene's ``radiosity``.
-    density : float, optional
-        Texels per metre of the objects sized by area (:func:`lightmap_density`); default
-        ``props.texels_per_meter``.
+    sizing : LightmapSizing, optional
+        Texel density and cap of the objects sized by area (:func:`lightmap_sizing`);
+        default ``props.texels_per_meter`` and no cap.
 
     Returns
     -------
@@ -1321,7 +1344,7 @@ def read_scene(
         oi = len(objects)
         if bake:
             area = _area(world)
-            res = max(object_resolution(original, props, area, density),
+            res = max(object_resolution(original, props, area, sizing),
                       grown_resolution(getattr(original, "data", None)))
             objects.append(ObjectInfo(name=name, bake=True, resolution=(res, res)))
         else:

@@ -85,7 +85,7 @@ class PreparedBake:
     preview_was_on: bool = False
     timings: dict = field(default_factory=dict)
     rolled_back: bool = False
-    density: float | None = None  # texels per metre chosen for the objects sized by area
+    sizing: object = None  # bridge.LightmapSizing of the objects sized by area (None: fixed)
 
 
 _CORE_LOCK = threading.Lock()
@@ -145,11 +145,11 @@ def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = N
         if prep.preview_was_on:
             preview.disable()
         t0 = time.perf_counter()
-        prep.density = bridge.lightmap_density(objects, props, depsgraph)
-        prep.warnings += bridge.ensure_lightmap_uvs(objects, props, depsgraph, prep.density)
+        prep.sizing = bridge.lightmap_sizing(objects, props, depsgraph)
+        prep.warnings += bridge.ensure_lightmap_uvs(objects, props, depsgraph, prep.sizing)
         depsgraph.update()
         t1 = time.perf_counter()
-        prep.scene, prep.info = bridge.read_scene(depsgraph, objects, props, prep.density)
+        prep.scene, prep.info = bridge.read_scene(depsgraph, objects, props, prep.sizing)
         if bridge.output_options(props)["atlas"]:
             # refuse what the atlas cannot do before the long core bake, not after it
             bridge.check_atlas(prep.info)
@@ -238,8 +238,9 @@ def finish_bake(prep: PreparedBake, result: BakeResult) -> tuple[BakeResult, dic
     props = prep.context_scene.radiosity
     report["lightmap_size"] = {
         "mode": str(props.resolution_mode).lower(),
-        "texels_per_meter": None if prep.density is None else round(float(prep.density), 4),
+        "texels_per_meter": None if prep.sizing is None else round(prep.sizing.density, 4),
         "texel_budget": int(props.texel_budget) if props.resolution_mode == "AUTO" else None,
+        "object_cap": None if prep.sizing is None else prep.sizing.cap,
         "texels": int(sum(e["resolution"][0] * e["resolution"][1] for e in entries.values())),
     }
     report["settings"] = prep.settings.to_dict()

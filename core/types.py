@@ -17,6 +17,9 @@ DEFAULT_TEXEL_BUDGET = 1_000_000
 """Lightmap texels of all baked objects together in the default (automatic) sizing: about one
 1024 x 1024 page; a level-sized scene gets a lower texel density rather than tens of millions
 of texels (29,000 m^2 at 32 texels/m would be 30 M texels)."""
+MAX_OBJECT_SHARE = 0.25
+"""Largest share of the texel budget one object's lightmap takes in the automatic sizing (a
+ground plane of square kilometres must not leave the rest of a level a texel per metre)."""
 MIN_TEXEL_BUDGET = 4096
 """Smallest texel budget accepted (one 64 x 64 lightmap)."""
 

@@ -87,36 +87,65 @@ def resolution_for_area(
     return int(min(max(n, int(minimum)), int(maximum)))
 
 
-def budget_density(area: float, budget: float, max_density: float) -> float:
-    """Texels per metre that give a scene of surface ``area`` about ``budget`` lightmap texels.
+def budget_density(
+    area, budget: float, max_density: float, cap: float = math.inf
+) -> tuple[float, float]:
+    """Texels per metre that give objects of surface ``area`` about ``budget`` texels together,
+    and the most texels one object then takes.
 
-    Lightmaps sized by :func:`resolution_for_area` hold ``area * T^2 / UTILIZATION_GUESS``
-    texels at density ``T``, so ``T = sqrt(UTILIZATION_GUESS * budget / area)``, capped at
-    ``max_density`` (small scenes keep the density asked for). Per-object clamps and rounding
-    make the real total differ a little; the report gives it.
+    A lightmap sized by :func:`resolution_for_area` holds ``a T^2 / UTILIZATION_GUESS``
+    texels at density ``T``. ``T`` solves ``sum_i min(a_i T^2 / UTILIZATION_GUESS, cap) =
+    budget`` (water filling: objects so large that they reach ``cap`` keep it, the others
+    share the rest), capped at ``max_density`` (small scenes keep the density asked for).
+    What the others leave of the budget then goes to the capped objects: the cap returned is
+    ``max(cap, (budget - the others' texels) / k)`` for ``k`` capped objects, so a scene of one
+    large object still gets the whole budget. Per-object clamps and rounding make the real
+    total differ a little; the report gives it.
 
     Parameters
     ----------
-    area : float
-        Surface area (m^2) of the objects sized by area.
+    area : float or (n,) float
+        Surface areas (m^2) of the objects sized by area.
     budget : float
         Texels those objects may use together (what per-object overrides leave; at or below
         zero every object gets the smallest lightmap).
     max_density : float
         Texels per metre asked for.
+    cap : float, optional
+        Most texels of one object's lightmap while others need the budget.
 
     Returns
     -------
-    float
+    density : float
+    cap : float
+        Most texels of one object's lightmap (``inf`` where no object reaches ``cap``).
     """
-    area, budget, tpm = float(area), float(budget), float(max_density)
+    a = np.sort(np.asarray(area, dtype=np.float64).reshape(-1))[::-1]
+    budget, tpm, cap = float(budget), float(max_density), float(cap)
     if not math.isfinite(tpm) or tpm <= 0:
         raise InputError(f"texels per metre must be positive, got {max_density}")
     if not math.isfinite(budget):
         raise InputError(f"texel budget must be finite, got {budget}")
-    if not math.isfinite(area) or area <= 0:
-        return tpm
-    return min(tpm, math.sqrt(UTILIZATION_GUESS * max(budget, 1.0) / area))
+    if not np.isfinite(a).all() or (a < 0).any():
+        raise InputError("surface areas must be finite and >= 0")
+    a = a[a > 0]
+    g = UTILIZATION_GUESS
+    rest = np.concatenate([np.cumsum(a[::-1])[::-1], [0.0]])  # area of objects k, k + 1, ...
+    for k in range(len(a) + 1):  # the k largest objects at the cap
+        left = budget - (k * cap if k else 0.0)
+        t = tpm if rest[k] <= 0 else min(tpm, math.sqrt(g * max(left, 1.0) / rest[k]))
+        if k < len(a) and a[k] * t * t / g > cap:
+            continue  # the next object reaches the cap too
+        if k == 0:
+            return t, math.inf
+        # the capped objects share what the others leave (never more than they would take
+        # at the density asked for)
+        share = (budget - rest[k] * t * t / g) / k
+        top = min(max(cap, share), float(a[0] * tpm * tpm / g))
+        if rest[k] <= 0:  # every object capped: the density of the largest one
+            t = min(tpm, math.sqrt(g * top / a[0]))
+        return t, top
+    return tpm, math.inf
 
 
 # --------------------------------------------------------------------------------------------

@@ -279,7 +279,7 @@ def test_cli_texel_budget_sets_the_density_of_a_large_scene(tmp_path):
     assert report["objects"]["Ground"]["resolution"] == [side, side]
     assert report["lightmap_size"] == {
         "mode": "auto", "texels_per_meter": pytest.approx(density, abs=1e-4),
-        "texel_budget": 40000, "texels": side * side,
+        "texel_budget": 40000, "object_cap": 200, "texels": side * side,
     }
     assert side * side == pytest.approx(4e4, rel=0.05)
 

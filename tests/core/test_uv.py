@@ -302,12 +302,26 @@ def _assert_no_overlap(px):
 def test_budget_density():
     from radiosity_baker.core.uv import budget_density
 
-    assert budget_density(30.0, 1e6, 32.0) == 32.0  # a room keeps the density asked for
+    assert budget_density(30.0, 1e6, 32.0) == (32.0, float("inf"))  # a room keeps its 32
     # a 29,000 m^2 level: sqrt(0.7 * 1e6 / 29,000) = 4.91 texels/m
-    t = budget_density(29_000.0, 1e6, 32.0)
-    assert t == pytest.approx(4.913, abs=1e-3)
+    t, cap = budget_density(29_000.0, 1e6, 32.0)
+    assert t == pytest.approx(4.913, abs=1e-3) and cap == float("inf")
     assert 29_000.0 * t**2 / 0.7 == pytest.approx(1e6)
-    assert budget_density(0.0, 1e6, 8.0) == 8.0
-    assert 0 < budget_density(1e4, -5.0, 32.0) < 0.01  # overrides ate the budget
+    assert budget_density(0.0, 1e6, 8.0)[0] == 8.0
+    assert 0 < budget_density(1e4, -5.0, 32.0)[0] < 0.01  # overrides ate the budget
     with pytest.raises(InputError):
         budget_density(10.0, 1e6, 0.0)
+    # water filling: a 4 km^2 ground skirt takes the cap (250k texels), the 19 buildings
+    # share the 750k left: T = sqrt(0.7 * 750,000 / 22,000) = 4.885 (not the 0.41 texels/m
+    # one density for all would give)
+    areas = [4_183_409.0] + [22_000.0 / 19] * 19
+    t, cap = budget_density(areas, 1e6, 32.0, cap=250_000.0)
+    assert t == pytest.approx((0.7 * 750_000 / 22_000) ** 0.5) and cap == 250_000.0
+    t, cap = budget_density(areas, 1e6, 32.0)
+    assert t == pytest.approx((0.7e6 / sum(areas)) ** 0.5) and cap == float("inf")
+    # one large object alone takes the whole budget: the cap only frees texels for others
+    t, cap = budget_density([3600.0], 4e4, 32.0, cap=1e4)
+    assert t == pytest.approx((0.7 * 4e4 / 3600.0) ** 0.5) and cap == pytest.approx(4e4)
+    # the others saturate at the density asked for: the capped one takes what they leave
+    t, cap = budget_density([1e5, 1.0], 1e6, 32.0, cap=2.5e5)
+    assert t == 32.0 and cap == pytest.approx(1e6 - 1.0 * 32.0**2 / 0.7)

@@ -2,13 +2,27 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
+import sys
+from pathlib import Path
 from types import SimpleNamespace
 
 import bpy
 import numpy as np
 import pytest
 import radiosity_baker
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def load_script(name: str, path: Path):
+    """A script of the repository (``bench/``, ``sample_blends/``) as the module ``name``."""
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
 
 
 @pytest.fixture

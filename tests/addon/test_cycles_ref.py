@@ -2,30 +2,20 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 bpy = pytest.importorskip("bpy")
 
-REPO = Path(__file__).resolve().parents[2]
+from .conftest import REPO, load_script  # noqa: E402
+
 RES = 16
 SAMPLES = 64
 
 
-def _load(name: str, path: Path):
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-cycles_ref = _load("cycles_ref", REPO / "bench" / "cycles_ref.py")
+cycles_ref = load_script("cycles_ref", REPO / "bench" / "cycles_ref.py")
 
 
 # ------------------------------------------------------------------------------------------
@@ -114,7 +104,7 @@ def open_sample(stem: str) -> None:
     if path.exists():
         bpy.ops.wm.open_mainfile(filepath=str(path))
     else:  # not generated yet: build it the same way
-        make_samples = _load("make_samples", REPO / "sample_blends" / "make_samples.py")
+        make_samples = load_script("make_samples", REPO / "sample_blends" / "make_samples.py")
         make_samples.SCENES[stem]()
     for obj in bpy.data.objects:
         add_quad_uv(obj)

@@ -9,32 +9,22 @@ Cycles) are left out.
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 bpy = pytest.importorskip("bpy")
 
-REPO = Path(__file__).resolve().parents[2]
+from .conftest import REPO, load_script  # noqa: E402
+
 RES = 16
 OFF_DIAGONAL = ~np.eye(RES, dtype=bool)
 JITTER = 0.14 * 2.0 / RES  # Cycles' texel jitter (s.d.) in metres on the 2 m receiver
 
 
-def _load(name: str, path: Path):
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-cycles_ref = _load("cycles_ref", REPO / "bench" / "cycles_ref.py")
-lu = _load("light_units", REPO / "bench" / "light_units.py")
+cycles_ref = load_script("cycles_ref", REPO / "bench" / "cycles_ref.py")
+lu = load_script("light_units", REPO / "bench" / "light_units.py")
 
 _c = (np.arange(RES) + 0.5) / RES * 2.0 - 1.0
 _X, _Y = np.meshgrid(_c, _c)  # [y, x] like the baked image

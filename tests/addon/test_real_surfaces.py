@@ -10,28 +10,16 @@ RMSE of ``bench/cycles_ref.py``.
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 bpy = pytest.importorskip("bpy")
 
-REPO = Path(__file__).resolve().parents[2]
+from .conftest import REPO, load_script  # noqa: E402
 
-
-def _load(name: str, path: Path):
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-cycles_ref = _load("cycles_ref", REPO / "bench" / "cycles_ref.py")
+cycles_ref = load_script("cycles_ref", REPO / "bench" / "cycles_ref.py")
 
 
 def _pixels(image):

@@ -1042,9 +1042,9 @@ def geometry(
                                 threads=settings.threads)
             builder = build_operator(
                 tree, patches.corners, patches.normal, patches.area, lum_hat, tracer, offset,
-                rng, lset, check=Span(progress, "links", 0.05, 0.45),
+                rng, lset, check=Span(progress, "links", 0.05, 0.4),
             )
-            F = builder.operator(area)
+            F = builder.operator(area, check=Span(progress, "links", 0.4, 0.45))
             report.rays["links"] = int(tracer.rays_cast - rays_before)
     escape = None
     with _stage(report, "world_patches"):
@@ -1080,10 +1080,10 @@ def geometry(
             rays_before = tracer.rays_cast
             lum_b = B_first.sum(axis=1)
             resplit = builder.resplit(builder.tables(lum_b), h_reference(patches.area, lum_b),
-                                      check=Span(progress, "links", 0.5, 0.58))
+                                      check=Span(progress, "links", 0.5, 0.56))
             report.rays["links"] += int(tracer.rays_cast - rays_before)
         if resplit:
-            geo.F = builder.operator(area)
+            geo.F = builder.operator(area, check=Span(progress, "links", 0.56, 0.58))
             if world_on:
                 geo.escape = np.clip(1.0 - geo.F.sum(axis=1) - back, 0.0, 1.0)
             progress.check("solve", 0.58)

@@ -766,7 +766,9 @@ class _Builder:
             self.worst = float((err / h_ref)[~both & ~self.F].max(initial=0.0))
         return n
 
-    def operator(self, area_eff) -> HierarchicalOperator:
+    def operator(self, area_eff, check=None) -> HierarchicalOperator:
+        """The leaf operator of the links made; ``check(fraction)`` after every block of
+        link kernels computed (the larger part of the time)."""
         from scipy.sparse import coo_matrix
 
         t = self.t
@@ -785,6 +787,8 @@ class _Builder:
             u = v / np.sqrt(d2)[:, None]
             self.G[k] = self.V[k] * self.unscented(p, q, u, d2) / (
                 np.pi * np.maximum(d2, (t.radius[p] + t.radius[q]) ** 2))
+            if check is not None:
+                check(min(b0 + (1 << 20), len(need)) / len(need))
         # both directions in the operator's compact types: the terms of p towards u and of q
         # towards -u, swapped for the reverse copy
         n = len(live)

@@ -3,6 +3,17 @@
 from __future__ import annotations
 
 import numpy as np
+from radiosity_baker.core import Progress
+
+
+class RecordProgress(Progress):
+    """A progress channel that keeps every ``(stage, fraction)`` it is told, in order."""
+
+    def __init__(self):
+        self.seen = []
+
+    def update(self, stage, fraction):
+        self.seen.append((stage, fraction))
 
 
 def quad_grid(origin, u, v, n: int) -> np.ndarray:

@@ -12,7 +12,7 @@ from radiosity_baker.core.hierarchy import build_tree
 from radiosity_baker.core.patches import make_patches, triangle_areas_normals
 from radiosity_baker.core.shaft import plane_groups
 
-from .scenes import closed_cube, cornell_scene
+from .scenes import RecordProgress, closed_cube, cornell_scene
 from .test_bake_core import _mean_covered, _scene
 
 
@@ -233,18 +233,9 @@ def test_refinement_progress_is_the_share_of_interaction_mass_done(monkeypatch):
 
 
 def test_hierarchical_bake_progress_moves_inside_links_and_texel_gather(monkeypatch):
-    from radiosity_baker.core import Progress
-
-    class Record(Progress):
-        def __init__(self):
-            self.seen = []
-
-        def update(self, stage, fraction):
-            self.seen.append((stage, fraction))
-
     monkeypatch.setattr(hr, "REFINE_CHUNK", 64)
     scene = cornell_scene(n=2)
-    rec = Record()
+    rec = RecordProgress()
     bake(scene, preset("draft", solver="hierarchical"), rec)
     fr = [f for _, f in rec.seen]
     assert np.all(np.diff(fr) >= 0) and fr[-1] == pytest.approx(1.0)

@@ -7,7 +7,7 @@ from radiosity_baker.core.patches import make_patches, refine_patches, triangle_
 from radiosity_baker.core.rays import make_tracer
 from radiosity_baker.core.types import POINT, SQUARE
 
-from .scenes import cornell_scene, quad_grid
+from .scenes import RecordProgress, cornell_scene, quad_grid
 
 
 def test_children_partition_their_parents():
@@ -57,20 +57,12 @@ def test_only_patches_across_a_shadow_edge_are_split():
 def test_patch_refinement_probes_in_blocks_report_progress(monkeypatch):
     # the refinement's probes run PROBE_BLOCK patches at a time with a progress check after
     # each block: blocks of 7 patches give the same patches split as one block
-    from radiosity_baker.core import Progress
     from radiosity_baker.core import bake as core_bake
-
-    class Record(Progress):
-        def __init__(self):
-            self.seen = []
-
-        def update(self, stage, fraction):
-            self.seen.append((stage, fraction))
 
     scene = cornell_scene(n=2)
     one = core_bake.bake(scene, preset("draft"))
     monkeypatch.setattr(core_bake, "PROBE_BLOCK", 7)
-    rec = Record()
+    rec = RecordProgress()
     many = core_bake.bake(scene, preset("draft"), rec)
     assert many.report.patches == one.report.patches
     assert many.report.patches_refined == one.report.patches_refined > 0

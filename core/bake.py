@@ -1450,7 +1450,7 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
         H, st = gatherer.gather(p, n, tracer, offset, settings.indirect_rays,
                                 np.random.default_rng(seed),
                                 check=_share(check, done, len(idx), max(len(pts), 1)),
-                                group_extent=extent)
+                                group_extent=extent, threads=settings.threads)
         for key in ("entries", "groups"):
             report.hierarchy[f"gather_{key}"] = (
                 report.hierarchy.get(f"gather_{key}", 0) + int(st[key]))

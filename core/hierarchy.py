@@ -547,10 +547,14 @@ class CutGatherer:
 
     def gather(self, points, point_normals, tracer, offset: float, rays: int,
                rng: np.random.Generator, refine_factor: int = 4, chunk: int = 2048,
-               check=None, group_extent=0.0):
+               check=None, group_extent=0.0, threads: int = 1):
         """``(H, stats)`` at the points, as :func:`cut_gather`; ``check(fraction)`` (if given)
         is called once per chunk of points with the share of the points done (progress; it
         may raise to cancel).
+
+        The chunks (whole groups, about ``chunk`` points) run on ``threads`` threads (numpy
+        and Embree release the GIL for most of their work), each with its own random stream
+        drawn from ``rng`` beforehand: the result does not depend on ``threads``.
 
         ``group_extent > 0`` (a scalar or one per point) gathers the far field once per group
         of coplanar points within cubes of that edge (:func:`group_points`; a few texels): the
@@ -567,17 +571,57 @@ class CutGatherer:
         order = np.argsort(label, kind="stable")
         n_groups = int(label.max()) + 1 if len(label) else 0
         gstart = np.concatenate([[0], np.cumsum(np.bincount(label, minlength=n_groups))])
-        g0 = 0
+        # whole groups, about ``chunk`` points each
+        bounds, g0 = [], 0
         while g0 < n_groups:
-            if check is not None:
-                check(gstart[g0] / max(len(pts), 1))
-            # whole groups, about ``chunk`` points
             g1 = max(g0 + 1, int(np.searchsorted(gstart, gstart[g0] + chunk, side="right")) - 1)
             g1 = min(g1, n_groups)
-            idx = order[gstart[g0] : gstart[g1]]
-            H[idx] = self._gather_chunk(pts[idx], pn[idx], label[idx] - g0, tracer, offset,
-                                        rays, rng, refine_factor, stats)
+            bounds.append((g0, g1))
             g0 = g1
+        seeds = rng.integers(0, 2**63, size=len(bounds))
+
+        def work(c):
+            g0, g1 = bounds[c]
+            idx = order[gstart[g0] : gstart[g1]]
+            st = {"rays": 0, "entries": 0, "groups": 0}
+            vals = self._gather_chunk(pts[idx], pn[idx], label[idx] - g0, tracer, offset, rays,
+                                      np.random.default_rng(seeds[c]), refine_factor, st)
+            return idx, vals, st
+
+        def take(res):
+            idx, vals, st = res
+            H[idx] = vals
+            for k in stats:
+                stats[k] += st[k]
+
+        done = 0
+        if check is not None:
+            check(0.0)
+        if threads <= 1 or len(bounds) <= 1:
+            for c in range(len(bounds)):
+                take(work(c))
+                done += gstart[bounds[c][1]] - gstart[bounds[c][0]]
+                if check is not None:
+                    check(done / max(len(pts), 1))
+            return H, stats
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(int(threads))
+        try:
+            # (at most 2 chunks per thread in flight: a cancel stops within a few chunks)
+            pending = [pool.submit(work, c) for c in range(min(len(bounds), 2 * threads))]
+            nxt = len(pending)
+            for c in range(len(bounds)):
+                take(pending[c].result())
+                pending[c] = None
+                if nxt < len(bounds):
+                    pending.append(pool.submit(work, nxt))
+                    nxt += 1
+                done += gstart[bounds[c][1]] - gstart[bounds[c][0]]
+                if check is not None:
+                    check(done / max(len(pts), 1))
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
         return H, stats
 
     def _gather_chunk(self, x, n, gl, tracer, offset, rays, rng, refine_factor, stats):

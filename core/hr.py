@@ -63,6 +63,10 @@ CLIP_THETA = 0.35  # largest separation of a leaf pair the clipped centre kernel
 EXACT_SHARE = 0.25
 PAIR_TOL = 1e-5
 CHANNELS = 7  # 0: a plane node's own cosine; 1 + 2 a + s: max(+-n_a, 0)
+# A plane node this many of its diameters from a leaf polygon (or farther) is linked to it by
+# the exact point-to-polygon factor at its sigma points (a polygon link): the receiver rule of
+# ``formfactor.pair_factors`` for a pair that far apart, with the node in place of a patch
+POLYGON_NEAR = 3.0
 # Memory of the links at the operator's peak, in bytes. Every accepted node link keeps its
 # nodes, visibility, flag and kernel (4 + 4 + 8 + 1 + 8); a visible one adds its two directed
 # copies in the operator's types (2 x (4 + 4 + 8 + 3 + 3 + 12 + 12)) and, per direction, one
@@ -331,11 +335,13 @@ class _Builder:
         self.Q = np.zeros(0, np.int32)
         self.V = np.zeros(0)
         self.F = np.zeros(0, dtype=bool)  # links made where they were by the memory budget
+        self.X = np.zeros(0, dtype=bool)  # polygon links (a leaf and a plane node, _polygon)
         self.G = np.zeros(0)  # a link's kernel once the operator has computed it (NaN before)
         self.EI, self.EJ, self.EC = [], [], []
         self.n_exact = 0
         self.stats = {"rays": 0, "rounds": 0, "candidates": 0, "forced": 0, "split_visibility": 0,
-                      "split_error": 0, "split_near": 0, "resplit": 0}
+                      "split_error": 0, "split_near": 0, "resplit": 0,
+                      "polygon": 0}
         self.worst = 0.0
         self.progress = 0.0
         self.bytes = 0.0  # memory of the links made (``NODE_LINK_BYTES``)
@@ -415,26 +421,34 @@ class _Builder:
         return (KAPPA * sep**2 + self.xi[P] + self.xi[Q]) * h
 
     def link_error(self, table, pr, h, sep, strad):
-        """:meth:`error`, or for pairs reaching across a plane node's plane, whose kernel may
-        be anything up to it, :meth:`_straddle_bound`."""
+        """:meth:`error`, or :meth:`_bound` where the centre kernel's error estimate does not
+        hold: pairs reaching across a plane node's plane, whose kernel may be anything up to
+        the bound, and near pairs (``sep > theta``). Both the kernel and the truth lie in
+        ``[0, bound]``, so a pair whose bound meets the tolerance is a link however near it
+        is (a dim moulding by a floor); the others are split."""
         err = self.error(pr.P, pr.Q, h, sep)
-        if strad.any():
-            err[strad] = self._straddle_bound(table, pr.take(strad))
+        bounded = strad | (sep > self.s.theta)
+        if bounded.any():
+            err[bounded] = self._bound(table, pr.take(bounded))
         return err
 
-    def _straddle_bound(self, table, pr):
+    def _bound(self, table, pr):
         """Upper bound of the irradiance either node of each pair brings to a patch of the
-        other, for pairs that reach across a plane node's plane: a receiving plane's points
-        see the source's points at a cosine of at most (their height over the plane) /
-        (the nearest distance), ``(h + ext) / (d - R_P - R_Q)``; a cluster receiver at 1."""
-        gap = np.maximum(pr.d - pr.rP - pr.rQ, 1e-150)
+        other, while their bounding spheres are apart: a receiving plane's points see the
+        source's points at a cosine of at most (their height over the plane) / (the nearest
+        distance), ``(h + ext) / (d - R_P - R_Q)``; a cluster receiver at 1 (inf when the
+        spheres meet)."""
+        gap = pr.d - pr.rP - pr.rQ
+        apart = gap > 1e-9 * pr.d
+        gap = np.where(apart, gap, 1.0)
         cos_P = np.where(pr.plP, np.clip((pr.hPQ + pr.eQ) / gap, 0.0, 1.0), 1.0)
         cos_Q = np.where(pr.plQ, np.clip((pr.hQP + pr.eP) / gap, 0.0, 1.0), 1.0)
         # the largest kernel-weighted power of a source towards any direction
         TP, TQ = table[pr.P], table[pr.Q]
         max_P = np.where(pr.plP, TP[:, 0], TP[:, 1:].sum(axis=1))
         max_Q = np.where(pr.plQ, TQ[:, 0], TQ[:, 1:].sum(axis=1))
-        return np.maximum(max_Q * cos_P, max_P * cos_Q) / (np.pi * gap**2)
+        return np.where(apart, np.maximum(max_Q * cos_P, max_P * cos_Q) / (np.pi * gap**2),
+                        np.inf)
 
     # -- visibility --------------------------------------------------------------------------
     def _points(self, nodes, r):
@@ -504,7 +518,7 @@ class _Builder:
         s = self.s
         eps_abs = s.eps * h_ref
         vis_abs = s.vis_eps * h_ref
-        newP, newQ, newV, newF = [], [], [], []
+        newP, newQ, newV, newF, newX, newG = [], [], [], [], [], []
         # the candidate pairs wait on a stack and are taken REFINE_CHUNK at a time, children
         # first (depth first): the temporaries of one chunk and the waiting pairs stay small
         # where a breadth-first round of a 1M-patch scene held 10M pairs at once
@@ -557,7 +571,7 @@ class _Builder:
                 a[keep] for a in (P, Q, leafP, leafQ, h, sep, strad))
             err = self.link_error(table, pr, h, sep, strad)
             del pr
-            ok = (sep <= s.theta) & (err <= eps_abs)
+            ok = err <= eps_abs
             both = leafP & leafQ
             forced = np.zeros(len(P), dtype=bool)
             if force:
@@ -580,9 +594,22 @@ class _Builder:
                 self.stats["clipped"] = self.stats.get("clipped", 0) + int(done.sum())
             if ex.any():
                 self._exact(P[ex], Q[ex], table, eps_abs)
+            # polygon links: a leaf and a plane node the near-field rule would split to leaves
+            poly = np.zeros(len(P), dtype=bool)
+            G_poly = np.zeros(len(P))
+            cand = np.flatnonzero(~ok & ~both & (leafP | leafQ))
+            if len(cand):
+                geo_ok, g_c, err_c = self._polygon(P[cand], Q[cand], table)
+                good = geo_ok & (err_c <= eps_abs)
+                poly[cand[good]] = True
+                G_poly[cand] = g_c
+                self.stats["polygon"] += int(good.sum())
+                self.worst = max(self.worst, float(err_c[good].max(initial=0.0)) / h_ref)
+            # (a polygon link that does not face its node carries nothing: dropped)
+            ok |= poly & (G_poly > 0)
             # node links: visibility, and splits of partly visible bright ones
             acc = np.flatnonzero(ok)
-            split = ~ok & ~both
+            split = ~ok & ~both & ~poly
             if len(acc):
                 un, va = self.visibility(P[acc], Q[acc], s.vis_rays)
                 partial = ((un > 0) & (un < va)) | (va == 0)
@@ -601,6 +628,12 @@ class _Builder:
                 newQ.append(Q[acc])
                 newV.append(vis)
                 newF.append(forced[acc])
+                newX.append(poly[acc])
+                # a polygon link's kernel is known (rco = sco = 1 on channel 0: the leaf takes
+                # G / A_N of the node's power, each patch of the node A_j / A_N of G B_L);
+                # the others' is computed by the operator
+                newG.append(np.where(poly[acc], vis * G_poly[acc] / np.maximum(
+                    t.area[P[acc]] * t.area[Q[acc]], 1e-300), np.nan))
                 self.bytes += float(self._link_bytes(P[acc], Q[acc], vis).sum())
             self.stats["split_error"] += int((split & (sep <= s.theta)).sum())
             self.stats["split_near"] += int((split & (sep > s.theta)).sum())
@@ -624,7 +657,8 @@ class _Builder:
             self.Q = np.concatenate([self.Q] + newQ)
             self.V = np.concatenate([self.V] + newV)
             self.F = np.concatenate([self.F] + newF)
-            self.G = np.concatenate([self.G, np.full(len(self.P) - len(self.G), np.nan)])
+            self.X = np.concatenate([self.X] + newX)
+            self.G = np.concatenate([self.G] + newG)
 
     def _front(self, tri, n, c):
         """Area and centroid of the part of triangles ``tri`` (k, 3, 3) in front of the planes
@@ -684,6 +718,59 @@ class _Builder:
             self._store_exact(P[keep], Q[keep], i[keep], j[keep], G[keep])
         return ok
 
+    def _polygon(self, P, Q, table):
+        """Polygon links: pairs of a leaf (its triangle) and a plane node small against its
+        distance, which the near-field rule would split into one exact leaf pair per patch of
+        the node (a floor triangle and the small faces of a moulding near it). The node's
+        points see the triangle by the exact point-to-polygon factor, averaged over its 6
+        sigma points (quadratics exact), so the triangle's size does not matter; what does is
+        the node's, against its reach (``POLYGON_NEAR`` diameters at least, as the receiver
+        rule of ``formfactor.pair_factors``), and the kernel's variation over the node, which
+        its patches share by area: half the range of the sigma points' factors relative to
+        their mean, times the irradiance, is the link's estimated error.
+
+        Returns ``(ok, G, err)``: which pairs the geometry lets through, ``A_N F_N->L`` per
+        pair (0 where the two do not face each other) and the estimated error (inf where the
+        geometry does not let the pair through)."""
+        from .formfactor import point_triangle_factor
+
+        t = self.t
+        L = np.where(t.is_leaf[P], P, Q)
+        N = np.where(t.is_leaf[P], Q, P)
+        tri = self.corners[t.order[t.start[L]]]
+        nL = self.nn[L]
+        nN = self.nn[N]
+        cN, rN = t.centre[N], t.radius[N]
+        # the node wholly in front of the triangle's plane (the factor clips the triangle at
+        # each point's horizon: the horizon moves with the point, parallel to itself, where
+        # the kernel is grazing, so it varies smoothly over a node this small)
+        h = np.einsum("kx,kx->k", nL, cN - tri[:, 0])
+        sin = np.sqrt(np.maximum(0.0, 1.0 - np.einsum("kx,kx->k", nL, nN) ** 2))
+        ext = rN * sin
+        dist = np.linalg.norm(cN - t.centre[L], axis=1)
+        reach = np.maximum(h - ext, dist - t.radius[L] - rN)
+        ok = (~t.is_leaf[N] & t.planar[N] & (t.radius[L] >= rN)
+              & (h - ext > self.plane_tol)
+              & (reach >= 2.0 * POLYGON_NEAR * rN))
+        G = np.zeros(len(P))
+        k = np.flatnonzero(ok)
+        if len(k) == 0:
+            return ok, G, np.full(len(P), np.inf)
+        F6 = point_triangle_factor(t.sigma[N[k]].reshape(-1, 3), np.repeat(nN[k], 6, axis=0),
+                                   np.repeat(tri[k], 6, axis=0)).reshape(-1, 6)
+        F = F6.mean(axis=1)
+        G[k] = t.area[N[k]] * F
+        # the kernel's variation over the node, as its sigma points see it (half their range,
+        # relative): what the node's patches, which share the link's power by area, may miss
+        spread = np.divide(0.5 * (F6.max(axis=1) - F6.min(axis=1)), F,
+                           out=np.zeros_like(F), where=F > 0)
+        # the irradiance the node's patches get from the triangle (the triangle gets its
+        # whole share exactly)
+        H = G[k] * table[L[k], 0] / np.maximum(t.area[L[k]] * t.area[N[k]], 1e-300)
+        err = np.full(len(P), np.inf)
+        err[k] = spread * H
+        return ok, G, err
+
     def _store_exact(self, pn, qn, i, j, G):
         """Leaf links with their patch-pair visibility."""
         # the dense path's pair tracer: stratified 4-D points, the next chunk built while
@@ -735,6 +822,11 @@ class _Builder:
         for b0 in range(0, len(self.P), REFINE_CHUNK):
             pr = _Pairs(self, self.P[b0 : b0 + REFINE_CHUNK], self.Q[b0 : b0 + REFINE_CHUNK])
             err[b0 : b0 + REFINE_CHUNK] = self.assess(table, pr)[3]
+        # polygon links: their own estimate (the centre kernel's does not hold so near)
+        x = np.flatnonzero(self.X)
+        for b0 in range(0, len(x), REFINE_CHUNK):
+            k = x[b0 : b0 + REFINE_CHUNK]
+            err[k] = self._polygon(self.P[k], self.Q[k], table)[2]
         return err
 
     def resplit(self, table, h_ref, check=None):
@@ -751,8 +843,8 @@ class _Builder:
         if n:
             P, Q = self.P[bad], self.Q[bad]
             self.bytes -= float(self._link_bytes(P, Q, self.V[bad]).sum())
-            self.P, self.Q, self.V, self.F, self.G = (
-                a[~bad] for a in (self.P, self.Q, self.V, self.F, self.G))
+            self.P, self.Q, self.V, self.F, self.X, self.G = (
+                a[~bad] for a in (self.P, self.Q, self.V, self.F, self.X, self.G))
             self.stats["resplit"] += n
             self.worst = 0.0
             # re-enter one level down: the larger node split
@@ -809,6 +901,12 @@ class _Builder:
             rch[fw], rco[fw], sch[bw], sco[bw] = ch, co, ch, co
             ch, co = _kernel_terms(t.planar[q], self.nn[q], -u)
             sch[fw], sco[fw], rch[bw], rco[bw] = ch, co, ch, co
+            # polygon links: the whole kernel is in g (channel 0 of both plane nodes)
+            x = np.flatnonzero(self.X[k])
+            if len(x):
+                for rows in (b0 + x, n + b0 + x):
+                    rch[rows], sch[rows] = 0, 0
+                    rco[rows], sco[rows] = (1.0, 0.0, 0.0), (1.0, 0.0, 0.0)
         if self.EI:
             i, j, c = (np.concatenate(a) for a in (self.EI, self.EJ, self.EC))
         else:
@@ -819,7 +917,8 @@ class _Builder:
         stats = dict(self.stats)
         stats.update(node_links=int(len(self.P)), exact_links=int(len(c)),
                      error_bound=float(self.worst), eps=float(self.s.eps),
-                     forced_links=int(self.F.sum()), link_bytes_estimate=int(self.bytes),
+                     forced_links=int(self.F.sum()), polygon_links=int(self.X.sum()),
+                     link_bytes_estimate=int(self.bytes),
                      budget_bytes=int(self.s.budget_bytes))
         op = HierarchicalOperator(
             tree=t, area=np.asarray(area_eff, dtype=np.float64), basis=self.basis,

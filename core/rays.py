@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -33,6 +34,12 @@ class Tracer:
         self.triangles = np.ascontiguousarray(triangles, dtype=np.float64).reshape(-1, 3, 3)
         self.rays_cast = 0
         self.two_sided = None
+        # (callers may trace from several threads at once: the count stays exact)
+        self._count_lock = threading.Lock()
+
+    def _count(self, n: int) -> None:
+        with self._count_lock:
+            self.rays_cast += int(n)
 
     def occluded(self, origins, directions, tmax) -> np.ndarray:
         """Whether each ray hits any triangle at a distance ``0 < t < tmax``.
@@ -55,11 +62,11 @@ class Tracer:
         if len(self.triangles) == 0 or not ok.any():
             return np.zeros(len(o), dtype=bool)
         if ok.all():
-            self.rays_cast += len(o)
+            self._count(len(o))
             return self._occluded(o, d, tmax)
         out = np.zeros(len(o), dtype=bool)
         idx = np.flatnonzero(ok)
-        self.rays_cast += len(idx)
+        self._count(len(idx))
         out[idx] = self._occluded(o[idx], d[idx], tmax[idx])
         return out
 
@@ -83,12 +90,12 @@ class Tracer:
         if len(self.triangles) == 0 or not ok.any():
             return np.full(len(o), -1, dtype=np.int64), np.full(len(o), np.inf)
         if ok.all():
-            self.rays_cast += len(o)
+            self._count(len(o))
             return self._intersect(o, d)
         tri = np.full(len(o), -1, dtype=np.int64)
         t = np.full(len(o), np.inf)
         idx = np.flatnonzero(ok)
-        self.rays_cast += len(idx)
+        self._count(len(idx))
         tri[idx], t[idx] = self._intersect(o[idx], d[idx])
         return tri, t
 

@@ -198,10 +198,16 @@ def test_cut_gatherer_reuses_its_tables_and_matches_cut_gather():
     calls = []
     H1, st1 = g.gather(x, n, tracer, offset, 16, np.random.default_rng(1), chunk=16,
                        check=calls.append)
-    assert calls == [0.0, 0.4, 0.8]  # once per chunk of 16 points, with the share done
+    assert calls == [0.0, 0.4, 0.8, 1.0]  # after each chunk of 16 points, the share done
     H2, st2 = g.gather(x, n, tracer, offset, 16, np.random.default_rng(1), chunk=16)
     np.testing.assert_array_equal(H1, H2)
     assert st1 == st2
+    # the chunks on two threads: each keeps its own random stream, so the same bytes
+    calls2 = []
+    H4, st4 = g.gather(x, n, tracer, offset, 16, np.random.default_rng(1), chunk=16,
+                       check=calls2.append, threads=2)
+    np.testing.assert_array_equal(H1, H4)
+    assert st1 == st4 and calls2 == calls
     H3, st3 = cut_gather(tree, p.corners, p.normal, p.area, src, x, n, tracer, offset, 16,
                          np.random.default_rng(1), chunk=16)
     np.testing.assert_array_equal(H1, H3)
@@ -211,6 +217,9 @@ def test_cut_gatherer_reuses_its_tables_and_matches_cut_gather():
 
     with pytest.raises(KeyboardInterrupt):
         g.gather(x, n, tracer, offset, 16, np.random.default_rng(1), check=cancel)
+    with pytest.raises(KeyboardInterrupt):
+        g.gather(x, n, tracer, offset, 16, np.random.default_rng(1), chunk=8, check=cancel,
+                 threads=2)
 
 
 class _Clear:

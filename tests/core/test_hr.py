@@ -31,12 +31,14 @@ def _links(P, tree, lum, tracer=None, **kw):
     return b, b.operator(P.area)
 
 
-def _implied(op, P, tree):
+def _implied(op, P, tree, polygon=None):
     """The leaf matrix the links stand for, written out pair by pair (a deliberately simple
-    reference for the push-pull product)."""
+    reference for the push-pull product). ``polygon``: the builder's polygon-link flags of its
+    visible links, whose kernel is all in ``g`` (areas only)."""
     t = tree
     K = op.exact.toarray()
     nn = hr._node_normals(t)
+    poly = np.zeros(len(op.rec), bool) if polygon is None else np.concatenate([polygon] * 2)
 
     def kern(node, idx, u):
         n = P.normal[idx]
@@ -45,13 +47,71 @@ def _implied(op, P, tree):
         pos = np.where(u[None, :] >= 0, np.maximum(n, 0.0), np.maximum(-n, 0.0))
         return P.area[idx] * (np.abs(u)[None, :] * pos).sum(axis=1)
 
-    for rec, src, g in zip(op.rec, op.src, op.g, strict=True):
+    for rec, src, g, x in zip(op.rec, op.src, op.g, poly, strict=True):
         a = t.order[t.start[rec] : t.end[rec]]
         c = t.order[t.start[src] : t.end[src]]
+        if x:
+            K[np.ix_(a, c)] += g * np.outer(P.area[a], P.area[c])
+            continue
         v = t.centre[src] - t.centre[rec]
         u = v / np.linalg.norm(v)
         K[np.ix_(a, c)] += g * np.outer(kern(rec, a, u), kern(src, c, -u))
     return K
+
+
+def _plates_over_a_floor():
+    """A 4 m floor of two triangles and three tilted 0.3 m plates of 32 triangles each, 1 m
+    over it and facing it: every plate patch is near the floor triangles by the near-field
+    rule, but each plate is small against its distance to them."""
+    def plate(centre, n=4, size=0.3, tilt=0.5):
+        g = (np.arange(n + 1) / n - 0.5) * size
+        tris = []
+        for a in range(n):
+            for b in range(n):
+                p00, p10, p01, p11 = ([g[a + i], g[b + j], 0.0]
+                                      for i, j in ((0, 0), (1, 0), (0, 1), (1, 1)))
+                tris += [[p00, p01, p10], [p10, p01, p11]]  # facing -z
+        c, s = np.cos(tilt), np.sin(tilt)
+        return np.array(tris) @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]]).T + centre
+
+    floor = np.array([[[-2, -2, 0], [2, -2, 0], [2, 2, 0]],
+                      [[-2, -2, 0], [2, 2, 0], [-2, 2, 0]]], float)
+    T = np.concatenate([floor] + [plate([x, y, 1.0]) for x, y in
+                                  ((0.3, 0.2), (-1.0, 0.8), (1.2, -1.1))])
+    n = len(T)
+    P = make_patches(T, np.full((n, 3), 0.5), np.zeros((n, 3)), 10.0)
+    _, tn = triangle_areas_normals(T)
+    obj = np.r_[0, 0, np.repeat([1, 2, 3], 32)]
+    grp = plane_groups(T, tn, obj, 1e-6)[P.tri]
+    return P, build_tree(P.corners, P.normal, P.area, grp)
+
+
+@pytest.mark.parametrize("lum_floor", [1.0, 0.05])
+def test_polygon_links_carry_a_plate_and_a_floor_triangle_within_the_tolerance(lum_floor):
+    # plate nodes take one polygon link each where the kernel's spread over them allows
+    # (measured: 19 of them with a bright floor, 8 with a dim one, 128 exact pairs left);
+    # every plate patch stays within eps of the dense reference (refined far beyond the
+    # default; measured 0.25 % and 0.44 % of the mean radiosity) and the floor's totals
+    # within 1e-5
+    P, tree = _plates_over_a_floor()
+    lum = np.where(np.arange(len(P.area)) < 2, lum_floor, 1.0)
+    b, op = _links(P, tree, lum, eps=0.005)
+    assert b.stats["polygon"] > 0 and b.X.sum() > 0
+    m = len(P.area)
+    G = P.area[:, None] * patch_factor_matrix(P.corners, max_level=8, tol=1e-8)
+    K = _implied(op, P, tree, polygon=b.X[b.V > 0])
+    x = np.random.default_rng(1).random((m, 3))
+    np.testing.assert_allclose(op.power(x), K @ x, rtol=1e-6, atol=1e-9 * np.abs(K @ x).max())
+    np.testing.assert_allclose(K, K.T, atol=1e-12 * np.abs(K).max())
+    floor, plates = slice(0, 2), slice(2, m)
+    for k in range(3):
+        sl = slice(2 + 32 * k, 2 + 32 * (k + 1))
+        assert abs(K[floor, sl].sum() / G[floor, sl].sum() - 1) < 1e-5
+    # each plate patch's irradiance from the floor, against the tolerance in irradiance
+    h_ref = hr.h_reference(P.area, lum)
+    H = K[plates, floor] @ lum[floor] / P.area[plates]
+    H_ref = G[plates, floor] @ lum[floor] / P.area[plates]
+    assert np.abs(H - H_ref).max() <= 0.005 * h_ref
 
 
 def test_links_cover_every_pair_once_and_the_product_is_the_implied_matrix():

@@ -125,7 +125,7 @@ def versus_cycles(run: dict, args, tmp: str) -> dict:
     res_of = {n: tuple(run["report"]["objects"][n]["resolution"]) for n in names}
     bpy.ops.wm.open_mainfile(filepath=run["blend"], load_ui=False, use_scripts=False)
     t0 = time.perf_counter()
-    emitting, hidden = speed.baker_masks(names)
+    emitting, hidden = speed.baker_masks(names, res_of)
     mask_seconds = time.perf_counter() - t0
     key = hashlib.sha256(
         f"real|{scene_key}|{uv_hash}|{sorted(res_of.items())}".encode()).hexdigest()[:20]

@@ -389,9 +389,12 @@ def load_output(run: dict) -> tuple[str, dict]:
     return uv_hash, images
 
 
-def baker_masks(names: list[str]) -> tuple[dict, dict]:
+def baker_masks(names: list[str], res_of: dict | None = None) -> tuple[dict, dict]:
     """Our baker's emitting and hidden texel masks of the open output copy (see the module
     docstring): ``bridge.read_scene`` on the copy's UVs, then one draft ``core.bake.bake``.
+    ``res_of`` (name -> (w, h)): the resolutions of the bake being scored; without it the
+    copy's settings decide (a scene sized by the texel budget would be read at the fixed
+    density instead: truck_town at 32 texels/m took 24 GB and was killed).
 
     Returns
     -------
@@ -407,6 +410,10 @@ def baker_masks(names: list[str]) -> tuple[dict, dict]:
     objects = [bpy.data.objects[n] for n in names]
     depsgraph = bpy.context.evaluated_depsgraph_get()
     scene, _ = bridge.read_scene(depsgraph, objects, bpy.context.scene.radiosity)
+    if res_of:
+        for o in scene.objects:
+            if o.bake and o.name in res_of:
+                o.resolution = tuple(int(v) for v in res_of[o.name])
     result = bake(scene, preset(MASK_PRESET))
     emitting = {result.object_names[i]: m for i, m in result.emitting.items()}
     hidden = {result.object_names[i]: m for i, m in result.hidden.items()}

@@ -57,6 +57,9 @@ HIDDEN_REACH = 0.05  # rays looking for enclosing back faces, relative to the sc
 DIRECT_NEAR = 3.0  # emitters closer than this many sizes get the exact contour integral
 REFINE_PROBES = 12  # points per patch at which the refinement looks for varying direct light
 PROBE_BLOCK = 16384  # patches probed at once by the refinement (progress between blocks)
+# hierarchical links: nodes of at most this many texels of the finest lightmap are not split
+# (Hanrahan's A_eps; the texel gather takes every texel's light from the patches itself)
+LINK_MIN_TEXELS = 1.0
 HIDDEN_PROBES = 16  # probe points of patches with a hidden rule point
 SHAFT_LEAF = 16  # texels per shaft-culling cluster
 HIDDEN_FILL = 12  # extra dilation rings that fill hidden texels from visible neighbours
@@ -1037,8 +1040,10 @@ def geometry(
             # rooms get a tighter link tolerance (measured on the furnace at rho 0.9: eps
             # 0.005 left +0.84 %, 0.001 +0.18 %)
             gain = float(np.clip((1.0 - rho_mean) / 0.5, 0.02, 1.0))
+            baked = texel_area[texel_area > 0]
             lset = LinkSettings(eps=settings.link_eps * gain, budget_bytes=max(budget, 0),
                                 vis_refine_rays=max(settings.visibility_rays - 4, 0),
+                                min_area=LINK_MIN_TEXELS * (float(baked.min()) if len(baked) else 0.0),
                                 threads=settings.threads)
             builder = build_operator(
                 tree, patches.corners, patches.normal, patches.area, lum_hat, tracer, offset,

@@ -96,6 +96,13 @@ class LinkSettings:
     vis_eps : float
         A partly visible link is split (shadow boundary) while its irradiance exceeds
         ``vis_eps`` times the mean radiosity.
+    min_area : float
+        Hanrahan's ``A_eps``: a node of at most this area is not split by the error test
+        (0: only leaves stop); two such nodes that fail it are linked where they are
+        (``small`` in the stats), while two in each other's near field are still split;
+        the bake passes the area of one texel of its finest lightmap, below which the texel
+        gather, which takes every texel's light from the patches itself, resolves nothing
+        more of them.
     budget_bytes : int
         Memory of the links (as the operator will hold them at its peak, see
         ``NODE_LINK_BYTES``); when the refinement could pass it, it stops refining: the
@@ -108,6 +115,7 @@ class LinkSettings:
     vis_rays: int = 4
     vis_refine_rays: int = 12
     vis_eps: float = 0.01
+    min_area: float = 0.0
     budget_bytes: int = 4 * 1024**3
     threads: int = 2
 
@@ -314,6 +322,8 @@ class _Builder:
         self.s = settings
         self.check = check or (lambda f: None)
         self.nn = _node_normals(tree)
+        # nodes that are not split: leaves, and nodes of at most ``min_area``
+        self.terminal = tree.is_leaf | (tree.area <= settings.min_area)
         self.basis = _leaf_basis(self.normals, self.area, tree.order)
         lo = tree.centre - tree.radius[:, None]
         self.size = float(np.linalg.norm(tree.centre[0] + tree.radius[0] - lo[0])) or 1.0
@@ -341,7 +351,7 @@ class _Builder:
         self.n_exact = 0
         self.stats = {"rays": 0, "rounds": 0, "candidates": 0, "forced": 0, "split_visibility": 0,
                       "split_error": 0, "split_near": 0, "resplit": 0,
-                      "polygon": 0}
+                      "polygon": 0, "small": 0}
         self.worst = 0.0
         self.progress = 0.0
         self.bytes = 0.0  # memory of the links made (``NODE_LINK_BYTES``)
@@ -508,6 +518,18 @@ class _Builder:
         a = self.t.area
         return a[P] * a[Q] * np.where(P == Q, 1.0, 2.0)
 
+    def _split_side(self, P, Q):
+        """``(a, b)`` of failing pairs: ``a`` the node to split (the larger one that is not
+        terminal; of two terminal nodes, which are split in the near field, the larger one
+        that is not a leaf), ``b`` the other."""
+        t, term = self.t, self.terminal
+        sP, sQ = ~term[P], ~term[Q]
+        both = term[P] & term[Q]
+        sP = np.where(both, ~t.is_leaf[P], sP)
+        sQ = np.where(both, ~t.is_leaf[Q], sQ)
+        first = sP & (~sQ | (t.radius[P] >= t.radius[Q]))
+        return np.where(first, P, Q), np.where(first, Q, P)
+
     def _worst_bytes(self, P, Q):
         """The most pairs ``(P, Q)`` could take as links where they are (visible, or an exact
         link if both are leaves, which takes less)."""
@@ -607,13 +629,20 @@ class _Builder:
                 self.worst = max(self.worst, float(err_c[good].max(initial=0.0)) / h_ref)
             # (a polygon link that does not face its node carries nothing: dropped)
             ok |= poly & (G_poly > 0)
+            # two nodes of at most ``min_area`` (not both leaves) that fail by their error,
+            # not by the near field: linked where they are (the centre kernel of two such
+            # nodes touching along a corner misses much of their exchange: still split)
+            final = self.terminal[P] & self.terminal[Q]
+            small = ~ok & ~both & ~poly & final & (sep <= s.theta)
+            self.stats["small"] += int(small.sum())
+            ok |= small
             # node links: visibility, and splits of partly visible bright ones
             acc = np.flatnonzero(ok)
             split = ~ok & ~both & ~poly
             if len(acc):
                 un, va = self.visibility(P[acc], Q[acc], s.vis_rays)
                 partial = ((un > 0) & (un < va)) | (va == 0)
-                bright = partial & (h[acc] > vis_abs) & ~both[acc] & (not force)
+                bright = partial & (h[acc] > vis_abs) & ~final[acc] & (not force)
                 self.stats["split_visibility"] += int(bright.sum())
                 split[acc[bright]] = True
                 keep_acc = ~bright
@@ -637,11 +666,9 @@ class _Builder:
                 self.bytes += float(self._link_bytes(P[acc], Q[acc], vis).sum())
             self.stats["split_error"] += int((split & (sep <= s.theta)).sum())
             self.stats["split_near"] += int((split & (sep > s.theta)).sum())
-            # split the larger node of each failing pair (a leaf cannot be split)
+            # split the larger node of each failing pair (a terminal node is not split)
             sp_idx = np.flatnonzero(split)
-            p, q = P[sp_idx], Q[sp_idx]
-            first = ~t.is_leaf[p] & (t.is_leaf[q] | (t.radius[p] >= t.radius[q]))
-            a, b = np.where(first, p, q), np.where(first, q, p)
+            a, b = self._split_side(P[sp_idx], Q[sp_idx])
             nxtP += [t.left[a], t.right[a]]
             nxtQ += [b, b]
             P = np.concatenate(nxtP).astype(np.int32)
@@ -837,8 +864,8 @@ class _Builder:
         if len(self.P) == 0:
             return 0
         err = self._link_errors(table)
-        both = self.t.is_leaf[self.P] & self.t.is_leaf[self.Q]
-        bad = (err > self.s.eps * h_ref) & ~both
+        final = self.terminal[self.P] & self.terminal[self.Q]
+        bad = (err > self.s.eps * h_ref) & ~final
         n = int(bad.sum())
         if n:
             P, Q = self.P[bad], self.Q[bad]
@@ -849,13 +876,12 @@ class _Builder:
             self.worst = 0.0
             # re-enter one level down: the larger node split
             t = self.t
-            first = ~t.is_leaf[P] & (t.is_leaf[Q] | (t.radius[P] >= t.radius[Q]))
-            a, b = np.where(first, P, Q), np.where(first, Q, P)
+            a, b = self._split_side(P, Q)
             self.refine(np.concatenate([t.left[a], t.right[a]]), np.concatenate([b, b]),
                         table, h_ref)
-            both = self.t.is_leaf[self.P] & self.t.is_leaf[self.Q]
+            final = self.terminal[self.P] & self.terminal[self.Q]
             err = self._link_errors(table)
-            self.worst = float((err / h_ref)[~both & ~self.F].max(initial=0.0))
+            self.worst = float((err / h_ref)[~final & ~self.F].max(initial=0.0))
         return n
 
     def operator(self, area_eff, check=None) -> HierarchicalOperator:
@@ -918,6 +944,7 @@ class _Builder:
         stats.update(node_links=int(len(self.P)), exact_links=int(len(c)),
                      error_bound=float(self.worst), eps=float(self.s.eps),
                      forced_links=int(self.F.sum()), polygon_links=int(self.X.sum()),
+                     min_area=float(self.s.min_area),
                      link_bytes_estimate=int(self.bytes),
                      budget_bytes=int(self.s.budget_bytes))
         op = HierarchicalOperator(

@@ -114,21 +114,27 @@ def test_polygon_links_carry_a_plate_and_a_floor_triangle_within_the_tolerance(l
     assert np.abs(H - H_ref).max() <= 0.005 * h_ref
 
 
-def test_links_cover_every_pair_once_and_the_product_is_the_implied_matrix():
-    scene = cornell_scene(n=2)
-    P, tree = _patched(scene, 0.15)
-    m = len(P.area)
-    b, op = _links(P, tree, np.pi * P.emission.sum(axis=1) + 1.0)
-    t = tree
+def _cover(b, t, m):
+    """How many links (node or exact) carry each patch pair."""
     cover = np.zeros((m, m), dtype=np.int64)
     for p, q in zip(b.P, b.Q, strict=True):
         a = t.order[t.start[p] : t.end[p]]
         c = t.order[t.start[q] : t.end[q]]
         cover[np.ix_(a, c)] += 1
         cover[np.ix_(c, a)] += 1
-    ei, ej = np.concatenate(b.EI), np.concatenate(b.EJ)
-    np.add.at(cover, (ei, ej), 1)
-    np.add.at(cover, (ej, ei), 1)
+    if b.EI:
+        ei, ej = np.concatenate(b.EI), np.concatenate(b.EJ)
+        np.add.at(cover, (ei, ej), 1)
+        np.add.at(cover, (ej, ei), 1)
+    return cover
+
+
+def test_links_cover_every_pair_once_and_the_product_is_the_implied_matrix():
+    scene = cornell_scene(n=2)
+    P, tree = _patched(scene, 0.15)
+    m = len(P.area)
+    b, op = _links(P, tree, np.pi * P.emission.sum(axis=1) + 1.0)
+    cover = _cover(b, tree, m)
     assert cover.max() == 1 and np.diag(cover).max() == 0
     K = _implied(op, P, tree)
     np.testing.assert_allclose(K, K.T, atol=1e-12 * np.abs(K).max())
@@ -154,6 +160,30 @@ def test_unoccluded_rows_in_a_closed_cube_sum_to_one():
     assert np.sqrt(np.average((rows - 1.0) ** 2, weights=P.area)) < 0.05
     assert np.abs(rows - 1.0).max() < 0.12
     assert op.stats["node_links"] > 0 and op.stats["exact_links"] > 0
+
+
+def test_nodes_of_at_most_min_area_are_not_split_and_every_pair_is_still_covered_once():
+    # Hanrahan's A_eps: fewer links, each patch pair still carried by exactly one link, and
+    # in the closed cube the rows still sum to one on average (two such nodes in each
+    # other's near field are still split: linked where they are, touching nodes along the
+    # cube's edges lost 8 % of the rows' sums)
+    faces = closed_cube(4)
+    scene = _scene(faces, [[0.5] * 3] * 6, [[1.0] * 3] * 6, [True] * 6)
+    P, tree = _patched(scene, 0.07)
+    m = len(P.area)
+    a_eps = 8.0 * np.median(P.area)
+    b, op = _links(P, tree, np.ones(m), eps=0.002, min_area=a_eps)
+    b0, _ = _links(P, tree, np.ones(m), eps=0.002)
+    assert b.stats["small"] > 0
+    assert len(b.P) + b.n_exact < 0.8 * (len(b0.P) + b0.n_exact)
+    cover = _cover(b, tree, m)
+    facing = patch_factor_matrix(P.corners) > 0
+    assert cover.max() == 1 and (cover[facing] == 1).all()
+    # (measured: mean row 1.00025, RMS 4.8 % against 1.00005 and 3.4 % without; 47k node
+    # and 16k exact links against 114k and 114k)
+    rows = op.sum(axis=1)
+    assert abs(np.average(rows, weights=P.area) - 1.0) < 1e-3
+    assert np.sqrt(np.average((rows - 1.0) ** 2, weights=P.area)) < 0.06
 
 
 def test_cornell_box_hierarchical_within_half_a_percent_of_dense():

@@ -1041,10 +1041,10 @@ def geometry(
             # 0.005 left +0.84 %, 0.001 +0.18 %)
             gain = float(np.clip((1.0 - rho_mean) / 0.5, 0.02, 1.0))
             baked = texel_area[texel_area > 0]
+            finest = float(baked.min()) if len(baked) else 0.0
             lset = LinkSettings(eps=settings.link_eps * gain, budget_bytes=max(budget, 0),
                                 vis_refine_rays=max(settings.visibility_rays - 4, 0),
-                                min_area=LINK_MIN_TEXELS * (float(baked.min()) if len(baked) else 0.0),
-                                threads=settings.threads)
+                                min_area=LINK_MIN_TEXELS * finest, threads=settings.threads)
             builder = build_operator(
                 tree, patches.corners, patches.normal, patches.area, lum_hat, tracer, offset,
                 rng, lset, check=Span(progress, "links", 0.05, 0.4),

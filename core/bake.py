@@ -47,6 +47,7 @@ from .types import (
     MemoryBudgetError,
     ObjectInfo,
     Progress,
+    Remapped,
     Scene,
     Span,
 )
@@ -56,6 +57,10 @@ SMOOTH_COS = 0.99  # UV seams between triangles this close to coplanar are stitc
 HIDDEN_REACH = 0.05  # rays looking for enclosing back faces, relative to the scene diagonal
 DIRECT_NEAR = 3.0  # emitters closer than this many sizes get the exact contour integral
 REFINE_PROBES = 12  # points per patch at which the refinement looks for varying direct light
+# sky rays per probe point: the probes look for a spread of ``refine_spread`` (50 %),
+# which 16 stratified rays resolve (their pattern is the same at every point: smooth, not
+# noisy); the sky of the patches themselves keeps ``sky_rays``
+REFINE_SKY_RAYS = 16
 PROBE_BLOCK = 16384  # patches probed at once by the refinement (progress between blocks)
 # hierarchical links: nodes of at most this many texels of the finest lightmap are not split
 # (Hanrahan's A_eps; the texel gather takes every texel's light from the patches itself)
@@ -187,7 +192,8 @@ def _probe_light(patches, cand, lights, world, tracer, offset, diag, settings, r
         H += h
     if (world > 0).any():
         # the sky each point sees (any face blocks it), by the same stratified rays
-        covered = backface_fraction(qp, qn, tracer, offset, settings.sky_rays, any_face=True)
+        covered = backface_fraction(qp, qn, tracer, offset, min(settings.sky_rays, REFINE_SKY_RAYS),
+                                    any_face=True)
         H += np.pi * world[None, :] * (1.0 - covered)[:, None]
     if settings.fix_hidden:
         H[hidden_samples(qp, qn, tracer, offset, HIDDEN_REACH * diag)] = 0.0
@@ -839,7 +845,8 @@ def bake(
         ``images[object_index]`` is an (h, w, 4) float32 array indexed ``[y, x]``, y = 0 the
         bottom row; RGB in the units of ``settings.mode``, alpha = texel coverage.
     """
-    progress = progress or Progress()
+    # (the hierarchical path re-weights the stages' shares by their expected time)
+    progress = Remapped(progress or Progress())
     report = BakeReport(triangles=int(len(scene.triangles)))
     report.warnings.extend(scene.warnings)
     t_total = time.perf_counter()
@@ -924,6 +931,8 @@ def geometry(
         m = len(patches)
         report.patches = m
         hier = _check_memory(m, settings, report)
+    if hier and isinstance(progress, Remapped):
+        _hier_progress(progress, m, scene)
     progress.check("rays", 0.05)
     _, tri_normal = triangle_areas_normals(np.where(valid[:, None, None], scene.triangles, 0.0))
     planes = plane_groups(
@@ -1416,6 +1425,32 @@ def geometry(
     geo.nbytes = _nbytes(geo)
     geo.reusable = not hier
     return geo
+
+
+# Expected time of a hierarchical bake's stages (truck_town, 47k patches and 1.0M texels, on
+# 2 cores): the links per patch, the texel stages per texel (the hierarchical gather apart)
+HIER_LINK_SECONDS = 3.0e-3
+HIER_TEXEL_SECONDS = 4.0e-5
+HIER_GATHER_SECONDS = 2.3e-4
+# the nominal layout of the fractions geometry() and shade() report (patches 0-0.05, links
+# and solves to 0.6, texel stages to 0.8, hierarchical gather to 0.9, the rest to 1)
+_NOMINAL = (0.0, 0.05, 0.6, 0.8, 0.9, 1.0)
+
+
+def _hier_progress(progress, m: int, scene: Scene) -> None:
+    """Shares of a hierarchical bake's progress by the expected time of its stages (the
+    nominal layout gave the gather a tenth of the fraction where it took two thirds of the
+    time, and the ETA at a third of truck_town's bake said half of what was left)."""
+    texels = float(sum(int(o.resolution[0]) * int(o.resolution[1])
+                       for o in scene.objects if o.bake))
+    links = HIER_LINK_SECONDS * m
+    texel = HIER_TEXEL_SECONDS * texels
+    gather = HIER_GATHER_SECONDS * texels
+    # (the patch stage is done: its 0.05 stays; the texel stages outside the gather split
+    # their share 2 : 1 before and after it, as they do on truck_town)
+    w = np.array([links, 2.0 * texel / 3.0, gather, texel / 3.0])
+    w = 0.95 * w / max(w.sum(), 1e-300)
+    progress.set_knots(_NOMINAL, np.concatenate([[0.0, 0.05], 0.05 + np.cumsum(w)]))
 
 
 def _share(check, done: int, size: int, total: int):

@@ -91,6 +91,39 @@ class Span:
         return Span(self.progress, self.stage, self.lo + w * a, self.lo + w * b)
 
 
+class Remapped(Progress):
+    """A progress channel that maps the fractions the stages report on their nominal layout
+    to fractions proportional to the expected time: ``np.interp(f, nominal, actual)`` with
+    knots set once the bake knows its work (:meth:`set_knots`; identity until then, so a
+    fraction reported before is never taken back as long as the knots below it stay put)."""
+
+    def __init__(self, inner: Progress):
+        self.inner = inner
+        self.nominal = (0.0, 1.0)
+        self.actual = (0.0, 1.0)
+
+    def set_knots(self, nominal, actual) -> None:
+        import numpy as np
+
+        nominal, actual = (np.asarray(a, dtype=np.float64) for a in (nominal, actual))
+        if (len(nominal) != len(actual) or np.any(np.diff(nominal) <= 0)
+                or np.any(np.diff(actual) < 0) or nominal[0] != 0 or nominal[-1] != 1
+                or actual[0] != 0 or actual[-1] != 1):
+            raise ValueError("progress knots must rise from 0 to 1")
+        self.nominal, self.actual = tuple(nominal), tuple(actual)
+
+    def map(self, fraction: float) -> float:
+        import numpy as np
+
+        return float(np.interp(fraction, self.nominal, self.actual))
+
+    def update(self, stage: str, fraction: float) -> None:
+        self.inner.update(stage, self.map(fraction))
+
+    def cancelled(self) -> bool:
+        return self.inner.cancelled()
+
+
 @dataclass
 class Tolerances:
     """Scale-relative tolerances; absolute values are ``rel * scene_size``.

@@ -6,11 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from radiosity_baker.core import MemoryBudgetError, hr, preset
+from radiosity_baker.core import bake as bake_module
 from radiosity_baker.core.bake import bake
 from radiosity_baker.core.formfactor import patch_factor_matrix
 from radiosity_baker.core.hierarchy import build_tree
 from radiosity_baker.core.patches import make_patches, triangle_areas_normals
 from radiosity_baker.core.shaft import plane_groups
+from radiosity_baker.core.types import Progress, Remapped
 
 from .scenes import RecordProgress, closed_cube, cornell_scene
 from .test_bake_core import _mean_covered, _scene
@@ -326,10 +328,15 @@ def test_hierarchical_bake_progress_moves_inside_links_and_texel_gather(monkeypa
     monkeypatch.setattr(hr, "REFINE_CHUNK", 64)
     scene = cornell_scene(n=2)
     rec = RecordProgress()
-    bake(scene, preset("draft", solver="hierarchical"), rec)
+    res = bake(scene, preset("draft", solver="hierarchical"), rec)
     fr = [f for _, f in rec.seen]
     assert np.all(np.diff(fr) >= 0) and fr[-1] == pytest.approx(1.0)
+    # the stages' shares by their expected time (the bake's own layout, rebuilt here)
+    layout = Remapped(Progress())
+    bake_module._hier_progress(layout, res.report.patches, scene)
     links = {f for s, f in rec.seen if s == "links"}
-    assert len({f for f in links if f < 0.45}) > 5  # the first refinement
+    assert len({f for f in links if f < layout.map(0.45)}) > 5  # the first refinement
     texels = sorted({f for s, f in rec.seen if s == "texels"})
-    assert len([f for f in texels if 0.8 <= f < 0.9]) > 1  # inside the hierarchical gather
+    lo, hi = layout.map(0.8), layout.map(0.9)
+    assert hi - lo > 0.1  # the gather's share is its expected time's, not a nominal tenth
+    assert len([f for f in texels if lo <= f < hi]) > 1  # inside the hierarchical gather

@@ -1449,8 +1449,11 @@ def _hier_progress(progress, m: int, scene: Scene) -> None:
     # (the patch stage is done: its 0.05 stays; the texel stages outside the gather split
     # their share 2 : 1 before and after it, as they do on truck_town)
     w = np.array([links, 2.0 * texel / 3.0, gather, texel / 3.0])
-    w = 0.95 * w / max(w.sum(), 1e-300)
-    progress.set_knots(_NOMINAL, np.concatenate([[0.0, 0.05], 0.05 + np.cumsum(w)]))
+    if not w.sum() > 0:
+        return
+    knots = np.concatenate([[0.0, 0.05], 0.05 + 0.95 * np.cumsum(w) / w.sum()])
+    knots[-1] = 1.0
+    progress.set_knots(_NOMINAL, knots)
 
 
 def _share(check, done: int, size: int, total: int):

@@ -356,6 +356,7 @@ class _Builder:
         self.progress = 0.0
         self.bytes = 0.0  # memory of the links made (``NODE_LINK_BYTES``)
         self.forcing = False  # the budget stopped the refinement
+        self.h_ref = 0.0  # the mean radiosity of the refinement running
 
     # -- node tables -------------------------------------------------------------------------
     def tables(self, lum):
@@ -538,6 +539,7 @@ class _Builder:
     def refine(self, P, Q, table, h_ref, forced_budget=None):
         t = self.t
         s = self.s
+        self.h_ref = h_ref
         eps_abs = s.eps * h_ref
         vis_abs = s.vis_eps * h_ref
         newP, newQ, newV, newF, newX, newG = [], [], [], [], [], []
@@ -742,7 +744,7 @@ class _Builder:
         ok = (sep <= CLIP_THETA) & (KAPPA * sep**2 * h <= eps_abs)
         keep = np.flatnonzero(ok & (G > 0))
         if len(keep):
-            self._store_exact(P[keep], Q[keep], i[keep], j[keep], G[keep])
+            self._store_exact(P[keep], Q[keep], i[keep], j[keep], G[keep], h[keep])
         return ok
 
     def _polygon(self, P, Q, table):
@@ -798,8 +800,12 @@ class _Builder:
         err[k] = spread * H
         return ok, G, err
 
-    def _store_exact(self, pn, qn, i, j, G):
-        """Leaf links with their patch-pair visibility."""
+    def _store_exact(self, pn, qn, i, j, G, h=None):
+        """Leaf links with their patch-pair visibility. ``h``: the irradiance each pair brings
+        (the larger direction); a partly visible pair gets ``vis_refine_rays`` more only
+        where it is above ``vis_eps`` of the mean radiosity, as a node link is split only
+        there (a dim pair's visibility is worth its ``vis_rays``: 67 % of zdm2's exact pairs
+        bring less than 1e-3 of their source's radiosity)."""
         # the dense path's pair tracer: stratified 4-D points, the next chunk built while
         # Embree traces this one
         r0, r1 = self.s.vis_rays, self.s.vis_refine_rays
@@ -810,7 +816,10 @@ class _Builder:
         else:
             bl, va = _trace_pairs(self.corners, i, j, shift, base[:, :, :r0], self.tracer,
                                   self.offset, 1 << 18)
-            partial = np.flatnonzero(((bl > 0) & (bl < va)) | (va < r0))
+            partial = ((bl > 0) & (bl < va)) | (va < r0)
+            if h is not None:
+                partial &= h > self.s.vis_eps * self.h_ref
+            partial = np.flatnonzero(partial)
             if len(partial) and r1 > 0:
                 b2, v2 = _trace_pairs(self.corners, i[partial], j[partial], shift[partial],
                                       base[:, :, r0:], self.tracer, self.offset, 1 << 18)
@@ -837,10 +846,14 @@ class _Builder:
             tol = np.maximum(PAIR_TOL, EXACT_SHARE * eps_abs / np.maximum(lum, 1e-300))
         G = pair_factors(self.corners, i, j, tol=tol, threads=self.s.threads)
         live = G > 0
-        i, j, G = i[live], j[live], G[live]
+        P, Q, i, j, G = P[live], Q[live], i[live], j[live], G[live]
         if len(i) == 0:
             return
-        self._store_exact(P[live], Q[live], i, j, G)
+        h = None
+        if table is not None:  # (a leaf's table is its power, A B)
+            h = G * np.maximum(table[Q, 0], table[P, 0]) / np.maximum(
+                self.area[i] * self.area[j], 1e-300)
+        self._store_exact(P, Q, i, j, G, h)
 
     def _link_errors(self, table):
         """:meth:`link_error` of every accepted link, in blocks (the temporaries of 25M links

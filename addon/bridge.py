@@ -161,6 +161,32 @@ def _loop_uvs(mesh, name: str = UV_LAYER) -> np.ndarray | None:
     return buf.reshape(-1, 2).astype(np.float64)
 
 
+def _corner_normals(mesh) -> np.ndarray | None:
+    """(n_loops, 3) float64 shading normal of each face corner (smooth shading, sharp edges
+    and custom normals as Cycles shades with them), or None if the mesh has no faces."""
+    normals = getattr(mesh, "corner_normals", None)
+    if normals is None or len(mesh.loops) == 0:
+        return None
+    buf = np.empty(len(mesh.loops) * 3, dtype=np.float32)
+    normals.foreach_get("vector", buf)
+    return buf.reshape(-1, 3).astype(np.float64)
+
+
+def _world_normals(normals: np.ndarray, matrix) -> np.ndarray:
+    """Normals (..., 3) through the inverse transpose of ``matrix``'s 3 x 3 part, unit length
+    (zero where the matrix is singular or the normal vanishes)."""
+    m = np.array(matrix, dtype=np.float64).reshape(4, 4)[:3, :3]
+    try:
+        inv = np.linalg.inv(m)
+    except np.linalg.LinAlgError:
+        return np.zeros_like(normals)
+    out = normals @ inv
+    length = np.linalg.norm(out, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(length > 1e-300, out / length, 0.0)
+    return np.nan_to_num(out, nan=0.0, posinf=0.0, neginf=0.0)
+
+
 def _uv_area(uvs: np.ndarray) -> float:
     """Total unsigned area of (t, 3, 2) UV triangles."""
     if len(uvs) == 0:
@@ -1212,7 +1238,7 @@ def read_scene(
     uv_area_cache: dict[int, float] = {}
     ignored = 0
     tri_parts, alb_parts, emi_parts, idx_parts, uv_parts = [], [], [], [], []
-    scale_parts, tex_parts, tex_uv_parts = [], [], []
+    scale_parts, tex_parts, tex_uv_parts, normal_parts = [], [], [], []
     texture_index: dict[tuple, int] = {}  # TextureRef.key() -> index into texture_refs
     texture_refs: list[TextureRef] = []
     tex_uv_cache: dict[tuple, np.ndarray | None] = {}
@@ -1242,8 +1268,8 @@ def read_scene(
         mesh = ob.data
         key = mesh.as_pointer()
         if key not in mesh_cache:
-            mesh_cache[key] = _mesh_geometry(mesh) + (_loop_uvs(mesh),)
-        co, tri_v, tri_l, tri_m, loop_uv = mesh_cache[key]
+            mesh_cache[key] = _mesh_geometry(mesh) + (_loop_uvs(mesh), _corner_normals(mesh))
+        co, tri_v, tri_l, tri_m, loop_uv, corner_n = mesh_cache[key]
         matrix = inst.matrix_world.copy()
         if is_instance:
             name = _instance_name(inst)
@@ -1290,10 +1316,15 @@ def read_scene(
                 )
         else:
             uvs = np.zeros((n, 3, 2))
+        if corner_n is not None:
+            shading = _world_normals(corner_n[tri_l], matrix)
+        else:  # (flat: each corner the face's normal, filled in by the bake)
+            shading = np.zeros((n, 3, 3))
         flipped = np.linalg.det(np.array(matrix, dtype=np.float64)[:3, :3]) < 0
         if flipped:
             world = world[:, (0, 2, 1)]
             uvs = uvs[:, (0, 2, 1)]
+            shading = shading[:, (0, 2, 1)]
 
         mats = _object_materials(ob)
         n_slots = max(len(mats), 1)
@@ -1358,6 +1389,7 @@ def read_scene(
         scale_parts.append(scale_table[slot])
         tex_parts.append(tri_tex)
         tex_uv_parts.append(tex_uv)
+        normal_parts.append(shading)
 
     missing = [o.name for p, o in wanted.items() if p not in seen_bake]
     if missing:
@@ -1415,6 +1447,7 @@ def read_scene(
         lights=lights,
         warnings=list(info.warnings),
         textures=textures,
+        shading_normals=np.concatenate(normal_parts),
     )
     return scene, info
 

@@ -54,6 +54,7 @@ from .types import (
 
 ALBEDO_MAX = 0.9999
 SMOOTH_COS = 0.99  # UV seams between triangles this close to coplanar are stitched
+SHADING_MIN_COS = 0.0  # shading normals at most 90 degrees from the geometric one are used
 HIDDEN_REACH = 0.05  # rays looking for enclosing back faces, relative to the scene diagonal
 DIRECT_NEAR = 3.0  # emitters closer than this many sizes get the exact contour integral
 REFINE_PROBES = 12  # points per patch at which the refinement looks for varying direct light
@@ -440,6 +441,8 @@ def _with_back_sides(scene: Scene, valid: np.ndarray, settings: BakeSettings,
         world_color=scene.world_color,
         lights=scene.lights,
         textures=textures,
+        shading_normals=(None if scene.shading_normals is None else np.concatenate(
+            [scene.shading_normals, -scene.shading_normals[keep][:, ::-1]])),
     )
     return out, np.concatenate([valid, np.ones(k, dtype=bool)])
 
@@ -604,6 +607,21 @@ class _Bary:
     bary: np.ndarray
 
 
+def shading_normals(scene: Scene, tri: np.ndarray, bary: np.ndarray,
+                    geometric: np.ndarray) -> np.ndarray:
+    """Unit shading normals (s, 3) at barycentrics ``bary`` of triangles ``tri``: the scene's
+    corner normals interpolated (flat shading where it has none). A shading normal that
+    turns away from the surface (against the geometric normal ``geometric``, or of zero
+    length) is replaced by the geometric one: it would leave the texel black."""
+    if scene.shading_normals is None:
+        return geometric
+    n = np.einsum("sb,sbx->sx", bary, scene.shading_normals[tri])
+    length = np.linalg.norm(n, axis=1)
+    n = n / np.maximum(length, 1e-300)[:, None]
+    bad = ~(length > 1e-12) | (np.einsum("sx,sx->s", n, geometric) <= SHADING_MIN_COS)
+    return np.where(bad[:, None], geometric, n)
+
+
 def _pull_inside(
     samples, uvs: np.ndarray, w: int, h: int, open_edge: np.ndarray, depth: float = 0.25
 ) -> np.ndarray:
@@ -658,7 +676,8 @@ class _ObjectTexels:
     tri: np.ndarray
     bary: np.ndarray
     pts: np.ndarray
-    nrm: np.ndarray
+    nrm: np.ndarray  # shading normal (the cosines of the light it gets)
+    gnrm: np.ndarray  # geometric normal (hidden tests, plane tests of the interpolation)
     island: np.ndarray
     direct: np.ndarray | None = None
     hidden: np.ndarray | None = None
@@ -1174,14 +1193,17 @@ def geometry(
             samples = rasterize(scene.uvs[tris], w, h)
             tri = tris[samples.tri]
             bary = _pull_inside(samples, scene.uvs[tri], w, h, edge_open[tri])
+            gnrm = tri_normal[tri]
             objs.append(_ObjectTexels(
                 oi=oi, w=w, h=h, tris=tris, samples=samples, tri=tri, bary=bary,
-                pts=np.einsum("sb,sbx->sx", bary, scene.triangles[tri]), nrm=tri_normal[tri],
+                pts=np.einsum("sb,sbx->sx", bary, scene.triangles[tri]),
+                nrm=shading_normals(scene, tri, bary, gnrm), gnrm=gnrm,
                 island=uv_islands(scene.uvs[tris])[samples.tri],
             ))
     progress.check("texels", 0.62)
     all_pts = np.concatenate([o.pts for o in objs]) if objs else np.zeros((0, 3))
     all_nrm = np.concatenate([o.nrm for o in objs]) if objs else np.zeros((0, 3))
+    all_gnrm = np.concatenate([o.gnrm for o in objs]) if objs else np.zeros((0, 3))
     all_tri = np.concatenate([o.tri for o in objs]) if objs else np.zeros(0, np.int64)
     start = np.concatenate([[0], np.cumsum([len(o.pts) for o in objs])]).astype(np.int64)
     weld = settings.tolerances.weld * diag
@@ -1230,7 +1252,7 @@ def geometry(
             # visible neighbours, so their indirect light is not gathered
             for a in range(0, len(all_pts), TEXEL_BATCH):
                 sl = slice(a, a + TEXEL_BATCH)
-                hidden_all[sl] = hidden_samples(all_pts[sl], all_nrm[sl], tracer, offset,
+                hidden_all[sl] = hidden_samples(all_pts[sl], all_gnrm[sl], tracer, offset,
                                                 HIDDEN_REACH * diag)
                 texel_span["hidden"]((a + TEXEL_BATCH) / len(all_pts))
     unit_all = np.zeros((len(scene.lights), len(all_pts)))
@@ -1267,7 +1289,8 @@ def geometry(
                 texel = np.sqrt(triangle_areas_normals(scene.triangles[o.tris])[0].sum()
                                 / max(1, w * h))
                 hier_in.append((o.oi, pts[visible], nrm[visible], samples.xy[visible],
-                                o.island[visible], moved[visible], texel))
+                                o.island[visible], moved[visible], texel,
+                                o.gnrm[visible]))
                 continue
             ind_seed = int(rng.integers(1 << 62))
             parts = []
@@ -1291,7 +1314,7 @@ def geometry(
                 return H
 
             _, st = adaptive_evaluate(
-                samples.xy[visible], o.island[visible], nrm[visible], moved[visible],
+                samples.xy[visible], o.island[visible], o.gnrm[visible], moved[visible],
                 indirect, settings.interpolate_tolerance, settings.interpolate_levels,
                 plan=plan,
             )
@@ -1466,14 +1489,16 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
                    open_sky, world):
     """The hierarchical texel gather of every object at once.
 
-    ``objects``: ``(oi, points, normals, xy, island, moved, texel)`` of each object's visible
-    samples. Their texels are laid side by side in one texel plane (islands numbered apart)
-    for one :func:`adaptive_evaluate`, so each lattice level is one call over all objects.
+    ``objects``: ``(oi, points, normals, xy, island, moved, texel, geometric normals)`` of
+    each object's visible samples. Their texels are laid side by side in one texel plane
+    (islands numbered apart) for one :func:`adaptive_evaluate`, so each lattice level is one
+    call over all objects.
     Returns per object ``(exact, values, open_sky, plan)`` in its own sample indices."""
     sizes = np.array([len(o[1]) for o in objects])
     start = np.concatenate([[0], np.cumsum(sizes)])
     pts = np.concatenate([o[1] for o in objects])
     nrm = np.concatenate([o[2] for o in objects])
+    gnrm = np.concatenate([o[7] for o in objects])
     shift_x, shift_label, xy, label = 0, 0, [], []
     for o in objects:
         xy.append(o[3] + np.array([shift_x, 0]))
@@ -1493,7 +1518,8 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
         H, st = gatherer.gather(p, n, tracer, offset, settings.indirect_rays,
                                 np.random.default_rng(seed),
                                 check=_share(check, done, len(idx), max(len(pts), 1)),
-                                group_extent=extent, threads=settings.threads)
+                                group_extent=extent, threads=settings.threads,
+                                group_normals=gnrm[idx])
         for key in ("entries", "groups"):
             report.hierarchy[f"gather_{key}"] = (
                 report.hierarchy.get(f"gather_{key}", 0) + int(st[key]))
@@ -1506,7 +1532,7 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
         return H
 
     plan = []
-    _, st = adaptive_evaluate(xy, label, nrm, moved, indirect, settings.interpolate_tolerance,
+    _, st = adaptive_evaluate(xy, label, gnrm, moved, indirect, settings.interpolate_tolerance,
                               settings.interpolate_levels, plan=plan)
     for key, val in st.items():
         report.texels[key] = report.texels.get(key, 0) + val

@@ -49,6 +49,8 @@ def geometry_key(scene, settings, valid: np.ndarray) -> str:
 
     h.update(f"radiosity-baker geometry v{CACHE_VERSION}".encode())
     add(scene.triangles, scene.uvs, scene.object_index, valid)
+    if scene.shading_normals is not None:  # (the texels' light follows them)
+        add(scene.shading_normals)
     for o in scene.objects:
         h.update(repr((o.name, bool(o.bake), tuple(int(v) for v in o.resolution))).encode())
     emission = np.where(np.isfinite(scene.emission), np.maximum(scene.emission, 0.0), 0.0)

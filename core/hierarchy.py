@@ -547,10 +547,13 @@ class CutGatherer:
 
     def gather(self, points, point_normals, tracer, offset: float, rays: int,
                rng: np.random.Generator, refine_factor: int = 4, chunk: int = 2048,
-               check=None, group_extent=0.0, threads: int = 1):
+               check=None, group_extent=0.0, threads: int = 1, group_normals=None):
         """``(H, stats)`` at the points, as :func:`cut_gather`; ``check(fraction)`` (if given)
         is called once per chunk of points with the share of the points done (progress; it
         may raise to cancel).
+
+        ``group_normals`` (s, 3): the surfaces' geometric normals, which decide the groups'
+        planes where ``point_normals`` are shading normals (smooth shading varies them).
 
         The chunks (whole groups, about ``chunk`` points) run on ``threads`` threads (numpy
         and Embree release the GIL for most of their work), each with its own random stream
@@ -567,7 +570,10 @@ class CutGatherer:
         C = self.src.shape[1]
         H = np.zeros((len(pts), C))
         stats = {"rays": 0, "entries": 0, "groups": 0}
-        label = group_points(pts, pn, group_extent)
+        # (groups are coplanar by the geometric normals when the points shade with others)
+        gn = pn if group_normals is None else np.asarray(group_normals,
+                                                         dtype=np.float64).reshape(-1, 3)
+        label = group_points(pts, gn, group_extent)
         order = np.argsort(label, kind="stable")
         n_groups = int(label.max()) + 1 if len(label) else 0
         gstart = np.concatenate([[0], np.cumsum(np.bincount(label, minlength=n_groups))])

@@ -268,6 +268,10 @@ class Scene:
     textures : Textures or None
         Image textures on the diffuse colour of some triangles (``core.textures``); ``albedo``
         then holds each textured triangle's mean. None: ``albedo`` is all there is.
+    shading_normals : (n, 3, 3) float or None
+        Unit shading normal at each corner (smooth shading, custom normals), interpolated
+        across the triangle for the texels' cosines as Cycles shades with them; the patches
+        and every ray offset keep the geometric normal. None: flat shading.
     """
 
     triangles: np.ndarray
@@ -280,10 +284,14 @@ class Scene:
     lights: Lights = field(default_factory=Lights.empty)
     warnings: list[str] = field(default_factory=list)
     textures: Textures | None = None
+    shading_normals: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.triangles = np.ascontiguousarray(self.triangles, dtype=np.float64).reshape(-1, 3, 3)
         n = len(self.triangles)
+        if self.shading_normals is not None:
+            self.shading_normals = np.ascontiguousarray(
+                self.shading_normals, dtype=np.float64).reshape(n, 3, 3)
         self.albedo = np.ascontiguousarray(self.albedo, dtype=np.float64).reshape(n, 3)
         self.emission = np.ascontiguousarray(self.emission, dtype=np.float64).reshape(n, 3)
         self.object_index = np.ascontiguousarray(self.object_index, dtype=np.int64).reshape(n)

@@ -688,3 +688,27 @@ def test_exr_file_is_linear_float_rgba_bottom_row_first(addon, build, tmp_path):
     assert size < 20 * 12 * 16  # really compressed
     chans, _ = _read_exr(tmp_path / "Floor.exr")
     assert np.array_equal(np.stack([chans[c] for c in "RGBA"], axis=-1)[::-1], g)
+
+
+def test_shading_normals_are_the_corner_normals_in_world_space(world):
+    # flat cubes: every corner normal is its face's normal; the subdivided cube shaded
+    # smooth: unit normals, turned from their faces' but facing out of them; the mirrored
+    # (negative scale) cube: still its faces' normals after the corner order is reversed
+    cube = world["cube"]
+    cube.data.shade_smooth()
+    s, _, _ = _read()
+    assert s.shading_normals is not None and s.shading_normals.shape == s.triangles.shape
+    geo = _normals(s.triangles)
+    geo /= np.linalg.norm(geo, axis=1)[:, None]
+    for name in ("Mirrored", "Box", "BoxDup"):
+        rows, _ = _rows(s, name)
+        np.testing.assert_allclose(
+            s.shading_normals[rows], np.repeat(geo[rows, None, :], 3, axis=1), atol=1e-5)
+    rows, _ = _rows(s, "Cube")
+    sn = s.shading_normals[rows]
+    np.testing.assert_allclose(np.linalg.norm(sn, axis=2), 1.0, atol=1e-5)
+    cos = np.einsum("tvx,tx->tv", sn, geo[rows])
+    assert cos.min() > 0.3 and (cos < 0.999).mean() > 0.5  # smooth: turned, not flipped
+    # the corner normal points away from the smooth cube's centre
+    corners = s.triangles[rows]
+    assert (np.einsum("tvx,tvx->tv", sn, corners - corners.reshape(-1, 3).mean(0)) > 0).all()

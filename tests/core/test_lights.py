@@ -252,3 +252,35 @@ def test_textured_scene_with_an_emitter_bakes_with_two_sided_emission():
     img = bake(scene, preset("default")).images[0]
     cov = img[..., 3] == 1
     np.testing.assert_allclose(img[cov, :3].mean(), 0.5 * 0.19982, rtol=0.02)  # 0.5 F_parallel
+
+
+@pytest.mark.parametrize("tilt", [0.0, 30.0])
+def test_smooth_shading_normals_set_the_texels_cosine_under_a_sun(tilt):
+    # a unit floor under a sun from straight above: with corner normals turned about y by
+    # -tilt at x = 0 and +tilt at x = 1, each texel takes the cosine of its interpolated,
+    # renormalised normal, cos(t) / sqrt(cos(t)^2 + ((2 x - 1) sin(t))^2), as Cycles shades a
+    # smooth surface; flat shading (no normals) gives 1 everywhere
+    floor = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 1)
+    n = len(floor)
+    t = np.radians(tilt)
+    x = floor[:, :, 0]
+    normals = np.stack([(2 * x - 1) * np.sin(t), np.zeros_like(x), np.full_like(x, np.cos(t))],
+                       axis=2)
+    E, rho, res = 2.0, 0.5, 16
+    scene = Scene(
+        triangles=floor,
+        albedo=np.full((n, 3), rho),
+        emission=np.zeros((n, 3)),
+        object_index=np.zeros(n, dtype=np.int64),
+        uvs=grid_uvs(1),
+        objects=[ObjectInfo("floor", True, (res, res))],
+        lights=lights(kind=[SUN], direction=[[0, 0, -1]], color=[[E] * 3]),
+        shading_normals=normals,
+    )
+    img = bake(scene, preset("draft")).images[0]
+    xc = (np.arange(res) + 0.5) / res
+    cos = np.cos(t) / np.sqrt(np.cos(t) ** 2 + ((2 * xc - 1) * np.sin(t)) ** 2)
+    expect = rho * E * cos / np.pi  # per column x (the image is indexed [y, x])
+    inner = slice(1, res - 1)  # (edge texels are sampled pulled inside their triangle)
+    np.testing.assert_allclose(img[inner, inner, 0], np.broadcast_to(
+        expect[inner], (res - 2, res - 2)), rtol=2e-3)

@@ -1261,6 +1261,7 @@ def geometry(
             unit, stats = light_irradiance(
                 all_pts[sel], all_nrm[sel], scene.lights, tracer, offset, 4.0 * diag,
                 settings.direct_rays, rng, per_light=True, shafts=sh,
+                geometric=all_gnrm[sel],
             )
             unit_all[:, sel] = unit
             report.rays["lights"] += stats["rays"]
@@ -1360,7 +1361,7 @@ def geometry(
                 )
                 st_ = tri[sub_parent]
                 sub.append((np.einsum("sb,sbx->sx", sb, scene.triangles[st_]),
-                            o.nrm[sub_parent], st_))
+                            shading_normals(scene, st_, sb, tri_normal[st_]), st_))
             # (4) their direct light and lights, all objects' footprint points at once
             sub_start = np.concatenate([[0], np.cumsum([len(s[0]) for s in sub])]).astype(
                 np.int64)
@@ -1385,6 +1386,7 @@ def geometry(
                     unit, st = light_irradiance(
                         sp[sel], sn[sel], scene.lights, tracer, offset, 4.0 * diag,
                         settings.direct_rays, rng, per_light=True, shafts=sh,
+                        geometric=tri_normal[s_tri[sel]],
                     )
                     sub_lights[:, sel] = unit
                     report.rays["lights"] += st["rays"]

@@ -118,6 +118,7 @@ def light_irradiance(
     rng: np.random.Generator,
     per_light: bool = False,
     shafts: tuple | None = None,
+    geometric: np.ndarray | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Irradiance from every light at surface points, with (soft) shadows.
 
@@ -149,6 +150,11 @@ def light_irradiance(
         points whose cluster's shaft to the light (its sphere, its rectangle, or for a sun
         the cluster moved ``far`` towards it, widened by the sun's angle) is proven free of
         occluders cast no shadow rays.
+    geometric : (s, 3) float, optional
+        The surfaces' geometric normals where ``normals`` are shading normals (smooth
+        shading): the cosine follows ``normals``, but a point, spot or sun light below the
+        geometric plane gives nothing (as Cycles' diffuse BSDF, which counts such light as
+        transmission) and the rays leave along the geometric normal.
 
     Returns
     -------
@@ -162,7 +168,8 @@ def light_irradiance(
     stats = {"rays": 0, "skipped": 0, "clear": 0}
     if s == 0 or len(lights) == 0:
         return (unit if per_light else np.zeros((s, 3))), stats
-    origin = points + normals * offset
+    gn = normals if geometric is None else np.asarray(geometric, dtype=np.float64).reshape(-1, 3)
+    origin = points + gn * offset
     for li in range(len(lights)):
         kind = lights.kind[li]
         if kind == AREA:
@@ -195,6 +202,8 @@ def light_irradiance(
             to_light = np.broadcast_to(-lights.direction[li], (s, 3))
             dist = np.full(s, far)
             unocc = np.maximum(np.einsum("ij,ij->i", normals, to_light), 0.0)
+            if geometric is not None:
+                unocc = np.where(np.einsum("ij,ij->i", gn, to_light) > 0, unocc, 0.0)
             spread = np.tan(0.5 * lights.radius[li])  # disk radius at unit distance
             scalar = unocc
         else:
@@ -202,6 +211,8 @@ def light_irradiance(
             dist = np.linalg.norm(d, axis=1)
             to_light = d / np.maximum(dist, 1e-300)[:, None]
             cos_x = np.maximum(np.einsum("ij,ij->i", normals, to_light), 0.0)
+            if geometric is not None:
+                cos_x = np.where(np.einsum("ij,ij->i", gn, to_light) > 0, cos_x, 0.0)
             R = lights.radius[li]
             # a sphere above the horizon acts as a point; Soft Falloff's disk facing the
             # receiver subtends sin^2 = r^2 / (d^2 + r^2) instead of r^2 / d^2

@@ -284,3 +284,21 @@ def test_smooth_shading_normals_set_the_texels_cosine_under_a_sun(tilt):
     inner = slice(1, res - 1)  # (edge texels are sampled pulled inside their triangle)
     np.testing.assert_allclose(img[inner, inner, 0], np.broadcast_to(
         expect[inner], (res - 2, res - 2)), rtol=2e-3)
+
+
+@pytest.mark.parametrize("elevation", [10.0, -10.0])
+def test_light_below_the_geometric_plane_gives_nothing_whatever_the_shading_normal(elevation):
+    # Cycles' diffuse BSDF takes the cosine from the shading normal but counts light from
+    # below the geometric plane as transmission (nothing): a sun 10 degrees under the
+    # horizon of a floor whose shading normal leans 30 degrees towards it
+    pts, geo = plane_points(4)
+    t = np.radians(30)
+    shade = np.tile([np.sin(t), 0.0, np.cos(t)], (len(pts), 1))
+    e = np.radians(elevation)
+    to_light = np.array([np.cos(e), 0.0, np.sin(e)])
+    L = lights(kind=[SUN], direction=[-to_light], color=[[2.0] * 3])
+    H, _ = light_irradiance(pts, shade, L, None, 1e-6, 10.0, 4, np.random.default_rng(0),
+                            geometric=geo)
+    expect = 2.0 * (shade @ to_light) * (elevation > 0)
+    assert shade[0] @ to_light > 0  # the shading normal alone would let it in
+    np.testing.assert_allclose(H, np.repeat(expect[:, None], 3, axis=1), atol=1e-12)

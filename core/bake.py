@@ -1457,6 +1457,8 @@ def geometry(
 HIER_LINK_SECONDS = 3.0e-3
 HIER_TEXEL_SECONDS = 4.0e-5
 HIER_GATHER_SECONDS = 2.3e-4
+# share of the texels the adaptive evaluation gathers exactly (truck_town: 230k of 0.9M)
+GATHER_EXACT_SHARE = 0.25
 # the nominal layout of the fractions geometry() and shade() report (patches 0-0.05, links
 # and solves to 0.6, texel stages to 0.8, hierarchical gather to 0.9, the rest to 1)
 _NOMINAL = (0.0, 0.05, 0.6, 0.8, 0.9, 1.0)
@@ -1517,9 +1519,12 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
         p, n = pts[idx], nrm[idx]
         extent = np.minimum(GROUP_SPAN * nearest_distance(p), GROUP_TEXELS * texel[idx])
         done = sum(len(q[0]) for q in parts)
+        # (the adaptive evaluation gathers only part of the points exactly: the progress is
+        # the share of the expected count, which grows if more are asked for)
+        expected = max(int(GATHER_EXACT_SHARE * len(pts)), done + len(idx), 1)
         H, st = gatherer.gather(p, n, tracer, offset, settings.indirect_rays,
                                 np.random.default_rng(seed),
-                                check=_share(check, done, len(idx), max(len(pts), 1)),
+                                check=_share(check, done, len(idx), expected),
                                 group_extent=extent, threads=settings.threads,
                                 group_normals=gnrm[idx])
         for key in ("entries", "groups"):

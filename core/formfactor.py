@@ -764,6 +764,7 @@ def pair_factors(
     tol: float = 1e-5,
     max_level: int = 6,
     threads: int = 2,
+    check=None,
 ) -> np.ndarray:
     """``A_i F_ij`` (unoccluded, reciprocity enforced) for listed patch pairs only.
 
@@ -781,6 +782,9 @@ def pair_factors(
         Absolute error allowed on ``F_ij`` and ``F_ji`` by the near pairs' adaptive
         refinement, for all pairs or per pair (a pair whose light matters little may be
         integrated coarsely).
+
+    check : callable, optional
+        ``check(fraction)`` after each block of pairs (progress; it may raise to cancel).
 
     Returns
     -------
@@ -852,7 +856,10 @@ def pair_factors(
         X = np.einsum("qa,kax->kqx", bary, V[i])
         vals[s:e] = _pair_values(_local_xy(M[i], X), zc[i], M[i], V[i], V[j], N[j]) @ w
 
-    _run(work, range(0, len(RI), step), threads)
+    blocks = range(0, len(RI), step)
+    # (the refinement of the near pairs takes most of the time: the first pass 20 %)
+    _run(work, blocks, threads,
+         done=None if check is None else lambda k: check(0.2 * k / max(len(blocks), 1)))
     n_far = len(far)
     # refined: near pairs of like sizes (both directions) and of uneven ones (one direction)
     near_idx = np.concatenate([np.searchsorted(far, near_one), np.arange(n_far, len(RI))])
@@ -863,7 +870,8 @@ def pair_factors(
             vals[idx] = _refine(V, N, M, zc, RI[idx], RJ[idx], vals[idx], bary, w,
                                 tol_r[idx], max_level, rows)
 
-        _run(rwork, parts, threads)
+        _run(rwork, parts, threads, done=None if check is None
+             else lambda k: check(0.2 + 0.8 * k / max(len(parts), 1)))
     G = area[RI] * vals
     res = np.zeros(len(face))
     res[far] = G[:n_far]

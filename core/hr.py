@@ -519,6 +519,14 @@ class _Builder:
         a = self.t.area
         return a[P] * a[Q] * np.where(P == Q, 1.0, 2.0)
 
+    def _inside_chunk(self, fraction: float) -> None:
+        """``check`` at ``fraction`` of the work inside the chunk being refined."""
+        lo, hi = getattr(self, "_chunk_span", (self.progress, self.progress))
+        # (kept in ``progress``, which only grows: the next chunk starts from there)
+        self.progress = max(self.progress,
+                            min(0.99, lo + (hi - lo) * min(max(float(fraction), 0.0), 1.0)))
+        self.check(min(0.99, self.progress))
+
     def _split_side(self, P, Q):
         """``(a, b)`` of failing pairs: ``a`` the node to split (the larger one that is not
         terminal; of two terminal nodes, which are split in the near field, the larger one
@@ -575,6 +583,10 @@ class _Builder:
                 self.forcing = True
             force = self.forcing
             taken += len(P)
+            # progress inside the chunk (its exact pairs may take minutes): from where it
+            # stands towards the share done once this chunk's pairs are decided
+            self._chunk_span = (self.progress, max(self.progress,
+                                                   1.0 - max(waiting_mass, 0.0) / total_mass))
             self.stats["rounds"] += 1
             self.stats["candidates"] += len(P)
             self.check(min(0.99, self.progress))
@@ -844,7 +856,8 @@ class _Builder:
             lum = np.maximum(table[P, 0] / np.maximum(self.area[i], 1e-300),
                              table[Q, 0] / np.maximum(self.area[j], 1e-300))
             tol = np.maximum(PAIR_TOL, EXACT_SHARE * eps_abs / np.maximum(lum, 1e-300))
-        G = pair_factors(self.corners, i, j, tol=tol, threads=self.s.threads)
+        G = pair_factors(self.corners, i, j, tol=tol, threads=self.s.threads,
+                         check=self._inside_chunk)
         live = G > 0
         P, Q, i, j, G = P[live], Q[live], i[live], j[live], G[live]
         if len(i) == 0:

@@ -315,7 +315,8 @@ def test_refinement_progress_is_the_share_of_interaction_mass_done(monkeypatch):
     b = hr.build_operator(tree, P.corners, P.normal, P.area, lum, None, 1e-7,
                           np.random.default_rng(0), hr.LinkSettings(), check=seen.append)
     assert seen[0] == 0.0 and np.all(np.diff(seen) >= 0)
-    assert len(set(seen)) > 0.5 * len(seen) > 10  # it moves on nearly every chunk
+    # it moves on nearly every chunk (and inside chunks with exact pairs)
+    assert len(set(seen)) > 0.5 * b.stats["rounds"] > 10
     assert b.progress == pytest.approx(1.0, abs=1e-9)
     # the root pair's mass is the squared total area: what the links cover, each undirected
     # node pair twice, plus the exact leaf links

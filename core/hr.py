@@ -8,7 +8,11 @@ Salzman & Aupperle (1991) with the clusters of Smits, Arvo & Greenberg (1994) an
 estimated error ``B x F`` exceeds the tolerance, while its visibility is partial and its
 transport large (shadow boundaries), and where the nodes' bounding spheres come too close
 (near field). Two leaves that still fail get an exact link: the patch pair's contour-integral
-factor (:func:`core.formfactor.pair_factors`) times its ray-traced visibility.
+factor (:func:`core.formfactor.pair_factors`) times its ray-traced visibility. A leaf and a
+plane node small against its distance get a polygon link instead of one exact link per patch
+of the node (the point-to-polygon factor at the node's sigma points), near pairs whose
+rigorous bound meets the tolerance are links where they are, and nodes of at most
+``LinkSettings.min_area`` (Hanrahan's A_eps) are not split by the error test.
 
 Transport kernel of a link between nodes ``p`` and ``q`` (centres ``d`` apart, ``u`` the unit
 vector from ``p`` to ``q``, visibility ``V``): the power patch ``i`` of ``p`` gathers from patch
@@ -357,6 +361,7 @@ class _Builder:
         self.bytes = 0.0  # memory of the links made (``NODE_LINK_BYTES``)
         self.forcing = False  # the budget stopped the refinement
         self.h_ref = 0.0  # the mean radiosity of the refinement running
+        self._chunk_span = (0.0, 0.0)  # progress range of the chunk being refined
 
     # -- node tables -------------------------------------------------------------------------
     def tables(self, lum):
@@ -521,7 +526,7 @@ class _Builder:
 
     def _inside_chunk(self, fraction: float) -> None:
         """``check`` at ``fraction`` of the work inside the chunk being refined."""
-        lo, hi = getattr(self, "_chunk_span", (self.progress, self.progress))
+        lo, hi = self._chunk_span
         # (kept in ``progress``, which only grows: the next chunk starts from there)
         self.progress = max(self.progress,
                             min(0.99, lo + (hi - lo) * min(max(float(fraction), 0.0), 1.0)))

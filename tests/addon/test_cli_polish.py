@@ -91,8 +91,12 @@ def test_json_progress_lines(scenes, tmp_path):
             if e["fraction"] == 0.0:
                 assert e["eta"] is None
             else:
-                want = e["elapsed"] * (1 - e["fraction"]) / e["fraction"]
-                assert e["eta"] == pytest.approx(want, abs=0.06 + 2e-3 * want)
+                f, t = e["fraction"], e["elapsed"]
+                want = t * (1 - f) / f
+                # the line's rounding: eta to 0.1, elapsed to 1e-3, the fraction to 1e-4
+                # (elapsed / f^2 of it: at small fractions the largest part)
+                tol = 0.05 + 5e-4 * (1 - f) / f + 5e-5 * (t + 5e-4) / f**2 + 1e-9
+                assert abs(e["eta"] - want) <= tol, (e, want, tol)
         assert progress[-1]["eta"] == 0.0
         stages = [e["stage"] for e in progress]
         assert set(stages) <= STAGES and stages[0] == "open" and stages[-1] == "save"

@@ -110,6 +110,7 @@ def compare(
     ours = {name: image_array(img) for name, img in images.items()}
     hidden = {result.object_names[i]: m for i, m in result.hidden.items()}
     emitting = {result.object_names[i]: m for i, m in result.emitting.items()}
+    coincident = {result.object_names[i]: m for i, m in result.coincident.items()}
     res_of = {name: (a.shape[1], a.shape[0]) for name, a in ours.items()}
     refs, cycles_time = [], []
     for seed in seeds:
@@ -122,10 +123,12 @@ def compare(
     a, b = refs
     # leave out emitting texels (sampled on an emissive triangle: the emission is copied, not
     # computed) and texels enclosed by geometry (the floor under a block: never visible; ours
-    # fills them from their visible neighbours on purpose)
+    # fills them from their visible neighbours on purpose) and texels on coincident faces
+    # (z-fighting: Cycles' value is its ray tie-break)
     emit_mask = {}
     for name in ours:
-        emit_mask[name] = ~emitting.get(name, False) & ~hidden.get(name, False)
+        emit_mask[name] = (~emitting.get(name, False) & ~hidden.get(name, False)
+                           & ~coincident.get(name, False))
     per_object = {
         name: relative_rmse_or_empty(ours[name], a[name], b[name], emit_mask[name])
         for name in sorted(ours)

@@ -24,13 +24,14 @@ non-zero is a row with its error line; one still running after ``--timeout`` sec
 killed and recorded as a timeout.
 
 Against Cycles (unless ``--no-cycles``), on the row's own Lightmap UVs (each row has its own
-unwrap): the masks of emitting texels and texels inside geometry are recomputed as
+unwrap): the masks of emitting texels, texels inside geometry and texels on coincident faces
+(z-fighting, where Cycles' value is its tie-break) are recomputed as
 ``bench/speed.py`` does (``baker_masks``), Cycles bakes COMBINED twice at ``--ref-samples``
 (seeds 1, 2) as the reference and once per ``--samples`` (seed 3) as its time-versus-error
 ladder, one child process each (``speed.cycles_bake``, cached in ``<out>/cycles_cache``,
 killed after ``--cycles-timeout``). The error is ``cycles_ref.relative_rmse``: relative RMSE
 against the mean of the two references with their noise subtracted, pooled over every
-covered texel that is neither emitting nor hidden; the Cycles time at our error is read off
+covered texel that is neither emitting, hidden nor coincident; the Cycles time at our error is read off
 the fit ``error = a t^-0.5`` to the ladder (``speed.cycles_fit`` / ``speed.crossover``).
 
 ``--keep`` keeps our outputs (EXRs, the baked copy, report.json, logs) in
@@ -125,7 +126,7 @@ def versus_cycles(run: dict, args, tmp: str) -> dict:
     res_of = {n: tuple(run["report"]["objects"][n]["resolution"]) for n in names}
     bpy.ops.wm.open_mainfile(filepath=run["blend"], load_ui=False, use_scripts=False)
     t0 = time.perf_counter()
-    emitting, hidden = speed.baker_masks(names, res_of)
+    emitting, hidden, coincident = speed.baker_masks(names, res_of)
     mask_seconds = time.perf_counter() - t0
     key = hashlib.sha256(
         f"real|{scene_key}|{uv_hash}|{sorted(res_of.items())}".encode()).hexdigest()[:20]
@@ -142,7 +143,7 @@ def versus_cycles(run: dict, args, tmp: str) -> dict:
     ladder = {s: cycles(s, speed.LADDER_SEED) for s in args.samples}
     mask = {}
     for n in names:
-        m = ~emitting[n] & ~hidden[n] & (ours[n][..., 3] >= 1.0 - 1e-6)
+        m = ~emitting[n] & ~hidden[n] & ~coincident[n] & (ours[n][..., 3] >= 1.0 - 1e-6)
         for c in ladder.values():
             m &= c["images"][n][..., 3] >= 1.0 - 1e-6
         mask[n] = m
@@ -161,7 +162,8 @@ def versus_cycles(run: dict, args, tmp: str) -> dict:
             "upper_bound": speed.upper_bound(ours_err), "error": ours_err,
             "n_texels": ours_err["n_texels"], "ref_noise_relative": ours_err["ref_noise_relative"],
             "masked": {"emitting": int(sum(m.sum() for m in emitting.values())),
-                       "hidden": int(sum(m.sum() for m in hidden.values()))},
+                       "hidden": int(sum(m.sum() for m in hidden.values())),
+                       "coincident": int(sum(m.sum() for m in coincident.values()))},
             "mask_seconds": mask_seconds,
             "reference": {"samples": args.ref_samples, "seeds": list(speed.REF_SEEDS),
                           "seconds": [r["seconds"] for r in refs],

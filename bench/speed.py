@@ -48,8 +48,11 @@ Per scene, every lightmap ``--resolution`` x ``--resolution`` texels:
 every Cycles bake (alpha 1), minus the *emitting* texels (sampled on an emissive triangle: the
 emission is copied, not computed, and would dominate the pooled figure) and the *hidden* texels
 (inside other geometry, e.g. the floor under a box: never visible, ours fills them from their
-visible neighbours on purpose). The CLI does not write those two masks, so they are recomputed
-exactly as the baker computes them (``BakeResult.emitting`` / ``.hidden``, the masks
+visible neighbours on purpose) and the *coincident* texels (on a face lying on another face
+that faces the same way, z-fighting: Cycles' value there is its ray tie-break, about half of
+them black, see ``core/coincident.py``). The CLI does not write those masks, so they are
+recomputed exactly as the baker computes them (``BakeResult.emitting`` / ``.hidden`` /
+``.coincident``, the masks
 ``compare_cycles.py`` uses): this process opens an output copy and runs the core once more on
 it, ``bridge.read_scene`` (the copy's Lightmap UVs as they are, no re-unwrap) and
 ``core.bake.bake`` with the draft preset (untimed). Both masks depend only on the geometry, the
@@ -389,8 +392,8 @@ def load_output(run: dict) -> tuple[str, dict]:
     return uv_hash, images
 
 
-def baker_masks(names: list[str], res_of: dict | None = None) -> tuple[dict, dict]:
-    """Our baker's emitting and hidden texel masks of the open output copy (see the module
+def baker_masks(names: list[str], res_of: dict | None = None) -> tuple[dict, dict, dict]:
+    """Our baker's emitting, hidden and coincident texel masks of the open output copy (see the module
     docstring): ``bridge.read_scene`` on the copy's UVs, then one draft ``core.bake.bake``.
     ``res_of`` (name -> (w, h)): the resolutions of the bake being scored; without it the
     copy's settings decide (a scene sized by the texel budget would be read at the fixed
@@ -398,7 +401,7 @@ def baker_masks(names: list[str], res_of: dict | None = None) -> tuple[dict, dic
 
     Returns
     -------
-    emitting, hidden : dict str -> (h, w) bool
+    emitting, hidden, coincident : dict str -> (h, w) bool
     """
     import radiosity_baker
     from radiosity_baker.addon import bridge, is_registered
@@ -417,12 +420,14 @@ def baker_masks(names: list[str], res_of: dict | None = None) -> tuple[dict, dic
     result = bake(scene, preset(MASK_PRESET))
     emitting = {result.object_names[i]: m for i, m in result.emitting.items()}
     hidden = {result.object_names[i]: m for i, m in result.hidden.items()}
+    coincident = {result.object_names[i]: m for i, m in result.coincident.items()}
     shape = {n: result.images[i].shape[:2] for i, n in enumerate(result.object_names)
              if i in result.images}
     for n in names:
         emitting.setdefault(n, np.zeros(shape[n], bool))
         hidden.setdefault(n, np.zeros(shape[n], bool))
-    return emitting, hidden
+        coincident.setdefault(n, np.zeros(shape[n], bool))
+    return emitting, hidden, coincident
 
 
 def _cycles_worker(argv) -> int:
@@ -573,7 +578,7 @@ def bench_scene(stem: str, args, tmp: str) -> dict:
                uv_hash=uv_hash, cycles_blend_from=base)
 
     bpy.ops.wm.open_mainfile(filepath=runs[base]["blend"], load_ui=False, use_scripts=False)
-    emitting, hidden = baker_masks(names)
+    emitting, hidden, coincident = baker_masks(names)
     for p, r in runs.items():
         counts = r["report"].get("hidden_texels", {})
         for n in names:
@@ -583,7 +588,8 @@ def bench_scene(stem: str, args, tmp: str) -> dict:
                 log("WARNING " + text)
                 res["warnings"].append(text)
     log(f"masks: {sum(int(m.sum()) for m in emitting.values())} emitting, "
-        f"{sum(int(m.sum()) for m in hidden.values())} hidden texels")
+        f"{sum(int(m.sum()) for m in hidden.values())} hidden, "
+        f"{sum(int(m.sum()) for m in coincident.values())} coincident texels")
 
     key = hashlib.sha256(
         f"{scene_key}|{uv_hash}|{sorted(res_of.items())}".encode()).hexdigest()[:20]
@@ -599,10 +605,10 @@ def bench_scene(stem: str, args, tmp: str) -> dict:
     refs = [cycles(args.ref_samples, seed) for seed in REF_SEEDS]
     ladder = {s: cycles(s, LADDER_SEED) for s in args.samples}
 
-    # one mask for every row: covered everywhere, neither emitting nor hidden
+    # one mask for every row: covered everywhere, neither emitting, hidden nor coincident
     mask = {}
     for n in names:
-        m = ~emitting[n] & ~hidden[n]
+        m = ~emitting[n] & ~hidden[n] & ~coincident[n]
         for imgs in [o[1] for o in outputs.values()] + [c["images"] for c in ladder.values()]:
             m &= imgs[n][..., 3] >= 1.0 - 1e-6
         mask[n] = m
@@ -614,7 +620,8 @@ def bench_scene(stem: str, args, tmp: str) -> dict:
     ref_noise = next(iter(pooled.values()))["ref_noise_relative"]
     res.update(n_texels=n_texels, ref_noise_relative=ref_noise,
                masked={"emitting": sum(int(m.sum()) for m in emitting.values()),
-                       "hidden": sum(int(m.sum()) for m in hidden.values())},
+                       "hidden": sum(int(m.sum()) for m in hidden.values()),
+                       "coincident": sum(int(m.sum()) for m in coincident.values())},
                reference={"samples": args.ref_samples, "seeds": list(REF_SEEDS),
                           "seconds": [r["seconds"] for r in refs],
                           "peak_mib": [r["peak_kib"] / KIB for r in refs]})
@@ -714,8 +721,9 @@ def markdown(results: dict, settings: dict) -> str:
             continue
         lines.append(
             f"{len(res['objects'])} objects, {res['triangles']} triangles, "
-            f"{res['n_texels']} texels compared ({res['masked']['emitting']} emitting and "
-            f"{res['masked']['hidden']} hidden left out); reference noise "
+            f"{res['n_texels']} texels compared ({res['masked']['emitting']} emitting, "
+            f"{res['masked']['hidden']} hidden and {res['masked'].get('coincident', 0)} "
+            "coincident left out); reference noise "
             f"{_pct(res['ref_noise_relative'])} %.")
         lines += ["", "| method | time (s): ours whole process, Cycles bake call | "
                   "rel. RMSE vs reference (%) | peak memory (MiB) | rays cast |",

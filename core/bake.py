@@ -20,6 +20,7 @@ from .gather import (
     regather,
     row_sums,
 )
+from .coincident import COINCIDENT_DISTANCE, coincident_pairs, coincident_samples
 from .hidden import backface_fraction, hidden_samples, tangent_frame
 from .hierarchy import CutGatherer, build_tree, nearest_distance
 from .hr import LinkSettings, build_operator, h_reference
@@ -62,6 +63,17 @@ REFINE_PROBES = 12  # points per patch at which the refinement looks for varying
 # which 16 stratified rays resolve (their pattern is the same at every point: smooth, not
 # noisy); the sky of the patches themselves keeps ``sky_rays``
 REFINE_SKY_RAYS = 16
+# patches of at most this many texels of the finest lightmap are not split further (a receiver
+# under a coarse ground, the underside of a track a metre above it, sees the ground's light
+# at its own texels' scale)
+REFINE_MIN_TEXELS = 4.0
+# larger patches get a probe point per this many texels of their own lightmap, up to
+# REFINE_PROBES_MAX points
+REFINE_PROBE_TEXELS = 8.0
+REFINE_PROBES_MAX = 1024
+# patches a refinement level may split at least, whatever refine_budget allows (a small scene
+# of a few large patches follows a shadow edge down like a large one)
+REFINE_BUDGET_MIN = 256
 PROBE_BLOCK = 16384  # patches probed at once by the refinement (progress between blocks)
 # hierarchical links: nodes of at most this many texels of the finest lightmap are not split
 # (Hanrahan's A_eps; the texel gather takes every texel's light from the patches itself)
@@ -162,11 +174,11 @@ def _texel_area(scene: Scene, valid: np.ndarray) -> np.ndarray:
     return per[scene.object_index]
 
 
-def _probe_light(patches, cand, lights, world, tracer, offset, diag, settings, rng):
-    """Direct light (emitters, lights, world; hidden points unlit) at the
-    :data:`REFINE_PROBES` stratified points of the patches ``cand``: ``(len(cand), q)``."""
+def _probe_light(patches, cand, lights, world, tracer, offset, diag, settings, rng,
+                 q=REFINE_PROBES):
+    """Direct light (emitters, lights, world; hidden points unlit) at ``q`` stratified points
+    of each of the patches ``cand``: ``(len(cand), q)``."""
     m = len(cand)
-    q = REFINE_PROBES
     uv = np.tile((r2_sequence(q) + 0.5) % 1.0, (m, 1))
     qp = point_in_triangles(np.repeat(patches.corners[cand], q, axis=0), uv)
     qn = np.repeat(patches.normal[cand], q, axis=0)
@@ -201,18 +213,30 @@ def _probe_light(patches, cand, lights, world, tracer, offset, diag, settings, r
     return H.sum(axis=1).reshape(m, q)
 
 
+def _probe_counts(area: np.ndarray, probe_area: np.ndarray) -> np.ndarray:
+    """Probe points per patch: :data:`REFINE_PROBES`, or one per ``probe_area`` on larger
+    patches (a power of two, at most :data:`REFINE_PROBES_MAX`)."""
+    want = np.maximum(area / np.maximum(probe_area, 1e-300), 1.0)
+    q = 2 ** np.ceil(np.log2(np.minimum(want, REFINE_PROBES_MAX))).astype(np.int64)
+    return np.maximum(q, REFINE_PROBES)
+
+
 def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng,
-                     candidates=None, check=None) -> np.ndarray:
+                     candidates=None, check=None, probe_area=None) -> np.ndarray:
     """Patches whose direct light changes strongly across them (shadow edges, contacts).
 
     The direct irradiance from emitters, lights and the world is evaluated at
     ``REFINE_PROBES`` stratified points of every patch (enough to catch the thin shadow strip
-    along a contact, which 3 points miss), and hidden points count as unlit; a patch whose
+    along a contact, which 3 points miss), more on patches larger than ``REFINE_PROBES``
+    times ``probe_area`` (``(m,)``, one point per that area: the thin shadow of a racetrack
+    on a ground patch hundreds of metres wide), and hidden points count as unlit; a patch whose
     values spread by more than
     ``settings.refine_spread`` of their mean (and by more than 1 % of the brightest patch) is
-    split. At most ``settings.refine_budget`` times the patch count are split per level, the
-    most varying first. The probes run in blocks of :data:`PROBE_BLOCK` patches, each followed
-    by ``check(fraction done)``.
+    split. At most ``settings.refine_budget`` times the patch count (or
+    :data:`REFINE_BUDGET_MIN`) are split per level, those
+    whose light varies by the most power first (spread times area: a large patch half in shadow
+    misplaces more light than a small one). The probes run in blocks of :data:`PROBE_BLOCK`
+    patches, each followed by ``check(fraction done)``.
 
     Returns
     -------
@@ -223,20 +247,29 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
     m = len(cand)
     if m == 0:
         return np.zeros(m_all, dtype=bool)
-    lum = np.empty((m, REFINE_PROBES))
-    for b0 in range(0, m, PROBE_BLOCK):
-        blk = cand[b0 : b0 + PROBE_BLOCK]
-        lum[b0 : b0 + len(blk)] = _probe_light(patches, blk, lights, world, tracer, offset,
-                                               diag, settings, rng)
-        if check is not None:
-            check(min(b0 + PROBE_BLOCK, m) / m)
-    spread = lum.max(axis=1) - lum.min(axis=1)
-    mean = lum.mean(axis=1)
+    q = (np.full(m, REFINE_PROBES) if probe_area is None
+         else _probe_counts(patches.area[cand], probe_area[cand]))
+    spread, mean = np.zeros(m), np.zeros(m)
+    total, done, brightest = float(q.sum()), 0.0, 0.0
+    for qb in np.unique(q):
+        # patches probed at ``qb`` points, in blocks of about PROBE_BLOCK x REFINE_PROBES points
+        rows = np.flatnonzero(q == qb)
+        step = max(PROBE_BLOCK * REFINE_PROBES // int(qb), 1)
+        for b0 in range(0, len(rows), step):
+            sel = rows[b0 : b0 + step]
+            lum = _probe_light(patches, cand[sel], lights, world, tracer, offset, diag,
+                               settings, rng, q=int(qb))
+            spread[sel] = lum.max(axis=1) - lum.min(axis=1)
+            mean[sel] = lum.mean(axis=1)
+            brightest = max(brightest, float(lum.max(initial=0.0)))
+            done += len(sel) * float(qb)
+            if check is not None:
+                check(done / total)
     score = spread / np.maximum(mean, 1e-300)
-    split = (score > settings.refine_spread) & (spread > 0.01 * lum.max(initial=0.0))
-    budget = int(settings.refine_budget * m_all)
+    split = (score > settings.refine_spread) & (spread > 0.01 * brightest)
+    budget = max(int(settings.refine_budget * m_all), REFINE_BUDGET_MIN)
     if split.sum() > budget:
-        order = np.argsort(-np.where(split, spread, -1.0))
+        order = np.argsort(-np.where(split, spread * patches.area[cand], -1.0))
         split = np.zeros(m, dtype=bool)
         split[order[:budget]] = True
     out = np.zeros(m_all, dtype=bool)
@@ -379,6 +412,24 @@ def _back_sides_in_use(scene: Scene, valid: np.ndarray, tris: np.ndarray, tracer
     enclosed_all = np.zeros(len(tris), dtype=bool)
     enclosed_all[cand] = enclosed
     return sees & (~enclosed_all | lit)
+
+
+def _coincident_faces(scene: Scene, valid: np.ndarray, report: BakeReport):
+    """Pairs of usable triangles lying on each other and facing the same way
+    (:func:`core.coincident.coincident_pairs`), with one warning per object that has them."""
+    tris = np.where(valid[:, None, None], scene.triangles, np.nan)
+    twins = coincident_pairs(tris, COINCIDENT_DISTANCE * scene.diagonal)
+    faces = np.unique(np.concatenate(twins))
+    if len(faces):
+        area, _ = triangle_areas_normals(scene.triangles[faces])
+        obj = scene.object_index[faces]
+        for oi in np.unique(obj):
+            report.warnings.append(
+                f"{scene.objects[oi].name}: {int((obj == oi).sum())} faces "
+                f"({area[obj == oi].sum():.3g} m²) lie on other faces facing the same way "
+                "(z-fighting); baked as lit from outside"
+            )
+    return twins
 
 
 def _with_back_sides(scene: Scene, valid: np.ndarray, settings: BakeSettings,
@@ -871,6 +922,7 @@ def bake(
     t_total = time.perf_counter()
     with _stage(report, "validate"):
         valid = _check_inputs(scene, settings, report)
+        twins = _coincident_faces(scene, valid, report)
         scene, valid = _with_back_sides(scene, valid, settings, report)
     geo = None
     key = None
@@ -895,6 +947,15 @@ def bake(
         report.rays.update({k: 0 for k in geo.rays})
         report.patches = len(geo.patches)
     result = shade(scene, settings, valid, geo, report, progress, solved=solved)
+    with _stage(report, "validate"):
+        for oi, ob in geo.objects.items():
+            pts = np.einsum("sk,skx->sx", ob.bary, scene.triangles[ob.tri])
+            flag = coincident_samples(pts, ob.tri, scene.triangles, twins)
+            if flag.any():
+                m = np.zeros(ob.h * ob.w, dtype=bool)
+                m[ob.samples.pixel[flag]] = True
+                result.coincident[oi] = m.reshape(ob.h, ob.w)
+                report.coincident_texels[scene.objects[oi].name] = int(flag.sum())
     report.rays["total"] = int(sum(v for k, v in report.rays.items() if k != "total"))
     report.timings["total"] = time.perf_counter() - t_total
     return result
@@ -928,24 +989,35 @@ def geometry(
         # refinement only adds patches: a scene already over the budget is refused before it
         hier = _check_memory(len(patches), settings, report)
     with _stage(report, "refine"):
-        # patches already smaller than a texel of their object are not split: the texel
+        # patches of at most REFINE_MIN_TEXELS texels of their object are not split: the texel
         # gather resolves their direct light itself (the refinement sharpens the indirect
-        # sources; in a large scene of small triangles it would cost more than the bake)
+        # sources; in a large scene of small triangles it would cost more than the bake).
+        # Level 0 probes every other patch, each later level only the children of the patches
+        # it split (the others were found even), so a large patch across a shadow is followed
+        # down to that size in a few cheap levels.
         texel_area = _texel_area(scene, valid)
-        levels = max(settings.refine_levels, 1)
+        baked = texel_area[texel_area > 0]
+        floor = REFINE_MIN_TEXELS * (float(baked.min()) if len(baked) else 0.0)
+        # (patches of objects without a lightmap, such as back sides, get the base probes)
+        probe_area = np.where(texel_area > 0, REFINE_PROBE_TEXELS * texel_area, np.inf)
+        candidates = patches.area > floor
+        report.skipped["patches_below_texel"] = int((~candidates).sum())
         for level in range(settings.refine_levels):
-            candidates = patches.area > texel_area[patches.tri]
-            report.skipped["patches_below_texel"] = int((~candidates).sum())
+            # level L's probes take half the remaining progress range (most work is level 0)
             split = _varying_patches(
                 patches, scene.lights, world, tracer, offset, diag, settings, rng,
-                candidates=candidates,
-                check=Span(progress, "patches", 0.05 * level / levels,
-                           0.05 * (level + 1) / levels),
+                candidates=candidates, probe_area=probe_area[patches.tri],
+                check=Span(progress, "patches", 0.05 * (1 - 0.5**level),
+                           0.05 * (1 - 0.5 ** (level + 1))),
             )
             if not split.any():
                 break
-            patches = refine_patches(patches, split)
-            report.patches_refined = report.patches_refined + int(split.sum())
+            patches = refine_patches(patches, split)  # the children come last
+            n_split = int(split.sum())
+            report.patches_refined = report.patches_refined + n_split
+            candidates = np.zeros(len(patches), dtype=bool)
+            candidates[len(patches) - 4 * n_split :] = True
+            candidates &= patches.area > floor
     with _stage(report, "patches"):
         m = len(patches)
         report.patches = m

@@ -333,7 +333,9 @@ class BakeSettings:
     patch_light_rays : int
         Shadow rays per patch sample point towards each soft light (the lights' first bounce).
     refine_levels : int
-        Times patches whose direct light varies strongly (shadow edges, contacts) are split.
+        Most times a patch whose direct light varies strongly (shadow edges, contacts) is
+        split in turn (each level splits only the children of the last one's splits, and
+        none below ``bake.REFINE_MIN_TEXELS`` texels).
     refine_spread : float
         Spread of a patch's direct light, relative to its mean, above which it is split.
     refine_budget : float
@@ -406,7 +408,7 @@ class BakeSettings:
     direct_rays: int = 16
     indirect_rays: int = 64
     patch_light_rays: int = 8
-    refine_levels: int = 2
+    refine_levels: int = 6
     refine_spread: float = 0.5
     refine_budget: float = 0.25
     sky_rays: int = 64
@@ -443,7 +445,7 @@ _PRESETS = {
         visibility_rays=8,
         direct_rays=16,
         indirect_rays=32,
-        refine_levels=1,
+        refine_levels=3,
         interpolate_tolerance=0.03,
     ),
     "default": dict(
@@ -452,7 +454,7 @@ _PRESETS = {
         visibility_rays=16,
         direct_rays=32,
         indirect_rays=64,
-        refine_levels=2,
+        refine_levels=6,
         interpolate_tolerance=0.01,
     ),
     "high": dict(
@@ -461,7 +463,7 @@ _PRESETS = {
         visibility_rays=32,
         direct_rays=64,
         indirect_rays=256,
-        refine_levels=3,
+        refine_levels=8,
         interpolate_tolerance=0.0,
         # (the hierarchical texel gather's cut: on the benchmark Cornell box at this preset
         # 1.32 % -> 1.21 % RMSE against Cycles for 4 % more time; link_eps 0.00125 on top
@@ -499,6 +501,7 @@ class BakeReport:
     memory: dict = field(default_factory=dict)
     seams: dict = field(default_factory=dict)
     hidden_texels: dict = field(default_factory=dict)
+    coincident_texels: dict = field(default_factory=dict)
     texels: dict = field(default_factory=dict)
     cache: dict = field(default_factory=dict)
     skipped: dict = field(default_factory=dict)
@@ -524,6 +527,9 @@ class BakeResult:
         neighbours when ``fix_hidden`` is set).
     emitting : dict of int -> (h, w) bool
         Texels sampled on an emissive triangle.
+    coincident : dict of int -> (h, w) bool
+        Texels on a face that lies on another face facing the same way (z-fighting,
+        :mod:`core.coincident`); baked as lit from outside.
     object_names : list of str
         ``scene.objects[i].name`` for the indices above.
     """
@@ -532,4 +538,5 @@ class BakeResult:
     report: BakeReport
     hidden: dict[int, np.ndarray] = field(default_factory=dict)
     emitting: dict[int, np.ndarray] = field(default_factory=dict)
+    coincident: dict[int, np.ndarray] = field(default_factory=dict)
     object_names: list[str] = field(default_factory=list)

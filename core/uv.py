@@ -200,7 +200,7 @@ def _unfold(pa, pb, pc, ua, ub, orient):
     return np.where((length > 0)[:, None], out, ua)
 
 
-def _triangles_overlap(a, b, eps):
+def triangles_overlap(a, b, eps):
     """Whether 2D triangles ``a[i]`` and ``b[i]`` (``(p, 3, 2)``) overlap by more than ``eps``.
 
     Separating-axis test on the six edge normals; touching triangles do not overlap.
@@ -274,7 +274,7 @@ def _overlapping(tri_uv, movers, others, eps):
     hit = np.zeros(len(pm), dtype=bool)
     for s in range(0, len(pm), _CHUNK):
         sl = slice(s, s + _CHUNK)
-        hit[sl] = _triangles_overlap(tri_uv[pm[sl]], tri_uv[po[sl]], eps)
+        hit[sl] = triangles_overlap(tri_uv[pm[sl]], tri_uv[po[sl]], eps)
     return pm[hit], po[hit]
 
 

@@ -2,10 +2,10 @@
 
 import numpy as np
 from radiosity_baker.core import Lights, preset
-from radiosity_baker.core.bake import _varying_patches
+from radiosity_baker.core.bake import _varying_patches, bake
 from radiosity_baker.core.patches import make_patches, refine_patches, triangle_areas_normals
 from radiosity_baker.core.rays import make_tracer
-from radiosity_baker.core.types import POINT, SQUARE
+from radiosity_baker.core.types import POINT, SQUARE, SUN
 
 from .scenes import RecordProgress, cornell_scene, quad_grid
 
@@ -56,7 +56,9 @@ def test_only_patches_across_a_shadow_edge_are_split():
 
 def test_patch_refinement_probes_in_blocks_report_progress(monkeypatch):
     # the refinement's probes run PROBE_BLOCK patches at a time with a progress check after
-    # each block: blocks of 7 patches give the same patches split as one block
+    # each block: blocks of 7 patches split the same patches as one block up to borderline
+    # ones (the probes' random light samples are drawn per block, so a patch whose spread is
+    # at the threshold may flip; measured 521 against 530 patches after three levels)
     from radiosity_baker.core import bake as core_bake
 
     scene = cornell_scene(n=2)
@@ -64,7 +66,76 @@ def test_patch_refinement_probes_in_blocks_report_progress(monkeypatch):
     monkeypatch.setattr(core_bake, "PROBE_BLOCK", 7)
     rec = RecordProgress()
     many = core_bake.bake(scene, preset("draft"), rec)
-    assert many.report.patches == one.report.patches
-    assert many.report.patches_refined == one.report.patches_refined > 0
+    assert abs(many.report.patches / one.report.patches - 1) < 0.03
+    assert one.report.patches_refined > 0
     probe = [f for s, f in rec.seen if s == "patches" and 0 < f < 0.05]
     assert len(set(probe)) > 10 and np.all(np.diff(probe) >= 0)
+
+
+def _plate_over_ground(ground_res=64, plate_res=16, W=0.3):
+    """A 12 m ground (2 triangles) under a 0.3 m x 4 m plate 0.5 m above it, lit by a sun from
+    straight above (the plate's shadow is a 0.3 m strip across both ground triangles)."""
+    from radiosity_baker.core import ObjectInfo, Scene
+
+    from .test_lights import lights
+
+    ground = quad_grid([-6, -6, 0], [12, 0, 0], [0, 12, 0], 1)
+    top = quad_grid([-W / 2, -2, 0.5], [W, 0, 0], [0, 4, 0], 1)
+    under = quad_grid([-W / 2, -2, 0.5], [0, 4, 0], [W, 0, 0], 1)  # faces the ground
+    uv = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 1)[:, :, :2]
+    parts = [("Ground", ground, (ground_res, ground_res)), ("Top", top, (4, 4)),
+             ("Under", under, (plate_res, plate_res))]
+    tris = np.concatenate([p[1] for p in parts])
+    return Scene(
+        triangles=tris,
+        albedo=np.full((len(tris), 3), 0.7),
+        emission=np.zeros((len(tris), 3)),
+        object_index=np.repeat(np.arange(3), [len(p[1]) for p in parts]),
+        uvs=np.concatenate([uv] * 3),
+        objects=[ObjectInfo(p[0], True, p[2]) for p in parts],
+        lights=lights(kind=[SUN], direction=[[0, 0, -1.0]], color=[[3.0] * 3]),
+    )
+
+
+def test_a_thin_shadow_on_a_large_patch_is_found_and_followed_down():
+    # with REFINE_PROBES points on each of the ground's two 72 m^2 patches the 0.3 m shadow
+    # strip is missed; one probe per 8 ground texels finds it, and the later levels split only
+    # the children that straddle it
+    from radiosity_baker.core import bake as core_bake
+
+    scene = _plate_over_ground()
+    # (the ground's two triangles stay whole; with 6 patches the per-level budget would allow
+    # one split)
+    settings = preset("default", patch_size=20.0, refine_budget=1.0)
+    patches = core_bake.make_patches(scene.triangles, scene.albedo, scene.emission, 20.0)
+    args = (patches, scene.lights, np.zeros(3), make_tracer(scene.triangles), 1e-6, 17.0,
+            settings, np.random.default_rng(0))
+    assert not _varying_patches(*args)[:2].any()
+    texel = 12.0 / 64
+    per_probe = np.full(len(patches), core_bake.REFINE_PROBE_TEXELS * texel**2)
+    assert _varying_patches(*args, probe_area=per_probe)[:2].all()
+    deep = core_bake.bake(scene, settings)
+    one = core_bake.bake(scene, preset("default", patch_size=20.0, refine_budget=1.0,
+                                       refine_levels=1))
+    assert one.report.patches_refined >= 2
+    # later levels split only children across the strip's two edges (a few per level and
+    # triangle), not every child
+    extra = deep.report.patches_refined - one.report.patches_refined
+    assert 0 < extra < 8 * (settings.refine_levels - 1) * 2
+
+
+def test_the_underside_of_a_plate_sees_the_shadowed_ground_as_fine_patches_do():
+    # the plate's underside gathers the ground right below it, which its own shadow darkens:
+    # the refined coarse ground must give it about the light a uniformly fine ground gives
+    # (0.5 m and 0.25 m patches agree within 1.3 %), where the two unrefined ground patches'
+    # sunlit mean gives +45 %
+    scene = _plate_over_ground(W=1.0)
+    i = scene.objects.index(next(o for o in scene.objects if o.name == "Under"))
+
+    def under(**kw):
+        img = bake(scene, preset("default", **kw)).images[i]
+        return img[..., :3][img[..., 3] > 0].mean()
+
+    ref = under(patch_size=0.5, refine_levels=0, solver="dense")
+    assert abs(under(patch_size=20.0, refine_levels=0) / ref - 1) > 0.3
+    assert abs(under(patch_size=20.0) / ref - 1) < 0.1

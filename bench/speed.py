@@ -393,8 +393,8 @@ def load_output(run: dict) -> tuple[str, dict]:
 
 
 def baker_masks(names: list[str], res_of: dict | None = None) -> tuple[dict, dict, dict]:
-    """Our baker's emitting, hidden and coincident texel masks of the open output copy (see the module
-    docstring): ``bridge.read_scene`` on the copy's UVs, then one draft ``core.bake.bake``.
+    """Our baker's emitting, hidden and coincident texel masks of the open output copy (see the
+    module docstring): ``bridge.read_scene`` on the copy's UVs, then one draft ``core.bake.bake``.
     ``res_of`` (name -> (w, h)): the resolutions of the bake being scored; without it the
     copy's settings decide (a scene sized by the texel budget would be read at the fixed
     density instead: truck_town at 32 texels/m took 24 GB and was killed).

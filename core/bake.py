@@ -11,6 +11,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from .adaptive import adaptive_evaluate, replay
+from .coincident import COINCIDENT_DISTANCE, coincident_pairs, coincident_samples
 from .dilate import dilate
 from .formfactor import patch_factor_matrix, visibility_matrix
 from .gather import (
@@ -20,7 +21,6 @@ from .gather import (
     regather,
     row_sums,
 )
-from .coincident import COINCIDENT_DISTANCE, coincident_pairs, coincident_samples
 from .hidden import backface_fraction, hidden_samples, tangent_frame
 from .hierarchy import CutGatherer, build_tree, nearest_distance
 from .hr import LinkSettings, build_operator, h_reference

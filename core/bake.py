@@ -66,7 +66,7 @@ REFINE_SKY_RAYS = 16
 # patches of at most this many texels of the finest lightmap are not split further (a receiver
 # under a coarse ground, the underside of a track a metre above it, sees the ground's light
 # at its own texels' scale)
-REFINE_MIN_TEXELS = 4.0
+REFINE_MIN_TEXELS = 16.0
 # larger patches get a probe point per this many texels of their own lightmap, up to
 # REFINE_PROBES_MAX points
 REFINE_PROBE_TEXELS = 8.0

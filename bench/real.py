@@ -252,8 +252,9 @@ def markdown(rows: list[dict], settings: dict) -> str:
         "whole process (a timeout row: the limit it was killed at), memory = its peak RSS; "
         "texels = sum of the lightmaps' w x h, rays = report.json `rays.total`. Error: "
         "relative RMSE against the mean of two Cycles COMBINED bakes on the row's own "
-        "Lightmap UVs, their noise subtracted (`cycles_ref.relative_rmse`), emitting texels "
-        "and texels inside geometry left out; Cycles time = the bake call; \"Cycles at equal "
+        "Lightmap UVs, their noise subtracted (`cycles_ref.relative_rmse`), emitting texels, "
+        "texels inside geometry and texels on coincident faces (z-fighting) left out; Cycles "
+        "time = the bake call; \"Cycles at equal "
         "error\": the fit error = a t^-0.5 to its ladder. "
         f"Machine: {settings['machine']}.",
         "",

@@ -18,6 +18,7 @@ import numpy as np
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
 from ..core import atlas as _atlas  # noqa: TID252
 from ..core import encode as _encode  # noqa: TID252
+from ..core.principled import diffuse_weight  # noqa: TID252
 from ..core.textures import (  # noqa: TID252
     CLIP,
     CLOSEST,
@@ -825,7 +826,17 @@ def _closure(node, mat_name: str, notes: list, depth: int = 0) -> tuple[_Color, 
         if metallic > 0 or transmission > 0:
             notes.append("is metallic or transmissive: baked as a diffuse surface with its "
                          "Base Color")
-        return base, emission
+        # the diffuse lobe keeps what the specular layer does not reflect (core.principled)
+        layer = {}
+        for name, default in (("Roughness", 0.5), ("IOR", 1.5), ("Specular IOR Level", 0.5)):
+            sock = node.inputs.get(name)
+            layer[name] = default if sock is None else float(sock.default_value)
+            if sock is not None and sock.is_linked:
+                notes.append(f"has a node link on {name}: its specular layer is taken at the "
+                             f"socket's own value {layer[name]:.3g}")
+        weight = float(diffuse_weight(layer["Roughness"], layer["IOR"],
+                                      layer["Specular IOR Level"]))
+        return base.weighted(weight), emission
     if kind == "ShaderNodeBsdfDiffuse":
         return _color_input(node.inputs.get("Color"), "Diffuse Color"), np.zeros(3)
     if kind == "ShaderNodeEmission":
@@ -854,7 +865,9 @@ def _closure(node, mat_name: str, notes: list, depth: int = 0) -> tuple[_Color, 
 def material_info(mat) -> MaterialInfo:
     """Albedo (constant + scaled image texture), emission and warnings of one material.
 
-    Supported: Principled BSDF (Base Color; Emission Color x Emission Strength), Diffuse BSDF
+    Supported: Principled BSDF (Base Color times the diffuse weight its specular layer leaves,
+    :func:`core.principled.diffuse_weight` of its Roughness, IOR and Specular IOR Level;
+    Emission Color x Emission Strength), Diffuse BSDF
     (Color), Emission (Color x Strength, albedo 0), and Add / Mix Shaders (constant factor) of
     those (Mix: ``(1 - f)`` of its first shader plus ``f`` of its second). A colour input may
     be a constant, an RGB node, an Image Texture (flat projection, its Vector from nothing,

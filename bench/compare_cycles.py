@@ -127,8 +127,9 @@ def compare(
     # (z-fighting: Cycles' value is its ray tie-break)
     emit_mask = {}
     for name in ours:
-        emit_mask[name] = (~emitting.get(name, False) & ~hidden.get(name, False)
-                           & ~coincident.get(name, False))
+        emit_mask[name] = ~emitting.get(name, False) & ~hidden.get(name, False)
+        if name in coincident:
+            emit_mask[name] = emit_mask[name] & ~coincident[name]
     per_object = {
         name: relative_rmse_or_empty(ours[name], a[name], b[name], emit_mask[name])
         for name in sorted(ours)

@@ -63,9 +63,11 @@ REFINE_PROBES = 12  # points per patch at which the refinement looks for varying
 # which 16 stratified rays resolve (their pattern is the same at every point: smooth, not
 # noisy); the sky of the patches themselves keeps ``sky_rays``
 REFINE_SKY_RAYS = 16
-# patches of at most this many texels of the finest lightmap are not split further (a receiver
-# under a coarse ground, the underside of a track a metre above it, sees the ground's light
-# at its own texels' scale)
+# the first REFINE_FINE_LEVELS levels split patches down to a texel of their own lightmap (at
+# most REFINE_MIN_TEXELS texels of the finest one); later levels only patches larger than
+# REFINE_MIN_TEXELS texels of the finest lightmap (a receiver over a coarse ground, the
+# underside of a track a metre above it, sees the ground's light at its own texels' scale)
+REFINE_FINE_LEVELS = 2
 REFINE_MIN_TEXELS = 16.0
 # larger patches get a probe point per this many texels of their own lightmap, up to
 # REFINE_PROBES_MAX points
@@ -989,18 +991,21 @@ def geometry(
         # refinement only adds patches: a scene already over the budget is refused before it
         hier = _check_memory(len(patches), settings, report)
     with _stage(report, "refine"):
-        # patches of at most REFINE_MIN_TEXELS texels of their object are not split: the texel
-        # gather resolves their direct light itself (the refinement sharpens the indirect
-        # sources; in a large scene of small triangles it would cost more than the bake).
+        # patches of at most a texel of their object (of REFINE_MIN_TEXELS finest texels after
+        # REFINE_FINE_LEVELS levels) are not split: the texel gather resolves their direct
+        # light itself (the refinement sharpens the indirect sources; in a large scene of
+        # small triangles it would cost more than the bake).
         # Level 0 probes every other patch, each later level only the children of the patches
         # it split (the others were found even), so a large patch across a shadow is followed
         # down to that size in a few cheap levels.
         texel_area = _texel_area(scene, valid)
         baked = texel_area[texel_area > 0]
-        floor = REFINE_MIN_TEXELS * (float(baked.min()) if len(baked) else 0.0)
+        finest = float(baked.min()) if len(baked) else 0.0
+        deep_floor = REFINE_MIN_TEXELS * finest
+        floor = np.minimum(texel_area, deep_floor)
         # (patches of objects without a lightmap, such as back sides, get the base probes)
         probe_area = np.where(texel_area > 0, REFINE_PROBE_TEXELS * texel_area, np.inf)
-        candidates = patches.area > floor
+        candidates = patches.area > floor[patches.tri]
         report.skipped["patches_below_texel"] = int((~candidates).sum())
         for level in range(settings.refine_levels):
             # level L's probes take half the remaining progress range (most work is level 0)
@@ -1017,7 +1022,9 @@ def geometry(
             report.patches_refined = report.patches_refined + n_split
             candidates = np.zeros(len(patches), dtype=bool)
             candidates[len(patches) - 4 * n_split :] = True
-            candidates &= patches.area > floor
+            if level + 1 >= REFINE_FINE_LEVELS:
+                floor = np.full_like(floor, deep_floor)
+            candidates &= patches.area > floor[patches.tri]
     with _stage(report, "patches"):
         m = len(patches)
         report.patches = m

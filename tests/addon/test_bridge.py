@@ -9,6 +9,7 @@ import pytest
 from mathutils import Matrix, Vector
 from radiosity_baker.addon import bridge
 from radiosity_baker.core import BakeReport, BakeResult, InputError
+from radiosity_baker.core.principled import diffuse_weight
 from radiosity_baker.core.types import AREA, DISK, POINT, RECTANGLE, SPOT, SUN
 from radiosity_baker.core.uv import resolution_for_area
 
@@ -152,8 +153,12 @@ def test_materials_from_nodes(world):
 
     albedo, emission = values("Cube")  # Diffuse BSDF
     assert np.allclose(albedo, [0.5, 0.6, 0.7]) and np.allclose(emission, 0)
-    albedo, emission = values("Lamp")  # Principled BSDF: Base Color, Emission Color x Strength
-    assert np.allclose(albedo, [0.2, 0.3, 0.4]) and np.allclose(emission, [4.0, 2.0, 1.0])
+    # Principled BSDF: Base Color times the diffuse weight of its default specular layer,
+    # Emission Color x Strength
+    albedo, emission = values("Lamp")
+    w = float(diffuse_weight(0.5, 1.5, 0.5))
+    assert np.allclose(albedo, np.array([0.2, 0.3, 0.4]) * w)
+    assert np.allclose(emission, [4.0, 2.0, 1.0])
     albedo, emission = values("Spot")  # Emission shader: no reflection
     assert np.allclose(albedo, 0) and np.allclose(emission, [0.0, 2.0, 0.0])
     albedo, emission = values("Box")  # no material

@@ -5,6 +5,7 @@ import bpy
 import numpy as np
 import pytest
 from radiosity_baker.addon import bridge, pipeline
+from radiosity_baker.core.principled import diffuse_weight
 from radiosity_baker.core.textures import CLIP, CLOSEST, LINEAR, REPEAT
 
 SQUARE_UV = [(0, 0), (1, 0), (1, 1), (0, 1)]
@@ -56,6 +57,9 @@ def _textured(name, img, uv_map=None, extension="REPEAT", interpolation="Linear"
     mat = bpy.data.materials.new(name)
     nt = mat.node_tree
     bsdf = nt.nodes["Principled BSDF"]
+    # no specular layer: these tests are about the texture (the layer's diffuse weight is
+    # tested against Cycles in test_principled.py)
+    bsdf.inputs["Specular IOR Level"].default_value = 0.0
     tex = nt.nodes.new("ShaderNodeTexImage")
     tex.image = img
     tex.extension = extension
@@ -247,7 +251,10 @@ def _mix_material(name, kind, first, second, factor=0.5):
 
 
 DIFFUSE = ("ShaderNodeBsdfDiffuse", {"Color": (0.2, 0.4, 0.6, 1.0)})
-PRINCIPLED = ("ShaderNodeBsdfPrincipled", {"Base Color": (0.8, 0.4, 0.2, 1.0)})
+# (rough and a weaker specular layer: its diffuse weight, 0.9932, scales the Base Color)
+PRINCIPLED = ("ShaderNodeBsdfPrincipled", {"Base Color": (0.8, 0.4, 0.2, 1.0),
+                                           "Roughness": 1.0, "Specular IOR Level": 0.25})
+W = float(diffuse_weight(1.0, 1.5, 0.25))
 EMISSION = ("ShaderNodeEmission", {"Color": (1.0, 0.5, 0.0, 1.0), "Strength": 3.0})
 
 
@@ -255,10 +262,11 @@ EMISSION = ("ShaderNodeEmission", {"Color": (1.0, 0.5, 0.0, 1.0), "Strength": 3.
     "kind, first, second, factor, albedo, emission",
     [
         ("ShaderNodeAddShader", DIFFUSE, EMISSION, None, [0.2, 0.4, 0.6], [3.0, 1.5, 0.0]),
-        ("ShaderNodeAddShader", EMISSION, PRINCIPLED, None, [0.8, 0.4, 0.2], [3.0, 1.5, 0.0]),
+        ("ShaderNodeAddShader", EMISSION, PRINCIPLED, None, [0.8 * W, 0.4 * W, 0.2 * W],
+         [3.0, 1.5, 0.0]),
         # Mix: (1 - f) of the first shader, f of the second
         ("ShaderNodeMixShader", PRINCIPLED, EMISSION, 0.25,
-         [0.6, 0.3, 0.15], [0.75, 0.375, 0.0]),
+         [0.6 * W, 0.3 * W, 0.15 * W], [0.75, 0.375, 0.0]),
         ("ShaderNodeMixShader", EMISSION, DIFFUSE, 0.25, [0.05, 0.1, 0.15], [2.25, 1.125, 0.0]),
         ("ShaderNodeMixShader", DIFFUSE, (None, {}), 0.5, [0.1, 0.2, 0.3], [0, 0, 0]),
     ],
@@ -375,7 +383,8 @@ def test_linked_duplicates_bake_their_own_lightmaps(addon, build):
     for obj, px in ((a, pa), (b, pb)):
         x = world[ok] + np.array(obj.location)
         r = np.linalg.norm(x - np.array(light.location), axis=1)
-        expect = 0.5 / np.pi * 100.0 / (4 * np.pi * r**2) * (1.0 / r)
+        albedo = 0.5 * float(diffuse_weight(0.5, 1.5, 0.5))  # the default Principled layer
+        expect = albedo / np.pi * 100.0 / (4 * np.pi * r**2) * (1.0 / r)
         got = px.reshape(-1, 4)[ok]
         assert (got[:, 3] == 1).all()
         np.testing.assert_allclose(got[:, 0], expect, rtol=0.03)

@@ -392,8 +392,12 @@ texel (uniformly; measured in bpy 5.0.1: its film's pixel filter and width do no
 the pixel differentials it jitters by are half a texel)."""
 TEXEL_MAX_STEPS = 8
 """Most filter points per axis and lightmap texel (64 lookups per texel)."""
-TEXEL_BUDGET = 4_000_000
-"""Most lookups one call of :func:`texel_mean` makes (the point counts are lowered to fit)."""
+TEXEL_BUDGET = 16_000_000
+"""Most lookups one call of :func:`texel_mean` makes (the point counts are lowered to fit).
+Measured on truck_town's skirt (250k texels of 4 m over a grass texture of 1.6 cm pixels,
+repeated 128 times): 4M lookups (4 x 4 points a texel) 2.4 s and 7.2 % per texel against
+Cycles' 256-sample DIFFUSE COLOR bake, 16M (the 8 x 8 cap) 7.1 s and 4.8 %, 64M with a
+16 x 16 cap 27 s and 3.9 % (Cycles' own noise about 2 %)."""
 
 
 def filter_points(k: int, width: float = TEXEL_JITTER) -> np.ndarray:

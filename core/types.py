@@ -334,8 +334,9 @@ class BakeSettings:
         Shadow rays per patch sample point towards each soft light (the lights' first bounce).
     refine_levels : int
         Most times a patch whose direct light varies strongly (shadow edges, contacts) is
-        split in turn (each level splits only the children of the last one's splits, and
-        none below ``bake.REFINE_MIN_TEXELS`` texels).
+        split in turn (each level splits only the children of the last one's splits; the
+        first ``bake.REFINE_FINE_LEVELS`` down to a texel of the patch's lightmap, later ones
+        down to ``bake.REFINE_MIN_TEXELS`` texels of the finest lightmap).
     refine_spread : float
         Spread of a patch's direct light, relative to its mean, above which it is split.
     refine_budget : float

@@ -55,9 +55,10 @@ recomputed exactly as the baker computes them (``BakeResult.emitting`` / ``.hidd
 ``.coincident``, the masks
 ``compare_cycles.py`` uses): this process opens an output copy and runs the core once more on
 it, ``bridge.read_scene`` (the copy's Lightmap UVs as they are, no re-unwrap) and
-``core.bake.bake`` with the draft preset (untimed). Both masks depend only on the geometry, the
+``core.bake.bake`` with the draft preset (untimed). The masks depend only on the geometry, the
 materials and the UVs, not on the preset: the emitting mask is the rasterised triangle's
-emission, the hidden test uses fixed stratified ray directions and no random numbers. As a
+emission, the hidden test uses fixed stratified ray directions and no random numbers, the
+coincident one is geometry alone. As a
 check, each preset's ``report.json`` ``hidden_texels`` counts must equal the mask's (a
 mismatch is printed and stored in the JSON).
 

@@ -6,6 +6,7 @@ Everything that is read from or written to Blender data goes through bulk ``fore
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import uuid
@@ -18,7 +19,7 @@ import numpy as np
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
 from ..core import atlas as _atlas  # noqa: TID252
 from ..core import encode as _encode  # noqa: TID252
-from ..core.principled import diffuse_weight  # noqa: TID252
+from ..core.principled import diffuse_weight, specular_mean  # noqa: TID252
 from ..core.textures import (  # noqa: TID252
     CLIP,
     CLOSEST,
@@ -598,6 +599,10 @@ class MaterialInfo:
     emission : (3,) float
         Emitted radiance L_e.
     warning : str or None
+    pass_offset, pass_scale : (3,) float or None
+        The albedo the surface passes light on to others with, ``pass_offset + pass_scale x
+        texture`` (a Principled BSDF adds what its specular layer reflects,
+        :func:`core.principled.transport_extra`); None: the albedo.
     """
 
     offset: np.ndarray
@@ -605,6 +610,14 @@ class MaterialInfo:
     texture: TextureRef | None
     emission: np.ndarray
     warning: str | None = None
+    pass_offset: np.ndarray | None = None
+    pass_scale: np.ndarray | None = None
+
+    def passed_on(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(offset, scale)`` of the albedo the surface passes light on with."""
+        if self.pass_offset is None:
+            return self.offset, self.scale
+        return self.pass_offset, self.pass_scale
 
 
 class _Unsupported(Exception):
@@ -812,8 +825,10 @@ def _const_input(node, name: str, default: float | None = None):
     return float(sock.default_value)
 
 
-def _closure(node, mat_name: str, notes: list, depth: int = 0) -> tuple[_Color, np.ndarray]:
-    """Albedo and emission of the shader ``node`` (Add and Mix Shaders are followed)."""
+def _closure(node, mat_name: str, notes: list,
+             depth: int = 0) -> tuple[_Color, _Color, np.ndarray]:
+    """Albedo, the albedo light is passed on with (:class:`MaterialInfo`) and emission of
+    the shader ``node`` (Add and Mix Shaders are followed)."""
     if depth > 16:
         raise _Unsupported("has too deep a shader tree")
     kind = node.bl_idname
@@ -834,31 +849,38 @@ def _closure(node, mat_name: str, notes: list, depth: int = 0) -> tuple[_Color, 
             if sock is not None and sock.is_linked:
                 notes.append(f"has a node link on {name}: its specular layer is taken at the "
                              f"socket's own value {layer[name]:.3g}")
-        weight = float(diffuse_weight(layer["Roughness"], layer["IOR"],
-                                      layer["Specular IOR Level"]))
-        return base.weighted(weight), emission
+        params = (layer["Roughness"], layer["IOR"], layer["Specular IOR Level"])
+        weight = float(diffuse_weight(*params))
+        # what it passes on: the diffuse lobe's hemispherical share and the specular layer's
+        # reflection, both as diffuse light (core.principled)
+        e_mean = float(specular_mean(*params))
+        passed = _add_colors(base.weighted(1.0 - e_mean), _Color.const(np.full(3, e_mean)),
+                             "Principled BSDF")
+        return base.weighted(weight), passed, emission
     if kind == "ShaderNodeBsdfDiffuse":
-        return _color_input(node.inputs.get("Color"), "Diffuse Color"), np.zeros(3)
+        color = _color_input(node.inputs.get("Color"), "Diffuse Color")
+        return color, color, np.zeros(3)
     if kind == "ShaderNodeEmission":
         emission = _const_input(node, "Color") * _const_input(node, "Strength", 1.0)
-        return _Color.const(np.zeros(3)), emission
+        return _Color.const(np.zeros(3)), _Color.const(np.zeros(3)), emission
     if kind in ("ShaderNodeAddShader", "ShaderNodeMixShader"):
         if kind == "ShaderNodeMixShader":
             f = _factor(node, node.inputs[0], "Mix Shader")
             weights, socks = (1.0 - f, f), (node.inputs[1], node.inputs[2])
         else:
             weights, socks = (1.0, 1.0), (node.inputs[0], node.inputs[1])
-        albedo, emission = _Color.const(np.zeros(3)), np.zeros(3)
+        albedo, passed, emission = _Color.const(np.zeros(3)), _Color.const(np.zeros(3)), np.zeros(3)
         for w, sock in zip(weights, socks, strict=True):
             if not sock.is_linked or w == 0:
                 continue  # an empty shader socket adds nothing
             child, _ = _from_node(sock, f"'{node.name}'")
             if child is None:
                 continue
-            a, e = _closure(child, mat_name, notes, depth + 1)
+            a, t, e = _closure(child, mat_name, notes, depth + 1)
             albedo = _add_colors(albedo, a.weighted(w), "shaders")
+            passed = _add_colors(passed, t.weighted(w), "shaders")
             emission = emission + w * e
-        return albedo, emission
+        return albedo, passed, emission
     raise _Unsupported(f"uses a '{node.name}' ({kind}) shader, which is not supported")
 
 
@@ -895,7 +917,7 @@ def material_info(mat) -> MaterialInfo:
         return fall(reason)
     notes: list[str] = []
     try:
-        albedo, emission = _closure(node, mat.name, notes)
+        albedo, passed, emission = _closure(node, mat.name, notes)
     except _Unsupported as e:
         return fall(str(e))
     tex = albedo.texture
@@ -910,7 +932,8 @@ def material_info(mat) -> MaterialInfo:
     if notes:
         warning = f"material '{mat.name}' " + "; ".join(dict.fromkeys(notes))
     return MaterialInfo(albedo.offset, scale, tex, np.asarray(emission, dtype=np.float64),
-                        warning)
+                        warning, passed.offset,
+                        passed.scale if tex is not None else zero.copy())
 
 
 def _is_srgb_bytes(image) -> bool:
@@ -1251,6 +1274,7 @@ def read_scene(
     uv_area_cache: dict[int, float] = {}
     ignored = 0
     tri_parts, alb_parts, emi_parts, idx_parts, uv_parts = [], [], [], [], []
+    pass_parts, pass_scale_parts = [], []
     scale_parts, tex_parts, tex_uv_parts, normal_parts = [], [], [], []
     texture_index: dict[tuple, int] = {}  # TextureRef.key() -> index into texture_refs
     texture_refs: list[TextureRef] = []
@@ -1344,6 +1368,8 @@ def read_scene(
         albedo_table = np.empty((n_slots, 3))
         emission_table = np.empty((n_slots, 3))
         scale_table = np.zeros((n_slots, 3))
+        pass_table = np.empty((n_slots, 3))
+        pass_scale_table = np.zeros((n_slots, 3))
         tex_table = np.full(n_slots, -1, dtype=np.int64)
         for k, mat in enumerate(mats or [None]):
             mkey = mat.original.as_pointer() if mat is not None else 0
@@ -1353,6 +1379,7 @@ def read_scene(
                     info.warnings.append(material_cache[mkey].warning)
             m_info = material_cache[mkey]
             albedo_table[k], emission_table[k] = m_info.offset, m_info.emission
+            pass_table[k], pass_scale_table[k] = m_info.passed_on()
             if m_info.texture is not None:
                 tkey = m_info.texture.key()
                 if tkey not in texture_index:
@@ -1396,6 +1423,8 @@ def read_scene(
         info.objects.append(ReadObject(name, original, bake, n, is_instance))
         tri_parts.append(world)
         alb_parts.append(albedo_table[slot])
+        pass_parts.append(pass_table[slot])
+        pass_scale_parts.append(pass_scale_table[slot])
         emi_parts.append(emission_table[slot])
         idx_parts.append(np.full(n, oi, dtype=np.int64))
         uv_parts.append(uvs)
@@ -1430,6 +1459,8 @@ def read_scene(
             "the scene has no emitters: add a light, give a material an Emission Strength "
             "above 0 or give the world a colour"
         )
+    # the albedo light is passed on with (a Principled BSDF's specular layer adds to it)
+    passed = np.clip(np.nan_to_num(np.concatenate(pass_parts)), 0.0, 1.0)
     textures = None
     if texture_refs:
         pixels: dict[int, np.ndarray] = {}
@@ -1449,6 +1480,10 @@ def read_scene(
         )
         # code that ignores the textures still gets each triangle's mean colour
         albedo = triangle_mean(textures, fallback=albedo)
+        passed = np.clip(triangle_mean(
+            dataclasses.replace(textures, tri_offset=passed,
+                                tri_scale=np.concatenate(pass_scale_parts)),
+            fallback=passed), 0.0, 1.0)
     scene = Scene(
         triangles=np.concatenate(tri_parts),
         albedo=albedo,
@@ -1461,6 +1496,7 @@ def read_scene(
         warnings=list(info.warnings),
         textures=textures,
         shading_normals=np.concatenate(normal_parts),
+        passed_on=passed,
     )
     return scene, info
 

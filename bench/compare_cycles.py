@@ -64,9 +64,8 @@ def cached_cycles(names, samples, seed, res_of, scene_key: str = ""):
     The key covers the UVs and object matrices, resolution, samples, seed and ``scene_key``
     (pass a hash of everything else that changes the picture: the .blend file's bytes).
     """
-    key = f"{scene_key}{_uv_hash(names)}_{samples}_{seed}_" + "_".join(
-        f"{w}x{h}" for _, (w, h) in sorted(res_of.items())
-    )
+    key = (f"v{cycles_ref.REFERENCE_VERSION}_{scene_key}{_uv_hash(names)}_{samples}_{seed}_"
+           + "_".join(f"{w}x{h}" for _, (w, h) in sorted(res_of.items())))
     path = os.path.join(CACHE, key + ".npz")
     if os.path.exists(path):
         data = np.load(path)

@@ -41,6 +41,11 @@ class _Restore:
         self._saved.clear()
 
 
+# version of the reference settings below, part of every cache key of a Cycles bake (2: Filter
+# Glossy off)
+REFERENCE_VERSION = 2
+
+
 def _reference_settings(rs: _Restore, scene, samples: int, seed: int, max_bounces: int) -> None:
     """Reference-grade, unbiased Cycles settings (all reverted by ``rs.restore()``)."""
     rs.set(scene.render, "engine", "CYCLES")
@@ -59,6 +64,10 @@ def _reference_settings(rs: _Restore, scene, samples: int, seed: int, max_bounce
     rs.set(cy, "transmission_bounces", int(max_bounces))
     rs.set(cy, "transparent_max_bounces", int(max_bounces))
     rs.set(cy, "light_sampling_threshold", 0.0)
+    # Filter Glossy (default 1) blurs glossy closures after a diffuse bounce: a rougher lobe
+    # reflects less (its grazing Fresnel gain falls), so light a Principled wall passes on
+    # by its specular layer was lost (a closed room of roughness 0.3: 11 % darker)
+    rs.set(cy, "blur_glossy", 0.0)
     # "Classic" Owen-scrambled Sobol: independent per-texel noise (blue noise would correlate
     # neighbouring texels, which the per-texel variance estimate of relative_rmse assumes not).
     rs.set(cy, "sampling_pattern", "TABULATED_SOBOL")

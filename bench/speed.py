@@ -593,7 +593,8 @@ def bench_scene(stem: str, args, tmp: str) -> dict:
         f"{sum(int(m.sum()) for m in coincident.values())} coincident texels")
 
     key = hashlib.sha256(
-        f"{scene_key}|{uv_hash}|{sorted(res_of.items())}".encode()).hexdigest()[:20]
+        f"{scene_key}|{uv_hash}|{sorted(res_of.items())}|{cycles_ref.REFERENCE_VERSION}".encode()
+    ).hexdigest()[:20]
     cache = args.cycles_cache or os.path.join(args.out, "cycles_cache")
     cyc_blend = runs[base]["blend"]
 

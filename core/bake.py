@@ -51,6 +51,7 @@ from .types import (
     Remapped,
     Scene,
     Span,
+    saturating_share,
 )
 
 ALBEDO_MAX = 0.9999
@@ -496,6 +497,8 @@ def _with_back_sides(scene: Scene, valid: np.ndarray, settings: BakeSettings,
         textures=textures,
         shading_normals=(None if scene.shading_normals is None else np.concatenate(
             [scene.shading_normals, -scene.shading_normals[keep][:, ::-1]])),
+        passed_on=(None if scene.passed_on is None else np.concatenate(
+            [scene.passed_on, scene.passed_on[keep]])),
     )
     return out, np.concatenate([valid, np.ones(k, dtype=bool)])
 
@@ -1536,8 +1539,9 @@ def geometry(
 HIER_LINK_SECONDS = 3.0e-3
 HIER_TEXEL_SECONDS = 4.0e-5
 HIER_GATHER_SECONDS = 2.3e-4
-# share of the texels the adaptive evaluation gathers exactly (truck_town: 230k of 0.9M)
-GATHER_EXACT_SHARE = 0.25
+# share of the visible texel samples the adaptive evaluation gathers exactly, for the
+# gather's progress (truck_town: 231k of 497k)
+GATHER_EXACT_SHARE = 0.45
 # the nominal layout of the fractions geometry() and shade() report (patches 0-0.05, links
 # and solves to 0.6, texel stages to 0.8, hierarchical gather to 0.9, the rest to 1)
 _NOMINAL = (0.0, 0.05, 0.6, 0.8, 0.9, 1.0)
@@ -1598,12 +1602,17 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
         p, n = pts[idx], nrm[idx]
         extent = np.minimum(GROUP_SPAN * nearest_distance(p), GROUP_TEXELS * texel[idx])
         done = sum(len(q[0]) for q in parts)
-        # (the adaptive evaluation gathers only part of the points exactly: the progress is
-        # the share of the expected count, which grows if more are asked for)
-        expected = max(int(GATHER_EXACT_SHARE * len(pts)), done + len(idx), 1)
+        # (the adaptive evaluation gathers only part of the points exactly, how many is known
+        # level by level: the progress saturates on the expected count, saturating_share)
+        expected = GATHER_EXACT_SHARE * len(pts)
+
+        def gather_check(f=None):
+            if f is None:
+                return check(None)
+            return check(saturating_share(done + f * len(idx), expected))
+
         H, st = gatherer.gather(p, n, tracer, offset, settings.indirect_rays,
-                                np.random.default_rng(seed),
-                                check=_share(check, done, len(idx), expected),
+                                np.random.default_rng(seed), check=gather_check,
                                 group_extent=extent, threads=settings.threads,
                                 group_normals=gnrm[idx])
         for key in ("entries", "groups"):
@@ -1673,13 +1682,18 @@ def _nbytes(geo: GeometryTerms) -> int:
 
 
 def _patch_albedo(scene: Scene, patches, albedo: np.ndarray) -> np.ndarray:
+    """The albedo each patch passes light on with: its mean texture colour (or its
+    triangle's albedo), plus what ``Scene.passed_on`` adds to its triangle's albedo."""
     if scene.textures is None:
-        return albedo[patches.tri]
-    # bounces see each patch's mean texture colour
-    patch_bary = barycentric(scene.triangles[patches.tri], patches.corners)
-    return np.clip(
-        patch_mean(scene.textures, patches.tri, patch_bary, fallback=albedo), 0.0, ALBEDO_MAX
-    )
+        rho = albedo[patches.tri]
+    else:
+        # bounces see each patch's mean texture colour
+        patch_bary = barycentric(scene.triangles[patches.tri], patches.corners)
+        rho = patch_mean(scene.textures, patches.tri, patch_bary, fallback=albedo)
+    if scene.passed_on is not None:
+        extra = np.nan_to_num(scene.passed_on) - albedo
+        rho = rho + extra[patches.tri]
+    return np.clip(rho, 0.0, ALBEDO_MAX)
 
 
 def _solve(scene, settings, geo, albedo, emission, report, x0=None):

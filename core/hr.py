@@ -55,11 +55,15 @@ import numpy as np
 
 from .formfactor import _r4, _trace_pairs, pair_factors
 from .hierarchy import Tree
+from .types import saturating_share
 
 __all__ = ["HierarchicalOperator", "LinkSettings", "build_operator", "BYTES_PER_LINK"]
 
 KAPPA = 2.0
 REFINE_CHUNK = 1 << 18  # candidate pairs the refinement takes at a time
+# candidate pairs a refinement takes per patch, for its progress (truck_town's default bake:
+# 364-450 in four versions of the code, 415 now; the links then took 195 s of 60k patches)
+LINK_CANDIDATES_PER_PATCH = 400.0
 CLIP_THETA = 0.35  # largest separation of a leaf pair the clipped centre kernel may serve
 # An exact leaf pair's factors are integrated (adaptive receiver refinement) to an error of at
 # most this share of a link's tolerance in the irradiance either patch gets from the other,
@@ -362,6 +366,7 @@ class _Builder:
         self.forcing = False  # the budget stopped the refinement
         self.h_ref = 0.0  # the mean radiosity of the refinement running
         self._chunk_span = (0.0, 0.0)  # progress range of the chunk being refined
+        self._expected = 1.0  # candidates the refinement running is expected to take
 
     # -- node tables -------------------------------------------------------------------------
     def tables(self, lum):
@@ -519,10 +524,18 @@ class _Builder:
         e = np.where(t.planar[P], 1, 3) * np.where(t.planar[Q], 1, 3)
         return NODE_LINK_BYTES + (vis > 0) * (VISIBLE_LINK_BYTES + ENTRY_BYTES * e)
 
-    def _mass(self, P, Q):
-        """Interaction mass of node pairs: ``A_P A_Q``, twice for two nodes (both directions)."""
-        a = self.t.area
-        return a[P] * a[Q] * np.where(P == Q, 1.0, 2.0)
+    def _expected_candidates(self, P, Q) -> float:
+        """The candidate pairs a refinement from the pairs ``(P, Q)`` is expected to take:
+        ``LINK_CANDIDATES_PER_PATCH`` per patch the pairs span (each pair its two nodes'
+        patches, halved; the whole scene at most)."""
+        t = self.t
+        n = (t.end[P] - t.start[P]) + (t.end[Q] - t.start[Q])
+        return max(LINK_CANDIDATES_PER_PATCH * min(float(n.sum()) / 2.0, len(t.order)), 1.0)
+
+    def _taken_share(self, taken: float) -> float:
+        """Progress of the refinement running after ``taken`` candidates (moves with every
+        chunk, below 1 however far the expected count is passed)."""
+        return saturating_share(taken, self._expected)
 
     def _inside_chunk(self, fraction: float) -> None:
         """``check`` at ``fraction`` of the work inside the chunk being refined."""
@@ -561,11 +574,11 @@ class _Builder:
         # where a breadth-first round of a 1M-patch scene held 10M pairs at once
         stack = [(np.asarray(P, dtype=np.int32), np.asarray(Q, dtype=np.int32))]
         waiting = len(stack[0][0])
-        # progress: the share of the pairs' interaction mass (A_P A_Q, both directions) that
-        # is linked or dropped; a split hands its mass on to its children, so the share only
-        # grows, and it grows with every chunk
-        total_mass = max(float(self._mass(*stack[0]).sum()), 1e-300)
-        waiting_mass = total_mass
+        # progress: the candidates taken against the count expected (_taken_share). The
+        # work goes with the candidates (truck_town: 125k a second from start to end); the
+        # share of the interaction mass linked, the measure before, was 99 % after 5 % of the
+        # time (the far field holds the mass, the near field the work) and stood for 200 s
+        self._expected = self._expected_candidates(*stack[0])
         self.progress = 0.0
         # the most the waiting pairs could take as links, each where it is
         waiting_bytes = float(self._worst_bytes(*stack[0]).sum())
@@ -576,7 +589,6 @@ class _Builder:
                 stack.append((P[REFINE_CHUNK:], Q[REFINE_CHUNK:]))
                 P, Q = P[:REFINE_CHUNK], Q[:REFINE_CHUNK]
             waiting -= len(P)
-            waiting_mass -= float(self._mass(P, Q).sum())
             chunk_bytes = float(self._worst_bytes(P, Q).sum())
             waiting_bytes -= chunk_bytes
             # Stop refining for good when the links could pass the budget: the links made so
@@ -590,8 +602,7 @@ class _Builder:
             taken += len(P)
             # progress inside the chunk (its exact pairs may take minutes): from where it
             # stands towards the share done once this chunk's pairs are decided
-            self._chunk_span = (self.progress, max(self.progress,
-                                                   1.0 - max(waiting_mass, 0.0) / total_mass))
+            self._chunk_span = (self.progress, self._taken_share(taken))
             self.stats["rounds"] += 1
             self.stats["candidates"] += len(P)
             self.check(min(0.99, self.progress))
@@ -696,8 +707,7 @@ class _Builder:
                 stack.append((P, Q))
                 waiting += len(P)
                 waiting_bytes += float(self._worst_bytes(P, Q).sum())
-                waiting_mass += float(self._mass(P, Q).sum())
-            self.progress = max(self.progress, 1.0 - max(waiting_mass, 0.0) / total_mass)
+            self.progress = max(self.progress, self._taken_share(taken))
         if newP:
             self.P = np.concatenate([self.P] + newP)
             self.Q = np.concatenate([self.Q] + newQ)

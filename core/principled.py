@@ -16,9 +16,17 @@ F0 = 0.01 ... 0.64 and roughness 0, 0.05, ..., 1), interpolated bilinearly in (l
 roughness); ``tests/addon/test_principled.py`` checks it against Cycles away from the table's
 points.
 
-The same weight is used for the light the surface passes on (patches are Lambertian): Cycles'
-diffuse weight is larger towards grazing directions and its specular reflections light other
-surfaces too; both are left out (a few percent of the bounced light, of opposite sign).
+The light the surface passes on to others is more than its lightmap shows. The layer's
+directional albedo ``E(mu)`` grows towards grazing directions (0.038 along the normal, 0.145
+at grazing, for roughness 0.5 and F0 0.04), so over the hemisphere the layer reflects the
+cosine-weighted mean ``E_mean = 2 int E(mu) mu dmu`` (0.060 there) of an isotropic irradiance
+and the diffuse lobe sends out ``Base Color x (1 - E_mean)``. Patches are Lambertian, so the
+transport takes both as diffuse reflection: the albedo a patch passes light on with is
+``Base Color x (1 - E_mean) + E_mean`` (:func:`specular_mean` gives ``E_mean``; the add-on's
+material reader builds it), the specular energy spread over the hemisphere rather than
+around the mirror direction. ``E_mean`` is a second table measured in Cycles (GLOSSY COLOR
+bakes viewed from a camera at 8 Gauss-Legendre angles; GLOSSY + DIFFUSE COLOR is 1 at every
+angle, and the bakes along the normal agree with the first table to 5e-7).
 """
 
 from __future__ import annotations
@@ -73,7 +81,56 @@ _WHITE = np.array([
       0.556051, 0.586370, 0.616817,
     ],
 ])
+# Cycles' GLOSSY COLOR of the same BSDFs, cosine-weighted over the view directions (8-point
+# Gauss-Legendre in mu): the hemispherical mean E_mean of the layer's directional albedo
+_MEAN = np.array([
+    # F0 = 0.01
+    [
+      0.042111, 0.042098, 0.041965, 0.041528, 0.040587, 0.038687, 0.036238, 0.033489, 0.030600,
+      0.027727, 0.024966, 0.022331, 0.019834, 0.017577, 0.015486, 0.013570, 0.011833, 0.010316,
+      0.008959, 0.007759, 0.006705,
+    ],
+    # F0 = 0.02
+    [
+      0.059793, 0.059776, 0.059609, 0.059076, 0.057933, 0.055648, 0.052676, 0.049293, 0.045678,
+      0.042003, 0.038389, 0.034868, 0.031454, 0.028284, 0.025282, 0.022474, 0.019875, 0.017548,
+      0.015428, 0.013523, 0.011819,
+    ],
+    # F0 = 0.04
+    [
+      0.085915, 0.085894, 0.085704, 0.085094, 0.083787, 0.081176, 0.077729, 0.073730, 0.069359,
+      0.064796, 0.060176, 0.055556, 0.050946, 0.046525, 0.042226, 0.038101, 0.034189, 0.030585,
+      0.027232, 0.024159, 0.021358,
+    ],
+    # F0 = 0.08
+    [
+      0.127311, 0.127290, 0.127093, 0.126451, 0.125057, 0.122259, 0.118476, 0.113964, 0.108871,
+      0.103375, 0.097585, 0.091596, 0.085399, 0.079219, 0.073011, 0.066873, 0.060882, 0.055180,
+      0.049749, 0.044663, 0.039927,
+    ],
+    # F0 = 0.16
+    [
+      0.196810, 0.196793, 0.196626, 0.196051, 0.194749, 0.192100, 0.188360, 0.183696, 0.178158,
+      0.171900, 0.164920, 0.157352, 0.149138, 0.140541, 0.131545, 0.122318, 0.113001, 0.103803,
+      0.094795, 0.086144, 0.077893,
+    ],
+    # F0 = 0.32
+    [
+      0.330609, 0.330603, 0.330521, 0.330152, 0.329200, 0.327186, 0.324043, 0.319762, 0.314218,
+      0.307486, 0.299333, 0.289919, 0.279062, 0.267028, 0.253820, 0.239686, 0.224837, 0.209577,
+      0.194131, 0.178843, 0.163837,
+    ],
+    # F0 = 0.64
+    [
+      0.640000, 0.639994, 0.639932, 0.639639, 0.638856, 0.637241, 0.634577, 0.630748, 0.625517,
+      0.618837, 0.610316, 0.600025, 0.587598, 0.573152, 0.556534, 0.537862, 0.517220, 0.494831,
+      0.470912, 0.445902, 0.419958,
+    ],
+])
 _G = (1.0 - _WHITE) / _F0[:, None]  # E / F0 at normal incidence, (F0, roughness)
+# the grazing gain (E_mean - E_1) / (1 - E_1), E_1 = E at normal incidence: it interpolates
+# between the F0 rows 10x better than E_mean / F0 (measured leaving rows out)
+_GAIN = (_MEAN - (1.0 - _WHITE)) / _WHITE
 
 
 def normal_reflectance(ior, specular_ior_level) -> np.ndarray:
@@ -81,6 +138,21 @@ def normal_reflectance(ior, specular_ior_level) -> np.ndarray:
     ior = np.asarray(ior, dtype=np.float64)
     f0 = ((ior - 1.0) / (ior + 1.0)) ** 2 * 2.0 * np.asarray(specular_ior_level, np.float64)
     return np.clip(np.nan_to_num(f0), 0.0, 1.0)
+
+
+def _table_value(g_table, roughness, f0) -> np.ndarray:
+    """A table (F0 rows, roughness columns) at ``roughness`` and ``f0``, bilinear in
+    (log F0, roughness); F0 outside the table takes its nearest row."""
+    r, f0 = np.broadcast_arrays(np.clip(np.asarray(roughness, np.float64), 0.0, 1.0), f0)
+    shape = r.shape
+    r, f0 = r.reshape(-1), f0.reshape(-1)
+    x = np.interp(np.log(np.maximum(f0, 1e-300)), np.log(_F0), np.arange(len(_F0)))
+    i = np.minimum(np.floor(x).astype(np.int64), len(_F0) - 2)
+    t = x - i
+    g_rows = np.stack([np.interp(r, _ROUGHNESS, row) for row in g_table])  # (F0 rows, n)
+    cols = np.arange(len(r))
+    g = (1 - t) * g_rows[i, cols] + t * g_rows[i + 1, cols]
+    return g.reshape(shape)
 
 
 def diffuse_weight(roughness, ior, specular_ior_level) -> np.ndarray:
@@ -95,15 +167,15 @@ def diffuse_weight(roughness, ior, specular_ior_level) -> np.ndarray:
     -------
     float array in [0, 1]: ``1 - F0 x g(roughness)``.
     """
-    r, f0 = np.broadcast_arrays(np.clip(np.asarray(roughness, np.float64), 0.0, 1.0),
-                                normal_reflectance(ior, specular_ior_level))
-    shape = r.shape
-    r, f0 = r.reshape(-1), f0.reshape(-1)
-    # bilinear in (log F0, roughness); F0 outside the table takes its nearest row
-    x = np.interp(np.log(np.maximum(f0, 1e-300)), np.log(_F0), np.arange(len(_F0)))
-    i = np.minimum(np.floor(x).astype(np.int64), len(_F0) - 2)
-    t = x - i
-    g_rows = np.stack([np.interp(r, _ROUGHNESS, row) for row in _G])  # (F0 rows, n)
-    cols = np.arange(len(r))
-    g = (1 - t) * g_rows[i, cols] + t * g_rows[i + 1, cols]
-    return np.clip(1.0 - f0 * g, 0.0, 1.0).reshape(shape)
+    f0 = normal_reflectance(ior, specular_ior_level)
+    return np.clip(1.0 - f0 * _table_value(_G, roughness, f0), 0.0, 1.0)
+
+
+def specular_mean(roughness, ior, specular_ior_level) -> np.ndarray:
+    """``E_mean``: the share of an isotropic irradiance the specular layer reflects (the
+    cosine-weighted hemispherical mean of its directional albedo), in [0, 1]."""
+    f0 = normal_reflectance(ior, specular_ior_level)
+    e_1 = 1.0 - diffuse_weight(roughness, ior, specular_ior_level)
+    e_mean = e_1 + (1.0 - e_1) * _table_value(_GAIN, roughness, f0)
+    # below the table's first row, in proportion to F0 (no layer, F0 = 0, reflects nothing)
+    return np.clip(e_mean * np.minimum(f0 / _F0[0], 1.0), 0.0, 1.0)

@@ -68,6 +68,13 @@ def eta_seconds(elapsed: float, fraction: float) -> float | None:
     return max(0.0, float(elapsed) * (1.0 - min(f, 1.0)) / f)
 
 
+def saturating_share(done: float, expected: float) -> float:
+    """Progress of work whose amount is only estimated: ``1 - exp(-done / expected)``. It
+    moves with every unit done and stays below 1 however far the estimate is passed (0.63
+    where it is met, 0.86 at twice it, 0.39 at half); the stage's end reports 1."""
+    return 1.0 - math.exp(-max(float(done), 0.0) / max(float(expected), 1e-300))
+
+
 class Span:
     """One stage's part ``[lo, hi]`` of the bake's progress fraction.
 
@@ -272,6 +279,12 @@ class Scene:
         Unit shading normal at each corner (smooth shading, custom normals), interpolated
         across the triangle for the texels' cosines as Cycles shades with them; the patches
         and every ray offset keep the geometric normal. None: flat shading.
+    passed_on : (n, 3) float or None
+        The albedo each triangle passes light on to other surfaces with, where it differs from
+        the albedo its lightmap shows: a Principled BSDF's specular layer reflects light that
+        lights other surfaces but not its own lightmap (``core.principled``). The transport
+        takes it as diffuse reflection; textured triangles keep their texture's detail (the
+        difference to ``albedo`` is added). None: ``albedo``.
     """
 
     triangles: np.ndarray
@@ -285,6 +298,7 @@ class Scene:
     warnings: list[str] = field(default_factory=list)
     textures: Textures | None = None
     shading_normals: np.ndarray | None = None
+    passed_on: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.triangles = np.ascontiguousarray(self.triangles, dtype=np.float64).reshape(-1, 3, 3)
@@ -293,6 +307,8 @@ class Scene:
             self.shading_normals = np.ascontiguousarray(
                 self.shading_normals, dtype=np.float64).reshape(n, 3, 3)
         self.albedo = np.ascontiguousarray(self.albedo, dtype=np.float64).reshape(n, 3)
+        if self.passed_on is not None:
+            self.passed_on = np.ascontiguousarray(self.passed_on, dtype=np.float64).reshape(n, 3)
         self.emission = np.ascontiguousarray(self.emission, dtype=np.float64).reshape(n, 3)
         self.object_index = np.ascontiguousarray(self.object_index, dtype=np.int64).reshape(n)
         self.uvs = np.ascontiguousarray(self.uvs, dtype=np.float64).reshape(n, 3, 2)

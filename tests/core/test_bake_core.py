@@ -69,6 +69,21 @@ def test_furnace_closed_box_reaches_le_over_one_minus_rho(rho, tol):
     assert result.report.solver["residual"] < 1e-4
 
 
+@pytest.mark.parametrize("solver", ["dense", "hierarchical"])
+def test_furnace_passes_light_on_with_the_passed_on_albedo(solver):
+    # Scene.passed_on: the albedo light leaves a surface with (a Principled BSDF's specular
+    # layer adds to it), apart from the albedo its lightmap shows. In a closed box emitting
+    # L_e everywhere B = pi L_e / (1 - rho_passed) and each texel shows L_e + a B / pi
+    a, rho = 0.5, 0.8
+    faces = closed_cube(2)
+    scene = _scene(faces, [[a] * 3] * 6, [[1.0] * 3] * 6, [True] * 6, res=16)
+    scene.passed_on = np.full((len(scene.triangles), 3), rho)
+    result = bake(scene, preset("draft", patch_size=0.25, solver=solver))
+    for oi in range(6):
+        np.testing.assert_allclose(_mean_covered(result.images[oi]), 1.0 + a / (1.0 - rho),
+                                   rtol=0.005)
+
+
 def test_no_emitter_is_a_clear_error():
     receiver = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 1)
     scene = _scene([receiver], [[0.5] * 3], [[0.0] * 3], [True])

@@ -303,10 +303,10 @@ def test_budget_counts_the_waiting_pairs_of_a_chunked_refinement(monkeypatch):
     assert op.stats["link_bytes_estimate"] <= budget
 
 
-def test_refinement_progress_is_the_share_of_interaction_mass_done(monkeypatch):
-    # progress of the links stage: the share of sum A_P A_Q (both directions) linked or
-    # dropped. Every split hands its mass on, so with small chunks the share rises chunk by
-    # chunk from 0 and ends at 1 exactly when the stack is empty
+def test_refinement_progress_follows_the_candidates_taken(monkeypatch):
+    # progress of the links stage: 1 - exp(-taken / expected), the candidate pairs taken
+    # against LINK_CANDIDATES_PER_PATCH per patch; with small chunks it rises chunk by chunk
+    # from 0 and stays below 1 (the stage's end reports 1)
     scene = cornell_scene(n=2)
     P, tree = _patched(scene, 0.15)
     lum = np.pi * P.emission.sum(axis=1) + 1.0
@@ -317,12 +317,9 @@ def test_refinement_progress_is_the_share_of_interaction_mass_done(monkeypatch):
     assert seen[0] == 0.0 and np.all(np.diff(seen) >= 0)
     # it moves on nearly every chunk (and inside chunks with exact pairs)
     assert len(set(seen)) > 0.5 * b.stats["rounds"] > 10
-    assert b.progress == pytest.approx(1.0, abs=1e-9)
-    # the root pair's mass is the squared total area: what the links cover, each undirected
-    # node pair twice, plus the exact leaf links
-    a = tree.area
-    linked = (a[b.P] * a[b.Q] * np.where(b.P == b.Q, 1.0, 2.0)).sum()
-    assert linked <= a[0] ** 2 * (1 + 1e-9)
+    expected = hr.LINK_CANDIDATES_PER_PATCH * len(P.area)
+    assert b.progress == pytest.approx(1.0 - np.exp(-b.stats["candidates"] / expected))
+    assert max(seen) < 1.0
 
 
 def test_hierarchical_bake_progress_moves_inside_links_and_texel_gather(monkeypatch):

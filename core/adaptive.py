@@ -23,6 +23,10 @@ import numpy as np
 
 #: Normals of interpolated texels and of the texels they are filled from agree this closely.
 _SAME_PLANE_COS = 0.9995
+# share of a round's candidates expected to need an exact evaluation before any round has run
+# (for progress: truck_town evaluated 230k of its 497k texel samples, the lattice's 1 in 16
+# and 0.43 of the rest)
+EXPECTED_EXACT_SHARE = 0.45
 
 
 def adaptive_evaluate(
@@ -34,6 +38,7 @@ def adaptive_evaluate(
     tolerance: float,
     levels: int = 2,
     plan: list | None = None,
+    expect: Callable[[float], None] | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Values of a field at texel samples, most of them interpolated where it is smooth.
 
@@ -58,6 +63,11 @@ def adaptive_evaluate(
     plan : list, optional
         Receives the fills in order, ``(filled, a, b, c, d)`` index arrays, so that
         :func:`replay` can rebuild the same values from new exact ones.
+    expect : callable, optional
+        ``expect(n)`` before each ``evaluate`` call: the expected total of exact evaluations,
+        those done and asked for now plus the candidates of the rounds to come times the share
+        of the last round's candidates that were evaluated (``EXPECTED_EXACT_SHARE`` before
+        the first round) - for progress.
 
     Returns
     -------
@@ -110,44 +120,64 @@ def adaptive_evaluate(
         )
         return cc, good
 
+    def round_sel(lev, axis):
+        """The samples a round fills: along rows (points on the coarse rows), then along
+        columns (every point of the level)."""
+        sp = 1 << lev
+        if axis == 0:
+            return (x % (2 * sp) == sp) & (y % (2 * sp) == 0)
+        return (y % (2 * sp) == sp) & (x % sp == 0)
+
+    rounds = [(lev, axis) for lev in range(levels - 1, -1, -1) for axis in (0, 1)]
+    share = EXPECTED_EXACT_SHARE
+    done = 0
+
+    def forecast(now: int, later) -> None:
+        if expect is not None:
+            rest = sum(int((round_sel(*r) & ~known).sum()) for r in later)
+            expect(done + now + share * rest)
+
     step = 1 << levels
-    run_exact(np.flatnonzero(((x % step == 0) & (y % step == 0)) | exact_only))
+    first = np.flatnonzero(((x % step == 0) & (y % step == 0)) | exact_only)
+    forecast(len(first), rounds)
+    run_exact(first)
+    done += len(first)
     if values is None:  # nothing on the lattice: evaluate everything
         run_exact(np.arange(s))
         return values, {"evaluated": s, "interpolated": 0}
     filled = 0
-    for lev in range(levels - 1, -1, -1):
+    for r_i, (lev, axis) in enumerate(rounds):
         sp = 1 << lev
-        # along rows (points on the coarse rows), then along columns (every point of this level)
-        for axis in (0, 1):
-            if axis == 0:
-                sel = (x % (2 * sp) == sp) & (y % (2 * sp) == 0)
-            else:
-                sel = (y % (2 * sp) == sp) & (x % sp == 0)
-            todo = np.flatnonzero(sel & ~known)
-            if len(todo) == 0:
-                continue
-            ok = np.ones(len(todo), dtype=bool)
-            taps, tap_idx = [], []
-            for k in (-3, -1, 1, 3):
-                dx, dy = (k * sp, 0) if axis == 0 else (0, k * sp)
-                c, good = neighbour(todo, dx, dy)
-                ok &= good
-                taps.append(values[c])
-                tap_idx.append(c)
-            a, b, c, d = taps
-            cubic = (9.0 * (b + c) - a - d) / 16.0
-            # the curvature (even) and the asymmetry (odd, a step between b and c) terms: both
-            # vanish for a linear field
-            err = (np.abs(b + c - a - d) + np.abs(d - 3.0 * c + 3.0 * b - a)).sum(axis=1) / 16.0
-            fill = ok & (err <= tolerance * np.abs(cubic.sum(axis=1)))
-            values[todo[fill]] = cubic[fill]
-            known[todo[fill]] = True
-            if plan is not None and fill.any():
-                plan.append((todo[fill], *(t[fill] for t in tap_idx)))
-            filled += int(fill.sum())
-            run_exact(todo[~fill])
-    run_exact(np.flatnonzero(~known))
+        sel = round_sel(lev, axis)
+        todo = np.flatnonzero(sel & ~known)
+        if len(todo) == 0:
+            continue
+        ok = np.ones(len(todo), dtype=bool)
+        taps, tap_idx = [], []
+        for k in (-3, -1, 1, 3):
+            dx, dy = (k * sp, 0) if axis == 0 else (0, k * sp)
+            c, good = neighbour(todo, dx, dy)
+            ok &= good
+            taps.append(values[c])
+            tap_idx.append(c)
+        a, b, c, d = taps
+        cubic = (9.0 * (b + c) - a - d) / 16.0
+        # the curvature (even) and the asymmetry (odd, a step between b and c) terms: both
+        # vanish for a linear field
+        err = (np.abs(b + c - a - d) + np.abs(d - 3.0 * c + 3.0 * b - a)).sum(axis=1) / 16.0
+        fill = ok & (err <= tolerance * np.abs(cubic.sum(axis=1)))
+        values[todo[fill]] = cubic[fill]
+        known[todo[fill]] = True
+        if plan is not None and fill.any():
+            plan.append((todo[fill], *(t[fill] for t in tap_idx)))
+        filled += int(fill.sum())
+        share = float((~fill).mean())
+        forecast(int((~fill).sum()), rounds[r_i + 1:])
+        run_exact(todo[~fill])
+        done += int((~fill).sum())
+    rest = np.flatnonzero(~known)
+    forecast(len(rest), [])
+    run_exact(rest)
     return values, {"evaluated": s - filled, "interpolated": filled}
 
 

@@ -1187,7 +1187,9 @@ def geometry(
     )
     progress.check("solve", 0.45 if hier else 0.5)
     with _stage(report, "solve"):
-        B_first = _solve(scene, settings, geo, albedo, emission, report)[0]
+        B_first = _solve(scene, settings, geo, albedo, emission, report,
+                         check=Span(progress, "solve", 0.45 if hier else 0.5, 0.5 if hier
+                                    else 0.58))[0]
     if hier:
         with _stage(report, "links"):
             # Hanrahan's iteration: links whose error fails with the solved radiosity are
@@ -1203,7 +1205,8 @@ def geometry(
                 geo.escape = np.clip(1.0 - geo.F.sum(axis=1) - back, 0.0, 1.0)
             progress.check("solve", 0.58)
             with _stage(report, "solve"):
-                B_first = _solve(scene, settings, geo, albedo, emission, report, B_first)[0]
+                B_first = _solve(scene, settings, geo, albedo, emission, report, B_first,
+                                 check=Span(progress, "solve", 0.58, 0.6))[0]
         report.hierarchy.update(geo.F.stats, nodes=len(tree), resplit=int(resplit))
         report.memory["link_bytes"] = int(geo.F.nbytes)
     geo.solved = B_first
@@ -1539,9 +1542,9 @@ def geometry(
 HIER_LINK_SECONDS = 3.0e-3
 HIER_TEXEL_SECONDS = 4.0e-5
 HIER_GATHER_SECONDS = 2.3e-4
-# share of the visible texel samples the adaptive evaluation gathers exactly, for the
-# gather's progress (truck_town: 231k of 497k)
-GATHER_EXACT_SHARE = 0.45
+# the gather's progress follows the adaptive evaluation's forecast of its exact count up to
+# this share of it, then saturates (core.types.saturating_share)
+GATHER_KNEE = 0.9
 # the nominal layout of the fractions geometry() and shade() report (patches 0-0.05, links
 # and solves to 0.6, texel stages to 0.8, hierarchical gather to 0.9, the rest to 1)
 _NOMINAL = (0.0, 0.05, 0.6, 0.8, 0.9, 1.0)
@@ -1602,14 +1605,13 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
         p, n = pts[idx], nrm[idx]
         extent = np.minimum(GROUP_SPAN * nearest_distance(p), GROUP_TEXELS * texel[idx])
         done = sum(len(q[0]) for q in parts)
-        # (the adaptive evaluation gathers only part of the points exactly, how many is known
-        # level by level: the progress saturates on the expected count, saturating_share)
-        expected = GATHER_EXACT_SHARE * len(pts)
 
+        # (the adaptive evaluation gathers only part of the points exactly; it forecasts how
+        # many before each call, round by round: the progress saturates on that count)
         def gather_check(f=None):
             if f is None:
                 return check(None)
-            return check(saturating_share(done + f * len(idx), expected))
+            return check(saturating_share(done + f * len(idx), forecast[0], GATHER_KNEE))
 
         H, st = gatherer.gather(p, n, tracer, offset, settings.indirect_rays,
                                 np.random.default_rng(seed), check=gather_check,
@@ -1627,8 +1629,13 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
         return H
 
     plan = []
+    forecast = [float(len(pts))]
+
+    def expect(n):
+        forecast[0] = max(float(n), 1.0)
+
     _, st = adaptive_evaluate(xy, label, gnrm, moved, indirect, settings.interpolate_tolerance,
-                              settings.interpolate_levels, plan=plan)
+                              settings.interpolate_levels, plan=plan, expect=expect)
     for key, val in st.items():
         report.texels[key] = report.texels.get(key, 0) + val
     idx = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
@@ -1696,9 +1703,10 @@ def _patch_albedo(scene: Scene, patches, albedo: np.ndarray) -> np.ndarray:
     return np.clip(rho, 0.0, ALBEDO_MAX)
 
 
-def _solve(scene, settings, geo, albedo, emission, report, x0=None):
+def _solve(scene, settings, geo, albedo, emission, report, x0=None, check=None):
     """The patch radiosity for this scene's lights, emission and albedo; returns (B, rho, E).
-    ``x0``: a starting radiosity (the solution before the links were refined again)."""
+    ``x0``: a starting radiosity (the solution before the links were refined again);
+    ``check``: progress inside the solve (:func:`core.solve.solve`)."""
     patches = geo.patches
     rho = _patch_albedo(scene, patches, albedo)
     E = np.pi * emission[patches.tri]
@@ -1719,7 +1727,7 @@ def _solve(scene, settings, geo, albedo, emission, report, x0=None):
     rho_solve = np.minimum(rho, cap[:, None])
     capped = int((rho_solve < rho).any(axis=1).sum())
     sol = solve(geo.F, geo.area, rho_solve, E_total, settings.tolerance, settings.max_iterations,
-                x0=x0)
+                x0=x0, check=check)
     report.solver = {
         "albedo_capped": capped,
         "method": sol.method,

@@ -546,11 +546,12 @@ class CutGatherer:
         return out
 
     def gather(self, points, point_normals, tracer, offset: float, rays: int,
-               rng: np.random.Generator, refine_factor: int = 4, chunk: int = 2048,
+               rng: np.random.Generator, refine_factor: int = 4, chunk: int = 1024,
                check=None, group_extent=0.0, threads: int = 1, group_normals=None):
         """``(H, stats)`` at the points, as :func:`cut_gather`; ``check(fraction)`` (if given)
         is called once per chunk of points with the share of the points done (progress; it
-        may raise to cancel).
+        may raise to cancel). Chunks of 1,024 points: 2,048 took 6-10 s each on truck_town
+        (the progress then stood still that long).
 
         ``group_normals`` (s, 3): the surfaces' geometric normals, which decide the groups'
         planes where ``point_normals`` are shading normals (smooth shading varies them).

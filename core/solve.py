@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,6 +70,7 @@ def solve(
     tolerance: float = 1e-4,
     max_iterations: int = 10_000,
     x0: np.ndarray | None = None,
+    check=None,
 ) -> Solution:
     """Solve for radiosity with preconditioned conjugate gradients.
 
@@ -95,6 +97,10 @@ def solve(
     max_iterations : int
     x0 : (m, 3) float, optional
         Starting radiosity (a solution of a nearby system); the exitance by default.
+    check : callable, optional
+        ``check(fraction)`` after every iteration: the decades of residual gained over the
+        decades to go, ``log(r_0 / r) / log(r_0 / tolerance)`` (progress; it may raise to
+        cancel).
 
     Returns
     -------
@@ -148,6 +154,8 @@ def solve(
 
     res = rel_residual(r)
     converged = bool(np.all(res <= tolerance))
+    res0 = float(np.max(res))
+    decades = math.log(max(res0, tolerance * 1.0001) / tolerance)
     while not converged and iterations < max_iterations:
         q = matvec(p)
         pq = np.sum(p * q, axis=0)
@@ -157,6 +165,9 @@ def solve(
         iterations += 1
         res = rel_residual(r)
         converged = bool(np.all(res <= tolerance))
+        if check is not None:
+            gained = math.log(res0 / max(float(np.max(res)), 1e-300))
+            check(min(max(gained / decades, 0.0), 1.0))
         if converged:
             break
         z = r / d

@@ -68,11 +68,17 @@ def eta_seconds(elapsed: float, fraction: float) -> float | None:
     return max(0.0, float(elapsed) * (1.0 - min(f, 1.0)) / f)
 
 
-def saturating_share(done: float, expected: float) -> float:
-    """Progress of work whose amount is only estimated: ``1 - exp(-done / expected)``. It
-    moves with every unit done and stays below 1 however far the estimate is passed (0.63
-    where it is met, 0.86 at twice it, 0.39 at half); the stage's end reports 1."""
-    return 1.0 - math.exp(-max(float(done), 0.0) / max(float(expected), 1e-300))
+def saturating_share(done: float, expected: float, knee: float = 0.5) -> float:
+    """Progress of work whose amount is only estimated: ``done / expected`` up to ``knee``,
+    then ``1 - (1 - knee) exp(-(x - knee) / (1 - knee))`` for ``x = done / expected`` (the same
+    slope at the knee). It moves with every unit done and stays below 1 however far the
+    estimate is passed: with the knee at 0.5, 0.82 where the estimate is met and 0.98 at twice
+    it. The stage's end reports 1."""
+    x = max(float(done), 0.0) / max(float(expected), 1e-300)
+    k = min(max(float(knee), 0.0), 0.999)
+    if x <= k:
+        return x
+    return 1.0 - (1.0 - k) * math.exp(-(x - k) / (1.0 - k))
 
 
 class Span:

@@ -106,3 +106,43 @@ def test_sparse_and_empty_inputs():
     values, stats, _ = _run(xy, lambda p: p[:, :1] * 2.0)
     np.testing.assert_array_equal(values[:, 0], xy[:, 0] * 2.0)
     assert stats["evaluated"] == 3
+
+
+def test_the_forecast_of_exact_evaluations_ends_at_their_count():
+    # expect(n) before each call: the exact evaluations done, asked for now and expected of
+    # the rounds to come; never below what has been asked for, and the last one is the count
+    xy = _grid(64, 64)
+
+    def field(p):
+        r2 = ((p - 31.5) ** 2).sum(axis=1)
+        return np.c_[1.0 + np.exp(-r2 / 200.0)]
+
+    seen, asked = [], []
+
+    def evaluate(idx):
+        asked.append(len(idx))
+        return field(xy[idx])
+
+    s = len(xy)
+    _, stats = adaptive_evaluate(xy, np.zeros(s, int), np.tile([0.0, 0.0, 1.0], (s, 1)),
+                                 np.zeros(s, bool), evaluate, 0.001, 2,
+                                 expect=lambda n: seen.append((n, sum(asked))))
+    assert len(seen) >= len(asked) > 2
+    assert seen[-1][0] == pytest.approx(stats["evaluated"])
+    # each forecast covers what was asked for before it plus its own call
+    for (n, before), k in zip(seen, asked, strict=False):
+        assert n >= before + k - 1e-9
+
+
+def test_saturating_share_follows_the_count_then_stays_below_one():
+    from radiosity_baker.core.types import saturating_share
+
+    x = np.linspace(0.0, 5.0, 501)
+    f = np.array([saturating_share(v, 1.0) for v in x])
+    assert np.all(np.diff(f) > 0) and f[-1] < 1.0
+    np.testing.assert_allclose(f[x <= 0.5], x[x <= 0.5])
+    assert saturating_share(1.0, 1.0) == pytest.approx(1.0 - 0.5 * np.exp(-1.0))
+    # the same slope on both sides of the knee
+    eps = 1e-7
+    assert (saturating_share(0.9 + eps, 1.0, 0.9) - saturating_share(0.9, 1.0, 0.9)) / eps == (
+        pytest.approx(1.0, rel=1e-4))

@@ -12,7 +12,7 @@ from radiosity_baker.core.formfactor import patch_factor_matrix
 from radiosity_baker.core.hierarchy import build_tree
 from radiosity_baker.core.patches import make_patches, triangle_areas_normals
 from radiosity_baker.core.shaft import plane_groups
-from radiosity_baker.core.types import Progress, Remapped
+from radiosity_baker.core.types import Progress, Remapped, saturating_share
 
 from .scenes import RecordProgress, closed_cube, cornell_scene
 from .test_bake_core import _mean_covered, _scene
@@ -304,9 +304,9 @@ def test_budget_counts_the_waiting_pairs_of_a_chunked_refinement(monkeypatch):
 
 
 def test_refinement_progress_follows_the_candidates_taken(monkeypatch):
-    # progress of the links stage: 1 - exp(-taken / expected), the candidate pairs taken
-    # against LINK_CANDIDATES_PER_PATCH per patch; with small chunks it rises chunk by chunk
-    # from 0 and stays below 1 (the stage's end reports 1)
+    # progress of the links stage: the candidate pairs taken against LINK_CANDIDATES_PER_PATCH
+    # per patch, saturating (types.saturating_share); with small chunks it rises chunk by
+    # chunk from 0 and stays below 1 (the stage's end reports 1)
     scene = cornell_scene(n=2)
     P, tree = _patched(scene, 0.15)
     lum = np.pi * P.emission.sum(axis=1) + 1.0
@@ -318,7 +318,7 @@ def test_refinement_progress_follows_the_candidates_taken(monkeypatch):
     # it moves on nearly every chunk (and inside chunks with exact pairs)
     assert len(set(seen)) > 0.5 * b.stats["rounds"] > 10
     expected = hr.LINK_CANDIDATES_PER_PATCH * len(P.area)
-    assert b.progress == pytest.approx(1.0 - np.exp(-b.stats["candidates"] / expected))
+    assert b.progress == pytest.approx(saturating_share(b.stats["candidates"], expected))
     assert max(seen) < 1.0
 
 

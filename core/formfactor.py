@@ -117,6 +117,13 @@ def _contour(R, normal=None) -> np.ndarray:
 _TINY = 1e-300
 
 
+_SLOT_BITS = 1 << np.arange(6)
+# per pattern of the 6 clip slots' validity (bit s: slot s), the first 4 valid slots in order
+# (padded with 0) and how many there are
+_CLIP_ORDER = np.array([([s for s in range(6) if c >> s & 1] + [0] * 4)[:4] for c in range(64)])
+_CLIP_COUNT = np.array([bin(c).count("1") for c in range(64)])
+
+
 def _clip(R: np.ndarray) -> np.ndarray:
     """Sutherland–Hodgman clip of local-frame triangles to the half space ``z >= 0``.
 
@@ -146,8 +153,11 @@ def _clip(R: np.ndarray) -> np.ndarray:
         slots[2 * e + 1] = R[e] + t * (R[f] - R[e])
         slots[2 * e + 1, 2][cross] = 0.0  # exactly on the plane
         valid[2 * e + 1] = cross
-    order = np.argsort(~valid, axis=0, kind="stable")[:4]  # valid slots first, in order
-    count = valid.sum(axis=0)
+    # valid slots first, in order: by a table over the 64 patterns of valid slots (an argsort
+    # of the 6 flags per row took a sixth of the exact pairs' time)
+    code = np.einsum("sk,s->k", valid.astype(np.int64), _SLOT_BITS)
+    order = _CLIP_ORDER[code].T  # (4, k)
+    count = _CLIP_COUNT[code]
     cols = np.arange(k)
     Q = np.moveaxis(slots[order, :, cols[None, :]], 2, 1)  # (4, 3, k)
     for v in range(1, 4):

@@ -180,8 +180,13 @@ def _kernel(R: np.ndarray, front: np.ndarray) -> np.ndarray:
     # Corners within a relative hair of the tangent plane count as on it (no clipping needed).
     h = -1e-12 * np.sqrt(R[0, 0] * R[0, 0] + R[0, 1] * R[0, 1] + R[0, 2] * R[0, 2])
     full = front & (d[0] >= h) & (d[1] >= h) & (d[2] >= h)
-    F = _contour(R)
-    F[~full] = 0.0
+    # (the rows that need no clipping only: callers send straddling pairs, where few do)
+    if full.all():
+        F = _contour(R)
+    else:
+        F = np.zeros(full.shape)
+        if full.any():
+            F[full] = _contour(R[:, :, full])
     part = front & ~full & ((d[0] > 0) | (d[1] > 0) | (d[2] > 0))
     if part.any():
         F[part] = _contour(_clip(R[:, :, part]))

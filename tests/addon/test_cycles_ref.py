@@ -194,6 +194,7 @@ def test_user_state_is_restored():
     scene = bpy.context.scene
     scene.cycles.samples = 7
     scene.cycles.sample_clamp_indirect = 10.0
+    scene.cycles.blur_glossy = 0.5  # the reference turns Filter Glossy off
     scene.render.engine = "BLENDER_EEVEE"
     # two objects sharing one material, plus an object with no material at all
     rec = bpy.data.objects["Receiver"]
@@ -226,6 +227,7 @@ def test_user_state_is_restored():
     assert len(bare.data.materials) == 0
     assert (len(bpy.data.images), len(bpy.data.materials)) == (n_images, n_materials)
     assert scene.cycles.samples == 7 and scene.cycles.sample_clamp_indirect == 10.0
+    assert scene.cycles.blur_glossy == 0.5
     assert scene.render.engine == "BLENDER_EEVEE"
     assert [o.name for o in bpy.context.view_layer.objects if o.select_get()] == ["Emitter"]
     assert bpy.context.view_layer.objects.active.name == "Emitter"

@@ -601,8 +601,9 @@ class MaterialInfo:
     warning : str or None
     pass_offset, pass_scale : (3,) float or None
         The albedo the surface passes light on to others with, ``pass_offset + pass_scale x
-        texture`` (a Principled BSDF adds what its specular layer reflects,
-        :func:`core.principled.transport_extra`); None: the albedo.
+        texture`` (a Principled BSDF: ``Base Color x (1 - E_mean) + E_mean``, its specular
+        layer's reflection included, :func:`core.principled.specular_mean`); None: the
+        albedo.
     """
 
     offset: np.ndarray

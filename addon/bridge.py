@@ -315,7 +315,7 @@ def _check_editable(obj) -> None:
         )
 
 
-def ensure_lightmap_uvs(objects, props, depsgraph, sizing=None) -> list[str]:
+def ensure_lightmap_uvs(objects, props, depsgraph, sizing=None, check=None) -> list[str]:
     """Give every mesh of ``objects`` a "Lightmap" UV layer made by xatlas.
 
     Each original mesh datablock is unwrapped once (linked duplicates share it), at the largest
@@ -334,6 +334,9 @@ def ensure_lightmap_uvs(objects, props, depsgraph, sizing=None) -> list[str]:
         caller must update it (``depsgraph.update()``) before reading the scene.
     sizing : LightmapSizing, optional
         :func:`lightmap_sizing`; default ``props.texels_per_meter`` and no cap.
+    check : callable, optional
+        ``check(fraction)`` before each mesh is unwrapped and once at the end, with the share
+        of the meshes done (progress).
 
     Charts that do not fit the size asked grow the mesh's lightmap (up to
     :data:`MAX_GROWN_RESOLUTION`, with a warning naming the mesh and the size); the side is
@@ -370,7 +373,9 @@ def ensure_lightmap_uvs(objects, props, depsgraph, sizing=None) -> list[str]:
             )
         todo.append(users)
 
-    for users in todo:
+    for k, users in enumerate(todo):
+        if check is not None:
+            check(k / len(todo))
         mesh = users[0].data
         layer = mesh.uv_layers.get(UV_LAYER)
         resolution = max(
@@ -429,6 +434,8 @@ def ensure_lightmap_uvs(objects, props, depsgraph, sizing=None) -> list[str]:
         if n_loops:
             layer.uv.foreach_set("vector", loop_uvs.ravel())
         mesh.update()
+    if check is not None:
+        check(1.0)
     return warnings
 
 

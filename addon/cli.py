@@ -353,8 +353,10 @@ def _bake_into(args, path, scene, objects, out, sub, blend_out, report_out, t0,
         from ..core.cache import GeometryCache  # noqa: TID252
 
         cache = GeometryCache(directory=paths.child_path(out, ".cache"))
-    result, images, report = pipeline.bake_scene(scene, depsgraph, objects, sub,
-                                                 progress=progress, cache=cache)
+    lo, hi = _FileProgress.PREPARE, _FileProgress.CORE[0]
+    result, images, report = pipeline.bake_scene(
+        scene, depsgraph, objects, sub, progress=progress, cache=cache,
+        prepare_step=lambda f: progress.step("prepare", lo + (hi - lo) * f))
 
     progress.step("save", _FileProgress.CORE[1])
     for name, entry in report["objects"].items():

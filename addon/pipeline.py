@@ -101,11 +101,13 @@ def active_job():
     return _ACTIVE
 
 
-def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = None):
+def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = None,
+                 step=None):
     """Stage 1 (main thread): check, unwrap and read the scene.
 
-    Parameters are those of :func:`bake_scene`. Raises :class:`InputError` (and leaves the file
-    as it was) if the bake cannot start.
+    Parameters are those of :func:`bake_scene`; ``step(fraction)`` (optional) gets the share
+    of this stage done: the unwrap mesh by mesh up to 0.5, the scene read at 1. Raises
+    :class:`InputError` (and leaves the file as it was) if the bake cannot start.
 
     Returns
     -------
@@ -146,10 +148,14 @@ def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = N
             preview.disable()
         t0 = time.perf_counter()
         prep.sizing = bridge.lightmap_sizing(objects, props, depsgraph)
-        prep.warnings += bridge.ensure_lightmap_uvs(objects, props, depsgraph, prep.sizing)
+        prep.warnings += bridge.ensure_lightmap_uvs(
+            objects, props, depsgraph, prep.sizing,
+            check=None if step is None else (lambda f: step(0.5 * f)))
         depsgraph.update()
         t1 = time.perf_counter()
         prep.scene, prep.info = bridge.read_scene(depsgraph, objects, props, prep.sizing)
+        if step is not None:
+            step(1.0)
         if bridge.output_options(props)["atlas"]:
             # refuse what the atlas cannot do before the long core bake, not after it
             bridge.check_atlas(prep.info)
@@ -254,7 +260,7 @@ def finish_bake(prep: PreparedBake, result: BakeResult) -> tuple[BakeResult, dic
 
 def bake_scene(
     context_scene, depsgraph, objects=None, out_dir: str | None = None,
-    progress: Progress | None = None, cache=None,
+    progress: Progress | None = None, cache=None, prepare_step=None,
 ) -> tuple[BakeResult, dict, dict]:
     """Unwrap, read, bake and write the lightmaps of ``objects`` in ``context_scene``.
 
@@ -272,6 +278,8 @@ def bake_scene(
     cache : core.cache.GeometryCache, optional
         Geometry terms of earlier bakes (:func:`session_cache` in Blender, a folder with
         ``--cache`` on the command line); None bakes from scratch.
+    prepare_step : callable, optional
+        Progress of the unwrap and scene read before the core bake (:func:`prepare_bake`).
 
     Returns
     -------
@@ -283,7 +291,7 @@ def bake_scene(
         "patches", "solver", "energy", "memory", "triangles", "settings", "warnings"}``;
         ``image`` is the EXR path relative to ``out_dir`` (None without ``out_dir``).
     """
-    prep = prepare_bake(context_scene, depsgraph, objects, out_dir)
+    prep = prepare_bake(context_scene, depsgraph, objects, out_dir, prepare_step)
     try:
         result = run_core(prep, progress, cache)
     except BaseException:

@@ -107,6 +107,17 @@ def test_triangle_counts_and_bake_flags(world):
     assert [r.name for r in info.objects] == [o.name for o in s.objects]
 
 
+def test_unwrap_reports_its_progress_mesh_by_mesh(world):
+    # (the command line's "prepare" stage moves while the meshes are unwrapped)
+    dg = bpy.context.evaluated_depsgraph_get()
+    bake = bridge.default_bake_objects(dg.view_layer)
+    seen = []
+    bridge.ensure_lightmap_uvs(bake, bpy.context.scene.radiosity, dg, check=seen.append)
+    meshes = {o.data.as_pointer() for o in bake}
+    assert len(seen) == len(meshes) + 1 and seen[-1] == 1.0
+    assert seen[0] == 0.0 and np.all(np.diff(seen) > 0)
+
+
 def test_world_positions(world):
     s, _, _ = _read()
     for key in ("box", "dup", "mirrored", "lamp"):

@@ -64,6 +64,10 @@ REFINE_PROBES = 12  # points per patch at which the refinement looks for varying
 # which 16 stratified rays resolve (their pattern is the same at every point: smooth, not
 # noisy); the sky of the patches themselves keeps ``sky_rays``
 REFINE_SKY_RAYS = 16
+# sky rays per centre point of a patch (its own open share; the texels take ``sky_rays``):
+# 64 stratified rays are 2.4 % RMSE on truck_town, and a patch's light is averaged again by
+# the texels that gather it
+PATCH_SKY_RAYS = 64
 # the first REFINE_FINE_LEVELS levels split patches down to a texel of their own lightmap (at
 # most REFINE_MIN_TEXELS texels of the finest one); later levels only patches larger than
 # REFINE_MIN_TEXELS texels of the finest lightmap (a receiver over a coarse ground, the
@@ -208,7 +212,7 @@ def _probe_light(patches, cand, lights, world, tracer, offset, diag, settings, r
         H += h
     if (world > 0).any():
         # the sky each point sees (any face blocks it), by the same stratified rays
-        covered = backface_fraction(qp, qn, tracer, offset, min(settings.sky_rays, REFINE_SKY_RAYS),
+        covered = backface_fraction(qp, qn, tracer, offset, REFINE_SKY_RAYS,
                                     any_face=True)
         H += np.pi * world[None, :] * (1.0 - covered)[:, None]
     if settings.fix_hidden:
@@ -222,6 +226,15 @@ def _probe_counts(area: np.ndarray, probe_area: np.ndarray) -> np.ndarray:
     want = np.maximum(area / np.maximum(probe_area, 1e-300), 1.0)
     q = 2 ** np.ceil(np.log2(np.minimum(want, REFINE_PROBES_MAX))).astype(np.int64)
     return np.maximum(q, REFINE_PROBES)
+
+
+def _open_share(points, normals, owner, m, tracer, offset, rays):
+    """(m,) share of each patch's hemisphere open to the world: the mean over its points
+    ``points`` / ``normals`` (``owner`` gives each point's patch) of the stratified rays
+    that hit nothing."""
+    covered = backface_fraction(points, normals, tracer, offset, rays, any_face=True)
+    cnt = np.maximum(np.bincount(owner, minlength=m), 1)
+    return np.clip(1.0 - np.bincount(owner, weights=covered, minlength=m) / cnt, 0.0, 1.0)
 
 
 def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng,
@@ -1164,12 +1177,11 @@ def geometry(
     escape = None
     with _stage(report, "world_patches"):
         if world_on:
-            # the world lights what each patch sees of it: what neither front faces (the form
-            # factors) nor back faces cover
-            back_c = backface_fraction(centre_pts, centre_nrm, tracer, offset, settings.sky_rays)
-            cnt = np.maximum(np.bincount(centre_owner, minlength=m), 1)
-            back = np.bincount(centre_owner, weights=back_c, minlength=m) / cnt
-            escape = np.clip(1.0 - F.sum(axis=1) - back, 0.0, 1.0)
+            # the world lights what each patch sees of it: the share of its stratified rays
+            # that hit nothing (not ``1 - sum_j F_ij``: the links' row sums carry their own
+            # error, and a cluster's projected-area table overstates tilted normals)
+            escape = _open_share(centre_pts, centre_nrm, centre_owner, m, tracer, offset,
+                                 PATCH_SKY_RAYS)
 
     # the indirect gather's sources need a radiosity to importance-sample by: the solution
     # for this scene's lights (other lights re-weight the same rays, gather.regather)
@@ -1201,8 +1213,6 @@ def geometry(
             report.rays["links"] += int(tracer.rays_cast - rays_before)
         if resplit:
             geo.F = builder.operator(area, check=Span(progress, "links", 0.56, 0.58))
-            if world_on:
-                geo.escape = np.clip(1.0 - geo.F.sum(axis=1) - back, 0.0, 1.0)
             progress.check("solve", 0.58)
             with _stage(report, "solve"):
                 B_first = _solve(scene, settings, geo, albedo, emission, report, B_first,
@@ -1211,7 +1221,6 @@ def geometry(
         report.memory["link_bytes"] = int(geo.F.nbytes)
     geo.solved = B_first
     reflected = B_first - np.pi * patches.emission
-    level = max(float(reflected.sum(axis=1).mean()), 1e-12)
     progress.check("texels", 0.6)
 
     edge_open = open_edges(
@@ -1239,15 +1248,14 @@ def geometry(
 
     baked = [i for i, o in enumerate(scene.objects) if o.bake]
     src = reflected
-    if world_on:
-        # a 4th channel of constant radiosity measures how much of the hemisphere the patches
-        # cover (with visibility); the world fills the rest. Its weight also spreads the
-        # shadow rays over all patches, not only the bright ones.
-        src = np.concatenate([reflected, np.full((m, 1), level)], axis=1)
 
-    def _open_sky(H, p, n):
-        back = backface_fraction(p, n, tracer, offset, settings.sky_rays)
-        return 1.0 - np.clip(H[:, 3] / level + back, 0.0, 1.0)
+    def _open_sky(p, n):
+        # the share of each texel's hemisphere that sees the world: stratified rays that hit
+        # nothing. (Measured on truck_town's track and grass against 16,384 rays: 2.4 % RMSE
+        # with 64 rays, 0.86 % with 256 and no bias; the earlier estimate, 1 minus the
+        # gathered cover of a constant 4th channel minus back faces, was 18 % off with a
+        # -4 % bias whatever its rays: the cut's cluster estimates are not made for a cover.)
+        return 1.0 - backface_fraction(p, n, tracer, offset, settings.sky_rays, any_face=True)
 
     hier_in = []  # per object: what the hierarchical gather after the loop needs
 
@@ -1395,7 +1403,7 @@ def geometry(
                 report.rays["indirect"] += st["rays"]
                 parts.append((np.asarray(idx), rec))
                 if world_on:
-                    rec["open"] = _open_sky(H, pts[k], nrm[k])
+                    rec["open"] = _open_sky(pts[k], nrm[k])
                     H = H[:, :3] + np.pi * world[None, :] * rec["open"][:, None]
                 return H
 
@@ -1622,7 +1630,7 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
                 report.hierarchy.get(f"gather_{key}", 0) + int(st[key]))
         report.hierarchy["gather_points"] = report.hierarchy.get("gather_points", 0) + len(idx)
         report.rays["indirect"] += st["rays"]
-        sky = open_sky(H, p, n) if open_sky is not None else None
+        sky = open_sky(p, n) if open_sky is not None else None
         parts.append((np.asarray(idx), H[:, :3], sky))
         if sky is not None:
             return H[:, :3] + np.pi * world[None, :] * sky[:, None]

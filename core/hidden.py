@@ -159,6 +159,9 @@ def backface_fraction(
         + z[None, :, None] * n[:, None, :]
     ).reshape(-1, 3)
     origins = np.repeat(points + n * offset, rays, axis=0)
+    if any_face:
+        # (any hit will do: the occlusion query stops at the first)
+        return tracer.occluded(origins, d, np.inf).reshape(s, rays).mean(axis=1)
     tri, _ = tracer.intersect(origins, d)
-    counted = (tri >= 0) if any_face else _back_hits(tracer, tri, d)
+    counted = _back_hits(tracer, tri, d)
     return counted.reshape(s, rays).mean(axis=1)

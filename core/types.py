@@ -364,7 +364,9 @@ class BakeSettings:
     refine_budget : float
         At most this share of the patches is split per level.
     sky_rays : int
-        Rays per point that look for back faces hiding the world (only with a world colour).
+        Stratified rays per texel (one pattern in every texel's normal frame, so it varies
+        smoothly) whose share that hits nothing is the texel's view of the world (only with a
+        world colour).
     interpolate_tolerance : float
         Indirect light is gathered exactly on a lattice of every ``2**interpolate_levels``-th
         texel and filled in between by cubic interpolation (same island, same plane) where
@@ -434,7 +436,7 @@ class BakeSettings:
     refine_levels: int = 6
     refine_spread: float = 0.5
     refine_budget: float = 0.25
-    sky_rays: int = 64
+    sky_rays: int = 256
     interpolate_tolerance: float = 0.01
     interpolate_levels: int = 2
     footprint_spread: float = 0.1
@@ -469,6 +471,7 @@ _PRESETS = {
         direct_rays=16,
         indirect_rays=32,
         refine_levels=3,
+        sky_rays=64,
         interpolate_tolerance=0.03,
     ),
     "default": dict(
@@ -487,6 +490,7 @@ _PRESETS = {
         direct_rays=64,
         indirect_rays=256,
         refine_levels=8,
+        sky_rays=1024,
         interpolate_tolerance=0.0,
         # (the hierarchical texel gather's cut: on the benchmark Cornell box at this preset
         # 1.32 % -> 1.21 % RMSE against Cycles for 4 % more time; link_eps 0.00125 on top

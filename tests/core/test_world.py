@@ -37,7 +37,9 @@ def test_open_plane_sees_the_whole_sky():
     assert result.report.rays.get("indirect", 0) == 0  # nothing to occlude: no shadow rays
 
 
-def test_a_black_plate_above_occludes_exactly_its_form_factor():
+def test_a_black_plate_above_occludes_its_form_factor():
+    # the open share comes from the preset's 256 stratified rays per texel (one pattern in
+    # every texel's frame): the plate's edges cut it at a few rays' resolution
     floor = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 2)
     plate = quad_grid([0.25, 0.25, 0.5], [0, 0.5, 0], [0.5, 0, 0], 1)  # faces down
     world = np.array([1.0, 1.0, 1.0])
@@ -49,7 +51,11 @@ def test_a_black_plate_above_occludes_exactly_its_form_factor():
     tris = plate
     F = sum(point_triangle_factor(pts, up, np.repeat(t[None], len(pts), 0)) for t in tris)
     expect = 0.5 * (1.0 - F)
-    np.testing.assert_allclose(img[ys, xs, 0], expect, rtol=2e-3, atol=1e-4)
+    rel = img[ys, xs, 0] / expect - 1.0
+    # (measured: mean -0.04 %, RMS 0.53 %, worst texel 1.8 %)
+    assert abs(rel.mean()) < 2e-3
+    assert np.sqrt(np.mean(rel**2)) < 8e-3
+    assert np.abs(rel).max() < 0.025
 
 
 def test_closed_box_gets_no_world_light():

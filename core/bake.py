@@ -1368,6 +1368,16 @@ def geometry(
     for i, o in enumerate(objs):
         sl = slice(start[i], start[i + 1])
         o.direct, o.hidden, o.lights = H_all[sl], hidden_all[sl], unit_all[:, sl].copy()
+
+    def direct_lum(o):
+        # (s,) the direct light of an object's samples from emitters and lights, summed over
+        # the channels (the sources' luminance)
+        out = np.zeros(len(o.pts))
+        if n_groups:
+            out += o.direct @ (np.pi * emission[emitter_tri]).sum(axis=1)
+        if len(scene.lights):
+            out += o.lights.T @ scene.lights.color.sum(axis=1)
+        return out
     # per object: the indirect light of the dense solver (the hierarchical one gathers every
     # object's texels at once after this)
     with _stage(report, "indirect"):
@@ -1384,7 +1394,7 @@ def geometry(
                                 / max(1, w * h))
                 hier_in.append((o.oi, pts[visible], nrm[visible], samples.xy[visible],
                                 o.island[visible], moved[visible], texel,
-                                o.gnrm[visible]))
+                                o.gnrm[visible], direct_lum(o)[visible]))
                 continue
             ind_seed = int(rng.integers(1 << 62))
             parts = []
@@ -1429,11 +1439,7 @@ def geometry(
             sub = []
             for o in objs:
                 samples, tri = o.samples, o.tri
-                lum_now = np.zeros(len(o.pts))
-                if n_groups:
-                    lum_now += o.direct @ (np.pi * emission[emitter_tri]).sum(axis=1)
-                if len(scene.lights):
-                    lum_now += o.lights.T @ scene.lights.color.sum(axis=1)
+                lum_now = direct_lum(o)
                 # (border texels, sampled at the triangle's closest point to their centre,
                 # keep that sample: their footprint lies mostly outside the triangle)
                 flag = _varying_texels(
@@ -1587,16 +1593,18 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
                    open_sky, world):
     """The hierarchical texel gather of every object at once.
 
-    ``objects``: ``(oi, points, normals, xy, island, moved, texel, geometric normals)`` of
-    each object's visible samples. Their texels are laid side by side in one texel plane
-    (islands numbered apart) for one :func:`adaptive_evaluate`, so each lattice level is one
-    call over all objects.
+    ``objects``: ``(oi, points, normals, xy, island, moved, texel, geometric normals,
+    direct light)`` of each object's visible samples (the direct light from emitters and
+    lights summed over the channels: with the sky, the ``base`` of the gather). Their texels
+    are laid side by side in one texel plane (islands numbered apart) for one
+    :func:`adaptive_evaluate`, so each lattice level is one call over all objects.
     Returns per object ``(exact, values, open_sky, plan)`` in its own sample indices."""
     sizes = np.array([len(o[1]) for o in objects])
     start = np.concatenate([[0], np.cumsum(sizes)])
     pts = np.concatenate([o[1] for o in objects])
     nrm = np.concatenate([o[2] for o in objects])
     gnrm = np.concatenate([o[7] for o in objects])
+    direct = np.concatenate([o[8] for o in objects])
     shift_x, shift_label, xy, label = 0, 0, [], []
     for o in objects:
         xy.append(o[3] + np.array([shift_x, 0]))
@@ -1621,16 +1629,18 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
                 return check(None)
             return check(saturating_share(done + f * len(idx), forecast[0], GATHER_KNEE))
 
+        # the sky first: with the direct light, what the gather's tolerances are relative to
+        sky = open_sky(p, n) if open_sky is not None else None
+        base = direct[idx] + (np.pi * world.sum() * sky if sky is not None else 0.0)
         H, st = gatherer.gather(p, n, tracer, offset, settings.indirect_rays,
                                 np.random.default_rng(seed), check=gather_check,
                                 group_extent=extent, threads=settings.threads,
-                                group_normals=gnrm[idx])
+                                group_normals=gnrm[idx], base=base)
         for key in ("entries", "groups"):
             report.hierarchy[f"gather_{key}"] = (
                 report.hierarchy.get(f"gather_{key}", 0) + int(st[key]))
         report.hierarchy["gather_points"] = report.hierarchy.get("gather_points", 0) + len(idx)
         report.rays["indirect"] += st["rays"]
-        sky = open_sky(p, n) if open_sky is not None else None
         parts.append((np.asarray(idx), H[:, :3], sky))
         if sky is not None:
             return H[:, :3] + np.pi * world[None, :] * sky[:, None]

@@ -58,6 +58,12 @@ KAPPA = 4.0  # second-order error constant of the centre kernel (measured on pla
 #: distance d: the kernel falls as 1 / d^2, whose second derivative is 6 / d^2 times it, and a
 #: linear fit through a circle's points misses half of that times r^2.
 KLIN = 3.0
+#: A point's second pass of shadow rays (``refine_factor`` times as many) is cast where its
+#: first pass's rays disagree and their standard error (binomial, of the visible share of its
+#: gathered light) exceeds this share of ``eps`` times the point's whole light (gathered plus
+#: ``base``): a sunlit texel whose bounce light is a tenth of its light needs no second pass
+#: for a partly hidden sky of sources
+REFINE_SE_SHARE = 1.0 / 3.0
 
 
 @dataclass
@@ -547,7 +553,8 @@ class CutGatherer:
 
     def gather(self, points, point_normals, tracer, offset: float, rays: int,
                rng: np.random.Generator, refine_factor: int = 4, chunk: int = 1024,
-               check=None, group_extent=0.0, threads: int = 1, group_normals=None):
+               check=None, group_extent=0.0, threads: int = 1, group_normals=None,
+               base=None):
         """``(H, stats)`` at the points, as :func:`cut_gather`; ``check(fraction)`` (if given)
         is called once per chunk of points with the share of the points done (progress; it
         may raise to cancel). Chunks of 1,024 points: 2,048 took 6-10 s each on truck_town
@@ -565,9 +572,17 @@ class CutGatherer:
         group's cut, with the
         bound holding across the group's disc, is evaluated at 3 points of the disc and
         interpolated linearly to each point; only the nodes too close for that are cut per
-        point. Shadow rays stay per point."""
+        point. Shadow rays stay per point.
+
+        ``base`` (s,) float, optional: the light each point gets otherwise (direct light, the
+        sky; summed over the channels, as the luminance of ``src``). The cut's bound and the
+        second pass of rays (:data:`REFINE_SE_SHARE`) are relative to the point's whole light,
+        so a point lit mostly otherwise gathers coarser. None: 0 (relative to the gathered
+        light alone)."""
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         pn = np.asarray(point_normals, dtype=np.float64).reshape(-1, 3)
+        base = (np.zeros(len(pts)) if base is None
+                else np.maximum(np.asarray(base, dtype=np.float64).ravel(), 0.0))
         C = self.src.shape[1]
         H = np.zeros((len(pts), C))
         stats = {"rays": 0, "entries": 0, "groups": 0}
@@ -591,8 +606,9 @@ class CutGatherer:
             g0, g1 = bounds[c]
             idx = order[gstart[g0] : gstart[g1]]
             st = {"rays": 0, "entries": 0, "groups": 0}
-            vals = self._gather_chunk(pts[idx], pn[idx], label[idx] - g0, tracer, offset, rays,
-                                      np.random.default_rng(seeds[c]), refine_factor, st)
+            vals = self._gather_chunk(pts[idx], pn[idx], label[idx] - g0, base[idx], tracer,
+                                      offset, rays, np.random.default_rng(seeds[c]),
+                                      refine_factor, st)
             return idx, vals, st
 
         def take(res):
@@ -631,8 +647,9 @@ class CutGatherer:
             pool.shutdown(wait=True, cancel_futures=True)
         return H, stats
 
-    def _gather_chunk(self, x, n, gl, tracer, offset, rays, rng, refine_factor, stats):
-        """The gather of one chunk of points ``x`` / ``n`` sorted by their group ``gl``."""
+    def _gather_chunk(self, x, n, gl, base, tracer, offset, rays, rng, refine_factor, stats):
+        """The gather of one chunk of points ``x`` / ``n`` sorted by their group ``gl``, with
+        the light ``base`` they get otherwise."""
         from .formfactor import point_triangle_factor
 
         tree, corners, src = self.tree, self.corners, self.src
@@ -652,7 +669,10 @@ class CutGatherer:
 
         # -- the far field per group: its cut, evaluated at the disc's centre and 3 points of
         # its rim and fitted by a plane plus a radial quadratic term --
-        (fg, fk, _), (hg, hk) = gather_cut(tree, cg, ng, self.t_lum, self.eps, pad=rg)
+        # (a group's cut holds for each of its points: relative to the least lit one's base)
+        bg = np.full(G, np.inf)
+        np.minimum.at(bg, gl, base)
+        (fg, fk, _), (hg, hk) = gather_cut(tree, cg, ng, self.t_lum, self.eps, pad=rg, base=bg)
         e1, e2 = _tangents(ng)
         disc = rg > 0
         na = np.where(disc, 4, 1)[fg]
@@ -693,7 +713,7 @@ class CutGatherer:
                                              - np.repeat(np.cumsum(rep) - rep, rep))
         (ap, ak, _), (np_, nk) = gather_cut(tree, x, n, self.t_lum, self.eps,
                                             start=(hp, np.repeat(hk, rep)),
-                                            base=H_far.sum(axis=1))
+                                            base=H_far.sum(axis=1) + base)
         leaf = tree.order[tree.start[nk]]
         F_near = point_triangle_factor(x[np_], n[np_], corners[leaf])
         h_pt = np.concatenate([self._channels(ak, x[ap], n[ap]), F_near[:, None] * src[leaf]])
@@ -735,7 +755,14 @@ class CutGatherer:
                                                     minlength=c)
                 seen += np.bincount(owner, weights=valid & ~blocked, minlength=c)
                 cast += np.bincount(owner, weights=valid, minlength=c)
-            todo = np.flatnonzero((seen > 0) & (seen < cast)) if refine_factor > 1 else []
+            if refine_factor <= 1 or _pass:
+                break
+            # the second pass where the rays disagree and their standard error matters
+            f = np.divide(seen, cast, out=np.ones(c), where=cast > 0)
+            se = (wf + wn) * np.sqrt(f * (1.0 - f) / np.maximum(cast, 1.0))
+            whole = (wf + wn) * f + base
+            todo = np.flatnonzero((seen > 0) & (seen < cast)
+                                  & (se > REFINE_SE_SHARE * self.eps * whole))
             n_rays = rays * refine_factor
         frac = [np.divide(v, a, out=np.ones_like(v), where=a > 0)
                 for v, a in zip(vis_w, all_w, strict=True)]

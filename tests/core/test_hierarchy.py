@@ -300,3 +300,33 @@ def test_gather_cut_from_an_empty_frontier_returns_empty_cuts():
     (ap, ak, af), (np_, nk) = gather_cut(tree, x, n, table, start=(empty, empty),
                                          base=np.ones(3))
     assert len(ap) == len(ak) == len(af) == len(np_) == len(nk) == 0
+
+
+def test_a_point_lit_otherwise_gathers_coarser_within_its_whole_light():
+    # ``base``: light the points get otherwise (here 10x their gathered light, as a sunlit
+    # texel's bounce light is a tenth of its light). The cut and the second pass of rays are
+    # relative to the whole light: fewer entries and rays, and the error against a 1024-ray
+    # gather, measured on the whole light, within the preset's eps (measured: rays 242k ->
+    # 100k, entries 135k -> 112k, mean error of the whole light 0.16 % -> 0.29 %)
+    from radiosity_baker.core.hierarchy import CutGatherer
+    from radiosity_baker.core.rays import make_tracer
+
+    s, p, groups = _patches(1000, size=1.0)
+    tree = build_tree(p.corners, p.normal, p.area, groups)
+    src = 50.0 * p.emission + p.albedo
+    tracer = make_tracer(s.triangles)
+    offset = 3e-7 * s.diagonal
+    x, n = _floor_lattice(s, 0.1, 30)
+    g = CutGatherer(tree, p.corners, p.normal, p.area, src)
+    ref, _ = g.gather(x, n, tracer, offset, 1024, np.random.default_rng(7), refine_factor=1)
+    ok = ref[:, 0] > 1e-3 * ref[:, 0].max()
+    base = 10.0 * ref.sum(axis=1)
+    H0, st0 = g.gather(x, n, tracer, offset, 64, np.random.default_rng(1))
+    H1, st1 = g.gather(x, n, tracer, offset, 64, np.random.default_rng(1), base=base)
+    assert st1["rays"] < 0.6 * st0["rays"], (st0, st1)
+    assert st1["entries"] < st0["entries"], (st0, st1)
+    whole = ref.sum(axis=1) + base
+    err0 = np.abs(H0.sum(axis=1) - ref.sum(axis=1))[ok] / whole[ok]
+    err1 = np.abs(H1.sum(axis=1) - ref.sum(axis=1))[ok] / whole[ok]
+    assert err0.mean() < err1.mean() < g.eps / 3, (err0.mean(), err1.mean())
+    assert abs(H1[ok].sum() / ref[ok].sum() - 1) < 0.02

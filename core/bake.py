@@ -11,12 +11,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from .adaptive import adaptive_evaluate, replay
-from .coincident import (
-    COINCIDENT_DISTANCE,
-    coincident_pairs,
-    coincident_samples,
-    near_twin_samples,
-)
+from .coincident import COINCIDENT_DISTANCE, coincident_pairs, coincident_samples
 from .dilate import dilate
 from .formfactor import patch_factor_matrix, visibility_matrix
 from .gather import (
@@ -946,9 +941,6 @@ def bake(
     with _stage(report, "validate"):
         valid = _check_inputs(scene, settings, report)
         twins = _coincident_faces(scene, valid, report)
-        # (the near-twin test looks at the scene's own faces: a back side added below lies
-        # on its front side and would hide it)
-        own = np.flatnonzero(valid)
         scene, valid = _with_back_sides(scene, valid, settings, report)
     geo = None
     key = None
@@ -974,19 +966,9 @@ def bake(
         report.patches = len(geo.patches)
     result = shade(scene, settings, valid, geo, report, progress, solved=solved)
     with _stage(report, "validate"):
-        twin_tracer = make_tracer(scene.triangles[own], threads=settings.threads)
-        _, face_n = triangle_areas_normals(scene.triangles)
-        reach = settings.tolerances.ray_offset * scene.diagonal
         for oi, ob in geo.objects.items():
             pts = np.einsum("sk,skx->sx", ob.bary, scene.triangles[ob.tri])
             flag = coincident_samples(pts, ob.tri, scene.triangles, twins)
-            near = near_twin_samples(pts, face_n[ob.tri], twin_tracer, face_n[own], reach) & ~flag
-            if near.any():
-                report.warnings.append(
-                    f"{scene.objects[oi].name}: {int(near.sum())} texels lie under a face "
-                    f"facing the same way less than the ray offset ({reach:.3g}) above them "
-                    "(z-fighting); baked as lit from outside")
-            flag |= near
             if flag.any():
                 m = np.zeros(ob.h * ob.w, dtype=bool)
                 m[ob.samples.pixel[flag]] = True

@@ -29,11 +29,6 @@ COINCIDENT_DISTANCE = 1e-6
 # ... and with normals within this angle (radians) are coplanar
 COINCIDENT_ANGLE = 1e-3
 SMALL_GROUP = 32  # plane groups up to this size test all their pairs at once
-# the near-twin ray (from the ray offset back towards the surface) counts faces it meets
-# within this share of the offset, i.e. 0.1 to 1 offset in front of the surface: the
-# surface's own face is float precision away (the offset is 10x float32's resolution at the
-# scene's size); faces nearer than that are coplanar, coincident_pairs' part
-NEAR_TWIN_SHARE = 0.9
 
 
 def _plane_groups(n: np.ndarray, d: np.ndarray, distance: float, angle: float) -> np.ndarray:
@@ -186,39 +181,4 @@ def coincident_samples(points: np.ndarray, tri: np.ndarray, triangles: np.ndarra
     v = (d11 * w2 - d12 * w1) / safe
     inside = (den > 0) & (u > 0) & (v > 0) & (u + v < 1)
     np.logical_or.at(out, s[inside], True)
-    return out
-
-
-def near_twin_samples(points: np.ndarray, normals: np.ndarray, tracer, face_normals: np.ndarray,
-                      reach: float) -> np.ndarray:
-    """Sample points with a face facing the same way less than ``reach`` in front of them.
-
-    The faces :func:`coincident_pairs` finds are coplanar; a terrain with a flat skirt laid a
-    fraction of a millimetre over it is z-fighting too where the two lie within the ray offset
-    (truck_town: the skirt 0.17-0.27 mm over 389 of the grass's 98,582 texels, the offset
-    0.87 mm). Every ray of the bake starts ``reach`` (the ray offset) off its surface, past
-    such a face, so it bakes those texels as lit from outside where a renderer's tie-break
-    sees the face over them (Cycles: about 0.17 of the sky where ours sees 0.77). One short
-    ray per sample, from where the bake's rays start back towards the surface, finds them.
-
-    Parameters
-    ----------
-    points, normals : (s, 3) float
-        Sample points and their faces' unit geometric normals.
-    tracer : Tracer
-        Over the triangles whose unit normals are ``face_normals`` ((t, 3) float).
-    reach : float
-
-    Returns
-    -------
-    (s,) bool
-    """
-    if len(points) == 0 or len(tracer.triangles) == 0:
-        return np.zeros(len(points), dtype=bool)
-    # (from where the bake's rays start, back towards the surface: a ray starting on the
-    # surface would hit its own face at float precision)
-    tri, t = tracer.intersect(points + normals * reach, -normals)
-    hit = (tri >= 0) & (t < NEAR_TWIN_SHARE * reach)
-    out = np.zeros(len(points), dtype=bool)
-    out[hit] = np.einsum("ij,ij->i", face_normals[tri[hit]], normals[hit]) > 0.0
     return out

@@ -106,32 +106,3 @@ def test_a_decal_on_the_floor_bakes_as_the_floor_and_is_reported():
     got = with_decal.images[dec][..., :3][cov].mean(axis=0)
     np.testing.assert_allclose(got, ref, rtol=0.05)
     assert not bake(base, s).coincident
-
-
-def test_a_face_hovering_within_the_ray_offset_marks_the_texels_under_it():
-    # a plate tilted 0.05 rad (not coplanar for coincident_pairs) crossing a floor along
-    # x = 0: over the floor it rises 0.05 x above it. Floor points with the plate 0.1 to 1
-    # reach above them, facing the same way, are near twins (nearer than 0.1 reach is float
-    # precision at the tracer's scale: coplanar faces are coincident_pairs' part); farther
-    # ones and a plate facing down (a box's bottom on the floor) are not.
-    from radiosity_baker.core.coincident import NEAR_TWIN_SHARE, near_twin_samples
-    from radiosity_baker.core.patches import triangle_areas_normals
-    from radiosity_baker.core.rays import make_tracer
-
-    reach = 1e-3
-    floor = np.array([[[-1, -1, 0], [1, -1, 0], [1, 1, 0]], [[-1, -1, 0], [1, 1, 0], [-1, 1, 0]]],
-                     float)
-    tilt = 0.05
-    plate = np.array([[[-1, -0.5, -tilt], [1, -0.5, tilt], [1, 0.5, tilt]],
-                      [[-1, -0.5, -tilt], [1, 0.5, tilt], [-1, 0.5, -tilt]]], float)
-    x = np.linspace(-0.05, 0.05, 201)
-    pts = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
-    up = np.tile([0.0, 0.0, 1.0], (len(x), 1))
-    expect = (tilt * x > (1.0 - NEAR_TWIN_SHARE) * reach) & (tilt * x < reach)
-    for faces, want in ((plate, expect), (plate[:, ::-1], np.zeros_like(expect))):
-        tris = np.concatenate([floor, faces])
-        _, fn = triangle_areas_normals(tris)
-        got = near_twin_samples(pts, up, make_tracer(tris), fn, reach)
-        # (the float32 tracer may differ at the band's two ends)
-        assert (got != want).sum() <= 2, (np.flatnonzero(got), np.flatnonzero(want))
-    assert expect.sum() > 10

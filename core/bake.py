@@ -62,7 +62,7 @@ DIRECT_NEAR = 3.0  # emitters closer than this many sizes get the exact contour 
 REFINE_PROBES = 12  # points per patch at which the refinement looks for varying direct light
 # sky rays per probe point: the probes look for a spread of ``refine_spread`` (50 %),
 # which 16 stratified rays resolve (their pattern is the same at every point: smooth, not
-# noisy); the sky of the patches themselves keeps ``sky_rays``
+# noisy); the sky of the patches themselves takes PATCH_SKY_RAYS, the texels' ``sky_rays``
 REFINE_SKY_RAYS = 16
 # sky rays per centre point of a patch (its own open share; the texels take ``sky_rays``):
 # 64 stratified rays are 2.4 % RMSE on truck_town, and a patch's light is averaged again by
@@ -1414,7 +1414,7 @@ def geometry(
                 parts.append((np.asarray(idx), rec))
                 if world_on:
                     rec["open"] = _open_sky(pts[k], nrm[k])
-                    H = H[:, :3] + np.pi * world[None, :] * rec["open"][:, None]
+                    H = H + np.pi * world[None, :] * rec["open"][:, None]
                 return H
 
             _, st = adaptive_evaluate(
@@ -1641,9 +1641,9 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
                 report.hierarchy.get(f"gather_{key}", 0) + int(st[key]))
         report.hierarchy["gather_points"] = report.hierarchy.get("gather_points", 0) + len(idx)
         report.rays["indirect"] += st["rays"]
-        parts.append((np.asarray(idx), H[:, :3], sky))
+        parts.append((np.asarray(idx), H, sky))
         if sky is not None:
-            return H[:, :3] + np.pi * world[None, :] * sky[:, None]
+            return H + np.pi * world[None, :] * sky[:, None]
         return H
 
     plan = []

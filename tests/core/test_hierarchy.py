@@ -236,6 +236,25 @@ def _floor_lattice(s, spacing, k):
     return x, np.tile([0.0, 0.0, 1.0], (k * k, 1))
 
 
+def _shadowed_lattice():
+    """A gatherer over the 1,000-triangle hall, a 30 x 30 floor lattice among its boxes and
+    its 1,024-ray reference: ``(g, x, n, tracer, offset, ref, ok)``, ``ok`` the points not
+    under a box."""
+    from radiosity_baker.core.hierarchy import CutGatherer
+    from radiosity_baker.core.rays import make_tracer
+
+    s, p, groups = _patches(1000, size=1.0)
+    tree = build_tree(p.corners, p.normal, p.area, groups)
+    src = 50.0 * p.emission + p.albedo
+    tracer = make_tracer(s.triangles)
+    offset = 3e-7 * s.diagonal
+    x, n = _floor_lattice(s, 0.1, 30)
+    g = CutGatherer(tree, p.corners, p.normal, p.area, src)
+    ref, _ = g.gather(x, n, tracer, offset, 1024, np.random.default_rng(7), refine_factor=1)
+    ok = ref[:, 0] > 1e-3 * ref[:, 0].max()
+    return g, x, n, tracer, offset, ref, ok
+
+
 def test_grouped_far_field_matches_the_exact_unoccluded_sum():
     # texel-like points share their far field in groups (a 4-spacing cube: up to 16 points);
     # against the exact contour-integral sum over every patch, unoccluded
@@ -266,18 +285,7 @@ def test_grouped_gather_with_shadows_is_as_accurate_as_per_point():
     # each point's visible share weights the group's far entries as the point sees them: the
     # error against a 1024-ray gather stays that of the per-point cut (measured: 1.66 / 1.76 %
     # per point, 1.75 / 1.69 % grouped, seeds 1 / 2; at 30k triangles 2.67 % both)
-    from radiosity_baker.core.hierarchy import CutGatherer
-    from radiosity_baker.core.rays import make_tracer
-
-    s, p, groups = _patches(1000, size=1.0)
-    tree = build_tree(p.corners, p.normal, p.area, groups)
-    src = 50.0 * p.emission + p.albedo
-    tracer = make_tracer(s.triangles)
-    offset = 3e-7 * s.diagonal
-    x, n = _floor_lattice(s, 0.1, 30)
-    g = CutGatherer(tree, p.corners, p.normal, p.area, src)
-    ref, _ = g.gather(x, n, tracer, offset, 1024, np.random.default_rng(7), refine_factor=1)
-    ok = ref[:, 0] > 1e-3 * ref[:, 0].max()
+    g, x, n, tracer, offset, ref, ok = _shadowed_lattice()
     err = {}
     for ext in (0.0, 0.4):
         e = []
@@ -308,18 +316,7 @@ def test_a_point_lit_otherwise_gathers_coarser_within_its_whole_light():
     # relative to the whole light: fewer entries and rays, and the error against a 1024-ray
     # gather, measured on the whole light, within the preset's eps (measured: rays 242k ->
     # 100k, entries 135k -> 112k, mean error of the whole light 0.16 % -> 0.29 %)
-    from radiosity_baker.core.hierarchy import CutGatherer
-    from radiosity_baker.core.rays import make_tracer
-
-    s, p, groups = _patches(1000, size=1.0)
-    tree = build_tree(p.corners, p.normal, p.area, groups)
-    src = 50.0 * p.emission + p.albedo
-    tracer = make_tracer(s.triangles)
-    offset = 3e-7 * s.diagonal
-    x, n = _floor_lattice(s, 0.1, 30)
-    g = CutGatherer(tree, p.corners, p.normal, p.area, src)
-    ref, _ = g.gather(x, n, tracer, offset, 1024, np.random.default_rng(7), refine_factor=1)
-    ok = ref[:, 0] > 1e-3 * ref[:, 0].max()
+    g, x, n, tracer, offset, ref, ok = _shadowed_lattice()
     base = 10.0 * ref.sum(axis=1)
     H0, st0 = g.gather(x, n, tracer, offset, 64, np.random.default_rng(1))
     H1, st1 = g.gather(x, n, tracer, offset, 64, np.random.default_rng(1), base=base)

@@ -783,10 +783,10 @@ def pair_factors(
 ) -> np.ndarray:
     """``A_i F_ij`` (unoccluded, reciprocity enforced) for listed patch pairs only.
 
-    The pairwise form of :func:`patch_factor_matrix`, with the same integration: far pairs once
-    over the smaller patch, near pairs in both directions with adaptive receiver refinement,
-    averaged. Used by the hierarchical solver for the near-field leaf links, where a dense
-    matrix is out of the question.
+    The pairwise form of :func:`patch_factor_matrix`, with its point rule and adaptive receiver
+    refinement, but every pair integrated once, over its smaller patch (near pairs refined).
+    Used by the hierarchical solver for the near-field leaf links, where a dense matrix is out
+    of the question.
 
     Parameters
     ----------
@@ -843,21 +843,14 @@ def pair_factors(
     below = (np.einsum("kx,kvx->kv", unit[small], V[large] - cent[small][:, None, :])
              < 0).any(axis=1)
     near_small = (reach < near * diam[small]) | below
-    # like sizes: the dense matrix's test (both directions when within ``near`` diameters)
-    close = near_small | (dist < near * np.maximum(diam[I], diam[J]))
-    # pairs of very different sizes are integrated over the smaller one only (refined when
-    # close): the larger one's rule would need to resolve the small one's whole footprint
+    # like sizes: the dense matrix's test as well (within ``near`` diameters of the larger)
     uneven = np.maximum(area[I], area[J]) > 4.0 * np.minimum(area[I], area[J])
-    close = close & ~uneven
-    near_one = np.flatnonzero(near_small & uneven)
-    far = np.flatnonzero(~close)
-    swap = area[J[far]] < area[I[far]]
-    ri = np.where(swap, J[far], I[far])  # receiver: the smaller patch
-    rj = np.where(swap, I[far], J[far])
-    ni, nj = I[close], J[close]
-    RI = np.concatenate([ri, ni, nj])
-    RJ = np.concatenate([rj, nj, ni])
-    tol_r = np.concatenate([tol[far], tol[close], tol[close]])
+    refined = near_small | (~uneven & (dist < near * np.maximum(diam[I], diam[J])))
+    # Every pair is integrated once, over its smaller patch (the larger one exactly by its
+    # contour): F_small->large within ``tol`` makes G = A_small F within A_small tol, so the
+    # other direction's F = G / A_large is within tol too. (Near pairs of like sizes were
+    # integrated both ways and averaged: twice the work for an error already within tol.)
+    RI, RJ = small, large
     bary, w = triangle_rule(receiver_points)
     q = len(w)
     zc = (M[:, 2] * V[:, 0]).sum(axis=1)
@@ -875,22 +868,16 @@ def pair_factors(
     # (the refinement of the near pairs takes most of the time: the first pass 20 %)
     _run(work, blocks, threads,
          done=None if check is None else lambda k: check(0.2 * k / max(len(blocks), 1)))
-    n_far = len(far)
-    # refined: near pairs of like sizes (both directions) and of uneven ones (one direction)
-    near_idx = np.concatenate([np.searchsorted(far, near_one), np.arange(n_far, len(RI))])
+    near_idx = np.flatnonzero(refined)
     if len(near_idx):
         parts = np.array_split(near_idx, max(1, min(4 * int(threads), len(near_idx) // 64)))
 
         def rwork(idx):
             vals[idx] = _refine(V, N, M, zc, RI[idx], RJ[idx], vals[idx], bary, w,
-                                tol_r[idx], max_level, rows)
+                                tol[idx], max_level, rows)
 
         _run(rwork, parts, threads, done=None if check is None
              else lambda k: check(0.2 + 0.8 * k / max(len(parts), 1)))
-    G = area[RI] * vals
-    res = np.zeros(len(face))
-    res[far] = G[:n_far]
-    k = len(ni)
-    res[np.flatnonzero(close)] = 0.5 * (G[n_far : n_far + k] + G[n_far + k :])
+    res = area[RI] * vals
     out[face] = res
     return out

@@ -489,7 +489,9 @@ class _Builder:
         a, b = self.rng.random((2, k * r))
         s = np.sqrt(a)
         W = np.stack([1.0 - s, s * (1.0 - b), s * b], axis=1)
-        return np.einsum("nk,nkx->nx", W, self.corners_lo[pos]), self.normals_lo[pos]
+        # (np.take and matmul: half the time of fancy indexing and einsum on these shapes)
+        tri = np.take(self.corners_lo, pos, axis=0)
+        return np.matmul(W[:, None, :], tri)[:, 0], np.take(self.normals_lo, pos, axis=0)
 
     def visibility(self, P, Q, r):
         """(unblocked, valid) segment counts of ``r`` rays per pair; a segment is valid when it

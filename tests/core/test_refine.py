@@ -139,3 +139,20 @@ def test_the_underside_of_a_plate_sees_the_shadowed_ground_as_fine_patches_do():
     ref = under(patch_size=0.5, refine_levels=0, solver="dense")
     assert abs(under(patch_size=20.0, refine_levels=0) / ref - 1) > 0.3
     assert abs(under(patch_size=20.0) / ref - 1) < 0.1
+
+
+def test_a_coarse_ground_under_a_fine_plate_is_probed_at_the_plate_s_scale():
+    # a ground whose own lightmap is coarse (4 x 4 texels of 3 m: a level's distant skirt)
+    # under a plate baked finely: probed at one point per 8 of its own texels, the ground's
+    # two patches miss the plate's 1 m shadow and the underside gathers their sunlit mean
+    # (truck_town: the racetrack's underside over the skirt, +13 %); probed at the density
+    # its patches may be split down to, they find it
+    scene = _plate_over_ground(ground_res=4, plate_res=16, W=1.0)
+    i = scene.objects.index(next(o for o in scene.objects if o.name == "Under"))
+
+    def under(s, **kw):
+        img = bake(s, preset("default", **kw)).images[i]
+        return img[..., :3][img[..., 3] > 0].mean()
+
+    ref = under(_plate_over_ground(W=1.0), patch_size=0.5, refine_levels=0, solver="dense")
+    assert abs(under(scene, patch_size=20.0) / ref - 1) < 0.1

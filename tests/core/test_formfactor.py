@@ -504,3 +504,31 @@ def test_pair_factors_per_pair_tolerance_against_the_closed_form():
     mixed = pair_factors(C, I, J, tol=np.array([1e-5, 1e-2, 1e-2, 1e-2]))
     assert mixed[0] == tight[0]
     np.testing.assert_array_equal(mixed[1:], pair_factors(C, I, J, tol=1e-2)[1:])
+
+
+def test_near_pairs_whose_points_agree_keep_the_first_rule():
+    # two parallel unit squares 1 apart (Howell C-11: F = 0.19982), as two triangles each:
+    # every cross pair is near (within 3 diameters), wholly in front and a diameter away, so
+    # where the tolerance is loose the rule's six points agree to within it and the pairs
+    # keep the unsubdivided rule, still within the tolerance of the closed form
+    from radiosity_baker.core.formfactor import pair_factors
+
+    down = [[[0, 0, 1], [1, 1, 1], [1, 0, 1]], [[0, 0, 1], [0, 1, 1], [1, 1, 1]]]
+    up = [[[0, 0, 0], [1, 0, 0], [1, 1, 0]], [[0, 0, 0], [1, 1, 0], [0, 1, 0]]]
+    C = np.array(down + up, dtype=float)
+    I, J = np.array([0, 0, 1, 1]), np.array([2, 3, 2, 3])
+    exact = parallel_rectangles(1, 1, 1)
+    coarse = pair_factors(C, I, J, max_level=0)  # the first rule alone
+    tight = pair_factors(C, I, J, tol=1e-7)
+    assert tight.sum() == pytest.approx(exact, abs=1e-5)
+    tol = 0.05  # (the six points' values differ by less than NEAR_SPREAD x tol here)
+    loose = pair_factors(C, I, J, tol=tol)
+    np.testing.assert_array_equal(loose, coarse)
+    assert np.abs(loose - tight).max() <= 0.5 * tol  # each F within tol (G = A F, A = 1/2)
+    assert abs(loose.sum() - exact) <= 2 * tol
+    # squares that touch along an edge are refined whatever their points say (a peak of the
+    # integrand lies at the shared edge, between the points)
+    floor = [[[0, 0, 0], [1, 0, 0], [1, 1, 0]], [[0, 0, 0], [1, 1, 0], [0, 1, 0]]]
+    wall = [[[0, 0, 0], [0, 1, 0], [0, 1, 1]], [[0, 0, 0], [0, 1, 1], [0, 0, 1]]]
+    T = np.array(floor + wall, dtype=float)
+    assert (pair_factors(T, I, J, tol=1.0) != pair_factors(T, I, J, max_level=0)).any()

@@ -62,6 +62,7 @@ import speed  # noqa: E402
 CORPUS = os.path.join(HERE, "real_scenes")
 OUT = os.path.join(HERE, "out", "real")
 KIB = 1024.0
+OBJECT_ROWS = 8  # objects listed per row in real.md's per-object table
 
 
 def report_summary(report: dict) -> dict:
@@ -115,11 +116,17 @@ def row_args(row: str, density: float) -> list[str]:
     raise ValueError(f"unknown row {row!r}")
 
 
-def versus_cycles(run: dict, args, tmp: str) -> dict:
-    """Our row's error against Cycles on its own UVs, and the Cycles ladder."""
-    import bpy
+def versus_cycles(run: dict, source: str, args, tmp: str) -> dict:
+    """Our row's error against Cycles on its own UVs, and the Cycles ladder.
 
-    with open(run["blend"], "rb") as f:
+    Cycles bakes our output copy, which is the ``source`` scene with the Lightmap UV layer
+    added (materials untouched), so the cache is keyed by the source file, the UVs (their
+    hash and sizes) and the reference version: a bake of other code on the same UVs reuses
+    the Cycles bakes."""
+    import bpy
+    import cycles_ref
+
+    with open(source, "rb") as f:
         scene_key = hashlib.sha256(f.read()).hexdigest()[:12]
     uv_hash, ours = speed.load_output(run)
     names = sorted(run["report"]["objects"])
@@ -129,7 +136,8 @@ def versus_cycles(run: dict, args, tmp: str) -> dict:
     emitting, hidden, coincident = speed.baker_masks(names, res_of)
     mask_seconds = time.perf_counter() - t0
     key = hashlib.sha256(
-        f"real|{scene_key}|{uv_hash}|{sorted(res_of.items())}".encode()).hexdigest()[:20]
+        f"real|{scene_key}|{uv_hash}|{sorted(res_of.items())}|{cycles_ref.REFERENCE_VERSION}"
+        .encode()).hexdigest()[:20]
     cache = os.path.join(args.out, "cycles_cache")
 
     def cycles(samples, seed):
@@ -148,10 +156,11 @@ def versus_cycles(run: dict, args, tmp: str) -> dict:
             m &= c["images"][n][..., 3] >= 1.0 - 1e-6
         mask[n] = m
     ref_a, ref_b = refs[0]["images"], refs[1]["images"]
-    pooled, _ = speed.score({"ours": ours},
-                            {f"Cycles {s}": c["images"] for s, c in ladder.items()},
-                            ref_a, ref_b, mask)
+    pooled, per_object = speed.score({"ours": ours},
+                                     {f"Cycles {s}": c["images"] for s, c in ladder.items()},
+                                     ref_a, ref_b, mask)
     ours_err = pooled["ours"]
+    objects = object_errors(ours, ref_a, ref_b, mask, per_object["ours"], ours_err)
     cyc = [{"samples": s, "seconds": c["seconds"], "peak_mib": c["peak_kib"] / KIB,
             "relative_rmse": pooled[f"Cycles {s}"]["relative_rmse"]}
            for s, c in ladder.items()]
@@ -168,7 +177,25 @@ def versus_cycles(run: dict, args, tmp: str) -> dict:
             "reference": {"samples": args.ref_samples, "seeds": list(speed.REF_SEEDS),
                           "seconds": [r["seconds"] for r in refs],
                           "peak_mib": [r["peak_kib"] / KIB for r in refs]},
-            "ladder": cyc, "fit": fit, "crossover": cross}
+            "ladder": cyc, "fit": fit, "crossover": cross, "objects": objects}
+
+
+def object_errors(ours, ref_a, ref_b, mask, per_object, pooled) -> dict:
+    """Per object: its texels compared, its own relative RMSE, the share of the pooled squared
+    error it holds (``err2 x texels`` over the pooled sum) and the ratio of its mean to the
+    reference's (a bias shows there; texel-scale error does not)."""
+
+    total = max(pooled["err2"] * pooled["n_texels"], 1e-300)
+    out = {}
+    for n, e in per_object.items():
+        if not e["n_texels"]:
+            continue
+        m = mask[n] & (ref_a[n][..., 3] >= 1.0 - 1e-6) & (ref_b[n][..., 3] >= 1.0 - 1e-6)
+        ref = 0.5 * (ref_a[n][..., :3][m] + ref_b[n][..., :3][m])
+        out[n] = {"n_texels": int(e["n_texels"]), "relative_rmse": e["relative_rmse"],
+                  "share_err2": e["err2"] * e["n_texels"] / total,
+                  "mean_ratio": float(ours[n][..., :3][m].mean() / max(ref.mean(), 1e-300))}
+    return out
 
 
 def bench_row(blend: str, row: str, args, tmp: str) -> dict:
@@ -212,7 +239,7 @@ def bench_row(blend: str, row: str, args, tmp: str) -> dict:
     if args.no_cycles:
         return out
     try:
-        out["cycles"] = versus_cycles(run, args, tmp)
+        out["cycles"] = versus_cycles(run, blend, args, tmp)
     except speed.BenchTimeout as e:
         out["cycles"] = {"status": "timeout", "message": str(e)}
     except speed.BenchError as e:
@@ -297,6 +324,18 @@ def markdown(rows: list[dict], settings: dict) -> str:
         peak = f"{r['peak_mib']:.0f}" if r.get("peak_mib") is not None else ""
         lines.append(f"| {r['scene']} | {r['row']} | {status} | {secs} | {peak} | {tex} | "
                      f"{_num(r.get('rays'))} | {err} | {noise} | {ladder} | {eq} | {sp} |")
+    per = [r for r in rows if (r.get("cycles") or {}).get("objects")]
+    if per:
+        lines += ["", f"Per object (the {OBJECT_ROWS} largest shares of each row's squared "
+                  "error; mean = the object's mean over the reference's):", "",
+                  "| scene | row | object | texels | error (%) | share of err^2 | mean |",
+                  "|---|---|---|---:|---:|---:|---:|"]
+        for r in per:
+            objs = sorted(r["cycles"]["objects"].items(), key=lambda kv: -kv[1]["share_err2"])
+            for n, o in objs[:OBJECT_ROWS]:
+                lines.append(f"| {r['scene']} | {r['row']} | {n} | {o['n_texels']:,} | "
+                             f"{_pct(o['relative_rmse'])} | {100 * o['share_err2']:.1f} % | "
+                             f"{o['mean_ratio']:.3f} |")
     if notes:
         lines += ["", "Failures:", ""] + notes
     return "\n".join(lines).rstrip() + "\n"

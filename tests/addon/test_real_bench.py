@@ -187,6 +187,28 @@ def test_report_summary():
     assert real.row_args("density", 2.5) == ["--texels-per-meter", "2.5"]
 
 
+def test_object_errors_split_the_pooled_error():
+    # two objects against a noise-free reference (both bakes equal): one 10 % bright all
+    # over, one exact; the bright one holds all the squared error, and its mean shows the bias
+    ref = {"a": np.ones((4, 4, 4), np.float32), "b": np.ones((2, 8, 4), np.float32)}
+    ours = {"a": ref["a"].copy(), "b": ref["b"].copy()}
+    ours["a"][..., :3] *= 1.1
+    mask = {n: np.ones(v.shape[:2], bool) for n, v in ref.items()}
+    pooled, per = speed.score({"ours": ours}, {}, ref, ref, mask)
+    obj = real.object_errors(ours, ref, ref, mask, per["ours"], pooled["ours"])
+    assert obj["a"]["share_err2"] == pytest.approx(1.0) and obj["b"]["share_err2"] == 0.0
+    assert obj["a"]["relative_rmse"] == pytest.approx(0.1, rel=1e-5)
+    assert obj["a"]["mean_ratio"] == pytest.approx(1.1, rel=1e-6)
+    assert obj["b"]["mean_ratio"] == 1.0 and obj["a"]["n_texels"] == 16
+    rows = [{"scene": "s", "row": "defaults", "status": "ok",
+             "cycles": {"status": "ok", "objects": obj, "relative_rmse": 0.07,
+                        "upper_bound": 0.07, "ref_noise_relative": 0.0, "ladder": [],
+                        "crossover": {"lower_bound": False, "cycles_seconds": 1.0,
+                                      "speedup": 1.0}}}]
+    md = real.markdown(rows, {"machine": "m", "rows": ["defaults"], "timeout": 60})
+    assert "| s | defaults | a | 16 | 10.00 | 100.0 % | 1.100 |" in md
+
+
 def test_log_progress(tmp_path):
     log = tmp_path / "ours.log"
     log.write_text("\n".join([

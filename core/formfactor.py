@@ -125,6 +125,10 @@ _TINY = 1e-300
 # 0.55 (and 49 pairs over it).
 NEAR_SPREAD = 2.0
 NEAR_KEEP_REACH = 0.5
+# Near pairs per part of the subdivision (a part reports progress when done): a game level's
+# (zdm2) bright pairs touching along edges take up to ~1 ms each, 8 parts of a chunk's pairs
+# were minutes apart
+NEAR_PART = 4096
 
 
 _SLOT_BITS = 1 << np.arange(6)
@@ -580,7 +584,7 @@ def patch_factor_matrix(
 
     if refine and len(I) > n_far:
         near_idx = np.arange(n_far, len(I))
-        parts = np.array_split(near_idx, max(1, min(4 * int(threads), len(near_idx) // 64)))
+        parts = _near_parts(near_idx, threads)
 
         def rwork(idx):
             vals[idx] = _refine(
@@ -599,6 +603,14 @@ def patch_factor_matrix(
     G *= inv[:, None]
     np.fill_diagonal(G, 0.0)
     return G
+
+
+def _near_parts(idx: np.ndarray, threads: int) -> list[np.ndarray]:
+    """The near pairs ``idx`` in parts for the threads: at least 4 per thread (the deep ones
+    are not spread evenly), at most ``NEAR_PART`` pairs each (progress after every part)."""
+    n = len(idx)
+    k = max(1, min(4 * int(threads), n // 64), -(-n // NEAR_PART))
+    return np.array_split(idx, k)
 
 
 def _run(fn, items, threads: int, done=None) -> None:
@@ -892,7 +904,7 @@ def pair_factors(
     # (a near pair whose points agree, with no peak that could hide between them, keeps them)
     near_idx = np.flatnonzero(refined & ~(smooth_ok & (spread <= NEAR_SPREAD * tol)))
     if len(near_idx):
-        parts = np.array_split(near_idx, max(1, min(4 * int(threads), len(near_idx) // 64)))
+        parts = _near_parts(near_idx, threads)
 
         def rwork(idx):
             vals[idx] = _refine(V, N, M, zc, RI[idx], RJ[idx], vals[idx], bary, w,

@@ -532,3 +532,21 @@ def test_near_pairs_whose_points_agree_keep_the_first_rule():
     wall = [[[0, 0, 0], [0, 1, 0], [0, 1, 1]], [[0, 0, 0], [0, 1, 1], [0, 0, 1]]]
     T = np.array(floor + wall, dtype=float)
     assert (pair_factors(T, I, J, tol=1.0) != pair_factors(T, I, J, max_level=0)).any()
+
+
+def test_pair_factors_reports_progress_through_many_near_pairs():
+    # a chunk of many touching pairs (each subdivided along its shared edge) reports after
+    # every NEAR_PART pairs, not after a fixed number of parts
+    from radiosity_baker.core.formfactor import NEAR_PART, pair_factors
+
+    floor = [[[0, 0, 0], [1, 0, 0], [1, 1, 0]]]
+    wall = [[[0, 0, 0], [0, 1, 0], [0, 1, 1]]]
+    C = np.array(floor + wall, dtype=float)
+    n = 8 * NEAR_PART + 1
+    seen = []
+    G = pair_factors(C, np.zeros(n, int), np.ones(n, int), tol=1e-3, threads=1,
+                     check=seen.append)
+    assert np.all(G == G[0]) and G[0] > 0
+    subdivision = [f for f in seen if f > 0.2]
+    assert len(subdivision) >= -(-n // NEAR_PART) and subdivision[-1] == pytest.approx(1.0)
+    assert np.all(np.diff(seen) >= 0)

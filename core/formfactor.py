@@ -116,18 +116,16 @@ def _contour(R, normal=None) -> np.ndarray:
 
 _TINY = 1e-300
 # A near pair of ``pair_factors`` keeps its first receiver rule (no subdivision) where the
-# rule's point values differ by at most NEAR_SPREAD x its tolerance and the larger patch lies
-# wholly in front of the smaller one (and the smaller wholly in front of the larger), at least
-# NEAR_KEEP_REACH of its diameter away: no peak of the integrand can hide between the points
-# there. On 115k near pairs of a game level
-# (zdm2) this kept 38 % of them with errors of at most 0.06 of the tolerance (99.9th
-# percentile; 0 over it) against a 1e-9 reference, where the subdivision's own result is
-# 0.55 (and 49 pairs over it).
+# rule's point values differ by at most NEAR_SPREAD x its tolerance, both patches lie wholly
+# in front of each other and the larger is at least NEAR_KEEP_REACH of the smaller's diameter
+# away: no peak of the integrand can hide between the points there. On 1.52M exact pairs of a
+# game level (a zdm2 crop): 29 % of the subdivided pairs keep their rule, 12.8-13.9 s -> 10.5-
+# 10.7 s of CPU, and against a 1e-9 reference the same errors (99.9th percentile 0.32 of the
+# tolerance; the same 49 pairs over it, the subdivision's own misses, before and after).
 NEAR_SPREAD = 2.0
 NEAR_KEEP_REACH = 0.5
-# Near pairs per part of the subdivision (a part reports progress when done): a game level's
-# (zdm2) bright pairs touching along edges take up to ~1 ms each, 8 parts of a chunk's pairs
-# were minutes apart
+# Near pairs per part of the subdivision, which reports progress after each part (a fixed 8
+# parts per call left the reports as far apart as an eighth of a long call)
 NEAR_PART = 4096
 
 

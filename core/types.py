@@ -70,15 +70,16 @@ def eta_seconds(elapsed: float, fraction: float) -> float | None:
 
 def saturating_share(done: float, expected: float, knee: float = 0.5) -> float:
     """Progress of work whose amount is only estimated: ``done / expected`` up to ``knee``,
-    then ``1 - (1 - knee) exp(-(x - knee) / (1 - knee))`` for ``x = done / expected`` (the same
-    slope at the knee). It moves with every unit done and stays below 1 however far the
-    estimate is passed: with the knee at 0.5, 0.82 where the estimate is met and 0.98 at twice
-    it. The stage's end reports 1."""
+    then ``1 - (1 - knee) / (1 + (x - knee) / (1 - knee))`` for ``x = done / expected`` (the
+    same slope at the knee). It moves with every unit done and stays below 1 however far the
+    estimate is passed: with the knee at 0.5, 0.75 where the estimate is met, 0.875 at twice
+    it and 0.99 at 25 times. (An exponential tail reached the stages' 0.99 cap at 2.3 times the
+    estimate: zdm2's links, past it, reported nothing for minutes.) The stage's end reports 1."""
     x = max(float(done), 0.0) / max(float(expected), 1e-300)
     k = min(max(float(knee), 0.0), 0.999)
     if x <= k:
         return x
-    return 1.0 - (1.0 - k) * math.exp(-(x - k) / (1.0 - k))
+    return 1.0 - (1.0 - k) / (1.0 + (x - k) / (1.0 - k))
 
 
 class Span:

@@ -141,7 +141,10 @@ def test_saturating_share_follows_the_count_then_stays_below_one():
     f = np.array([saturating_share(v, 1.0) for v in x])
     assert np.all(np.diff(f) > 0) and f[-1] < 1.0
     np.testing.assert_allclose(f[x <= 0.5], x[x <= 0.5])
-    assert saturating_share(1.0, 1.0) == pytest.approx(1.0 - 0.5 * np.exp(-1.0))
+    assert saturating_share(1.0, 1.0) == pytest.approx(0.75)
+    # far past the estimate it still moves, below the stages' 0.99 cap up to 25 times it
+    assert saturating_share(24.0, 1.0) < 0.99 < saturating_share(26.0, 1.0) < 1.0
+    assert saturating_share(1000.0 + 1e-3, 1.0) > saturating_share(1000.0, 1.0)
     # the same slope on both sides of the knee
     eps = 1e-7
     assert (saturating_share(0.9 + eps, 1.0, 0.9) - saturating_share(0.9, 1.0, 0.9)) / eps == (

@@ -1019,13 +1019,12 @@ def geometry(
         finest = float(baked.min()) if len(baked) else 0.0
         deep_floor = REFINE_MIN_TEXELS * finest
         floor = np.minimum(texel_area, deep_floor)
-        # probe points per REFINE_PROBE_TEXELS texels of the patch's own lightmap, or of the
-        # finest one where that is finer: what a patch sends matters at its receivers' scale
-        # (a level's skirt of 4 m texels under a racetrack baked at 0.14 m: its few probes
-        # missed the track's shadow, and the track's underside gathered the skirt's sunlit
-        # mean, +13 %); objects without a lightmap reflect onto baked ones all the same
-        probe_area = REFINE_PROBE_TEXELS * np.where(
-            texel_area > 0, np.minimum(texel_area, finest), finest)
+        # probe points per REFINE_PROBE_TEXELS texels of the finest lightmap, whatever the
+        # patch's own: what a patch sends matters at its receivers' scale (a level's skirt of
+        # 4 m texels under a racetrack baked at 0.14 m: probed at its own density, it missed
+        # the track's shadow, and the track's underside gathered the skirt's sunlit mean,
+        # +13 %); objects without a lightmap reflect onto baked ones all the same
+        probe_area = np.full(len(texel_area), REFINE_PROBE_TEXELS * finest)
         candidates = patches.area > floor[patches.tri]
         report.skipped["patches_below_texel"] = int((~candidates).sum())
         for level in range(settings.refine_levels):

@@ -41,6 +41,7 @@ from ..core.types import (  # noqa: TID252
     SPOT,
     SQUARE,
     SUN,
+    TERMINATOR_OFFSET,
     BakeResult,
     InputError,
     Lights,
@@ -1425,7 +1426,10 @@ def read_scene(
             area = _area(world)
             res = max(object_resolution(original, props, area, sizing),
                       grown_resolution(getattr(original, "data", None)))
-            objects.append(ObjectInfo(name=name, bake=True, resolution=(res, res)))
+            objects.append(ObjectInfo(
+                name=name, bake=True, resolution=(res, res),
+                terminator=float(getattr(original, "shadow_terminator_geometry_offset",
+                                         TERMINATOR_OFFSET))))
         else:
             objects.append(ObjectInfo(name=name, bake=False, resolution=(1, 1)))
         info.objects.append(ReadObject(name, original, bake, n, is_instance))

@@ -24,7 +24,7 @@ from .gather import (
 from .hidden import backface_fraction, hidden_samples, tangent_frame
 from .hierarchy import CutGatherer, build_tree, nearest_distance
 from .hr import LinkSettings, build_operator, h_reference
-from .lights import area_light_triangles, light_irradiance
+from .lights import area_light_triangles, light_irradiance, terminator_lift
 from .patches import (
     THREE_POINT_RULE,
     make_patches,
@@ -691,6 +691,16 @@ def shading_normals(scene: Scene, tri: np.ndarray, bary: np.ndarray,
     return np.where(bad[:, None], geometric, n)
 
 
+def _terminator_lift(scene: Scene, tri: np.ndarray, bary: np.ndarray,
+                     tri_normal: np.ndarray) -> np.ndarray | None:
+    """(s, 3) :func:`core.lights.terminator_lift` of texel samples (None: no shading normals,
+    every triangle flat)."""
+    if scene.shading_normals is None:
+        return None
+    return terminator_lift(scene.triangles[tri], scene.shading_normals[tri], bary,
+                           tri_normal[tri])
+
+
 def _pull_inside(
     samples, uvs: np.ndarray, w: int, h: int, open_edge: np.ndarray, depth: float = 0.25
 ) -> np.ndarray:
@@ -1302,6 +1312,10 @@ def geometry(
     all_nrm = np.concatenate([o.nrm for o in objs]) if objs else np.zeros((0, 3))
     all_gnrm = np.concatenate([o.gnrm for o in objs]) if objs else np.zeros((0, 3))
     all_tri = np.concatenate([o.tri for o in objs]) if objs else np.zeros(0, np.int64)
+    all_lift = _terminator_lift(
+        scene, all_tri, np.concatenate([o.bary for o in objs]) if objs else np.zeros((0, 3)),
+        tri_normal)
+    tri_terminator = np.array([o.terminator for o in scene.objects])[scene.object_index]
     start = np.concatenate([[0], np.cumsum([len(o.pts) for o in objs])]).astype(np.int64)
     weld = settings.tolerances.weld * diag
     n_occ = max(len(occluders), 1)
@@ -1358,7 +1372,8 @@ def geometry(
             unit, stats = light_irradiance(
                 all_pts[sel], all_nrm[sel], scene.lights, tracer, offset, 4.0 * diag,
                 settings.direct_rays, rng, per_light=True, shafts=sh,
-                geometric=all_gnrm[sel],
+                geometric=all_gnrm[sel], lift=None if all_lift is None else all_lift[sel],
+                terminator=tri_terminator[all_tri[sel]],
             )
             unit_all[:, sel] = unit
             report.rays["lights"] += stats["rays"]
@@ -1452,7 +1467,8 @@ def geometry(
                 o.sub_parent = sub_parent = np.repeat(np.flatnonzero(flag), k_sub)
                 report.texels["footprint"] = report.texels.get("footprint", 0) + int(flag.sum())
                 if not len(sub_parent):
-                    sub.append((np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)))
+                    sub.append((np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64),
+                                np.zeros((0, 3))))
                     continue
                 sb = _footprint_bary(
                     samples.xy[flag], scene.uvs[tri[flag]], o.w, o.h, edge_open[tri[flag]]
@@ -1464,7 +1480,7 @@ def geometry(
                 )
                 st_ = tri[sub_parent]
                 sub.append((np.einsum("sb,sbx->sx", sb, scene.triangles[st_]),
-                            shading_normals(scene, st_, sb, tri_normal[st_]), st_))
+                            shading_normals(scene, st_, sb, tri_normal[st_]), st_, sb))
             # (4) their direct light and lights, all objects' footprint points at once
             sub_start = np.concatenate([[0], np.cumsum([len(s[0]) for s in sub])]).astype(
                 np.int64)
@@ -1472,6 +1488,8 @@ def geometry(
                 sp = np.concatenate([s[0] for s in sub])
                 sn = np.concatenate([s[1] for s in sub])
                 s_tri = np.concatenate([s[2] for s in sub])
+                s_lift = _terminator_lift(scene, s_tri, np.concatenate([s[3] for s in sub]),
+                                          tri_normal)
                 sub_direct = np.zeros((len(sp), n_groups))
                 sub_lights = np.zeros((len(scene.lights), len(sp)))
 
@@ -1490,6 +1508,8 @@ def geometry(
                         sp[sel], sn[sel], scene.lights, tracer, offset, 4.0 * diag,
                         settings.direct_rays, rng, per_light=True, shafts=sh,
                         geometric=tri_normal[s_tri[sel]],
+                        lift=None if s_lift is None else s_lift[sel],
+                        terminator=tri_terminator[s_tri[sel]],
                     )
                     sub_lights[:, sel] = unit
                     report.rays["lights"] += st["rays"]

@@ -52,7 +52,8 @@ def geometry_key(scene, settings, valid: np.ndarray) -> str:
     if scene.shading_normals is not None:  # (the texels' light follows them)
         add(scene.shading_normals)
     for o in scene.objects:
-        h.update(repr((o.name, bool(o.bake), tuple(int(v) for v in o.resolution))).encode())
+        h.update(repr((o.name, bool(o.bake), tuple(int(v) for v in o.resolution),
+                       float(o.terminator))).encode())
     emission = np.where(np.isfinite(scene.emission), np.maximum(scene.emission, 0.0), 0.0)
     add(emitter_groups(emission, valid))
     lights = scene.lights

@@ -6,7 +6,7 @@ import numpy as np
 
 from .gather import gather_irradiance
 from .hidden import tangent_frame
-from .types import AREA, DISK, ELLIPSE, POINT, SPOT, SUN, Lights
+from .types import AREA, DISK, ELLIPSE, POINT, SPOT, SUN, TERMINATOR_OFFSET, Lights
 
 DISK_SEGMENTS = 48
 
@@ -79,6 +79,83 @@ def _disk_offsets(count: int, rays: int, rng: np.random.Generator) -> np.ndarray
     return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=-1)
 
 
+def terminator_lift(corners: np.ndarray, normals: np.ndarray, bary: np.ndarray,
+                    geometric: np.ndarray) -> np.ndarray:
+    """Where a smooth-shaded point's shadow rays start: the flat triangle's point lifted onto
+    the round surface its corner normals describe (Hanika, "Hacking the Shadow Terminator",
+    Ray Tracing Gems II, 2021, as Cycles' ``shadow_ray_smooth_surface_offset``).
+
+    A coarse mesh with smooth normals is shaded as if it were round, but its shadow rays
+    leave the flat facets: near the terminator the light is above the shading normal's
+    horizon yet below the facet (or the next one), and the shadow follows the facets in
+    blocks. The lift is the parabola through the corner normals, bounded by the corners'
+    tangent planes (Cycles' local linear envelope), along the interpolated normal.
+
+    Parameters
+    ----------
+    corners, normals : (s, 3, 3) float
+        Each point's triangle corners and unit corner normals (world space).
+    bary : (s, 3) float
+        The points' barycentrics.
+    geometric : (s, 3) float
+        The triangles' unit geometric normals.
+
+    Returns
+    -------
+    (s, 3) float
+        The offset to add to the point (0 for flat-shaded triangles, whose corner normals
+        are the geometric normal).
+    """
+    V0, V1, V2 = corners[:, 0], corners[:, 1], corners[:, 2]
+    N0, N1, N2 = normals[:, 0], normals[:, 1], normals[:, 2]
+    u, v = bary[:, 0], bary[:, 1]
+    P = np.einsum("sb,sbx->sx", bary, corners)
+    n = np.einsum("sb,sbx->sx", bary, normals)
+
+    def dot(x, y):
+        return np.einsum("sx,sx->s", x, y)
+
+    a = dot(N2 - N0, V0 - V2)
+    b = dot(N2 - N1, V1 - V2)
+    c = dot(N1 - N0, V1 - V0)
+    h = a * u * (u - 1.0) + (a + b + c) * u * v + b * v * (v - 1.0)
+    front = dot(n, geometric) > 0
+    # the envelope: above (front) or below the corners' tangent planes by at most the other
+    # corners' heights over them
+    sign = np.where(front, 1.0, -1.0)
+    env = []
+    for Vi, Ni, Vj, Vk in ((V0, N0, V1, V2), (V1, N1, V0, V2), (V2, N2, V0, V1)):
+        reach = np.maximum(np.maximum(sign * dot(Vj - Vi, Ni), sign * dot(Vk - Vi, Ni)), 0.0)
+        env.append(np.maximum(sign * dot(Vi - P, Ni) + reach, 0.0))
+    env = np.minimum(np.minimum(env[0], env[1]), env[2])
+    h = np.where(front, np.maximum(env, 0.5 * h), np.minimum(-env, 0.5 * h))
+    return n * h[:, None]
+
+
+def terminator_share(cos_n: np.ndarray, cos_g: np.ndarray, cutoff) -> np.ndarray:
+    """How much of :func:`terminator_lift` a shadow ray takes (Cycles' ``shadow_ray_offset``):
+    all of it where the light is below the geometric plane or within ``cutoff`` of either
+    horizon, fading to none over the next ``cutoff`` of the geometric cosine.
+
+    Parameters
+    ----------
+    cos_n, cos_g : (s,) float
+        Cosine of the direction to the light with the shading and the geometric normal.
+    cutoff : float or (s,) float
+        The objects' Shadow Terminator Geometry Offset (0: no lift).
+
+    Returns
+    -------
+    (s,) float in [0, 1]
+    """
+    cutoff = np.broadcast_to(np.asarray(cutoff, dtype=np.float64), np.shape(cos_n))
+    on = cutoff > 0
+    c = np.where(on, cutoff, 1.0)
+    near = np.abs(cos_n) < c
+    share = np.where(near, 2.0 - (cos_g + np.abs(cos_n)) / c, 1.0 - cos_g / c)
+    return np.where(on, np.clip(share, 0.0, 1.0), 0.0)
+
+
 def _light_clear(shafts, lights: Lights, li: int, far: float, offset: float, rays: int):
     """Per point cluster: whether its shaft to point, spot or sun light ``li`` is proven free
     of occluders (None when the test would cost more than half of the ``rays`` it could save,
@@ -119,6 +196,8 @@ def light_irradiance(
     per_light: bool = False,
     shafts: tuple | None = None,
     geometric: np.ndarray | None = None,
+    lift: np.ndarray | None = None,
+    terminator=TERMINATOR_OFFSET,
 ) -> tuple[np.ndarray, dict]:
     """Irradiance from every light at surface points, with (soft) shadows.
 
@@ -152,9 +231,16 @@ def light_irradiance(
         occluders cast no shadow rays.
     geometric : (s, 3) float, optional
         The surfaces' geometric normals where ``normals`` are shading normals (smooth
-        shading): the cosine follows ``normals``, but a point, spot or sun light below the
-        geometric plane gives nothing (as Cycles' diffuse BSDF, which counts such light as
-        transmission) and the rays leave along the geometric normal.
+        shading): the cosine follows ``normals`` alone, also for light below the geometric
+        plane (as Cycles' diffuse BSDF, which lets the light leak "around the shadow
+        terminator"), and the rays leave along the geometric normal.
+    lift : (s, 3) float, optional
+        :func:`terminator_lift` of the points: a point, spot or sun light's shadow rays
+        start that much higher, by :func:`terminator_share` of it (with ``geometric``).
+        Light below the geometric plane then reaches the point only where the lifted ray
+        clears the facet and its neighbours (a convex smooth surface), as in Cycles.
+    terminator : float or (s,) float
+        Shadow Terminator Geometry Offset of the points' objects (see ``lift``).
 
     Returns
     -------
@@ -169,7 +255,8 @@ def light_irradiance(
     if s == 0 or len(lights) == 0:
         return (unit if per_light else np.zeros((s, 3))), stats
     gn = normals if geometric is None else np.asarray(geometric, dtype=np.float64).reshape(-1, 3)
-    origin = points + gn * offset
+    base = points + gn * offset
+    lifted = lift is not None and geometric is not None
     for li in range(len(lights)):
         kind = lights.kind[li]
         if kind == AREA:
@@ -202,8 +289,6 @@ def light_irradiance(
             to_light = np.broadcast_to(-lights.direction[li], (s, 3))
             dist = np.full(s, far)
             unocc = np.maximum(np.einsum("ij,ij->i", normals, to_light), 0.0)
-            if geometric is not None:
-                unocc = np.where(np.einsum("ij,ij->i", gn, to_light) > 0, unocc, 0.0)
             spread = np.tan(0.5 * lights.radius[li])  # disk radius at unit distance
             scalar = unocc
         else:
@@ -211,8 +296,6 @@ def light_irradiance(
             dist = np.linalg.norm(d, axis=1)
             to_light = d / np.maximum(dist, 1e-300)[:, None]
             cos_x = np.maximum(np.einsum("ij,ij->i", normals, to_light), 0.0)
-            if geometric is not None:
-                cos_x = np.where(np.einsum("ij,ij->i", gn, to_light) > 0, cos_x, 0.0)
             R = lights.radius[li]
             # a sphere above the horizon acts as a point; Soft Falloff's disk facing the
             # receiver subtends sin^2 = r^2 / (d^2 + r^2) instead of r^2 / d^2
@@ -231,6 +314,13 @@ def light_irradiance(
         stats["skipped"] += s - len(lit)
         if len(lit) == 0:
             continue
+        origin = base
+        raised = np.zeros(s, dtype=bool)
+        if lifted:
+            share = terminator_share(np.einsum("ij,ij->i", normals, to_light),
+                                     np.einsum("ij,ij->i", gn, to_light), terminator)
+            raised = (share > 0) & (np.abs(lift) > 0).any(axis=1)
+            origin = base + share[:, None] * lift
         vis = np.ones(len(lit))
         soft = (lights.radius[li] > 0) and rays > 1
         soft_spot = kind == SPOT and soft
@@ -272,7 +362,8 @@ def light_irradiance(
                 if shafts is not None:
                     clear = _light_clear(shafts, lights, li, far, offset, len(lit) * r)
                     if clear is not None:
-                        trace = ~clear[shafts[0].member[lit]]
+                        # (a lifted ray leaves its cluster's volume: it is traced)
+                        trace = ~clear[shafts[0].member[lit]] | raised[lit]
                         stats["clear"] += int((~trace).sum())
                 blocked = np.zeros((len(lit), r), dtype=bool)
                 if trace.any():
@@ -290,4 +381,5 @@ def light_irradiance(
     return unit.T @ lights.color, stats
 
 
-__all__ = ["light_irradiance", "spot_mask", "area_light_triangles", "POINT", "SPOT", "SUN", "AREA"]
+__all__ = ["light_irradiance", "spot_mask", "area_light_triangles", "terminator_lift",
+           "terminator_share", "TERMINATOR_OFFSET", "POINT", "SPOT", "SUN", "AREA"]

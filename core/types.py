@@ -157,6 +157,12 @@ class Tolerances:
     weld: float = 1e-7
 
 
+#: Cycles' default Shadow Terminator Geometry Offset (Object Properties > Shading): shadow
+#: rays of smooth-shaded points within this cosine of the terminator start from the lifted
+#: surface (:func:`core.lights.terminator_lift`)
+TERMINATOR_OFFSET = 0.1
+
+
 @dataclass
 class ObjectInfo:
     """One object of the scene.
@@ -169,11 +175,16 @@ class ObjectInfo:
         True if the object gets a lightmap; False if it only occludes and reflects.
     resolution : (int, int)
         Lightmap ``(width, height)`` in texels (ignored when ``bake`` is False).
+    terminator : float
+        Blender's Shadow Terminator Geometry Offset of the object (Cycles' default 0.1; 0:
+        the shadow rays of its smooth-shaded texels leave the flat facets, see
+        :func:`core.lights.terminator_lift`).
     """
 
     name: str
     bake: bool = True
     resolution: tuple[int, int] = (64, 64)
+    terminator: float = TERMINATOR_OFFSET
 
 
 POINT, SPOT, SUN, AREA = 0, 1, 2, 3

@@ -272,3 +272,22 @@ def test_many_materials_and_a_degenerate_triangle(addon, capfd):
         ref = (refs[0][name] + refs[1][name]) / 2
         np.testing.assert_allclose(ours[name][m, :3].mean(axis=0), ref[m, :3].mean(axis=0),
                                    rtol=0.09)
+
+
+def test_coarse_smooth_sphere_is_lit_past_its_facets_like_cycles(addon):
+    """A 12 x 6 UV sphere, smooth shaded, under a low sun, nothing else: Cycles lights it by
+    the smooth normal up to the terminator, its shadow rays starting from the lifted round
+    surface (Hanika's shadow terminator offset). Before, light from below a facet's plane
+    was cut: the terminator band came out in dark facets, 3.2 % relative RMSE against
+    Cycles (64 x 64 texels, 1,024 samples; 0.6 % now)."""
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=12, ring_count=6, radius=1.0)
+    sphere = bpy.context.object
+    bpy.ops.object.shade_smooth()
+    sphere.data.materials.append(_grey("Grey", 0.5))
+    _sun(3.0, (math.radians(70), 0.0, math.radians(30)))
+    _black_world()
+    r, ours, refs = _bake_and_compare([sphere], 48, 256)
+    assert r[sphere.name]["relative_rmse"] < 0.015, r[sphere.name]
+    m = (ours[sphere.name][..., 3] == 1) & (refs[0][sphere.name][..., 3] == 1)
+    ref = (refs[0][sphere.name] + refs[1][sphere.name]) / 2
+    assert abs(ours[sphere.name][m, :3].mean() / ref[m, :3].mean() - 1) < 0.01

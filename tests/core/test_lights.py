@@ -4,7 +4,12 @@ import numpy as np
 import pytest
 from radiosity_baker.core import Lights, ObjectInfo, Scene, preset
 from radiosity_baker.core.bake import bake
-from radiosity_baker.core.lights import light_irradiance, spot_mask
+from radiosity_baker.core.lights import (
+    light_irradiance,
+    spot_mask,
+    terminator_lift,
+    terminator_share,
+)
 from radiosity_baker.core.rays import make_tracer
 from radiosity_baker.core.types import AREA, DISK, POINT, SPOT, SQUARE, SUN
 
@@ -287,10 +292,11 @@ def test_smooth_shading_normals_set_the_texels_cosine_under_a_sun(tilt):
 
 
 @pytest.mark.parametrize("elevation", [10.0, -10.0])
-def test_light_below_the_geometric_plane_gives_nothing_whatever_the_shading_normal(elevation):
-    # Cycles' diffuse BSDF takes the cosine from the shading normal but counts light from
-    # below the geometric plane as transmission (nothing): a sun 10 degrees under the
-    # horizon of a floor whose shading normal leans 30 degrees towards it
+def test_light_below_the_geometric_plane_follows_the_shading_normal(elevation):
+    # Cycles' diffuse BSDF takes light from the shading normal's hemisphere alone (it lets
+    # light leak "around the shadow terminator"); what stops it is the shadow ray. A sun 10
+    # degrees under (or over) the horizon of a floor whose shading normal leans 30 degrees
+    # towards it, nothing to cast a shadow: the shading normal's cosine either way
     pts, geo = plane_points(4)
     t = np.radians(30)
     shade = np.tile([np.sin(t), 0.0, np.cos(t)], (len(pts), 1))
@@ -299,6 +305,78 @@ def test_light_below_the_geometric_plane_gives_nothing_whatever_the_shading_norm
     L = lights(kind=[SUN], direction=[-to_light], color=[[2.0] * 3])
     H, _ = light_irradiance(pts, shade, L, None, 1e-6, 10.0, 4, np.random.default_rng(0),
                             geometric=geo)
-    expect = 2.0 * (shade @ to_light) * (elevation > 0)
-    assert shade[0] @ to_light > 0  # the shading normal alone would let it in
+    expect = 2.0 * (shade @ to_light)
+    assert (expect > 0).all()
     np.testing.assert_allclose(H, np.repeat(expect[:, None], 3, axis=1), atol=1e-12)
+
+
+def test_a_flat_floor_shadows_light_from_below_its_plane_whatever_its_normals():
+    # the same floor as geometry (0.5 m facets), its corner normals all leaning 30 degrees:
+    # the lift of a plane is the envelope of its corners' tilted tangent planes, and a ray
+    # from there towards a sun under the horizon still meets the floor (Cycles skips no
+    # self-hit then)
+    floor = quad_grid([-4, -4, 0], [8, 0, 0], [0, 8, 0], 16)
+    t = np.radians(30)
+    n = np.array([np.sin(t), 0.0, np.cos(t)])
+    inner = np.flatnonzero((np.abs(floor.mean(axis=1)[:, :2]) < 1.0).all(axis=1))
+    pts = floor[inner].mean(axis=1)
+    geo = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    bary = np.full((len(pts), 3), 1.0 / 3.0)
+    lift = terminator_lift(floor[inner], np.broadcast_to(n, (len(pts), 3, 3)), bary, geo)
+    assert (lift[:, 2] > 0).all()
+    e = np.radians(-10)
+    to_light = np.array([np.cos(e), 0.0, np.sin(e)])
+    L = lights(kind=[SUN], direction=[-to_light], color=[[2.0] * 3])
+    shade = np.broadcast_to(n, pts.shape)
+    H, _ = light_irradiance(pts, shade, L, make_tracer(floor), 1e-6, 100.0, 4,
+                            np.random.default_rng(0), geometric=geo, lift=lift)
+    np.testing.assert_array_equal(H, 0.0)
+
+
+def _sphere_triangle(R, centre_dir, spread):
+    """A triangle inscribed in the sphere of radius R about the origin, its corners
+    ``spread`` radians from ``centre_dir``, with the sphere's (radial) corner normals."""
+    c = np.asarray(centre_dir, float) / np.linalg.norm(centre_dir)
+    a = np.cross(c, [0.0, 0.0, 1.0] if abs(c[2]) < 0.9 else [1.0, 0.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(c, a)
+    dirs = [np.cos(spread) * c + np.sin(spread) * (np.cos(k) * a + np.sin(k) * b)
+            for k in (0.0, 2.1, 4.0)]
+    return R * np.array(dirs), np.array(dirs)
+
+
+def test_terminator_lift_moves_facet_points_onto_the_round_surface():
+    # Hanika's lift of a facet inscribed in a sphere (radial corner normals) puts its points
+    # on or just outside the sphere (the envelope of the corners' tangent planes), where the
+    # flat facet lies inside by up to its sagitta
+    R = 2.0
+    rng = np.random.default_rng(3)
+    for spread in (0.15, 0.3, 0.5):
+        V, N = _sphere_triangle(R, rng.normal(size=3), spread)
+        bary = rng.dirichlet([2.0, 2.0, 2.0], size=200)
+        P = bary @ V
+        g = np.cross(V[1] - V[0], V[2] - V[0])
+        g = np.broadcast_to(g / np.linalg.norm(g) * np.sign(g @ V.sum(0)), (200, 3))
+        lift = terminator_lift(np.broadcast_to(V, (200, 3, 3)), np.broadcast_to(N, (200, 3, 3)),
+                               bary, g)
+        flat_gap = R - np.linalg.norm(P, axis=1)
+        above = np.linalg.norm(P + lift, axis=1) - R
+        assert flat_gap.max() > 0.005 * R  # a facet visibly inside the sphere
+        # out of the sphere (the rays clear the facets), by less than the facet was inside
+        assert above.min() > -1e-9 * R and above.max() < flat_gap.max(), (
+            spread, above.min(), above.max(), flat_gap.max())
+    # a flat-shaded facet (corner normals = its normal) is not lifted
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]])
+    N = np.broadcast_to([0, 0, 1.0], (3, 3))
+    lift = terminator_lift(V[None], N[None], np.array([[0.2, 0.3, 0.5]]), np.array([[0, 0, 1.0]]))
+    np.testing.assert_array_equal(lift, 0.0)
+
+
+def test_terminator_share_follows_cycles_shadow_ray_offset():
+    # all of the lift below the geometric plane and within the cutoff of the terminator,
+    # fading to none by twice the cutoff of the geometric cosine; no cutoff, no lift
+    cos_n = np.array([0.05, 0.5, 0.5, 0.5, 0.05])
+    cos_g = np.array([-0.2, -0.1, 0.05, 0.3, 0.12])
+    np.testing.assert_allclose(terminator_share(cos_n, cos_g, 0.1),
+                               [1.0, 1.0, 0.5, 0.0, 0.3], atol=1e-12)
+    np.testing.assert_array_equal(terminator_share(cos_n, cos_g, 0.0), 0.0)

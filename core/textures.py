@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -53,6 +53,8 @@ class Textures:
     tri_scale: np.ndarray | None = None
     tri_offset: np.ndarray | None = None
     srgb: np.ndarray | None = None
+    # box_table of each image, built on first use by texel_mean
+    _tables: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.images = [
@@ -178,6 +180,107 @@ def sample_image(
     if srgb:
         out = srgb_to_linear(out)
     return out
+
+
+# Gauss-Legendre nodes and weights on [0, 1] (3 points: exact for polynomials to degree 5)
+_GL_X = 0.5 + 0.5 * np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])
+_GL_W = np.array([5.0, 8.0, 5.0]) / 18.0
+
+
+def box_table(image: np.ndarray, wrap: int = REPEAT, interpolation: int = LINEAR,
+              srgb: bool = False) -> tuple[np.ndarray, float]:
+    """Summed-area table for exact box means of a repeating texture as Cycles looks it up.
+
+    Cell ``(j, i)`` of the table's image holds the mean of the looked-up value over one
+    cell of the lookup's own grid: for LINEAR the square between four pixel centres,
+    ``mean of f(bilinear(p00, p10, p01, p11))`` (3 x 3 Gauss points; ``f`` the sRGB decode
+    for ``srgb`` images, which Cycles applies after interpolating, else the identity), for
+    CLOSEST the pixel ``f(p)``. The box mean of any region many pixels wide is then exact
+    up to the quadrature (:func:`box_mean`). MIRROR is the REPEAT of the mirrored 2 x 2
+    tile.
+
+    Returns
+    -------
+    table : (H + 1, W + 1, 3) float64
+        ``table[j, i]`` = sum of the cells ``[:j, :i]``; ``(H, W)`` is the image's size (twice
+        it for MIRROR).
+    shift : float
+        Where the cell grid starts, in pixels (0.5 for LINEAR: between pixel centres).
+    """
+    im = np.asarray(image, dtype=np.float64)[..., :3]
+    if wrap == MIRROR:
+        im = np.concatenate([im, im[:, ::-1]], axis=1)
+        im = np.concatenate([im, im[::-1]], axis=0)
+    decode = srgb_to_linear if srgb else (lambda x: x)
+    if interpolation == CLOSEST:
+        cells, shift = decode(im), 0.0
+    else:
+        p00 = im
+        p10 = np.roll(im, -1, axis=1)
+        p01 = np.roll(im, -1, axis=0)
+        p11 = np.roll(p10, -1, axis=0)
+        cells = np.zeros_like(im)
+        for fx, wx in zip(_GL_X, _GL_W, strict=True):
+            for fy, wy in zip(_GL_X, _GL_W, strict=True):
+                v = (1 - fy) * ((1 - fx) * p00 + fx * p10) + fy * ((1 - fx) * p01 + fx * p11)
+                cells += (wx * wy) * decode(v)
+        shift = 0.5
+    h, w = cells.shape[:2]
+    table = np.zeros((h + 1, w + 1, 3))
+    table[1:, 1:] = cells.cumsum(axis=0).cumsum(axis=1)
+    return table, shift
+
+
+def _table_at(table: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The integral of a :func:`box_table`'s repeating cells from (0, 0) to cell coordinates
+    ``(a, b)`` (any real values): whole periods by count, the rest by bilinear
+    interpolation of the table (exact for cells of constant value)."""
+    H, W = table.shape[0] - 1, table.shape[1] - 1
+    qa, qb = np.floor(a / W), np.floor(b / H)
+    ra, rb = a - qa * W, b - qb * H
+    x0 = np.clip(np.floor(ra).astype(np.int64), 0, W - 1)
+    y0 = np.clip(np.floor(rb).astype(np.int64), 0, H - 1)
+    fx, fy = (ra - x0)[:, None], (rb - y0)[:, None]
+    flat = table.reshape(-1, 3)
+    i00 = y0 * (W + 1) + x0
+    t00, t10 = np.take(flat, i00, axis=0), np.take(flat, i00 + 1, axis=0)
+    t01, t11 = np.take(flat, i00 + W + 1, axis=0), np.take(flat, i00 + W + 2, axis=0)
+    inner = (1 - fy) * ((1 - fx) * t00 + fx * t10) + fy * ((1 - fx) * t01 + fx * t11)
+    # whole periods: the table's last row (all rows to b = H) and last column (a = W)
+    row = np.take(flat, H * (W + 1) + x0, axis=0)
+    row = row + fx * (np.take(flat, H * (W + 1) + x0 + 1, axis=0) - row)
+    col = np.take(flat, y0 * (W + 1) + W, axis=0)
+    col = col + fy * (np.take(flat, (y0 + 1) * (W + 1) + W, axis=0) - col)
+    return ((qa * qb)[:, None] * table[H, W] + qa[:, None] * col + qb[:, None] * row + inner)
+
+
+def box_mean(table: np.ndarray, shift: float, size: tuple[int, int], uv: np.ndarray,
+             half: np.ndarray) -> np.ndarray:
+    """Mean of a repeating texture over axis-aligned boxes (:func:`box_table`).
+
+    Parameters
+    ----------
+    table, shift
+        From :func:`box_table`.
+    size : (int, int)
+        The image's ``(w, h)`` in pixels (the texture's UV period; MIRROR's table spans two).
+    uv : (s, 2) float
+        Box centres (texture UV).
+    half : (s, 2) float
+        Box half-widths in pixels (positive).
+
+    Returns
+    -------
+    (s, 3) float64
+    """
+    w, h = size
+    x = uv[:, 0] * w - shift
+    y = uv[:, 1] * h - shift
+    x0, x1 = x - half[:, 0], x + half[:, 0]
+    y0, y1 = y - half[:, 1], y + half[:, 1]
+    total = (_table_at(table, x1, y1) - _table_at(table, x0, y1)
+             - _table_at(table, x1, y0) + _table_at(table, x0, y0))
+    return total / (4.0 * half[:, 0] * half[:, 1])[:, None]
 
 
 def sample(
@@ -392,6 +495,14 @@ texel (uniformly; measured in bpy 5.0.1: its film's pixel filter and width do no
 the pixel differentials it jitters by are half a texel)."""
 TEXEL_MAX_STEPS = 8
 """Most filter points per axis and lightmap texel (64 lookups per texel)."""
+BOX_PIXELS = 1.0
+"""A filter point whose cell spans more than this many texture pixels (across) is boxed."""
+BOX_STEPS = 4
+"""Filter points per axis and lightmap texel where each point's share of the texel spans
+more than a texture pixel and is integrated as a box (:func:`box_mean`) instead of sampled."""
+BOX_TABLE_BYTES = 2 << 30
+"""Most memory the images' box tables (24 bytes a pixel) may hold together; the images
+past it keep plain lookups."""
 TEXEL_BUDGET = 16_000_000
 """Most lookups one call of :func:`texel_mean` makes (the point counts are lowered to fit).
 Measured on truck_town's skirt (250k texels of 4 m over a grass texture of 1.6 cm pixels,
@@ -527,13 +638,41 @@ def texel_mean(
     tex = textures.tri_texture[t_rows]
     off = textures.tri_offset[t_rows]
     scl = textures.tri_scale[t_rows]
+    # Where one filter point's share of the texel (a cell TEXEL_JITTER / k texels wide)
+    # spans more than a texture pixel, a few points cannot integrate the texture (a 4 m
+    # texel over 1.6 cm grass pixels: 8 x 8 points were 3.0 % off the texel's mean, the
+    # whole error of that ground against Cycles): such points take the exact mean of the
+    # box of their cell's area (a repeating texture's summed-area table, box_mean) and the
+    # texel a few of them (BOX_STEPS per axis, for the fold at triangle edges).
+    sizes = np.array([im.shape[1::-1] for im in textures.images], dtype=np.float64)[tex]
+    Jt = np.stack([tuv[:, 1] - tuv[:, 0], tuv[:, 2] - tuv[:, 0]], axis=2)  # d tex uv / d b
+    M = np.einsum("ri,rij,rjk->rik", sizes, Jt, inv) / np.array([w, h])  # pixels / texel
+    reach = 0.5 * (np.abs(M[:, :, 0]) + np.abs(M[:, :, 1]))  # (r, 2) bbox half-size / texel
+    area = np.abs(M[:, 0, 0] * M[:, 1, 1] - M[:, 0, 1] * M[:, 1, 0])
+    reach *= np.sqrt(area / np.maximum(4.0 * reach[:, 0] * reach[:, 1], 1e-300))[:, None]
+    boxed = (np.isin(textures.wrap[tex], (REPEAT, MIRROR)) & ok & np.isfinite(reach).all(1)
+             & (np.sqrt(area) * TEXEL_JITTER / steps > BOX_PIXELS))
+    for img in np.unique(tex[boxed]):
+        if img not in textures._tables:
+            im = textures.images[img]
+            reps = 4 if textures.wrap[img] == MIRROR else 1
+            need = reps * (im.shape[0] + 1) * (im.shape[1] + 1) * 24
+            held = sum(t[0].nbytes for t in textures._tables.values())
+            if held + need > BOX_TABLE_BYTES:
+                boxed &= tex != img  # (its points stay plain lookups)
+                continue
+            textures._tables[img] = box_table(im, int(textures.wrap[img]),
+                                              int(textures.interpolation[img]),
+                                              bool(textures.srgb[img]))
+    steps = np.where(boxed, np.minimum(steps, BOX_STEPS), steps)
     for k in np.unique(steps):
         g = filter_points(int(k)) if k > 1 else np.zeros(1)
         du = np.stack(np.meshgrid(g / w, g / h, indexing="ij"), -1).reshape(-1, 2)  # (q, 2)
         q = len(du)
         per_chunk = max(1, _CHUNK // q)
-        for img in np.unique(tex[steps == k]):
-            sel = np.flatnonzero((steps == k) & (tex == img))
+        at_k = steps == k
+        for img, box in {(int(a), bool(b)) for a, b in zip(tex[at_k], boxed[at_k], strict=True)}:
+            sel = np.flatnonzero((steps == k) & (tex == img) & (boxed == box))
             for start in range(0, len(sel), per_chunk):
                 part = sel[start:start + per_chunk]
                 m = inv[part]  # d (b1, b2) / d lightmap uv
@@ -550,9 +689,15 @@ def texel_mean(
                 t = tuv[part]
                 uvq = (u[..., None] * t[:, None, 0] + v[..., None] * t[:, None, 1]
                        + w2[..., None] * t[:, None, 2])  # (r, q, 2)
-                val = sample_image(textures.images[img], uvq.reshape(-1, 2),
-                                   int(textures.wrap[img]), int(textures.interpolation[img]),
-                                   bool(textures.srgb[img]))
+                if box:
+                    ih, iw = textures.images[img].shape[:2]
+                    half = np.repeat(reach[part] * (TEXEL_JITTER / k), q, axis=0)
+                    val = box_mean(*textures._tables[img], (iw, ih), uvq.reshape(-1, 2), half)
+                else:
+                    val = sample_image(textures.images[img], uvq.reshape(-1, 2),
+                                       int(textures.wrap[img]),
+                                       int(textures.interpolation[img]),
+                                       bool(textures.srgb[img]))
                 val = off[part, None, :] + scl[part, None, :] * val.reshape(len(part), q, 3)
                 out[rows[part]] = np.clip(val, 0.0, 1.0).mean(axis=1)
     return out

@@ -12,6 +12,8 @@ from radiosity_baker.core.textures import (
     REPEAT,
     Textures,
     barycentric,
+    box_mean,
+    box_table,
     patch_mean,
     sample,
     sample_image,
@@ -231,3 +233,55 @@ def test_texel_mean_matches_a_monte_carlo_of_cycles_bake_jitter():
     decoded = texel_mean(linear_first, np.zeros(len(centres), int), bary_of(centres),
                          np.repeat(lm[[0]], len(centres), 0), (res, res))
     assert np.sqrt(((decoded - ref) ** 2).mean()) / np.sqrt((ref**2).mean()) > 2 * err
+
+
+@pytest.mark.parametrize("wrap, interp, srgb", [(REPEAT, LINEAR, True), (REPEAT, CLOSEST, False),
+                                                (MIRROR, LINEAR, False)])
+def test_box_mean_is_the_mean_of_the_lookups_over_the_box(wrap, interp, srgb):
+    # independent reference: the midpoint rule over a 640 x 640 grid of plain lookups
+    # (sample_image) in each box; boxes 20 to 80 pixels wide, anywhere, also past the image
+    # (a box's edges cut the table's cells as if each were constant: up to 0.5 % on random
+    # pixels; boxes that tile a texel share their edges, and the cuts cancel inside)
+    rng = np.random.default_rng(11)
+    image = rng.random((23, 37, 3)).astype(np.float32)
+    h, w = image.shape[:2]
+    centre = rng.uniform(-3.0, 4.0, (12, 2))
+    half = rng.uniform(10.0, 40.0, (12, 2))
+    table, shift = box_table(image, wrap, interp, srgb)
+    ours = box_mean(table, shift, (w, h), centre, half)
+    g = (np.arange(640) + 0.5) / 640 * 2 - 1
+    gx, gy = np.meshgrid(g, g)
+    for i in range(len(centre)):
+        pts = centre[i] + np.c_[gx.ravel() * half[i, 0] / w, gy.ravel() * half[i, 1] / h]
+        ref = sample_image(image, pts, wrap, interp, srgb).mean(axis=0)
+        np.testing.assert_allclose(ours[i], ref, rtol=6e-3, atol=1e-4)
+
+
+def test_texel_mean_integrates_a_texture_much_finer_than_the_texel(monkeypatch):
+    """A ground of large lightmap texels under a fine repeated texture (truck_town's skirt: a
+    4 m texel over grass pixels of 1.6 cm, ~250 pixels a texel): 8 x 8 point lookups a
+    texel were 3.0 % off the texel's mean albedo, the whole error of that ground against
+    Cycles; the boxed points are exact. Reference: 128 x 128 plain lookups a texel."""
+    import radiosity_baker.core.textures as T
+    rng = np.random.default_rng(5)
+    image = rng.integers(0, 256, (64, 48, 3)).astype(np.float32) / 255.0
+    uv = np.array([[[0, 0], [40, 0], [40, 40]], [[0, 0], [40, 40], [0, 40]]], float)
+    tex = Textures([image], [0, 0], uv, [REPEAT], [LINEAR], srgb=[True])
+    lm = np.array([[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]], float)
+    res = 8  # 40 x 48 / 8 = 240 texture pixels across a lightmap texel
+    cx, cy = np.meshgrid(np.arange(res), np.arange(res))
+    keep = cx > cy  # texel centres inside triangle 0, off its diagonal
+    centres = (np.stack([cx[keep], cy[keep]], 1) + 0.5) / res
+    bary = np.stack([1 - centres[:, 0], centres[:, 0] - centres[:, 1], centres[:, 1]], 1)
+    tri = np.zeros(len(centres), int)
+    lms = np.repeat(lm[[0]], len(centres), 0)
+    ours = texel_mean(tex, tri, bary, lms, (res, res))
+    monkeypatch.setattr(T, "BOX_PIXELS", np.inf)  # plain lookups only
+    ref = texel_mean(tex, tri, bary, lms, (res, res), n=128, budget=10**9)
+    points = texel_mean(tex, tri, bary, lms, (res, res), n=8)
+
+    def rel(a):
+        return np.sqrt(((a - ref) ** 2).mean() / (ref ** 2).mean())
+
+    assert rel(ours) < 0.002, rel(ours)
+    assert rel(points) > 5 * rel(ours)

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .texture_box import box_mean, box_table
+
 REPEAT, EXTEND, CLIP, MIRROR = 0, 1, 2, 3
 """Wrap modes (Blender's Image Texture ``extension``)."""
 LINEAR, CLOSEST = 0, 1
@@ -53,7 +55,7 @@ class Textures:
     tri_scale: np.ndarray | None = None
     tri_offset: np.ndarray | None = None
     srgb: np.ndarray | None = None
-    # box_table of each image, built on first use by texel_mean
+    # texture_box.box_table of each image, built on first use by texel_mean
     _tables: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -180,107 +182,6 @@ def sample_image(
     if srgb:
         out = srgb_to_linear(out)
     return out
-
-
-# Gauss-Legendre nodes and weights on [0, 1] (3 points: exact for polynomials to degree 5)
-_GL_X = 0.5 + 0.5 * np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])
-_GL_W = np.array([5.0, 8.0, 5.0]) / 18.0
-
-
-def box_table(image: np.ndarray, wrap: int = REPEAT, interpolation: int = LINEAR,
-              srgb: bool = False) -> tuple[np.ndarray, float]:
-    """Summed-area table for exact box means of a repeating texture as Cycles looks it up.
-
-    Cell ``(j, i)`` of the table's image holds the mean of the looked-up value over one
-    cell of the lookup's own grid: for LINEAR the square between four pixel centres,
-    ``mean of f(bilinear(p00, p10, p01, p11))`` (3 x 3 Gauss points; ``f`` the sRGB decode
-    for ``srgb`` images, which Cycles applies after interpolating, else the identity), for
-    CLOSEST the pixel ``f(p)``. The box mean of any region many pixels wide is then exact
-    up to the quadrature (:func:`box_mean`). MIRROR is the REPEAT of the mirrored 2 x 2
-    tile.
-
-    Returns
-    -------
-    table : (H + 1, W + 1, 3) float64
-        ``table[j, i]`` = sum of the cells ``[:j, :i]``; ``(H, W)`` is the image's size (twice
-        it for MIRROR).
-    shift : float
-        Where the cell grid starts, in pixels (0.5 for LINEAR: between pixel centres).
-    """
-    im = np.asarray(image, dtype=np.float64)[..., :3]
-    if wrap == MIRROR:
-        im = np.concatenate([im, im[:, ::-1]], axis=1)
-        im = np.concatenate([im, im[::-1]], axis=0)
-    decode = srgb_to_linear if srgb else (lambda x: x)
-    if interpolation == CLOSEST:
-        cells, shift = decode(im), 0.0
-    else:
-        p00 = im
-        p10 = np.roll(im, -1, axis=1)
-        p01 = np.roll(im, -1, axis=0)
-        p11 = np.roll(p10, -1, axis=0)
-        cells = np.zeros_like(im)
-        for fx, wx in zip(_GL_X, _GL_W, strict=True):
-            for fy, wy in zip(_GL_X, _GL_W, strict=True):
-                v = (1 - fy) * ((1 - fx) * p00 + fx * p10) + fy * ((1 - fx) * p01 + fx * p11)
-                cells += (wx * wy) * decode(v)
-        shift = 0.5
-    h, w = cells.shape[:2]
-    table = np.zeros((h + 1, w + 1, 3))
-    table[1:, 1:] = cells.cumsum(axis=0).cumsum(axis=1)
-    return table, shift
-
-
-def _table_at(table: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The integral of a :func:`box_table`'s repeating cells from (0, 0) to cell coordinates
-    ``(a, b)`` (any real values): whole periods by count, the rest by bilinear
-    interpolation of the table (exact for cells of constant value)."""
-    H, W = table.shape[0] - 1, table.shape[1] - 1
-    qa, qb = np.floor(a / W), np.floor(b / H)
-    ra, rb = a - qa * W, b - qb * H
-    x0 = np.clip(np.floor(ra).astype(np.int64), 0, W - 1)
-    y0 = np.clip(np.floor(rb).astype(np.int64), 0, H - 1)
-    fx, fy = (ra - x0)[:, None], (rb - y0)[:, None]
-    flat = table.reshape(-1, 3)
-    i00 = y0 * (W + 1) + x0
-    t00, t10 = np.take(flat, i00, axis=0), np.take(flat, i00 + 1, axis=0)
-    t01, t11 = np.take(flat, i00 + W + 1, axis=0), np.take(flat, i00 + W + 2, axis=0)
-    inner = (1 - fy) * ((1 - fx) * t00 + fx * t10) + fy * ((1 - fx) * t01 + fx * t11)
-    # whole periods: the table's last row (all rows to b = H) and last column (a = W)
-    row = np.take(flat, H * (W + 1) + x0, axis=0)
-    row = row + fx * (np.take(flat, H * (W + 1) + x0 + 1, axis=0) - row)
-    col = np.take(flat, y0 * (W + 1) + W, axis=0)
-    col = col + fy * (np.take(flat, (y0 + 1) * (W + 1) + W, axis=0) - col)
-    return ((qa * qb)[:, None] * table[H, W] + qa[:, None] * col + qb[:, None] * row + inner)
-
-
-def box_mean(table: np.ndarray, shift: float, size: tuple[int, int], uv: np.ndarray,
-             half: np.ndarray) -> np.ndarray:
-    """Mean of a repeating texture over axis-aligned boxes (:func:`box_table`).
-
-    Parameters
-    ----------
-    table, shift
-        From :func:`box_table`.
-    size : (int, int)
-        The image's ``(w, h)`` in pixels (the texture's UV period; MIRROR's table spans two).
-    uv : (s, 2) float
-        Box centres (texture UV).
-    half : (s, 2) float
-        Box half-widths in pixels (positive).
-
-    Returns
-    -------
-    (s, 3) float64
-    """
-    w, h = size
-    x = uv[:, 0] * w - shift
-    y = uv[:, 1] * h - shift
-    x0, x1 = x - half[:, 0], x + half[:, 0]
-    y0, y1 = y - half[:, 1], y + half[:, 1]
-    total = (_table_at(table, x1, y1) - _table_at(table, x0, y1)
-             - _table_at(table, x1, y0) + _table_at(table, x0, y0))
-    return total / (4.0 * half[:, 0] * half[:, 1])[:, None]
 
 
 def sample(
@@ -528,6 +429,39 @@ def _mirror_repeat(x: np.ndarray, size) -> np.ndarray:
     return np.where(size > 0, y * size, 0.0)
 
 
+def texel_jacobian(
+    textures: Textures, tri: np.ndarray, lightmap_uv: np.ndarray, resolution: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Texture pixels per lightmap texel of textured samples' triangles.
+
+    Parameters
+    ----------
+    tri : (r,) int
+        Textured triangles.
+    lightmap_uv : (r, 3, 2) float
+    resolution : (int, int)
+
+    Returns
+    -------
+    M : (r, 2, 2) float
+        ``M[:, i, j]``: texture pixels along axis ``i`` per lightmap texel along axis ``j``.
+    ok : (r,) bool
+        False where the lightmap UV triangle is degenerate (``M`` is then meaningless).
+    """
+    w, h = (float(v) for v in resolution)
+    lm = np.asarray(lightmap_uv, dtype=np.float64).reshape(-1, 3, 2) * [w, h]
+    sizes = np.array([im.shape[1::-1] for im in textures.images], dtype=np.float64)
+    tx = textures.tri_uv[tri] * sizes[textures.tri_texture[tri]][:, None, :]
+    Jl = np.stack([lm[:, 1] - lm[:, 0], lm[:, 2] - lm[:, 0]], axis=2)  # texels / bary
+    Jt = np.stack([tx[:, 1] - tx[:, 0], tx[:, 2] - tx[:, 0]], axis=2)  # pixels / bary
+    det = Jl[:, 0, 0] * Jl[:, 1, 1] - Jl[:, 0, 1] * Jl[:, 1, 0]
+    ok = np.abs(det) > 1e-300
+    inv = np.stack([np.stack([Jl[:, 1, 1], -Jl[:, 0, 1]], 1),
+                    np.stack([-Jl[:, 1, 0], Jl[:, 0, 0]], 1)], 1) / np.where(ok, det, 1.0)[
+        :, None, None]
+    return np.einsum("rij,rjk->rik", Jt, inv), ok
+
+
 def texel_steps(
     textures: Textures, tri: np.ndarray, lightmap_uv: np.ndarray, resolution: tuple[int, int]
 ) -> np.ndarray:
@@ -540,18 +474,9 @@ def texel_steps(
     rows = np.flatnonzero(tex >= 0)
     if len(rows) == 0:
         return steps
-    w, h = (float(v) for v in resolution)
-    lm = np.asarray(lightmap_uv, dtype=np.float64).reshape(-1, 3, 2)[rows] * [w, h]
-    sizes = np.array([im.shape[1::-1] for im in textures.images], dtype=np.float64)
-    tx = textures.tri_uv[tri[rows]] * sizes[tex[rows]][:, None, :]
-    Jl = np.stack([lm[:, 1] - lm[:, 0], lm[:, 2] - lm[:, 0]], axis=2)  # texels / bary
-    Jt = np.stack([tx[:, 1] - tx[:, 0], tx[:, 2] - tx[:, 0]], axis=2)  # pixels / bary
-    det = Jl[:, 0, 0] * Jl[:, 1, 1] - Jl[:, 0, 1] * Jl[:, 1, 0]
-    ok = np.abs(det) > 1e-300
-    inv = np.stack([np.stack([Jl[:, 1, 1], -Jl[:, 0, 1]], 1),
-                    np.stack([-Jl[:, 1, 0], Jl[:, 0, 0]], 1)], 1) / np.where(ok, det, 1.0)[
-        :, None, None]
-    M = np.einsum("rij,rjk->rik", Jt, inv)  # texture pixels per lightmap texel
+    M, ok = texel_jacobian(textures, tri[rows],
+                           np.asarray(lightmap_uv, dtype=np.float64).reshape(-1, 3, 2)[rows],
+                           resolution)
     ratio = np.sqrt((M**2).sum(axis=(1, 2)))  # Frobenius: >= the largest stretch
     # k points lie width / k texels apart: about half a texture pixel for k = 2 ratio width
     # (a texture of random pixels: 3.0 % off a Monte Carlo reference at one pixel, 1.5 % at
@@ -644,9 +569,7 @@ def texel_mean(
     # whole error of that ground against Cycles): such points take the exact mean of the
     # box of their cell's area (a repeating texture's summed-area table, box_mean) and the
     # texel a few of them (BOX_STEPS per axis, for the fold at triangle edges).
-    sizes = np.array([im.shape[1::-1] for im in textures.images], dtype=np.float64)[tex]
-    Jt = np.stack([tuv[:, 1] - tuv[:, 0], tuv[:, 2] - tuv[:, 0]], axis=2)  # d tex uv / d b
-    M = np.einsum("ri,rij,rjk->rik", sizes, Jt, inv) / np.array([w, h])  # pixels / texel
+    M, _ = texel_jacobian(textures, t_rows, uv, resolution)  # pixels / texel
     reach = 0.5 * (np.abs(M[:, :, 0]) + np.abs(M[:, :, 1]))  # (r, 2) bbox half-size / texel
     area = np.abs(M[:, 0, 0] * M[:, 1, 1] - M[:, 0, 1] * M[:, 1, 0])
     reach *= np.sqrt(area / np.maximum(4.0 * reach[:, 0] * reach[:, 1], 1e-300))[:, None]
@@ -661,9 +584,10 @@ def texel_mean(
             if held + need > BOX_TABLE_BYTES:
                 boxed &= tex != img  # (its points stay plain lookups)
                 continue
-            textures._tables[img] = box_table(im, int(textures.wrap[img]),
-                                              int(textures.interpolation[img]),
-                                              bool(textures.srgb[img]))
+            textures._tables[img] = box_table(
+                im, mirror=textures.wrap[img] == MIRROR,
+                bilinear=textures.interpolation[img] == LINEAR,
+                decode=srgb_to_linear if textures.srgb[img] else None)
     steps = np.where(boxed, np.minimum(steps, BOX_STEPS), steps)
     for k in np.unique(steps):
         g = filter_points(int(k)) if k > 1 else np.zeros(1)

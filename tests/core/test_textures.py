@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from radiosity_baker.core.patches import make_patches
+from radiosity_baker.core.texture_box import box_mean, box_table
 from radiosity_baker.core.textures import (
     CLIP,
     CLOSEST,
@@ -12,8 +13,6 @@ from radiosity_baker.core.textures import (
     REPEAT,
     Textures,
     barycentric,
-    box_mean,
-    box_table,
     patch_mean,
     sample,
     sample_image,
@@ -247,7 +246,8 @@ def test_box_mean_is_the_mean_of_the_lookups_over_the_box(wrap, interp, srgb):
     h, w = image.shape[:2]
     centre = rng.uniform(-3.0, 4.0, (12, 2))
     half = rng.uniform(10.0, 40.0, (12, 2))
-    table, shift = box_table(image, wrap, interp, srgb)
+    table, shift = box_table(image, mirror=wrap == MIRROR, bilinear=interp == LINEAR,
+                             decode=srgb_to_linear if srgb else None)
     ours = box_mean(table, shift, (w, h), centre, half)
     g = (np.arange(640) + 0.5) / 640 * 2 - 1
     gx, gy = np.meshgrid(g, g)

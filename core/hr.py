@@ -49,6 +49,8 @@ it (Hanrahan's iteration).
 
 from __future__ import annotations
 
+from collections import defaultdict
+from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,6 +63,11 @@ __all__ = ["HierarchicalOperator", "LinkSettings", "build_operator", "BYTES_PER_
 
 KAPPA = 2.0
 REFINE_CHUNK = 1 << 18  # candidate pairs the refinement takes at a time
+# chunks refined at once, on up to ``threads`` threads: a batch waits for its slowest chunk,
+# so more chunks than threads keep both cores busy (truck_town's links, 2 threads, back to
+# back: one at a time 149 s, batches of 2 129-135 s, 4 106-108 s, 8 99 s)
+REFINE_LANES = 8
+PROGRESS_POLL = 0.5  # seconds between progress reports while a batch of chunks runs
 # candidate pairs a refinement takes per patch, for its progress (truck_town's default bake:
 # 364-450 in four versions of the code, 415 now; the links then took 195 s of 60k patches)
 LINK_CANDIDATES_PER_PATCH = 400.0
@@ -316,6 +323,39 @@ class _Pairs:
                 | (self.plQ & (self.hQP - self.eP <= tol)))
 
 
+class _Cancelled(Exception):
+    """A chunk stopped because the refinement was cancelled."""
+
+
+class _Chunk:
+    """The candidate pairs ``(P, Q)`` one step of the refinement takes at a time, with what
+    that step makes: links, exact links, counts and the pairs to refine next. Chunks of a
+    batch run on threads of their own and are merged in order (:meth:`_Builder._merge`)."""
+
+    def __init__(self, P, Q, force: bool, rng: np.random.Generator):
+        self.P, self.Q = P, Q
+        self.force = force  # link every pair where it is (the memory budget)
+        self.rng = rng
+        self.threads = 1  # for its exact pairs' factors
+        self.stats = defaultdict(int)
+        self.links = []  # (P, Q, V, F, X, G) arrays of node links, as _Builder's
+        self.exact = []  # (i, j, A_i F_ij V_ij) arrays of exact links
+        self.bytes = 0.0  # memory of its node links (``NODE_LINK_BYTES``)
+        self.worst = 0.0
+        self.children = None
+        self.fraction = 0.0  # of its work done (its exact pairs' factors)
+        self.cancelled = False
+        self.report = None  # progress callback when it runs on the builder's own thread
+
+    def inside(self, fraction: float) -> None:
+        """Progress inside the chunk (``pair_factors``' check)."""
+        if self.cancelled:
+            raise _Cancelled
+        self.fraction = float(fraction)
+        if self.report is not None:
+            self.report()
+
+
 class _Builder:
     """The link refinement (see the module docstring); state between the two passes."""
 
@@ -357,6 +397,8 @@ class _Builder:
         self.G = np.zeros(0)  # a link's kernel once the operator has computed it (NaN before)
         self.EI, self.EJ, self.EC = [], [], []
         self.n_exact = 0
+        self.newP = []  # links of the refinement running, per chunk (see _Chunk.links)
+        self._batch = []  # the chunks being refined
         self.stats = {"rays": 0, "rounds": 0, "candidates": 0, "forced": 0, "split_visibility": 0,
                       "split_error": 0, "split_near": 0, "resplit": 0,
                       "polygon": 0, "small": 0}
@@ -472,13 +514,13 @@ class _Builder:
                         np.inf)
 
     # -- visibility --------------------------------------------------------------------------
-    def _points(self, nodes, r):
+    def _points(self, nodes, r, rng):
         """``r`` area-uniform points (and normals) per node: a patch by area, then a point."""
         t = self.t
         k = len(nodes)
         first = t.start[nodes]
         lo, hi = self.cw[first], self.cw[t.end[nodes]]
-        strata = (np.arange(r)[None, :] + self.rng.random((k, r))) / r
+        strata = (np.arange(r)[None, :] + rng.random((k, r))) / r
         pos = np.repeat(first, r)
         # (a leaf is its one patch; the others search their patch by area, in leaf order)
         many = np.repeat(~t.is_leaf[nodes], r)
@@ -486,16 +528,16 @@ class _Builder:
             target = (lo[:, None] + strata * (hi - lo)[:, None]).ravel()[many]
             found = np.searchsorted(self.cw, target, side="right") - 1
             pos[many] = np.clip(found, pos[many], np.repeat(t.end[nodes] - 1, r)[many])
-        a, b = self.rng.random((2, k * r))
+        a, b = rng.random((2, k * r))
         s = np.sqrt(a)
         W = np.stack([1.0 - s, s * (1.0 - b), s * b], axis=1)
         # (np.take and matmul: half the time of fancy indexing and einsum on these shapes)
         tri = np.take(self.corners_lo, pos, axis=0)
         return np.matmul(W[:, None, :], tri)[:, 0], np.take(self.normals_lo, pos, axis=0)
 
-    def visibility(self, P, Q, r):
+    def visibility(self, P, Q, r, ck):
         """(unblocked, valid) segment counts of ``r`` rays per pair; a segment is valid when it
-        leaves the front of both ends."""
+        leaves the front of both ends (points drawn by, and rays counted in, chunk ``ck``)."""
         if self.tracer is None:  # unoccluded (tests of the kernel)
             return np.full(len(P), float(r)), np.full(len(P), float(r))
         unblocked = np.zeros(len(P))
@@ -503,8 +545,8 @@ class _Builder:
         step = max(1, (1 << 18) // max(r, 1))
         for s0 in range(0, len(P), step):
             p, q = P[s0 : s0 + step], Q[s0 : s0 + step]
-            a, na = self._points(p, r)
-            b, nb = self._points(q, r)
+            a, na = self._points(p, r, ck.rng)
+            b, nb = self._points(q, r, ck.rng)
             seg = b - a
             ok = (np.einsum("ij,ij->i", na, seg) > 0) & (np.einsum("ij,ij->i", nb, seg) < 0)
             blocked = np.ones(len(a), dtype=bool)
@@ -512,7 +554,7 @@ class _Builder:
                 blocked[ok] = self.tracer.segments_occluded(
                     a[ok] + na[ok] * self.offset, b[ok] + nb[ok] * self.offset, self.offset
                 )
-            self.stats["rays"] += int(ok.sum())
+            ck.stats["rays"] += int(ok.sum())
             owner = np.repeat(np.arange(len(p)), r)
             valid[s0 : s0 + step] = np.bincount(owner, weights=ok, minlength=len(p))
             unblocked[s0 : s0 + step] = np.bincount(owner, weights=ok & ~blocked,
@@ -539,8 +581,11 @@ class _Builder:
         chunk, below 1 however far the expected count is passed)."""
         return saturating_share(taken, self._expected)
 
-    def _inside_chunk(self, fraction: float) -> None:
-        """``check`` at ``fraction`` of the work inside the chunk being refined."""
+    def _inside_chunk(self, fraction: float | None = None) -> None:
+        """``check`` at ``fraction`` of the work inside the batch being refined (None: the
+        mean of its chunks' own fractions)."""
+        if fraction is None:
+            fraction = sum(ck.fraction for ck in self._batch) / max(len(self._batch), 1)
         lo, hi = self._chunk_span
         # (kept in ``progress``, which only grows: the next chunk starts from there)
         self.progress = max(self.progress,
@@ -564,16 +609,16 @@ class _Builder:
         link if both are leaves, which takes less)."""
         return self._link_bytes(P, Q, np.ones(len(P)))
 
-    def refine(self, P, Q, table, h_ref, forced_budget=None):
-        t = self.t
+    def refine(self, P, Q, table, h_ref):
         s = self.s
         self.h_ref = h_ref
-        eps_abs = s.eps * h_ref
-        vis_abs = s.vis_eps * h_ref
-        newP, newQ, newV, newF, newX, newG = [], [], [], [], [], []
         # the candidate pairs wait on a stack and are taken REFINE_CHUNK at a time, children
         # first (depth first): the temporaries of one chunk and the waiting pairs stay small
-        # where a breadth-first round of a 1M-patch scene held 10M pairs at once
+        # where a breadth-first round of a 1M-patch scene held 10M pairs at once.
+        # REFINE_LANES chunks are refined at once (numpy and Embree release the GIL: two
+        # single-threaded builders of truck_town's links on two threads kept 1.87 cores
+        # busy) and merged in the order they were taken, each with its own random stream:
+        # the links do not depend on the threads or on which chunk finishes first.
         stack = [(np.asarray(P, dtype=np.int32), np.asarray(Q, dtype=np.int32))]
         waiting = len(stack[0][0])
         # progress: the candidates taken against the count expected (_taken_share). The
@@ -585,138 +630,214 @@ class _Builder:
         # the most the waiting pairs could take as links, each where it is
         waiting_bytes = float(self._worst_bytes(*stack[0]).sum())
         taken = 0
-        while stack:
-            P, Q = stack.pop()
-            if len(P) > REFINE_CHUNK:
-                stack.append((P[REFINE_CHUNK:], Q[REFINE_CHUNK:]))
-                P, Q = P[:REFINE_CHUNK], Q[:REFINE_CHUNK]
-            waiting -= len(P)
-            chunk_bytes = float(self._worst_bytes(P, Q).sum())
-            waiting_bytes -= chunk_bytes
-            # Stop refining for good when the links could pass the budget: the links made so
-            # far, this chunk's pairs each linked where it is, its children (at most 3 per
-            # pair) and every waiting pair linked where it is. Linking everything from then on
-            # keeps the links inside the budget.
-            if not self.forcing and (self.bytes + chunk_bytes + waiting_bytes
-                                     + 3 * len(P) * BYTES_PER_LINK > s.budget_bytes):
-                self.forcing = True
-            force = self.forcing
-            taken += len(P)
-            # progress inside the chunk (its exact pairs may take minutes): from where it
-            # stands towards the share done once this chunk's pairs are decided
-            self._chunk_span = (self.progress, self._taken_share(taken))
-            self.stats["rounds"] += 1
-            self.stats["candidates"] += len(P)
-            self.check(min(0.99, self.progress))
-            leafP, leafQ = t.is_leaf[P], t.is_leaf[Q]
-            # a node with itself: its children's pairs (a plane node sees nothing of itself)
-            same = P == Q
-            sp = P[same & ~leafP & ~t.planar[P]]
-            nxtP = [t.left[sp], t.right[sp], t.left[sp]]
-            nxtQ = [t.left[sp], t.right[sp], t.right[sp]]
-            # the pairs' geometry, gathered once for every test below
-            pr = _Pairs(self, P, Q)
-            h, sep = self.irradiance(table, pr)
-            strad = pr.straddles(self.plane_tol)
-            # (nothing moves between them: the centre kernel is zero and trustworthy)
-            keep = ~same & ~pr.behind(self.plane_tol) & ((h > 0) | strad | (sep > s.theta))
-            pr = pr.take(keep)
-            P, Q, leafP, leafQ, h, sep, strad = (
-                a[keep] for a in (P, Q, leafP, leafQ, h, sep, strad))
-            err = self.link_error(table, pr, h, sep, strad)
-            del pr
-            ok = err <= eps_abs
-            both = leafP & leafQ
-            forced = np.zeros(len(P), dtype=bool)
-            if force:
-                # over the budget: link everything where it is
-                forced = ~ok & ~both
-                self.stats["forced"] += int(forced.sum())
-                ok = ok | ~both
-            # (the bound reached where the budget let the refinement decide; forced links are
-            # counted apart)
-            reached = err[ok & ~both & ~forced] / h_ref
-            self.worst = max(self.worst, float(reached.max(initial=0.0)))
-            # exact links: leaf pairs that fail
-            ex = ~ok & both
-            clip = ex & strad & (sep <= CLIP_THETA)
-            if clip.any():
-                # leaf pairs across each other's planes but well apart: the kernel of their
-                # parts in front of each other (most near-field pairs of a large scene)
-                done = self._clipped(P[clip], Q[clip], table, eps_abs)
-                ex[np.flatnonzero(clip)[done]] = False
-                self.stats["clipped"] = self.stats.get("clipped", 0) + int(done.sum())
-            if ex.any():
-                self._exact(P[ex], Q[ex], table, eps_abs)
-            # polygon links: a leaf and a plane node the near-field rule would split to leaves
-            poly = np.zeros(len(P), dtype=bool)
-            G_poly = np.zeros(len(P))
-            cand = np.flatnonzero(~ok & ~both & (leafP | leafQ))
-            if len(cand):
-                geo_ok, g_c, err_c = self._polygon(P[cand], Q[cand], table)
-                good = geo_ok & (err_c <= eps_abs)
-                poly[cand[good]] = True
-                G_poly[cand] = g_c
-                self.stats["polygon"] += int(good.sum())
-                self.worst = max(self.worst, float(err_c[good].max(initial=0.0)) / h_ref)
-            # (a polygon link that does not face its node carries nothing: dropped)
-            ok |= poly & (G_poly > 0)
-            # two nodes of at most ``min_area`` (not both leaves) that fail by their error,
-            # not by the near field: linked where they are (the centre kernel of two such
-            # nodes touching along a corner misses much of their exchange: still split)
-            final = self.terminal[P] & self.terminal[Q]
-            small = ~ok & ~both & ~poly & final & (sep <= s.theta)
-            self.stats["small"] += int(small.sum())
-            ok |= small
-            # node links: visibility, and splits of partly visible bright ones
-            acc = np.flatnonzero(ok)
-            split = ~ok & ~both & ~poly
-            if len(acc):
-                un, va = self.visibility(P[acc], Q[acc], s.vis_rays)
-                partial = ((un > 0) & (un < va)) | (va == 0)
-                bright = partial & (h[acc] > vis_abs) & ~final[acc] & (not force)
-                self.stats["split_visibility"] += int(bright.sum())
-                split[acc[bright]] = True
-                keep_acc = ~bright
-                acc, un, va, partial = acc[keep_acc], un[keep_acc], va[keep_acc], partial[keep_acc]
-                more = np.flatnonzero(partial & (va > 0))
-                if len(more) and s.vis_refine_rays > 0:
-                    u2, v2 = self.visibility(P[acc[more]], Q[acc[more]], s.vis_refine_rays)
-                    un[more] += u2
-                    va[more] += v2
-                vis = np.divide(un, va, out=np.zeros_like(un), where=va > 0)
-                newP.append(P[acc])
-                newQ.append(Q[acc])
-                newV.append(vis)
-                newF.append(forced[acc])
-                newX.append(poly[acc])
-                # a polygon link's kernel is known (rco = sco = 1 on channel 0: the leaf takes
-                # G / A_N of the node's power, each patch of the node A_j / A_N of G B_L);
-                # the others' is computed by the operator
-                newG.append(np.where(poly[acc], vis * G_poly[acc] / np.maximum(
-                    t.area[P[acc]] * t.area[Q[acc]], 1e-300), np.nan))
-                self.bytes += float(self._link_bytes(P[acc], Q[acc], vis).sum())
-            self.stats["split_error"] += int((split & (sep <= s.theta)).sum())
-            self.stats["split_near"] += int((split & (sep > s.theta)).sum())
-            # split the larger node of each failing pair (a terminal node is not split)
-            sp_idx = np.flatnonzero(split)
-            a, b = self._split_side(P[sp_idx], Q[sp_idx])
-            nxtP += [t.left[a], t.right[a]]
-            nxtQ += [b, b]
-            P = np.concatenate(nxtP).astype(np.int32)
-            if len(P):
-                Q = np.concatenate(nxtQ).astype(np.int32)
-                stack.append((P, Q))
-                waiting += len(P)
-                waiting_bytes += float(self._worst_bytes(P, Q).sum())
-            self.progress = max(self.progress, self._taken_share(taken))
-        if newP:
-            self.P = np.concatenate([self.P] + newP)
-            self.Q = np.concatenate([self.Q] + newQ)
-            self.V = np.concatenate([self.V] + newV)
-            self.F = np.concatenate([self.F] + newF)
-            self.X = np.concatenate([self.X] + newX)
-            self.G = np.concatenate([self.G] + newG)
+        lanes = min(max(int(s.threads), 1), REFINE_LANES)
+        pool = ThreadPoolExecutor(lanes) if lanes > 1 else None
+        try:
+            while stack:
+                batch = []
+                # links of the chunks of this batch at most (their worst and their children's)
+                flight = 0.0
+                while stack and len(batch) < REFINE_LANES:
+                    P, Q = stack.pop()
+                    if len(P) > REFINE_CHUNK:
+                        stack.append((P[REFINE_CHUNK:], Q[REFINE_CHUNK:]))
+                        P, Q = P[:REFINE_CHUNK], Q[:REFINE_CHUNK]
+                    chunk_bytes = float(self._worst_bytes(P, Q).sum())
+                    # Stop refining for good when the links could pass the budget: the links
+                    # made so far, this batch's pairs each linked where it is, their children
+                    # (at most 3 per pair) and every waiting pair linked where it is. Linking
+                    # everything from then on keeps the links inside the budget. (A chunk
+                    # that would pass it only with the others of its batch waits for the
+                    # next batch instead.)
+                    reach = chunk_bytes + 3 * len(P) * BYTES_PER_LINK
+                    over = self.bytes + flight + reach + waiting_bytes - chunk_bytes \
+                        > s.budget_bytes
+                    if over and batch:
+                        stack.append((P, Q))
+                        break
+                    if over and not self.forcing:
+                        self.forcing = True
+                    flight += reach
+                    waiting -= len(P)
+                    waiting_bytes -= chunk_bytes
+                    taken += len(P)
+                    batch.append(_Chunk(P, Q, self.forcing,
+                                        np.random.default_rng(self.rng.integers(1 << 62))))
+                    self.stats["rounds"] += 1
+                    self.stats["candidates"] += len(P)
+                # progress inside the batch (its exact pairs may take minutes): from where it
+                # stands towards the share done once its pairs are decided
+                self._chunk_span = (self.progress, self._taken_share(taken))
+                self._batch = batch
+                self.check(min(0.99, self.progress))
+                if pool is None or len(batch) == 1:
+                    for k, ck in enumerate(batch):
+                        ck.report = lambda ck=ck: self._inside_chunk(ck.fraction)
+                        self._chunk_span = (self.progress, self._taken_share(
+                            taken - sum(len(c.P) for c in batch[k + 1:])))
+                        self._refine_chunk(ck, table, h_ref, lanes)
+                else:
+                    # (each with the threads for its exact pairs: a batch waits for its
+                    # slowest chunk, which then has the machine to itself)
+                    futures = [pool.submit(self._refine_chunk, ck, table, h_ref, lanes)
+                               for ck in batch]
+                    self._wait(futures)
+                for ck in batch:
+                    self._merge(ck)
+                # (the first chunk's children on top: depth first)
+                for ck in reversed(batch):
+                    if len(ck.children[0]):
+                        stack.append(ck.children)
+                        waiting += len(ck.children[0])
+                        waiting_bytes += float(self._worst_bytes(*ck.children).sum())
+                self.progress = max(self.progress, self._taken_share(taken))
+        finally:
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
+        self._batch = []
+        if self.newP:
+            self.P, self.Q, self.V, self.F, self.X, self.G = (
+                np.concatenate([old, *new]) for old, new in zip(
+                    (self.P, self.Q, self.V, self.F, self.X, self.G),
+                    zip(*self.newP, strict=True), strict=True))
+            self.newP = []
+
+    def _wait(self, futures):
+        """Wait for a batch's chunks, reporting the progress inside them (``check`` may raise
+        to cancel: the chunks running then stop at their next step)."""
+        try:
+            while True:
+                done, running = wait(futures, timeout=PROGRESS_POLL)
+                for f in done:
+                    f.result()  # (a chunk's error, raised here)
+                if not running:
+                    return
+                self._inside_chunk(None)
+        except BaseException:
+            for ck in self._batch:
+                ck.cancelled = True
+            wait(futures)
+            raise
+
+    def _merge(self, ck):
+        """Add chunk ``ck``'s links, exact links and counts to the builder's."""
+        for k, v in ck.stats.items():
+            self.stats[k] = self.stats.get(k, 0) + v
+        self.worst = max(self.worst, ck.worst)
+        self.bytes += ck.bytes
+        self.newP.extend(ck.links)
+        for i, j, c in ck.exact:
+            self.EI.append(i)
+            self.EJ.append(j)
+            self.EC.append(c)
+            self.n_exact += len(i)
+            self.bytes += EXACT_LINK_BYTES * len(i)
+
+    def _refine_chunk(self, ck, table, h_ref, threads):
+        """One step of the refinement for the pairs of chunk ``ck``: their links (into
+        ``ck``) and the pairs to refine next (``ck.children``); ``threads`` for its exact
+        pairs' factors."""
+        t = self.t
+        s = self.s
+        eps_abs = s.eps * h_ref
+        vis_abs = s.vis_eps * h_ref
+        P, Q, force = ck.P, ck.Q, ck.force
+        ck.threads = threads
+        leafP, leafQ = t.is_leaf[P], t.is_leaf[Q]
+        # a node with itself: its children's pairs (a plane node sees nothing of itself)
+        same = P == Q
+        sp = P[same & ~leafP & ~t.planar[P]]
+        nxtP = [t.left[sp], t.right[sp], t.left[sp]]
+        nxtQ = [t.left[sp], t.right[sp], t.right[sp]]
+        # the pairs' geometry, gathered once for every test below
+        pr = _Pairs(self, P, Q)
+        h, sep = self.irradiance(table, pr)
+        strad = pr.straddles(self.plane_tol)
+        # (nothing moves between them: the centre kernel is zero and trustworthy)
+        keep = ~same & ~pr.behind(self.plane_tol) & ((h > 0) | strad | (sep > s.theta))
+        pr = pr.take(keep)
+        P, Q, leafP, leafQ, h, sep, strad = (
+            a[keep] for a in (P, Q, leafP, leafQ, h, sep, strad))
+        err = self.link_error(table, pr, h, sep, strad)
+        del pr
+        ok = err <= eps_abs
+        both = leafP & leafQ
+        forced = np.zeros(len(P), dtype=bool)
+        if force:
+            # over the budget: link everything where it is
+            forced = ~ok & ~both
+            ck.stats["forced"] += int(forced.sum())
+            ok = ok | ~both
+        # (the bound reached where the budget let the refinement decide; forced links are
+        # counted apart)
+        reached = err[ok & ~both & ~forced] / h_ref
+        ck.worst = max(ck.worst, float(reached.max(initial=0.0)))
+        # exact links: leaf pairs that fail
+        ex = ~ok & both
+        clip = ex & strad & (sep <= CLIP_THETA)
+        if clip.any():
+            # leaf pairs across each other's planes but well apart: the kernel of their
+            # parts in front of each other (most near-field pairs of a large scene)
+            done = self._clipped(P[clip], Q[clip], table, eps_abs, ck)
+            ex[np.flatnonzero(clip)[done]] = False
+            ck.stats["clipped"] += int(done.sum())
+        if ex.any():
+            self._exact(P[ex], Q[ex], table, eps_abs, ck)
+        # polygon links: a leaf and a plane node the near-field rule would split to leaves
+        poly = np.zeros(len(P), dtype=bool)
+        G_poly = np.zeros(len(P))
+        cand = np.flatnonzero(~ok & ~both & (leafP | leafQ))
+        if len(cand):
+            geo_ok, g_c, err_c = self._polygon(P[cand], Q[cand], table)
+            good = geo_ok & (err_c <= eps_abs)
+            poly[cand[good]] = True
+            G_poly[cand] = g_c
+            ck.stats["polygon"] += int(good.sum())
+            ck.worst = max(ck.worst, float(err_c[good].max(initial=0.0)) / h_ref)
+        # (a polygon link that does not face its node carries nothing: dropped)
+        ok |= poly & (G_poly > 0)
+        # two nodes of at most ``min_area`` (not both leaves) that fail by their error,
+        # not by the near field: linked where they are (the centre kernel of two such
+        # nodes touching along a corner misses much of their exchange: still split)
+        final = self.terminal[P] & self.terminal[Q]
+        small = ~ok & ~both & ~poly & final & (sep <= s.theta)
+        ck.stats["small"] += int(small.sum())
+        ok |= small
+        # node links: visibility, and splits of partly visible bright ones
+        acc = np.flatnonzero(ok)
+        split = ~ok & ~both & ~poly
+        if len(acc):
+            un, va = self.visibility(P[acc], Q[acc], s.vis_rays, ck)
+            partial = ((un > 0) & (un < va)) | (va == 0)
+            bright = partial & (h[acc] > vis_abs) & ~final[acc] & (not force)
+            ck.stats["split_visibility"] += int(bright.sum())
+            split[acc[bright]] = True
+            keep_acc = ~bright
+            acc, un, va, partial = acc[keep_acc], un[keep_acc], va[keep_acc], partial[keep_acc]
+            more = np.flatnonzero(partial & (va > 0))
+            if len(more) and s.vis_refine_rays > 0:
+                u2, v2 = self.visibility(P[acc[more]], Q[acc[more]], s.vis_refine_rays,
+                                         ck)
+                un[more] += u2
+                va[more] += v2
+            vis = np.divide(un, va, out=np.zeros_like(un), where=va > 0)
+            # (nodes, visibility, forced, polygon, kernel): a polygon link's kernel is known
+            # (rco = sco = 1 on channel 0: the leaf takes G / A_N of the node's power, each
+            # patch of the node A_j / A_N of G B_L); the others' is computed by the operator
+            ck.links.append((P[acc], Q[acc], vis, forced[acc], poly[acc],
+                             np.where(poly[acc], vis * G_poly[acc] / np.maximum(
+                                 t.area[P[acc]] * t.area[Q[acc]], 1e-300), np.nan)))
+            ck.bytes += float(self._link_bytes(P[acc], Q[acc], vis).sum())
+        ck.stats["split_error"] += int((split & (sep <= s.theta)).sum())
+        ck.stats["split_near"] += int((split & (sep > s.theta)).sum())
+        # split the larger node of each failing pair (a terminal node is not split)
+        sp_idx = np.flatnonzero(split)
+        a, b = self._split_side(P[sp_idx], Q[sp_idx])
+        nxtP += [t.left[a], t.right[a]]
+        nxtQ += [b, b]
+        ck.children = (np.concatenate(nxtP).astype(np.int32),
+                       np.concatenate(nxtQ).astype(np.int32))
+        ck.fraction = 1.0
 
     def _front(self, tri, n, c):
         """Area and centroid of the part of triangles ``tri`` (k, 3, 3) in front of the planes
@@ -751,9 +872,9 @@ class _Builder:
                          out_c)
         return area, out_c
 
-    def _clipped(self, P, Q, table, eps_abs):
-        """Leaf pairs by the centre kernel of their parts in front of each other; returns
-        which were accepted (the rest need the exact factor)."""
+    def _clipped(self, P, Q, table, eps_abs, ck):
+        """Leaf pairs by the centre kernel of their parts in front of each other (links into
+        chunk ``ck``); returns which were accepted (the rest need the exact factor)."""
         t = self.t
         i, j = t.order[t.start[P]], t.order[t.start[Q]]
         ni, nj = self.normals[i], self.normals[j]
@@ -773,7 +894,7 @@ class _Builder:
         ok = (sep <= CLIP_THETA) & (KAPPA * sep**2 * h <= eps_abs)
         keep = np.flatnonzero(ok & (G > 0))
         if len(keep):
-            self._store_exact(P[keep], Q[keep], i[keep], j[keep], G[keep], h[keep])
+            self._store_exact(P[keep], Q[keep], i[keep], j[keep], G[keep], ck, h[keep])
         return ok
 
     def _polygon(self, P, Q, table):
@@ -829,8 +950,9 @@ class _Builder:
         err[k] = spread * H
         return ok, G, err
 
-    def _store_exact(self, pn, qn, i, j, G, h=None):
-        """Leaf links with their patch-pair visibility. ``h``: the irradiance each pair brings
+    def _store_exact(self, pn, qn, i, j, G, ck, h=None):
+        """Leaf links with their patch-pair visibility, into chunk ``ck``. ``h``: the
+        irradiance each pair brings
         (the larger direction); a partly visible pair gets ``vis_refine_rays`` more only
         where it is above ``vis_eps`` of the mean radiosity, as a node link is split only
         there (a dim pair's visibility is worth its ``vis_rays``: 67 % of zdm2's exact pairs
@@ -839,7 +961,7 @@ class _Builder:
         # Embree traces this one
         r0, r1 = self.s.vis_rays, self.s.vis_refine_rays
         base = _r4(r0 + r1).T[:, None, :]
-        shift = self.rng.random((len(i), 4))
+        shift = ck.rng.random((len(i), 4))
         if self.tracer is None:
             vis = np.ones(len(i))
         else:
@@ -854,17 +976,13 @@ class _Builder:
                                       base[:, :, r0:], self.tracer, self.offset, 1 << 18)
                 bl[partial] += b2
                 va[partial] += v2
-            self.stats["rays"] += int(va.sum())
+            ck.stats["rays"] += int(va.sum())
             vis = np.divide(va - bl, va, out=np.ones_like(va), where=va > 0)
-        self.EI.append(i)
-        self.EJ.append(j)
-        self.EC.append(G * vis)
-        self.n_exact += len(i)
-        self.bytes += EXACT_LINK_BYTES * len(i)
+        ck.exact.append((i, j, G * vis))
 
-    def _exact(self, P, Q, table=None, eps_abs=0.0):
-        """Exact links of leaf pairs: contour-integral factors integrated to
-        ``EXACT_SHARE * eps_abs`` of irradiance (``F`` error times the brighter patch's
+    def _exact(self, P, Q, table, eps_abs, ck):
+        """Exact links of leaf pairs (into chunk ``ck``): contour-integral factors integrated
+        to ``EXACT_SHARE * eps_abs`` of irradiance (``F`` error times the brighter patch's
         radiosity from ``table``), times ray-traced visibility."""
         t = self.t
         i, j = t.order[t.start[P]], t.order[t.start[Q]]
@@ -873,8 +991,7 @@ class _Builder:
             lum = np.maximum(table[P, 0] / np.maximum(self.area[i], 1e-300),
                              table[Q, 0] / np.maximum(self.area[j], 1e-300))
             tol = np.maximum(PAIR_TOL, EXACT_SHARE * eps_abs / np.maximum(lum, 1e-300))
-        G = pair_factors(self.corners, i, j, tol=tol, threads=self.s.threads,
-                         check=self._inside_chunk)
+        G = pair_factors(self.corners, i, j, tol=tol, threads=ck.threads, check=ck.inside)
         live = G > 0
         P, Q, i, j, G = P[live], Q[live], i[live], j[live], G[live]
         if len(i) == 0:
@@ -883,7 +1000,7 @@ class _Builder:
         if table is not None:  # (a leaf's table is its power, A B)
             h = G * np.maximum(table[Q, 0], table[P, 0]) / np.maximum(
                 self.area[i] * self.area[j], 1e-300)
-        self._store_exact(P, Q, i, j, G, h)
+        self._store_exact(P, Q, i, j, G, ck, h)
 
     def _link_errors(self, table):
         """:meth:`link_error` of every accepted link, in blocks (the temporaries of 25M links

@@ -11,6 +11,7 @@ from radiosity_baker.core.bake import bake
 from radiosity_baker.core.formfactor import patch_factor_matrix
 from radiosity_baker.core.hierarchy import build_tree
 from radiosity_baker.core.patches import make_patches, triangle_areas_normals
+from radiosity_baker.core.rays import make_tracer
 from radiosity_baker.core.shaft import plane_groups
 from radiosity_baker.core.types import Progress, Remapped, saturating_share
 
@@ -289,6 +290,52 @@ def test_refinement_in_small_chunks_makes_the_same_links(monkeypatch):
     np.testing.assert_allclose(op2.power(x), op1.power(x), rtol=1e-12, atol=1e-15)
 
 
+def _links_with_rays(P, tree, lum, scene, threads, check=None):
+    tracer = make_tracer(scene.triangles, threads=threads)
+    b = hr.build_operator(tree, P.corners, P.normal, P.area, lum, tracer, 1e-7,
+                          np.random.default_rng(0), hr.LinkSettings(threads=threads),
+                          check=check)
+    return b
+
+
+def test_links_and_their_rays_do_not_depend_on_the_threads(monkeypatch):
+    # chunks of a batch run on threads and are merged in the order they were taken, each with
+    # its own random stream: one thread or two, the same links with the same visibility
+    scene = cornell_scene(n=2)
+    P, tree = _patched(scene, 0.15)
+    lum = np.pi * P.emission.sum(axis=1) + 1.0
+    monkeypatch.setattr(hr, "REFINE_CHUNK", 32)
+    runs = [_links_with_rays(P, tree, lum, scene, threads) for threads in (1, 2, 2)]
+    b1 = runs[0]
+    assert b1.stats["rounds"] > 4 * hr.REFINE_LANES and b1.n_exact > 0
+    assert 0 < (b1.V < 1).sum() < len(b1.V)  # (the box's blocks shadow some links)
+    for b in runs[1:]:
+        for name in "PQVFXG":
+            np.testing.assert_array_equal(getattr(b, name), getattr(b1, name))
+        for name in ("EI", "EJ", "EC"):
+            np.testing.assert_array_equal(np.concatenate(getattr(b, name)),
+                                          np.concatenate(getattr(b1, name)))
+        assert b.stats == b1.stats
+
+
+def test_a_parallel_refinement_stops_when_cancelled(monkeypatch):
+    # check raising (Esc, Ctrl+C) stops the refinement with its chunks running on threads
+    scene = cornell_scene(n=2)
+    P, tree = _patched(scene, 0.1)
+    lum = np.pi * P.emission.sum(axis=1) + 1.0
+    monkeypatch.setattr(hr, "REFINE_CHUNK", 64)
+    calls = []
+
+    def check(fraction):
+        calls.append(fraction)
+        if len(calls) == 5:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        _links_with_rays(P, tree, lum, scene, 2, check=check)
+    assert len(calls) == 5
+
+
 def test_budget_counts_the_waiting_pairs_of_a_chunked_refinement(monkeypatch):
     # in small chunks most candidates wait on the stack; once forced, each becomes at most one
     # link, so the budget still holds
@@ -315,8 +362,8 @@ def test_refinement_progress_follows_the_candidates_taken(monkeypatch):
     b = hr.build_operator(tree, P.corners, P.normal, P.area, lum, None, 1e-7,
                           np.random.default_rng(0), hr.LinkSettings(), check=seen.append)
     assert seen[0] == 0.0 and np.all(np.diff(seen) >= 0)
-    # it moves on nearly every chunk (and inside chunks with exact pairs)
-    assert len(set(seen)) > 0.5 * b.stats["rounds"] > 10
+    # it moves on nearly every batch of chunks (and inside batches, as their chunks finish)
+    assert len(set(seen)) > 0.5 * b.stats["rounds"] / hr.REFINE_LANES > 10
     expected = hr.LINK_CANDIDATES_PER_PATCH * len(P.area)
     assert b.progress == pytest.approx(saturating_share(b.stats["candidates"], expected))
     assert max(seen) < 1.0

@@ -397,7 +397,7 @@ class _Builder:
         self.G = np.zeros(0)  # a link's kernel once the operator has computed it (NaN before)
         self.EI, self.EJ, self.EC = [], [], []
         self.n_exact = 0
-        self.newP = []  # links of the refinement running, per chunk (see _Chunk.links)
+        self._made = []  # links of the refinement running, per chunk (see _Chunk.links)
         self._batch = []  # the chunks being refined
         self.stats = {"rays": 0, "rounds": 0, "candidates": 0, "forced": 0, "split_visibility": 0,
                       "split_error": 0, "split_near": 0, "resplit": 0,
@@ -695,12 +695,12 @@ class _Builder:
             if pool is not None:
                 pool.shutdown(wait=True, cancel_futures=True)
         self._batch = []
-        if self.newP:
+        if self._made:
             self.P, self.Q, self.V, self.F, self.X, self.G = (
                 np.concatenate([old, *new]) for old, new in zip(
                     (self.P, self.Q, self.V, self.F, self.X, self.G),
-                    zip(*self.newP, strict=True), strict=True))
-            self.newP = []
+                    zip(*self._made, strict=True), strict=True))
+            self._made = []
 
     def _wait(self, futures):
         """Wait for a batch's chunks, reporting the progress inside them (``check`` may raise
@@ -725,7 +725,7 @@ class _Builder:
             self.stats[k] = self.stats.get(k, 0) + v
         self.worst = max(self.worst, ck.worst)
         self.bytes += ck.bytes
-        self.newP.extend(ck.links)
+        self._made.extend(ck.links)
         for i, j, c in ck.exact:
             self.EI.append(i)
             self.EJ.append(j)

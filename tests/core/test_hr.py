@@ -3,6 +3,8 @@ hierarchical bakes against the dense path and closed forms."""
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 from radiosity_baker.core import MemoryBudgetError, hr, preset
@@ -298,13 +300,19 @@ def _links_with_rays(P, tree, lum, scene, threads, check=None):
     return b
 
 
+def _box_in_chunks(monkeypatch, size, chunk):
+    """The small Cornell box's patches, tree and a first radiosity, refined ``chunk`` pairs
+    at a time."""
+    scene = cornell_scene(n=2)
+    P, tree = _patched(scene, size)
+    monkeypatch.setattr(hr, "REFINE_CHUNK", chunk)
+    return scene, P, tree, np.pi * P.emission.sum(axis=1) + 1.0
+
+
 def test_links_and_their_rays_do_not_depend_on_the_threads(monkeypatch):
     # chunks of a batch run on threads and are merged in the order they were taken, each with
     # its own random stream: one thread or two, the same links with the same visibility
-    scene = cornell_scene(n=2)
-    P, tree = _patched(scene, 0.15)
-    lum = np.pi * P.emission.sum(axis=1) + 1.0
-    monkeypatch.setattr(hr, "REFINE_CHUNK", 32)
+    scene, P, tree, lum = _box_in_chunks(monkeypatch, 0.15, 32)
     runs = [_links_with_rays(P, tree, lum, scene, threads) for threads in (1, 2, 2)]
     b1 = runs[0]
     assert b1.stats["rounds"] > 4 * hr.REFINE_LANES and b1.n_exact > 0
@@ -319,30 +327,28 @@ def test_links_and_their_rays_do_not_depend_on_the_threads(monkeypatch):
 
 
 def test_a_parallel_refinement_stops_when_cancelled(monkeypatch):
-    # check raising (Esc, Ctrl+C) stops the refinement with its chunks running on threads
-    scene = cornell_scene(n=2)
-    P, tree = _patched(scene, 0.1)
-    lum = np.pi * P.emission.sum(axis=1) + 1.0
-    monkeypatch.setattr(hr, "REFINE_CHUNK", 64)
+    # check raising (Esc, Ctrl+C) while a batch's chunks run on threads (progress polled all
+    # the time) stops the refinement, and no chunk runs on after it
+    scene, P, tree, lum = _box_in_chunks(monkeypatch, 0.1, 64)
+    monkeypatch.setattr(hr, "PROGRESS_POLL", 1e-4)
     calls = []
+    threads_before = threading.active_count()
 
     def check(fraction):
         calls.append(fraction)
-        if len(calls) == 5:
+        if len(calls) == 50:
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
         _links_with_rays(P, tree, lum, scene, 2, check=check)
-    assert len(calls) == 5
+    assert len(calls) == 50
+    assert threading.active_count() == threads_before
 
 
 def test_budget_counts_the_waiting_pairs_of_a_chunked_refinement(monkeypatch):
     # in small chunks most candidates wait on the stack; once forced, each becomes at most one
     # link, so the budget still holds
-    scene = cornell_scene(n=2)
-    P, tree = _patched(scene, 0.1)
-    lum = np.pi * P.emission.sum(axis=1) + 1.0
-    monkeypatch.setattr(hr, "REFINE_CHUNK", 16)
+    _, P, tree, lum = _box_in_chunks(monkeypatch, 0.1, 16)
     _, op_free = _links(P, tree, lum)
     budget = op_free.stats["link_bytes_estimate"] // 4
     _, op = _links(P, tree, lum, budget_bytes=budget)
@@ -354,10 +360,7 @@ def test_refinement_progress_follows_the_candidates_taken(monkeypatch):
     # progress of the links stage: the candidate pairs taken against LINK_CANDIDATES_PER_PATCH
     # per patch, saturating (types.saturating_share); with small chunks it rises chunk by
     # chunk from 0 and stays below 1 (the stage's end reports 1)
-    scene = cornell_scene(n=2)
-    P, tree = _patched(scene, 0.15)
-    lum = np.pi * P.emission.sum(axis=1) + 1.0
-    monkeypatch.setattr(hr, "REFINE_CHUNK", 7)
+    _, P, tree, lum = _box_in_chunks(monkeypatch, 0.15, 7)
     seen = []
     b = hr.build_operator(tree, P.corners, P.normal, P.area, lum, None, 1e-7,
                           np.random.default_rng(0), hr.LinkSettings(), check=seen.append)

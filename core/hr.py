@@ -677,9 +677,9 @@ class _Builder:
                             taken - sum(len(c.P) for c in batch[k + 1:])))
                         self._refine_chunk(ck, table, h_ref, lanes)
                 else:
-                    # (each with the threads for its exact pairs: a batch waits for its
-                    # slowest chunk, which then has the machine to itself)
-                    futures = [pool.submit(self._refine_chunk, ck, table, h_ref, lanes)
+                    # (one thread each for its exact pairs: two each, 4 chunks at a time,
+                    # took 132 s against 106-108 s, the threads competing for the cores)
+                    futures = [pool.submit(self._refine_chunk, ck, table, h_ref, 1)
                                for ck in batch]
                     self._wait(futures)
                 for ck in batch:

@@ -18,7 +18,13 @@ is split at its median patch. Each node stores its area,
 area-weighted centroid, the radius of a sphere about that centroid holding all its corners,
 and its *projected-area table* ``P[k, +/-] = sum_j A_j max(+/- n_jk, 0)``: the area the node
 shows towards a direction ``w`` is ``sum_j A_j max(n_j . w, 0) <= sum_k P[k, sign(w_k)] |w_k|``,
-with equality when the normals are axis-aligned (walls, boxes) and for a single plane.
+with equality when the normals are axis-aligned (walls, boxes). Tilted normals (terrain,
+roofs, ramps) it overstates: by 31 % for a single normal 37 degrees off an axis seen 17
+degrees off the other way, +2.6 % on average and +37 % at the 99th percentile of truck_town's
+texels (unoccluded, against the exact sum). The gather therefore brackets the shown area
+between that bound and a lower one (the weighted normal sum's ``max(-Pdiff . w, 0)``, or the
+bound minus the node's :func:`table_excess`), takes the middle and counts the bracket's half
+width in the error; a plane node takes its exact cosine.
 
 Estimate of a node's factor at a point x (normal n), d = |c - x|, u = (c - x) / d:
 
@@ -30,7 +36,8 @@ radiosity-weighted area. Cut (as in Lightcuts, Walter et al. 2005): a node is ac
 error estimate is at most ``eps`` times the point's current total estimate over its cut,
 otherwise it is split. The estimate is ``KAPPA (R / d)^3 F``, or, where the node's sphere
 reaches across the point's tangent plane, the factor's bound with the cosine limited by the
-sphere's highest point over that plane. Leaves that still fail (the near field, d < 1.5 R) are
+sphere's highest point over that plane; either way plus the half width of the shown area's
+bracket. Leaves that still fail (the near field, d < 1.5 R) are
 returned for exact evaluation.
 
 Texel groups (Lightcuts' reconstruction cuts, in the spirit of irradiance caching): coplanar
@@ -255,11 +262,24 @@ def _sigma_points(corners, weight, order, start, end) -> np.ndarray:
 
 @dataclass
 class Weighted:
-    """What a gather of one patch field needs per node: its projected table and the sigma
-    points of its weighted distribution (:func:`weight_table`)."""
+    """What a gather of one patch field needs per node: its projected table, the sigma
+    points of its weighted distribution and how much its table may overstate the shown
+    area in any direction (:func:`weight_table`)."""
 
     table: np.ndarray
     sigma: np.ndarray
+    excess: np.ndarray
+
+
+def table_excess(tree: Tree, normals, weight) -> np.ndarray:
+    """(K,) the most each node's projected table of ``weight`` may overstate its shown area
+    ``sum_j w_j max(n_j . u, 0)`` in any direction ``u``: for a unit normal,
+    ``sum_a max(u_a n_a, 0) - max(n . u, 0) <= (|n|_1^2 - 1) / 2`` (0 for axis-aligned
+    normals, 0.28 for a wall turned by 17 degrees), summed over the node with ``w_j``."""
+    n1 = np.abs(np.asarray(normals, dtype=np.float64)).sum(axis=1)
+    e = np.asarray(weight, dtype=np.float64).ravel() * np.maximum(n1 * n1 - 1.0, 0.0) / 2.0
+    cs = np.concatenate([[0.0], np.cumsum(e[tree.order])])
+    return cs[tree.end] - cs[tree.start]
 
 
 def _table(tree: Tree, normals, area, values) -> np.ndarray:
@@ -284,44 +304,74 @@ def weight_table(tree: Tree, corners, normals, area, values) -> Weighted:
     a dark ceiling)."""
     v = np.asarray(values, dtype=np.float64).ravel()
     table = _table(tree, normals, area, v)
+    excess = table_excess(tree, normals, np.asarray(area, dtype=np.float64) * v)
     corners = np.asarray(corners, dtype=np.float64).reshape(-1, 3, 3)
     # the sigma points follow where the values are (an emitter panel inside a dark node),
     # with a little of the area so a node of zero values keeps sensible points
     w = np.asarray(area, dtype=np.float64) * (v + 1e-9 * max(float(v.max(initial=0.0)), 1e-300))
-    return Weighted(table, _sigma_points(corners, w, tree.order, tree.start, tree.end))
+    return Weighted(table, _sigma_points(corners, w, tree.order, tree.start, tree.end), excess)
 
 
-def _kernel(sig, P, x, n):
+def _kernel(sig, P, x, n, planar=None, excess=None):
     """The kernel ``cos_x shown(-u) / (pi r^2)`` averaged over sigma points ``sig``
     (p, ..., Q, 3) of tables ``P`` (p, ..., 3, 2), at points ``x`` / normals ``n`` (p, 3).
+    Returns ``(F, G)``: the estimate and the half width of its bracket.
 
-    With ``v = s - x`` and ``P = Pavg +- Pdiff``: ``shown(-u) = (Pavg . |v| - Pdiff . v) / |v|``
-    and ``cos_x = max(n . v, 0) / |v|``, so a sigma point adds
-    ``max(n . v, 0) (Pavg . |v| - Pdiff . v) / (pi |v|^4)`` (no square root)."""
+    With ``v = s - x`` and ``P = Pavg +- Pdiff`` (``Pdiff`` is the node's weighted normal
+    sum), the table's ``shown_T(-u) = (Pavg . |v| - Pdiff . v) / (2 |v|)`` is an upper bound
+    of the shown area ``sum_j w_j max(-n_j . u, 0)``: exact for axis-aligned normals, it
+    overstates a tilted one (31 % for a normal 37 degrees off an axis seen 17 degrees off the
+    other way) by at most the node's ``excess`` (:func:`table_excess`). The shown area is at
+    least ``shown_L = max(-Pdiff . u, 0, shown_T - excess)`` (``-Pdiff . u`` is exact when
+    every patch faces the point). The estimate takes the middle of the two and ``G`` is half
+    their difference, each times ``cos_x / (pi r^2)``, ``cos_x = max(n . v, 0) / |v|``. Where
+    ``planar`` (p, ...) is True the node is one plane: ``-Pdiff . u`` is exact, ``G`` 0.
+    ``excess`` None: 0 (the table exact, as for the area table of axis-aligned scenes)."""
     xs = x.reshape((len(x),) + (1,) * (sig.ndim - 2) + (3,))
     vs = sig - xs
     ds2 = np.einsum("...k,...k->...", vs, vs)
     np.maximum(ds2, 1e-150, out=ds2)
     nv = np.einsum("p...k,pk->p...", vs, n)
     np.maximum(nv, 0.0, out=nv)
-    Pavg = (P[..., 0] + P[..., 1])[..., None, :]  # twice the mean; halved below
-    Pdiff = (P[..., 0] - P[..., 1])[..., None, :]
-    sh = np.einsum("...k,...k->...", np.abs(vs), Pavg)
-    sh -= np.einsum("...k,...k->...", vs, Pdiff)
+    high, low, _ = _shown_bounds(vs, P, ds2, planar, excess)
     ds2 *= ds2
-    nv *= sh
     nv /= ds2
-    return nv.sum(axis=-1) / (2.0 * np.pi * sig.shape[-2])
+    scale = 1.0 / (4.0 * np.pi * sig.shape[-2])
+    F = np.einsum("...s,...s->...", nv, high + low) * scale
+    G = np.einsum("...s,...s->...", nv, high - low) * scale
+    return F, G
 
 
-def _geometry(tree: Tree, nodes, x, n, F, total_shown, pad=0.0):
+def _shown_bounds(vs, P, ds2, planar, excess):
+    """Twice ``|v|`` times the upper and lower bounds of :func:`_kernel`'s shown area at
+    each sigma point and the table's value: ``(high, low, table)``, shaped as ``vs``
+    without its last axis."""
+    Pavg = (P[..., 0] + P[..., 1])[..., None, :]
+    Pdiff = (P[..., 0] - P[..., 1])[..., None, :]
+    low = np.einsum("...k,...k->...", vs, Pdiff)
+    high = np.einsum("...k,...k->...", np.abs(vs), Pavg)
+    high -= low
+    low *= -2.0
+    np.maximum(low, 0.0, out=low)
+    if excess is None:
+        return high, high, high
+    np.maximum(low, high - 2.0 * excess[..., None] * np.sqrt(ds2), out=low)
+    table = high
+    if planar is not None and planar.any():
+        high = np.where(planar[..., None], low, high)
+    return high, low, table
+
+
+def _geometry(tree: Tree, nodes, x, n, F, total_shown, pad=0.0, bracket=0.0):
     """``(ok, err)`` of :func:`node_estimate`: ``ok`` False where the node is behind the
     point (its estimate must be 0); ``err`` the error estimate of the estimate ``F``.
 
     ``pad`` (per pair, or 0) is the radius of a disc of coplanar points about ``x`` that the
     estimate must serve (a group of texels, :meth:`CutGatherer.gather`): the node must be
     behind, or clear of the near field, for all of them, and ``err`` adds the error of a linear
-    interpolation of the kernel across the disc, ``KLIN (pad / d)^2 F``."""
+    interpolation of the kernel across the disc, ``KLIN (pad / d)^2 F``. ``bracket`` (per pair, or
+    0): the half width of the estimate's bracket for the node's shown area (:func:`_kernel`),
+    added to ``err``."""
     v = tree.centre[nodes] - x
     d = np.sqrt(np.maximum(np.einsum("pk,pk->p", v, v), 1e-300))
     R = tree.radius[nodes]
@@ -349,6 +399,7 @@ def _geometry(tree: Tree, nodes, x, n, F, total_shown, pad=0.0):
     cos_max = np.clip(high / gap, 0.0, 1.0)
     upper = total_shown * cos_max / (np.pi * gap**2)
     smooth = (KAPPA * np.minimum(R / d, 1e3) ** 3 + KLIN * np.minimum(pad / d, 1e3) ** 2) * F
+    smooth += bracket
     err = np.where(rough, upper, smooth)
     err = np.where(d > 1.5 * (R + pad), err, np.inf)  # (d -> 0: the near field)
     err = np.where(behind, 0.0, err)
@@ -365,16 +416,18 @@ def node_estimate(tree: Tree, nodes, x, n, table=None, pad=0.0):
         The estimate (exactly 0 where the node is wholly behind the point's tangent plane, or
         a plane group the point is behind).
     err : (p,) float
-        An estimate of ``|F_true - F|``: ``KAPPA (R / d)^3 F`` where the kernel is smooth over
+        An estimate of ``|F_true - F|``: ``KAPPA (R / d)^3 F`` plus the half width of the
+        bracket of a cluster's shown area (:func:`_kernel`) where the kernel is smooth over
         the node, else (the node's sphere crosses the point's tangent plane or, for a plane
         group, the point is within R of its plane) the factor's upper bound
         ``shown / (pi (d - R)^2)``; ``inf`` in the near field (``d <= 1.5 R``).
     """
-    F = _kernel((tree.sigma if table is None else table.sigma)[nodes],
-                (tree.proj if table is None else table.table)[nodes], x, n)
+    F, bracket = _kernel((tree.sigma if table is None else table.sigma)[nodes],
+                         (tree.proj if table is None else table.table)[nodes], x, n,
+                         tree.planar[nodes], None if table is None else table.excess[nodes])
     ok, err = _geometry(tree, nodes, x, n, F,
                         (tree.proj if table is None else table.table)[nodes].sum(axis=(1, 2)),
-                        pad)
+                        pad, bracket)
     F = np.where(ok, F, 0.0)
     return F, err
 
@@ -448,11 +501,14 @@ def gather_cut(tree: Tree, x, n, table, eps: float = 0.01, max_pairs: int = 50_0
     return (cat(acc_p), cat(acc_k), cat(acc_f)), (cat(near_p), cat(near_k))
 
 
-def _kernel_channels(sig, P, x, n):
-    """:func:`_kernel` of several tables at once, with one set of sigma points: ``sig``
-    (p, Q, 3), tables ``P`` (p, C, 3, 2), points ``x`` / normals ``n`` (p, 3); returns (p, C).
+def _kernel_channels(sig, P, x, n, P_lum, excess, planar):
+    """:func:`_kernel`'s estimate of several tables at once, with one set of sigma points:
+    ``sig`` (p, Q, 3), tables ``P`` (p, C, 3, 2), points ``x`` / normals ``n`` (p, 3);
+    returns (p, C). ``P_lum`` (p, 3, 2), ``excess`` and ``planar`` (p,): the luminance's
+    table and its :func:`_kernel` bounds, whose estimate over the table's (the middle of the
+    bracket over its top) scales every channel.
 
-    The kernel is linear in the table, so the sigma points' geometry is reduced to two
+    The table's kernel is linear in the table, so the sigma points' geometry is reduced to two
     moments first: ``sum_s w_s |v_s|`` and ``sum_s w_s v_s`` with
     ``w_s = max(n . v_s, 0) / |v_s|^4``."""
     vs = sig - x[:, None, :]
@@ -460,13 +516,17 @@ def _kernel_channels(sig, P, x, n):
     np.maximum(ds2, 1e-150, out=ds2)
     w = np.einsum("psk,pk->ps", vs, n)
     np.maximum(w, 0.0, out=w)
+    high, low, table = _shown_bounds(vs, P_lum, ds2, planar, excess)
     ds2 *= ds2
     w /= ds2
+    top = np.einsum("ps,ps->p", w, table)
+    mid = np.einsum("ps,ps->p", w, high + low)
+    ratio = np.divide(mid, 2.0 * top, out=np.ones_like(top), where=top > 0)
     m_abs = np.einsum("ps,psk->pk", w, np.abs(vs))
     m_vec = np.einsum("ps,psk->pk", w, vs)
     out = np.einsum("pk,pck->pc", m_abs, P[..., 0] + P[..., 1])
     out -= np.einsum("pk,pck->pc", m_vec, P[..., 0] - P[..., 1])
-    return out / (2.0 * np.pi * sig.shape[1])
+    return out * (ratio / (2.0 * np.pi * sig.shape[1]))[:, None]
 
 
 def nearest_distance(x) -> np.ndarray:
@@ -548,7 +608,9 @@ class CutGatherer:
         for b0 in range(0, len(nodes), 65536):
             sl = slice(b0, b0 + 65536)
             k = nodes[sl]
-            out[sl] = _kernel_channels(self.t_lum.sigma[k], self.tab_ch[k], x[sl], n[sl])
+            out[sl] = _kernel_channels(self.t_lum.sigma[k], self.tab_ch[k], x[sl], n[sl],
+                                       self.t_lum.table[k], self.t_lum.excess[k],
+                                       self.tree.planar[k])
         return out
 
     def gather(self, points, point_normals, tracer, offset: float, rays: int,

@@ -56,7 +56,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .formfactor import _r4, _trace_pairs, pair_factors
-from .hierarchy import Tree
+from .hierarchy import Tree, table_excess
 from .types import saturating_share
 
 __all__ = ["HierarchicalOperator", "LinkSettings", "build_operator", "BYTES_PER_LINK"]
@@ -380,14 +380,10 @@ class _Builder:
         # the patches in leaf order (a node's points are drawn from its contiguous range)
         self.corners_lo = self.corners[tree.order]
         self.normals_lo = self.normals[tree.order]
-        # how far a cluster's projected-area table may overstate a patch's cosine: for a
-        # unit normal, sum_a max(u_a n_a, 0) - max(n . u, 0) <= (|n|_1^2 - 1) / 2 (0 for
-        # axis-aligned normals, 0.28 for a wall turned by 17 degrees); area-weighted per node
-        n1 = np.abs(self.normals).sum(axis=1)
-        excess = self.area * np.maximum(n1 * n1 - 1.0, 0.0) / 2.0
-        cs = np.concatenate([[0.0], np.cumsum(excess[tree.order])])
-        self.xi = np.where(tree.planar, 0.0,
-                           (cs[tree.end] - cs[tree.start]) / np.maximum(tree.area, 1e-300))
+        # how far a cluster's projected-area table may overstate a patch's cosine
+        # (hierarchy.table_excess), area-weighted per node; plane nodes use their cosine
+        self.xi = np.where(tree.planar, 0.0, table_excess(tree, self.normals, self.area)
+                           / np.maximum(tree.area, 1e-300))
         # accepted node links (undirected) and exact leaf links
         self.P = np.zeros(0, np.int32)
         self.Q = np.zeros(0, np.int32)

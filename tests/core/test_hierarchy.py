@@ -327,3 +327,53 @@ def test_a_point_lit_otherwise_gathers_coarser_within_its_whole_light():
     err1 = np.abs(H1.sum(axis=1) - ref.sum(axis=1))[ok] / whole[ok]
     assert err0.mean() < err1.mean() < g.eps / 3, (err0.mean(), err1.mean())
     assert abs(H1[ok].sum() / ref[ok].sum() - 1) < 0.02
+
+
+def _rough_terrain(k=24, size=12.0, seed=3):
+    """Triangles of a k x k height field with random slopes (facets 10-40 degrees off the
+    vertical, each its own plane, as low-poly terrain): ``(corners, normals, area, group)``."""
+    rng = np.random.default_rng(seed)
+    g = np.linspace(0.0, size, k + 1)
+    X, Y = np.meshgrid(g, g)
+    Z = 0.25 * size / k * rng.normal(size=X.shape) * 2.0
+    P = np.stack([X, Y, Z], axis=-1)
+    a, b, c, d = P[:-1, :-1], P[1:, :-1], P[1:, 1:], P[:-1, 1:]
+    tris = np.concatenate([np.stack([a, c, b], -2).reshape(-1, 3, 3),
+                           np.stack([a, d, c], -2).reshape(-1, 3, 3)])
+    area, normal = triangle_areas_normals(tris)
+    normal = np.where((normal[:, 2] < 0)[:, None], -normal, normal)
+    tris = np.where((np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])[:, 2] < 0)
+                    [:, None, None], tris[:, [0, 2, 1]], tris)
+    return tris, normal, area, np.arange(len(tris))
+
+
+def test_tilted_clusters_are_not_overstated_by_their_table():
+    # Low-poly terrain seen from a wall standing on it: every facet is tilted, so a cluster's
+    # projected-area table overstates what it shows. The estimate takes the middle of the
+    # table and a lower bound (plane nodes their exact cosine), and the bracket's half width
+    # counts in the cut's error. Measured against the exact sum, unoccluded: the table alone
+    # +38 % in total (each point 38 % on average, at most 45 %); now +7.3 % (8.2 %, at most
+    # 15 %; what remains converges only slowly with the tolerance: +0.6 % at eps 1e-4)
+    from radiosity_baker.core.hierarchy import CutGatherer
+
+    tris, normal, area, group = _rough_terrain()
+    tree = build_tree(tris, normal, area, group)
+    src = np.ones((len(tris), 3))
+    g = CutGatherer(tree, tris, normal, area, src, eps=0.03)
+    ys, zs = np.meshgrid(np.linspace(1.0, 11.0, 12), np.linspace(0.8, 3.0, 6))
+    x = np.column_stack([np.full(ys.size, -0.5), ys.ravel(), zs.ravel()])
+    n = np.tile([1.0, 0.0, 0.0], (len(x), 1))  # a wall facing the terrain
+    # (the exact sum over the facets whose front the point is in front of)
+    front = np.einsum("pjk,jk->pj", x[:, None, :] - tris[None, :, 0], normal) > 0
+    dense = (_exact(x, n, tris) * front) @ src
+    H, _ = g.gather(x, n, _Clear(), 1e-6, 8, np.random.default_rng(1))
+    rel = H[:, 0] / dense[:, 0] - 1.0
+    assert abs(H[:, 0].sum() / dense[:, 0].sum() - 1.0) < 0.09
+    assert np.abs(rel).mean() < 0.1 and np.abs(rel).max() < 0.2, (np.abs(rel).mean(),
+                                                                   np.abs(rel).max())
+    # every channel alike (one colour)
+    np.testing.assert_allclose(H[:, 1], H[:, 0], rtol=1e-12)
+    # and far tighter at a fine tolerance: the estimate converges to the exact sum
+    fine, _ = CutGatherer(tree, tris, normal, area, src, eps=1e-4).gather(
+        x, n, _Clear(), 1e-6, 8, np.random.default_rng(1))
+    assert abs(fine[:, 0].sum() / dense[:, 0].sum() - 1.0) < 0.01

@@ -353,10 +353,11 @@ def _shown_bounds(vs, P, ds2, planar, excess):
     high -= low
     low *= -2.0
     np.maximum(low, 0.0, out=low)
-    if excess is None:
-        return high, high, high
-    np.maximum(low, high - 2.0 * excess[..., None] * np.sqrt(ds2), out=low)
     table = high
+    if excess is None:  # (the table taken as exact for a cluster)
+        low = high if planar is None else np.where(planar[..., None], low, high)
+    else:
+        np.maximum(low, high - 2.0 * excess[..., None] * np.sqrt(ds2), out=low)
     if planar is not None and planar.any():
         high = np.where(planar[..., None], low, high)
     return high, low, table

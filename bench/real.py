@@ -26,12 +26,14 @@ killed and recorded as a timeout.
 Against Cycles (unless ``--no-cycles``), on the row's own Lightmap UVs (each row has its own
 unwrap): the masks of emitting texels, texels inside geometry and texels on coincident faces
 (z-fighting, where Cycles' value is its tie-break) are recomputed as
-``bench/speed.py`` does (``baker_masks``), Cycles bakes COMBINED twice at ``--ref-samples``
+``bench/speed.py`` does (``baker_masks``), and the ring of texels around hidden ones
+(``HIDDEN_RING``, straddling the contact edge: see ``hidden_ring``) is left out too (the
+error with the ring in is reported beside it), Cycles bakes COMBINED twice at ``--ref-samples``
 (seeds 1, 2) as the reference and once per ``--samples`` (seed 3) as its time-versus-error
 ladder, one child process each (``speed.cycles_bake``, cached in ``<out>/cycles_cache``,
 killed after ``--cycles-timeout``). The error is ``cycles_ref.relative_rmse``: relative RMSE
 against the mean of the two references with their noise subtracted, pooled over every
-covered texel that is neither emitting, hidden nor coincident; the Cycles time at our error is
+covered texel that is neither emitting, hidden, in the ring nor coincident; the Cycles time at our error is
 read off the fit ``error = a t^-0.5`` to the ladder (``speed.cycles_fit`` / ``speed.crossover``).
 
 ``--keep`` keeps our outputs (EXRs, the baked copy, report.json, logs) in
@@ -54,6 +56,8 @@ import sys
 import tempfile
 import time
 
+import numpy as np
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 
@@ -63,6 +67,9 @@ CORPUS = os.path.join(HERE, "real_scenes")
 OUT = os.path.join(HERE, "out", "real")
 KIB = 1024.0
 OBJECT_ROWS = 8  # objects listed per row in real.md's per-object table
+# texels around hidden ones left out of the error (issue 15: "hidden texels and the ring
+# around them left out"); the error with them in is reported beside it
+HIDDEN_RING = 1
 
 
 def report_summary(report: dict) -> dict:
@@ -149,17 +156,21 @@ def versus_cycles(run: dict, source: str, args, tmp: str) -> dict:
 
     refs = [cycles(args.ref_samples, seed) for seed in speed.REF_SEEDS]
     ladder = {s: cycles(s, speed.LADDER_SEED) for s in args.samples}
-    mask = {}
+    mask, with_ring = {}, {}
+    ring = {n: hidden_ring(hidden[n], HIDDEN_RING) for n in names}
     for n in names:
         m = ~emitting[n] & ~hidden[n] & ~coincident[n] & (ours[n][..., 3] >= 1.0 - 1e-6)
         for c in ladder.values():
             m &= c["images"][n][..., 3] >= 1.0 - 1e-6
-        mask[n] = m
+        with_ring[n] = m
+        mask[n] = m & ~ring[n]
     ref_a, ref_b = refs[0]["images"], refs[1]["images"]
     pooled, per_object = speed.score({"ours": ours},
                                      {f"Cycles {s}": c["images"] for s, c in ladder.items()},
                                      ref_a, ref_b, mask)
     ours_err = pooled["ours"]
+    # (the same with the ring's texels in: what every visible texel shows)
+    ring_err = cycles_ref.relative_rmse(ours, ref_a, ref_b, with_ring)
     objects = object_errors(ours, ref_a, ref_b, mask, per_object["ours"], ours_err)
     cyc = [{"samples": s, "seconds": c["seconds"], "peak_mib": c["peak_kib"] / KIB,
             "relative_rmse": pooled[f"Cycles {s}"]["relative_rmse"]}
@@ -170,14 +181,29 @@ def versus_cycles(run: dict, source: str, args, tmp: str) -> dict:
     return {"status": "ok", "relative_rmse": ours_err["relative_rmse"],
             "upper_bound": speed.upper_bound(ours_err), "error": ours_err,
             "n_texels": ours_err["n_texels"], "ref_noise_relative": ours_err["ref_noise_relative"],
+            "with_ring": {"relative_rmse": ring_err["relative_rmse"],
+                          "n_texels": ring_err["n_texels"]},
             "masked": {"emitting": int(sum(m.sum() for m in emitting.values())),
                        "hidden": int(sum(m.sum() for m in hidden.values())),
+                       "ring": int(sum((ring[n] & with_ring[n]).sum() for n in names)),
                        "coincident": int(sum(m.sum() for m in coincident.values()))},
             "mask_seconds": mask_seconds,
             "reference": {"samples": args.ref_samples, "seeds": list(speed.REF_SEEDS),
                           "seconds": [r["seconds"] for r in refs],
                           "peak_mib": [r["peak_kib"] / KIB for r in refs]},
             "ladder": cyc, "fit": fit, "crossover": cross, "objects": objects}
+
+
+def hidden_ring(hidden, width: int):
+    """Texels within ``width`` texels (8-neighbourhood) of a hidden texel, not hidden
+    themselves: they straddle the contact edge, where Cycles averages its samples over the
+    part of the texel inside the other geometry (black) and ours fills from the visible part
+    (``core.bake``'s hidden-texel fill), so neither value is the other's to compare."""
+    from scipy.ndimage import binary_dilation
+
+    if width <= 0 or not hidden.any():
+        return np.zeros_like(hidden, dtype=bool)
+    return binary_dilation(hidden, structure=np.ones((3, 3), bool), iterations=width) & ~hidden
 
 
 def object_errors(ours, ref_a, ref_b, mask, per_object, pooled) -> dict:
@@ -280,7 +306,8 @@ def markdown(rows: list[dict], settings: dict) -> str:
         "texels = sum of the lightmaps' w x h, rays = report.json `rays.total`. Error: "
         "relative RMSE against the mean of two Cycles COMBINED bakes on the row's own "
         "Lightmap UVs, their noise subtracted (`cycles_ref.relative_rmse`), emitting texels, "
-        "texels inside geometry and texels on coincident faces (z-fighting) left out; Cycles "
+        "texels inside geometry, the ring of texels around those (in brackets: the error "
+        "with the ring in) and texels on coincident faces (z-fighting) left out; Cycles "
         "time = the bake call; \"Cycles at equal "
         "error\": the fit error = a t^-0.5 to its ladder. "
         f"Machine: {settings['machine']}.",
@@ -312,6 +339,8 @@ def markdown(rows: list[dict], settings: dict) -> str:
             err = _pct(c["relative_rmse"])
             if c["relative_rmse"] <= 0:
                 err += f" (<= {_pct(c['upper_bound'])})"
+            if c.get("with_ring"):
+                err += f" ({_pct(c['with_ring']['relative_rmse'])} with the ring)"
             noise = _pct(c["ref_noise_relative"])
             ladder = "; ".join(f"{x['samples']}: {x['seconds']:.3g} s, "
                                f"{_pct(x['relative_rmse'])}" for x in c["ladder"])

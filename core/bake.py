@@ -56,7 +56,6 @@ from .types import (
 
 ALBEDO_MAX = 0.9999
 SMOOTH_COS = 0.99  # UV seams between triangles this close to coplanar are stitched
-SHADING_MIN_COS = 0.0  # shading normals at most 90 degrees from the geometric one are used
 HIDDEN_REACH = 0.05  # rays looking for enclosing back faces, relative to the scene diagonal
 DIRECT_NEAR = 3.0  # emitters closer than this many sizes get the exact contour integral
 REFINE_PROBES = 12  # points per patch at which the refinement looks for varying direct light
@@ -679,16 +678,17 @@ class _Bary:
 def shading_normals(scene: Scene, tri: np.ndarray, bary: np.ndarray,
                     geometric: np.ndarray) -> np.ndarray:
     """Unit shading normals (s, 3) at barycentrics ``bary`` of triangles ``tri``: the scene's
-    corner normals interpolated (flat shading where it has none). A shading normal that
-    turns away from the surface (against the geometric normal ``geometric``, or of zero
-    length) is replaced by the geometric one: it would leave the texel black."""
+    corner normals interpolated (flat shading where it has none; the geometric normal
+    ``geometric`` where they cancel out). A shading normal that turns away from the surface
+    (more than 90 degrees from the geometric normal: a terrain's rim smoothed with its top)
+    is kept, as Cycles keeps it: the texel's light comes from that normal's side, which is
+    often inside the mesh (black in Cycles too; ``tests/addon/test_real_surfaces.py``)."""
     if scene.shading_normals is None:
         return geometric
     n = np.einsum("sb,sbx->sx", bary, scene.shading_normals[tri])
     length = np.linalg.norm(n, axis=1)
     n = n / np.maximum(length, 1e-300)[:, None]
-    bad = ~(length > 1e-12) | (np.einsum("sx,sx->s", n, geometric) <= SHADING_MIN_COS)
-    return np.where(bad[:, None], geometric, n)
+    return np.where((length > 1e-12)[:, None], n, geometric)
 
 
 def _terminator_lift(scene: Scene, tri: np.ndarray, bary: np.ndarray,

@@ -209,6 +209,19 @@ def test_object_errors_split_the_pooled_error():
     assert "| s | defaults | a | 16 | 10.00 | 100.0 % | 1.100 |" in md
 
 
+def test_hidden_ring_is_the_neighbours_of_hidden_texels():
+    hidden = np.zeros((6, 7), bool)
+    hidden[2:4, 3] = True
+    ring = real.hidden_ring(hidden, 1)
+    want = np.zeros((6, 7), bool)
+    want[1:5, 2:5] = True
+    want[2:4, 3] = False
+    assert np.array_equal(ring, want)
+    assert not (ring & hidden).any()
+    assert real.hidden_ring(hidden, 0).sum() == 0
+    assert real.hidden_ring(np.zeros((3, 3), bool), 1).sum() == 0
+
+
 def test_log_progress(tmp_path):
     log = tmp_path / "ours.log"
     log.write_text("\n".join([

@@ -291,3 +291,29 @@ def test_coarse_smooth_sphere_is_lit_past_its_facets_like_cycles(addon):
     m = (ours[sphere.name][..., 3] == 1) & (refs[0][sphere.name][..., 3] == 1)
     ref = (refs[0][sphere.name] + refs[1][sphere.name]) / 2
     assert abs(ours[sphere.name][m, :3].mean() / ref[m, :3].mean() - 1) < 0.01
+
+
+@pytest.mark.parametrize("normal", [(0.0, 0.0, 1.0), (0.6, 0.0, 0.8)])
+def test_shading_normals_turned_away_from_their_face_light_it_like_cycles(addon, normal):
+    """A plane facing down (winding) whose corner normals point up or up and sideways (as
+    truck_town's terrain rims, smoothed with the terrain's top), under a black ceiling, in
+    a white world: Cycles takes the light from the shading normal's side, the ceiling, so
+    the plane is about black. We replaced such a normal by the face's and baked the open
+    world below: 0.5 where Cycles gives 0.00-0.02 (truck_town's rims, 0.11 against 0.001)."""
+    mesh = _mesh("RimMesh", [(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)], [(0, 3, 2, 1)])
+    for poly in mesh.polygons:
+        poly.use_smooth = True
+    mesh.normals_split_custom_set_from_vertices([normal] * 4)
+    mesh.materials.append(_grey("RimMat", 0.5))
+    rim = _link("Rim", mesh)
+    ceiling = _link("Ceiling", _mesh("CeilingMesh", [(-5, -5, .5), (5, -5, .5), (5, 5, .5),
+                                                     (-5, 5, .5)], [(0, 3, 2, 1)]))
+    ceiling.data.materials.append(_grey("CeilingMat", 0.0))
+    world = bpy.data.worlds.new("White")
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (1, 1, 1, 1)
+    bpy.context.scene.world = world
+    _, ours, refs = _bake_and_compare([rim], 16, 64)
+    m = (ours["Rim"][..., 3] == 1) & (refs[0]["Rim"][..., 3] == 1)
+    ref = (refs[0]["Rim"] + refs[1]["Rim"]) / 2
+    assert ref[m, :3].mean() < 0.03  # (the reference is what the test says it is)
+    assert abs(ours["Rim"][m, :3].mean() - ref[m, :3].mean()) < 0.01

@@ -340,7 +340,7 @@ def markdown(rows: list[dict], settings: dict) -> str:
             if c["relative_rmse"] <= 0:
                 err += f" (<= {_pct(c['upper_bound'])})"
             if c.get("with_ring"):
-                err += f" ({_pct(c['with_ring']['relative_rmse'])} with the ring)"
+                err += f" ({_pct(c['with_ring']['relative_rmse'])} with the ring in)"
             noise = _pct(c["ref_noise_relative"])
             ladder = "; ".join(f"{x['samples']}: {x['seconds']:.3g} s, "
                                f"{_pct(x['relative_rmse'])}" for x in c["ladder"])

@@ -77,6 +77,13 @@ REFINE_MIN_TEXELS = 16.0
 # REFINE_PROBES_MAX points
 REFINE_PROBE_TEXELS = 8.0
 REFINE_PROBES_MAX = 1024
+# look probes (:func:`_look_probes`): where a patch's normal, from up to LOOK_RAYS of its
+# points, meets another patch within LOOK_REACH of its sizes (sqrt of its area); at most
+# LOOK_PROBES_MAX on any one patch
+LOOK_REACH = 4.0
+LOOK_PROBES_MAX = 256
+LOOK_RAYS = 64  # look rays per patch at most
+LOOK_LEVELS = 6  # refinement levels past the preset's for patches with look probes
 # patches a refinement level may split at least, whatever refine_budget allows (a small scene
 # of a few large patches follows a shadow edge down like a large one)
 REFINE_BUDGET_MIN = 256
@@ -188,7 +195,14 @@ def _probe_light(patches, cand, lights, world, tracer, offset, diag, settings, r
     uv = np.tile((r2_sequence(q) + 0.5) % 1.0, (m, 1))
     qp = point_in_triangles(np.repeat(patches.corners[cand], q, axis=0), uv)
     qn = np.repeat(patches.normal[cand], q, axis=0)
-    H = np.zeros((m * q, 3))
+    return _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings,
+                     rng).reshape(m, q)
+
+
+def _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings, rng):
+    """Direct light (summed over the channels) at points ``qp`` with normals ``qn``: what
+    :func:`_probe_light` evaluates at its probes."""
+    H = np.zeros((len(qp), 3))
     emitters = np.flatnonzero((patches.emission > 0).any(axis=1))
     if len(emitters):
         h, _ = gather_irradiance(
@@ -216,7 +230,44 @@ def _probe_light(patches, cand, lights, world, tracer, offset, diag, settings, r
         H += np.pi * world[None, :] * (1.0 - covered)[:, None]
     if settings.fix_hidden:
         H[hidden_samples(qp, qn, tracer, offset, HIDDEN_REACH * diag)] = 0.0
-    return H.sum(axis=1).reshape(m, q)
+    return H.sum(axis=1)
+
+
+def _look_probes(patches, candidates, offset, probe_area, threads=1):
+    """Points of the candidate patches that other patches look at from close by: rays along
+    each patch's normal from up to ``LOOK_RAYS`` stratified points of it (one per
+    ``probe_area``), kept where they meet a candidate within ``LOOK_REACH`` times the looking
+    patch's size. The ground right under a racetrack is such a place: a stratified grid on a
+    ground patch hundreds of metres wide misses the track's shadow there, and the track's
+    underside takes its light from it. At most ``LOOK_PROBES_MAX`` per patch.
+
+    Returns ``(points (k, 3), owner (k,))``."""
+    empty = (np.zeros((0, 3)), np.zeros(0, np.int64))
+    if not candidates.any():
+        return empty
+    m = len(patches)
+    q = np.clip(np.ceil(patches.area / np.maximum(probe_area, 1e-300)), 1, LOOK_RAYS).astype(
+        np.int64)
+    src = np.repeat(np.arange(m), q)
+    first = np.repeat(np.cumsum(q) - q, q)
+    uv = (r2_sequence(int(q.max()))[np.arange(len(src)) - first] + 0.5) % 1.0
+    o = point_in_triangles(patches.corners[src], uv) + patches.normal[src] * offset
+    look = make_tracer(patches.corners, threads=threads)
+    hit, t = look.intersect(o, patches.normal[src])
+    reach = LOOK_REACH * np.sqrt(np.maximum(patches.area[src], 0.0))
+    keep = (hit >= 0) & (t <= reach)
+    keep[keep] &= candidates[hit[keep]]
+    k = np.flatnonzero(keep)
+    if not len(k):
+        return empty
+    owner = hit[k]
+    # (a patch looked at by many: the first LOOK_PROBES_MAX of them, in patch order)
+    order = np.argsort(owner, kind="stable")
+    owner, k = owner[order], k[order]
+    rank = np.arange(len(owner)) - np.searchsorted(owner, owner, side="left")
+    sel = rank < LOOK_PROBES_MAX
+    owner, k = owner[sel], k[sel]
+    return o[k] + patches.normal[src[k]] * t[k][:, None], owner
 
 
 def _probe_counts(area: np.ndarray, probe_area: np.ndarray) -> np.ndarray:
@@ -230,14 +281,16 @@ def _probe_counts(area: np.ndarray, probe_area: np.ndarray) -> np.ndarray:
 def _open_share(points, normals, owner, m, tracer, offset, rays):
     """(m,) share of each patch's hemisphere open to the world: the mean over its points
     ``points`` / ``normals`` (``owner`` gives each point's patch) of the stratified rays
-    that hit nothing."""
+    that hit nothing; 0 for a patch without points (wholly inside other geometry: it sees
+    no sky, where 1 lit it by the whole world)."""
     covered = backface_fraction(points, normals, tracer, offset, rays, any_face=True)
-    cnt = np.maximum(np.bincount(owner, minlength=m), 1)
-    return np.clip(1.0 - np.bincount(owner, weights=covered, minlength=m) / cnt, 0.0, 1.0)
+    cnt = np.bincount(owner, minlength=m)
+    open_ = 1.0 - np.bincount(owner, weights=covered, minlength=m) / np.maximum(cnt, 1)
+    return np.where(cnt > 0, np.clip(open_, 0.0, 1.0), 0.0)
 
 
 def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng,
-                     candidates=None, check=None, probe_area=None) -> np.ndarray:
+                     candidates=None, check=None, probe_area=None, looks=None) -> np.ndarray:
     """Patches whose direct light changes strongly across them (shadow edges, contacts).
 
     The direct irradiance from emitters, lights and the world is evaluated at
@@ -251,7 +304,9 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
     :data:`REFINE_BUDGET_MIN`) are split per level, those
     whose light varies by the most power first (spread times area: a large patch half in shadow
     misplaces more light than a small one). The probes run in blocks of :data:`PROBE_BLOCK`
-    patches, each followed by ``check(fraction done)``.
+    patches, each followed by ``check(fraction done)``. ``looks`` (``(points, owner)``,
+    :func:`_look_probes`): more probes where other patches look at a candidate from close by;
+    they widen its spread (their light is not an even sample, so the mean stays the grid's).
 
     Returns
     -------
@@ -265,6 +320,7 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
     q = (np.full(m, REFINE_PROBES) if probe_area is None
          else _probe_counts(patches.area[cand], probe_area[cand]))
     spread, mean = np.zeros(m), np.zeros(m)
+    grid_lo, grid_hi = np.zeros(m), np.zeros(m)
     total, done, brightest = float(q.sum()), 0.0, 0.0
     for qb in np.unique(q):
         # patches probed at ``qb`` points, in blocks of about PROBE_BLOCK x REFINE_PROBES points
@@ -275,11 +331,27 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
             lum = _probe_light(patches, cand[sel], lights, world, tracer, offset, diag,
                                settings, rng, q=int(qb))
             spread[sel] = lum.max(axis=1) - lum.min(axis=1)
+            grid_lo[sel], grid_hi[sel] = lum.min(axis=1), lum.max(axis=1)
             mean[sel] = lum.mean(axis=1)
             brightest = max(brightest, float(lum.max(initial=0.0)))
             done += len(sel) * float(qb)
             if check is not None:
                 check(done / total)
+    if looks is not None and len(looks[1]):
+        pts, owner = looks
+        row = np.full(m_all, -1, dtype=np.int64)
+        row[cand] = np.arange(m)
+        r = row[owner]
+        pts, owner, r = pts[r >= 0], owner[r >= 0], r[r >= 0]
+        if len(r):
+            lum = _light_at(patches, pts, patches.normal[owner], lights, world, tracer,
+                            offset, diag, settings, rng)
+            lo = np.full(m, np.inf)
+            hi = np.full(m, -np.inf)
+            np.minimum.at(lo, r, lum)
+            np.maximum.at(hi, r, lum)
+            spread = np.maximum(hi, grid_hi) - np.minimum(lo, grid_lo)
+            brightest = max(brightest, float(lum.max(initial=0.0)))
     score = spread / np.maximum(mean, 1e-300)
     split = (score > settings.refine_spread) & (spread > 0.01 * brightest)
     budget = max(int(settings.refine_budget * m_all), REFINE_BUDGET_MIN)
@@ -1037,17 +1109,30 @@ def geometry(
         probe_area = np.full(len(texel_area), REFINE_PROBE_TEXELS * finest)
         candidates = patches.area > floor[patches.tri]
         report.skipped["patches_below_texel"] = int((~candidates).sum())
-        for level in range(settings.refine_levels):
+        # (past the preset's levels, LOOK_LEVELS more for the patches other patches look at
+        # from close by: a ground patch of 350 m under a racetrack needs 9 halvings to reach
+        # the track's scale)
+        levels = settings.refine_levels + (LOOK_LEVELS if settings.refine_levels > 0 else 0)
+        looked = np.zeros(len(patches), dtype=bool)  # a look probe on it or an ancestor
+        for level in range(levels):
+            looks = _look_probes(patches, candidates, offset, probe_area[patches.tri],
+                                 settings.threads)
+            looked[looks[1]] = True
+            if level >= settings.refine_levels:
+                candidates &= looked
+                if not candidates.any():
+                    break
             # level L's probes take half the remaining progress range (most work is level 0)
             split = _varying_patches(
                 patches, scene.lights, world, tracer, offset, diag, settings, rng,
-                candidates=candidates, probe_area=probe_area[patches.tri],
+                candidates=candidates, probe_area=probe_area[patches.tri], looks=looks,
                 check=Span(progress, "patches", 0.05 * (1 - 0.5**level),
                            0.05 * (1 - 0.5 ** (level + 1))),
             )
             if not split.any():
                 break
             patches = refine_patches(patches, split)  # the children come last
+            looked = np.concatenate([looked[~split], np.repeat(looked[split], 4)])
             n_split = int(split.sum())
             report.patches_refined = report.patches_refined + n_split
             candidates = np.zeros(len(patches), dtype=bool)

@@ -370,7 +370,9 @@ class BakeSettings:
         Most times a patch whose direct light varies strongly (shadow edges, contacts) is
         split in turn (each level splits only the children of the last one's splits; the
         first ``bake.REFINE_FINE_LEVELS`` down to a texel of the patch's lightmap, later ones
-        down to ``bake.REFINE_MIN_TEXELS`` texels of the finest lightmap).
+        down to ``bake.REFINE_MIN_TEXELS`` texels of the finest lightmap). When it is not 0,
+        ``bake.LOOK_LEVELS`` more follow for the patches that other patches look at from
+        close by (``bake._look_probes``: the ground under a racetrack).
     refine_spread : float
         Spread of a patch's direct light, relative to its mean, above which it is split.
     refine_budget : float

@@ -97,11 +97,13 @@ def _plate_over_ground(ground_res=64, plate_res=16, W=0.3):
     )
 
 
-def test_a_thin_shadow_on_a_large_patch_is_found_and_followed_down():
+def test_a_thin_shadow_on_a_large_patch_is_found_and_followed_down(monkeypatch):
     # with REFINE_PROBES points on each of the ground's two 72 m^2 patches the 0.3 m shadow
     # strip is missed; one probe per 8 ground texels finds it, and the later levels split only
-    # the children that straddle it
+    # the children that straddle it (the preset's levels: the look probes' extra levels off)
     from radiosity_baker.core import bake as core_bake
+
+    monkeypatch.setattr(core_bake, "LOOK_LEVELS", 0)
 
     scene = _plate_over_ground()
     # (the ground's two triangles stay whole; with 6 patches the per-level budget would allow
@@ -156,3 +158,58 @@ def test_a_coarse_ground_under_a_fine_plate_is_probed_at_the_plate_s_scale():
 
     ref = under(_plate_over_ground(W=1.0), patch_size=0.5, refine_levels=0, solver="dense")
     assert abs(under(scene, patch_size=20.0) / ref - 1) < 0.1
+
+
+def _plate_over_wide_ground(G):
+    """A 4 m x 20 m plate (its top 0.3 m over its underside) 1 m above a G x G ground of 2
+    triangles (a level's skirt under a racetrack), a slanted sun and a sky: the ground's
+    patches are G / 6 wide."""
+    from radiosity_baker.core import ObjectInfo, Scene
+
+    from .test_lights import lights
+
+    g = G / 2
+    ground = quad_grid([-g, -g, 0], [G, 0, 0], [0, G, 0], 1)
+    top = quad_grid([-10, -2, 1.3], [20, 0, 0], [0, 4, 0], 1)
+    under = quad_grid([-10, -2, 1.0], [0, 4, 0], [20, 0, 0], 1)  # faces the ground
+    uv = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 1)[:, :, :2]
+    parts = [("Ground", ground, (8, 8)), ("Top", top, (8, 8)), ("Under", under, (32, 32))]
+    tris = np.concatenate([p[1] for p in parts])
+    return Scene(
+        triangles=tris,
+        albedo=np.full((len(tris), 3), 0.5),
+        emission=np.zeros((len(tris), 3)),
+        object_index=np.repeat(np.arange(3), [len(p[1]) for p in parts]),
+        uvs=np.concatenate([uv] * 3),
+        objects=[ObjectInfo(p[0], True, p[2]) for p in parts],
+        lights=lights(kind=[SUN], direction=[[-0.3214, 0.5567, -0.766]], color=[[3.0] * 3]),
+        world_color=np.array([0.35, 0.45, 0.6]),
+    )
+
+
+def test_the_ground_a_plate_s_underside_looks_at_is_refined_on_a_wide_ground():
+    # under a plate over a 2 km ground, the ground's 333 m patches hold the plate's shadow in
+    # a corner their stratified probes miss, and six levels halve them only to 5 m: the
+    # underside gathered their sunlit mean, 2.5 to 3 times the light it gets over a 40 m
+    # ground (its view of the ground beyond 20 m is under 0.3 % of its hemisphere). Look
+    # probes, where the plate's normals meet the ground, find the shadow and follow it down
+    # six more levels there
+    i = 2
+
+    def under(G):
+        img = bake(_plate_over_wide_ground(G), preset("default", solver="dense")).images[i]
+        return img[..., :3][img[..., 3] > 0].mean()
+
+    assert abs(under(2000.0) / under(40.0) - 1) < 0.1
+
+
+def test_a_patch_without_visible_points_sees_no_sky():
+    # (a patch wholly inside other geometry has no visible point left to cast its sky rays
+    # from: it took the whole world, 1, and lit what was around it)
+    from radiosity_baker.core.bake import _open_share
+
+    tris = quad_grid([-1, -1, 1], [2, 0, 0], [0, 2, 0], 1)  # a roof over patch 0's point
+    pts = np.array([[0.0, 0.0, 0.0], [5.0, 5.0, 0.0]])
+    up = np.array([[0, 0, 1.0]] * 2)
+    share = _open_share(pts, up, np.array([0, 2]), 3, make_tracer(tris), 1e-6, 64)
+    assert share[0] < 0.5 and share[2] == 1.0 and share[1] == 0.0

@@ -33,8 +33,9 @@ error with the ring in is reported beside it), Cycles bakes COMBINED twice at ``
 ladder, one child process each (``speed.cycles_bake``, cached in ``<out>/cycles_cache``,
 killed after ``--cycles-timeout``). The error is ``cycles_ref.relative_rmse``: relative RMSE
 against the mean of the two references with their noise subtracted, pooled over every
-covered texel that is neither emitting, hidden, in the ring nor coincident; the Cycles time at our error is
-read off the fit ``error = a t^-0.5`` to the ladder (``speed.cycles_fit`` / ``speed.crossover``).
+covered texel that is neither emitting, hidden, in the ring nor coincident; the Cycles time at
+our error is read off the fit ``error = a t^-0.5`` to the ladder (``speed.cycles_fit`` /
+``speed.crossover``).
 
 ``--keep`` keeps our outputs (EXRs, the baked copy, report.json, logs) in
 ``<out>/runs/<scene>/`` (e.g. for ``scripts/render_preview.py``); ``--keep --reuse`` then

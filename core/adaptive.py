@@ -9,10 +9,10 @@ known texels around it on its row (column), at -3, -1, +1, +3 half-spacings, by 
 midpoint ``(b + c) / 2``, ``(-a + b + c - d) / 16``, estimates the fill's error (it is the
 curvature term), and the third difference ``(d - 3 c + 3 b - a) / 16`` catches a step
 between the two middle ones. A texel is filled only when all four lie on its UV island and
-plane and those estimates sum to at most ``tolerance`` of its value; otherwise it is
-evaluated exactly. Contact
-shadows, creases and chart borders therefore keep per-texel evaluation; flat, slowly varying
-regions cost a fraction.
+plane (``plane_cos``) and those estimates sum to at most ``tolerance`` of its value (with
+``base``, of the texel's whole light: the field plus the light it gets otherwise);
+otherwise it is evaluated exactly. Contact shadows, creases and chart borders therefore keep
+per-texel evaluation; flat, slowly varying regions cost a fraction.
 """
 
 from __future__ import annotations
@@ -21,8 +21,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-#: Normals of interpolated texels and of the texels they are filled from agree this closely.
-_SAME_PLANE_COS = 0.9995
+#: Normals of interpolated texels and of the texels they are filled from agree this closely
+#: by default (one plane; ``plane_cos``).
+SAME_PLANE_COS = 0.9995
 # share of a round's candidates expected to need an exact evaluation before any round has run
 # (for progress: truck_town evaluated 230k of its 497k texel samples, the lattice's 1 in 16
 # and 0.43 of the rest)
@@ -39,6 +40,8 @@ def adaptive_evaluate(
     levels: int = 2,
     plan: list | None = None,
     expect: Callable[[float], None] | None = None,
+    base: np.ndarray | None = None,
+    plane_cos: float = SAME_PLANE_COS,
 ) -> tuple[np.ndarray, dict]:
     """Values of a field at texel samples, most of them interpolated where it is smooth.
 
@@ -49,7 +52,8 @@ def adaptive_evaluate(
     label : (s,) int
         UV island of each sample; values are never interpolated across islands.
     normal : (s, 3) float
-        Unit surface normal at each sample; values are interpolated only within a plane.
+        Unit surface normal at each sample; values are interpolated only between samples whose
+        normals agree within ``plane_cos``.
     exact_only : (s,) bool
         Samples that are always evaluated (and never used to interpolate from): border texels
         sampled off their centre, samples moved away from an edge.
@@ -68,6 +72,14 @@ def adaptive_evaluate(
         those done and asked for now plus the candidates of the rounds to come times the share
         of the last round's candidates that were evaluated (``EXPECTED_EXACT_SHARE`` before
         the first round) - for progress.
+    base : (s,) float, optional
+        The light each sample gets otherwise (the direct light, summed over the channels as
+        the values are): a fill's error estimate is relative to its value plus its base,
+        what the texel shows in the end. None: 0 (relative to the value alone).
+    plane_cos : float
+        The least cosine between the normals of a filled sample and each of its four taps
+        (default :data:`SAME_PLANE_COS`, one plane; the facets of a smooth surface, whose
+        field the fill's error estimate checks as anywhere else, may differ more).
 
     Returns
     -------
@@ -78,6 +90,8 @@ def adaptive_evaluate(
     s = len(xy)
     if s == 0:
         return evaluate(np.zeros(0, dtype=np.int64)), {"evaluated": 0, "interpolated": 0}
+    if base is not None:
+        base = np.maximum(np.asarray(base, dtype=np.float64).ravel(), 0.0)
     if tolerance <= 0 or levels < 1:
         return evaluate(np.arange(s)), {"evaluated": s, "interpolated": 0}
     xy = np.asarray(xy, dtype=np.int64)
@@ -116,7 +130,7 @@ def adaptive_evaluate(
             & known[cc]
             & source[cc]
             & (label[cc] == label[todo])
-            & (np.einsum("ij,ij->i", normal[cc], normal[todo]) > _SAME_PLANE_COS)
+            & (np.einsum("ij,ij->i", normal[cc], normal[todo]) > plane_cos)
         )
         return cc, good
 
@@ -165,7 +179,8 @@ def adaptive_evaluate(
         # the curvature (even) and the asymmetry (odd, a step between b and c) terms: both
         # vanish for a linear field
         err = (np.abs(b + c - a - d) + np.abs(d - 3.0 * c + 3.0 * b - a)).sum(axis=1) / 16.0
-        fill = ok & (err <= tolerance * np.abs(cubic.sum(axis=1)))
+        whole = np.abs(cubic.sum(axis=1)) + (0.0 if base is None else base[todo])
+        fill = ok & (err <= tolerance * whole)
         values[todo[fill]] = cubic[fill]
         known[todo[fill]] = True
         if plan is not None and fill.any():

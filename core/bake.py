@@ -55,7 +55,9 @@ from .types import (
 )
 
 ALBEDO_MAX = 0.9999
-SMOOTH_COS = 0.99  # UV seams between triangles this close to coplanar are stitched
+# UV seams between triangles this close to coplanar are stitched, and the indirect light is
+# interpolated across their edges (a terrain's facets)
+SMOOTH_COS = 0.99
 HIDDEN_REACH = 0.05  # rays looking for enclosing back faces, relative to the scene diagonal
 DIRECT_NEAR = 3.0  # emitters closer than this many sizes get the exact contour integral
 REFINE_PROBES = 12  # points per patch at which the refinement looks for varying direct light
@@ -99,6 +101,12 @@ TEXEL_BATCH = 1 << 17  # texel points per batched ray-casting call at most (its 
 # spacings of the gathered texels (the lattice's or the fill-ins'), at most so many texels
 GROUP_SPAN = 4.0
 GROUP_TEXELS = 8.0
+# texel samples pulled inside their triangle (_pull_inside) by at most this many texels are
+# interpolated like those at their texel's centre (the indirect light hardly varies over it;
+# truck_town's terrain, triangles of a texel or less with creases between, pulled most of its
+# texels and evaluated them all exactly); those pulled farther (slivers, sampled at their
+# centroid) and border texels are evaluated exactly
+FILL_SHIFT = 0.5
 BYTES_PER_PAIR = 8 + 4 + 8 + 8  # F, V, A*F (solver), one temporary
 # hierarchical solver, per patch: 2 tree nodes (ranges, centre, radius, tables, 6 sigma
 # points, bounding box), the 7-channel basis and the push-pull temporaries of 4 channels,
@@ -1490,7 +1498,11 @@ def geometry(
             tcheck = texel_span["indirect"].part(start[count] / n_all, start[count + 1] / n_all)
             samples, pts, nrm, w, h = o.samples, o.pts, o.nrm, o.w, o.h
             o.visible = visible = np.flatnonzero(~o.hidden)
-            moved = (np.abs(o.bary - samples.bary) > 1e-12).any(axis=1) | ~samples.inside
+            # (border texels, sampled off their triangle, and samples pulled far inside it
+            # are evaluated exactly; samples pulled a little way from a crease are filled
+            # and filled from like the others)
+            shift = np.einsum("sb,sbx->sx", o.bary - samples.bary, scene.uvs[o.tri]) * [w, h]
+            moved = (np.linalg.norm(shift, axis=1) > FILL_SHIFT) | ~samples.inside
             o.plan = plan = []
             if hier:
                 o.exact = o.record = o.open_sky = None
@@ -1524,7 +1536,7 @@ def geometry(
             _, st = adaptive_evaluate(
                 samples.xy[visible], o.island[visible], o.gnrm[visible], moved[visible],
                 indirect, settings.interpolate_tolerance, settings.interpolate_levels,
-                plan=plan,
+                plan=plan, base=direct_lum(o)[visible], plane_cos=SMOOTH_COS,
             )
             for key, val in st.items():
                 report.texels[key] = report.texels.get(key, 0) + val
@@ -1762,7 +1774,8 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
         forecast[0] = max(float(n), 1.0)
 
     _, st = adaptive_evaluate(xy, label, gnrm, moved, indirect, settings.interpolate_tolerance,
-                              settings.interpolate_levels, plan=plan, expect=expect)
+                              settings.interpolate_levels, plan=plan, expect=expect,
+                              base=direct, plane_cos=SMOOTH_COS)
     for key, val in st.items():
         report.texels[key] = report.texels.get(key, 0) + val
     idx = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)

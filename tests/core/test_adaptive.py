@@ -58,6 +58,37 @@ def test_a_fill_is_accepted_only_within_its_error_estimate():
         assert np.abs(values[:, 0] / exact - 1.0).max() <= tol
 
 
+def test_with_a_base_a_fill_meets_the_tolerance_of_the_whole_light():
+    # a dim bump on a bright base (bounce light under the sun): relative to the bump alone
+    # most fills fail; relative to bump plus base they pass, and the whole light stays
+    # within the tolerance
+    xy = _grid(64, 64)
+
+    def field(p):
+        r2 = ((p - 31.5) ** 2).sum(axis=1)
+        return np.c_[0.05 + 0.05 * np.exp(-r2 / 50.0)]
+
+    base = np.full(len(xy), 1.0)
+    tol = 0.001
+    calls = []
+
+    def evaluate(idx):
+        calls.append(len(idx))
+        return field(xy[idx])
+
+    zeros, normal = np.zeros(len(xy), int), np.tile([0.0, 0.0, 1.0], (len(xy), 1))
+    alone, st_alone = adaptive_evaluate(xy, zeros, normal, zeros.astype(bool), evaluate, tol,
+                                        2)
+    whole, st_whole = adaptive_evaluate(xy, zeros, normal, zeros.astype(bool), evaluate, tol,
+                                        2, base=base)
+    exact = field(xy)[:, 0]
+    # (the lattice and the border, 700 samples, are evaluated in both)
+    assert st_whole["evaluated"] < 0.6 * st_alone["evaluated"]
+    assert np.abs(alone[:, 0] / exact - 1.0).max() <= tol
+    assert np.abs((whole[:, 0] + base) / (exact + base) - 1.0).max() <= tol
+    assert np.abs(whole[:, 0] / exact - 1.0).max() > tol  # (the bump alone: looser)
+
+
 def test_a_step_is_evaluated_exactly_where_it_is():
     xy = _grid(32, 32)
 

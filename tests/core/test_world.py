@@ -71,3 +71,44 @@ def test_closed_box_gets_no_world_light():
     again = bake(scene, preset("draft", patch_size=0.5))
     for i in range(6):
         np.testing.assert_allclose(_covered(result.images[i]), _covered(again.images[i]), rtol=2e-3)
+
+
+
+def _bumpy(n, amplitude, seed=5):
+    """A bumpy height field over the unit square: ``n`` x ``n`` quads, vertex heights uniform
+    in +-``amplitude`` (seeded): every edge a crease of a few degrees, as a game level's
+    terrain."""
+    t = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], n)
+    z = np.random.default_rng(seed).uniform(-amplitude, amplitude, (n + 1, n + 1))
+    ij = np.rint(t[..., :2] * n).astype(int)
+    t[..., 2] = z[ij[..., 0], ij[..., 1]]
+    return t
+
+
+def _fills(floor):
+    """The adaptive bake of ``floor`` under a black plate in a white world against the bake
+    with every texel exact: (share of texels evaluated exactly, RMS and largest relative
+    difference)."""
+    plate = quad_grid([0.3, 0.3, 0.4], [0, 0.4, 0], [0.4, 0, 0], 1)  # faces down
+    scene = _scene([floor, plate], [[0.5] * 3, [0.0] * 3], np.array([1.0, 1.0, 1.0]), res=32,
+                   bake_mask=[True, False])
+    fast = bake(scene, preset("default"))
+    slow = bake(scene, preset("default", interpolate_tolerance=0.0))
+    covered = fast.images[0][..., 3] == 1
+    rel = fast.images[0][..., 0][covered] / slow.images[0][..., 0][covered] - 1.0
+    t = fast.report.texels
+    return (t["evaluated"] / (t["evaluated"] + t["interpolated"]), np.sqrt(np.mean(rel**2)),
+            np.abs(rel).max())
+
+
+def test_a_creased_terrain_is_interpolated_as_well_as_a_flat_floor():
+    # triangles of about a texel with creases of a few degrees between them: their texels
+    # are pulled off the creases and their normals differ from face to face, yet the adaptive
+    # evaluation fills about half of them (it filled none: pulled samples and any normal
+    # 1.8 degrees off were evaluated exactly), as close to the every-texel-exact bake as on a
+    # flat floor (measured: flat 27 % exact, RMS 0.54 %, worst 2.2 %; bumpy 54 % exact,
+    # 0.51 %, 2.6 %; both include the exact bake's own noise)
+    share_flat, rms_flat, max_flat = _fills(quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 24))
+    share, rms, worst = _fills(_bumpy(24, 0.001))
+    assert share < 0.6, share
+    assert rms < 1.2 * rms_flat and worst < 1.5 * max_flat, (rms, rms_flat, worst, max_flat)

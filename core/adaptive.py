@@ -56,7 +56,7 @@ def adaptive_evaluate(
         normals agree within ``plane_cos``.
     exact_only : (s,) bool
         Samples that are always evaluated (and never used to interpolate from): border texels
-        sampled off their centre, samples moved away from an edge.
+        sampled off their centre, samples moved far from it.
     evaluate : callable
         ``evaluate(indices) -> (k, c)`` exact values at the given sample indices.
     tolerance : float

@@ -383,8 +383,9 @@ class BakeSettings:
         world colour).
     interpolate_tolerance : float
         Indirect light is gathered exactly on a lattice of every ``2**interpolate_levels``-th
-        texel and filled in between by cubic interpolation (same island, same plane) where
-        the estimated error of a fill is at most this share of its value; elsewhere exactly
+        texel and filled in between by cubic interpolation (same island, facets within 8
+        degrees) where the estimated error of a fill is at most this share of the texel's
+        whole light (the fill plus its direct light); elsewhere exactly
         (:func:`core.adaptive.adaptive_evaluate`). 0: every texel exactly.
     interpolate_levels : int
     footprint_spread : float

@@ -23,7 +23,7 @@ from .gather import (
 )
 from .hidden import backface_fraction, hidden_samples, tangent_frame
 from .hierarchy import CutGatherer, build_tree, nearest_distance
-from .hr import LinkSettings, build_operator, h_reference
+from .hr import LinkSettings, build_operator, h_reference, link_allowance
 from .lights import area_light_triangles, light_irradiance, terminator_lift
 from .patches import (
     THREE_POINT_RULE,
@@ -1266,24 +1266,33 @@ def geometry(
             ambient = h_reference(patches.area, lum_e) * rho_mean / max(1.0 - rho_mean, 0.05)
             lum_hat = lum_e + rho_p.mean(axis=1) * ambient
             budget = memory_budget(settings) - HIER_BYTES_PER_PATCH * m
-            # errors of the transport grow by the bounces, about 1 / (1 - rho): bright
-            # rooms get a tighter link tolerance (measured on the furnace at rho 0.9: eps
-            # 0.005 left +0.84 %, 0.001 +0.18 %)
-            gain = float(np.clip((1.0 - rho_mean) / 0.5, 0.02, 1.0))
+            # errors of the transport come back with the bounces: each patch's light may err
+            # by what its albedo and the surfaces around it make of that (hr.link_allowance:
+            # tighter in a bright closed room, looser on open ground). What each patch sees
+            # of the world serves the world's light below as well.
+            open_share = _open_share(centre_pts, centre_nrm, centre_owner, m, tracer, offset,
+                                     PATCH_SKY_RAYS)
+            allowance = link_allowance(rho_p, 1.0 - open_share)
+            report.hierarchy["allowance"] = {
+                "min": float(allowance.min(initial=1.0)), "max": float(allowance.max(initial=1.0)),
+                "area_mean": float(np.average(allowance, weights=np.maximum(patches.area,
+                                                                               1e-300)))}
             baked = texel_area[texel_area > 0]
             finest = float(baked.min()) if len(baked) else 0.0
-            lset = LinkSettings(eps=settings.link_eps * gain, budget_bytes=max(budget, 0),
+            lset = LinkSettings(eps=settings.link_eps, budget_bytes=max(budget, 0),
                                 vis_refine_rays=max(settings.visibility_rays - 4, 0),
                                 min_area=LINK_MIN_TEXELS * finest, threads=settings.threads)
             builder = build_operator(
                 tree, patches.corners, patches.normal, patches.area, lum_hat, tracer, offset,
-                rng, lset, check=Span(progress, "links", 0.05, 0.4),
+                rng, lset, check=Span(progress, "links", 0.05, 0.4), allowance=allowance,
             )
             F = builder.operator(area, check=Span(progress, "links", 0.4, 0.45))
             report.rays["links"] = int(tracer.rays_cast - rays_before)
     escape = None
     with _stage(report, "world_patches"):
-        if world_on:
+        if world_on and hier:
+            escape = open_share
+        elif world_on:
             # the world lights what each patch sees of it: the share of its stratified rays
             # that hit nothing (not ``1 - sum_j F_ij``: the links' row sums carry their own
             # error, and a cluster's projected-area table overstates tilted normals)

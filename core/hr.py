@@ -59,7 +59,8 @@ from .formfactor import _r4, _trace_pairs, pair_factors
 from .hierarchy import Tree, table_excess
 from .types import saturating_share
 
-__all__ = ["HierarchicalOperator", "LinkSettings", "build_operator", "BYTES_PER_LINK"]
+__all__ = ["HierarchicalOperator", "LinkSettings", "build_operator", "link_allowance",
+           "BYTES_PER_LINK"]
 
 KAPPA = 2.0
 REFINE_CHUNK = 1 << 18  # candidate pairs the refinement takes at a time
@@ -77,6 +78,10 @@ CLIP_THETA = 0.35  # largest separation of a leaf pair the clipped centre kernel
 # and to PAIR_TOL on F (the dense matrix's tolerance) where that is coarser
 EXACT_SHARE = 0.25
 PAIR_TOL = 1e-5
+# link_allowance's range: a patch's received light may err by ALLOW_MIN .. ALLOW_MAX times
+# the links' eps (1: a closed room of albedo 0.5)
+ALLOW_MIN = 0.02
+ALLOW_MAX = 10.0
 CHANNELS = 7  # 0: a plane node's own cosine; 1 + 2 a + s: max(+-n_a, 0)
 # A plane node this many of its diameters from a leaf polygon (or farther) is linked to it by
 # the exact point-to-polygon factor at its sigma points (a polygon link): the receiver rule of
@@ -359,7 +364,8 @@ class _Chunk:
 class _Builder:
     """The link refinement (see the module docstring); state between the two passes."""
 
-    def __init__(self, tree, corners, normals, area, tracer, offset, rng, settings, check):
+    def __init__(self, tree, corners, normals, area, tracer, offset, rng, settings, check,
+                 allowance=None):
         self.t = tree
         self.corners = np.asarray(corners, dtype=np.float64).reshape(-1, 3, 3)
         self.normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
@@ -372,6 +378,10 @@ class _Builder:
         self.nn = _node_normals(tree)
         # nodes that are not split: leaves, and nodes of at most ``min_area``
         self.terminal = tree.is_leaf | (tree.area <= settings.min_area)
+        # per node, the least allowance of its patches: a pair's error may be ``eps`` times
+        # the smaller of its two nodes' (see ``build_operator``)
+        self.allow = node_minimum(tree, np.ones(len(self.area)) if allowance is None
+                                  else np.asarray(allowance, dtype=np.float64).ravel())
         self.basis = _leaf_basis(self.normals, self.area, tree.order)
         lo = tree.centre - tree.radius[:, None]
         self.size = float(np.linalg.norm(tree.centre[0] + tree.radius[0] - lo[0])) or 1.0
@@ -756,7 +766,10 @@ class _Builder:
             a[keep] for a in (P, Q, leafP, leafQ, h, sep, strad))
         err = self.link_error(table, pr, h, sep, strad)
         del pr
-        ok = err <= eps_abs
+        # each pair's own tolerance: the smaller allowance of its two nodes
+        allow = np.minimum(self.allow[P], self.allow[Q])
+        eps_pair = eps_abs * allow
+        ok = err <= eps_pair
         both = leafP & leafQ
         forced = np.zeros(len(P), dtype=bool)
         if force:
@@ -766,7 +779,8 @@ class _Builder:
             ok = ok | ~both
         # (the bound reached where the budget let the refinement decide; forced links are
         # counted apart)
-        reached = err[ok & ~both & ~forced] / h_ref
+        decided = ok & ~both & ~forced
+        reached = err[decided] / (allow[decided] * h_ref)
         ck.worst = max(ck.worst, float(reached.max(initial=0.0)))
         # exact links: leaf pairs that fail
         ex = ~ok & both
@@ -774,22 +788,23 @@ class _Builder:
         if clip.any():
             # leaf pairs across each other's planes but well apart: the kernel of their
             # parts in front of each other (most near-field pairs of a large scene)
-            done = self._clipped(P[clip], Q[clip], table, eps_abs, ck)
+            done = self._clipped(P[clip], Q[clip], table, eps_pair[clip], ck)
             ex[np.flatnonzero(clip)[done]] = False
             ck.stats["clipped"] += int(done.sum())
         if ex.any():
-            self._exact(P[ex], Q[ex], table, eps_abs, ck)
+            self._exact(P[ex], Q[ex], table, eps_pair[ex], ck)
         # polygon links: a leaf and a plane node the near-field rule would split to leaves
         poly = np.zeros(len(P), dtype=bool)
         G_poly = np.zeros(len(P))
         cand = np.flatnonzero(~ok & ~both & (leafP | leafQ))
         if len(cand):
             geo_ok, g_c, err_c = self._polygon(P[cand], Q[cand], table)
-            good = geo_ok & (err_c <= eps_abs)
+            good = geo_ok & (err_c <= eps_pair[cand])
             poly[cand[good]] = True
             G_poly[cand] = g_c
             ck.stats["polygon"] += int(good.sum())
-            ck.worst = max(ck.worst, float(err_c[good].max(initial=0.0)) / h_ref)
+            ck.worst = max(ck.worst, float((err_c / allow[cand])[good].max(initial=0.0))
+                           / h_ref)
         # (a polygon link that does not face its node carries nothing: dropped)
         ok |= poly & (G_poly > 0)
         # two nodes of at most ``min_area`` (not both leaves) that fail by their error,
@@ -805,7 +820,7 @@ class _Builder:
         if len(acc):
             un, va = self.visibility(P[acc], Q[acc], s.vis_rays, ck)
             partial = ((un > 0) & (un < va)) | (va == 0)
-            bright = partial & (h[acc] > vis_abs) & ~final[acc] & (not force)
+            bright = partial & (h[acc] > vis_abs * allow[acc]) & ~final[acc] & (not force)
             ck.stats["split_visibility"] += int(bright.sum())
             split[acc[bright]] = True
             keep_acc = ~bright
@@ -965,7 +980,8 @@ class _Builder:
                                   self.offset, 1 << 18)
             partial = ((bl > 0) & (bl < va)) | (va < r0)
             if h is not None:
-                partial &= h > self.s.vis_eps * self.h_ref
+                partial &= h > self.s.vis_eps * self.h_ref * np.minimum(self.allow[pn],
+                                                                         self.allow[qn])
             partial = np.flatnonzero(partial)
             if len(partial) and r1 > 0:
                 b2, v2 = _trace_pairs(self.corners, i[partial], j[partial], shift[partial],
@@ -983,7 +999,7 @@ class _Builder:
         t = self.t
         i, j = t.order[t.start[P]], t.order[t.start[Q]]
         tol = PAIR_TOL
-        if table is not None and eps_abs > 0:
+        if table is not None and np.any(eps_abs > 0):
             lum = np.maximum(table[P, 0] / np.maximum(self.area[i], 1e-300),
                              table[Q, 0] / np.maximum(self.area[j], 1e-300))
             tol = np.maximum(PAIR_TOL, EXACT_SHARE * eps_abs / np.maximum(lum, 1e-300))
@@ -1019,7 +1035,7 @@ class _Builder:
             self.check = check
         if len(self.P) == 0:
             return 0
-        err = self._link_errors(table)
+        err = self._link_errors(table) / np.minimum(self.allow[self.P], self.allow[self.Q])
         final = self.terminal[self.P] & self.terminal[self.Q]
         bad = (err > self.s.eps * h_ref) & ~final
         n = int(bad.sum())
@@ -1036,7 +1052,7 @@ class _Builder:
             self.refine(np.concatenate([t.left[a], t.right[a]]), np.concatenate([b, b]),
                         table, h_ref)
             final = self.terminal[self.P] & self.terminal[self.Q]
-            err = self._link_errors(table)
+            err = self._link_errors(table) / np.minimum(self.allow[self.P], self.allow[self.Q])
             self.worst = float((err / h_ref)[~final & ~self.F].max(initial=0.0))
         return n
 
@@ -1113,15 +1129,49 @@ class _Builder:
 
 
 def build_operator(tree, corners, normals, area, lum, tracer, offset, rng,
-                   settings: LinkSettings | None = None, check=None):
+                   settings: LinkSettings | None = None, check=None, allowance=None):
     """Links for a first radiosity estimate ``lum`` (m,) (luminance per patch); returns the
-    builder (call ``.operator(area)``; ``.resplit(...)`` after a solve)."""
+    builder (call ``.operator(area)``; ``.resplit(...)`` after a solve).
+
+    ``allowance`` (m,) float, optional: per patch, how many times ``settings.eps`` an error
+    of the light it receives may be (:func:`link_allowance`); a link between two nodes is
+    held to the smaller of theirs, each node's being the least of its patches'. None: 1."""
     settings = settings or LinkSettings()
-    b = _Builder(tree, corners, normals, area, tracer, offset, rng, settings, check)
+    b = _Builder(tree, corners, normals, area, tracer, offset, rng, settings, check,
+                 allowance)
     table = b.tables(lum)
     h_ref = h_reference(area, lum)
     b.refine(np.array([0]), np.array([0]), table, h_ref)
     return b
+
+
+def node_minimum(tree: Tree, values) -> np.ndarray:
+    """(K,) the least of ``values`` (m,) (one per patch) over each node's patches."""
+    v = np.asarray(values, dtype=np.float64)[tree.order]
+    # (reduceat over [start, end) pairs; a sentinel makes ``end`` a valid index)
+    v = np.concatenate([v, [np.inf]])
+    idx = np.stack([tree.start, tree.end], axis=1).ravel()
+    return np.minimum.reduceat(v, idx)[::2]
+
+
+def link_allowance(albedo, closure, lo: float = ALLOW_MIN, hi: float = ALLOW_MAX):
+    """Per patch, the share of ``eps`` an error of its received light may be, relative to a
+    closed room of albedo 0.5: ``1 / a`` clipped to ``[lo, hi]``, with ``a = rho c / (1 - rho
+    c)`` the light its errors come back with (``rho`` the patch's albedo, its largest
+    channel; ``c`` the share of its hemisphere that other surfaces cover, ``closure``).
+
+    A link's error reaches the texels only through the radiosity of its receiver: the texels
+    that see the receiver take ``rho`` of it at once, and the bounces after take it around the
+    room again, about ``a`` in all where the surfaces around are alike (the furnace: ``c = 1``,
+    ``a = rho / (1 - rho)``). Where the sky covers most of a patch's hemisphere (open
+    ground), the surfaces seeing it are few and its errors hardly come back; in a bright
+    closed room they add up over the bounces. ``lo``: the tightest allowance (albedo near 1);
+    ``hi``: the loosest, measured where it stops making a difference."""
+    rho = np.clip(np.asarray(albedo, dtype=np.float64), 0.0, 1.0)
+    rho = rho.max(axis=1) if rho.ndim > 1 else rho
+    rc = rho * np.clip(np.asarray(closure, dtype=np.float64).ravel(), 0.0, 1.0)
+    a = rc / np.maximum(1.0 - rc, 1e-300)
+    return np.clip(np.divide(1.0, a, out=np.full_like(a, np.inf), where=a > 0), lo, hi)
 
 
 def h_reference(area, lum) -> float:

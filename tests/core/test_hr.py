@@ -17,7 +17,7 @@ from radiosity_baker.core.rays import make_tracer
 from radiosity_baker.core.shaft import plane_groups
 from radiosity_baker.core.types import Progress, Remapped, saturating_share
 
-from .scenes import RecordProgress, closed_cube, cornell_scene
+from .scenes import RecordProgress, closed_cube, cornell_scene, quad_grid
 from .test_bake_core import _mean_covered, _scene
 
 
@@ -391,3 +391,59 @@ def test_hierarchical_bake_progress_moves_inside_links_and_texel_gather(monkeypa
     lo, hi = layout.map(0.8), layout.map(0.9)
     assert hi - lo > 0.1  # the gather's share is its expected time's, not a nominal tenth
     assert len([f for f in texels if lo <= f < hi]) > 1  # inside the hierarchical gather
+
+
+def test_link_allowance_follows_the_bounces():
+    rho = np.array([0.2, 0.5, 0.9, 0.99])
+    # a closed room (c = 1): the furnace's 1 / (rho / (1 - rho)), within the clip
+    np.testing.assert_allclose(hr.link_allowance(rho, np.ones(4)),
+                               np.clip((1 - rho) / rho, hr.ALLOW_MIN, hr.ALLOW_MAX))
+    # the largest channel counts (a red room bounces red light as a grey one of that albedo)
+    np.testing.assert_allclose(hr.link_allowance(np.array([[0.9, 0.1, 0.1]]), [1.0]), 1 / 9)
+    # open ground and black surfaces: the loosest; half covered: half the bounce
+    assert (hr.link_allowance(np.array([0.5, 0.0]), np.array([0.0, 1.0])) == hr.ALLOW_MAX).all()
+    np.testing.assert_allclose(hr.link_allowance([0.8], [0.5]), (1 - 0.4) / 0.4)
+
+
+def test_a_node_is_held_to_its_patches_least_allowance():
+    scene = cornell_scene(n=2)
+    P, tree = _patched(scene, 0.2)
+    vals = np.random.default_rng(3).uniform(0.1, 10.0, len(P.area))
+    got = hr.node_minimum(tree, vals)
+    want = [vals[tree.order[tree.start[k]:tree.end[k]]].min() for k in range(len(tree.start))]
+    np.testing.assert_array_equal(got, want)
+
+
+def test_open_ground_links_loosely_and_bakes_as_when_linked_tightly(monkeypatch):
+    # a creased terrain under the sky with a box on it: the ground's light hardly comes back
+    # (most of its hemisphere is sky), so its links may err more than the box's, and the
+    # texels come out as with every patch held to the tolerance of a closed room
+    # (measured: 11 % fewer candidate pairs; object means within 0.08 %, texels 0.2-0.4 %
+    # RMS apart)
+    from .test_world import _bumpy
+    from .test_world import _scene as world_scene
+
+    floor = _bumpy(24, 0.01) * [2, 2, 1] - [1, 1, 0]
+    lo, s, h = -0.25, 0.5, 0.5  # the box's walls and lid, faces out
+    box = [quad_grid([lo, lo, 0], [s, 0, 0], [0, 0, h], 3),
+           quad_grid([lo + s, lo, 0], [0, s, 0], [0, 0, h], 3),
+           quad_grid([lo + s, lo + s, 0], [-s, 0, 0], [0, 0, h], 3),
+           quad_grid([lo, lo + s, 0], [0, -s, 0], [0, 0, h], 3),
+           quad_grid([lo, lo, h], [s, 0, 0], [0, s, 0], 3)]
+    scene = world_scene([floor, *box], [[0.5] * 3] + [[0.7] * 3] * len(box),
+                        np.array([1.0, 1.0, 1.0]), res=16)
+    settings = preset("default", solver="hierarchical")
+    loose = bake(scene, settings)
+    allow = loose.report.hierarchy["allowance"]
+    # the open ground at the loosest, the floor inside the box (closed, albedo 0.5) at 1
+    assert allow["max"] == hr.ALLOW_MAX and allow["min"] == pytest.approx(1.0, rel=0.05)
+    monkeypatch.setattr(bake_module, "link_allowance", lambda rho, c: np.ones(len(c)))
+    tight = bake(scene, settings)
+    assert loose.report.hierarchy["candidates"] < 0.95 * tight.report.hierarchy["candidates"]
+    for oi, img in tight.images.items():
+        cov = img[..., 3] == 1
+        if not cov.any():
+            continue
+        a, b = img[..., :3][cov].sum(axis=1), loose.images[oi][..., :3][cov].sum(axis=1)
+        assert abs(b.mean() / a.mean() - 1) < 0.002
+        assert np.sqrt(np.mean((b / a - 1) ** 2)) < 0.01

@@ -802,6 +802,7 @@ def pair_factors(
     max_level: int = 6,
     threads: int = 2,
     check=None,
+    coarse=None,
 ) -> np.ndarray:
     """``A_i F_ij`` (unoccluded, reciprocity enforced) for listed patch pairs only.
 
@@ -823,6 +824,9 @@ def pair_factors(
 
     check : callable, optional
         ``check(fraction)`` after each block of pairs (progress; it may raise to cancel).
+    coarse : (k,) bool, optional
+        Pairs whose first receiver rule stands, near or not: the caller bounds their error
+        otherwise (a near-coplanar pair's whole factor may be under its tolerance).
 
     Returns
     -------
@@ -849,6 +853,8 @@ def pair_factors(
     if len(face) == 0:
         return out
     I, J, tol = I[face], J[face], tol[face]
+    coarse = (np.zeros(len(face), dtype=bool) if coarse is None
+              else np.asarray(coarse, dtype=bool).ravel()[face])
     diam = np.sqrt(((V - np.roll(V, 1, axis=1)) ** 2).sum(axis=2)).max(axis=1)
     dist = np.sqrt(((cent[I] - cent[J]) ** 2).sum(axis=1))
     # The receiver rule (over the smaller patch; the larger is integrated exactly by its
@@ -900,7 +906,8 @@ def pair_factors(
     _run(work, blocks, threads,
          done=None if check is None else lambda k: check(0.2 * k / max(len(blocks), 1)))
     # (a near pair whose points agree, with no peak that could hide between them, keeps them)
-    near_idx = np.flatnonzero(refined & ~(smooth_ok & (spread <= NEAR_SPREAD * tol)))
+    near_idx = np.flatnonzero(refined & ~coarse
+                              & ~(smooth_ok & (spread <= NEAR_SPREAD * tol)))
     if len(near_idx):
         parts = _near_parts(near_idx, threads)
 

@@ -999,11 +999,21 @@ class _Builder:
         t = self.t
         i, j = t.order[t.start[P]], t.order[t.start[Q]]
         tol = PAIR_TOL
+        # F either way is at most (1 - n_i . n_j) / 2 (the share of a hemisphere that faces
+        # the front of the other's plane): a near-coplanar pair (a terrain's crease) whose
+        # whole light is under the tolerance keeps the first receiver rule, clamped to it
+        reach = 0.5 * np.maximum(1.0 - np.einsum("kx,kx->k", self.normals[i],
+                                                 self.normals[j]), 0.0)
+        coarse = None
         if table is not None and np.any(eps_abs > 0):
             lum = np.maximum(table[P, 0] / np.maximum(self.area[i], 1e-300),
                              table[Q, 0] / np.maximum(self.area[j], 1e-300))
             tol = np.maximum(PAIR_TOL, EXACT_SHARE * eps_abs / np.maximum(lum, 1e-300))
-        G = pair_factors(self.corners, i, j, tol=tol, threads=ck.threads, check=ck.inside)
+            coarse = lum * reach <= eps_abs
+            ck.stats["bounded"] += int(coarse.sum())
+        G = pair_factors(self.corners, i, j, tol=tol, threads=ck.threads, check=ck.inside,
+                         coarse=coarse)
+        G = np.minimum(G, np.minimum(self.area[i], self.area[j]) * reach)
         live = G > 0
         P, Q, i, j, G = P[live], Q[live], i[live], j[live], G[live]
         if len(i) == 0:

@@ -550,3 +550,33 @@ def test_pair_factors_reports_progress_through_many_near_pairs():
     subdivision = [f for f in seen if f > 0.2]
     assert len(subdivision) >= -(-n // NEAR_PART) and subdivision[-1] == pytest.approx(1.0)
     assert np.all(np.diff(seen) >= 0)
+
+
+def test_a_creased_pair_takes_at_most_the_half_plane_share_and_keeps_its_first_rule():
+    # two triangles sharing an edge, folded by a crease of 2-60 degrees (concave): the share
+    # of a hemisphere facing the front of the other's plane, (1 - n_i . n_j) / 2 (the
+    # factor to the whole half-plane, closed form), bounds F both ways; ``coarse`` keeps the
+    # first receiver rule for them, which lies within that bound of the refined factor
+    from radiosity_baker.core.formfactor import pair_factors
+
+    C, I, J, bound = [], [], [], []
+    for k, deg in enumerate([2.0, 5.0, 15.0, 30.0, 60.0]):
+        t = np.radians(deg)
+        a = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 1.0, 0.0]])  # normal +z
+        # the other folded up about the x axis by ``t``, facing a
+        b = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0],
+                      [0.5, -np.cos(t), np.sin(t)]])
+        C += [a, b]
+        I.append(2 * k)
+        J.append(2 * k + 1)
+        n_b = np.cross(b[1] - b[0], b[2] - b[0])
+        bound.append(0.5 * (1.0 - n_b[2] / np.linalg.norm(n_b)))
+    C = np.array(C)
+    area = 0.5
+    fine = pair_factors(C, I, J, tol=1e-7, max_level=8) / area
+    first = pair_factors(C, I, J, tol=1e-7, coarse=np.ones(len(I), bool)) / area
+    bound = np.array(bound)
+    assert (fine > 0).all() and (fine <= bound).all(), (fine, bound)
+    assert (np.abs(first - fine) <= bound).all()
+    # the first rule is the coarse one (the refinement moved these pairs)
+    assert np.abs(first - fine).max() > 1e-5

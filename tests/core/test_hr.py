@@ -416,10 +416,12 @@ def test_a_node_is_held_to_its_patches_least_allowance():
 
 def test_open_ground_links_loosely_and_bakes_as_when_linked_tightly(monkeypatch):
     # a creased terrain under the sky with a box on it: the ground's light hardly comes back
-    # (most of its hemisphere is sky), so its links may err more than the box's, and the
-    # texels come out as with every patch held to the tolerance of a closed room
-    # (measured: 11 % fewer candidate pairs; object means within 0.08 %, texels 0.2-0.4 %
-    # RMS apart)
+    # (most of its hemisphere is sky), so its links may err more than the box's, and its
+    # creases' exact pairs, whose whole light is under that, keep their first rule; the
+    # texels come out as with every patch held to the tolerance of a closed room and every
+    # exact pair integrated to its tolerance (measured: 12,005 of 13,758 exact links kept
+    # their first rule; 11 % fewer candidate pairs; object means within 0.08 %, texels
+    # 0.16-0.35 % RMS apart)
     from .test_world import _bumpy
     from .test_world import _scene as world_scene
 
@@ -437,8 +439,12 @@ def test_open_ground_links_loosely_and_bakes_as_when_linked_tightly(monkeypatch)
     allow = loose.report.hierarchy["allowance"]
     # the open ground at the loosest, the floor inside the box (closed, albedo 0.5) at 1
     assert allow["max"] == hr.ALLOW_MAX and allow["min"] == pytest.approx(1.0, rel=0.05)
+    assert loose.report.hierarchy["bounded"] > 0
     monkeypatch.setattr(bake_module, "link_allowance", lambda rho, c: np.ones(len(c)))
+    exact = hr.pair_factors
+    monkeypatch.setattr(hr, "pair_factors", lambda *a, coarse=None, **kw: exact(*a, **kw))
     tight = bake(scene, settings)
+    assert tight.report.hierarchy["bounded"] > 0  # (counted, but integrated in full)
     assert loose.report.hierarchy["candidates"] < 0.95 * tight.report.hierarchy["candidates"]
     for oi, img in tight.images.items():
         cov = img[..., 3] == 1

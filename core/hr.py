@@ -378,10 +378,10 @@ class _Builder:
         self.nn = _node_normals(tree)
         # nodes that are not split: leaves, and nodes of at most ``min_area``
         self.terminal = tree.is_leaf | (tree.area <= settings.min_area)
-        # per node, the least allowance of its patches: a pair's error may be ``eps`` times
-        # the smaller of its two nodes' (see ``build_operator``)
-        self.allow = node_minimum(tree, np.ones(len(self.area)) if allowance is None
-                                  else np.asarray(allowance, dtype=np.float64).ravel())
+        # per node, its patches' allowance as their light's errors come back on average: a
+        # pair's error may be ``eps`` times the smaller of its two nodes' (build_operator)
+        self.allow = (np.ones(len(tree.area)) if allowance is None
+                      else node_allowance(tree, self.area, allowance))
         self.basis = _leaf_basis(self.normals, self.area, tree.order)
         lo = tree.centre - tree.radius[:, None]
         self.size = float(np.linalg.norm(tree.centre[0] + tree.radius[0] - lo[0])) or 1.0
@@ -1155,20 +1155,28 @@ def build_operator(tree, corners, normals, area, lum, tracer, offset, rng,
     return b
 
 
-def node_minimum(tree: Tree, values) -> np.ndarray:
-    """(K,) the least of ``values`` (m,) (one per patch) over each node's patches."""
-    v = np.asarray(values, dtype=np.float64)[tree.order]
-    # (reduceat over [start, end) pairs; a sentinel makes ``end`` a valid index)
-    v = np.concatenate([v, [np.inf]])
-    idx = np.stack([tree.start, tree.end], axis=1).ravel()
-    return np.minimum.reduceat(v, idx)[::2]
+def node_allowance(tree: Tree, area, allowance) -> np.ndarray:
+    """(K,) per node, the allowance (m,) of its patches as one: the inverse of their
+    area-weighted mean inverse. A link gives every patch of its receiver the same irradiance
+    error, which comes back from each in proportion to its inverse allowance (the bounces of
+    :func:`link_allowance`), so the node's patches share the error as their mean says; the
+    least of them would hold every large node near the root to its darkest corner's bound
+    (truck_town's top links to 0.02: more node links than without any allowance)."""
+    w = np.asarray(area, dtype=np.float64)[tree.order]
+    inv = w / np.asarray(allowance, dtype=np.float64).ravel()[tree.order]
+    cw = np.concatenate([[0.0], np.cumsum(w)])
+    ci = np.concatenate([[0.0], np.cumsum(inv)])
+    num = cw[tree.end] - cw[tree.start]
+    den = ci[tree.end] - ci[tree.start]
+    return np.divide(num, den, out=np.ones(len(num)), where=den > 0)
 
 
 def link_allowance(albedo, closure, lo: float = ALLOW_MIN, hi: float = ALLOW_MAX):
     """Per patch, the share of ``eps`` an error of its received light may be, relative to a
     closed room of albedo 0.5: ``1 / a`` clipped to ``[lo, hi]``, with ``a = rho c / (1 - rho
-    c)`` the light its errors come back with (``rho`` the patch's albedo, its largest
-    channel; ``c`` the share of its hemisphere that other surfaces cover, ``closure``).
+    c)`` the light its errors come back with (``rho`` the patch's albedo, the mean of its
+    channels as the links' luminance takes it; ``c`` the share of its hemisphere that other
+    surfaces cover, ``closure``).
 
     A link's error reaches the texels only through the radiosity of its receiver: the texels
     that see the receiver take ``rho`` of it at once, and the bounces after take it around the
@@ -1178,7 +1186,7 @@ def link_allowance(albedo, closure, lo: float = ALLOW_MIN, hi: float = ALLOW_MAX
     closed room they add up over the bounces. ``lo``: the tightest allowance (albedo near 1);
     ``hi``: the loosest, measured where it stops making a difference."""
     rho = np.clip(np.asarray(albedo, dtype=np.float64), 0.0, 1.0)
-    rho = rho.max(axis=1) if rho.ndim > 1 else rho
+    rho = rho.mean(axis=1) if rho.ndim > 1 else rho
     rc = rho * np.clip(np.asarray(closure, dtype=np.float64).ravel(), 0.0, 1.0)
     a = rc / np.maximum(1.0 - rc, 1e-300)
     return np.clip(np.divide(1.0, a, out=np.full_like(a, np.inf), where=a > 0), lo, hi)

@@ -398,20 +398,27 @@ def test_link_allowance_follows_the_bounces():
     # a closed room (c = 1): the furnace's 1 / (rho / (1 - rho)), within the clip
     np.testing.assert_allclose(hr.link_allowance(rho, np.ones(4)),
                                np.clip((1 - rho) / rho, hr.ALLOW_MIN, hr.ALLOW_MAX))
-    # the largest channel counts (a red room bounces red light as a grey one of that albedo)
-    np.testing.assert_allclose(hr.link_allowance(np.array([[0.9, 0.1, 0.1]]), [1.0]), 1 / 9)
+    # the channels' mean counts, as the links' luminance
+    np.testing.assert_allclose(hr.link_allowance(np.array([[0.9, 0.3, 0.3]]), [1.0]), 1.0)
     # open ground and black surfaces: the loosest; half covered: half the bounce
     assert (hr.link_allowance(np.array([0.5, 0.0]), np.array([0.0, 1.0])) == hr.ALLOW_MAX).all()
     np.testing.assert_allclose(hr.link_allowance([0.8], [0.5]), (1 - 0.4) / 0.4)
 
 
-def test_a_node_is_held_to_its_patches_least_allowance():
+def test_a_node_takes_its_patches_mean_inverse_allowance():
     scene = cornell_scene(n=2)
     P, tree = _patched(scene, 0.2)
     vals = np.random.default_rng(3).uniform(0.1, 10.0, len(P.area))
-    got = hr.node_minimum(tree, vals)
-    want = [vals[tree.order[tree.start[k]:tree.end[k]]].min() for k in range(len(tree.start))]
-    np.testing.assert_array_equal(got, want)
+    got = hr.node_allowance(tree, P.area, vals)
+    want = []
+    for k in range(len(tree.start)):
+        idx = tree.order[tree.start[k]:tree.end[k]]
+        want.append(P.area[idx].sum() / (P.area[idx] / vals[idx]).sum())
+    np.testing.assert_allclose(got, want, rtol=1e-10)
+    # a leaf keeps its own; the root lies between the extremes
+    leaf = np.flatnonzero(tree.is_leaf)
+    np.testing.assert_allclose(got[leaf], vals[tree.order[tree.start[leaf]]], rtol=1e-12)
+    assert vals.min() < got[0] < vals.max()
 
 
 def test_open_ground_links_loosely_and_bakes_as_when_linked_tightly(monkeypatch):

@@ -430,7 +430,10 @@ class BakeSettings:
         Patch count above which ``auto`` chooses the hierarchical solver.
     link_eps : float
         Hierarchical solver: a link's estimated irradiance error may be at most this share of
-        the scene's mean radiosity (smaller: more links, closer to the dense result).
+        the scene's mean radiosity (smaller: more links, closer to the dense result), for a
+        receiver in a closed room of albedo 0.5; each patch's share is scaled by how much of
+        its light's error comes back to the texels (``hr.link_allowance``: 0.02x in a closed
+        room of albedo near 1, up to 10x on open ground).
     gather_eps : float
         Hierarchical texel gather: a cluster of the cut may contribute at most this share of
         the point's gathered light as estimated error.

@@ -1145,7 +1145,8 @@ def build_operator(tree, corners, normals, area, lum, tracer, offset, rng,
 
     ``allowance`` (m,) float, optional: per patch, how many times ``settings.eps`` an error
     of the light it receives may be (:func:`link_allowance`); a link between two nodes is
-    held to the smaller of theirs, each node's being the least of its patches'. None: 1."""
+    held to the smaller of theirs, each node's from its patches' (:func:`node_allowance`).
+    None: 1."""
     settings = settings or LinkSettings()
     b = _Builder(tree, corners, normals, area, tracer, offset, rng, settings, check,
                  allowance)

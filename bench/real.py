@@ -25,17 +25,17 @@ killed and recorded as a timeout.
 
 Against Cycles (unless ``--no-cycles``), on the row's own Lightmap UVs (each row has its own
 unwrap): the masks of emitting texels, texels inside geometry and texels on coincident faces
-(z-fighting, where Cycles' value is its tie-break) are recomputed as
-``bench/speed.py`` does (``baker_masks``), and the ring of texels around hidden ones
-(``HIDDEN_RING``, straddling the contact edge: see ``hidden_ring``) is left out too (the
-error with the ring in is reported beside it), Cycles bakes COMBINED twice at ``--ref-samples``
-(seeds 1, 2) as the reference and once per ``--samples`` (seed 3) as its time-versus-error
-ladder, one child process each (``speed.cycles_bake``, cached in ``<out>/cycles_cache``,
-killed after ``--cycles-timeout``). The error is ``cycles_ref.relative_rmse``: relative RMSE
-against the mean of the two references with their noise subtracted, pooled over every
-covered texel that is neither emitting, hidden, in the ring nor coincident; the Cycles time at
-our error is read off the fit ``error = a t^-0.5`` to the ladder (``speed.cycles_fit`` /
-``speed.crossover``).
+(z-fighting, where Cycles' value is its tie-break) are computed as ``bench/speed.py`` does
+(``baker_masks``; cached with the Cycles bakes of the same UVs, so other code on those UVs is
+scored on the same texels: ``cached_masks``), and the ring of texels around hidden ones
+(``HIDDEN_RING``, straddling the contact edge: see ``hidden_ring``) is left out too (the error
+with the ring in is reported beside it), Cycles bakes COMBINED twice at ``--ref-samples`` (seeds
+1, 2) as the reference and once per ``--samples`` (seed 3) as its time-versus-error ladder, one
+child process each (``speed.cycles_bake``, cached in ``<out>/cycles_cache``, killed after
+``--cycles-timeout``). The error is ``cycles_ref.relative_rmse``: relative RMSE against the mean
+of the two references with their noise subtracted, pooled over every covered texel that is
+neither emitting, hidden, in the ring nor coincident; the Cycles time at our error is read off
+the fit ``error = a t^-0.5`` to the ladder (``speed.cycles_fit`` / ``speed.crossover``).
 
 ``--keep`` keeps our outputs (EXRs, the baked copy, report.json, logs) in
 ``<out>/runs/<scene>/`` (e.g. for ``scripts/render_preview.py``); ``--keep --reuse`` then
@@ -124,6 +124,24 @@ def row_args(row: str, density: float) -> list[str]:
     raise ValueError(f"unknown row {row!r}")
 
 
+def cached_masks(names, res_of, cache: str, key: str):
+    """:func:`speed.baker_masks` of the open output copy, kept in ``cache`` beside the Cycles
+    bakes of the same UVs (``key``): a bake of other code on the same UVs is scored on the
+    same texels, and the draft bake behind the masks (minutes on a real scene) runs once."""
+    path = os.path.join(cache, f"masks_{key}.npz")
+    kinds = ("emitting", "hidden", "coincident")
+    if os.path.exists(path):
+        with np.load(path) as d:
+            return tuple({n: d[f"{k}|{n}"] for n in names} for k in kinds)
+    masks = speed.baker_masks(names, res_of)
+    os.makedirs(cache, exist_ok=True)
+    np.savez_compressed(path + ".tmp.npz", **{f"{k}|{n}": m[n] for k, m in zip(kinds, masks,
+                                                                             strict=True)
+                                              for n in names})
+    os.replace(path + ".tmp.npz", path)
+    return masks
+
+
 def versus_cycles(run: dict, source: str, args, tmp: str) -> dict:
     """Our row's error against Cycles on its own UVs, and the Cycles ladder.
 
@@ -140,13 +158,13 @@ def versus_cycles(run: dict, source: str, args, tmp: str) -> dict:
     names = sorted(run["report"]["objects"])
     res_of = {n: tuple(run["report"]["objects"][n]["resolution"]) for n in names}
     bpy.ops.wm.open_mainfile(filepath=run["blend"], load_ui=False, use_scripts=False)
-    t0 = time.perf_counter()
-    emitting, hidden, coincident = speed.baker_masks(names, res_of)
-    mask_seconds = time.perf_counter() - t0
     key = hashlib.sha256(
         f"real|{scene_key}|{uv_hash}|{sorted(res_of.items())}|{cycles_ref.REFERENCE_VERSION}"
         .encode()).hexdigest()[:20]
     cache = os.path.join(args.out, "cycles_cache")
+    t0 = time.perf_counter()
+    emitting, hidden, coincident = cached_masks(names, res_of, cache, key)
+    mask_seconds = time.perf_counter() - t0
 
     def cycles(samples, seed):
         c = speed.cycles_bake(run["blend"], names, res_of, samples, seed, key, uv_hash, cache,

@@ -8,11 +8,13 @@ known texels around it on its row (column), at -3, -1, +1, +3 half-spacings, by 
 (Catmull-Rom) midpoint rule ``(-a + 9 b + 9 c - d) / 16``; the difference to the linear
 midpoint ``(b + c) / 2``, ``(-a + b + c - d) / 16``, estimates the fill's error (it is the
 curvature term), and the third difference ``(d - 3 c + 3 b - a) / 16`` catches a step
-between the two middle ones. A texel is filled only when all four lie on its UV island and
-plane (``plane_cos``) and those estimates sum to at most ``tolerance`` of its value (with
-``base``, of the texel's whole light: the field plus the light it gets otherwise);
-otherwise it is evaluated exactly. Contact shadows, creases and chart borders therefore keep
-per-texel evaluation; flat, slowly varying regions cost a fraction.
+between the two middle ones. Where one outer tap is missing (next to an island's edge), the
+quadratic through the three left fills, with its curvature term, ``|a - 2 b + c| / 8``, times
+:data:`THREE_TAP_SAFETY` as its error estimate. A texel is filled only when its taps lie on
+its UV island and plane (``plane_cos``) and the estimate is at most ``tolerance`` of its
+value (with ``base``, of the texel's whole light: the field plus the light it gets
+otherwise); otherwise it is evaluated exactly. Contact shadows, creases and chart borders
+therefore keep per-texel evaluation; flat, slowly varying regions cost a fraction.
 """
 
 from __future__ import annotations
@@ -28,6 +30,14 @@ SAME_PLANE_COS = 0.9995
 # (for progress: truck_town evaluated 230k of its 497k texel samples, the lattice's 1 in 16
 # and 0.43 of the rest)
 EXPECTED_EXACT_SHARE = 0.45
+#: Tap weights at -3, -1, +1, +3 half-spacings: the cubic (Catmull-Rom) midpoint, and the
+#: quadratics through the three taps left where the outer one on the right (left) is missing
+CUBIC = np.array([-1.0, 9.0, 9.0, -1.0]) / 16.0
+LEFT = np.array([-1.0, 6.0, 3.0, 0.0]) / 8.0
+RIGHT = np.array([0.0, 3.0, 6.0, -1.0]) / 8.0
+#: A three-tap fill's error estimate, its curvature term, is taken this many times: exact
+#: for a quadratic, it sees a cubic term only through the curvature it adds
+THREE_TAP_SAFETY = 2.0
 
 
 def adaptive_evaluate(
@@ -65,7 +75,7 @@ def adaptive_evaluate(
     levels : int
         The lattice spacing is ``2**levels`` texels.
     plan : list, optional
-        Receives the fills in order, ``(filled, a, b, c, d)`` index arrays, so that
+        Receives the fills in order, ``(filled (k,), taps (k, 4), weights (k, 4))``, so that
         :func:`replay` can rebuild the same values from new exact ones.
     expect : callable, optional
         ``expect(n)`` before each ``evaluate`` call: the expected total of exact evaluations,
@@ -166,25 +176,38 @@ def adaptive_evaluate(
         todo = np.flatnonzero(sel & ~known)
         if len(todo) == 0:
             continue
-        ok = np.ones(len(todo), dtype=bool)
-        taps, tap_idx = [], []
+        goods, tap_idx = [], []
         for k in (-3, -1, 1, 3):
             dx, dy = (k * sp, 0) if axis == 0 else (0, k * sp)
             c, good = neighbour(todo, dx, dy)
-            ok &= good
-            taps.append(values[c])
+            goods.append(good)
             tap_idx.append(c)
-        a, b, c, d = taps
-        cubic = (9.0 * (b + c) - a - d) / 16.0
-        # the curvature (even) and the asymmetry (odd, a step between b and c) terms: both
-        # vanish for a linear field
-        err = (np.abs(b + c - a - d) + np.abs(d - 3.0 * c + 3.0 * b - a)).sum(axis=1) / 16.0
-        whole = np.abs(cubic.sum(axis=1)) + (0.0 if base is None else base[todo])
-        fill = ok & (err <= tolerance * whole)
-        values[todo[fill]] = cubic[fill]
+        ga, gb, gc, gd = goods
+        a, b, c, d = (values[t] for t in tap_idx)
+        full = ga & gb & gc & gd
+        # at an island's edge, where one outer tap is missing: the quadratic through the
+        # other three
+        left = ~full & ga & gb & gc
+        right = ~full & ~left & gb & gc & gd
+        weight = np.where(full[:, None], CUBIC, np.where(left[:, None], LEFT, RIGHT))
+        fit = np.einsum("kt,tkc->kc", weight, np.stack([a, b, c, d]))
+        # the cubic: the curvature (even) and the asymmetry (odd, a step between b and c)
+        # terms, both 0 for a linear field; a quadratic: its curvature term (times
+        # THREE_TAP_SAFETY: it cannot tell a cubic term apart)
+        err = np.where(
+            full,
+            (np.abs(b + c - a - d) + np.abs(d - 3.0 * c + 3.0 * b - a)).sum(axis=1) / 16.0,
+            THREE_TAP_SAFETY / 8.0 * np.where(left, np.abs(a - 2.0 * b + c).sum(axis=1),
+                                              np.abs(b - 2.0 * c + d).sum(axis=1)))
+        whole = np.abs(fit.sum(axis=1)) + (0.0 if base is None else base[todo])
+        fill = (full | left | right) & (err <= tolerance * whole)
+        values[todo[fill]] = fit[fill]
         known[todo[fill]] = True
         if plan is not None and fill.any():
-            plan.append((todo[fill], *(t[fill] for t in tap_idx)))
+            # (a missing tap has weight 0: any index stands for it)
+            taps = np.stack([np.where(g, t, tap_idx[1]) for g, t in zip(goods, tap_idx,
+                                                                         strict=True)], axis=1)
+            plan.append((todo[fill], taps[fill], weight[fill]))
         filled += int(fill.sum())
         share = float((~fill).mean())
         forecast(int((~fill).sum()), rounds[r_i + 1:])
@@ -199,6 +222,6 @@ def adaptive_evaluate(
 def replay(plan: list, values: np.ndarray) -> np.ndarray:
     """Fill ``values`` (s, c) in place by the recorded ``plan`` of :func:`adaptive_evaluate`
     (its exact entries already set); returns ``values``."""
-    for filled, a, b, c, d in plan:
-        values[filled] = (9.0 * (values[b] + values[c]) - values[a] - values[d]) / 16.0
+    for filled, taps, weight in plan:
+        values[filled] = np.einsum("kt,ktc->kc", weight, values[taps])
     return values

@@ -1798,7 +1798,8 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
         for step in plan:
             sel = (step[0] >= start[i]) & (step[0] < start[i + 1])
             if sel.any():  # (a fill's taps lie on its island, so in its object)
-                steps.append(tuple(a[sel] - start[i] for a in step))
+                steps.append((step[0][sel] - start[i], step[1][sel] - start[i],
+                              step[2][sel]))
         out[o[0]] = (idx[mine] - start[i], values[mine],
                      sky[mine] if sky is not None else None, steps)
     return out

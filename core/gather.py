@@ -537,14 +537,25 @@ def _visibility_pass(
     j = np.clip(j, 0, e - 1)
     point_of = np.repeat(np.arange(c), rays)
     uv = (r2_sequence(rays) + rng.random(2)) % 1.0  # (R, 2), the same for every point
-    uv = np.tile(uv, (c, 1))
-    y = point_in_triangles(src_corners[j], uv)
-    xo = x[point_of] + n[point_of] * offset
-    yo = y + src_normal[j] * offset
-    valid = np.einsum("ij,ij->i", y - x[point_of], n[point_of]) > 0
-    occluded = np.zeros(len(j), dtype=bool)
-    if valid.any():
-        occluded[valid] = tracer.segments_occluded(xo[valid], yo[valid], offset)
+    if e <= c:
+        # every ray of stratum k to source j ends at the same point: place the e x R ends
+        # once and look them up
+        ends = point_in_triangles(np.repeat(src_corners, rays, axis=0), np.tile(uv, (e, 1)))
+        end_lift = ends + np.repeat(src_normal, rays, axis=0) * offset
+        flat = j * rays + np.tile(np.arange(rays), c)
+        y, yo = ends[flat], end_lift[flat]
+    else:
+        y = point_in_triangles(src_corners[j], np.tile(uv, (c, 1)))
+        yo = y + src_normal[j] * offset
+    xp, n_p = x[point_of], n[point_of]
+    xo = (x + n * offset)[point_of]
+    valid = np.einsum("ij,ij->i", y - xp, n_p) > 0
+    if valid.all():
+        occluded = tracer.segments_occluded(xo, yo, offset)
+    else:
+        occluded = np.zeros(len(j), dtype=bool)
+        if valid.any():
+            occluded[valid] = tracer.segments_occluded(xo[valid], yo[valid], offset)
     stats["rays"] += int(valid.sum())
     if rec is not None:  # (record, global index of each point of the pass)
         record, global_index = rec

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from radiosity_baker.core.adaptive import adaptive_evaluate
+from radiosity_baker.core.adaptive import adaptive_evaluate, replay
 
 
 def _grid(w, h):
@@ -42,6 +42,49 @@ def test_smooth_fields_are_interpolated_exactly_and_mostly():
     # the cubic midpoint rule is exact for quadratics as well
     quad = _run(xy, lambda p: np.c_[1.0 + 1e-3 * (p[:, 0] - 20.0) ** 2], tol=0.5)[0]
     np.testing.assert_allclose(quad[:, 0], 1.0 + 1e-3 * (xy[:, 0] - 20.0) ** 2, rtol=1e-12)
+
+
+def test_at_an_island_edge_three_taps_fill_a_quadratic_exactly():
+    # a strip 7 texels high: every column fill lacks one outer tap (or both); the quadratic
+    # through the three taps left fills the texels next to the edges
+    xy = _grid(64, 7)
+
+    def field(p):
+        return np.c_[1.0 + 1e-3 * (p[:, 1] - 2.0) ** 2 + 1e-3 * p[:, 0]]
+
+    values, stats, evaluated = _run(xy, field, tol=0.5)
+    np.testing.assert_allclose(values, field(xy), rtol=1e-12)
+    # rows 0, 4 on the lattice; rows 2 (taps 0, 4 and one side of the lattice's spacing
+    # beyond) and 1, 3, 5 filled: row 6 has no row below, row 5 fills from 3, 4, 6
+    filled_rows = np.unique(xy[np.setdiff1d(np.arange(len(xy)), evaluated), 1])
+    assert {1, 3, 5} <= set(filled_rows.tolist())
+
+
+def test_three_tap_fills_stay_within_the_tolerance_and_replay():
+    xy = _grid(40, 6)
+
+    def field(p):  # a cubic across the strip: the three-tap quadratic is not exact
+        t = p[:, 1] / 5.0
+        return np.c_[1.0 + 0.3 * t ** 3 - 0.2 * t, 2.0 + 0.01 * p[:, 0]]
+
+    exact = field(xy)
+    for tol in (0.02, 0.002):
+        plan, calls = [], []
+
+        def evaluate(idx, calls=calls):
+            calls.append(np.asarray(idx))
+            return field(xy[idx])
+
+        s = len(xy)
+        values, _ = adaptive_evaluate(xy, np.zeros(s, int), np.tile([0.0, 0.0, 1.0], (s, 1)),
+                                      np.zeros(s, bool), evaluate, tol, 2, plan=plan)
+        err = np.abs(values.sum(axis=1) / exact.sum(axis=1) - 1.0)
+        assert err.max() <= tol
+        # the plan rebuilds the fills from the exact values alone
+        rebuilt = np.zeros_like(values)
+        done = np.concatenate(calls)
+        rebuilt[done] = exact[done]
+        np.testing.assert_allclose(replay(plan, rebuilt), values, rtol=1e-12)
 
 
 def test_a_fill_is_accepted_only_within_its_error_estimate():

@@ -107,6 +107,10 @@ GROUP_TEXELS = 8.0
 # texels and evaluated them all exactly); those pulled farther (slivers, sampled at their
 # centroid) and border texels are evaluated exactly
 FILL_SHIFT = 0.5
+# the filter points of a shadow-edge texel's footprint (FOOTPRINT_OFFSETS) each cast this share
+# of ``direct_rays`` to the emitters; sharing out their strata, the texel's 8 cast twice the
+# centre's
+FOOTPRINT_RAY_SHARE = 0.25
 BYTES_PER_PAIR = 8 + 4 + 8 + 8  # F, V, A*F (solver), one temporary
 # hierarchical solver, per patch: 2 tree nodes (ranges, centre, radius, tables, 6 sigma
 # points, bounding box), the 7-channel basis and the push-pull temporaries of 4 channels,
@@ -1597,13 +1601,17 @@ def geometry(
                 s_lift = _terminator_lift(scene, s_tri, np.concatenate([s[3] for s in sub]),
                                           tri_normal)
                 sub_direct = np.zeros((len(sp), n_groups))
+                footprint_rays = max(4, int(np.ceil(settings.direct_rays
+                                                    * FOOTPRINT_RAY_SHARE)))
                 sub_lights = np.zeros((len(scene.lights), len(sp)))
 
                 def sub_direct_call(sel, sh, check):
+                    # (a texel's filter points share out their strata: together they cast
+                    # FOOTPRINT_RAY_SHARE x their count times the centre's rays)
                     H, st = gather_irradiance(
                         sp[sel], sn[sel], patches.corners[emitters], src_direct, tracer,
-                        offset, settings.direct_rays, rng, near=DIRECT_NEAR, shafts=sh,
-                        check=check,
+                        offset, footprint_rays, rng, near=DIRECT_NEAR, shafts=sh,
+                        check=check, phase=(sel % k_sub, k_sub),
                     )
                     sub_direct[sel] = H / np.maximum(lum, 1e-300)[None, :]
                     report.rays["direct"] += st["rays"]

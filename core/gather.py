@@ -165,6 +165,7 @@ def gather_irradiance(
     record: dict | None = None,
     shafts: tuple | None = None,
     check=None,
+    phase: tuple | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Irradiance ``H(x) = sum_j F(x -> j) V(x, j) W_j`` at surface points, with shadows.
 
@@ -214,6 +215,10 @@ def gather_irradiance(
     check : callable, optional
         ``check(fraction)`` after every chunk of points, with the share of the points done
         (progress; it may raise to cancel the bake).
+    phase : ((s,) int, K), optional
+        The points are the K filter points of texels, point ``i`` at phase ``ph[i]`` of its
+        texel: a texel's points share out their strata (:func:`_visibility_pass`), so that
+        ``rays`` per point give the texel K times as many.
 
     Returns
     -------
@@ -293,6 +298,7 @@ def gather_irradiance(
                 H,
                 record,
                 shaft,
+                phase,
             )
             if check is not None:
                 check((k + 1) / len(starts))
@@ -390,10 +396,16 @@ def _gather_chunk(
     H,
     record=None,
     shaft=None,
+    phase=None,
 ):
     """Visibility-weighted irradiance of one chunk of points, written into ``H``."""
     x = points[start : start + len(F)]
     n = normals[start : start + len(F)]
+    ph = None if phase is None else np.asarray(phase[0])[start : start + len(F)]
+
+    def phase_of(sel):
+        return None if ph is None else (ph[sel], phase[1])
+
     if record is not None:
         record["F"][start : start + len(F)] = F
     if tracer is None:  # no shadows (a light with shadows off)
@@ -423,10 +435,11 @@ def _gather_chunk(
     if chan.one_hot:
         _one_hot_visibility(x[idx], n[idx], Wt[idx], H_unocc[idx], src, chan, weight_e,
                             tracer, offset, rays, rng, refine_factor, stats, H, start + idx,
-                            rec)
+                            rec, phase_of(idx))
         return
     vis_w, all_w, mixed = _visibility_pass(
-        x[idx], n[idx], Wt[idx], src, chan, weight_e, tracer, offset, rays, rng, stats, rec
+        x[idx], n[idx], Wt[idx], src, chan, weight_e, tracer, offset, rays, rng, stats, rec,
+        phase=phase_of(idx),
     )
     if refine_factor > 1 and mixed.any():
         m_idx = np.flatnonzero(mixed)
@@ -444,6 +457,7 @@ def _gather_chunk(
             rng,
             stats,
             None if record is None else (record, start + idx[m_idx]),
+            phase=phase_of(idx[m_idx]),
         )
         vis_w[m_idx] += v2
         all_w[m_idx] += a2
@@ -452,7 +466,7 @@ def _gather_chunk(
 
 
 def _one_hot_visibility(x, n, Wt, U, src, chan, weight_e, tracer, offset, rays, rng,
-                        refine_factor, stats, H, rows, rec):
+                        refine_factor, stats, H, rows, rec, phase=None):
     """Visibility of sources of one channel each (the direct gather: a channel per emitter
     group), writing ``H[rows] += U * visible share``.
 
@@ -471,7 +485,7 @@ def _one_hot_visibility(x, n, Wt, U, src, chan, weight_e, tracer, offset, rays, 
     imp = rays * Wg >= Wg.sum(axis=1, keepdims=True)
     key = np.where(imp, np.arange(C)[None, :], C)  # (k, C) -> C + 1 keys
     vis_w, all_w, mixed = _visibility_pass(x, n, Wt, src, chan, weight_e, tracer, offset,
-                                           rays, rng, stats, rec, key=key)
+                                           rays, rng, stats, rec, key=key, phase=phase)
     if refine_factor > 1 and mixed.any():
         m_idx = np.flatnonzero(mixed.any(axis=1))
         stats["penumbra_points"] += len(m_idx)
@@ -492,6 +506,7 @@ def _one_hot_visibility(x, n, Wt, U, src, chan, weight_e, tracer, offset, rays, 
             v2, a2, _ = _visibility_pass(
                 x[pi], n[pi], W2[sel], src, chan, weight_e, tracer, offset, r, rng, stats,
                 None if rec is None else (rec[0], rec[1][pi]), key=key[pi],
+                phase=None if phase is None else (phase[0][pi], phase[1]),
             )
             vis_w[pi] += v2
             all_w[pi] += a2
@@ -505,7 +520,8 @@ def _one_hot_visibility(x, n, Wt, U, src, chan, weight_e, tracer, offset, rays, 
 
 
 def _visibility_pass(
-    x, n, W, src, chan, weight_e, tracer, offset, rays, rng, stats, rec=None, key=None
+    x, n, W, src, chan, weight_e, tracer, offset, rays, rng, stats, rec=None, key=None,
+    phase=None,
 ):
     """Cast ``rays`` shadow rays per point; return weighted visible and total sums per channel.
 
@@ -522,13 +538,24 @@ def _visibility_pass(
     of a shifted 2-D R-sequence on whichever source it selects. Neighbouring points, whose
     importance distributions are nearly the same, then trace nearly the same rays, so the
     remaining error varies smoothly over a surface instead of as per-texel noise.
+
+    With ``phase`` ``(ph (c,) int, K)``, the points are the K filter points of texels (a
+    texel's points at phases 0 .. K - 1) and share out K R strata and R-sequence points: point
+    ``i``'s ray ``r`` takes stratum and sequence point ``r K + ph[i]``, so a texel's points
+    together sample as one point with K R rays.
     """
     src_corners, _, src_normal = src[0], src[1], src[2]
     c, e = W.shape
     cdf = np.cumsum(W, axis=1)
     cdf /= np.maximum(cdf[:, -1:], 1e-300)
     # systematic sampling: R evenly spaced strata in [0, 1), one random offset for the pass
-    u = np.broadcast_to((np.arange(rays)[None, :] + rng.random()) / rays, (c, rays))
+    if phase is None:
+        K, seq = 1, np.tile(np.arange(rays), c)
+        u = np.broadcast_to((np.arange(rays)[None, :] + rng.random()) / rays, (c, rays))
+    else:
+        ph, K = np.asarray(phase[0], dtype=np.int64), int(phase[1])
+        seq = (np.arange(rays)[None, :] * K + ph[:, None]).ravel()
+        u = (seq.reshape(c, rays) + rng.random()) / (rays * K)
     # vectorised per-row searchsorted: shift each row into its own interval
     rows = np.arange(c)[:, None]
     flat_cdf = (cdf + 2.0 * rows).ravel()
@@ -536,16 +563,18 @@ def _visibility_pass(
     j = j - np.repeat(np.arange(c) * e, rays)
     j = np.clip(j, 0, e - 1)
     point_of = np.repeat(np.arange(c), rays)
-    uv = (r2_sequence(rays) + rng.random(2)) % 1.0  # (R, 2), the same for every point
-    if e <= c:
-        # every ray of stratum k to source j ends at the same point: place the e x R ends
-        # once and look them up
-        ends = point_in_triangles(np.repeat(src_corners, rays, axis=0), np.tile(uv, (e, 1)))
-        end_lift = ends + np.repeat(src_normal, rays, axis=0) * offset
-        flat = j * rays + np.tile(np.arange(rays), c)
+    # (K R, 2), the same for every point (of a phase)
+    uv = (r2_sequence(rays * K) + rng.random(2)) % 1.0
+    if e * K <= c:
+        # every ray of sequence point k to source j ends at the same point: place the
+        # e x K R ends once and look them up
+        ends = point_in_triangles(np.repeat(src_corners, rays * K, axis=0),
+                                  np.tile(uv, (e, 1)))
+        end_lift = ends + np.repeat(src_normal, rays * K, axis=0) * offset
+        flat = j * (rays * K) + seq
         y, yo = ends[flat], end_lift[flat]
     else:
-        y = point_in_triangles(src_corners[j], np.tile(uv, (c, 1)))
+        y = point_in_triangles(src_corners[j], uv[seq])
         yo = y + src_normal[j] * offset
     xp, n_p = x[point_of], n[point_of]
     xo = (x + n * offset)[point_of]

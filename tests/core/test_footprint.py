@@ -65,3 +65,45 @@ def test_only_texels_next_to_a_jump_or_a_hidden_texel_are_flagged():
     # another island is never a neighbour
     island = (xy[:, 0] >= 4).astype(int)
     assert not _varying_texels(xy, island, values, np.zeros(64, bool), 8, 8, 0.1).any()
+
+
+def _penumbra_scene():
+    """A 1 m emitter facing down 2 m over a floor point, half hidden by a blocker's edge."""
+    from radiosity_baker.core.rays import make_tracer
+
+    em = np.array([[[-0.5, -0.5, 2.0], [0.5, 0.5, 2.0], [0.5, -0.5, 2.0]],
+                   [[-0.5, -0.5, 2.0], [-0.5, 0.5, 2.0], [0.5, 0.5, 2.0]]])
+    blocker = np.array([[[-3.0, -3.0, 1.0], [0.0, 3.0, 1.0], [0.0, -3.0, 1.0]],
+                        [[-3.0, -3.0, 1.0], [-3.0, 3.0, 1.0], [0.0, 3.0, 1.0]]])
+    return em, make_tracer(np.concatenate([em, blocker]), threads=1)
+
+
+def test_a_texels_filter_points_share_out_their_strata():
+    from radiosity_baker.core.gather import gather_irradiance
+
+    em, tracer = _penumbra_scene()
+    k, rays = len(FOOTPRINT_OFFSETS), 4
+    x = np.tile([[0.01, 0.0, 0.0]], (k, 1))  # one texel's points, all at one place
+    n = np.tile([[0.0, 0.0, 1.0]], (k, 1))
+    W = np.ones((2, 1))
+    kw = dict(near=None, refine_factor=1)
+    # phased, the K points cast the K R rays one point with K R rays casts, so (one source
+    # radiosity: every ray weighs the same) their mean is that point's estimate
+    H_ph, _ = gather_irradiance(x, n, em, W, tracer, 1e-6, rays, np.random.default_rng(3),
+                                phase=(np.arange(k), k), **kw)
+    H_one, _ = gather_irradiance(x[:1], n[:1], em, W, tracer, 1e-6, k * rays,
+                                 np.random.default_rng(3), **kw)
+    np.testing.assert_allclose(H_ph.mean(), H_one[0, 0], rtol=1e-12)
+    # without phases the points all cast the same R rays: their mean is no better than one
+    H_same, _ = gather_irradiance(x, n, em, W, tracer, 1e-6, rays, np.random.default_rng(3),
+                                  **kw)
+    assert np.ptp(H_same) == 0.0 and np.ptp(H_ph) > 0.0
+    # and over random streams the phased mean is nearer the 4,096-ray value
+    H_ref, _ = gather_irradiance(x[:1], n[:1], em, W, tracer, 1e-6, 4096,
+                                 np.random.default_rng(0), **kw)
+    errs = np.array([[abs(gather_irradiance(x, n, em, W, tracer, 1e-6, rays,
+                                            np.random.default_rng(s), phase=ph, **kw)[0].mean()
+                          - H_ref[0, 0]) for ph in ((np.arange(k), k), None)]
+                     for s in range(20)])
+    rms = np.sqrt((errs ** 2).mean(axis=0))
+    assert rms[0] < 0.5 * rms[1]

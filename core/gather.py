@@ -556,10 +556,11 @@ def _visibility_pass(
         ph, K = np.asarray(phase[0], dtype=np.int64), int(phase[1])
         seq = (np.arange(rays)[None, :] * K + ph[:, None]).ravel()
         u = (seq.reshape(c, rays) + rng.random()) / (rays * K)
-    # vectorised per-row searchsorted: shift each row into its own interval
+    # vectorised per-row searchsorted: shift each row into its own interval (in place: the
+    # (c, e) table is the pass's largest array with many emitters)
     rows = np.arange(c)[:, None]
-    flat_cdf = (cdf + 2.0 * rows).ravel()
-    j = np.searchsorted(flat_cdf, (u + 2.0 * rows).ravel(), side="right")
+    cdf += 2.0 * rows
+    j = np.searchsorted(cdf.ravel(), (u + 2.0 * rows).ravel(), side="right")
     j = j - np.repeat(np.arange(c) * e, rays)
     j = np.clip(j, 0, e - 1)
     point_of = np.repeat(np.arange(c), rays)

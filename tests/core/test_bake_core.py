@@ -1,9 +1,11 @@
 """End-to-end core bakes against closed forms: configuration factors and the furnace identity."""
 
+import math
+
 import numpy as np
 import pytest
 from radiosity_baker.core import InputError, MemoryBudgetError, ObjectInfo, Scene, preset
-from radiosity_baker.core.bake import bake
+from radiosity_baker.core.bake import FOOTPRINT_OFFSETS, FOOTPRINT_RAY_SHARE, bake
 
 from .scenes import closed_cube, grid_uvs, quad_grid
 
@@ -51,9 +53,14 @@ def test_receiver_radiance_matches_configuration_factor(emitter, F):
     np.testing.assert_allclose(_mean_covered(result.images[1]), 1.0, rtol=1e-6)
     rep = result.report
     assert rep.solver["converged"] and rep.energy["relative_error"] < 1e-3
-    # nothing lies between the two squares: shaft culling proves every texel's direct light
-    # unoccluded, so no direct shadow ray is cast
-    assert rep.rays["direct"] == 0 and rep.skipped["texels_emitters_clear"] > 0
+    # nothing lies between the two squares: shaft culling proves every texel centre's direct
+    # light unoccluded (no shadow ray); the footprint points along the contact edge cast a
+    # quarter of the rays each (FOOTPRINT_RAY_SHARE), too few to pay for the proof there, and
+    # all see the emitter (no second pass)
+    per_point = max(4, math.ceil(preset("default").direct_rays * FOOTPRINT_RAY_SHARE))
+    footprint_rays = len(FOOTPRINT_OFFSETS) * rep.texels.get("footprint", 0) * per_point
+    assert rep.rays["direct"] in (0, footprint_rays)
+    assert rep.skipped["texels_emitters_clear"] > 0
     assert rep.patches > 0
 
 

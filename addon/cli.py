@@ -128,7 +128,7 @@ def _add_bake_arguments(bake: argparse.ArgumentParser) -> None:
     bake.add_argument("--objects", nargs="+", metavar="NAME",
                       help="bake only these mesh objects (all others still occlude and "
                            "reflect); every input must have them")
-    bake.add_argument("--solver", choices=("auto", "dense", "hierarchical"),
+    bake.add_argument("--solver", choices=("auto", "dense", "hierarchical", "rays"),
                       help="dense form factors, hierarchical links between clusters (large "
                            "scenes: memory and time about N log N), or auto: dense up to "
                            "12,000 patches within the memory budget (default: the file's "

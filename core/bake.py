@@ -13,6 +13,7 @@ from scipy.sparse.csgraph import connected_components
 from .adaptive import adaptive_evaluate, replay
 from .coincident import COINCIDENT_DISTANCE, coincident_pairs, coincident_samples
 from .dilate import dilate
+from .final_gather import RayGatherer
 from .formfactor import patch_factor_matrix, visibility_matrix
 from .gather import (
     gather_irradiance,
@@ -22,7 +23,7 @@ from .gather import (
     row_sums,
 )
 from .hidden import backface_fraction, hidden_samples, tangent_frame
-from .hierarchy import CutGatherer, build_tree, nearest_distance
+from .hierarchy import build_tree
 from .hr import LinkSettings, build_operator, h_reference, link_allowance
 from .lights import area_light_triangles, light_irradiance, terminator_lift
 from .patches import (
@@ -33,6 +34,7 @@ from .patches import (
     valid_triangles,
 )
 from .raster import rasterize
+from .ray_transport import ray_operator
 from .rays import make_tracer
 from .seams import seam_edges, stitch
 from .shaft import SHAFT_WORK, make_clusters, plane_groups
@@ -69,6 +71,11 @@ REFINE_SKY_RAYS = 16
 # 64 stratified rays are 2.4 % RMSE on truck_town, and a patch's light is averaged again by
 # the texels that gather it
 PATCH_SKY_RAYS = 64
+# the ray transport (core.ray_transport): rays per evaluation point of a patch (3 points a
+# whole patch), and the transport past the dense path unless the hierarchical one is asked for
+PATCH_GATHER_RAYS = 32
+LARGE_SOLVER = "hierarchical"
+SOLVERS = ("auto", "dense", "hierarchical", "rays")
 # the first REFINE_FINE_LEVELS levels split patches down to a texel of their own lightmap (at
 # most REFINE_MIN_TEXELS texels of the finest one); later levels only patches larger than
 # REFINE_MIN_TEXELS texels of the finest lightmap (a receiver over a coarse ground, the
@@ -97,10 +104,6 @@ HIDDEN_PROBES = 16  # probe points of patches with a hidden rule point
 SHAFT_LEAF = 16  # texels per shaft-culling cluster
 HIDDEN_FILL = 12  # extra dilation rings that fill hidden texels from visible neighbours
 TEXEL_BATCH = 1 << 17  # texel points per batched ray-casting call at most (its temporaries)
-# the texel gather's groups sharing a far field (CutGatherer.gather): cubes of this many
-# spacings of the gathered texels (the lattice's or the fill-ins'), at most so many texels
-GROUP_SPAN = 4.0
-GROUP_TEXELS = 8.0
 # texel samples pulled inside their triangle (_pull_inside) by at most this many texels are
 # interpolated like those at their texel's centre (the indirect light hardly varies over it;
 # truck_town's terrain, triangles of a texel or less with creases between, pulled most of its
@@ -151,8 +154,8 @@ def _check_memory(m: int, settings: BakeSettings, report: BakeReport) -> bool:
     dense = settings.solver == "dense" or (
         settings.solver == "auto" and m <= settings.hierarchy_patches and need <= budget
     )
-    if settings.solver not in ("auto", "dense", "hierarchical"):
-        raise InputError(f"unknown solver {settings.solver!r}; choose auto, dense or hierarchical")
+    if settings.solver not in SOLVERS:
+        raise InputError(f"unknown solver {settings.solver!r}; choose {', '.join(SOLVERS)}")
     if dense:
         report.memory = {"solver": "dense", "form_factor_bytes": need, "budget_bytes": budget}
         if need > budget:
@@ -163,7 +166,8 @@ def _check_memory(m: int, settings: BakeSettings, report: BakeReport) -> bool:
             )
         return False
     need = HIER_BYTES_PER_PATCH * m
-    report.memory = {"solver": "hierarchical", "node_bytes": need, "budget_bytes": budget}
+    report.memory = {"solver": large_solver(settings), "node_bytes": need,
+                     "budget_bytes": budget}
     if need > budget:
         raise MemoryBudgetError(
             f"{m} patches need at least {need / 2**30:.2f} GiB for the hierarchical solver's "
@@ -171,6 +175,12 @@ def _check_memory(m: int, settings: BakeSettings, report: BakeReport) -> bool:
             "(--preset draft) or a larger patch size"
         )
     return True
+
+
+def large_solver(settings: BakeSettings) -> str:
+    """The transport of a bake past the dense path: ``rays`` (:mod:`core.ray_transport`) or
+    ``hierarchical`` (:mod:`core.hr`)."""
+    return settings.solver if settings.solver in ("hierarchical", "rays") else LARGE_SOLVER
 
 
 def estimate_memory(n_patches: int) -> int:
@@ -288,6 +298,16 @@ def _probe_counts(area: np.ndarray, probe_area: np.ndarray) -> np.ndarray:
     want = np.maximum(area / np.maximum(probe_area, 1e-300), 1.0)
     q = 2 ** np.ceil(np.log2(np.minimum(want, REFINE_PROBES_MAX))).astype(np.int64)
     return np.maximum(q, REFINE_PROBES)
+
+
+def _ray_gatherer(scene: Scene, patches, back_mask, settings: BakeSettings) -> RayGatherer:
+    """Rays into the patches (the final gather, the ray transport): the added back sides
+    (``back_mask`` of the scene's triangles) apart, as they lie on their fronts."""
+    two_sided = _has_back_side(scene.triangles, scene.triangles[back_mask])
+    return RayGatherer(
+        patches.corners, back_mask[patches.tri],
+        two_sided[patches.tri] if two_sided is not None else np.zeros(len(patches), bool),
+        threads=settings.threads)
 
 
 def _open_share(points, normals, owner, m, tracer, offset, rays):
@@ -1165,8 +1185,9 @@ def geometry(
         1e-6 * diag,
     )
     F = None
-    tree = builder = None
-    if hier:
+    tree = builder = gatherer = None
+    links = hier and large_solver(settings) == "hierarchical"
+    if links:
         with _stage(report, "tree"):
             tree = build_tree(patches.corners, patches.normal, patches.area, planes[patches.tri])
 
@@ -1257,7 +1278,19 @@ def geometry(
             light_patch = row_sums(ev_owner, (unit * ev_w[None, :]).T, m).T
             report.rays["lights_patches"] = st["rays"]
     world_col = np.pi * world
+    open_share = None
     if hier:
+        gatherer = _ray_gatherer(scene, patches, back_mask, settings)
+    if hier and not links:
+        with _stage(report, "links"):
+            # the patches' transport from stratified rays from their evaluation points
+            rays_before = gatherer.rays_cast
+            F, open_share = ray_operator(gatherer, ev_pts, ev_nrm, ev_owner, ev_w, area, offset,
+                                         PATCH_GATHER_RAYS, rng,
+                                         check=Span(progress, "links", 0.05, 0.45))
+            report.rays["links"] = int(gatherer.rays_cast - rays_before)
+            report.hierarchy.update(entries=int(F.K.nnz))
+    if links:
         with _stage(report, "links"):
             rays_before = tracer.rays_cast
             rho_p = _patch_albedo(scene, patches, albedo)
@@ -1294,7 +1327,7 @@ def geometry(
             report.rays["links"] = int(tracer.rays_cast - rays_before)
     escape = None
     with _stage(report, "world_patches"):
-        if world_on and hier:
+        if world_on and open_share is not None:
             escape = open_share
         elif world_on:
             # the world lights what each patch sees of it: the share of its stratified rays
@@ -1322,7 +1355,7 @@ def geometry(
         B_first = _solve(scene, settings, geo, albedo, emission, report,
                          check=Span(progress, "solve", 0.45 if hier else 0.5, 0.5 if hier
                                     else 0.58))[0]
-    if hier:
+    if links:
         with _stage(report, "links"):
             # Hanrahan's iteration: links whose error fails with the solved radiosity are
             # refined, then the solve is repeated
@@ -1671,18 +1704,15 @@ def geometry(
             # the texel gather through the cluster tree, for all objects' texels in one
             # adaptive evaluation: few, large calls (a scene of a thousand small objects
             # would otherwise pay each call's fixed cost many times)
-            gatherer = CutGatherer(tree, patches.corners, patches.normal, patches.area, src,
-                                   eps=settings.gather_eps)
-            per_object = _hier_indirect(hier_in, gatherer, tracer, offset, settings, report,
-                                        texel_span["hier_indirect"],
-                                        int(rng.integers(1 << 62)),
-                                        _open_sky if world_on else None, world)
+            per_object = _hier_indirect(hier_in, gatherer, src, offset, settings, report,
+                                        texel_span["hier_indirect"], world_on, world)
             for oi, (exact, values, open_sky, plan) in per_object.items():
                 ob = geo.objects[oi]
                 ob.exact, ob.record, ob.open_sky, ob.plan = (exact, {"values": values},
                                                              open_sky, plan)
     # hidden-point probes, sky and back-face rays
-    report.rays["other"] = int(tracer.rays_cast - sum(report.rays.values()))
+    final_rays = gatherer.rays_cast if gatherer is not None else 0  # its own tracers'
+    report.rays["other"] = int(tracer.rays_cast + final_rays - sum(report.rays.values()))
     geo.rays = dict(report.rays)
     geo.nbytes = _nbytes(geo)
     geo.reusable = not hier
@@ -1727,16 +1757,19 @@ def _share(check, done: int, size: int, total: int):
     return lambda f=None: check(None if f is None else (done + f * size) / total)
 
 
-def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, seed,
-                   open_sky, world):
-    """The hierarchical texel gather of every object at once.
+def _hier_indirect(objects, gatherer, src, offset, settings, report, check, with_sky,
+                   world):
+    """The hierarchical bake's texel gather (the final gather, :mod:`core.final_gather`) of
+    every object at once.
 
     ``objects``: ``(oi, points, normals, xy, island, moved, texel, geometric normals,
     direct light)`` of each object's visible samples (the direct light from emitters and
-    lights summed over the channels: with the sky, the ``base`` of the gather). Their texels
-    are laid side by side in one texel plane (islands numbered apart) for one
-    :func:`adaptive_evaluate`, so each lattice level is one call over all objects.
-    Returns per object ``(exact, values, open_sky, plan)`` in its own sample indices."""
+    lights summed over the channels: the ``base`` the adaptive fill's tolerance is relative
+    to). Their texels are laid side by side in one texel plane (islands numbered apart) for
+    one :func:`adaptive_evaluate`, so each lattice level is one call over all objects. The
+    same rays give the bounce light and, with ``with_sky``, the share of the world each
+    sample sees. Returns per object ``(exact, values, open_sky, plan)`` in its own sample
+    indices."""
     sizes = np.array([len(o[1]) for o in objects])
     start = np.concatenate([[0], np.cumsum(sizes)])
     pts = np.concatenate([o[1] for o in objects])
@@ -1751,13 +1784,9 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
         shift_label += int(o[4].max(initial=-1)) + 1
     xy, label = np.concatenate(xy), np.concatenate(label)
     moved = np.concatenate([o[5] for o in objects])
-    texel = np.repeat([o[6] for o in objects], sizes)
     parts = []
 
     def indirect(idx):
-        # one sample pattern for every call: lattice and fill-in texels agree
-        p, n = pts[idx], nrm[idx]
-        extent = np.minimum(GROUP_SPAN * nearest_distance(p), GROUP_TEXELS * texel[idx])
         done = sum(len(q[0]) for q in parts)
 
         # (the adaptive evaluation gathers only part of the points exactly; it forecasts how
@@ -1767,18 +1796,12 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
                 return check(None)
             return check(saturating_share(done + f * len(idx), forecast[0], GATHER_KNEE))
 
-        # the sky first: with the direct light, what the gather's tolerances are relative to
-        sky = open_sky(p, n) if open_sky is not None else None
-        base = direct[idx] + (np.pi * world.sum() * sky if sky is not None else 0.0)
-        H, st = gatherer.gather(p, n, tracer, offset, settings.indirect_rays,
-                                np.random.default_rng(seed), check=gather_check,
-                                group_extent=extent, threads=settings.threads,
-                                group_normals=gnrm[idx], base=base)
-        for key in ("entries", "groups"):
-            report.hierarchy[f"gather_{key}"] = (
-                report.hierarchy.get(f"gather_{key}", 0) + int(st[key]))
+        cast0 = gatherer.rays_cast
+        H, open_ = gatherer.gather(pts[idx], nrm[idx], src, offset, settings.sky_rays,
+                                   check=gather_check)
+        sky = open_ if with_sky else None
         report.hierarchy["gather_points"] = report.hierarchy.get("gather_points", 0) + len(idx)
-        report.rays["indirect"] += st["rays"]
+        report.rays["indirect"] += gatherer.rays_cast - cast0
         parts.append((np.asarray(idx), H, sky))
         if sky is not None:
             return H + np.pi * world[None, :] * sky[:, None]
@@ -1797,7 +1820,7 @@ def _hier_indirect(objects, gatherer, tracer, offset, settings, report, check, s
         report.texels[key] = report.texels.get(key, 0) + val
     idx = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
     values = np.concatenate([p[1] for p in parts]) if parts else np.zeros((0, 3))
-    sky = (np.concatenate([p[2] for p in parts]) if parts and open_sky is not None else None)
+    sky = np.concatenate([p[2] for p in parts]) if parts and with_sky else None
     owner = np.searchsorted(start, idx, side="right") - 1
     out = {}
     for i, o in enumerate(objects):

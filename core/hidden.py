@@ -27,6 +27,43 @@ def tangent_frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t, np.cross(n, t)
 
 
+def hemisphere_directions(n: np.ndarray, rays: int, rng=None) -> np.ndarray:
+    """One stratified, cosine-distributed pattern of ``rays`` directions in each normal's frame.
+
+    A Fibonacci spiral on the unit disk lifted to the hemisphere (Malley's method), in the
+    frame of :func:`tangent_frame`: points with the same normal get the same directions, so
+    estimates from them vary smoothly over a surface. With ``rng`` each point's spiral is
+    turned by a random angle and shifted by a random fraction of a ray (still stratified),
+    so the errors of many points average out instead (the patches' own transport: a wall's
+    patches all sharing one pattern would all miss or all hit the same small lamp).
+
+    Parameters
+    ----------
+    n : (s, 3) float
+        Unit normals.
+    rays : int
+    rng : numpy.random.Generator, optional
+
+    Returns
+    -------
+    (s, rays, 3) float
+        Unit directions.
+    """
+    t, b = tangent_frame(n)
+    if rng is None:
+        k = (np.arange(rays) + 0.5)[None, :]
+        turn = 0.0
+    else:
+        k = np.arange(rays)[None, :] + rng.random((len(n), 1))
+        turn = 2.0 * np.pi * rng.random((len(n), 1))
+    r = np.sqrt(k / rays)
+    phi = k * np.pi * (3.0 - np.sqrt(5.0)) + turn
+    x, y = r * np.cos(phi), r * np.sin(phi)
+    z = np.sqrt(np.maximum(1.0 - r * r, 0.0))
+    return (x[:, :, None] * t[:, None, :] + y[:, :, None] * b[:, None, :]
+            + z[:, :, None] * n[:, None, :])
+
+
 def _back_hits(tracer, tri: np.ndarray, d: np.ndarray) -> np.ndarray:
     """(r,) bool: rays that hit the back of a one-sided triangle (``tri`` -1 for a miss)."""
     hit = tri >= 0
@@ -149,17 +186,7 @@ def backface_fraction(
                               offset, rays, any_face)
             for c in range(0, s, POINT_CHUNK)])
     n = normals
-    t, b = tangent_frame(n)
-    k = np.arange(rays) + 0.5
-    r = np.sqrt(k / rays)
-    phi = k * np.pi * (3.0 - np.sqrt(5.0))
-    x, y = r * np.cos(phi), r * np.sin(phi)
-    z = np.sqrt(np.maximum(1.0 - r * r, 0.0))
-    d = (
-        x[None, :, None] * t[:, None, :]
-        + y[None, :, None] * b[:, None, :]
-        + z[None, :, None] * n[:, None, :]
-    ).reshape(-1, 3)
+    d = hemisphere_directions(n, rays).reshape(-1, 3)
     origins = np.repeat(points + n * offset, rays, axis=0)
     if any_face:
         # (any hit will do: the occlusion query stops at the first)

@@ -1,0 +1,150 @@
+"""Patch-to-patch transport from stratified rays: a sparse, symmetric operator for the solve.
+
+Each patch casts ``rays`` stratified, cosine-distributed rays from each of its evaluation
+points (the pattern of :func:`core.hidden.hemisphere_directions`, turned at random per
+point) into the patches
+(:class:`core.final_gather.RayGatherer`). The share of patch ``i``'s rays that meet patch
+``j``, ``M_ij``, is an unbiased estimate of the form factor ``F_ij`` (visibility included);
+the share that meets nothing is the patch's view of the world. The rays of both patches
+estimate the same ``A_i F_ij = A_j F_ji``; weighted by their variances (``var(M_ij)`` about
+``F_ij / R``, and ``A_j / A_i`` times that for ``j``'s estimate scaled to ``i``) the best
+combination is
+
+    K_ij = A_i A_j (M_ij + M_ji) / (A_i + A_j),
+
+symmetric, so the solve stays conjugate gradients on ``(diag(A / rho) - K) B = A E / rho``
+(:func:`core.solve.solve`). Every ray lands somewhere in a closed room, so there the rows of
+``M`` sum to 1 exactly and those of ``K / A`` to 1 in expectation.
+
+What the cluster hierarchy (:mod:`core.hr`) computes with its links and their error bounds,
+this estimates with a fixed number of rays per patch: its cost is the rays (``m x points x
+rays``), whatever the scene's near fields, and its noise averages out in the texels' final
+gather, which meets many patches per texel.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import sparse
+
+__all__ = ["RayOperator", "ray_operator"]
+
+# evaluation points traced at a time (their rays, hits and entries: about 40 bytes a ray)
+POINT_CHUNK = 1 << 16
+# the symmetric estimate's rows are scaled to each patch's own share of rays that land, to
+# this relative error, in at most so many sweeps (a closed cube of 96 patches: 12 sweeps)
+BALANCE_TOL = 1e-9
+BALANCE_ITERATIONS = 200
+
+
+class RayOperator:
+    """``A F`` as a symmetric sparse matrix ``K`` (``power``), ``F @ X`` and row sums, the
+    interface :func:`core.solve.solve` and :func:`core.solve.energy_balance` take."""
+
+    def __init__(self, K: sparse.csr_matrix, area: np.ndarray):
+        self.K = K
+        self.area = np.asarray(area, dtype=np.float64)
+        self._inv = np.divide(1.0, self.area, out=np.zeros_like(self.area),
+                              where=self.area > 0)
+
+    @property
+    def shape(self):
+        return self.K.shape
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.K.data.nbytes + self.K.indices.nbytes + self.K.indptr.nbytes)
+
+    def power(self, X):
+        return self.K @ X
+
+    def __matmul__(self, X):
+        X = np.asarray(X, dtype=np.float64)
+        return (self.K @ X) * (self._inv[:, None] if X.ndim == 2 else self._inv)
+
+    def sum(self, axis=1):
+        if axis != 1:
+            raise ValueError("only row sums")
+        return np.asarray(self.K.sum(axis=1)).ravel() * self._inv
+
+
+def ray_operator(gatherer, points, normals, owner, weight, area, offset: float, rays: int,
+                 rng: np.random.Generator, check=None):
+    """``(F, open)``: the transport between the patches of ``gatherer`` and each patch's
+    share of its hemisphere that sees nothing.
+
+    Parameters
+    ----------
+    gatherer : core.final_gather.RayGatherer
+        Over the same ``m`` patches (its ``hits``).
+    points, normals : (q, 3) float
+        The patches' evaluation points (the visible ones of patches partly inside geometry).
+    owner : (q,) int
+        Each point's patch.
+    weight : (q,) float
+        Each point's share of its patch (summing to 1 per patch with points).
+    area : (m,) float
+        The patches' (visible) areas.
+    rays : int
+        Rays per point.
+    rng : numpy.random.Generator
+        Turns each point's pattern (its errors then average out over the patches).
+
+    Returns
+    -------
+    F : RayOperator
+    open : (m,) float
+        0 for a patch without points (wholly inside other geometry: it sees no sky).
+    """
+    m = len(area)
+    owner = np.asarray(owner, dtype=np.int64)
+    weight = np.asarray(weight, dtype=np.float64)
+    rows, cols, vals = [], [], []
+    open_ = np.zeros(m)
+    q = len(points)
+    for a in range(0, q, POINT_CHUNK):
+        sl = slice(a, a + POINT_CHUNK)
+        patch, miss = gatherer.hits(points[sl], normals[sl], offset, rays, rng)
+        w = np.repeat(weight[sl] / rays, rays)
+        own = np.repeat(owner[sl], rays)
+        hit = patch.ravel() >= 0
+        rows.append(own[hit])
+        cols.append(patch.ravel()[hit])
+        vals.append(w[hit])
+        open_ += np.bincount(own, weights=w * miss.ravel(), minlength=m)
+        if check is not None:
+            check(min(1.0, (a + POINT_CHUNK) / max(q, 1)))
+    r = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+    c = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+    v = np.concatenate(vals) if vals else np.zeros(0)
+    # M_ij, then K = A_i A_j (M_ij + M_ji) / (A_i + A_j) over both directions' entries
+    M = sparse.coo_matrix((v, (r, c)), shape=(m, m)).tocsr()
+    M.sum_duplicates()
+    S = (M + M.T).tocoo()
+    a_ = np.asarray(area, dtype=np.float64)
+    denom = a_[S.row] + a_[S.col]
+    data = np.divide(a_[S.row] * a_[S.col] * S.data, denom, out=np.zeros_like(S.data),
+                     where=denom > 0)
+    K = sparse.csr_matrix((data, (S.row, S.col)), shape=(m, m))
+    K = _balanced(K, a_ * np.asarray(M.sum(axis=1)).ravel())
+    return RayOperator(K, a_), np.clip(open_, 0.0, 1.0)
+
+
+def _balanced(K: sparse.csr_matrix, target: np.ndarray) -> sparse.csr_matrix:
+    """``D K D`` (``D`` diagonal, so still symmetric) whose row sums are ``target``: each
+    patch's own rays say exactly what share of them lands on some patch, and the symmetric
+    estimate keeps that share (in a closed room every row of ``F`` is then 1, and a uniform
+    room reaches ``E / (1 - rho)`` exactly). Symmetric Sinkhorn scaling: ``d <- sqrt(d t /
+    (K d))``, to BALANCE_TOL."""
+    d = np.ones(K.shape[0])
+    live = target > 0
+    for _ in range(BALANCE_ITERATIONS):
+        s = K @ d
+        ok = live & (s > 0)
+        ratio = np.ones_like(d)
+        ratio[ok] = target[ok] / (d[ok] * s[ok])
+        if np.abs(ratio[ok] - 1.0).max(initial=0.0) < BALANCE_TOL:
+            break
+        d = d * np.sqrt(ratio)
+    Dm = sparse.diags(d)
+    return (Dm @ K @ Dm).tocsr()

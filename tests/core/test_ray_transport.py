@@ -1,0 +1,69 @@
+"""The ray transport (core.ray_transport): closed forms, the furnace and the dense bake."""
+
+import numpy as np
+import pytest
+from radiosity_baker.core import preset
+from radiosity_baker.core.bake import bake
+from radiosity_baker.core.final_gather import RayGatherer
+from radiosity_baker.core.patches import THREE_POINT_RULE, make_patches
+from radiosity_baker.core.ray_transport import ray_operator
+
+from .scenes import closed_cube, cornell_scene
+from .test_bake_core import _mean_covered, _scene
+
+
+def _cube_operator(n, rays):
+    faces = np.concatenate(closed_cube(1))
+    P = make_patches(faces, np.full((len(faces), 3), 0.5), np.zeros((len(faces), 3)), 1.0 / n)
+    g = RayGatherer(P.corners, np.zeros(len(P), bool), np.zeros(len(P), bool))
+    q = len(THREE_POINT_RULE)
+    pts = np.einsum("qb,mbx->mqx", THREE_POINT_RULE, P.corners).reshape(-1, 3)
+    nrm = np.repeat(P.normal, q, axis=0)
+    owner = np.repeat(np.arange(len(P)), q)
+    F, open_ = ray_operator(g, pts, nrm, owner, np.full(len(pts), 1.0 / q), P.area, 1e-7,
+                            rays, np.random.default_rng(5))
+    return P, F, open_
+
+
+def test_a_closed_cube_sees_no_sky_its_operator_is_symmetric_and_faces_see_the_closed_form():
+    P, F, open_ = _cube_operator(4, 64)
+    assert np.all(open_ == 0)
+    K = F.K.toarray()
+    assert np.allclose(K, K.T, rtol=0, atol=1e-15)
+    rows = F.sum(axis=1)
+    # every ray lands: rows of M are 1, those of the symmetric estimate 1 on average
+    assert abs(np.average(rows, weights=P.area) - 1) < 2e-3
+    assert np.sqrt(np.average((rows - 1) ** 2, weights=P.area)) < 0.05
+    # the floor to the ceiling of a unit cube: opposite unit squares, F = 0.19982 (Howell C-11)
+    face = P.tri // 2  # closed_cube(1): two triangles a face, floor first, ceiling second
+    floor, ceiling = face == 0, face == 1
+    F_fc = K[np.ix_(floor, ceiling)].sum() / P.area[floor].sum()
+    assert abs(F_fc / 0.19982 - 1) < 0.02
+    # to each adjacent wall 0.20004
+    F_fw = K[np.ix_(floor, face == 2)].sum() / P.area[floor].sum()
+    assert abs(F_fw / 0.20004 - 1) < 0.02
+
+
+@pytest.mark.parametrize("rho", [0.5, 0.9])
+def test_furnace_with_the_ray_transport_reaches_le_over_one_minus_rho(rho):
+    faces = closed_cube(4)
+    scene = _scene(faces, [[rho] * 3] * 6, [[1.0] * 3] * 6, [True] * 6, res=16)
+    result = bake(scene, preset("draft", patch_size=0.125, solver="rays"))
+    assert result.report.memory["solver"] == "rays"
+    for oi in range(6):
+        np.testing.assert_allclose(_mean_covered(result.images[oi]), 1 / (1 - rho), rtol=0.01)
+
+
+def test_cornell_box_with_the_ray_transport_within_a_percent_of_dense():
+    scene = cornell_scene()
+    dense = bake(scene, preset("default", solver="dense", indirect_rays=256))
+    rays = bake(scene, preset("default", solver="rays"))
+    tot_a = tot_b = 0.0
+    for oi, img in dense.images.items():
+        cov = img[..., 3] > 0
+        a = img[..., :3][cov].sum(axis=1)
+        b = rays.images[oi][..., :3][cov].sum(axis=1)
+        tot_a, tot_b = tot_a + a.sum(), tot_b + b.sum()
+        assert abs(b.mean() / a.mean() - 1) < 0.02, (scene.objects[oi].name,
+                                                     b.mean() / a.mean())
+    assert abs(tot_b / tot_a - 1) < 0.01

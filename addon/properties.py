@@ -172,6 +172,8 @@ class RadiositySceneSettings(bpy.types.PropertyGroup):
              "the square of the patch count"),
             ("HIERARCHICAL", "Hierarchical", "Links between clusters of patches, refined by "
              "their estimated error: memory and time grow about as N log N"),
+            ("RAYS", "Rays", "Stratified rays from every patch into the others: memory and "
+             "time grow about as N"),
         ),
         default="AUTO",
     )

@@ -825,7 +825,7 @@ def parse_args(argv=None):
     ap.add_argument("--ref-samples", type=int)
     ap.add_argument("--presets", nargs="+", choices=("draft", "default", "high"))
     ap.add_argument("--out", default=OUT)
-    ap.add_argument("--solver", choices=("auto", "dense", "hierarchical"), default="auto",
+    ap.add_argument("--solver", choices=("auto", "dense", "hierarchical", "rays"), default="auto",
                     help="our bakes' solver (passed to the command line)")
     ap.add_argument("--cycles-cache", default=None,
                     help="directory of cached Cycles bakes (default: <out>/cycles_cache)")

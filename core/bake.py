@@ -74,7 +74,7 @@ PATCH_SKY_RAYS = 64
 # the ray transport (core.ray_transport): rays per evaluation point of a patch (3 points a
 # whole patch), and the transport past the dense path unless the hierarchical one is asked for
 PATCH_GATHER_RAYS = 32
-LARGE_SOLVER = "hierarchical"
+LARGE_SOLVER = "rays"
 SOLVERS = ("auto", "dense", "hierarchical", "rays")
 # the first REFINE_FINE_LEVELS levels split patches down to a texel of their own lightmap (at
 # most REFINE_MIN_TEXELS texels of the finest one); later levels only patches larger than
@@ -1011,6 +1011,9 @@ class GeometryTerms:
     # the patch radiosity solved for the scene's own lights while the terms were made (not
     # stored in the cache: a re-lit scene needs its own solve)
     solved: np.ndarray | None = None
+    # (m, 3) the emitters' irradiance on the patches, where the transport does not carry
+    # their emission (the ray transport); None: the emission is in the transport's source
+    emitter_light: np.ndarray | None = None
 
 
 def emitter_groups(emission: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -1177,7 +1180,7 @@ def geometry(
         report.patches = m
         hier = _check_memory(m, settings, report)
     if hier and isinstance(progress, Remapped):
-        _hier_progress(progress, m, scene)
+        _hier_progress(progress, m, scene, large_solver(settings))
     progress.check("rays", 0.05)
     _, tri_normal = triangle_areas_normals(np.where(valid[:, None, None], scene.triangles, 0.0))
     planes = plane_groups(
@@ -1278,7 +1281,19 @@ def geometry(
             light_patch = row_sums(ev_owner, (unit * ev_w[None, :]).T, m).T
             report.rays["lights_patches"] = st["rays"]
     world_col = np.pi * world
-    open_share = None
+    # emitter groups (emitting triangles of one exitance): the direct gathers' channels, each
+    # weighted by its luminance for importance sampling
+    groups = emitter_groups(emission, valid)
+    emitters = np.flatnonzero(groups[patches.tri] >= 0)
+    emitter_group = groups[patches.tri[emitters]]
+    n_groups = int(groups.max(initial=-1)) + 1
+    emitter_tri = np.array(
+        [np.flatnonzero(groups == g)[0] for g in range(n_groups)], dtype=np.int64
+    )
+    lum = np.pi * emission[emitter_tri].mean(axis=1) if n_groups else np.zeros(0)
+    src_direct = np.zeros((len(emitters), n_groups))
+    src_direct[np.arange(len(emitters)), emitter_group] = lum[emitter_group]
+    open_share = emitter_light = None
     if hier:
         gatherer = _ray_gatherer(scene, patches, back_mask, settings)
     if hier and not links:
@@ -1290,6 +1305,19 @@ def geometry(
                                          check=Span(progress, "links", 0.05, 0.45))
             report.rays["links"] = int(gatherer.rays_cast - rays_before)
             report.hierarchy.update(entries=int(F.K.nnz))
+        if n_groups:
+            with _stage(report, "emitters_patches"):
+                # the emitters' light on the patches as the texels get it (shadow rays towards
+                # sampled emitter points, contour integrals near them): a small lamp is met by
+                # too few of the transport's rays (the Cornell box's ceiling light: 2.8 % off
+                # Cycles through them, against 1.6 % for the dense bake)
+                rays_before = tracer.rays_cast
+                H, _ = gather_irradiance(ev_pts, ev_nrm, patches.corners[emitters], src_direct,
+                                         tracer, offset, settings.patch_light_rays, rng,
+                                         near=DIRECT_NEAR)
+                unit = row_sums(ev_owner, H / np.maximum(lum, 1e-300)[None, :] * ev_w[:, None], m)
+                emitter_light = unit @ (np.pi * emission[emitter_tri])
+                report.rays["emitters_patches"] = int(tracer.rays_cast - rays_before)
     if links:
         with _stage(report, "links"):
             rays_before = tracer.rays_cast
@@ -1336,19 +1364,10 @@ def geometry(
             escape = _open_share(centre_pts, centre_nrm, centre_owner, m, tracer, offset,
                                  PATCH_SKY_RAYS)
 
-    # the indirect gather's sources need a radiosity to importance-sample by: the solution
-    # for this scene's lights (other lights re-weight the same rays, gather.regather)
-    groups = emitter_groups(emission, valid)
-    emitters = np.flatnonzero(groups[patches.tri] >= 0)
-    emitter_group = groups[patches.tri[emitters]]
-    n_groups = int(groups.max(initial=-1)) + 1
-    emitter_tri = np.array(
-        [np.flatnonzero(groups == g)[0] for g in range(n_groups)], dtype=np.int64
-    )
     geo = GeometryTerms(
         patches=patches, F=F, area=area, light_patch=light_patch, escape=escape,
         emitter_tri=emitter_tri, emitter_patches=emitters, emitter_group=emitter_group,
-        objects={},
+        objects={}, emitter_light=emitter_light,
     )
     progress.check("solve", 0.45 if hier else 0.5)
     with _stage(report, "solve"):
@@ -1381,10 +1400,6 @@ def geometry(
         tri_normal,
         settings.tolerances.weld * diag,
     )
-    # luminance of each emitter group: the direct gather's channels (importance weights)
-    lum = np.pi * emission[emitter_tri].mean(axis=1) if n_groups else np.zeros(0)
-    src_direct = np.zeros((len(emitters), n_groups))
-    src_direct[np.arange(len(emitters)), emitter_group] = lum[emitter_group]
     report.rays.update(direct=0, indirect=0, lights=0)
     occluders = scene.triangles[occluding]
 
@@ -1721,9 +1736,12 @@ def geometry(
 
 # Expected time of a hierarchical bake's stages (truck_town, 47k patches and 1.0M texels, on
 # 2 cores): the links per patch, the texel stages per texel (the hierarchical gather apart)
+# (2026-12-24: the ray transport's links stage 7.8 s and its solve 2.6 s for 82,969 patches,
+# the final gather 22.8 s for 1.0M texels)
 HIER_LINK_SECONDS = 3.0e-3
+RAY_LINK_SECONDS = 1.3e-4
 HIER_TEXEL_SECONDS = 4.0e-5
-HIER_GATHER_SECONDS = 2.3e-4
+HIER_GATHER_SECONDS = 2.3e-5
 # the gather's progress follows the adaptive evaluation's forecast of its exact count up to
 # this share of it, then saturates (core.types.saturating_share)
 GATHER_KNEE = 0.9
@@ -1732,13 +1750,13 @@ GATHER_KNEE = 0.9
 _NOMINAL = (0.0, 0.05, 0.6, 0.8, 0.9, 1.0)
 
 
-def _hier_progress(progress, m: int, scene: Scene) -> None:
+def _hier_progress(progress, m: int, scene: Scene, transport: str = "hierarchical") -> None:
     """Shares of a hierarchical bake's progress by the expected time of its stages (the
     nominal layout gave the gather a tenth of the fraction where it took two thirds of the
     time, and the ETA at a third of truck_town's bake said half of what was left)."""
     texels = float(sum(int(o.resolution[0]) * int(o.resolution[1])
                        for o in scene.objects if o.bake))
-    links = HIER_LINK_SECONDS * m
+    links = (HIER_LINK_SECONDS if transport == "hierarchical" else RAY_LINK_SECONDS) * m
     texel = HIER_TEXEL_SECONDS * texels
     gather = HIER_GATHER_SECONDS * texels
     # (the patch stage is done: its 0.05 stays; the texel stages outside the gather split
@@ -1891,7 +1909,9 @@ def _solve(scene, settings, geo, albedo, emission, report, x0=None, check=None):
     patches = geo.patches
     rho = _patch_albedo(scene, patches, albedo)
     E = np.pi * emission[patches.tri]
-    E_total = E.copy()
+    # the ray transport takes the emitters' light on the patches from their own gather
+    # (geo.emitter_light) and solves for the reflected radiosity alone
+    E_total = E.copy() if geo.emitter_light is None else rho * geo.emitter_light
     if len(scene.lights):
         E_total += rho * (geo.light_patch.T @ scene.lights.color)
     world = np.clip(np.nan_to_num(scene.world_color), 0.0, None)
@@ -1922,6 +1942,8 @@ def _solve(scene, settings, geo, albedo, emission, report, x0=None, check=None):
             f"solver stopped at {sol.iterations} iterations with residual {sol.residual:.2e}"
         )
     report.energy = energy_balance(geo.F, geo.area, rho_solve, E_total, sol.radiosity)
+    if geo.emitter_light is not None:
+        return sol.radiosity + E, rho, E
     return sol.radiosity, rho, E
 
 

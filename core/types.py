@@ -420,12 +420,14 @@ class BakeSettings:
     memory_budget : int
         Bytes the patch interactions may use: the dense form factors, or the hierarchical
         solver's links. 0 (the default): half of the memory free when the bake starts.
-    solver : {"auto", "dense", "hierarchical"}
+    solver : {"auto", "dense", "hierarchical", "rays"}
         How patches interact. ``dense``: every pair's form factor (N^2 memory, exact to the
         rays). ``hierarchical``: links between clusters of patches refined by their estimated
-        B x F error (:mod:`core.hr`; memory and time about N log N) and the texel gather
-        through the cluster tree. ``auto``: dense up to ``hierarchy_patches`` patches while
-        the dense matrix fits the budget, hierarchical beyond.
+        B x F error (:mod:`core.hr`; memory and time about N log N). ``rays``: each patch's
+        stratified rays into the others (:mod:`core.ray_transport`; memory and time about N).
+        Both of the latter gather the texels' indirect light by rays into the solved patches
+        (:mod:`core.final_gather`). ``auto``: dense up to ``hierarchy_patches`` patches while
+        the dense matrix fits the budget, ``bake.LARGE_SOLVER`` beyond.
     hierarchy_patches : int
         Patch count above which ``auto`` chooses the hierarchical solver.
     link_eps : float

@@ -242,12 +242,13 @@ def test_link_budget_is_respected_and_reported():
         assert o.stats["error_bound"] <= o.stats["eps"] * (1 + 1e-9)
 
 
-def test_auto_chooses_the_hierarchy_above_the_patch_threshold_and_refuses_below_its_nodes():
+def test_auto_chooses_the_large_solver_above_the_patch_threshold_and_refuses_below_its_nodes():
     scene = cornell_scene(n=2, res=8)
     small = bake(scene, preset("draft", hierarchy_patches=10**6))
     assert small.report.memory["solver"] == "dense" and not small.report.hierarchy
     big = bake(scene, preset("draft", hierarchy_patches=10))
-    assert big.report.memory["solver"] == "hierarchical" and big.report.hierarchy["node_links"]
+    assert big.report.memory["solver"] == bake_module.LARGE_SOLVER == "rays"
+    assert big.report.hierarchy["entries"] > 0
     with pytest.raises(MemoryBudgetError, match="hierarchical solver.*budget"):
         bake(scene, preset("draft", solver="hierarchical", memory_budget=10_000))
 
@@ -389,7 +390,9 @@ def test_hierarchical_bake_progress_moves_inside_links_and_texel_gather(monkeypa
     assert len({f for f in links if f < layout.map(0.45)}) > 5  # the first refinement
     texels = sorted({f for s, f in rec.seen if s == "texels"})
     lo, hi = layout.map(0.8), layout.map(0.9)
-    assert hi - lo > 0.1  # the gather's share is its expected time's, not a nominal tenth
+    # the gather's share is its expected time's (0.05 here since the final gather), not the
+    # nominal tenth
+    assert 0.03 < hi - lo < 0.08
     assert len([f for f in texels if lo <= f < hi]) > 1  # inside the hierarchical gather
 
 

@@ -67,3 +67,25 @@ def test_cornell_box_with_the_ray_transport_within_a_percent_of_dense():
         assert abs(b.mean() / a.mean() - 1) < 0.02, (scene.objects[oi].name,
                                                      b.mean() / a.mean())
     assert abs(tot_b / tot_a - 1) < 0.01
+
+
+def test_ray_bake_progress_moves_inside_the_transport_and_the_texel_gather(monkeypatch):
+    from radiosity_baker.core import bake as bake_module
+    from radiosity_baker.core import ray_transport
+    from radiosity_baker.core.types import Progress, Remapped
+
+    from .scenes import RecordProgress
+
+    monkeypatch.setattr(ray_transport, "POINT_CHUNK", 64)
+    scene = cornell_scene(n=2)
+    rec = RecordProgress()
+    res = bake(scene, preset("draft", solver="rays"), rec)
+    fr = [f for _, f in rec.seen]
+    assert np.all(np.diff(fr) >= 0) and fr[-1] == pytest.approx(1.0)
+    layout = Remapped(Progress())
+    bake_module._hier_progress(layout, res.report.patches, scene, "rays")
+    links = {f for s, f in rec.seen if s == "links"}
+    assert len({f for f in links if f < layout.map(0.45)}) > 5
+    texels = sorted({f for s, f in rec.seen if s == "texels"})
+    lo, hi = layout.map(0.8), layout.map(0.9)
+    assert len([f for f in texels if lo <= f < hi]) > 1  # inside the final gather

@@ -380,7 +380,8 @@ class BakeSettings:
     sky_rays : int
         Stratified rays per texel (one pattern in every texel's normal frame, so it varies
         smoothly) whose share that hits nothing is the texel's view of the world (only with a
-        world colour).
+        world colour). The hierarchical and ray transports' final gather takes the texels'
+        bounce light from the same rays, world or not (:mod:`core.final_gather`).
     interpolate_tolerance : float
         Indirect light is gathered exactly on a lattice of every ``2**interpolate_levels``-th
         texel and filled in between by cubic interpolation (same island, facets within 8
@@ -436,9 +437,6 @@ class BakeSettings:
         receiver in a closed room of albedo 0.5; each patch's share is scaled by how much of
         its light's error comes back to the texels (``hr.link_allowance``: 0.02x in a closed
         room of albedo near 1, up to 10x on open ground).
-    gather_eps : float
-        Hierarchical texel gather: a cluster of the cut may contribute at most this share of
-        the point's gathered light as estimated error.
     seed : int
         Seed of every random stream of the bake.
     threads : int
@@ -473,7 +471,6 @@ class BakeSettings:
     solver: str = "auto"
     hierarchy_patches: int = 12_000
     link_eps: float = 0.005
-    gather_eps: float = 0.03
     seed: int = 0
     threads: int = 2
     preset: str = "default"
@@ -512,10 +509,6 @@ _PRESETS = {
         refine_levels=8,
         sky_rays=1024,
         interpolate_tolerance=0.0,
-        # (the hierarchical texel gather's cut: on the benchmark Cornell box at this preset
-        # 1.32 % -> 1.21 % RMSE against Cycles for 4 % more time; link_eps 0.00125 on top
-        # gave 1.18 %, 0.0005 no more)
-        gather_eps=0.0075,
     ),
 }
 

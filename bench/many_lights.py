@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python bench/many_lights.py [--panels 2 5 10] [--triangles 12000]
-        [--texels-per-meter 12] [--preset default] [--solver hierarchical]
+        [--texels-per-meter 12] [--preset default] [--solver auto]
         [--save DIR] [--compare DIR] [--code DIR ...] [--out bench/out/many_lights]
 
 The hall of ``bench/hall.py`` with the same boxes (``--triangles``) under a ``p x p`` grid of
@@ -86,7 +86,7 @@ def main(argv=None) -> int:
     ap.add_argument("--triangles", type=int, default=12000)
     ap.add_argument("--texels-per-meter", type=float, default=12.0)
     ap.add_argument("--preset", default="default")
-    ap.add_argument("--solver", default="hierarchical")
+    ap.add_argument("--solver", default="auto")
     ap.add_argument("--save", default="")
     ap.add_argument("--compare", default="")
     ap.add_argument("--label", default="")

@@ -1302,7 +1302,7 @@ def geometry(
             rays_before = gatherer.rays_cast
             F, open_share = ray_operator(gatherer, ev_pts, ev_nrm, ev_owner, ev_w, area, offset,
                                          PATCH_GATHER_RAYS, rng,
-                                         check=Span(progress, "links", 0.05, 0.45))
+                                         check=Span(progress, "links", 0.05, 0.35))
             report.rays["links"] = int(gatherer.rays_cast - rays_before)
             report.hierarchy.update(entries=int(F.K.nnz))
         if n_groups:
@@ -1314,7 +1314,8 @@ def geometry(
                 rays_before = tracer.rays_cast
                 H, _ = gather_irradiance(ev_pts, ev_nrm, patches.corners[emitters], src_direct,
                                          tracer, offset, settings.patch_light_rays, rng,
-                                         near=DIRECT_NEAR)
+                                         near=DIRECT_NEAR,
+                                         check=Span(progress, "links", 0.35, 0.45))
                 unit = row_sums(ev_owner, H / np.maximum(lum, 1e-300)[None, :] * ev_w[:, None], m)
                 emitter_light = unit @ (np.pi * emission[emitter_tri])
                 report.rays["emitters_patches"] = int(tracer.rays_cast - rays_before)
@@ -1716,7 +1717,7 @@ def geometry(
     del objs
     if hier_in:
         with _stage(report, "indirect"):
-            # the texel gather through the cluster tree, for all objects' texels in one
+            # the final gather into the solved patches, for all objects' texels in one
             # adaptive evaluation: few, large calls (a scene of a thousand small objects
             # would otherwise pay each call's fixed cost many times)
             per_object = _hier_indirect(hier_in, gatherer, src, offset, settings, report,

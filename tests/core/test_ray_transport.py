@@ -50,8 +50,10 @@ def test_furnace_with_the_ray_transport_reaches_le_over_one_minus_rho(rho):
     scene = _scene(faces, [[rho] * 3] * 6, [[1.0] * 3] * 6, [True] * 6, res=16)
     result = bake(scene, preset("draft", patch_size=0.125, solver="rays"))
     assert result.report.memory["solver"] == "rays"
+    # every row of the balanced operator is 1 in a closed room: measured +0.008 % (rho 0.5)
+    # and +0.014 % (0.9), the solver's tolerance (1.1 % at 0.9 before the balancing)
     for oi in range(6):
-        np.testing.assert_allclose(_mean_covered(result.images[oi]), 1 / (1 - rho), rtol=0.01)
+        np.testing.assert_allclose(_mean_covered(result.images[oi]), 1 / (1 - rho), rtol=1e-3)
 
 
 def test_cornell_box_with_the_ray_transport_within_a_percent_of_dense():

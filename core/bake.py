@@ -1568,10 +1568,8 @@ def geometry(
             o.plan = plan = []
             if hier:
                 o.exact = o.record = o.open_sky = None
-                texel = np.sqrt(triangle_areas_normals(scene.triangles[o.tris])[0].sum()
-                                / max(1, w * h))
                 hier_in.append((o.oi, pts[visible], nrm[visible], samples.xy[visible],
-                                o.island[visible], moved[visible], texel,
+                                o.island[visible], moved[visible],
                                 o.gnrm[visible], direct_lum(o)[visible]))
                 continue
             ind_seed = int(rng.integers(1 << 62))
@@ -1781,8 +1779,8 @@ def _hier_indirect(objects, gatherer, src, offset, settings, report, check, with
     """The hierarchical bake's texel gather (the final gather, :mod:`core.final_gather`) of
     every object at once.
 
-    ``objects``: ``(oi, points, normals, xy, island, moved, texel, geometric normals,
-    direct light)`` of each object's visible samples (the direct light from emitters and
+    ``objects``: ``(oi, points, normals, xy, island, moved, geometric normals, direct
+    light)`` of each object's visible samples (the direct light from emitters and
     lights summed over the channels: the ``base`` the adaptive fill's tolerance is relative
     to). Their texels are laid side by side in one texel plane (islands numbered apart) for
     one :func:`adaptive_evaluate`, so each lattice level is one call over all objects. The
@@ -1793,8 +1791,8 @@ def _hier_indirect(objects, gatherer, src, offset, settings, report, check, with
     start = np.concatenate([[0], np.cumsum(sizes)])
     pts = np.concatenate([o[1] for o in objects])
     nrm = np.concatenate([o[2] for o in objects])
-    gnrm = np.concatenate([o[7] for o in objects])
-    direct = np.concatenate([o[8] for o in objects])
+    gnrm = np.concatenate([o[6] for o in objects])
+    direct = np.concatenate([o[7] for o in objects])
     shift_x, shift_label, xy, label = 0, 0, [], []
     for o in objects:
         xy.append(o[3] + np.array([shift_x, 0]))

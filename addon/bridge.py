@@ -1238,7 +1238,7 @@ def is_linked(obj) -> bool:
 
 
 def read_scene(
-    depsgraph, bake_objects=None, props=None, sizing=None
+    depsgraph, bake_objects=None, props=None, sizing=None, threads: int = 1
 ) -> tuple[Scene, ReadInfo]:
     """Read the evaluated depsgraph into a :class:`Scene`.
 
@@ -1260,6 +1260,8 @@ def read_scene(
         Default: :func:`default_bake_objects` of the depsgraph's view layer.
     props : scene.radiosity, optional
         Resolution settings; default the depsgraph scene's ``radiosity``.
+    threads : int
+        Blocks of texture lookups evaluated at once (the triangles' mean albedo).
     sizing : LightmapSizing, optional
         Texel density and cap of the objects sized by area (:func:`lightmap_sizing`);
         default ``props.texels_per_meter`` and no cap.
@@ -1491,11 +1493,11 @@ def read_scene(
             srgb=np.array([_is_srgb_bytes(r.image) for r in texture_refs], dtype=bool),
         )
         # code that ignores the textures still gets each triangle's mean colour
-        albedo = triangle_mean(textures, fallback=albedo)
+        albedo = triangle_mean(textures, fallback=albedo, threads=threads)
         passed = np.clip(triangle_mean(
             dataclasses.replace(textures, tri_offset=passed,
                                 tri_scale=np.concatenate(pass_scale_parts)),
-            fallback=passed), 0.0, 1.0)
+            fallback=passed, threads=threads), 0.0, 1.0)
     scene = Scene(
         triangles=np.concatenate(tri_parts),
         albedo=albedo,

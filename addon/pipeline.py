@@ -153,7 +153,8 @@ def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = N
             check=None if step is None else (lambda f: step(0.5 * f)))
         depsgraph.update()
         t1 = time.perf_counter()
-        prep.scene, prep.info = bridge.read_scene(depsgraph, objects, props, prep.sizing)
+        prep.scene, prep.info = bridge.read_scene(depsgraph, objects, props, prep.sizing,
+                                                  threads=settings.threads)
         if step is not None:
             step(1.0)
         if bridge.output_options(props)["atlas"]:

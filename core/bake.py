@@ -16,16 +16,18 @@ from .dilate import dilate
 from .final_gather import RayGatherer
 from .formfactor import patch_factor_matrix, visibility_matrix
 from .gather import (
+    far_from_sources,
     gather_irradiance,
     point_in_triangles,
     r2_sequence,
     regather,
     row_sums,
 )
-from .hidden import backface_fraction, hidden_samples, tangent_frame
+from .hidden import backface_fraction, hemisphere_shares, hidden_samples, tangent_frame
 from .hierarchy import build_tree
 from .hr import LinkSettings, build_operator, h_reference, link_allowance
 from .lights import area_light_triangles, light_irradiance, terminator_lift
+from .parallel import block_rngs, ordered_map, progress_parts
 from .patches import (
     THREE_POINT_RULE,
     make_patches,
@@ -65,7 +67,8 @@ DIRECT_NEAR = 3.0  # emitters closer than this many sizes get the exact contour 
 REFINE_PROBES = 12  # points per patch at which the refinement looks for varying direct light
 # sky rays per probe point: the probes look for a spread of ``refine_spread`` (50 %),
 # which 16 stratified rays resolve (their pattern is the same at every point: smooth, not
-# noisy); the sky of the patches themselves takes PATCH_SKY_RAYS, the texels' ``sky_rays``
+# noisy); the sky of the patches themselves takes PATCH_SKY_RAYS, the texels' ``sky_rays``.
+# The same rays are the hidden rule's hemisphere test at the probes (hemisphere_shares)
 REFINE_SKY_RAYS = 16
 # sky rays per centre point of a patch (its own open share; the texels take ``sky_rays``):
 # 64 stratified rays are 2.4 % RMSE on truck_town, and a patch's light is averaged again by
@@ -96,7 +99,7 @@ LOOK_LEVELS = 6  # refinement levels past the preset's for patches with look pro
 # patches a refinement level may split at least, whatever refine_budget allows (a small scene
 # of a few large patches follows a shadow edge down like a large one)
 REFINE_BUDGET_MIN = 256
-PROBE_BLOCK = 16384  # patches probed at once by the refinement (progress between blocks)
+PROBE_BLOCK = 2048  # patches probed per block (settings.threads blocks at once)
 # hierarchical links: nodes of at most this many texels of the finest lightmap are not split
 # (Hanrahan's A_eps; the texel gather takes every texel's light from the patches itself)
 LINK_MIN_TEXELS = 1.0
@@ -104,6 +107,8 @@ HIDDEN_PROBES = 16  # probe points of patches with a hidden rule point
 SHAFT_LEAF = 16  # texels per shaft-culling cluster
 HIDDEN_FILL = 12  # extra dilation rings that fill hidden texels from visible neighbours
 TEXEL_BATCH = 1 << 17  # texel points per batched ray-casting call at most (its temporaries)
+CAST_BLOCK = 1 << 15  # texel points per block of a batch (settings.threads blocks at once)
+HIDDEN_BATCH = 1 << 15  # texel points per block of the hidden test (settings.threads at once)
 # texel samples pulled inside their triangle (_pull_inside) by at most this many texels are
 # interpolated like those at their texel's centre (the indirect light hardly varies over it;
 # truck_town's terrain, triangles of a texel or less with creases between, pulled most of its
@@ -114,6 +119,10 @@ FILL_SHIFT = 0.5
 # of ``direct_rays`` to the emitters; sharing out their strata, the texel's 8 cast twice the
 # centre's
 FOOTPRINT_RAY_SHARE = 0.25
+# filter points of a texel whose emitters all lie farther than this many footprint radii
+# take the texel centre's unoccluded factors (gather's ``shared``): the factors' mean over
+# the footprint then differs from the centre's by about (1 / ratio)^2 / 3
+FOOTPRINT_SHARE_RATIO = 8.0
 BYTES_PER_PAIR = 8 + 4 + 8 + 8  # F, V, A*F (solver), one temporary
 # hierarchical solver, per patch: 2 tree nodes (ranges, centre, radius, tables, 6 sigma
 # points, bounding box), the 7-channel basis and the push-pull temporaries of 4 channels,
@@ -245,13 +254,16 @@ def _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings, rn
             qp, qn, lights, tracer, offset, 4.0 * diag, settings.patch_light_rays, rng
         )
         H += h
-    if (world > 0).any():
-        # the sky each point sees (any face blocks it), by the same stratified rays
-        covered = backface_fraction(qp, qn, tracer, offset, REFINE_SKY_RAYS,
-                                    any_face=True)
-        H += np.pi * world[None, :] * (1.0 - covered)[:, None]
-    if settings.fix_hidden:
-        H[hidden_samples(qp, qn, tracer, offset, HIDDEN_REACH * diag)] = 0.0
+    sky = (world > 0).any()
+    if sky or settings.fix_hidden:
+        # the sky each point sees (any face blocks it) and the hidden rule's hemisphere test
+        # (back faces), from the same stratified rays
+        covered, back = hemisphere_shares(qp, qn, tracer, offset, REFINE_SKY_RAYS)
+        if sky:
+            H += np.pi * world[None, :] * (1.0 - covered)[:, None]
+        if settings.fix_hidden:
+            H[hidden_samples(qp, qn, tracer, offset, HIDDEN_REACH * diag,
+                             back_share=back)] = 0.0
     return H.sum(axis=1)
 
 
@@ -354,21 +366,28 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
     spread, mean = np.zeros(m), np.zeros(m)
     grid_lo, grid_hi = np.zeros(m), np.zeros(m)
     total, done, brightest = float(q.sum()), 0.0, 0.0
+    # patches probed at ``qb`` points, in blocks of about PROBE_BLOCK x REFINE_PROBES points,
+    # each with its own random stream, settings.threads blocks at a time
+    blocks = []
     for qb in np.unique(q):
-        # patches probed at ``qb`` points, in blocks of about PROBE_BLOCK x REFINE_PROBES points
         rows = np.flatnonzero(q == qb)
         step = max(PROBE_BLOCK * REFINE_PROBES // int(qb), 1)
-        for b0 in range(0, len(rows), step):
-            sel = rows[b0 : b0 + step]
-            lum = _probe_light(patches, cand[sel], lights, world, tracer, offset, diag,
-                               settings, rng, q=int(qb))
-            spread[sel] = lum.max(axis=1) - lum.min(axis=1)
-            grid_lo[sel], grid_hi[sel] = lum.min(axis=1), lum.max(axis=1)
-            mean[sel] = lum.mean(axis=1)
-            brightest = max(brightest, float(lum.max(initial=0.0)))
-            done += len(sel) * float(qb)
-            if check is not None:
-                check(done / total)
+        blocks += [(int(qb), rows[b0 : b0 + step]) for b0 in range(0, len(rows), step)]
+
+    def probe(job):
+        (qb, sel), block_rng = job
+        return sel, qb, _probe_light(patches, cand[sel], lights, world, tracer, offset, diag,
+                                     settings, block_rng, q=qb)
+
+    jobs = zip(blocks, block_rngs(rng, len(blocks)), strict=True)
+    for sel, qb, lum in ordered_map(probe, jobs, settings.threads):
+        spread[sel] = lum.max(axis=1) - lum.min(axis=1)
+        grid_lo[sel], grid_hi[sel] = lum.min(axis=1), lum.max(axis=1)
+        mean[sel] = lum.mean(axis=1)
+        brightest = max(brightest, float(lum.max(initial=0.0)))
+        done += len(sel) * float(qb)
+        if check is not None:
+            check(done / total)
     if looks is not None and len(looks[1]):
         pts, owner = looks
         row = np.full(m_all, -1, dtype=np.int64)
@@ -1411,9 +1430,9 @@ def geometry(
         A = make_clusters(points + offset * normals, normals, planes[tri_index], leaf=SHAFT_LEAF)
         return A, occluders, settings.tolerances.weld * diag
 
-    def tally(stats, key):
-        sk = report.skipped
-        sk[key] = sk.get(key, 0) + int(stats.get("clear_points", stats.get("clear", 0)))
+    def cleared(stats, key):
+        # the report's increment for the points shaft culling proved clear
+        return ("skipped", key, int(stats.get("clear_points", stats.get("clear", 0))))
 
     baked = [i for i, o in enumerate(scene.objects) if o.bake]
     src = reflected
@@ -1482,33 +1501,47 @@ def geometry(
         light_caps = _light_caps(scene.lights, weld, n_occ)
 
     def cast(points, normals, tris, run_start, caps, span, call):
-        """``call(sel, shafts, check)`` for each batch of the objects' ``points`` (object i
-        owns ``points[run_start[i]:run_start[i + 1]]``), with the batch's shaft clusters and
-        its part of ``span`` (the batch's share of the points)."""
+        """``call(sel, shafts, rng, check)`` for each block of the objects' ``points`` (object
+        i owns ``points[run_start[i]:run_start[i + 1]]``), with the block's shaft clusters,
+        its own random stream and its part of ``span``; settings.threads blocks at once.
+        A call writes its own rows and returns the report's increments
+        ``[(attribute, key, n)]``, added here in the blocks' order."""
         n_obj = len(run_start) - 1
         clusters = np.zeros(n_obj, dtype=np.int64)
         if caps is not None:
             owner = np.repeat(np.arange(n_obj), np.diff(run_start))
             clusters = _object_clusters(planes[tris], owner, n_obj, SHAFT_LEAF)
-        runs = _batches(np.diff(run_start), clusters, caps)
-        total, done = max(int(run_start[-1]), 1), 0
-        for items, cull in runs:
+        blocks = []
+        # (a texel's footprint points stay in one block, which shares out their strata)
+        size = CAST_BLOCK - CAST_BLOCK % len(FOOTPRINT_OFFSETS)
+        for items, cull in _batches(np.diff(run_start), clusters, caps):
             sel = np.concatenate([np.arange(run_start[i], run_start[i + 1]) for i in items])
-            check = span.part(done / total, (done + len(sel)) / total)
-            done += len(sel)
-            call(sel, shafts(points[sel], normals[sel], tris[sel]) if cull else None, check)
+            # (a part of a culled batch has at most its clusters: still culled)
+            blocks += [(sel[b : b + size], cull) for b in range(0, len(sel), size)]
+        parts = progress_parts(span, [len(b[0]) for b in blocks])
+
+        def run(job):
+            i, (sel, cull), block_rng = job
+            sh = shafts(points[sel], normals[sel], tris[sel]) if cull else None
+            return call(sel, sh, block_rng, parts[i])
+
+        jobs = zip(range(len(blocks)), blocks, block_rngs(rng, len(blocks)), strict=True)
+        for increments in ordered_map(run, jobs, settings.threads):
+            for attr, key, n in increments:
+                counts = getattr(report, attr)
+                counts[key] = counts.get(key, 0) + int(n)
 
     # (2) the direct light, hidden texels and lights of every object's texels
     H_all = np.zeros((len(all_pts), n_groups))
     with _stage(report, "direct"):
-        def direct_call(sel, sh, check):
+        def direct_call(sel, sh, block_rng, check):
             H, stats = gather_irradiance(
                 all_pts[sel], all_nrm[sel], patches.corners[emitters], src_direct, tracer,
-                offset, settings.direct_rays, rng, near=DIRECT_NEAR, shafts=sh, check=check,
+                offset, settings.direct_rays, block_rng, near=DIRECT_NEAR, shafts=sh,
+                check=check,
             )
             H_all[sel] = H / np.maximum(lum, 1e-300)[None, :]
-            report.rays["direct"] += stats["rays"]
-            tally(stats, "texels_emitters_clear")
+            return [("rays", "direct", stats["rays"]), cleared(stats, "texels_emitters_clear")]
 
         cast(all_pts, all_nrm, all_tri, start, direct_cap, texel_span["direct"], direct_call)
     hidden_all = np.zeros(len(all_pts), dtype=bool)
@@ -1516,27 +1549,28 @@ def geometry(
         with _stage(report, "hidden_texels"):
             # texels inside other geometry are never seen: they are filled from their
             # visible neighbours, so their indirect light is not gathered
-            for a in range(0, len(all_pts), TEXEL_BATCH):
-                sl = slice(a, a + TEXEL_BATCH)
+            def hidden_block(a):
+                sl = slice(a, a + HIDDEN_BATCH)
                 hidden_all[sl] = hidden_samples(all_pts[sl], all_gnrm[sl], tracer, offset,
                                                 HIDDEN_REACH * diag)
-                texel_span["hidden"]((a + TEXEL_BATCH) / len(all_pts))
+                return a
+
+            for a in ordered_map(hidden_block, range(0, len(all_pts), HIDDEN_BATCH),
+                                 settings.threads):
+                texel_span["hidden"]((a + HIDDEN_BATCH) / len(all_pts))
     unit_all = np.zeros((len(scene.lights), len(all_pts)))
     with _stage(report, "lights"):
-        def lights_call(sel, sh, check):
+        def lights_call(sel, sh, block_rng, check):
             unit, stats = light_irradiance(
                 all_pts[sel], all_nrm[sel], scene.lights, tracer, offset, 4.0 * diag,
-                settings.direct_rays, rng, per_light=True, shafts=sh,
+                settings.direct_rays, block_rng, per_light=True, shafts=sh,
                 geometric=all_gnrm[sel], lift=None if all_lift is None else all_lift[sel],
                 terminator=tri_terminator[all_tri[sel]],
             )
             unit_all[:, sel] = unit
-            report.rays["lights"] += stats["rays"]
-            tally(stats, "texel_lights_clear")
-            report.skipped["texel_lights_unreachable"] = (
-                report.skipped.get("texel_lights_unreachable", 0) + stats["skipped"]
-            )
             check(1.0)
+            return [("rays", "lights", stats["rays"]), cleared(stats, "texel_lights_clear"),
+                    ("skipped", "texel_lights_unreachable", stats["skipped"])]
 
         cast(all_pts, all_nrm, all_tri, start, light_caps, texel_span["lights"], lights_call)
     for i, o in enumerate(objs):
@@ -1625,7 +1659,7 @@ def geometry(
                 report.texels["footprint"] = report.texels.get("footprint", 0) + int(flag.sum())
                 if not len(sub_parent):
                     sub.append((np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64),
-                                np.zeros((0, 3))))
+                                np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3))))
                     continue
                 sb = _footprint_bary(
                     samples.xy[flag], scene.uvs[tri[flag]], o.w, o.h, edge_open[tri[flag]]
@@ -1637,7 +1671,8 @@ def geometry(
                 )
                 st_ = tri[sub_parent]
                 sub.append((np.einsum("sb,sbx->sx", sb, scene.triangles[st_]),
-                            shading_normals(scene, st_, sb, tri_normal[st_]), st_, sb))
+                            shading_normals(scene, st_, sb, tri_normal[st_]), st_, sb,
+                            o.pts[flag], o.nrm[flag]))
             # (4) their direct light and lights, all objects' footprint points at once
             sub_start = np.concatenate([[0], np.cumsum([len(s[0]) for s in sub])]).astype(
                 np.int64)
@@ -1650,32 +1685,41 @@ def geometry(
                 sub_direct = np.zeros((len(sp), n_groups))
                 footprint_rays = max(4, int(np.ceil(settings.direct_rays
                                                     * FOOTPRINT_RAY_SHARE)))
+                # the filter points of texels far from every emitter (FOOTPRINT_SHARE_RATIO
+                # footprints) take their centre's unoccluded factors: one row per texel
+                centres = np.concatenate([s_[4] for s_ in sub])
+                centre_n = np.concatenate([s_[5] for s_ in sub])
+                reach = np.linalg.norm(sp.reshape(-1, k_sub, 3) - centres[:, None, :],
+                                       axis=2).max(axis=1)
+                far = far_from_sources(centres, reach, patches.corners[emitters],
+                                       FOOTPRINT_SHARE_RATIO)
+                share_index = np.repeat(np.where(far, np.arange(len(centres)), -1), k_sub)
                 sub_lights = np.zeros((len(scene.lights), len(sp)))
 
-                def sub_direct_call(sel, sh, check):
+                def sub_direct_call(sel, sh, block_rng, check):
                     # (a texel's filter points share out their strata: together they cast
                     # FOOTPRINT_RAY_SHARE x their count times the centre's rays)
                     H, st = gather_irradiance(
                         sp[sel], sn[sel], patches.corners[emitters], src_direct, tracer,
-                        offset, footprint_rays, rng, near=DIRECT_NEAR, shafts=sh,
+                        offset, footprint_rays, block_rng, near=DIRECT_NEAR, shafts=sh,
                         check=check, phase=(sel % k_sub, k_sub),
+                        shared=(share_index[sel], centres, centre_n),
                     )
                     sub_direct[sel] = H / np.maximum(lum, 1e-300)[None, :]
-                    report.rays["direct"] += st["rays"]
-                    tally(st, "texels_emitters_clear")
+                    return [("rays", "direct", st["rays"]),
+                            cleared(st, "texels_emitters_clear")]
 
-                def sub_lights_call(sel, sh, check):
+                def sub_lights_call(sel, sh, block_rng, check):
                     unit, st = light_irradiance(
                         sp[sel], sn[sel], scene.lights, tracer, offset, 4.0 * diag,
-                        settings.direct_rays, rng, per_light=True, shafts=sh,
+                        settings.direct_rays, block_rng, per_light=True, shafts=sh,
                         geometric=tri_normal[s_tri[sel]],
                         lift=None if s_lift is None else s_lift[sel],
                         terminator=tri_terminator[s_tri[sel]],
                     )
                     sub_lights[:, sel] = unit
-                    report.rays["lights"] += st["rays"]
-                    tally(st, "texel_lights_clear")
                     check(1.0)
+                    return [("rays", "lights", st["rays"]), cleared(st, "texel_lights_clear")]
 
                 cast(sp, sn, s_tri, sub_start, direct_cap, texel_span["footprint_direct"],
                      sub_direct_call)
@@ -2013,7 +2057,7 @@ def shade(
                     # texel's centre as in Cycles (not the sample pulled inside for the light)
                     alb = np.clip(
                         texel_mean(scene.textures, tri, samples.bary, scene.uvs[tri], (w, h),
-                                   albedo),
+                                   albedo, threads=settings.threads),
                         0.0,
                         ALBEDO_MAX,
                     )

@@ -28,12 +28,13 @@ from __future__ import annotations
 import numpy as np
 
 from .hidden import hemisphere_directions
+from .parallel import ordered_map
 from .rays import make_tracer
 
 __all__ = ["RayGatherer"]
 
 # rays traced at a time (directions, hits and looked-up radiosities: about 100 bytes a ray)
-RAY_CHUNK = 1 << 21
+RAY_CHUNK = 1 << 20
 
 
 class RayGatherer:
@@ -59,6 +60,7 @@ class RayGatherer:
         fc = corners[self.front_ids]
         self.front_normals = np.cross(fc[:, 1] - fc[:, 0], fc[:, 2] - fc[:, 0])
         self.two_sided = np.asarray(two_sided, dtype=bool)[self.front_ids]
+        self.threads = max(1, int(threads))
         self.front = make_tracer(fc, backend=backend, threads=threads)
         self.backs = (make_tracer(corners[self.back_ids], backend=backend, threads=threads)
                       if len(self.back_ids) else None)
@@ -78,11 +80,16 @@ class RayGatherer:
         s, c = len(points), src.shape[1]
         H, open_ = np.zeros((s, c)), np.zeros(s)
         per = max(1, RAY_CHUNK // max(rays, 1))
-        for a in range(0, s, per):
+
+        def chunk(a):
             patch, miss = self.hits(points[a : a + per], normals[a : a + per], offset, rays)
             value = np.where((patch >= 0)[..., None], src[np.maximum(patch, 0)], 0.0)
             H[a : a + per] = value.mean(axis=1)
             open_[a : a + per] = miss.mean(axis=1)
+            return a
+
+        # (chunks write disjoint rows; settings.threads of them at once)
+        for a in ordered_map(chunk, range(0, s, per), self.threads):
             if check is not None:
                 check(min(1.0, (a + per) / max(s, 1)))
         return H, open_

@@ -5,6 +5,7 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .formfactor import point_triangle_factor
 from .patches import THREE_POINT_RULE
@@ -166,6 +167,7 @@ def gather_irradiance(
     shafts: tuple | None = None,
     check=None,
     phase: tuple | None = None,
+    shared: tuple | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Irradiance ``H(x) = sum_j F(x -> j) V(x, j) W_j`` at surface points, with shadows.
 
@@ -219,6 +221,13 @@ def gather_irradiance(
         The points are the K filter points of texels, point ``i`` at phase ``ph[i]`` of its
         texel: a texel's points share out their strata (:func:`_visibility_pass`), so that
         ``rays`` per point give the texel K times as many.
+    shared : ((s,) int, (t, 3) float, (t, 3) float), optional
+        ``(index, centres, centre_normals)``: point ``i`` with ``index[i] >= 0`` takes the
+        unoccluded factors of the point ``centres[index[i]]`` (normal
+        ``centre_normals[index[i]]``) instead of its own, for sampling and for the unoccluded
+        term alike; its rays still start at the point. The filter points of a texel far from
+        every source (relative to the footprint) share its centre's factors: they vary by
+        the footprint's second order there, and what the filter integrates is visibility.
 
     Returns
     -------
@@ -271,7 +280,17 @@ def gather_irradiance(
 
     def factors(start):
         sl = slice(start, min(s, start + per_chunk))
-        return _unoccluded_factors(points[sl], normals[sl], src, near, origin)
+        if shared is None:
+            return _unoccluded_factors(points[sl], normals[sl], src, near, origin)
+        index = np.asarray(shared[0][sl], dtype=np.int64)
+        own = index < 0
+        F = np.empty((len(index), e))
+        if own.any():
+            F[own] = _unoccluded_factors(points[sl][own], normals[sl][own], src, near, origin)
+        if not own.all():
+            u, inv = np.unique(index[~own], return_inverse=True)
+            F[~own] = _unoccluded_factors(shared[1][u], shared[2][u], src, near, origin)[inv]
+        return F
 
     # the factors of the next chunk are computed on a worker thread (numpy releases the GIL)
     # while this thread traces the current chunk's shadow rays
@@ -309,6 +328,41 @@ def gather_irradiance(
     if stats["weight"] > 0:
         stats["clear_share"] = stats["clear_weight"] / stats["weight"]
     return H, stats
+
+
+def far_from_sources(points: np.ndarray, reach: np.ndarray, corners: np.ndarray,
+                     ratio: float) -> np.ndarray:
+    """(s,) bool: the points farther than ``ratio`` times their ``reach`` from every point of
+    every source (each source's centroid farther than that plus the source's radius about
+    it); True for all when there is no source.
+
+    Parameters
+    ----------
+    points : (s, 3) float
+    reach : (s,) float
+    corners : (e, 3, 3) float
+        The sources.
+    ratio : float
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    out = np.ones(len(points), dtype=bool)
+    if len(corners) == 0 or len(points) == 0:
+        return out
+    corners = np.asarray(corners, dtype=np.float64).reshape(-1, 3, 3)
+    centroid = corners.mean(axis=1)
+    radius = np.linalg.norm(corners - centroid[:, None, :], axis=2).max(axis=1)  # (e,)
+    bound = ratio * np.asarray(reach, dtype=np.float64).reshape(-1)
+    # candidates: a centroid within the bound plus the largest radius; then the exact test
+    # against each source's own radius, a block of candidates at a time
+    near = np.asarray(cKDTree(centroid).query_ball_point(points, bound + radius.max(),
+                                                         return_length=True)) > 0
+    cand = np.flatnonzero(near)
+    step = max(1, (1 << 22) // len(corners))
+    for a in range(0, len(cand), step):
+        c = cand[a : a + step]
+        d = np.linalg.norm(points[c, None, :] - centroid[None, :, :], axis=2) - radius[None, :]
+        out[c] = (d > bound[c, None]).all(axis=1)
+    return out
 
 
 def source_shafts(shafts, corners, normals, offset, rays: int, leaf: int = 8):

@@ -4,9 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from .parallel import ordered_map
+
 # points traced at a time: the rays, hits and normals of a 1M-patch scene's 3M rule points
 # at 16 rays each, traced at once, were the 1M bake's peak (14.5 GiB RSS, sampled)
 POINT_CHUNK = 1 << 16
+
+
+def _threads(tracer) -> int:
+    """Chunks of points traced at once: the tracer's threads (numpy's work between the ray
+    calls runs beside the other chunk's rays)."""
+    return int(getattr(tracer, "threads", 1))
 
 
 def tangent_frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -91,6 +99,7 @@ def hidden_samples(
     directions: int = 8,
     min_back: int = 5,
     hemisphere_rays: int = 16,
+    back_share: np.ndarray | None = None,
 ) -> np.ndarray:
     """Which surface points lie inside closed geometry (they see back faces around them).
 
@@ -113,6 +122,9 @@ def hidden_samples(
         Ray length.
     directions : int
     min_back : int
+    back_share : (s,) float, optional
+        The points' back-face share of the hemisphere, already traced (the second result of
+        :func:`hemisphere_shares`): the hemisphere test uses it instead of its own rays.
 
     Returns
     -------
@@ -122,10 +134,12 @@ def hidden_samples(
     if s == 0 or len(tracer.triangles) == 0:
         return np.zeros(s, dtype=bool)
     if s > POINT_CHUNK:
-        return np.concatenate([
-            hidden_samples(points[c : c + POINT_CHUNK], normals[c : c + POINT_CHUNK], tracer,
-                           offset, length, directions, min_back, hemisphere_rays)
-            for c in range(0, s, POINT_CHUNK)])
+        return np.concatenate(list(ordered_map(
+            lambda c: hidden_samples(
+                points[c : c + POINT_CHUNK], normals[c : c + POINT_CHUNK], tracer, offset,
+                length, directions, min_back, hemisphere_rays,
+                None if back_share is None else back_share[c : c + POINT_CHUNK]),
+            range(0, s, POINT_CHUNK), _threads(tracer))))
     n = normals
     t, b = tangent_frame(n)
     phi = 2.0 * np.pi * (np.arange(directions) + 0.5) / directions
@@ -141,7 +155,9 @@ def hidden_samples(
     hit = (tri >= 0) & (dist < length)
     back = hit & _back_hits(tracer, tri, d)
     enclosed = back.reshape(s, directions).sum(axis=1) >= min_back
-    if hemisphere_rays > 0:
+    if back_share is not None:
+        enclosed |= back_share >= 0.5
+    elif hemisphere_rays > 0:
         enclosed |= backface_fraction(points, normals, tracer, offset, hemisphere_rays) >= 0.5
     return enclosed
 
@@ -181,16 +197,48 @@ def backface_fraction(
     if s == 0 or len(tracer.triangles) == 0:
         return np.zeros(s)
     if s > POINT_CHUNK:
-        return np.concatenate([
-            backface_fraction(points[c : c + POINT_CHUNK], normals[c : c + POINT_CHUNK], tracer,
-                              offset, rays, any_face)
-            for c in range(0, s, POINT_CHUNK)])
+        return np.concatenate(list(ordered_map(
+            lambda c: backface_fraction(points[c : c + POINT_CHUNK],
+                                        normals[c : c + POINT_CHUNK], tracer, offset, rays,
+                                        any_face),
+            range(0, s, POINT_CHUNK), _threads(tracer))))
+    if not any_face:
+        return hemisphere_shares(points, normals, tracer, offset, rays)[1]
     n = normals
     d = hemisphere_directions(n, rays).reshape(-1, 3)
     origins = np.repeat(points + n * offset, rays, axis=0)
-    if any_face:
-        # (any hit will do: the occlusion query stops at the first)
-        return tracer.occluded(origins, d, np.inf).reshape(s, rays).mean(axis=1)
+    # (any hit will do: the occlusion query stops at the first)
+    return tracer.occluded(origins, d, np.inf).reshape(s, rays).mean(axis=1)
+
+
+def hemisphere_shares(
+    points: np.ndarray,
+    normals: np.ndarray,
+    tracer,
+    offset: float,
+    rays: int = 64,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Both shares of :func:`backface_fraction` from one nearest-hit pass of its rays.
+
+    Returns
+    -------
+    covered : (s,) float in [0, 1]
+        The cosine-weighted share of the hemisphere any face covers (1 minus the sky seen).
+    back : (s,) float in [0, 1]
+        The share back faces cover (:func:`hidden_samples`' hemisphere test).
+    """
+    s = len(points)
+    if s == 0 or len(tracer.triangles) == 0:
+        return np.zeros(s), np.zeros(s)
+    if s > POINT_CHUNK:
+        parts = list(ordered_map(
+            lambda c: hemisphere_shares(points[c : c + POINT_CHUNK],
+                                        normals[c : c + POINT_CHUNK], tracer, offset, rays),
+            range(0, s, POINT_CHUNK), _threads(tracer)))
+        return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
+    n = normals
+    d = hemisphere_directions(n, rays).reshape(-1, 3)
+    origins = np.repeat(points + n * offset, rays, axis=0)
     tri, _ = tracer.intersect(origins, d)
-    counted = _back_hits(tracer, tri, d)
-    return counted.reshape(s, rays).mean(axis=1)
+    covered = (tri >= 0).reshape(s, rays).mean(axis=1)
+    return covered, _back_hits(tracer, tri, d).reshape(s, rays).mean(axis=1)

@@ -27,6 +27,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import sparse
 
+from .parallel import block_rngs, ordered_map
+
 __all__ = ["RayOperator", "ray_operator"]
 
 # evaluation points traced at a time (their rays, hits and entries: about 40 bytes a ray)
@@ -102,16 +104,25 @@ def ray_operator(gatherer, points, normals, owner, weight, area, offset: float, 
     rows, cols, vals = [], [], []
     open_ = np.zeros(m)
     q = len(points)
-    for a in range(0, q, POINT_CHUNK):
+    starts = range(0, q, POINT_CHUNK)
+
+    def chunk(job):
+        # (each chunk its own random stream: the same operator whatever the threads)
+        a, chunk_rng = job
         sl = slice(a, a + POINT_CHUNK)
-        patch, miss = gatherer.hits(points[sl], normals[sl], offset, rays, rng)
+        patch, miss = gatherer.hits(points[sl], normals[sl], offset, rays, chunk_rng)
         w = np.repeat(weight[sl] / rays, rays)
         own = np.repeat(owner[sl], rays)
         hit = patch.ravel() >= 0
-        rows.append(own[hit])
-        cols.append(patch.ravel()[hit])
-        vals.append(w[hit])
-        open_ += np.bincount(own, weights=w * miss.ravel(), minlength=m)
+        return a, own[hit], patch.ravel()[hit], w[hit], np.bincount(
+            own, weights=w * miss.ravel(), minlength=m)
+
+    jobs = zip(starts, block_rngs(rng, len(starts)), strict=True)
+    for a, r_, c_, v_, o_ in ordered_map(chunk, jobs, gatherer.threads):
+        rows.append(r_)
+        cols.append(c_)
+        vals.append(v_)
+        open_ += o_
         if check is not None:
             check(min(1.0, (a + POINT_CHUNK) / max(q, 1)))
     r = np.concatenate(rows) if rows else np.zeros(0, np.int64)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .parallel import ordered_map
+
 __all__ = ["box_table", "box_mean"]
 
 # Gauss-Legendre nodes and weights on [0, 1] (3 points: exact for polynomials to degree 5)
@@ -18,7 +20,7 @@ _GL_W = np.array([5.0, 8.0, 5.0]) / 18.0
 
 
 def box_table(image: np.ndarray, mirror: bool = False, bilinear: bool = True,
-              decode=None) -> tuple[np.ndarray, float]:
+              decode=None, threads: int = 1) -> tuple[np.ndarray, float]:
     """Summed-area table for exact box means of a repeating texture as Cycles looks it up.
 
     Cell ``(j, i)`` of the table's image holds the mean of the looked-up value over one
@@ -27,7 +29,8 @@ def box_table(image: np.ndarray, mirror: bool = False, bilinear: bool = True,
     ``decode``, e.g. the sRGB decode Cycles applies after interpolating, else the
     identity), for closest-pixel lookups the pixel ``f(p)``. The box mean of any region
     many pixels wide is then exact up to the quadrature (:func:`box_mean`). A ``mirror``
-    texture is the repeat of its mirrored 2 x 2 tile.
+    texture is the repeat of its mirrored 2 x 2 tile. ``threads``: Gauss points evaluated
+    at once.
 
     Returns
     -------
@@ -51,11 +54,15 @@ def box_table(image: np.ndarray, mirror: bool = False, bilinear: bool = True,
         p10 = np.roll(im, -1, axis=1)
         p01 = np.roll(im, -1, axis=0)
         p11 = np.roll(p10, -1, axis=0)
+        def at(node):
+            (fx, wx), (fy, wy) = node
+            v = (1 - fy) * ((1 - fx) * p00 + fx * p10) + fy * ((1 - fx) * p01 + fx * p11)
+            return (wx * wy) * decode(v)
+
         cells = np.zeros_like(im)
-        for fx, wx in zip(_GL_X, _GL_W, strict=True):
-            for fy, wy in zip(_GL_X, _GL_W, strict=True):
-                v = (1 - fy) * ((1 - fx) * p00 + fx * p10) + fy * ((1 - fx) * p01 + fx * p11)
-                cells += (wx * wy) * decode(v)
+        nodes = list(zip(_GL_X, _GL_W, strict=True))
+        for part in ordered_map(at, [(a, b) for a in nodes for b in nodes], threads):
+            cells += part
         shift = 0.5
     h, w = cells.shape[:2]
     table = np.zeros((h + 1, w + 1, 3))

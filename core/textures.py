@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .parallel import ordered_map
 from .texture_box import box_mean, box_table
 
 REPEAT, EXTEND, CLIP, MIRROR = 0, 1, 2, 3
@@ -274,6 +275,7 @@ def region_mean(
     max_steps: int = 32,
     budget: int = SAMPLE_BUDGET,
     min_steps: int = 4,
+    threads: int = 1,
 ) -> np.ndarray:
     """Mean albedo over sub-triangles of textured triangles (area-weighted, stratified).
 
@@ -294,6 +296,8 @@ def region_mean(
         Per-triangle albedo of untextured triangles; default 0.
     texel_density : float
     max_steps : int
+    threads : int
+        Chunks of lookups evaluated at once (:func:`core.parallel.ordered_map`).
 
     Returns
     -------
@@ -321,17 +325,23 @@ def region_mean(
     if total > budget:
         steps = np.maximum(np.floor(steps * np.sqrt(budget / total)), 1.0)
     steps = steps.astype(np.int64)
+    jobs = []  # (cell centroids, regions) of at most _CHUNK lookups each
     for k in np.unique(steps):
         cells = _grid_centroids(int(k))  # (c, 3)
         group = rows[steps == k]
         per_chunk = max(1, _CHUNK // len(cells))
-        for start in range(0, len(group), per_chunk):
-            g = group[start:start + per_chunk]
-            # (g, c, 3): cell centroids in the source triangle's barycentrics
-            b = np.einsum("cq,gqb->gcb", cells, corner_bary[g])
-            t = np.repeat(tri[g], len(cells))
-            val = sample(textures, t, b.reshape(-1, 3))
-            out[g] = val.reshape(len(g), len(cells), 3).mean(axis=1)
+        jobs += [(cells, group[a : a + per_chunk]) for a in range(0, len(group), per_chunk)]
+
+    def mean_of(job):
+        cells, g = job
+        # (g, c, 3): cell centroids in the source triangle's barycentrics
+        b = np.einsum("cq,gqb->gcb", cells, corner_bary[g])
+        t = np.repeat(tri[g], len(cells))
+        val = sample(textures, t, b.reshape(-1, 3))
+        return g, val.reshape(len(g), len(cells), 3).mean(axis=1)
+
+    for g, val in ordered_map(mean_of, jobs, threads):
+        out[g] = val
     return out
 
 
@@ -341,6 +351,7 @@ def triangle_mean(
     fallback: np.ndarray | None = None,
     texel_density: float = 2.0,
     max_steps: int = 64,
+    threads: int = 1,
 ) -> np.ndarray:
     """Mean albedo of whole triangles (see :func:`region_mean`).
 
@@ -351,6 +362,8 @@ def triangle_mean(
         Triangle indices; default all ``len(textures)`` triangles.
     fallback : (n, 3) float, optional
         Albedo of the untextured triangles; default 0.
+    threads : int
+        Chunks of lookups evaluated at once.
 
     Returns
     -------
@@ -360,7 +373,8 @@ def triangle_mean(
         triangles = np.arange(len(textures))
     triangles = np.asarray(triangles, dtype=np.int64).reshape(-1)
     eye = np.broadcast_to(np.eye(3), (len(triangles), 3, 3))
-    return region_mean(textures, triangles, eye, fallback, texel_density, max_steps)
+    return region_mean(textures, triangles, eye, fallback, texel_density, max_steps,
+                       threads=threads)
 
 
 def patch_mean(
@@ -496,6 +510,7 @@ def texel_mean(
     fallback: np.ndarray | None = None,
     n: int | None = None,
     budget: int = TEXEL_BUDGET,
+    threads: int = 1,
 ) -> np.ndarray:
     """Albedo filtered over the footprint of one lightmap texel around each point, as Cycles'
     bake sees it.
@@ -525,6 +540,8 @@ def texel_mean(
         Points per axis for every sample instead of :func:`texel_steps`.
     budget : int
         Most lookups; the point counts are lowered together to fit.
+    threads : int
+        Chunks of lookups evaluated at once (:func:`core.parallel.ordered_map`).
 
     Returns
     -------
@@ -587,41 +604,48 @@ def texel_mean(
             textures._tables[img] = box_table(
                 im, mirror=textures.wrap[img] == MIRROR,
                 bilinear=textures.interpolation[img] == LINEAR,
-                decode=srgb_to_linear if textures.srgb[img] else None)
+                decode=srgb_to_linear if textures.srgb[img] else None, threads=threads)
     steps = np.where(boxed, np.minimum(steps, BOX_STEPS), steps)
+    jobs = []  # (filter offsets, texture, boxed, samples' rows) of at most _CHUNK lookups each
     for k in np.unique(steps):
         g = filter_points(int(k)) if k > 1 else np.zeros(1)
         du = np.stack(np.meshgrid(g / w, g / h, indexing="ij"), -1).reshape(-1, 2)  # (q, 2)
-        q = len(du)
-        per_chunk = max(1, _CHUNK // q)
+        per_chunk = max(1, _CHUNK // len(du))
         at_k = steps == k
-        for img, box in {(int(a), bool(b)) for a, b in zip(tex[at_k], boxed[at_k], strict=True)}:
-            sel = np.flatnonzero((steps == k) & (tex == img) & (boxed == box))
-            for start in range(0, len(sel), per_chunk):
-                part = sel[start:start + per_chunk]
-                m = inv[part]  # d (b1, b2) / d lightmap uv
-                b0 = bary[rows[part]]
-                b1 = (b0[:, None, 1] + m[:, None, 0, 0] * du[None, :, 0]
-                      + m[:, None, 0, 1] * du[None, :, 1])  # (r, q)
-                b2 = (b0[:, None, 2] + m[:, None, 1, 0] * du[None, :, 0]
-                      + m[:, None, 1, 1] * du[None, :, 1])
-                # points past an edge are folded back into the triangle as Cycles folds its
-                # jittered bake samples (mirrored repeat of its barycentrics u, v)
-                u = _mirror_repeat(1.0 - b1 - b2, 1.0)
-                v = _mirror_repeat(b1, 1.0 - u)
-                w2 = 1.0 - u - v
-                t = tuv[part]
-                uvq = (u[..., None] * t[:, None, 0] + v[..., None] * t[:, None, 1]
-                       + w2[..., None] * t[:, None, 2])  # (r, q, 2)
-                if box:
-                    ih, iw = textures.images[img].shape[:2]
-                    half = np.repeat(reach[part] * (TEXEL_JITTER / k), q, axis=0)
-                    val = box_mean(*textures._tables[img], (iw, ih), uvq.reshape(-1, 2), half)
-                else:
-                    val = sample_image(textures.images[img], uvq.reshape(-1, 2),
-                                       int(textures.wrap[img]),
-                                       int(textures.interpolation[img]),
-                                       bool(textures.srgb[img]))
-                val = off[part, None, :] + scl[part, None, :] * val.reshape(len(part), q, 3)
-                out[rows[part]] = np.clip(val, 0.0, 1.0).mean(axis=1)
+        for img, box in sorted({(int(a), bool(b))
+                                for a, b in zip(tex[at_k], boxed[at_k], strict=True)}):
+            sel = np.flatnonzero(at_k & (tex == img) & (boxed == box))
+            jobs += [(int(k), du, img, box, sel[a : a + per_chunk])
+                     for a in range(0, len(sel), per_chunk)]
+
+    def mean_of(job):
+        k, du, img, box, part = job
+        q = len(du)
+        m = inv[part]  # d (b1, b2) / d lightmap uv
+        b0 = bary[rows[part]]
+        b1 = (b0[:, None, 1] + m[:, None, 0, 0] * du[None, :, 0]
+              + m[:, None, 0, 1] * du[None, :, 1])  # (r, q)
+        b2 = (b0[:, None, 2] + m[:, None, 1, 0] * du[None, :, 0]
+              + m[:, None, 1, 1] * du[None, :, 1])
+        # points past an edge are folded back into the triangle as Cycles folds its
+        # jittered bake samples (mirrored repeat of its barycentrics u, v)
+        u = _mirror_repeat(1.0 - b1 - b2, 1.0)
+        v = _mirror_repeat(b1, 1.0 - u)
+        w2 = 1.0 - u - v
+        t = tuv[part]
+        uvq = (u[..., None] * t[:, None, 0] + v[..., None] * t[:, None, 1]
+               + w2[..., None] * t[:, None, 2])  # (r, q, 2)
+        if box:
+            ih, iw = textures.images[img].shape[:2]
+            half = np.repeat(reach[part] * (TEXEL_JITTER / k), q, axis=0)
+            val = box_mean(*textures._tables[img], (iw, ih), uvq.reshape(-1, 2), half)
+        else:
+            val = sample_image(textures.images[img], uvq.reshape(-1, 2),
+                               int(textures.wrap[img]), int(textures.interpolation[img]),
+                               bool(textures.srgb[img]))
+        val = off[part, None, :] + scl[part, None, :] * val.reshape(len(part), q, 3)
+        return part, np.clip(val, 0.0, 1.0).mean(axis=1)
+
+    for part, val in ordered_map(mean_of, jobs, threads):
+        out[rows[part]] = val
     return out

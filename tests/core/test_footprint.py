@@ -107,3 +107,55 @@ def test_a_texels_filter_points_share_out_their_strata():
                      for s in range(20)])
     rms = np.sqrt((errs ** 2).mean(axis=0))
     assert rms[0] < 0.5 * rms[1]
+
+
+def test_filter_points_far_from_the_sources_share_their_centre_s_factors():
+    # a texel 2 m under a 1 m emitter, its filter points 0.02 m around its centre, in the
+    # penumbra of the blocker's edge: with the centre's unoccluded factors the texel's
+    # filtered light is the per-point filter's within the footprint's second order; only the
+    # visibility is per point
+    from radiosity_baker.core.gather import far_from_sources, gather_irradiance
+
+    em, tracer = _penumbra_scene()
+    k = len(FOOTPRINT_OFFSETS)
+    centre = np.array([[0.0, 0.0, 0.0]])
+    x = centre + np.c_[0.05 * FOOTPRINT_OFFSETS, np.zeros(k)]
+    n = np.tile([[0.0, 0.0, 1.0]], (k, 1))
+    W = np.ones((2, 1))
+    kw = dict(near=None, refine_factor=1, phase=(np.arange(k), k))
+    reach = np.linalg.norm(x - centre, axis=1).max()
+    assert far_from_sources(centre, [reach], em, 16.0).all()
+    assert not far_from_sources(centre, [reach], em, 80.0).any()  # 0.024 x 80 > 2 - 0.75 m
+    own, _ = gather_irradiance(x, n, em, W, tracer, 1e-6, 256, np.random.default_rng(1), **kw)
+    shared, _ = gather_irradiance(x, n, em, W, tracer, 1e-6, 256, np.random.default_rng(1),
+                                  shared=(np.zeros(k, np.int64), centre, n[:1]), **kw)
+    assert 0.0 < shared.min() < shared.max()  # the shadow edge runs through the footprint
+    np.testing.assert_allclose(shared.mean(), own.mean(), rtol=2e-3)
+    # a point that keeps its own factors (index -1) gets exactly the unshared answer
+    mixed, _ = gather_irradiance(x, n, em, W, tracer, 1e-6, 256, np.random.default_rng(1),
+                                 shared=(np.r_[-1, np.zeros(k - 1, np.int64)], centre, n[:1]),
+                                 **kw)
+    assert mixed[0, 0] == own[0, 0]
+
+
+def test_far_from_sources_is_the_bound_it_states():
+    # True exactly where every source's centroid lies beyond the bound plus the source's
+    # radius about its centroid (then every point of every source lies beyond the bound)
+    from radiosity_baker.core.gather import far_from_sources
+
+    rng = np.random.default_rng(4)
+    src = rng.random((30, 3, 3)) * [10, 10, 1] + [0, 0, 3]
+    src[:5] *= 0.2  # small ones among large ones
+    pts = rng.random((400, 3)) * [10, 10, 3]
+    reach = rng.random(400) * 0.2
+    got = far_from_sources(pts, reach, src, 8.0)
+    c = src.mean(axis=1)
+    r = np.linalg.norm(src - c[:, None], axis=2).max(axis=1)
+    d = np.linalg.norm(pts[:, None] - c[None], axis=2) - r[None]
+    np.testing.assert_array_equal(got, (d > 8.0 * reach[:, None]).all(axis=1))
+    assert got.any() and not got.all()
+    w = rng.dirichlet([1, 1, 1], (30, 50))
+    on_src = np.einsum("ekb,ebx->ekx", w, src).reshape(-1, 3)
+    closest = np.linalg.norm(pts[got, None] - on_src[None], axis=2).min(axis=1)
+    assert (closest > 8.0 * reach[got]).all()
+    assert far_from_sources(pts, reach, np.zeros((0, 3, 3)), 8.0).all()

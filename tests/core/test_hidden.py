@@ -66,3 +66,25 @@ def test_points_in_chunks_give_the_same_answer(monkeypatch):
     monkeypatch.setattr(hidden, "POINT_CHUNK", 37)
     np.testing.assert_array_equal(hidden.hidden_samples(pts, up, tracer, 1e-6, 0.3), whole)
     np.testing.assert_array_equal(hidden.backface_fraction(pts, up, tracer, 1e-6, 16), frac)
+
+
+def test_one_pass_gives_the_sky_cover_and_the_back_face_share():
+    # hemisphere_shares traces backface_fraction's rays once (nearest hits): its two shares
+    # are the any-face cover and the back-face share of the separate queries
+    from radiosity_baker.core import hidden
+
+    box = [f[:, ::-1] for f in (f * 0.4 + [0.8, 0.8, 0.0] for f in closed_cube(1)[1:])]
+    floor = quad_grid([0, 0, 0], [2, 0, 0], [0, 2, 0], 4)
+    tracer = make_tracer(np.concatenate([floor] + box))
+    rng = np.random.default_rng(3)
+    pts = np.c_[rng.random((400, 2)) * 2, np.zeros(400)]
+    up = np.tile([0.0, 0.0, 1.0], (400, 1))
+    covered, back = hidden.hemisphere_shares(pts, up, tracer, 1e-6, 16)
+    np.testing.assert_array_equal(
+        covered, hidden.backface_fraction(pts, up, tracer, 1e-6, 16, any_face=True))
+    np.testing.assert_array_equal(back, hidden.backface_fraction(pts, up, tracer, 1e-6, 16))
+    assert (back > 0).any() and (covered > back).any()
+    # the hidden rule given the traced share answers as with its own rays
+    np.testing.assert_array_equal(
+        hidden.hidden_samples(pts, up, tracer, 1e-6, 0.3, back_share=back),
+        hidden.hidden_samples(pts, up, tracer, 1e-6, 0.3))

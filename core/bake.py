@@ -175,13 +175,15 @@ def _check_memory(m: int, settings: BakeSettings, report: BakeReport) -> bool:
             )
         return False
     need = HIER_BYTES_PER_PATCH * m
-    report.memory = {"solver": large_solver(settings), "node_bytes": need,
-                     "budget_bytes": budget}
+    solver = large_solver(settings)
+    report.memory = {"solver": solver, "node_bytes": need, "budget_bytes": budget}
     if need > budget:
+        what = ("the hierarchical solver's nodes" if solver == "hierarchical"
+                else "the ray transport's patches and entries")
         raise MemoryBudgetError(
-            f"{m} patches need at least {need / 2**30:.2f} GiB for the hierarchical solver's "
-            f"nodes, over the {budget / 2**30:.2f} GiB budget: use a coarser preset "
-            "(--preset draft) or a larger patch size"
+            f"{m} patches need at least {need / 2**30:.2f} GiB for {what}, over the "
+            f"{budget / 2**30:.2f} GiB budget: use a coarser preset (--preset draft) or a "
+            "larger patch size"
         )
     return True
 

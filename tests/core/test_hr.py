@@ -251,6 +251,9 @@ def test_auto_chooses_the_large_solver_above_the_patch_threshold_and_refuses_bel
     assert big.report.hierarchy["entries"] > 0
     with pytest.raises(MemoryBudgetError, match="hierarchical solver.*budget"):
         bake(scene, preset("draft", solver="hierarchical", memory_budget=10_000))
+    # the refusal names the transport that would have run
+    with pytest.raises(MemoryBudgetError, match="ray transport.*budget"):
+        bake(scene, preset("draft", hierarchy_patches=10, memory_budget=10_000))
 
 
 def test_pair_factors_match_the_dense_matrix():

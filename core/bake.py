@@ -115,6 +115,12 @@ HIDDEN_BATCH = 1 << 15  # texel points per block of the hidden test (settings.th
 # texels and evaluated them all exactly); those pulled farther (slivers, sampled at their
 # centroid) and border texels are evaluated exactly
 FILL_SHIFT = 0.5
+# texel samples on or near an open edge move this many texels inside their triangle
+# (_pull_inside): where Cycles' jittered samples of a texel centred on an edge fall on
+# average (0.1 texel in, folded into the triangle; bench/cycles_ref.py). A quarter texel
+# sampled the wall top of truck_town_emissive's House02 next to a panel's plane at 0.72 of
+# Cycles' direct light, 0.1 texel at 0.99; the emissive variant 8.42 % -> 5.74 %
+PULL_DEPTH = 0.1
 # the filter points of a shadow-edge texel's footprint (FOOTPRINT_OFFSETS) each cast this share
 # of ``direct_rays`` to the emitters; sharing out their strata, the texel's 8 cast twice the
 # centre's
@@ -744,11 +750,14 @@ def _varying_texels(xy, island, values, hidden, w, h, spread):
     return flag & ~hidden
 
 
-# The texel filter: Cycles bakes with its film's pixel filter (Blackman-Harris, width 1.5
-# texels) jittering the samples. Its 3-point Gauss rule (nodes 0, +-0.3445 texel; weights
-# 0.636, 0.182: exact to degree 5 for that weight) in x and y gives 9 points; the centre is the
-# texel's own sample.
-_BH_NODE, _BH_W0, _BH_W1 = 0.34451, 0.63632, 0.18184
+# The texel filter: Cycles' bake jitters a texel's samples about its centre with a spread of
+# s.d. 0.14 texel, whatever the film's filter width (measured in bpy 5.0.1, bench/cycles_ref.py):
+# a Blackman-Harris of width 1 texel (s.d. 0.139). Its 3-point Gauss rule (nodes 0, +-0.2297
+# texel; weights 0.636, 0.182: exact to degree 5 for that weight) in x and y gives 9 points;
+# the centre is the texel's own sample. (The rule of width 1.5, the film's default, was 1.5x
+# too wide: truck_town 2.24 % -> 2.12 % against Cycles with the narrower one.)
+_BH_WIDTH = 1.0
+_BH_NODE, _BH_W0, _BH_W1 = 0.34451 / 1.5 * _BH_WIDTH, 0.63632, 0.18184
 FOOTPRINT_OFFSETS = np.array(
     [(dx, dy) for dx in (-_BH_NODE, 0.0, _BH_NODE) for dy in (-_BH_NODE, 0.0, _BH_NODE)
      if (dx, dy) != (0.0, 0.0)]
@@ -827,7 +836,7 @@ def _terminator_lift(scene: Scene, tri: np.ndarray, bary: np.ndarray,
 
 
 def _pull_inside(
-    samples, uvs: np.ndarray, w: int, h: int, open_edge: np.ndarray, depth: float = 0.25
+    samples, uvs: np.ndarray, w: int, h: int, open_edge: np.ndarray, depth: float = PULL_DEPTH
 ) -> np.ndarray:
     """Barycentrics of the texel samples, moved at least ``depth`` texels inside their triangle.
 

@@ -1,4 +1,4 @@
-"""Texel footprints: Cycles' pixel filter (Blackman-Harris, width 1.5) as a 9-point rule."""
+"""Texel footprints: Cycles' bake jitter (Blackman-Harris, width 1 texel) as a 9-point rule."""
 
 import numpy as np
 from radiosity_baker.core.bake import (
@@ -10,14 +10,14 @@ from radiosity_baker.core.bake import (
 )
 
 
-def _blackman_harris(x, width=1.5):
+def _blackman_harris(x, width=1.0):
     t = x / width + 0.5
     return (0.35875 - 0.48829 * np.cos(2 * np.pi * t) + 0.14128 * np.cos(4 * np.pi * t)
             - 0.01168 * np.cos(6 * np.pi * t))
 
 
 def test_the_rule_integrates_the_filter_exactly_to_degree_five():
-    x = np.linspace(-0.75, 0.75, 400001)
+    x = np.linspace(-0.5, 0.5, 400001)  # the filter's support
     w = _blackman_harris(x)
     w /= np.trapz(w, x)
     nodes = np.r_[FOOTPRINT_OFFSETS[:, 0], 0.0]
@@ -27,9 +27,9 @@ def test_the_rule_integrates_the_filter_exactly_to_degree_five():
         exact = np.trapz(w * x**k, x)
         # marginal in x of the tensor rule
         assert abs((weights * nodes**k).sum() - exact) < 1e-4 * max(exact, 1e-3)
-    # a step 0.2 texel from the centre: the rule's share beyond it is the filter's own
-    beyond = np.trapz(np.where(x > 0.2, w, 0.0), x)
-    rule = weights[nodes > 0.2].sum()
+    # a step 0.13 texel from the centre: the rule's share beyond it is the filter's own
+    beyond = np.trapz(np.where(x > 0.13, w, 0.0), x)
+    rule = weights[nodes > 0.13].sum()
     assert abs(rule - beyond) < 0.05
 
 

@@ -23,7 +23,13 @@ from .gather import (
     regather,
     row_sums,
 )
-from .hidden import backface_fraction, hemisphere_shares, hidden_samples, tangent_frame
+from .hidden import (
+    HIDDEN_BACK_SHARE,
+    backface_fraction,
+    hemisphere_shares,
+    hidden_samples,
+    tangent_frame,
+)
 from .hierarchy import build_tree
 from .hr import LinkSettings, build_operator, h_reference, link_allowance
 from .lights import area_light_triangles, light_irradiance, terminator_lift
@@ -70,6 +76,11 @@ REFINE_PROBES = 12  # points per patch at which the refinement looks for varying
 # noisy); the sky of the patches themselves takes PATCH_SKY_RAYS, the texels' ``sky_rays``.
 # The same rays are the hidden rule's hemisphere test at the probes (hemisphere_shares)
 REFINE_SKY_RAYS = 16
+# shadow rays per Blender light and probe point: one to the light's centre (a hard shadow
+# finds a shadow edge as the soft ones do; a penumbra reads as spread, at worst a split more).
+# truck_town: the refinement 17.3 s -> 10.3 s with the hemisphere-only hidden rule below,
+# 2.07 % -> 2.08 % against Cycles
+REFINE_LIGHT_RAYS = 1
 # sky rays per centre point of a patch (its own open share; the texels take ``sky_rays``):
 # 64 stratified rays are 2.4 % RMSE on truck_town, and a patch's light is averaged again by
 # the texels that gather it
@@ -259,7 +270,7 @@ def _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings, rn
         H += h
     if len(lights):
         h, _ = light_irradiance(
-            qp, qn, lights, tracer, offset, 4.0 * diag, settings.patch_light_rays, rng
+            qp, qn, lights, tracer, offset, 4.0 * diag, REFINE_LIGHT_RAYS, rng
         )
         H += h
     sky = (world > 0).any()
@@ -270,8 +281,9 @@ def _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings, rn
         if sky:
             H += np.pi * world[None, :] * (1.0 - covered)[:, None]
         if settings.fix_hidden:
-            H[hidden_samples(qp, qn, tracer, offset, HIDDEN_REACH * diag,
-                             back_share=back)] = 0.0
+            # (the hidden rule's hemisphere test alone: its horizontal rays, a third of a
+            # probe's rays, changed no error on truck_town: 2.07 % with, 2.08 % without)
+            H[back >= HIDDEN_BACK_SHARE] = 0.0
     return H.sum(axis=1)
 
 

@@ -9,6 +9,8 @@ from .parallel import ordered_map
 # points traced at a time: the rays, hits and normals of a 1M-patch scene's 3M rule points
 # at 16 rays each, traced at once, were the 1M bake's peak (14.5 GiB RSS, sampled)
 POINT_CHUNK = 1 << 16
+# a point whose hemisphere (cosine-weighted) is at least this much back faces is enclosed
+HIDDEN_BACK_SHARE = 0.5
 
 
 def _threads(tracer) -> int:
@@ -99,7 +101,6 @@ def hidden_samples(
     directions: int = 8,
     min_back: int = 5,
     hemisphere_rays: int = 16,
-    back_share: np.ndarray | None = None,
 ) -> np.ndarray:
     """Which surface points lie inside closed geometry (they see back faces around them).
 
@@ -122,9 +123,6 @@ def hidden_samples(
         Ray length.
     directions : int
     min_back : int
-    back_share : (s,) float, optional
-        The points' back-face share of the hemisphere, already traced (the second result of
-        :func:`hemisphere_shares`): the hemisphere test uses it instead of its own rays.
 
     Returns
     -------
@@ -137,8 +135,7 @@ def hidden_samples(
         return np.concatenate(list(ordered_map(
             lambda c: hidden_samples(
                 points[c : c + POINT_CHUNK], normals[c : c + POINT_CHUNK], tracer, offset,
-                length, directions, min_back, hemisphere_rays,
-                None if back_share is None else back_share[c : c + POINT_CHUNK]),
+                length, directions, min_back, hemisphere_rays),
             range(0, s, POINT_CHUNK), _threads(tracer))))
     n = normals
     t, b = tangent_frame(n)
@@ -155,10 +152,9 @@ def hidden_samples(
     hit = (tri >= 0) & (dist < length)
     back = hit & _back_hits(tracer, tri, d)
     enclosed = back.reshape(s, directions).sum(axis=1) >= min_back
-    if back_share is not None:
-        enclosed |= back_share >= 0.5
-    elif hemisphere_rays > 0:
-        enclosed |= backface_fraction(points, normals, tracer, offset, hemisphere_rays) >= 0.5
+    if hemisphere_rays > 0:
+        enclosed |= (backface_fraction(points, normals, tracer, offset, hemisphere_rays)
+                     >= HIDDEN_BACK_SHARE)
     return enclosed
 
 

@@ -84,7 +84,3 @@ def test_one_pass_gives_the_sky_cover_and_the_back_face_share():
         covered, hidden.backface_fraction(pts, up, tracer, 1e-6, 16, any_face=True))
     np.testing.assert_array_equal(back, hidden.backface_fraction(pts, up, tracer, 1e-6, 16))
     assert (back > 0).any() and (covered > back).any()
-    # the hidden rule given the traced share answers as with its own rays
-    np.testing.assert_array_equal(
-        hidden.hidden_samples(pts, up, tracer, 1e-6, 0.3, back_share=back),
-        hidden.hidden_samples(pts, up, tracer, 1e-6, 0.3))

@@ -78,7 +78,7 @@ REFINE_PROBES = 12  # points per patch at which the refinement looks for varying
 REFINE_SKY_RAYS = 16
 # shadow rays per Blender light and probe point: one to the light's centre (a hard shadow
 # finds a shadow edge as the soft ones do; a penumbra reads as spread, at worst a split more).
-# truck_town: the refinement 17.3 s -> 10.3 s with the hemisphere-only hidden rule below,
+# truck_town: the refinement 17.3 s -> 10.1 s with the hemisphere-only hidden rule below,
 # 2.07 % -> 2.08 % against Cycles
 REFINE_LIGHT_RAYS = 1
 # sky rays per centre point of a patch (its own open share; the texels take ``sky_rays``):

@@ -392,8 +392,8 @@ class BakeSettings:
     footprint_spread : float
         Texels whose direct light differs from a 4-neighbour's by more than this share of the
         larger (shadow edges), or that border hidden texels (contacts), average their direct
-        light over their footprint (Cycles' Blackman-Harris pixel filter, 9 points). 0: centre
-        samples only.
+        light over their footprint (Cycles' bake jitter as a Blackman-Harris rule, 9
+        points). 0: centre samples only.
     tolerance : float
         Relative residual at which the solver stops.
     max_iterations : int

@@ -519,11 +519,13 @@ class _FileProgress(Progress):
     """
 
     PREPARE = 0.02
-    CORE = (0.05, 0.95)
+    # (unwrapping and reading took 8-13 % of the corpus bakes, saving under 1 %)
+    CORE = (0.10, 0.99)
     MIN_STEP = 0.01
     """JSON progress events are sent when the stage changes or the fraction rose this much,"""
-    MAX_QUIET = 5.0
-    """or it rose at all and the last event is this many seconds old."""
+    MAX_QUIET = 2.0
+    """or it rose at all and the last event is this many seconds old (a stage whose checks
+    come every 3 s then still shows a line within 5 s)."""
 
     def __init__(self, run: _Run, file: str, label: str):
         self.run = run

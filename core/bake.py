@@ -332,6 +332,21 @@ def _probe_counts(area: np.ndarray, probe_area: np.ndarray) -> np.ndarray:
     return np.maximum(q, REFINE_PROBES)
 
 
+def _hidden_points(points, normals, tracer, offset, length, threads, check) -> np.ndarray:
+    """:func:`hidden_samples` of many points, HIDDEN_BATCH at a time, ``threads`` blocks at
+    once, with ``check(share done)`` after each block (progress; it may raise)."""
+    out = np.zeros(len(points), dtype=bool)
+
+    def block(a):
+        sl = slice(a, a + HIDDEN_BATCH)
+        out[sl] = hidden_samples(points[sl], normals[sl], tracer, offset, length)
+        return a
+
+    for a in ordered_map(block, range(0, len(points), HIDDEN_BATCH), threads):
+        check(min(1.0, (a + HIDDEN_BATCH) / len(points)))
+    return out
+
+
 def _ray_gatherer(scene: Scene, patches, back_mask, settings: BakeSettings) -> RayGatherer:
     """Rays into the patches (the final gather, the ray transport): the added back sides
     (``back_mask`` of the scene's triangles) apart, as they lie on their fronts."""
@@ -1165,6 +1180,11 @@ def geometry(
         patches = make_patches(scene.triangles, albedo, emission, size, valid=valid)
         # refinement only adds patches: a scene already over the budget is refused before it
         hier = _check_memory(len(patches), settings, report)
+        patch_share = None
+        if hier and isinstance(progress, Remapped):
+            # (the patch stage's share of the progress by its expected time)
+            patch_share = _hier_progress(progress, int(REFINE_GROWTH * len(patches)), scene,
+                                         large_solver(settings), refine=len(patches))
     with _stage(report, "refine"):
         # patches of at most a texel of their object (of REFINE_MIN_TEXELS finest texels after
         # REFINE_FINE_LEVELS levels) are not split: the texel gather resolves their direct
@@ -1222,7 +1242,7 @@ def geometry(
         report.patches = m
         hier = _check_memory(m, settings, report)
     if hier and isinstance(progress, Remapped):
-        _hier_progress(progress, m, scene, large_solver(settings))
+        _hier_progress(progress, m, scene, large_solver(settings), first=patch_share)
     progress.check("rays", 0.05)
     _, tri_normal = triangle_areas_normals(np.where(valid[:, None, None], scene.triangles, 0.0))
     planes = plane_groups(
@@ -1283,7 +1303,12 @@ def geometry(
             # only (rows of F / f) and count its visible area (A f), which keeps A F symmetric.
             # Patches with a hidden rule point are probed at HIDDEN_PROBES points: 3 points
             # miss a visible sliver (f = 0) and would leave it black next to the contact.
-            seen = ~hidden_samples(qp, qn, tracer, offset, HIDDEN_REACH * diag).reshape(m, q)
+            # (progress in the large path's patch set-up; the dense path reported its solve)
+            def setup(lo, hi):
+                return Span(progress, "rays", lo, hi) if hier else (lambda f=None: None)
+
+            seen = ~_hidden_points(qp, qn, tracer, offset, HIDDEN_REACH * diag,
+                                   settings.threads, setup(0.05, 0.054)).reshape(m, q)
             f = seen.mean(axis=1)
             suspect = np.flatnonzero(~seen.all(axis=1))
             if len(suspect):
@@ -1291,7 +1316,8 @@ def geometry(
                 uv = np.tile((r2_sequence(k) + 0.5) % 1.0, (len(suspect), 1))
                 probe = point_in_triangles(np.repeat(patches.corners[suspect], k, axis=0), uv)
                 probe_n = np.repeat(patches.normal[suspect], k, axis=0)
-                vis = ~hidden_samples(probe, probe_n, tracer, offset, HIDDEN_REACH * diag)
+                vis = ~_hidden_points(probe, probe_n, tracer, offset, HIDDEN_REACH * diag,
+                                      settings.threads, setup(0.054, 0.055))
                 f[suspect] = vis.reshape(-1, k).mean(axis=1)
                 owner = np.repeat(suspect, k)
                 # evaluation points: rule points of whole patches, visible probes of the rest
@@ -1311,6 +1337,10 @@ def geometry(
                 F[partial] /= f[partial, None]
             area = np.where(partial, area * f, area)
             report.patches_partly_hidden = int(partial.sum())
+    if hier:
+        # (the large path's transport starts at HIER_LINKS_FROM: its patch set-up moves the
+        # fraction before it; seconds on a real scene)
+        progress.check("rays", 0.055)
     with _stage(report, "lights_patches"):
         # first bounce of the Blender lights: the patches' mean irradiance over their visible
         # evaluation points, per light at unit colour
@@ -1337,6 +1367,7 @@ def geometry(
     src_direct[np.arange(len(emitters)), emitter_group] = lum[emitter_group]
     open_share = emitter_light = None
     if hier:
+        progress.check("rays", 0.058)
         gatherer = _ray_gatherer(scene, patches, back_mask, settings)
     if hier and not links:
         with _stage(report, "links"):
@@ -1344,7 +1375,7 @@ def geometry(
             rays_before = gatherer.rays_cast
             F, open_share = ray_operator(gatherer, ev_pts, ev_nrm, ev_owner, ev_w, area, offset,
                                          PATCH_GATHER_RAYS, rng,
-                                         check=Span(progress, "links", 0.05, 0.35))
+                                         check=Span(progress, "links", HIER_LINKS_FROM, 0.35))
             report.rays["links"] = int(gatherer.rays_cast - rays_before)
             report.hierarchy.update(entries=int(F.K.nnz))
         if n_groups:
@@ -1392,7 +1423,7 @@ def geometry(
                                 min_area=LINK_MIN_TEXELS * finest, threads=settings.threads)
             builder = build_operator(
                 tree, patches.corners, patches.normal, patches.area, lum_hat, tracer, offset,
-                rng, lset, check=Span(progress, "links", 0.05, 0.4), allowance=allowance,
+                rng, lset, check=Span(progress, "links", HIER_LINKS_FROM, 0.4), allowance=allowance,
             )
             F = builder.operator(area, check=Span(progress, "links", 0.4, 0.45))
             report.rays["links"] = int(tracer.rays_cast - rays_before)
@@ -1572,15 +1603,8 @@ def geometry(
         with _stage(report, "hidden_texels"):
             # texels inside other geometry are never seen: they are filled from their
             # visible neighbours, so their indirect light is not gathered
-            def hidden_block(a):
-                sl = slice(a, a + HIDDEN_BATCH)
-                hidden_all[sl] = hidden_samples(all_pts[sl], all_gnrm[sl], tracer, offset,
-                                                HIDDEN_REACH * diag)
-                return a
-
-            for a in ordered_map(hidden_block, range(0, len(all_pts), HIDDEN_BATCH),
-                                 settings.threads):
-                texel_span["hidden"]((a + HIDDEN_BATCH) / len(all_pts))
+            hidden_all = _hidden_points(all_pts, all_gnrm, tracer, offset, HIDDEN_REACH * diag,
+                                        settings.threads, texel_span["hidden"])
     unit_all = np.zeros((len(scene.lights), len(all_pts)))
     with _stage(report, "lights"):
         def lights_call(sel, sh, block_rng, check):
@@ -1807,7 +1831,16 @@ def geometry(
 HIER_LINK_SECONDS = 3.0e-3
 RAY_LINK_SECONDS = 1.3e-4
 HIER_TEXEL_SECONDS = 4.0e-5
-HIER_GATHER_SECONDS = 2.3e-5
+HIER_GATHER_SECONDS = 1.5e-5
+# the patch stage (checks, refinement, hidden patches) per patch it starts from, and the
+# patches the refinement ends with per patch it starts from (twelfth session: truck_town
+# 3.2e-4 s and 2.6x, its emissive variant 7.2e-4 s and 1.5x, zdm2 1.1e-4 s and 2.3x; the
+# final gather 13-16 s for 1.0M texels)
+REFINE_SECONDS = 3.0e-4
+REFINE_GROWTH = 2.5
+# the nominal fraction the large path's transport (links) starts from; its patch set-up
+# (hidden patches, their lights, the ray scenes) reports between 0.05 and it
+HIER_LINKS_FROM = 0.06
 # the gather's progress follows the adaptive evaluation's forecast of its exact count up to
 # this share of it, then saturates (core.types.saturating_share)
 GATHER_KNEE = 0.9
@@ -1816,23 +1849,34 @@ GATHER_KNEE = 0.9
 _NOMINAL = (0.0, 0.05, 0.6, 0.8, 0.9, 1.0)
 
 
-def _hier_progress(progress, m: int, scene: Scene, transport: str = "hierarchical") -> None:
-    """Shares of a hierarchical bake's progress by the expected time of its stages (the
-    nominal layout gave the gather a tenth of the fraction where it took two thirds of the
-    time, and the ETA at a third of truck_town's bake said half of what was left)."""
+def _hier_progress(progress, m: int, scene: Scene, transport: str = "hierarchical",
+                   refine: int | None = None, first: float | None = None) -> float:
+    """Shares of a large bake's progress by the expected time of its stages (the nominal
+    layout gave the gather a tenth of the fraction where it took two thirds of the time, and
+    the ETA at a third of truck_town's bake said half of what was left).
+
+    Called twice: before the refinement with ``refine`` (the patches it starts from; ``m``
+    then the patches expected after it, REFINE_GROWTH times as many), which gives the patch
+    stage its share; after it with the patches made and that share as ``first``, which
+    re-divides what is left (a fraction reported is never taken back). Returns the patch
+    stage's share."""
     texels = float(sum(int(o.resolution[0]) * int(o.resolution[1])
                        for o in scene.objects if o.bake))
     links = (HIER_LINK_SECONDS if transport == "hierarchical" else RAY_LINK_SECONDS) * m
     texel = HIER_TEXEL_SECONDS * texels
     gather = HIER_GATHER_SECONDS * texels
-    # (the patch stage is done: its 0.05 stays; the texel stages outside the gather split
-    # their share 2 : 1 before and after it, as they do on truck_town)
+    # (the texel stages outside the gather split their share 2 : 1 before and after it, as
+    # they do on truck_town)
     w = np.array([links, 2.0 * texel / 3.0, gather, texel / 3.0])
+    if refine is not None:
+        first = REFINE_SECONDS * refine / max(REFINE_SECONDS * refine + w.sum(), 1e-300)
+    first = _NOMINAL[1] if first is None else float(first)
     if not w.sum() > 0:
-        return
-    knots = np.concatenate([[0.0, 0.05], 0.05 + 0.95 * np.cumsum(w) / w.sum()])
+        return first
+    knots = np.concatenate([[0.0, first], first + (1.0 - first) * np.cumsum(w) / w.sum()])
     knots[-1] = 1.0
     progress.set_knots(_NOMINAL, knots)
+    return first
 
 
 def _share(check, done: int, size: int, total: int):
@@ -2040,9 +2084,16 @@ def shade(
     images: dict[int, np.ndarray] = {}
     hidden_maps: dict[int, np.ndarray] = {}
     emitting_maps: dict[int, np.ndarray] = {}
-    for count, (oi, ob) in enumerate(sorted(geo.objects.items())):
+    # (each object's part of the stage's progress by its texels; its albedo filter reports
+    # inside it)
+    order = sorted(geo.objects.items())
+    sizes = np.array([ob.w * ob.h for _, ob in order], dtype=np.float64)
+    ends = np.cumsum(sizes) / max(float(sizes.sum()), 1.0)
+    for count, (oi, ob) in enumerate(order):
         info = scene.objects[oi]
         w, h, samples, tri = ob.w, ob.h, ob.samples, ob.tri
+        span = Span(progress, "texels", 0.9 + 0.1 * (ends[count] - sizes[count] / max(
+            float(sizes.sum()), 1.0)), 0.9 + 0.1 * ends[count])
         with _stage(report, "texels"):
             direct, lights_unit = ob.direct, ob.lights
             if len(ob.sub_parent):
@@ -2080,7 +2131,8 @@ def shade(
                     # texel's centre as in Cycles (not the sample pulled inside for the light)
                     alb = np.clip(
                         texel_mean(scene.textures, tri, samples.bary, scene.uvs[tri], (w, h),
-                                   albedo, threads=settings.threads),
+                                   albedo, threads=settings.threads,
+                                   check=span.part(0.0, 0.8)),
                         0.0,
                         ALBEDO_MAX,
                     )
@@ -2115,7 +2167,7 @@ def shade(
                 img[..., :3], st = stitch(img[..., :3], samples.coverage, *ob.seams)
                 report.seams[info.name] = st
             images[oi] = img.astype(np.float32)
-        progress.check("texels", 0.9 + 0.1 * (count + 1) / max(1, len(geo.objects)))
+        span(1.0)
     return BakeResult(
         images=images,
         report=report,

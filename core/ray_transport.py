@@ -33,6 +33,7 @@ __all__ = ["RayOperator", "ray_operator"]
 
 # evaluation points traced at a time (their rays, hits and entries: about 40 bytes a ray)
 POINT_CHUNK = 1 << 16
+RAYS_SHARE = 0.8  # of ray_operator's progress: its rays (the rest, the sparse assembly)
 # the symmetric estimate's rows are scaled to each patch's own share of rays that land, to
 # this relative error, in at most so many sweeps (a closed cube of 96 patches: 12 sweeps)
 BALANCE_TOL = 1e-9
@@ -124,20 +125,30 @@ def ray_operator(gatherer, points, normals, owner, weight, area, offset: float, 
         vals.append(v_)
         open_ += o_
         if check is not None:
-            check(min(1.0, (a + POINT_CHUNK) / max(q, 1)))
+            check(RAYS_SHARE * min(1.0, (a + POINT_CHUNK) / max(q, 1)))
+
+    def assembled(f):
+        # (the sparse assembly after the rays: seconds on a 170k-patch level)
+        if check is not None:
+            check(RAYS_SHARE + (1.0 - RAYS_SHARE) * f)
+
     r = np.concatenate(rows) if rows else np.zeros(0, np.int64)
     c = np.concatenate(cols) if cols else np.zeros(0, np.int64)
     v = np.concatenate(vals) if vals else np.zeros(0)
     # M_ij, then K = A_i A_j (M_ij + M_ji) / (A_i + A_j) over both directions' entries
     M = sparse.coo_matrix((v, (r, c)), shape=(m, m)).tocsr()
     M.sum_duplicates()
+    assembled(0.3)
     S = (M + M.T).tocoo()
+    assembled(0.5)
     a_ = np.asarray(area, dtype=np.float64)
     denom = a_[S.row] + a_[S.col]
     data = np.divide(a_[S.row] * a_[S.col] * S.data, denom, out=np.zeros_like(S.data),
                      where=denom > 0)
     K = sparse.csr_matrix((data, (S.row, S.col)), shape=(m, m))
+    assembled(0.7)
     K = _balanced(K, a_ * np.asarray(M.sum(axis=1)).ravel())
+    assembled(1.0)
     return RayOperator(K, a_), np.clip(open_, 0.0, 1.0)
 
 

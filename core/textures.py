@@ -511,6 +511,7 @@ def texel_mean(
     n: int | None = None,
     budget: int = TEXEL_BUDGET,
     threads: int = 1,
+    check=None,
 ) -> np.ndarray:
     """Albedo filtered over the footprint of one lightmap texel around each point, as Cycles'
     bake sees it.
@@ -542,6 +543,9 @@ def texel_mean(
         Most lookups; the point counts are lowered together to fit.
     threads : int
         Chunks of lookups evaluated at once (:func:`core.parallel.ordered_map`).
+    check : callable, optional
+        ``check(fraction)`` after every chunk, with the share of the lookups done (progress;
+        it may raise to cancel).
 
     Returns
     -------
@@ -646,6 +650,11 @@ def texel_mean(
         val = off[part, None, :] + scl[part, None, :] * val.reshape(len(part), q, 3)
         return part, np.clip(val, 0.0, 1.0).mean(axis=1)
 
-    for part, val in ordered_map(mean_of, jobs, threads):
+    total = max(sum(len(j[1]) * len(j[4]) for j in jobs), 1)
+    done = 0
+    for (part, val), job in zip(ordered_map(mean_of, jobs, threads), jobs, strict=True):
         out[rows[part]] = val
+        done += len(job[1]) * len(part)
+        if check is not None:
+            check(done / total)
     return out

@@ -388,7 +388,10 @@ def test_hierarchical_bake_progress_moves_inside_links_and_texel_gather(monkeypa
     assert np.all(np.diff(fr) >= 0) and fr[-1] == pytest.approx(1.0)
     # the stages' shares by their expected time (the bake's own layout, rebuilt here)
     layout = Remapped(Progress())
-    bake_module._hier_progress(layout, res.report.patches, scene)
+    m0 = res.report.patches - 3 * res.report.patches_refined  # before the refinement
+    first = bake_module._hier_progress(layout, int(bake_module.REFINE_GROWTH * m0), scene,
+                                       "hierarchical", refine=m0)
+    bake_module._hier_progress(layout, res.report.patches, scene, "hierarchical", first=first)
     links = {f for s, f in rec.seen if s == "links"}
     assert len({f for f in links if f < layout.map(0.45)}) > 5  # the first refinement
     texels = sorted({f for s, f in rec.seen if s == "texels"})

@@ -85,7 +85,10 @@ def test_ray_bake_progress_moves_inside_the_transport_and_the_texel_gather(monke
     fr = [f for _, f in rec.seen]
     assert np.all(np.diff(fr) >= 0) and fr[-1] == pytest.approx(1.0)
     layout = Remapped(Progress())
-    bake_module._hier_progress(layout, res.report.patches, scene, "rays")
+    m0 = res.report.patches - 3 * res.report.patches_refined  # before the refinement
+    first = bake_module._hier_progress(layout, int(bake_module.REFINE_GROWTH * m0), scene,
+                                       "rays", refine=m0)
+    bake_module._hier_progress(layout, res.report.patches, scene, "rays", first=first)
     links = {f for s, f in rec.seen if s == "links"}
     assert len({f for f in links if f < layout.map(0.45)}) > 5
     texels = sorted({f for s, f in rec.seen if s == "texels"})

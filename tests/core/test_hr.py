@@ -15,9 +15,9 @@ from radiosity_baker.core.hierarchy import build_tree
 from radiosity_baker.core.patches import make_patches, triangle_areas_normals
 from radiosity_baker.core.rays import make_tracer
 from radiosity_baker.core.shaft import plane_groups
-from radiosity_baker.core.types import Progress, Remapped, saturating_share
+from radiosity_baker.core.types import saturating_share
 
-from .scenes import RecordProgress, closed_cube, cornell_scene, quad_grid
+from .scenes import closed_cube, cornell_scene, large_bake_progress, quad_grid
 from .test_bake_core import _mean_covered, _scene
 
 
@@ -381,20 +381,11 @@ def test_refinement_progress_follows_the_candidates_taken(monkeypatch):
 
 def test_hierarchical_bake_progress_moves_inside_links_and_texel_gather(monkeypatch):
     monkeypatch.setattr(hr, "REFINE_CHUNK", 64)
-    scene = cornell_scene(n=2)
-    rec = RecordProgress()
-    res = bake(scene, preset("draft", solver="hierarchical"), rec)
-    fr = [f for _, f in rec.seen]
-    assert np.all(np.diff(fr) >= 0) and fr[-1] == pytest.approx(1.0)
-    # the stages' shares by their expected time (the bake's own layout, rebuilt here)
-    layout = Remapped(Progress())
-    m0 = res.report.patches - 3 * res.report.patches_refined  # before the refinement
-    first = bake_module._hier_progress(layout, int(bake_module.REFINE_GROWTH * m0), scene,
-                                       "hierarchical", refine=m0)
-    bake_module._hier_progress(layout, res.report.patches, scene, "hierarchical", first=first)
-    links = {f for s, f in rec.seen if s == "links"}
+    # the stages' shares by their expected time (the bake's own layout, rebuilt)
+    seen, layout = large_bake_progress(cornell_scene(n=2), "hierarchical")
+    links = {f for s, f in seen if s == "links"}
     assert len({f for f in links if f < layout.map(0.45)}) > 5  # the first refinement
-    texels = sorted({f for s, f in rec.seen if s == "texels"})
+    texels = sorted({f for s, f in seen if s == "texels"})
     lo, hi = layout.map(0.8), layout.map(0.9)
     # the gather's share is its expected time's (0.05 here since the final gather), not the
     # nominal tenth

@@ -72,25 +72,14 @@ def test_cornell_box_with_the_ray_transport_within_a_percent_of_dense():
 
 
 def test_ray_bake_progress_moves_inside_the_transport_and_the_texel_gather(monkeypatch):
-    from radiosity_baker.core import bake as bake_module
     from radiosity_baker.core import ray_transport
-    from radiosity_baker.core.types import Progress, Remapped
 
-    from .scenes import RecordProgress
+    from .scenes import large_bake_progress
 
     monkeypatch.setattr(ray_transport, "POINT_CHUNK", 64)
-    scene = cornell_scene(n=2)
-    rec = RecordProgress()
-    res = bake(scene, preset("draft", solver="rays"), rec)
-    fr = [f for _, f in rec.seen]
-    assert np.all(np.diff(fr) >= 0) and fr[-1] == pytest.approx(1.0)
-    layout = Remapped(Progress())
-    m0 = res.report.patches - 3 * res.report.patches_refined  # before the refinement
-    first = bake_module._hier_progress(layout, int(bake_module.REFINE_GROWTH * m0), scene,
-                                       "rays", refine=m0)
-    bake_module._hier_progress(layout, res.report.patches, scene, "rays", first=first)
-    links = {f for s, f in rec.seen if s == "links"}
+    seen, layout = large_bake_progress(cornell_scene(n=2), "rays")
+    links = {f for s, f in seen if s == "links"}
     assert len({f for f in links if f < layout.map(0.45)}) > 5
-    texels = sorted({f for s, f in rec.seen if s == "texels"})
+    texels = sorted({f for s, f in seen if s == "texels"})
     lo, hi = layout.map(0.8), layout.map(0.9)
     assert len([f for f in texels if lo <= f < hi]) > 1  # inside the final gather

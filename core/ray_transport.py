@@ -38,6 +38,8 @@ RAYS_SHARE = 0.8  # of ray_operator's progress: its rays (the rest, the sparse a
 # this relative error, in at most so many sweeps (a closed cube of 96 patches: 12 sweeps)
 BALANCE_TOL = 1e-9
 BALANCE_ITERATIONS = 200
+BALANCE_RANGE = 2.0  # most a patch's symmetric estimate is scaled by (either way)
+BALANCE_WINDOW = 10  # sweeps in which the worst row must halve, or the sweeps stop
 
 
 class RayOperator:
@@ -135,38 +137,63 @@ def ray_operator(gatherer, points, normals, owner, weight, area, offset: float, 
     r = np.concatenate(rows) if rows else np.zeros(0, np.int64)
     c = np.concatenate(cols) if cols else np.zeros(0, np.int64)
     v = np.concatenate(vals) if vals else np.zeros(0)
-    # M_ij, then K = A_i A_j (M_ij + M_ji) / (A_i + A_j) over both directions' entries
-    M = sparse.coo_matrix((v, (r, c)), shape=(m, m)).tocsr()
-    M.sum_duplicates()
-    assembled(0.3)
-    S = (M + M.T).tocoo()
-    assembled(0.5)
+    del rows, cols, vals
+    # M_ij (duplicates summed), then K = A_i A_j (M_ij + M_ji) / (A_i + A_j) over both
+    # directions' entries, in place on the CSR arrays (no coordinate copies)
+    M = sparse.csr_matrix((v, (r, c)), shape=(m, m))
+    del r, c, v
     a_ = np.asarray(area, dtype=np.float64)
-    denom = a_[S.row] + a_[S.col]
-    data = np.divide(a_[S.row] * a_[S.col] * S.data, denom, out=np.zeros_like(S.data),
-                     where=denom > 0)
-    K = sparse.csr_matrix((data, (S.row, S.col)), shape=(m, m))
-    assembled(0.7)
-    K = _balanced(K, a_ * np.asarray(M.sum(axis=1)).ravel())
+    target = a_ * np.asarray(M.sum(axis=1)).ravel()
+    assembled(0.3)
+    K = (M + M.T).tocsr()
+    del M
+    K.sum_duplicates()
+    assembled(0.5)
+    row = np.repeat(np.arange(m), np.diff(K.indptr))
+    a_r, a_c = a_[row], a_[K.indices]
+    denom = a_r + a_c
+    K.data = np.divide(a_r * a_c * K.data, denom, out=np.zeros_like(K.data), where=denom > 0)
+    del a_r, a_c, denom
+    assembled(0.6)
+    d = _balance(K, target, lambda f: assembled(0.6 + 0.4 * f))
+    K.data *= d[row] * d[K.indices]
     assembled(1.0)
     return RayOperator(K, a_), np.clip(open_, 0.0, 1.0)
 
 
-def _balanced(K: sparse.csr_matrix, target: np.ndarray) -> sparse.csr_matrix:
-    """``D K D`` (``D`` diagonal, so still symmetric) whose row sums are ``target``: each
-    patch's own rays say exactly what share of them lands on some patch, and the symmetric
-    estimate keeps that share (in a closed room every row of ``F`` is then 1, and a uniform
-    room reaches ``E / (1 - rho)`` exactly). Symmetric Sinkhorn scaling: ``d <- sqrt(d t /
-    (K d))``, to BALANCE_TOL."""
+def _balance(K: sparse.csr_matrix, target: np.ndarray, check=None) -> np.ndarray:
+    """``d`` such that ``D K D`` (``D = diag(d)``, so still symmetric) has row sums ``target``.
+
+    Each patch's own rays say what share of them lands on some patch, and the symmetric
+    estimate keeps that share: in a closed room every row of ``F`` is then 1, and a uniform
+    room reaches ``E / (1 - rho)`` exactly. Symmetric Sinkhorn scaling, ``d <- sqrt(d t /
+    (K d))``, until every row is within BALANCE_TOL.
+
+    Where a patch's target cannot be met (a large patch whose few rays missed the many small
+    patches that see it: their reciprocity asks more than its own rays say), the scaling
+    would grow without bound (measured: 1e22 after 200 sweeps on a 170k-patch level, its
+    neighbours 1e-22). So each scale stays within [1 / BALANCE_RANGE, BALANCE_RANGE], and
+    the sweeps stop once the worst row of the patches inside that range no longer halves
+    in BALANCE_WINDOW sweeps (the closed rooms, whose targets all hold, converge
+    geometrically and reach BALANCE_TOL first).
+    """
     d = np.ones(K.shape[0])
     live = target > 0
-    for _ in range(BALANCE_ITERATIONS):
+    history = []
+    for sweep in range(BALANCE_ITERATIONS):
         s = K @ d
         ok = live & (s > 0)
         ratio = np.ones_like(d)
         ratio[ok] = target[ok] / (d[ok] * s[ok])
-        if np.abs(ratio[ok] - 1.0).max(initial=0.0) < BALANCE_TOL:
+        new = np.clip(d * np.sqrt(ratio), 1.0 / BALANCE_RANGE, BALANCE_RANGE)
+        free = ok & (new > 1.0 / BALANCE_RANGE) & (new < BALANCE_RANGE)
+        worst = float(np.abs(ratio[free] - 1.0).max(initial=0.0))
+        if worst < BALANCE_TOL:
             break
-        d = d * np.sqrt(ratio)
-    Dm = sparse.diags(d)
-    return (Dm @ K @ Dm).tocsr()
+        history.append(worst)
+        if len(history) > BALANCE_WINDOW and worst > 0.5 * history[-1 - BALANCE_WINDOW]:
+            break
+        d = new
+        if check is not None:
+            check(min(1.0, sweep / BALANCE_ITERATIONS))
+    return d

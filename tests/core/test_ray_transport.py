@@ -25,15 +25,36 @@ def _cube_operator(n, rays):
     return P, F, open_
 
 
+def test_the_balance_stays_bounded_and_stops_where_a_patch_asks_for_more_than_it_can_get():
+    # a star: patch 0 exchanges with four others, which exchange with nothing else. Its
+    # target asks 4x what the others' targets can give it (t_0 <= sum_j t_j is needed), so
+    # Sinkhorn's scales would diverge (d_0 -> inf, d_j -> 0) and never meet the tolerance
+    from radiosity_baker.core import ray_transport
+    from scipy import sparse
+
+    K = np.zeros((5, 5))
+    K[0, 1:] = K[1:, 0] = 0.1
+    K = sparse.csr_matrix(K)
+    target = np.array([1.6, 0.1, 0.1, 0.1, 0.1])
+    sweeps = []
+    d = ray_transport._balance(K, target, sweeps.append)
+    lo, hi = 1.0 / ray_transport.BALANCE_RANGE, ray_transport.BALANCE_RANGE
+    assert np.all((d >= lo) & (d <= hi))
+    assert len(sweeps) < ray_transport.BALANCE_ITERATIONS // 4
+    # a feasible one is met to the tolerance: the same star asking what it can get
+    target = np.array([0.4, 0.1, 0.1, 0.1, 0.1]) * 1.3
+    d = ray_transport._balance(K, target)
+    rows = d * (K @ d)
+    np.testing.assert_allclose(rows, target, rtol=ray_transport.BALANCE_TOL * 10)
+
+
 def test_a_closed_cube_sees_no_sky_its_operator_is_symmetric_and_faces_see_the_closed_form():
     P, F, open_ = _cube_operator(4, 64)
     assert np.all(open_ == 0)
     K = F.K.toarray()
     assert np.allclose(K, K.T, rtol=0, atol=1e-15)
-    rows = F.sum(axis=1)
-    # every ray lands: rows of M are 1, those of the symmetric estimate 1 on average
-    assert abs(np.average(rows, weights=P.area) - 1) < 2e-3
-    assert np.sqrt(np.average((rows - 1) ** 2, weights=P.area)) < 0.05
+    # every ray lands: rows of M are 1, and the balanced symmetric estimate keeps them
+    np.testing.assert_allclose(F.sum(axis=1), 1.0, rtol=0, atol=1e-8)
     # the floor to the ceiling of a unit cube: opposite unit squares, F = 0.19982 (Howell C-11)
     face = P.tri // 2  # closed_cube(1): two triangles a face, floor first, ceiling second
     floor, ceiling = face == 0, face == 1

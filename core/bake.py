@@ -43,7 +43,7 @@ from .patches import (
 )
 from .raster import rasterize
 from .ray_transport import ray_operator
-from .rays import make_tracer
+from .rays import make_tracer, surface_origins
 from .seams import seam_edges, stitch
 from .shaft import SHAFT_WORK, make_clusters, plane_groups
 from .solve import energy_balance, solve
@@ -535,7 +535,7 @@ def _back_sides_in_use(scene: Scene, valid: np.ndarray, tris: np.ndarray, tracer
         sl = slice(c, c + step)
         d = (x[None, :, None] * t[sl, None, :] + y[None, :, None] * b[sl, None, :]
              + z[None, :, None] * nrm[sl, None, :]).reshape(-1, 3)
-        origins = np.repeat(pts[sl] + nrm[sl] * offset, BACK_RAYS, axis=0)
+        origins = surface_origins(pts[sl], nrm[sl], d, offset)
         hit, dist = tracer.intersect(origins, d)
         ok = hit >= 0
         front = np.zeros(len(hit), dtype=bool)
@@ -779,21 +779,24 @@ def _varying_texels(xy, island, values, hidden, w, h, spread):
 
 # The texel filter: Cycles' bake jitters a texel's samples about its centre with a spread of
 # s.d. 0.14 texel, whatever the film's filter width (measured in bpy 5.0.1, bench/cycles_ref.py):
-# a Blackman-Harris of width 1 texel (s.d. 0.139). Its 3-point Gauss rule (nodes 0, +-0.2297
-# texel; weights 0.636, 0.182: exact to degree 5 for that weight) in x and y gives 9 points;
-# the centre is the texel's own sample. (The rule of width 1.5, the film's default, was 1.5x
-# too wide: truck_town 2.24 % -> 2.12 % against Cycles with the narrower one.)
-_BH_WIDTH = 1.0
-_BH_NODE, _BH_W0, _BH_W1 = 0.34451 / 1.5 * _BH_WIDTH, 0.63632, 0.18184
+# a Blackman-Harris of width 1 texel (s.d. 0.139). What the filter meets on a flagged texel is a
+# step (a shadow edge, a contact), so the rule is built for steps: 9 points of equal weight
+# whose x and whose y take each of the filter's 9 quantiles ((i + 0.5) / 9) once (an N-rooks
+# pattern), the permutation the one of all 9! with the least error on straight edges through
+# the footprint (measured against the filter itself, 3,000 fresh edges: RMS 0.045 of the
+# step at random angles, 0.026 along the texel axes; the 3-point Gauss product rule it
+# replaces, exact for smooth integrands, gave 0.069 and 0.101, as its 0.64-weight centre
+# row put a grid-aligned edge's texels at 0.18 or 0.82 wherever the edge fell between its
+# nodes). The pattern is symmetric about the centre and holds it: the centre point is the
+# texel's own sample.
+_BH_QUANTILES = np.array([-0.221831, -0.137086, -0.084054, -0.040357, 0.0,
+                          0.040357, 0.084054, 0.137086, 0.221831])
+_ROOKS = (1, 6, 3, 8, 4, 0, 5, 2, 7)  # y quantile of the point at x quantile i
 FOOTPRINT_OFFSETS = np.array(
-    [(dx, dy) for dx in (-_BH_NODE, 0.0, _BH_NODE) for dy in (-_BH_NODE, 0.0, _BH_NODE)
-     if (dx, dy) != (0.0, 0.0)]
+    [(_BH_QUANTILES[i], _BH_QUANTILES[j]) for i, j in enumerate(_ROOKS) if i != 4]
 )
-FOOTPRINT_WEIGHTS = np.array(
-    [(_BH_W0 if dx == 0 else _BH_W1) * (_BH_W0 if dy == 0 else _BH_W1)
-     for dx, dy in FOOTPRINT_OFFSETS]
-)
-FOOTPRINT_CENTRE = _BH_W0 * _BH_W0
+FOOTPRINT_WEIGHTS = np.full(len(FOOTPRINT_OFFSETS), 1.0 / 9.0)
+FOOTPRINT_CENTRE = 1.0 / 9.0
 
 
 def _footprint_bary(xy, uvs, w, h, open_edge=None):

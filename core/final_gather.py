@@ -29,7 +29,7 @@ import numpy as np
 
 from .hidden import hemisphere_directions
 from .parallel import ordered_map
-from .rays import make_tracer
+from .rays import make_tracer, surface_origins
 
 __all__ = ["RayGatherer"]
 
@@ -101,7 +101,7 @@ class RayGatherer:
         """
         n = len(points)
         d = hemisphere_directions(normals, rays, rng).reshape(-1, 3)
-        o = np.repeat(points + offset * normals, rays, axis=0)
+        o = surface_origins(points, normals, d, offset)
         hit, _ = self.front.intersect(o, d)
         miss = hit < 0
         patch = np.full(len(o), -1, dtype=np.int64)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .parallel import ordered_map
+from .rays import surface_origins
 
 # points traced at a time: the rays, hits and normals of a 1M-patch scene's 3M rule points
 # at 16 rays each, traced at once, were the 1M bake's peak (14.5 GiB RSS, sampled)
@@ -146,8 +147,8 @@ def hidden_samples(
         + 0.05 * n[:, None, :]
     )
     d /= np.linalg.norm(d, axis=2, keepdims=True)
-    origins = np.repeat(points + n * offset, directions, axis=0)
     d = d.reshape(-1, 3)
+    origins = surface_origins(points, n, d, offset)
     tri, dist = tracer.intersect(origins, d)
     hit = (tri >= 0) & (dist < length)
     back = hit & _back_hits(tracer, tri, d)
@@ -202,7 +203,7 @@ def backface_fraction(
         return hemisphere_shares(points, normals, tracer, offset, rays)[1]
     n = normals
     d = hemisphere_directions(n, rays).reshape(-1, 3)
-    origins = np.repeat(points + n * offset, rays, axis=0)
+    origins = surface_origins(points, n, d, offset)
     # (any hit will do: the occlusion query stops at the first)
     return tracer.occluded(origins, d, np.inf).reshape(s, rays).mean(axis=1)
 
@@ -234,7 +235,7 @@ def hemisphere_shares(
         return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
     n = normals
     d = hemisphere_directions(n, rays).reshape(-1, 3)
-    origins = np.repeat(points + n * offset, rays, axis=0)
+    origins = surface_origins(points, n, d, offset)
     tri, _ = tracer.intersect(origins, d)
     covered = (tri >= 0).reshape(s, rays).mean(axis=1)
     return covered, _back_hits(tracer, tri, d).reshape(s, rays).mean(axis=1)

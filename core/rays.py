@@ -9,7 +9,7 @@ import numpy as np
 
 from .types import InputError
 
-__all__ = ["Tracer", "EmbreeTracer", "NumpyTracer", "make_tracer"]
+__all__ = ["Tracer", "EmbreeTracer", "NumpyTracer", "make_tracer", "surface_origins"]
 
 
 class Tracer:
@@ -129,6 +129,29 @@ class Tracer:
 
     def _intersect(self, o, d):  # pragma: no cover - abstract
         raise NotImplementedError
+
+
+def surface_origins(points, normals, directions, offset: float) -> np.ndarray:
+    """Origins of rays leaving surface points, ``(s r, 3)`` for ``(s r, 3)`` unit directions
+    (``r`` rays a point, point-major).
+
+    Each ray starts ``offset`` off the surface along its normal. Every other ray of a point
+    starts ``offset`` along itself as well, so that another surface through the point (a wall
+    standing on a floor or crossing a face, along a row of texel centres: grid-built levels
+    put both on the same lines) stops half of the point's rays at ``t = 0`` and lets the
+    other half pass. Cycles' jittered samples of that texel fall on either side of the wall,
+    and from either side the wall hides the half of the hemisphere behind it: over the two
+    sides every direction is hidden once, as here. With every ray stopped, such a texel came
+    out black (zdm2); with none, it saw through the wall. Shadow rays to lights and
+    emitters start along themselves (:meth:`Tracer.segments_occluded`); the texels whose
+    light changes over their footprint are then filtered on either side.
+    """
+    points = _rows3(points)
+    d = _rows3(directions)
+    r = len(d) // max(len(points), 1)
+    lifted = points + float(offset) * _rows3(normals)
+    along = np.tile((np.arange(r) % 2).astype(np.float64), len(points))
+    return np.repeat(lifted, r, axis=0) + (float(offset) * along)[:, None] * d
 
 
 def _rows3(x) -> np.ndarray:

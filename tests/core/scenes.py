@@ -140,3 +140,50 @@ def large_bake_progress(scene, solver: str):
                                        solver, refine=m0)
     bake_module._hier_progress(layout, res.report.patches, scene, solver, first=first)
     return rec.seen, layout
+
+
+def sun_light(elevation: float, strength: float = 3.0):
+    """A sun ``elevation`` (rad) above the horizon, shining towards +y."""
+    from radiosity_baker.core import Lights
+    from radiosity_baker.core.types import SQUARE, SUN
+
+    return Lights(
+        kind=np.array([SUN]), position=np.zeros((1, 3)),
+        direction=np.array([[0.0, np.cos(elevation), -np.sin(elevation)]]),
+        axis_u=np.array([[1.0, 0, 0]]), axis_v=np.array([[0, 1.0, 0]]),
+        color=np.full((1, 3), float(strength)), radius=np.array([0.0]),
+        spot_size=np.array([0.5]), spot_blend=np.array([0.0]), shape=np.array([SQUARE]),
+        size=np.ones((1, 2)), cast_shadow=np.array([True]), name=["Sun"],
+    )
+
+
+def floor_with_wall(lights=None, world=(0.0, 0.0, 0.0), wall_albedo=0.5):
+    """A 4 x 4 m floor (albedo 0.5, baked, 20 x 20 texels, 4 texels/m) split along y = 0,
+    where a 1 m wall of no thickness stands on it (not baked); the line y = 0 runs through
+    the centres of texel row 8, as xatlas puts chart corners on texel centres and grid-built
+    levels their walls with them."""
+    from radiosity_baker.core import Lights, ObjectInfo, Scene
+
+    def quad(a, b, c, d):
+        return [np.array([a, b, c], dtype=np.float64), np.array([a, c, d], dtype=np.float64)]
+
+    tris, uvs, obj = [], [], []
+    for y0, y1 in ((-2.0, 0.0), (0.0, 2.0)):
+        for t in quad((0, y0, 0), (4, y0, 0), (4, y1, 0), (0, y1, 0)):
+            tris.append(t)
+            uvs.append([[(0.5 + 4 * p[0]) / 20, (0.5 + 4 * (p[1] + 2)) / 20] for p in t])
+            obj.append(0)
+    for t in quad((0, 0, 0), (0, 0, 1), (4, 0, 1), (4, 0, 0)):
+        tris.append(t)
+        uvs.append(np.zeros((3, 2)))
+        obj.append(1)
+    n = len(tris)
+    albedo = np.full((n, 3), 0.5)
+    albedo[np.array(obj) == 1] = wall_albedo
+    return Scene(
+        triangles=np.array(tris), albedo=albedo, emission=np.zeros((n, 3)),
+        object_index=np.array(obj), uvs=np.array(uvs, dtype=np.float64),
+        objects=[ObjectInfo("Floor", True, (20, 20)), ObjectInfo("Wall", False, (8, 8))],
+        world_color=np.asarray(world, dtype=np.float64),
+        lights=lights if lights is not None else Lights.empty(),
+    )

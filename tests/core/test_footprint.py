@@ -1,4 +1,5 @@
-"""Texel footprints: Cycles' bake jitter (Blackman-Harris, width 1 texel) as a 9-point rule."""
+"""Texel footprints: Cycles' bake jitter (Blackman-Harris, width 1 texel) as a 9-point rule
+built for the steps it meets (shadow edges, contacts)."""
 
 import numpy as np
 from radiosity_baker.core.bake import (
@@ -16,21 +17,72 @@ def _blackman_harris(x, width=1.0):
             - 0.01168 * np.cos(6 * np.pi * t))
 
 
-def test_the_rule_integrates_the_filter_exactly_to_degree_five():
-    x = np.linspace(-0.5, 0.5, 400001)  # the filter's support
-    w = _blackman_harris(x)
-    w /= np.trapz(w, x)
-    nodes = np.r_[FOOTPRINT_OFFSETS[:, 0], 0.0]
+def _filter_cdf(t):
+    """Share of the Blackman-Harris filter (width 1) below ``t`` (closed form)."""
+    u = np.asarray(t) + 0.5
+    v = (0.35875 * u - 0.48829 * np.sin(2 * np.pi * u) / (2 * np.pi)
+         + 0.14128 * np.sin(4 * np.pi * u) / (4 * np.pi)
+         - 0.01168 * np.sin(6 * np.pi * u) / (6 * np.pi))
+    return v / 0.35875
+
+
+def _rule():
+    nodes = np.r_[FOOTPRINT_OFFSETS, [[0.0, 0.0]]]
     weights = np.r_[FOOTPRINT_WEIGHTS, FOOTPRINT_CENTRE]
-    assert abs(weights.sum() - 1.0) < 1e-12
-    for k in (2, 4):  # odd moments vanish by symmetry
-        exact = np.trapz(w * x**k, x)
-        # marginal in x of the tensor rule
-        assert abs((weights * nodes**k).sum() - exact) < 1e-4 * max(exact, 1e-3)
-    # a step 0.13 texel from the centre: the rule's share beyond it is the filter's own
-    beyond = np.trapz(np.where(x > 0.13, w, 0.0), x)
-    rule = weights[nodes > 0.13].sum()
-    assert abs(rule - beyond) < 0.05
+    return nodes, weights
+
+
+def test_the_rule_takes_each_quantile_of_the_filter_once_per_axis():
+    nodes, weights = _rule()
+    assert abs(weights.sum() - 1.0) < 1e-12 and np.ptp(weights) < 1e-12
+    for axis in (0, 1):
+        q = np.sort(nodes[:, axis])
+        np.testing.assert_allclose(_filter_cdf(q), (np.arange(9) + 0.5) / 9, atol=2e-6)
+    # symmetric about the centre: the rule's mean is the centre, every odd moment vanishes
+    np.testing.assert_allclose(np.sort(nodes, axis=0), np.sort(-nodes, axis=0), atol=1e-12)
+    assert np.isclose(_blackman_harris(0.0), 1.0)
+
+
+def test_the_rule_follows_the_filter_across_straight_edges():
+    # the share of the footprint beyond a straight edge (a shadow edge, a contact), against
+    # the filter's own (a fine product grid of it): at random angles and along the texel
+    # axes, where grid-aligned geometry (levels, architecture) puts its shadow edges
+    nodes, weights = _rule()
+    g = np.linspace(-0.5, 0.5, 301)
+    gw = np.outer(_blackman_harris(g), _blackman_harris(g)).ravel()
+    gw /= gw.sum()
+    gx, gy = (a.ravel() for a in np.meshgrid(g, g))
+    rng = np.random.default_rng(7)
+    for angles, bound in ((rng.uniform(0, np.pi, 600), 0.05), (np.zeros(600), 0.03)):
+        c, s = np.cos(angles), np.sin(angles)
+        off = rng.uniform(-0.45, 0.45, len(angles))
+        ref = ((np.outer(c, gx) + np.outer(s, gy)) > off[:, None]) @ gw
+        est = ((np.outer(c, nodes[:, 0]) + np.outer(s, nodes[:, 1])) > off[:, None]) @ weights
+        assert np.sqrt(((est - ref) ** 2).mean()) < bound
+    # an edge through the centre, along an axis: the centre point alone sits on it
+    for axis in (0, 1):
+        beyond = weights[nodes[:, axis] > 1e-12].sum()
+        assert abs(beyond - 0.5) <= 1.0 / 18 + 1e-12
+
+
+def test_a_shadow_edge_through_the_texel_centres_gives_those_texels_half_the_sun():
+    # a floor split where a wall stands on it, the sun casting the wall's shadow from that
+    # line on, and the line on a row of texel centres (xatlas puts chart corners on texel
+    # centres, and grid-built levels their edges with them): Cycles' symmetric jitter gives
+    # that row half the direct light of the row before it (the rule measures 0.49; the Gauss
+    # product rule it replaced 0.72)
+    from radiosity_baker.core import preset
+    from radiosity_baker.core.bake import bake
+
+    from .scenes import floor_with_wall, sun_light
+
+    scene = floor_with_wall(sun_light(np.radians(60.0)))
+    img = bake(scene, preset("default")).images[0][..., 0]
+    # row 8 (centres at y = 0): the edge; rows 9, 10 (y = 0.25, 0.5) in the shadow, which
+    # ends at y = 1 / tan(60 deg) = 0.58; row 7 (y = -0.25) in the sun
+    lit, edge, dark = img[7, 2:15], img[8, 2:15], img[9, 2:15]
+    share = (edge - dark) / (lit - dark)
+    assert np.all(np.abs(share - 0.5) < 1.0 / 18 + 0.02), share
 
 
 def test_footprint_points_stay_in_the_triangle_mirrored_at_edges():
@@ -125,7 +177,8 @@ def test_filter_points_far_from_the_sources_share_their_centre_s_factors():
     kw = dict(near=None, refine_factor=1, phase=(np.arange(k), k))
     reach = np.linalg.norm(x - centre, axis=1).max()
     assert far_from_sources(centre, [reach], em, 16.0).all()
-    assert not far_from_sources(centre, [reach], em, 80.0).any()  # 0.024 x 80 > 2 - 0.75 m
+    # the emitter's nearest point may lie 2 - 0.71 m away: beyond that bound it is not far
+    assert not far_from_sources(centre, [reach], em, 1.3 / reach).any()
     own, _ = gather_irradiance(x, n, em, W, tracer, 1e-6, 256, np.random.default_rng(1), **kw)
     shared, _ = gather_irradiance(x, n, em, W, tracer, 1e-6, 256, np.random.default_rng(1),
                                   shared=(np.zeros(k, np.int64), centre, n[:1]), **kw)
@@ -159,3 +212,30 @@ def test_far_from_sources_is_the_bound_it_states():
     closest = np.linalg.norm(pts[got, None] - on_src[None], axis=2).min(axis=1)
     assert (closest > 8.0 * reach[got]).all()
     assert far_from_sources(pts, reach, np.zeros((0, 3, 3)), 8.0).all()
+
+
+def test_texels_centred_on_a_wall_standing_on_them_see_the_sky_of_either_side():
+    # the wall stands on texel row 8's centres: every hemisphere ray of those texels meets it
+    # at t = 0 (they came out black, zdm2), while Cycles' jittered samples fall on either
+    # side, each seeing the sky but for the (black) wall on its side. The closed form: the
+    # texel sees 1 - F of the sky, F the view factor from a point at the wall's foot to the
+    # wall (the mean of both sides' limits, the exact contour integral)
+    from radiosity_baker.core import preset
+    from radiosity_baker.core.bake import bake
+    from radiosity_baker.core.formfactor import point_triangle_factor
+
+    from .scenes import floor_with_wall
+
+    scene = floor_with_wall(world=(1.0, 1.0, 1.0), wall_albedo=0.0)
+    img = bake(scene, preset("default")).images[0][..., 0]
+    wall = scene.triangles[scene.object_index == 1]
+    facing = {1e-4: wall, -1e-4: wall[:, ::-1]}  # its side towards the point (factors are
+    for x in (1.0, 2.0, 3.0):                      # one-sided)
+        F = np.mean([
+            point_triangle_factor(np.repeat([[x, y, 0.0]], 2, 0), np.repeat([[0, 0, 1.0]], 2, 0),
+                                  tris).sum()
+            for y, tris in facing.items()])
+        assert 0.45 < F < 0.5  # nearly half the hemisphere, but for the wall's ends
+        col = int(round(0.5 + 4 * x - 0.5))
+        expect = 0.5 * (1.0 - F)  # albedo x sky radiance x the sky's share
+        assert abs(img[8, col] / expect - 1.0) < 0.06, (x, img[8, col], expect)

@@ -410,6 +410,8 @@ def ensure_lightmap_uvs(objects, props, depsgraph, sizing=None, check=None) -> l
                 positions, tri_v, tri_l, n_loops, resolution,
                 padding=chart_padding(resolution), tri_group=group,
                 max_resolution=max(MAX_GROWN_RESOLUTION, resolution),
+                check=None if check is None else (
+                    lambda f, k=k: check((k + f) / len(todo))),
             )
         except InputError as e:
             raise InputError(f"mesh '{mesh.name}': {e}") from None

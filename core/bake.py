@@ -499,7 +499,7 @@ BACK_CONTACT = 0.005  # a back side whose every ray ends this close (x diagonal)
 
 
 def _back_sides_in_use(scene: Scene, valid: np.ndarray, tris: np.ndarray, tracer,
-                       offset: float) -> np.ndarray:
+                       offset: float, threads: int = 1, check=None) -> np.ndarray:
     """Which reflecting triangles' back sides can pass light on (``(len(tris),)`` bool).
 
     From points of the back side, cosine-distributed rays must hit a front face, or a face of
@@ -531,7 +531,9 @@ def _back_sides_in_use(scene: Scene, valid: np.ndarray, tris: np.ndarray, tracer
     contact = BACK_CONTACT * scene.diagonal
     owner = np.repeat(scene.object_index[tris], p)
     step = max(p, ((1 << 18) // BACK_RAYS) // p * p)
-    for c in range(0, len(pts), step):
+
+    def block(c):
+        # (blocks of whole triangles, on the pool: their numpy work overlaps the rays)
         sl = slice(c, c + step)
         d = (x[None, :, None] * t[sl, None, :] + y[None, :, None] * b[sl, None, :]
              + z[None, :, None] * nrm[sl, None, :]).reshape(-1, 3)
@@ -546,12 +548,16 @@ def _back_sides_in_use(scene: Scene, valid: np.ndarray, tris: np.ndarray, tracer
         other[ok] = tri_obj[hit[ok]] != np.repeat(owner[sl], BACK_RAYS)[ok]
         emits = np.zeros(len(hit), dtype=bool)
         emits[ok] = tri_emits[hit[ok]]
-        first = c // p
-        rows = (front | other) & ok
-        sees[first:first + len(rows) // (BACK_RAYS * p)] = rows.reshape(-1, p * BACK_RAYS).any(1)
-        lit[first:first + len(emits) // (BACK_RAYS * p)] = emits.reshape(-1, p * BACK_RAYS).any(1)
-        near = ok & (dist < contact)
-        sealed[first:first + len(near) // (BACK_RAYS * p)] = near.reshape(-1, p * BACK_RAYS).all(1)
+        rows = ((front | other) & ok).reshape(-1, p * BACK_RAYS)
+        near = (ok & (dist < contact)).reshape(-1, p * BACK_RAYS)
+        return c // p, rows.any(1), emits.reshape(-1, p * BACK_RAYS).any(1), near.all(1)
+
+    for first, s_, l_, n_ in ordered_map(block, range(0, len(pts), step), threads):
+        sees[first:first + len(s_)] = s_
+        lit[first:first + len(l_)] = l_
+        sealed[first:first + len(n_)] = n_
+        if check is not None:  # (the hidden test of the candidates: the last fifth)
+            check(0.8 * (first + len(s_)) / len(tris))
     sees &= ~sealed
     if not sees.any():
         return sees
@@ -606,7 +612,7 @@ def _coincident_faces(scene: Scene, valid: np.ndarray, report: BakeReport):
 
 
 def _with_back_sides(scene: Scene, valid: np.ndarray, settings: BakeSettings,
-                     report: BakeReport | None = None):
+                     report: BakeReport | None = None, check=None):
     """The scene with the back sides that Cycles lights and sees as extra triangles: reversed
     copies with the same albedo (and texture) in an extra object that gets no lightmap.
 
@@ -635,7 +641,8 @@ def _with_back_sides(scene: Scene, valid: np.ndarray, settings: BakeSettings,
         enclosed = hidden_samples(back.mean(axis=1) + offset * n, n, tracer, offset,
                                   HIDDEN_REACH * diag)
         keep_em = em[~enclosed]
-    keep_refl = refl[_back_sides_in_use(scene, valid, refl, tracer, offset)]
+    keep_refl = refl[_back_sides_in_use(scene, valid, refl, tracer, offset,
+                                        settings.threads, check)]
     if report is not None and len(refl):
         # back sides of reflecting triangles that see nothing they could light
         report.skipped["back_sides"] = int(len(refl) - len(keep_refl))
@@ -1116,9 +1123,13 @@ def bake(
     report.warnings.extend(scene.warnings)
     t_total = time.perf_counter()
     with _stage(report, "validate"):
+        # (seconds on a real level: the checks report the first VALIDATE_SHARE of the bake)
         valid = _check_inputs(scene, settings, report)
         twins = _coincident_faces(scene, valid, report)
-        scene, valid = _with_back_sides(scene, valid, settings, report)
+        progress.check("patches", 0.3 * VALIDATE_SHARE)
+        scene, valid = _with_back_sides(
+            scene, valid, settings, report,
+            check=Span(progress, "patches", 0.3 * VALIDATE_SHARE, VALIDATE_SHARE))
     geo = None
     key = None
     solved = None
@@ -1166,7 +1177,7 @@ def geometry(
     offset = settings.tolerances.ray_offset * diag
     albedo = np.clip(np.nan_to_num(scene.albedo, nan=0.0), 0.0, ALBEDO_MAX)
     emission = np.where(np.isfinite(scene.emission), np.maximum(scene.emission, 0.0), 0.0)
-    progress.check("patches", 0.0)
+    progress.check("patches", VALIDATE_SHARE)
 
     with _stage(report, "ray_setup"):
         # the back sides of emitters lie on their front sides: they emit, but the front
@@ -1226,8 +1237,9 @@ def geometry(
             split = _varying_patches(
                 patches, scene.lights, world, tracer, offset, diag, settings, rng,
                 candidates=candidates, probe_area=probe_area[patches.tri], looks=looks,
-                check=Span(progress, "patches", 0.05 * (1 - 0.5**level),
-                           0.05 * (1 - 0.5 ** (level + 1))),
+                check=Span(progress, "patches",
+                           VALIDATE_SHARE + (0.05 - VALIDATE_SHARE) * (1 - 0.5**level),
+                           VALIDATE_SHARE + (0.05 - VALIDATE_SHARE) * (1 - 0.5 ** (level + 1))),
             )
             if not split.any():
                 break
@@ -1847,9 +1859,11 @@ HIER_LINKS_FROM = 0.06
 # the gather's progress follows the adaptive evaluation's forecast of its exact count up to
 # this share of it, then saturates (core.types.saturating_share)
 GATHER_KNEE = 0.9
-# the nominal layout of the fractions geometry() and shade() report (patches 0-0.05, links
-# and solves to 0.6, texel stages to 0.8, hierarchical gather to 0.9, the rest to 1)
-_NOMINAL = (0.0, 0.05, 0.6, 0.8, 0.9, 1.0)
+# the nominal layout of the fractions bake(), geometry() and shade() report (the input
+# checks to VALIDATE_SHARE, patches to 0.05, links and solves to 0.6, texel stages to 0.8,
+# hierarchical gather to 0.9, the rest to 1)
+VALIDATE_SHARE = 0.004
+_NOMINAL = (0.0, VALIDATE_SHARE, 0.05, 0.6, 0.8, 0.9, 1.0)
 
 
 def _hier_progress(progress, m: int, scene: Scene, transport: str = "hierarchical",
@@ -1873,10 +1887,12 @@ def _hier_progress(progress, m: int, scene: Scene, transport: str = "hierarchica
     w = np.array([links, 2.0 * texel / 3.0, gather, texel / 3.0])
     if refine is not None:
         first = REFINE_SECONDS * refine / max(REFINE_SECONDS * refine + w.sum(), 1e-300)
-    first = _NOMINAL[1] if first is None else float(first)
+    first = _NOMINAL[2] if first is None else max(float(first), 2.0 * VALIDATE_SHARE)
     if not w.sum() > 0:
         return first
-    knots = np.concatenate([[0.0, first], first + (1.0 - first) * np.cumsum(w) / w.sum()])
+    # (the input checks keep their share: they reported it before the knots were set)
+    knots = np.concatenate([[0.0, VALIDATE_SHARE, first],
+                            first + (1.0 - first) * np.cumsum(w) / w.sum()])
     knots[-1] = 1.0
     progress.set_knots(_NOMINAL, knots)
     return first

@@ -402,7 +402,7 @@ def _check_inputs(positions, tri_vertices, tri_loops, n_loops, resolution, paddi
 
 def unwrap(
     positions, tri_vertices, tri_loops, n_loops, resolution, padding=2, tri_group=None,
-    max_resolution=None,
+    max_resolution=None, check=None,
 ) -> Unwrap:
     """Lightmap UVs per loop: xatlas charts made polygon-consistent, packed into N x N texels.
 
@@ -438,6 +438,9 @@ def unwrap(
         Largest side the lightmap may grow to when its charts do not fit ``resolution``
         (``Unwrap.resolution`` is then the side chosen). Default: no growth, an
         :class:`InputError` instead.
+    check : callable, optional
+        ``check(fraction)`` after every xatlas call (progress: a mesh of 70k triangles takes
+        seconds a call; it may raise to cancel).
 
     Returns
     -------
@@ -448,6 +451,7 @@ def unwrap(
     )
     warnings: list[str] = []
     stats: dict = {"xatlas_calls": 0}
+    ticks = {"check": check}
     t = len(tri_vertices)
     group = np.zeros(t, dtype=np.int64)
     if tri_group is not None:
@@ -477,7 +481,7 @@ def unwrap(
     # ---- 1. charts and parametrisation (scene units)
     scale1 = 1024.0 / math.sqrt(total_area)
     chart, corner, dt = _chart_pass(positions, tri_vertices, valid, scale1, total_area)
-    stats["xatlas_calls"] += 1
+    _tick(stats, ticks)
     stats["time_charts"] = dt
     t0 = time.perf_counter()
     placed = chart >= 0
@@ -618,12 +622,13 @@ def unwrap(
     requested = resolution
     first = _pack_pass(mesh_uv, inv, material, resolution, padding,
                        resolution * math.sqrt(0.75 / uv_total))
-    stats["xatlas_calls"] += 1
-    best = _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats, first=first)
+    _tick(stats, ticks)
+    best = _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats, first=first,
+                ticks=ticks)
     if best is None and max_resolution is not None and max_resolution > resolution:
         best, resolution = _grow(
             mesh_uv, inv, material, resolution, padding, uv_total, max_resolution, stats,
-            first,
+            first, ticks=ticks,
         )
         if best is not None:
             warnings.append(
@@ -666,8 +671,16 @@ def unwrap(
     )
 
 
+def _tick(stats: dict, ticks: dict | None) -> None:
+    """One more xatlas call: counted, and reported as progress (each call tells the
+    remaining ones to take as long again, as the packing search halves its bracket)."""
+    stats["xatlas_calls"] += 1
+    if ticks is not None and ticks.get("check") is not None:
+        ticks["check"](1.0 - 0.5 ** stats["xatlas_calls"])
+
+
 def _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats, tpu=None,
-         first=None):
+         first=None, ticks=None):
     """Pack at the largest texels-per-unit that fits ``resolution`` (within 5 %).
 
     Starts at ``tpu`` (default: the density that would fill 75 % of the image; ``first`` is
@@ -688,7 +701,7 @@ def _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats, tpu=None,
             atlas = first
         else:
             atlas = _pack_pass(mesh_uv, inv, material, resolution, padding, tpu)
-            stats["xatlas_calls"] += 1
+            _tick(stats, ticks)
         size = float(max(atlas["width"], atlas["height"]))
         if atlas["atlas_count"] == 1 and size <= resolution:
             if best is None or tpu > best[1]:
@@ -722,7 +735,7 @@ def _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats, tpu=None,
 
 
 def _grow(mesh_uv, inv, material, resolution, padding, uv_total, max_resolution, stats,
-          first):
+          first, ticks=None):
     """Smallest lightmap side, up to ``max_resolution``, that the charts fit at the density
     ``resolution`` asked for (or at the largest density that fits ``max_resolution``).
 
@@ -736,7 +749,7 @@ def _grow(mesh_uv, inv, material, resolution, padding, uv_total, max_resolution,
     while True:
         fits_first = side >= need
         best = _fit(mesh_uv, inv, material, side, padding, uv_total, stats, tpu=tpu,
-                    first=first if fits_first else None)
+                    first=first if fits_first else None, ticks=ticks)
         if best is not None or side >= max_resolution:
             stats["grown_from"] = int(resolution)
             return best, side

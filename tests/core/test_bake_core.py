@@ -209,3 +209,19 @@ def test_cancel_lands_inside_the_long_stages(stage, after):
     with pytest.raises(BakeCancelled, match=f"during {stage}"):
         bake(scene, preset("draft"), p)
     assert any(s == stage and f > after for s, f in p.seen)
+
+
+def test_the_input_checks_report_their_share_of_the_progress_first():
+    # the back sides' rays take seconds on a real level (zdm2: 4 s of a 6.6 s silence
+    # before the patches' first report); they report inside the bake's first VALIDATE_SHARE
+    from radiosity_baker.core import preset
+    from radiosity_baker.core.bake import VALIDATE_SHARE, bake
+
+    from .scenes import RecordProgress, floor_with_wall, sun_light
+
+    rec = RecordProgress()
+    bake(floor_with_wall(sun_light(np.radians(60.0))), preset("draft"), progress=rec)
+    fractions = [f for _, f in rec.seen]
+    first = fractions[: fractions.index(VALIDATE_SHARE)]
+    assert len(set(first)) >= 2 and all(0.0 < f < VALIDATE_SHARE for f in first)
+    assert first == sorted(first)

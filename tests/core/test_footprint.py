@@ -239,3 +239,4 @@ def test_texels_centred_on_a_wall_standing_on_them_see_the_sky_of_either_side():
         col = int(round(0.5 + 4 * x - 0.5))
         expect = 0.5 * (1.0 - F)  # albedo x sky radiance x the sky's share
         assert abs(img[8, col] / expect - 1.0) < 0.06, (x, img[8, col], expect)
+

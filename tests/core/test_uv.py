@@ -325,3 +325,16 @@ def test_budget_density():
     # the others saturate at the density asked for: the capped one takes what they leave
     t, cap = budget_density([1e5, 1.0], 1e6, 32.0, cap=2.5e5)
     assert t == 32.0 and cap == pytest.approx(1e6 - 1.0 * 32.0**2 / 0.7)
+
+
+def test_the_unwrap_reports_its_progress_after_every_xatlas_call():
+    # a mesh of many charts takes several packings (seconds each on a real level): the
+    # fraction rises after each call, below 1, and the calls are all counted
+    pos, tri = _fragments()
+    loops = np.arange(tri.size).reshape(-1, 3)
+    seen = []
+    u = unwrap(pos, tri, loops, tri.size, resolution_for_area(16.0 + 600 * 0.02**2, 32.0),
+               padding=4, max_resolution=4096, check=seen.append)
+    assert len(seen) == u.stats["xatlas_calls"] >= 3
+    assert np.all(np.diff(seen) > 0) and 0.0 < seen[0] and seen[-1] < 1.0
+    assert "check" not in u.stats

@@ -148,10 +148,12 @@ def surface_origins(points, normals, directions, offset: float) -> np.ndarray:
     """
     points = _rows3(points)
     d = _rows3(directions)
-    r = len(d) // max(len(points), 1)
-    lifted = points + float(offset) * _rows3(normals)
-    along = np.tile((np.arange(r) % 2).astype(np.float64), len(points))
-    return np.repeat(lifted, r, axis=0) + (float(offset) * along)[:, None] * d
+    s = len(points)
+    r = len(d) // max(s, 1)
+    out = np.repeat(points + float(offset) * _rows3(normals), r, axis=0)
+    # (the odd rays of each point, in place: millions of rays a call)
+    out.reshape(s, r, 3)[:, 1::2] += float(offset) * d.reshape(s, r, 3)[:, 1::2]
+    return out
 
 
 def _rows3(x) -> np.ndarray:

@@ -108,14 +108,17 @@ def test_triangle_counts_and_bake_flags(world):
 
 
 def test_unwrap_reports_its_progress_mesh_by_mesh(world):
-    # (the command line's "prepare" stage moves while the meshes are unwrapped)
+    # (the command line's "prepare" stage moves while the meshes are unwrapped, and inside
+    # a mesh after every xatlas call)
     dg = bpy.context.evaluated_depsgraph_get()
     bake = bridge.default_bake_objects(dg.view_layer)
     seen = []
     bridge.ensure_lightmap_uvs(bake, bpy.context.scene.radiosity, dg, check=seen.append)
-    meshes = {o.data.as_pointer() for o in bake}
-    assert len(seen) == len(meshes) + 1 and seen[-1] == 1.0
-    assert seen[0] == 0.0 and np.all(np.diff(seen) > 0)
+    n = len({o.data.as_pointer() for o in bake})
+    assert seen[0] == 0.0 and seen[-1] == 1.0 and np.all(np.diff(seen) > 0)
+    starts = [f for f in seen if np.isclose(f * n, round(f * n))]
+    assert len(starts) == n + 1  # each mesh's start, and the end
+    assert len(seen) >= 2 * n + 1  # at least one report inside each mesh
 
 
 def test_world_positions(world):

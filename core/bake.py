@@ -1410,7 +1410,7 @@ def geometry(
     if links:
         with _stage(report, "links"):
             rays_before = tracer.rays_cast
-            rho_p = _patch_albedo(scene, patches, albedo)
+            rho_p = _patch_albedo(scene, patches, albedo, settings.threads)
             E_first = np.pi * patches.emission + rho_p * (light_patch.T @ scene.lights.color)
             if world_on:
                 E_first = E_first + rho_p * world_col[None, :]  # an upper bound of the sky
@@ -2016,7 +2016,7 @@ def _nbytes(geo: GeometryTerms) -> int:
     return int(total)
 
 
-def _patch_albedo(scene: Scene, patches, albedo: np.ndarray) -> np.ndarray:
+def _patch_albedo(scene: Scene, patches, albedo: np.ndarray, threads: int = 1) -> np.ndarray:
     """The albedo each patch passes light on with: its mean texture colour (or its
     triangle's albedo), plus what ``Scene.passed_on`` adds to its triangle's albedo."""
     if scene.textures is None:
@@ -2024,7 +2024,8 @@ def _patch_albedo(scene: Scene, patches, albedo: np.ndarray) -> np.ndarray:
     else:
         # bounces see each patch's mean texture colour
         patch_bary = barycentric(scene.triangles[patches.tri], patches.corners)
-        rho = patch_mean(scene.textures, patches.tri, patch_bary, fallback=albedo)
+        rho = patch_mean(scene.textures, patches.tri, patch_bary, fallback=albedo,
+                         threads=threads)
     if scene.passed_on is not None:
         extra = np.nan_to_num(scene.passed_on) - albedo
         rho = rho + extra[patches.tri]
@@ -2036,7 +2037,7 @@ def _solve(scene, settings, geo, albedo, emission, report, x0=None, check=None):
     ``x0``: a starting radiosity (the solution before the links were refined again);
     ``check``: progress inside the solve (:func:`core.solve.solve`)."""
     patches = geo.patches
-    rho = _patch_albedo(scene, patches, albedo)
+    rho = _patch_albedo(scene, patches, albedo, settings.threads)
     E = np.pi * emission[patches.tri]
     # the ray transport takes the emitters' light on the patches from their own gather
     # (geo.emitter_light) and solves for the reflected radiosity alone

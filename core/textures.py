@@ -384,6 +384,7 @@ def patch_mean(
     fallback: np.ndarray | None = None,
     texel_density: float = 2.0,
     max_steps: int = 16,
+    threads: int = 1,
 ) -> np.ndarray:
     """Mean albedo of each patch (a sub-triangle of its source triangle).
 
@@ -396,12 +397,15 @@ def patch_mean(
         patch corners: ``barycentric(scene.triangles[patch_tri], corners)``).
     fallback : (n, 3) float, optional
         Per-triangle albedo of the untextured triangles (``Scene.albedo``); default 0.
+    threads : int
+        Chunks of lookups evaluated at once (:func:`region_mean`).
 
     Returns
     -------
     (m, 3) float
     """
-    return region_mean(textures, patch_tri, patch_corner_bary, fallback, texel_density, max_steps)
+    return region_mean(textures, patch_tri, patch_corner_bary, fallback, texel_density, max_steps,
+                       threads=threads)
 
 
 TEXEL_JITTER = 0.5

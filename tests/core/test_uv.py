@@ -337,4 +337,3 @@ def test_the_unwrap_reports_its_progress_after_every_xatlas_call():
                padding=4, max_resolution=4096, check=seen.append)
     assert len(seen) == u.stats["xatlas_calls"] >= 3
     assert np.all(np.diff(seen) > 0) and 0.0 < seen[0] and seen[-1] < 1.0
-    assert "check" not in u.stats

@@ -11,7 +11,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from .adaptive import adaptive_evaluate, replay
-from .coincident import COINCIDENT_DISTANCE, coincident_pairs, coincident_samples
+from .coincident import COINCIDENT_DISTANCE, coincident_samples, coplanar_pairs
 from .dilate import dilate
 from .final_gather import RayGatherer
 from .formfactor import patch_factor_matrix, visibility_matrix
@@ -126,11 +126,12 @@ HIDDEN_BATCH = 1 << 15  # texel points per block of the hidden test (settings.th
 # texels and evaluated them all exactly); those pulled farther (slivers, sampled at their
 # centroid) and border texels are evaluated exactly
 FILL_SHIFT = 0.5
-# texel samples on or near an open edge move this many texels inside their triangle
-# (_pull_inside): where Cycles' jittered samples of a texel centred on an edge fall on
-# average (0.1 texel in, folded into the triangle; bench/cycles_ref.py). A quarter texel
-# sampled the wall top of truck_town_emissive's House02 next to a panel's plane at 0.72 of
-# Cycles' direct light, 0.1 texel at 0.99; the emissive variant 8.42 % -> 5.74 %
+# border texels' samples (the closest point of the nearest triangle, on an edge) move this
+# many texels inside their triangle (_pull_inside): where Cycles' jittered samples of a
+# texel centred on an edge fall on average (0.1 texel in, folded into the triangle;
+# bench/cycles_ref.py; texels whose centre is inside sample that mean, _fold_centres). A
+# quarter texel sampled the wall top of truck_town_emissive's House02 next to a panel's plane
+# at 0.72 of Cycles' direct light, 0.1 texel at 0.99; the emissive variant 8.42 % -> 5.74 %
 PULL_DEPTH = 0.1
 # the filter points of a shadow-edge texel's footprint (FOOTPRINT_OFFSETS) each cast this share
 # of ``direct_rays`` to the emitters; sharing out their strata, the texel's 8 cast twice the
@@ -594,10 +595,11 @@ def _back_sides_in_use(scene: Scene, valid: np.ndarray, tris: np.ndarray, tracer
 
 
 def _coincident_faces(scene: Scene, valid: np.ndarray, report: BakeReport):
-    """Pairs of usable triangles lying on each other and facing the same way
-    (:func:`core.coincident.coincident_pairs`), with one warning per object that has them."""
+    """Pairs of usable triangles lying on each other, facing the same way (z-fighting, one
+    warning per object that has them) and facing opposite ways (touching: their overlap is
+    hidden) (:func:`core.coincident.coplanar_pairs`)."""
     tris = np.where(valid[:, None, None], scene.triangles, np.nan)
-    twins = coincident_pairs(tris, COINCIDENT_DISTANCE * scene.diagonal)
+    twins, contacts = coplanar_pairs(tris, COINCIDENT_DISTANCE * scene.diagonal)
     faces = np.unique(np.concatenate(twins))
     if len(faces):
         area, _ = triangle_areas_normals(scene.triangles[faces])
@@ -608,7 +610,7 @@ def _coincident_faces(scene: Scene, valid: np.ndarray, report: BakeReport):
                 f"({area[obj == oi].sum():.3g} m²) lie on other faces facing the same way "
                 "(z-fighting); baked as lit from outside"
             )
-    return twins
+    return twins, contacts
 
 
 def _with_back_sides(scene: Scene, valid: np.ndarray, settings: BakeSettings,
@@ -806,17 +808,16 @@ FOOTPRINT_WEIGHTS = np.full(len(FOOTPRINT_OFFSETS), 1.0 / 9.0)
 FOOTPRINT_CENTRE = 1.0 / 9.0
 
 
-def _footprint_bary(xy, uvs, w, h, open_edge=None):
+def _footprint_bary(xy, uvs, w, h):
     """Barycentrics of the :data:`FOOTPRINT_OFFSETS` points of each texel's footprint in its
-    triangle, ``(s * 8, 3)``. Points beyond an open edge (the surface ends or folds there,
-    ``open_edge`` (s, 3), edge k opposite corner k; default all) are mirrored back across it,
-    as Cycles folds its jittered bake samples; beyond an edge shared with a coplanar
-    neighbour they stay where they are, on the same plane (negative barycentrics)."""
+    triangle, ``(s * 8, 3)``, folded into it as Cycles folds its bake jitter: a point beyond
+    an edge is mirrored back across it (every edge, shared or not: Cycles mirrors in the
+    triangle's barycentrics, whatever lies beyond), and one still outside after two rounds
+    (a sliver's sharp corner) moves onto the triangle."""
     t = uvs * np.array([w, h], dtype=np.float64)  # (s, 3, 2) texel units
     k = len(FOOTPRINT_OFFSETS)
     p = (xy[:, None, :] + 0.5) + FOOTPRINT_OFFSETS[None]  # (s, k, 2)
     tt = np.repeat(t, k, axis=0)  # (s k, 3, 2)
-    opened = np.ones((len(tt), 3), bool) if open_edge is None else np.repeat(open_edge, k, 0)
     p = p.reshape(-1, 2)
     for _ in range(2):  # a point may cross two edges near a corner
         for e in range(3):
@@ -827,7 +828,7 @@ def _footprint_bary(xy, uvs, w, h, open_edge=None):
             side_c = ((c - a) * n).sum(axis=1)
             n *= np.where(side_c < 0, -1.0, 1.0)[:, None]  # inward
             dist = ((p - a) * n).sum(axis=1)
-            out = (dist < 0) & opened[:, e]
+            out = dist < 0
             p[out] -= 2.0 * dist[out, None] * n[out]
     e1 = tt[:, 1] - tt[:, 0]
     e2 = tt[:, 2] - tt[:, 0]
@@ -836,14 +837,46 @@ def _footprint_bary(xy, uvs, w, h, open_edge=None):
     d = p - tt[:, 0]
     b1 = (d[:, 0] * e2[:, 1] - d[:, 1] * e2[:, 0]) / det
     b2 = (e1[:, 0] * d[:, 1] - e1[:, 1] * d[:, 0]) / det
-    return np.stack([1.0 - b1 - b2, b1, b2], axis=1)
+    b = np.maximum(np.stack([1.0 - b1 - b2, b1, b2], axis=1), 0.0)
+    return b / np.maximum(b.sum(axis=1, keepdims=True), 1e-300)
 
 
-@dataclass
-class _Bary:
-    """Just the barycentrics, for :func:`_pull_inside`."""
+def _fold_centres(samples, uvs: np.ndarray, w: int, h: int) -> np.ndarray:
+    """Barycentrics of the texel samples at the mean of their folded footprints.
 
-    bary: np.ndarray
+    Cycles' bake jitters a texel's samples about its centre and folds those beyond the
+    triangle's edges back into it (every edge, shared or not: a texel centred on the line
+    where two triangles of a floor meet takes all its light from the one Blender's rasteriser
+    gave it, the side a wall standing on that line shades or not). Where the filter's
+    footprint (:data:`FOOTPRINT_OFFSETS` and the centre) crosses an edge, the sample moves to
+    the mean of the folded points (a centre on an edge: 0.107 texel inside); elsewhere it is
+    the centre. Border texels (the centre outside every triangle) are left as they are.
+
+    Parameters
+    ----------
+    samples : TexelSamples
+    uvs : (s, 3, 2) float
+        UVs of each sample's triangle.
+    w, h : int
+
+    Returns
+    -------
+    (s, 3) float
+    """
+    b = samples.bary.copy()
+    t = uvs * np.array([w, h], dtype=np.float64)
+    e1 = t[:, 1] - t[:, 0]
+    e2 = t[:, 2] - t[:, 0]
+    twice_area = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    opposite = np.linalg.norm(t[:, [2, 0, 1]] - t[:, [1, 2, 0]], axis=2)
+    height = twice_area[:, None] / np.maximum(opposite, 1e-300)
+    reach = np.abs(FOOTPRINT_OFFSETS).sum(axis=1).max()  # L1 bound of the offsets
+    near = np.flatnonzero(samples.inside & (b * height < reach).any(axis=1))
+    if len(near):
+        k = len(FOOTPRINT_OFFSETS)
+        folded = _footprint_bary(samples.xy[near], uvs[near], w, h).reshape(len(near), k, 3)
+        b[near] = (folded.sum(axis=1) + b[near]) / (k + 1)
+    return b
 
 
 def shading_normals(scene: Scene, tri: np.ndarray, bary: np.ndarray,
@@ -1125,7 +1158,7 @@ def bake(
     with _stage(report, "validate"):
         # (seconds on a real level: the checks report the first VALIDATE_SHARE of the bake)
         valid = _check_inputs(scene, settings, report)
-        twins = _coincident_faces(scene, valid, report)
+        twins, contacts = _coincident_faces(scene, valid, report)
         progress.check("patches", 0.3 * VALIDATE_SHARE)
         scene, valid = _with_back_sides(
             scene, valid, settings, report,
@@ -1141,7 +1174,7 @@ def bake(
             geo = cache.get(key)
         report.cache = {"key": key, "hit": geo is not None}
     if geo is None:
-        geo = geometry(scene, settings, valid, report, progress)
+        geo = geometry(scene, settings, valid, report, progress, contacts)
         # (geometry() solved this scene already; report.solver and .energy hold that solve)
         solved, geo.solved = geo.solved, None
         if cache is not None:
@@ -1168,10 +1201,13 @@ def bake(
 
 
 def geometry(
-    scene: Scene, settings: BakeSettings, valid: np.ndarray, report: BakeReport, progress
+    scene: Scene, settings: BakeSettings, valid: np.ndarray, report: BakeReport, progress,
+    contacts: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> GeometryTerms:
     """All ray casting and form factors of a bake: patches, visibility, texel samples, and the
-    light-independent parts of every light term (see :class:`GeometryTerms`)."""
+    light-independent parts of every light term (see :class:`GeometryTerms`). ``contacts``:
+    pairs of touching triangles (:func:`core.coincident.coplanar_pairs`), whose texel samples
+    in the overlap are hidden."""
     rng = np.random.default_rng(settings.seed)
     diag = scene.diagonal
     offset = settings.tolerances.ray_offset * diag
@@ -1542,7 +1578,11 @@ def geometry(
             tris = np.flatnonzero((scene.object_index == oi) & valid)
             samples = rasterize(scene.uvs[tris], w, h)
             tri = tris[samples.tri]
-            bary = _pull_inside(samples, scene.uvs[tri], w, h, edge_open[tri])
+            # (texels whose centre lies inside a triangle sample the mean of their footprint
+            # as Cycles folds it into that triangle; border texels move inside)
+            bary = np.where(samples.inside[:, None],
+                            _fold_centres(samples, scene.uvs[tri], w, h),
+                            _pull_inside(samples, scene.uvs[tri], w, h, edge_open[tri]))
             gnrm = tri_normal[tri]
             objs.append(_ObjectTexels(
                 oi=oi, w=w, h=h, tris=tris, samples=samples, tri=tri, bary=bary,
@@ -1620,6 +1660,14 @@ def geometry(
             # visible neighbours, so their indirect light is not gathered
             hidden_all = _hidden_points(all_pts, all_gnrm, tracer, offset, HIDDEN_REACH * diag,
                                         settings.threads, texel_span["hidden"])
+            if contacts is not None:
+                # (a partner touches the point if it lies on it, within the rays' own
+                # precision, or up to the coplanar tolerance in front of it)
+                touching = coincident_samples(
+                    all_pts, all_tri, scene.triangles, contacts,
+                    gap=(-offset, COINCIDENT_DISTANCE * diag))
+                report.texels["touching"] = int(touching.sum())
+                hidden_all |= touching
     unit_all = np.zeros((len(scene.lights), len(all_pts)))
     with _stage(report, "lights"):
         def lights_call(sel, sh, block_rng, check):
@@ -1723,14 +1771,10 @@ def geometry(
                     sub.append((np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64),
                                 np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3))))
                     continue
-                sb = _footprint_bary(
-                    samples.xy[flag], scene.uvs[tri[flag]], o.w, o.h, edge_open[tri[flag]]
-                )
-                inside_tri = (sb >= -1e-12).all(axis=1)  # others lie on a coplanar neighbour
-                sb[inside_tri] = _pull_inside(
-                    _Bary(sb[inside_tri]), scene.uvs[tri[sub_parent[inside_tri]]], o.w, o.h,
-                    edge_open[tri[sub_parent[inside_tri]]], depth=0.125,
-                )
+                # (folded into the texel's triangle as Cycles folds its jitter: kept an eighth
+                # of a texel from borders and creases as well, truck_town_sun 1.86 % -> 1.92 %,
+                # zdm2 4.30 % -> 4.53 %, House02's wall top 0.56 -> 0.51 of Cycles' 0.82)
+                sb = _footprint_bary(samples.xy[flag], scene.uvs[tri[flag]], o.w, o.h)
                 st_ = tri[sub_parent]
                 sub.append((np.einsum("sb,sbx->sx", sb, scene.triangles[st_]),
                             shading_normals(scene, st_, sb, tri_normal[st_]), st_, sb,

@@ -1,4 +1,4 @@
-"""Faces lying on other faces that face the same way (z-fighting).
+"""Faces lying on other faces: facing the same way (z-fighting) or the other way (touching).
 
 Real scenes have them: a ramp built from two wedges whose bottoms and sides coincide, a decal
 or a second floor modelled into the first. A ray leaving such a face meets its twin at a
@@ -8,9 +8,12 @@ half the light from outside (measured on truck_town's ramps: 0.008-0.08 against 
 baker bakes them as lit from outside (its rays start a ray offset away, past the twin), warns,
 and reports the texels, so that comparisons can leave them out like hidden texels.
 
-Faces facing opposite ways in one plane (a box resting on a floor, a wall of two back-to-back
-faces) are not z-fighting: each side sees its own half space, and the hidden-texel test handles
-contacts.
+Faces facing opposite ways in one plane touch (:func:`coplanar_pairs`): a box resting on a
+floor, a detail brush set flush against a wall (the game level zdm2 has 5,553 such pairs). A
+ray leaving either face meets the other at once, so Cycles bakes both black where they
+overlap; behind a one-sided wall there is often nothing, so the hidden-texel test, which looks
+for back faces around a point, sees open sky there. The baker treats the overlapped part of
+both faces as hidden.
 """
 
 from __future__ import annotations
@@ -116,6 +119,30 @@ def coincident_pairs(triangles: np.ndarray, distance: float,
     return np.minimum(a, b), np.maximum(a, b)
 
 
+def coplanar_pairs(triangles: np.ndarray, distance: float, angle: float = COINCIDENT_ANGLE):
+    """Overlapping pairs of triangles in one plane: those facing the same way (as
+    :func:`coincident_pairs`) and those facing opposite ways (in contact), from one search in
+    which each triangle's reversed copy stands in for the faces that touch it back to back.
+
+    Parameters as :func:`coincident_pairs`.
+
+    Returns
+    -------
+    same, opposite : tuple of two (q,) int64 arrays each
+        Each unordered pair once, ``a < b``; a triangle is never paired with itself.
+    """
+    tri = np.asarray(triangles, dtype=np.float64)
+    t = len(tri)
+    a, b = coincident_pairs(np.concatenate([tri, tri[:, ::-1]]), distance, angle)
+    same = b < t
+    back = (a < t) & (b >= t) & (a != b - t)
+    if back.any():
+        pairs = np.unique(np.sort(np.stack([a[back], b[back] - t], axis=1), axis=1), axis=0)
+    else:
+        pairs = np.zeros((0, 2), np.int64)
+    return (a[same], b[same]), (pairs[:, 0], pairs[:, 1])
+
+
 def _group_candidates(lo: np.ndarray, hi: np.ndarray, eps: float):
     """Pairs (i < j) of 2D boxes overlapping by more than ``eps`` on both axes: sweep along x
     in blocks (a large planar floor of touching triangles gives a few candidates each)."""
@@ -143,8 +170,10 @@ def _group_candidates(lo: np.ndarray, hi: np.ndarray, eps: float):
 
 
 def coincident_samples(points: np.ndarray, tri: np.ndarray, triangles: np.ndarray,
-                       pairs: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    """Sample points of a triangle that lie inside one of its coincident partners.
+                       pairs: tuple[np.ndarray, np.ndarray],
+                       gap: tuple[float, float] | None = None) -> np.ndarray:
+    """Sample points of a triangle that lie inside one of its partners (the pairs of
+    :func:`coincident_pairs` or :func:`coplanar_pairs`).
 
     Parameters
     ----------
@@ -152,7 +181,12 @@ def coincident_samples(points: np.ndarray, tri: np.ndarray, triangles: np.ndarra
         Sample points, each on its triangle ``tri``.
     tri : (s,) int
     triangles : (t, 3, 3) float
-    pairs : output of :func:`coincident_pairs`
+    pairs : output of :func:`coincident_pairs` (or the second of :func:`coplanar_pairs`)
+    gap : (lo, hi), optional
+        Only partners whose plane lies between ``lo`` and ``hi`` in front of the point
+        (towards its partner's front side; scene units). For touching faces: a partner a
+        little behind the point (the two faces of a thin slab, which see their own half
+        spaces) does not touch it; one on it or just in front of it (a crevice) does.
 
     Returns
     -------
@@ -180,5 +214,10 @@ def coincident_samples(points: np.ndarray, tri: np.ndarray, triangles: np.ndarra
     u = (d22 * w1 - d12 * w2) / safe
     v = (d11 * w2 - d12 * w1) / safe
     inside = (den > 0) & (u > 0) & (v > 0) & (u + v < 1)
+    if gap is not None:
+        n = np.cross(e1, e2)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        front = np.einsum("ij,ij->i", w, n)  # the point's distance in front of the partner
+        inside &= (front >= gap[0]) & (front <= gap[1])
     np.logical_or.at(out, s[inside], True)
     return out

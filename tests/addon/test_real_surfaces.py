@@ -317,3 +317,44 @@ def test_shading_normals_turned_away_from_their_face_light_it_like_cycles(addon,
     ref = (refs[0]["Rim"] + refs[1]["Rim"]) / 2
     assert ref[m, :3].mean() < 0.03  # (the reference is what the test says it is)
     assert abs(ours["Rim"][m, :3].mean() - ref[m, :3].mean()) < 0.01
+
+
+@pytest.mark.parametrize("split", [True, False])
+def test_texel_row_on_a_wall_foot_takes_the_side_cycles_gives_it(addon, split):
+    """A floor with a wall standing on a row of texel centres (xatlas puts chart corners on
+    texel centres, grid-built levels their walls on the same lines), the sun casting the
+    wall's shadow from that line on. Cycles folds a texel's jittered samples into the one
+    triangle Blender's rasteriser gave it: where the floor is split along the wall, that row
+    lies wholly on the shadow side (measured: 0.005 of the sun); where one triangle spans
+    both sides, half its samples are lit (0.53). Ours took half on both before."""
+    wall_mesh = _mesh("WallMesh", [(0, 0, 0), (4, 0, 0), (4, 0, 1), (0, 0, 1)], [(0, 1, 2, 3)])
+    wall_mesh.materials.append(_grey("WallMat", 0.5))
+    _set_uv(wall_mesh, "Lightmap", [(0.05, 0.05), (0.95, 0.05), (0.95, 0.95), (0.05, 0.95)])
+    _link("Wall", wall_mesh)
+    if split:
+        verts = [(0, -2, 0), (4, -2, 0), (4, 0, 0), (0, 0, 0), (4, 2, 0), (0, 2, 0)]
+        faces = [(0, 1, 2, 3), (3, 2, 4, 5)]
+    else:
+        verts = [(0, -2, 0), (4, -2, 0), (4, 2, 0), (0, 2, 0)]
+        faces = [(0, 1, 2, 3)]
+    mesh = _mesh("FloorMesh", verts, faces)
+    mesh.materials.append(_grey("FloorMat", 0.5))
+    # texel (x, y) of 20 x 20 has its centre at x = x / 4, y = y / 4 - 2: row 8 on y = 0
+    _set_uv(mesh, "Lightmap", [((0.5 + 4 * x) / 20, (0.5 + 4 * (y + 2)) / 20)
+                               for x, y, _ in verts])
+    floor = _link("Floor", mesh)
+    _sun(3.0, (math.radians(30.0), 0.0, 0.0))  # towards +y, 60 degrees up
+    _black_world()
+    bpy.context.scene.radiosity.reuse_uv = True
+    _, ours, refs = _bake_and_compare([floor], 20, 256)
+    ref = (refs[0]["Floor"] + refs[1]["Floor"]) / 2
+    cols = [c for c in range(2, 15) if split or c != 8]  # (8, 8) lies on the quad's diagonal
+
+    def share(img):  # row 8 between the sunlit row 7 and the shadowed row 9
+        lit, edge, dark = (img[r, cols, :3].mean(axis=1) for r in (7, 8, 9))
+        return (edge - dark) / (lit - dark)
+
+    theirs, mine = share(ref), share(ours["Floor"])
+    expect = 0.0 if split else 0.5
+    assert np.all(np.abs(theirs - expect) < 0.12), theirs  # Cycles, 2 x 256 samples
+    assert np.all(np.abs(mine - expect) < 1.0 / 18 + 0.02), mine

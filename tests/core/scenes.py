@@ -157,18 +157,19 @@ def sun_light(elevation: float, strength: float = 3.0):
     )
 
 
-def floor_with_wall(lights=None, world=(0.0, 0.0, 0.0), wall_albedo=0.5):
-    """A 4 x 4 m floor (albedo 0.5, baked, 20 x 20 texels, 4 texels/m) split along y = 0,
-    where a 1 m wall of no thickness stands on it (not baked); the line y = 0 runs through
-    the centres of texel row 8, as xatlas puts chart corners on texel centres and grid-built
-    levels their walls with them."""
+def floor_with_wall(lights=None, world=(0.0, 0.0, 0.0), wall_albedo=0.5, split=True):
+    """A 4 x 4 m floor (albedo 0.5, baked, 20 x 20 texels, 4 texels/m) on which a 1 m wall
+    of no thickness stands along y = 0 (not baked); the line y = 0 runs through the centres
+    of texel row 8, as xatlas puts chart corners on texel centres and grid-built levels their
+    walls with them. The floor is split along that line, or (``split=False``) one quad whose
+    diagonal crosses it at texel (8, 8)."""
     from radiosity_baker.core import Lights, ObjectInfo, Scene
 
     def quad(a, b, c, d):
         return [np.array([a, b, c], dtype=np.float64), np.array([a, c, d], dtype=np.float64)]
 
     tris, uvs, obj = [], [], []
-    for y0, y1 in ((-2.0, 0.0), (0.0, 2.0)):
+    for y0, y1 in ((-2.0, 0.0), (0.0, 2.0)) if split else ((-2.0, 2.0),):
         for t in quad((0, y0, 0), (4, y0, 0), (4, y1, 0), (0, y1, 0)):
             tris.append(t)
             uvs.append([[(0.5 + 4 * p[0]) / 20, (0.5 + 4 * (p[1] + 2)) / 20] for p in t])

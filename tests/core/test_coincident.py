@@ -1,10 +1,10 @@
 """Faces lying on other faces facing the same way (z-fighting): found exactly, and baked as
-lit from outside with the texels reported."""
+lit from outside with the texels reported. Faces touching back to back: their overlap hidden."""
 
 import numpy as np
 from radiosity_baker.core import ObjectInfo, Scene, preset
 from radiosity_baker.core.bake import bake
-from radiosity_baker.core.coincident import coincident_pairs, coincident_samples
+from radiosity_baker.core.coincident import coincident_pairs, coincident_samples, coplanar_pairs
 
 from .scenes import cornell_scene, quad_grid
 
@@ -108,3 +108,52 @@ def test_a_decal_on_the_floor_bakes_as_the_floor_and_is_reported():
     got = with_decal.images[dec][..., :3][cov].mean(axis=0)
     np.testing.assert_allclose(got, ref, rtol=0.08)
     assert not bake(base, s).coincident
+
+
+def test_opposite_facing_pairs_are_the_touching_triangles():
+    up = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 1)
+    down = quad_grid([0.5, 0.5, 0], [0, 1, 0], [1, 0, 0], 1)  # on up's plane, facing down
+    apart = quad_grid([3, 0, 0], [0, 1, 0], [1, 0, 0], 1)  # facing down, beside it
+    above = quad_grid([0, 0, 1e-3], [0, 1, 0], [1, 0, 0], 1)  # facing down, 1 mm over it
+    tris = np.concatenate([up, down, apart, above])
+    (sa, sb), (oa, ob) = coplanar_pairs(tris, 1e-6)
+    got = set(zip(oa.tolist(), ob.tolist(), strict=True))
+    flipped = np.concatenate([up, down[:, ::-1], apart[:, ::-1], above[:, ::-1]])
+    assert got == _reference_pairs(flipped, np.r_[[True] * 6, [False] * 2])
+    assert got and all(i < 2 <= j < 4 for i, j in got)  # up with down, nothing else
+    # the same-facing pairs are coincident_pairs' (the two halves of each quad only touch)
+    same = coincident_pairs(tris, 1e-6)
+    assert set(zip(sa.tolist(), sb.tolist(), strict=True)) == set(zip(*map(list, same),
+                                                                       strict=True))
+
+
+def test_a_plate_flush_against_a_one_sided_wall_is_hidden_behind_it():
+    # a detail brush set flush against a level's wall: its face against the wall faces out
+    # of the level, where there is nothing but sky behind the (one-sided) wall. Every ray
+    # from it meets the wall at once, so Cycles bakes it black; the back-face test saw the
+    # sky and lit it (zdm2: 0.79 where Cycles has 0). A plate 1 cm behind the wall, and one
+    # 3 um behind it (within the coplanar tolerance, but the wall and it are the two faces of
+    # a thin slab, each seeing its own side: truck_town's grass) stay lit.
+    wall = quad_grid([-2, 0, 0], [0, 0, 2], [4, 0, 0], 1)  # facing +y, seen from y > 0
+    flush = quad_grid([-1.8, 0, 0.5], [1, 0, 0], [0, 0, 1], 1)  # facing -y, on the wall
+    off = quad_grid([-0.5, -0.01, 0.5], [1, 0, 0], [0, 0, 1], 1)  # facing -y, 1 cm behind
+    slab = quad_grid([0.8, -3e-6, 0.5], [1, 0, 0], [0, 0, 1], 1)  # facing -y, 3 um behind
+    uv = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 1)[:, :, :2]
+    scene = Scene(
+        triangles=np.concatenate([wall, flush, off, slab]),
+        albedo=np.full((8, 3), 0.5), emission=np.zeros((8, 3)),
+        object_index=np.repeat([0, 1, 2, 3], 2), uvs=np.concatenate([uv] * 4),
+        objects=[ObjectInfo("Wall", False, (8, 8)), ObjectInfo("Flush", True, (8, 8)),
+                 ObjectInfo("Off", True, (8, 8)), ObjectInfo("Slab", True, (8, 8))],
+        world_color=np.ones(3),
+    )
+    _, (a, b) = coplanar_pairs(scene.triangles, 1e-6 * scene.diagonal)
+    assert {2, 3, 6, 7} <= set(np.r_[a, b].tolist())  # the flush plate and the slab: paired ...
+    r = bake(scene, preset("draft"))
+    cov = r.images[1][..., 3] > 0
+    assert cov.all() and (r.hidden[1] & cov).all()  # the plate's UVs fill its 8 x 8 texels
+    assert r.report.texels["touching"] == 64
+    for k in (2, 3):  # ... but not touching it
+        assert not r.hidden.get(k, np.zeros(1, bool)).any()
+        lit = r.images[k][..., :3][r.images[k][..., 3] > 0]
+        assert lit.mean() > 0.2  # the sky behind the wall, half the albedo

@@ -2,13 +2,16 @@
 built for the steps it meets (shadow edges, contacts)."""
 
 import numpy as np
+import pytest
 from radiosity_baker.core.bake import (
     FOOTPRINT_CENTRE,
     FOOTPRINT_OFFSETS,
     FOOTPRINT_WEIGHTS,
+    _fold_centres,
     _footprint_bary,
     _varying_texels,
 )
+from radiosity_baker.core.raster import rasterize
 
 
 def _blackman_harris(x, width=1.0):
@@ -65,24 +68,29 @@ def test_the_rule_follows_the_filter_across_straight_edges():
         assert abs(beyond - 0.5) <= 1.0 / 18 + 1e-12
 
 
-def test_a_shadow_edge_through_the_texel_centres_gives_those_texels_half_the_sun():
-    # a floor split where a wall stands on it, the sun casting the wall's shadow from that
-    # line on, and the line on a row of texel centres (xatlas puts chart corners on texel
-    # centres, and grid-built levels their edges with them): Cycles' symmetric jitter gives
-    # that row half the direct light of the row before it (the rule measures 0.49; the Gauss
-    # product rule it replaced 0.72)
+@pytest.mark.parametrize("split", [True, False])
+def test_a_shadow_edge_through_the_texel_centres_takes_the_side_cycles_gives_them(split):
+    # a wall standing on the floor, the sun casting its shadow from that line on, and the line
+    # on a row of texel centres (xatlas puts chart corners on texel centres, and grid-built
+    # levels their edges with them). Cycles folds a texel's jittered samples into the triangle
+    # Blender's rasteriser gave it: a floor split along the wall gives that row the triangle
+    # above the line, all in the shadow (bpy 5.0.1, 1024 samples: 0.005 of the sun); a
+    # triangle across the line gives it half (0.53; the rule measures 0.49, the Gauss product
+    # rule it replaced 0.72). tests/addon/test_real_surfaces.py bakes both in Cycles too.
     from radiosity_baker.core import preset
     from radiosity_baker.core.bake import bake
 
     from .scenes import floor_with_wall, sun_light
 
-    scene = floor_with_wall(sun_light(np.radians(60.0)))
+    scene = floor_with_wall(sun_light(np.radians(60.0)), split=split)
     img = bake(scene, preset("default")).images[0][..., 0]
     # row 8 (centres at y = 0): the edge; rows 9, 10 (y = 0.25, 0.5) in the shadow, which
-    # ends at y = 1 / tan(60 deg) = 0.58; row 7 (y = -0.25) in the sun
-    lit, edge, dark = img[7, 2:15], img[8, 2:15], img[9, 2:15]
+    # ends at y = 1 / tan(60 deg) = 0.58; row 7 (y = -0.25) in the sun. (8, 8) lies on the
+    # unsplit quad's diagonal too.
+    cols = [c for c in range(2, 15) if split or c != 8]
+    lit, edge, dark = img[7, cols], img[8, cols], img[9, cols]
     share = (edge - dark) / (lit - dark)
-    assert np.all(np.abs(share - 0.5) < 1.0 / 18 + 0.02), share
+    assert np.all(np.abs(share - (0.0 if split else 0.5)) < 1.0 / 18 + 0.02), share
 
 
 def test_footprint_points_stay_in_the_triangle_mirrored_at_edges():
@@ -215,9 +223,9 @@ def test_far_from_sources_is_the_bound_it_states():
 
 
 def test_texels_centred_on_a_wall_standing_on_them_see_the_sky_of_either_side():
-    # the wall stands on texel row 8's centres: every hemisphere ray of those texels meets it
-    # at t = 0 (they came out black, zdm2), while Cycles' jittered samples fall on either
-    # side, each seeing the sky but for the (black) wall on its side. The closed form: the
+    # the wall stands on texel row 8's centres: every hemisphere ray of those texels met it
+    # at t = 0 (they came out black, zdm2), while Cycles' jittered samples, folded into the
+    # floor triangle on one side, see the sky but for the (black) wall. The closed form: the
     # texel sees 1 - F of the sky, F the view factor from a point at the wall's foot to the
     # wall (the mean of both sides' limits, the exact contour integral)
     from radiosity_baker.core import preset
@@ -240,3 +248,27 @@ def test_texels_centred_on_a_wall_standing_on_them_see_the_sky_of_either_side():
         expect = 0.5 * (1.0 - F)  # albedo x sky radiance x the sky's share
         assert abs(img[8, col] / expect - 1.0) < 0.06, (x, img[8, col], expect)
 
+
+
+def test_centres_move_to_the_mean_of_their_folded_footprint():
+    # Cycles folds a texel's jittered samples into its triangle: a texel centred on an edge
+    # samples on average 0.107 texel inside it, one well inside keeps its centre, and one at
+    # a sliver's sharp corner stays near that corner (pulling it 0.1 texel from both long
+    # edges would send it to the far end)
+    w = h = 16
+    uv = np.array([[[2.5, 2.5], [12.5, 2.5], [12.5, 12.5]],      # lower right of a square
+                   [[2.5, 2.5], [12.5, 12.5], [2.5, 12.5]],
+                   [[0.5, 14.5], [15.5, 14.5], [15.5, 15.0]]]) / w  # a sliver, corner (0.5, 14.5)
+    s = rasterize(uv, w, h)
+    b = _fold_centres(s, uv[s.tri], w, h)
+    p = np.einsum("sk,skd->sd", b, uv[s.tri]) * w
+    at = {tuple(xy): i for i, xy in enumerate(s.xy)}
+    i = at[(7, 2)]  # centre (7.5, 2.5) on the square's lower edge
+    assert s.inside[i] and abs(p[i, 1] - 2.5 - 0.107) < 0.005 and abs(p[i, 0] - 7.501) < 0.01
+    i = at[(6, 6)]  # centre on the diagonal both triangles share: folded into its own
+    assert 0.07 < abs(p[i, 0] - p[i, 1]) / np.sqrt(2) < 0.12
+    assert (b[i] > 0).all()
+    i = at[(9, 5)]  # well inside: the sample stays where it is
+    np.testing.assert_allclose(p[i], s.xy[i] + [0.501, 0.502], atol=1e-9)
+    i = at[(0, 14)]
+    assert s.tri[i] == 2 and np.linalg.norm(p[i] - [0.5, 14.5]) < 0.3

@@ -191,11 +191,16 @@ def test_textured_floor_bakes_texture_times_light():
     )
     img = bake(scene, preset("draft")).images[0]
     ys, xs = np.nonzero(img[..., 3] == 1)
-    u, v = (xs + 0.5) / 16, (ys + 0.5) / 16
+    from radiosity_baker.core.raster import SAMPLE_AT
+
+    u, v = (xs + SAMPLE_AT[0]) / 16, (ys + SAMPLE_AT[1]) / 16  # where the texels sample
     cell = checker[(v * 2).astype(int), (u * 2).astype(int), 0]
     d2 = (u - 0.5) ** 2 + (v - 0.5) ** 2 + 1.0
     expect = cell * P / (4 * np.pi * d2) / d2**0.5 / np.pi  # rho * I cos / d^2 / pi
     inner = (np.abs(u - 0.5) > 0.07) & (np.abs(v - 0.5) > 0.07)  # texels off the cell borders
+    # and off the quads' diagonals, whose texels sample their folded footprint's mean
+    fu, fv = u % 0.5, v % 0.5
+    inner &= (np.abs(fu - fv) > 0.03) & (np.abs(fu + fv - 0.5) > 0.03)
     np.testing.assert_allclose(img[ys, xs, 0][inner], expect[inner], rtol=1e-6)
 
 

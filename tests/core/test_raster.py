@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from radiosity_baker.core.raster import inside_pairs, rasterize
+from radiosity_baker.core.raster import SAMPLE_AT, inside_pairs, rasterize
 from radiosity_baker.core.types import InputError
 
 
@@ -16,7 +16,8 @@ def _perimeter(tri):
 
 
 def _centres(s):
-    return (s.xy + 0.5) / [s.width, s.height]
+    """Where the texels' samples lie (Blender's bake rasteriser's texel centres)."""
+    return (s.xy + np.array(SAMPLE_AT)) / [s.width, s.height]
 
 
 def test_big_triangle_inside_count_matches_area():
@@ -49,6 +50,26 @@ def test_barycentrics_reproduce_texel_centres():
     point = np.einsum("sk,skd->sd", s.bary, uvs[s.tri])
     assert s.inside.any()
     assert np.allclose(point[s.inside], _centres(s)[s.inside], atol=1e-12)
+
+
+def test_centres_on_pixel_aligned_edges_go_where_blender_puts_them():
+    # xatlas puts chart corners on texel centres: a chart of two triangles spanning texel
+    # centres 2.5 .. 6.5 in x and y, split along the row y = 4.5. Blender's bake rasteriser
+    # tests texel (x, y) at (x + 0.501, y + 0.502) (render/intern/zbuf.cc), so the centres on
+    # the lower and left edges are inside, those on the upper and right edges are not, and
+    # the row on the split goes to the triangle above it
+    w = h = 10
+    below = [[2.5, 2.5], [6.5, 2.5], [6.5, 4.5]], [[2.5, 2.5], [6.5, 4.5], [2.5, 4.5]]
+    above = [[2.5, 4.5], [6.5, 4.5], [6.5, 6.5]], [[2.5, 4.5], [6.5, 6.5], [2.5, 6.5]]
+    uvs = np.array([*below, *above]) / w
+    s = rasterize(uvs, w, h)
+    inside = s.xy[s.inside]
+    assert sorted(map(tuple, inside)) == [(x, y) for x in range(2, 6) for y in range(2, 6)]
+    row = s.inside & (s.xy[:, 1] == 4)
+    assert set(s.tri[row]) <= {2, 3} and row.sum() == 4
+    # and the sample is that texel's own test point, not a point on the edge
+    point = np.einsum("sk,skd->sd", s.bary, uvs[s.tri]) * w
+    np.testing.assert_allclose(point[row], s.xy[row] + np.array(SAMPLE_AT), atol=1e-12)
 
 
 def test_subtexel_triangle_gets_exactly_one_sample():

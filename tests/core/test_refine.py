@@ -74,14 +74,16 @@ def test_patch_refinement_probes_in_blocks_report_progress(monkeypatch):
 
 def _plate_over_ground(ground_res=64, plate_res=16, W=0.3):
     """A 12 m ground (2 triangles) under a 0.3 m x 4 m plate 0.5 m above it, lit by a sun from
-    straight above (the plate's shadow is a 0.3 m strip across both ground triangles)."""
+    straight above (the plate's shadow is a 0.3 m strip across both ground triangles). The
+    plate is a 1 mm slab: two faces in one plane facing apart touch, and Cycles bakes them
+    black (tests/core/test_coincident.py)."""
     from radiosity_baker.core import ObjectInfo, Scene
 
     from .test_lights import lights
 
     ground = quad_grid([-6, -6, 0], [12, 0, 0], [0, 12, 0], 1)
     top = quad_grid([-W / 2, -2, 0.5], [W, 0, 0], [0, 4, 0], 1)
-    under = quad_grid([-W / 2, -2, 0.5], [0, 4, 0], [W, 0, 0], 1)  # faces the ground
+    under = quad_grid([-W / 2, -2, 0.499], [0, 4, 0], [W, 0, 0], 1)  # faces the ground
     uv = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 1)[:, :, :2]
     parts = [("Ground", ground, (ground_res, ground_res)), ("Top", top, (4, 4)),
              ("Under", under, (plate_res, plate_res))]

@@ -15,13 +15,13 @@ CHUNK_PAIRS = 1 << 20
 # triangle, and a triangle this close to a texel square still covers it.
 _INSIDE_EPS = 1e-9
 _COVER_EPS = 1e-7
-#: Where in its texel a texel's centre test and sample lie, in texels from the texel's corner:
+#: Where in its texel a texel's centre is tested, in texels from the texel's corner:
 #: Blender's bake rasteriser tests texel (x, y) at (x + 0.501, y + 0.502) (its
 #: ZSPAN_X_EPSILON / ZSPAN_Y_EPSILON, "workaround for pixel aligned UVs"), so a centre that
 #: lies exactly on an edge of a pixel-aligned chart (xatlas puts chart corners on texel
 #: centres) belongs to the triangle up and to the right of it, and a centre on a chart's
-#: lower or left edge is inside. The same rule gives the same triangle to every texel.
-SAMPLE_AT = (0.501, 0.502)
+#: lower or left edge is inside. The sample itself is the centre (on that triangle).
+CENTRE_TEST_AT = (0.501, 0.502)
 
 
 @dataclass
@@ -187,12 +187,12 @@ def _corners(pts, tri):
 def rasterize(uvs, width: int, height: int, chunk: int = CHUNK_PAIRS) -> TexelSamples:
     """One sample per texel covered by UV triangles.
 
-    A texel whose centre (:data:`SAMPLE_AT`, as Blender's bake rasteriser places it) lies
-    inside a triangle samples that triangle at the centre (ties go to the lowest triangle
-    index); a texel only overlapped by triangles (triangles smaller
-    than a texel, chart borders) samples the closest point of the nearest overlapping
-    triangle, so thin and small triangles get the texels they overlap unless another
-    triangle holds the texel centre.
+    A texel whose centre lies inside a triangle (tested at :data:`CENTRE_TEST_AT`, as
+    Blender's bake rasteriser tests it, so that a centre on an edge belongs to one triangle)
+    samples that triangle at the centre (ties go to the lowest triangle index); a texel only
+    overlapped by triangles (triangles smaller than a texel, chart borders) samples the
+    closest point of the nearest overlapping triangle, so thin and small triangles get the
+    texels they overlap unless another triangle holds the texel centre.
 
     Parameters
     ----------
@@ -215,7 +215,7 @@ def rasterize(uvs, width: int, height: int, chunk: int = CHUNK_PAIRS) -> TexelSa
     best = np.full(width * height, _NONE, dtype=np.int64)
     for tri, x, y in _chunk_pairs(pts, width, height, int(chunk)):
         xs, ys = _corners(pts, tri)
-        px, py = x + SAMPLE_AT[0], y + SAMPLE_AT[1]
+        px, py = x + CENTRE_TEST_AT[0], y + CENTRE_TEST_AT[1]
         bary, area2 = _barycentric(xs[0], ys[0], xs[1], ys[1], xs[2], ys[2], px, py)
         inside = (area2 != 0) & (bary >= -_INSIDE_EPS).all(axis=1)
         pixel = y * width + x
@@ -239,12 +239,15 @@ def rasterize(uvs, width: int, height: int, chunk: int = CHUNK_PAIRS) -> TexelSa
     for s in range(0, len(pixel), int(chunk)):
         sl = slice(s, s + int(chunk))
         xs, ys = _corners(pts, tri[sl])
-        px = (pixel[sl] % width) + SAMPLE_AT[0]
-        py = (pixel[sl] // width) + SAMPLE_AT[1]
+        px = (pixel[sl] % width) + 0.5
+        py = (pixel[sl] // width) + 0.5
         b_in, _ = _barycentric(xs[0], ys[0], xs[1], ys[1], xs[2], ys[2], px, py)
-        b_out, _ = _closest_on_edges(xs, ys, px + 0.5 - SAMPLE_AT[0], py + 0.5 - SAMPLE_AT[1])
+        b_out, _ = _closest_on_edges(xs, ys, px, py)
         bary[sl] = np.where(inside[sl, None], b_in, b_out)
+    # (an inside texel samples its true centre, on its triangle's edge at worst: the test
+    # point only decides which triangle holds a centre on an edge)
     np.clip(bary, 0.0, 1.0, out=bary)
+    bary /= np.maximum(bary.sum(axis=1, keepdims=True), 1e-300)
     coverage = np.zeros(width * height, dtype=bool)
     coverage[pixel] = True
     return TexelSamples(
@@ -281,7 +284,7 @@ def inside_pairs(uvs, width: int, height: int, chunk: int = CHUNK_PAIRS):
     tris, pixels = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
     for tri, x, y in _chunk_pairs(pts, width, height, int(chunk)):
         p = [pts[tri, i // 2, i % 2] for i in range(6)]
-        bary, area2 = _barycentric(*p, x + SAMPLE_AT[0], y + SAMPLE_AT[1])
+        bary, area2 = _barycentric(*p, x + CENTRE_TEST_AT[0], y + CENTRE_TEST_AT[1])
         inside = (area2 != 0) & (bary >= -_INSIDE_EPS).all(axis=1)
         tris.append(tri[inside])
         pixels.append(y[inside] * width + x[inside])

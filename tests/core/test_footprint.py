@@ -264,11 +264,11 @@ def test_centres_move_to_the_mean_of_their_folded_footprint():
     p = np.einsum("sk,skd->sd", b, uv[s.tri]) * w
     at = {tuple(xy): i for i, xy in enumerate(s.xy)}
     i = at[(7, 2)]  # centre (7.5, 2.5) on the square's lower edge
-    assert s.inside[i] and abs(p[i, 1] - 2.5 - 0.107) < 0.005 and abs(p[i, 0] - 7.501) < 0.01
+    assert s.inside[i] and abs(p[i, 1] - 2.5 - 0.107) < 0.005 and abs(p[i, 0] - 7.5) < 0.01
     i = at[(6, 6)]  # centre on the diagonal both triangles share: folded into its own
     assert 0.07 < abs(p[i, 0] - p[i, 1]) / np.sqrt(2) < 0.12
     assert (b[i] > 0).all()
     i = at[(9, 5)]  # well inside: the sample stays where it is
-    np.testing.assert_allclose(p[i], s.xy[i] + [0.501, 0.502], atol=1e-9)
+    np.testing.assert_allclose(p[i], s.xy[i] + 0.5, atol=1e-9)
     i = at[(0, 14)]
     assert s.tri[i] == 2 and np.linalg.norm(p[i] - [0.5, 14.5]) < 0.3

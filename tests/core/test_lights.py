@@ -191,9 +191,7 @@ def test_textured_floor_bakes_texture_times_light():
     )
     img = bake(scene, preset("draft")).images[0]
     ys, xs = np.nonzero(img[..., 3] == 1)
-    from radiosity_baker.core.raster import SAMPLE_AT
-
-    u, v = (xs + SAMPLE_AT[0]) / 16, (ys + SAMPLE_AT[1]) / 16  # where the texels sample
+    u, v = (xs + 0.5) / 16, (ys + 0.5) / 16
     cell = checker[(v * 2).astype(int), (u * 2).astype(int), 0]
     d2 = (u - 0.5) ** 2 + (v - 0.5) ** 2 + 1.0
     expect = cell * P / (4 * np.pi * d2) / d2**0.5 / np.pi  # rho * I cos / d^2 / pi

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from radiosity_baker.core.raster import SAMPLE_AT, inside_pairs, rasterize
+from radiosity_baker.core.raster import inside_pairs, rasterize
 from radiosity_baker.core.types import InputError
 
 
@@ -16,8 +16,7 @@ def _perimeter(tri):
 
 
 def _centres(s):
-    """Where the texels' samples lie (Blender's bake rasteriser's texel centres)."""
-    return (s.xy + np.array(SAMPLE_AT)) / [s.width, s.height]
+    return (s.xy + 0.5) / [s.width, s.height]
 
 
 def test_big_triangle_inside_count_matches_area():
@@ -67,9 +66,9 @@ def test_centres_on_pixel_aligned_edges_go_where_blender_puts_them():
     assert sorted(map(tuple, inside)) == [(x, y) for x in range(2, 6) for y in range(2, 6)]
     row = s.inside & (s.xy[:, 1] == 4)
     assert set(s.tri[row]) <= {2, 3} and row.sum() == 4
-    # and the sample is that texel's own test point, not a point on the edge
+    # and the sample is the texel's centre, on that triangle's edge
     point = np.einsum("sk,skd->sd", s.bary, uvs[s.tri]) * w
-    np.testing.assert_allclose(point[row], s.xy[row] + np.array(SAMPLE_AT), atol=1e-12)
+    np.testing.assert_allclose(point[row], s.xy[row] + 0.5, atol=1e-12)
 
 
 def test_subtexel_triangle_gets_exactly_one_sample():

@@ -2214,10 +2214,15 @@ def shade(
             labels[samples.pixel] = ob.island
             known = samples.coverage
             if settings.fix_hidden:
-                # texels inside other geometry take their visible neighbours' values
+                # texels inside other geometry take their visible neighbours' values; a
+                # chart with none (a box's bottom on a floor, a face flush against a wall)
+                # stays black, as Cycles bakes it, padding and all
                 if ob.hidden.any():
+                    seen = np.unique(ob.island[~ob.hidden])
+                    unseen = ob.hidden & ~np.isin(ob.island, seen)
+                    flat[samples.pixel[unseen], :3] = 0.0
                     known = known.copy().reshape(-1)
-                    known[samples.pixel[ob.hidden]] = False
+                    known[samples.pixel[ob.hidden & ~unseen]] = False
                     known = known.reshape(h, w)
                 report.hidden_texels[info.name] = int(ob.hidden.sum())
                 hidden_map = np.zeros(h * w, dtype=bool)

@@ -74,8 +74,43 @@ def results(tmp_path_factory):
     bpy.ops.wm.read_factory_settings(use_empty=True)
 
 
+def _folded_positions(obj, res: int) -> tuple[np.ndarray, np.ndarray]:
+    """World positions of each texel's sample, ``(res, res, 3)``, and of its footprint's
+    filter points, ``(res, res, 8, 3)`` (NaN where no texel centre lies inside a triangle):
+    the centre, or where the texel's footprint crosses an edge of its triangle, the mean of
+    the footprint folded into it, and the folded points (as Cycles folds its jitter:
+    ``core.bake._fold_centres``, checked against Cycles in tests/addon/test_real_surfaces.py)."""
+    from radiosity_baker.core.bake import FOOTPRINT_OFFSETS, _fold_centres, _footprint_bary
+    from radiosity_baker.core.raster import rasterize
+
+    mesh = obj.data
+    mesh.calc_loop_triangles()
+    loops = np.empty(3 * len(mesh.loop_triangles), np.int32)
+    mesh.loop_triangles.foreach_get("loops", loops)
+    verts = np.empty(3 * len(mesh.loop_triangles), np.int32)
+    mesh.loop_triangles.foreach_get("vertices", verts)
+    uv = np.empty(2 * len(mesh.loops), np.float32)
+    mesh.uv_layers["Lightmap"].uv.foreach_get("vector", uv)
+    uvs = uv.reshape(-1, 2).astype(np.float64)[loops].reshape(-1, 3, 2)
+    co = np.empty(3 * len(mesh.vertices), np.float32)
+    mesh.vertices.foreach_get("co", co)
+    m = np.array(obj.matrix_world, dtype=np.float64)
+    co = co.reshape(-1, 3).astype(np.float64) @ m[:3, :3].T + m[:3, 3]
+    tris = co[verts].reshape(-1, 3, 3)
+    s = rasterize(uvs, res, res)
+    bary = _fold_centres(s, uvs[s.tri], res, res)
+    k = len(FOOTPRINT_OFFSETS)
+    fb = _footprint_bary(s.xy, uvs[s.tri], res, res).reshape(len(s.tri), k, 3)
+    out = np.full((res * res, 3), np.nan)
+    out[s.pixel[s.inside]] = np.einsum("sk,skx->sx", bary, tris[s.tri])[s.inside]
+    feet = np.full((res * res, k, 3), np.nan)
+    feet[s.pixel[s.inside]] = np.einsum("sjk,skx->sjx", fb, tris[s.tri])[s.inside]
+    return out.reshape(res, res, 3), feet.reshape(res, res, k, 3)
+
+
 def _floor_maps(blend: str, spp: int) -> dict:
-    """Our floor image, both Cycles bakes (cache hits) and the texel positions of the floor."""
+    """Our floor image, both Cycles bakes (cache hits), the texel positions of the floor and
+    where its texels sample."""
     with open(blend, "rb") as f:
         key = hashlib.sha256(f.read()).hexdigest()[:12] + "_"
     names = [o.name for o in bpy.data.objects if o.type == "MESH"]
@@ -88,6 +123,7 @@ def _floor_maps(blend: str, spp: int) -> dict:
         "a": a["Floor"],
         "b": b["Floor"],
         "pos": accuracy.texel_positions(floor, RES, RES),
+        **dict(zip(("sample", "footprint"), _folded_positions(floor, RES), strict=True)),
     }
 
 
@@ -185,15 +221,15 @@ def _line_samples(results):
 def _line_closed_form_texels(results):
     """The closed form per selected texel: Cycles' pixel filter (the baker's 9-point rule) over
     the texel footprint where ours filters (interior texels whose closed-form value differs
-    from a neighbour's by > 10 %), the centre value elsewhere. The footprint's world-space
-    axes come from the neighbouring texels' centres."""
-    from radiosity_baker.core.bake import FOOTPRINT_CENTRE, FOOTPRINT_OFFSETS, FOOTPRINT_WEIGHTS
+    from a neighbour's by > 10 %), the value at the texel's sample elsewhere."""
+    from radiosity_baker.core.bake import FOOTPRINT_CENTRE, FOOTPRINT_WEIGHTS
 
     m = results["line_emitter"]["floor_maps"]
     pos = m["pos"]
     h, w = pos.shape[:2]
     centre = line_floor_radiance(np.nan_to_num(pos.reshape(-1, 3))).reshape(h, w)
-    value = centre.copy()
+    # (unfiltered texels: the value where the texel samples, its centre but near an edge)
+    value = line_floor_radiance(np.nan_to_num(m["sample"].reshape(-1, 3))).reshape(h, w)
     for y in range(1, h - 1):
         for x in range(1, w - 1):
             nb = pos[[y, y, y - 1, y + 1], [x - 1, x + 1, x, x]]
@@ -202,11 +238,9 @@ def _line_closed_form_texels(results):
             vals = centre[[y, y, y - 1, y + 1], [x - 1, x + 1, x, x]]
             if not (np.abs(vals - centre[y, x]) > 0.1 * np.maximum(vals, centre[y, x])).any():
                 continue
-            du = 0.5 * (pos[y, x + 1] - pos[y, x - 1])
-            dv = 0.5 * (pos[y + 1, x] - pos[y - 1, x])
-            pts = pos[y, x] + FOOTPRINT_OFFSETS[:, :1] * du + FOOTPRINT_OFFSETS[:, 1:] * dv
+            # (the filter points folded into the texel's triangle, as ours and Cycles')
             value[y, x] = FOOTPRINT_CENTRE * centre[y, x] + FOOTPRINT_WEIGHTS @ \
-                line_floor_radiance(pts)
+                line_floor_radiance(m["footprint"][y, x])
     cov = ((m["ours"][..., 3] == 1) & (m["a"][..., 3] == 1) & (m["b"][..., 3] == 1)
            & np.isfinite(pos[..., 0]))
     sel = cov & (np.abs(pos[..., 0]) <= 1.0) & (np.abs(pos[..., 1]) >= 0.3) \

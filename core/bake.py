@@ -815,29 +815,27 @@ def _footprint_bary(xy, uvs, w, h):
     triangle's barycentrics, whatever lies beyond), and one still outside after two rounds
     (a sliver's sharp corner) moves onto the triangle."""
     t = uvs * np.array([w, h], dtype=np.float64)  # (s, 3, 2) texel units
-    k = len(FOOTPRINT_OFFSETS)
     p = (xy[:, None, :] + 0.5) + FOOTPRINT_OFFSETS[None]  # (s, k, 2)
-    tt = np.repeat(t, k, axis=0)  # (s k, 3, 2)
-    p = p.reshape(-1, 2)
+    # each edge's inward unit normal and offset, once per texel: edge e runs opposite corner e
+    a = t[:, [1, 2, 0]]
+    d = t[:, [2, 0, 1]] - a
+    n = np.stack([-d[..., 1], d[..., 0]], axis=-1)
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
+    n *= np.where(((t - a) * n).sum(axis=-1) < 0, -1.0, 1.0)[..., None]
+    c = (a * n).sum(axis=-1)  # (s, 3): inside where p . n >= c
     for _ in range(2):  # a point may cross two edges near a corner
         for e in range(3):
-            a, b, c = tt[:, (e + 1) % 3], tt[:, (e + 2) % 3], tt[:, e]
-            d = b - a
-            n = np.stack([-d[:, 1], d[:, 0]], axis=1)
-            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-            side_c = ((c - a) * n).sum(axis=1)
-            n *= np.where(side_c < 0, -1.0, 1.0)[:, None]  # inward
-            dist = ((p - a) * n).sum(axis=1)
-            out = dist < 0
-            p[out] -= 2.0 * dist[out, None] * n[out]
-    e1 = tt[:, 1] - tt[:, 0]
-    e2 = tt[:, 2] - tt[:, 0]
+            ne = n[:, None, e]  # (s, 1, 2)
+            dist = np.einsum("skx,sx->sk", p, n[:, e]) - c[:, e, None]
+            p -= (2.0 * np.minimum(dist, 0.0))[..., None] * ne
+    e1 = t[:, 1] - t[:, 0]
+    e2 = t[:, 2] - t[:, 0]
     det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    det = np.where(np.abs(det) > 1e-300, det, 1e-300)
-    d = p - tt[:, 0]
-    b1 = (d[:, 0] * e2[:, 1] - d[:, 1] * e2[:, 0]) / det
-    b2 = (e1[:, 0] * d[:, 1] - e1[:, 1] * d[:, 0]) / det
-    b = np.maximum(np.stack([1.0 - b1 - b2, b1, b2], axis=1), 0.0)
+    det = np.where(np.abs(det) > 1e-300, det, 1e-300)[:, None]
+    q = p - t[:, None, 0]
+    b1 = (q[..., 0] * e2[:, None, 1] - q[..., 1] * e2[:, None, 0]) / det
+    b2 = (e1[:, None, 0] * q[..., 1] - e1[:, None, 1] * q[..., 0]) / det
+    b = np.maximum(np.stack([1.0 - b1 - b2, b1, b2], axis=-1), 0.0).reshape(-1, 3)
     return b / np.maximum(b.sum(axis=1, keepdims=True), 1e-300)
 
 

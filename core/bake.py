@@ -1357,7 +1357,7 @@ def geometry(
                 return Span(progress, "rays", lo, hi) if hier else (lambda f=None: None)
 
             seen = ~_hidden_points(qp, qn, tracer, offset, HIDDEN_REACH * diag,
-                                   settings.threads, setup(0.05, 0.054)).reshape(m, q)
+                                   settings.threads, setup(0.05, 0.14)).reshape(m, q)
             f = seen.mean(axis=1)
             suspect = np.flatnonzero(~seen.all(axis=1))
             if len(suspect):
@@ -1366,7 +1366,7 @@ def geometry(
                 probe = point_in_triangles(np.repeat(patches.corners[suspect], k, axis=0), uv)
                 probe_n = np.repeat(patches.normal[suspect], k, axis=0)
                 vis = ~_hidden_points(probe, probe_n, tracer, offset, HIDDEN_REACH * diag,
-                                      settings.threads, setup(0.054, 0.055))
+                                      settings.threads, setup(0.14, 0.15))
                 f[suspect] = vis.reshape(-1, k).mean(axis=1)
                 owner = np.repeat(suspect, k)
                 # evaluation points: rule points of whole patches, visible probes of the rest
@@ -1389,7 +1389,7 @@ def geometry(
     if hier:
         # (the large path's transport starts at HIER_LINKS_FROM: its patch set-up moves the
         # fraction before it; seconds on a real scene)
-        progress.check("rays", 0.055)
+        progress.check("rays", 0.15)
     with _stage(report, "lights_patches"):
         # first bounce of the Blender lights: the patches' mean irradiance over their visible
         # evaluation points, per light at unit colour
@@ -1416,7 +1416,7 @@ def geometry(
     src_direct[np.arange(len(emitters)), emitter_group] = lum[emitter_group]
     open_share = emitter_light = None
     if hier:
-        progress.check("rays", 0.058)
+        progress.check("rays", 0.18)
         gatherer = _ray_gatherer(scene, patches, back_mask, settings)
     if hier and not links:
         with _stage(report, "links"):
@@ -1881,14 +1881,17 @@ def geometry(
     return geo
 
 
-# Expected time of a hierarchical bake's stages (truck_town, 47k patches and 1.0M texels, on
-# 2 cores): the links per patch, the texel stages per texel (the hierarchical gather apart)
-# (2026-12-24: the ray transport's links stage 7.8 s and its solve 2.6 s for 82,969 patches,
-# the final gather 22.8 s for 1.0M texels)
+# Expected time of a hierarchical bake's stages (on 2 cores): the links per patch, the texel
+# stages per texel the charts cover (the gather apart; a lightmap's padding costs nothing:
+# zdm2's charts cover 21 % of its 1.0M texels, truck_town's 52 %). Fourteenth session, per
+# covered texel: the texel stages 5.2e-5 s on truck_town (textured), 4.2e-5 s on zdm2; the
+# final gather 2.4e-5 s and 7.2e-5 s (it follows the texels evaluated exactly: 30 % and 71 %
+# of them). (2026-12-24: the ray transport's links stage 7.8 s and its solve 2.6 s for 82,969
+# patches.)
 HIER_LINK_SECONDS = 3.0e-3
 RAY_LINK_SECONDS = 1.3e-4
-HIER_TEXEL_SECONDS = 4.0e-5
-HIER_GATHER_SECONDS = 1.5e-5
+HIER_TEXEL_SECONDS = 5.0e-5
+HIER_GATHER_SECONDS = 4.5e-5
 # the patch stage (checks, refinement, hidden patches) per patch it starts from, and the
 # patches the refinement ends with per patch it starts from (twelfth session: truck_town
 # 3.2e-4 s and 2.6x, its emissive variant 7.2e-4 s and 1.5x, zdm2 1.1e-4 s and 2.3x; the
@@ -1896,8 +1899,10 @@ HIER_GATHER_SECONDS = 1.5e-5
 REFINE_SECONDS = 3.0e-4
 REFINE_GROWTH = 2.5
 # the nominal fraction the large path's transport (links) starts from; its patch set-up
-# (hidden patches, their lights, the ray scenes) reports between 0.05 and it
-HIER_LINKS_FROM = 0.06
+# (hidden patches, their lights, the ray scenes) reports between 0.05 and it (fourteenth
+# session: the set-up took 40 % of the links' share on truck_town and zdm2, 4.2 s against
+# 5.7 s and 8.7 s against 12.5 s; at 0.06 the fraction stood still through it)
+HIER_LINKS_FROM = 0.2
 # the gather's progress follows the adaptive evaluation's forecast of its exact count up to
 # this share of it, then saturates (core.types.saturating_share)
 GATHER_KNEE = 0.9
@@ -1919,8 +1924,7 @@ def _hier_progress(progress, m: int, scene: Scene, transport: str = "hierarchica
     stage its share; after it with the patches made and that share as ``first``, which
     re-divides what is left (a fraction reported is never taken back). Returns the patch
     stage's share."""
-    texels = float(sum(int(o.resolution[0]) * int(o.resolution[1])
-                       for o in scene.objects if o.bake))
+    texels = _covered_texels(scene)
     links = (HIER_LINK_SECONDS if transport == "hierarchical" else RAY_LINK_SECONDS) * m
     texel = HIER_TEXEL_SECONDS * texels
     gather = HIER_GATHER_SECONDS * texels
@@ -1938,6 +1942,22 @@ def _hier_progress(progress, m: int, scene: Scene, transport: str = "hierarchica
     knots[-1] = 1.0
     progress.set_knots(_NOMINAL, knots)
     return first
+
+
+def _covered_texels(scene: Scene) -> float:
+    """About how many texels the baked objects' charts cover: the UV area of their triangles
+    times their lightmaps' sizes (the texel stages' work; padding and empty texels cost
+    nothing)."""
+    baked = np.array([bool(o.bake) for o in scene.objects], dtype=bool)
+    size = np.array([float(o.resolution[0]) * float(o.resolution[1]) for o in scene.objects])
+    if not len(baked) or not baked.any() or not len(scene.uvs):
+        return 0.0
+    t = np.nan_to_num(np.asarray(scene.uvs, dtype=np.float64))
+    e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    oi = np.asarray(scene.object_index)
+    keep = baked[oi]
+    return float((area[keep] * size[oi[keep]]).sum())
 
 
 def _share(check, done: int, size: int, total: int):

@@ -225,3 +225,21 @@ def test_the_input_checks_report_their_share_of_the_progress_first():
     first = fractions[: fractions.index(VALIDATE_SHARE)]
     assert len(set(first)) >= 2 and all(0.0 < f < VALIDATE_SHARE for f in first)
     assert first == sorted(first)
+
+
+def test_the_progress_model_counts_the_texels_the_charts_cover():
+    # a lightmap's padding and empty texels cost the texel stages nothing: the time model
+    # counts the UV area of the baked objects' triangles times their lightmaps' sizes (zdm2's
+    # charts cover 21 % of its texels, truck_town's 52 %: counting every texel put the ETA
+    # 2.9x off at the end of zdm2's bake)
+    from radiosity_baker.core.bake import _covered_texels
+
+    quad = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 1)
+    uv_half = quad[:, :, :2] * [0.5, 1.0]  # half of the unit square
+    scene = Scene(
+        triangles=np.concatenate([quad, quad + [0, 0, 1]]),
+        albedo=np.full((4, 3), 0.5), emission=np.zeros((4, 3)),
+        object_index=np.array([0, 0, 1, 1]), uvs=np.concatenate([uv_half, uv_half]),
+        objects=[ObjectInfo("Baked", True, (64, 32)), ObjectInfo("Not", False, (128, 128))],
+    )
+    assert _covered_texels(scene) == pytest.approx(0.5 * 64 * 32)

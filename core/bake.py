@@ -908,12 +908,12 @@ def _pull_inside(
 ) -> np.ndarray:
     """Barycentrics of the texel samples, moved at least ``depth`` texels inside their triangle.
 
-    Texel centres on or near a triangle edge (and border texels, sampled at the triangle's
-    closest point, which lies on an edge) sit where the surface usually meets another one;
-    rays from there graze the neighbour and see it as an occluder. Such samples move towards
-    the triangle's centroid until they are ``depth`` texels from every edge (triangles thinner
-    than that are sampled at the centroid), as Cycles' bake does with its jittered samples
-    folded into the triangle.
+    Border texels (sampled at the triangle's closest point, which lies on an edge) sit where
+    the surface usually meets another one; rays from there graze the neighbour and see it as
+    an occluder. Such samples move towards the triangle's centroid until they are ``depth``
+    texels from every open edge (triangles thinner than that are sampled at the centroid).
+    Texels whose centre is inside take the mean of their folded footprint instead
+    (:func:`_fold_centres`).
 
     Parameters
     ----------

@@ -839,6 +839,16 @@ def _footprint_bary(xy, uvs, w, h):
     return b / np.maximum(b.sum(axis=1, keepdims=True), 1e-300)
 
 
+def _heights(t: np.ndarray) -> np.ndarray:
+    """(s, 3) distance from each corner k of the (s, 3, 2) triangles to the edge facing it:
+    a point's distance to that edge is its barycentric ``b_k`` times it."""
+    e1 = t[:, 1] - t[:, 0]
+    e2 = t[:, 2] - t[:, 0]
+    twice_area = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    opposite = np.linalg.norm(t[:, [2, 0, 1]] - t[:, [1, 2, 0]], axis=2)  # edge facing corner k
+    return twice_area[:, None] / np.maximum(opposite, 1e-300)
+
+
 def _fold_centres(samples, uvs: np.ndarray, w: int, h: int) -> np.ndarray:
     """Barycentrics of the texel samples at the mean of their folded footprints.
 
@@ -862,12 +872,7 @@ def _fold_centres(samples, uvs: np.ndarray, w: int, h: int) -> np.ndarray:
     (s, 3) float
     """
     b = samples.bary.copy()
-    t = uvs * np.array([w, h], dtype=np.float64)
-    e1 = t[:, 1] - t[:, 0]
-    e2 = t[:, 2] - t[:, 0]
-    twice_area = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    opposite = np.linalg.norm(t[:, [2, 0, 1]] - t[:, [1, 2, 0]], axis=2)
-    height = twice_area[:, None] / np.maximum(opposite, 1e-300)
+    height = _heights(uvs * np.array([w, h], dtype=np.float64))
     reach = np.abs(FOOTPRINT_OFFSETS).sum(axis=1).max()  # L1 bound of the offsets
     near = np.flatnonzero(samples.inside & (b * height < reach).any(axis=1))
     if len(near):
@@ -930,12 +935,7 @@ def _pull_inside(
     (s, 3) float
     """
     b = samples.bary.copy()
-    t = uvs * np.array([w, h], dtype=np.float64)  # texel units
-    e1 = t[:, 1] - t[:, 0]
-    e2 = t[:, 2] - t[:, 0]
-    twice_area = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    opposite = np.linalg.norm(t[:, [2, 0, 1]] - t[:, [1, 2, 0]], axis=2)  # edge facing corner k
-    height = twice_area[:, None] / np.maximum(opposite, 1e-300)  # texel distance corner k -> edge
+    height = _heights(uvs * np.array([w, h], dtype=np.float64))  # texel units
     need = np.minimum(depth / np.maximum(height, 1e-300), 1.0 / 3.0)  # smallest allowed b_k
     need = np.where(open_edge, need, 0.0)
     # move along b -> centroid by the least lambda that lifts every b_k to its bound

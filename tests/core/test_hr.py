@@ -387,9 +387,10 @@ def test_hierarchical_bake_progress_moves_inside_links_and_texel_gather(monkeypa
     assert len({f for f in links if f < layout.map(0.45)}) > 5  # the first refinement
     texels = sorted({f for s, f in seen if s == "texels"})
     lo, hi = layout.map(0.8), layout.map(0.9)
-    # the gather's share is its expected time's (0.05 here since the final gather), not the
-    # nominal tenth
-    assert 0.03 < hi - lo < 0.08
+    # the gather's share is its expected time's, not the nominal tenth (0.05 here with the
+    # gather's time per allocated texel, 0.082 per texel the charts cover: the fourteenth
+    # session's model, bake._covered_texels)
+    assert 0.03 < hi - lo < 0.09
     assert len([f for f in texels if lo <= f < hi]) > 1  # inside the hierarchical gather
 
 

@@ -20,6 +20,9 @@ UTILIZATION_GUESS = 0.7
 MAX_PACK_ATTEMPTS = 8
 #: Longest chart boundary xatlas may grow, relative to sqrt(surface area).
 BOUNDARY_LIMIT = 2.0
+#: Expected seconds of xatlas charting per triangle, for progress while it runs (measured on
+#: the real-scene corpus: 36 us on zdm2's 70k triangles to 340 us on truck_town's grass).
+CHART_SECONDS_PER_TRIANGLE = 1e-4
 _CHUNK = 1 << 20
 
 
@@ -305,7 +308,7 @@ def _loop_conflicts(corner_uv, loops, n_loops, tol):
 # xatlas passes
 
 
-def _chart_pass(positions, tri_vertices, valid, scale, total_area):
+def _chart_pass(positions, tri_vertices, valid, scale, total_area, wait=None):
     """xatlas charting + parametrisation of the valid triangles.
 
     Returns per-triangle chart (-1 where xatlas gave none), corner UVs in scene units
@@ -324,6 +327,7 @@ def _chart_pass(positions, tri_vertices, valid, scale, total_area):
         tri_vertices=np.asarray(tri_vertices[idx], dtype=np.uint32),
         texels_per_unit=float(scale),
         max_boundary_length=float(BOUNDARY_LIMIT * math.sqrt(total_area)),
+        wait=wait,
     )
     ind, uv, chart_of_vertex = atlas["indices"], atlas["uv"], atlas["chart_of_vertex"]
     chart = np.full(t, -1, dtype=np.int64)
@@ -347,7 +351,7 @@ def xatlas_padding(gap: int) -> int:
     return max(0, math.ceil(int(gap) / 2))
 
 
-def _pack_pass(uv, tri, material, resolution, padding, tpu):
+def _pack_pass(uv, tri, material, resolution, padding, tpu, wait=None):
     """xatlas packing of a UV mesh (scene units) at ``tpu`` texels per unit, charts at least
     ``padding`` texels apart.
 
@@ -361,6 +365,7 @@ def _pack_pass(uv, tri, material, resolution, padding, tpu):
         material=np.asarray(material, dtype=np.uint32),
         texels_per_unit=float(tpu),
         padding=xatlas_padding(padding),
+        wait=wait,
     )
 
 
@@ -450,7 +455,7 @@ def unwrap(
         positions, tri_vertices, tri_loops, n_loops, resolution, padding
     )
     warnings: list[str] = []
-    stats: dict = {"xatlas_calls": 0}
+    stats: dict = {"xatlas_calls": 0, "last_call_seconds": 0.0}
     ticks = {"check": check}
     t = len(tri_vertices)
     group = np.zeros(t, dtype=np.int64)
@@ -480,7 +485,9 @@ def unwrap(
 
     # ---- 1. charts and parametrisation (scene units)
     scale1 = 1024.0 / math.sqrt(total_area)
-    chart, corner, dt = _chart_pass(positions, tri_vertices, valid, scale1, total_area)
+    chart, corner, dt = _chart_pass(
+        positions, tri_vertices, valid, scale1, total_area,
+        wait=_waiting(stats, ticks, CHART_SECONDS_PER_TRIANGLE * int(valid.sum())))
     _tick(stats, ticks)
     stats["time_charts"] = dt
     t0 = time.perf_counter()
@@ -621,7 +628,8 @@ def unwrap(
     uv_total = float(np.abs(_signed_area(tri_uv)).sum()) or total_area
     requested = resolution
     first = _pack_pass(mesh_uv, inv, material, resolution, padding,
-                       resolution * math.sqrt(0.75 / uv_total))
+                       resolution * math.sqrt(0.75 / uv_total),
+                       wait=_waiting(stats, ticks, stats["last_call_seconds"]))
     _tick(stats, ticks)
     best = _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats, first=first,
                 ticks=ticks)
@@ -672,11 +680,33 @@ def unwrap(
 
 
 def _tick(stats: dict, ticks: dict | None) -> None:
-    """One more xatlas call: counted, and reported as progress (each call tells the
+    """One more xatlas call: counted, timed, and reported as progress (each call tells the
     remaining ones to take as long again, as the packing search halves its bracket)."""
     stats["xatlas_calls"] += 1
+    if ticks is not None and "started" in ticks:
+        stats["last_call_seconds"] = time.perf_counter() - ticks.pop("started")
     if ticks is not None and ticks.get("check") is not None:
         ticks["check"](1.0 - 0.5 ** stats["xatlas_calls"])
+
+
+def _waiting(stats: dict, ticks: dict | None, expected: float):
+    """``wait(seconds)`` for the xatlas call about to start (None without a ``check``).
+
+    xatlas reports nothing while it works (a large mesh's charting takes seconds), so while
+    it does the fraction moves from where the calls so far left it towards the mark the call
+    ends at, as ``1 - exp(-seconds / expected)``: steadily for a call as long as
+    ``expected``, slower and slower past it, never reaching the mark.
+    """
+    if ticks is None:
+        return None
+    ticks["started"] = time.perf_counter()
+    check = ticks.get("check")
+    if check is None:
+        return None
+    done = 1.0 - 0.5 ** stats["xatlas_calls"]
+    share = 0.5 ** (stats["xatlas_calls"] + 1)
+    tau = max(float(expected), 1e-3)
+    return lambda seconds: check(done + share * -math.expm1(-seconds / tau))
 
 
 def _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats, tpu=None,
@@ -700,7 +730,8 @@ def _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats, tpu=None,
         if attempt == 0 and first is not None:
             atlas = first
         else:
-            atlas = _pack_pass(mesh_uv, inv, material, resolution, padding, tpu)
+            atlas = _pack_pass(mesh_uv, inv, material, resolution, padding, tpu,
+                               wait=_waiting(stats, ticks, stats["last_call_seconds"]))
             _tick(stats, ticks)
         size = float(max(atlas["width"], atlas["height"]))
         if atlas["atlas_count"] == 1 and size <= resolution:

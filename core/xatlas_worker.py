@@ -25,11 +25,14 @@ import struct
 import subprocess
 import sys
 import threading
+import time
 
 import numpy as np
 
 #: The helper is replaced after this many atlases (each holds idle xatlas worker threads).
 RECYCLE_ATLASES = 64
+#: Seconds between calls of a request's ``wait`` callback while the helper works on it.
+WAIT_TICK = 0.5
 
 
 def chart(positions, tri_vertices, texels_per_unit, max_boundary_length) -> dict:
@@ -109,21 +112,55 @@ class _Helper:
         )
         self.atlases = 0
 
-    def call(self, name: str, kwargs: dict) -> dict:
+    def call(self, name: str, kwargs: dict, wait=None) -> dict:
         data = pickle.dumps((name, kwargs), protocol=pickle.HIGHEST_PROTOCOL)
         self.proc.stdin.write(struct.pack("<Q", len(data)) + data)
         self.proc.stdin.flush()
-        head = self.proc.stdout.read(8)
-        if len(head) < 8:
-            raise OSError("xatlas helper process ended")
-        (size,) = struct.unpack("<Q", head)
-        ok, value = pickle.loads(self.proc.stdout.read(size))
+        reply = self._reply() if wait is None else self._reply_waiting(wait)
+        ok, value = pickle.loads(reply)
         self.atlases += 1
         if not ok:
             from .types import RadiosityError  # noqa: PLC0415 - not in the helper
 
             raise RadiosityError(value)
         return value
+
+    def _reply(self) -> bytes:
+        head = self.proc.stdout.read(8)
+        if len(head) < 8:
+            raise OSError("xatlas helper process ended")
+        (size,) = struct.unpack("<Q", head)
+        return self.proc.stdout.read(size)
+
+    def _reply_waiting(self, wait) -> bytes:
+        """The reply, read on a thread while this one calls ``wait(seconds so far)`` every
+        :data:`WAIT_TICK` (an xatlas call reports no progress of its own and may take
+        seconds). Whatever ``wait`` raises (a cancel) kills the helper and is raised here."""
+        box: dict = {}
+
+        def read():
+            try:
+                box["reply"] = self._reply()
+            except BaseException as exc:  # noqa: BLE001 - handed to the waiting thread
+                box["error"] = exc
+
+        reader = threading.Thread(target=read, name="xatlas-reply", daemon=True)
+        t0 = time.perf_counter()
+        reader.start()
+        while True:
+            reader.join(WAIT_TICK)
+            if not reader.is_alive():
+                break
+            try:
+                wait(time.perf_counter() - t0)
+            except BaseException:
+                self.proc.kill()  # the reader then sees the pipe end
+                self.proc.wait()
+                reader.join()
+                raise
+        if "error" in box:
+            raise box["error"]
+        return box["reply"]
 
     def close(self):
         try:
@@ -140,8 +177,13 @@ _served = 0  # requests any helper answered
 _in_process = os.environ.get("RADIOSITY_XATLAS_IN_PROCESS") == "1"
 
 
-def run(name: str, **kwargs) -> dict:
-    """Run ``chart`` or ``pack`` in the helper process (started or replaced as needed)."""
+def run(name: str, wait=None, **kwargs) -> dict:
+    """Run ``chart`` or ``pack`` in the helper process (started or replaced as needed).
+
+    ``wait(seconds)``, if given, is called about every :data:`WAIT_TICK` seconds while the
+    helper works (progress); what it raises cancels the request, the helper process with it.
+    In-process xatlas (no helper possible) holds the GIL: ``wait`` is then never called.
+    """
     global _helper, _in_process, _served
     if _in_process:
         return _FUNCS[name](**kwargs)[0]
@@ -157,12 +199,17 @@ def run(name: str, **kwargs) -> dict:
                 _in_process = True
                 break
             try:
-                value = _helper.call(name, kwargs)
+                value = _helper.call(name, kwargs, wait)
                 _served += 1
                 return value
             except OSError:  # the helper died: start a new one and try once more
                 _helper.close()
                 _helper = None
+            except BaseException:
+                if _helper.proc.poll() is not None:  # cancelled by ``wait``: helper killed
+                    _helper.close()
+                    _helper = None
+                raise
         else:
             if _served:
                 from .types import RadiosityError  # noqa: PLC0415 - not in the helper

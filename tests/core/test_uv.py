@@ -337,3 +337,24 @@ def test_the_unwrap_reports_its_progress_after_every_xatlas_call():
                padding=4, max_resolution=4096, check=seen.append)
     assert len(seen) == u.stats["xatlas_calls"] >= 3
     assert np.all(np.diff(seen) > 0) and 0.0 < seen[0] and seen[-1] < 1.0
+
+
+def test_the_fraction_moves_while_xatlas_works_and_stays_below_each_calls_mark(monkeypatch):
+    # xatlas reports nothing during a call (seconds on a real level's mesh): the fraction
+    # advances while the helper works, never past the mark the running call ends at
+    from radiosity_baker.core import xatlas_worker
+
+    monkeypatch.setattr(xatlas_worker, "WAIT_TICK", 0.001)
+    pos, tri = _fragments()
+    loops = np.arange(tri.size).reshape(-1, 3)
+    seen = []
+    u = unwrap(pos, tri, loops, tri.size, resolution_for_area(16.0 + 600 * 0.02**2, 32.0),
+               padding=4, max_resolution=4096, check=seen.append)
+    marks = 1.0 - 0.5 ** np.arange(1, u.stats["xatlas_calls"] + 1)
+    assert len(seen) > u.stats["xatlas_calls"]  # also between the calls' ends
+    assert np.all(np.diff(seen) > 0) and seen[-1] < 1.0
+    on_mark = np.isin(seen, marks)
+    assert on_mark.sum() == u.stats["xatlas_calls"]
+    # every in-between value lies below the next mark
+    for value in np.asarray(seen)[~on_mark]:
+        assert value < marks[np.searchsorted(marks, value)]

@@ -60,3 +60,35 @@ def test_a_dead_helper_is_replaced_and_a_full_one_recycled(helper, monkeypatch):
     _chart(pos, tv)
     assert xatlas_worker._helper.proc.pid != pid
     assert old.poll() == 0  # the replaced helper left cleanly (os._exit, no destructors)
+
+
+def test_a_cancel_while_the_helper_works_kills_it_and_the_next_request_gets_a_new_one(
+        helper, monkeypatch):
+    # ``wait`` is called while the helper works; what it raises (the user's cancel) stops the
+    # request at once: the helper is killed (xatlas cannot be interrupted) and replaced later
+    monkeypatch.setattr(xatlas_worker, "WAIT_TICK", 0.0005)
+    pos, tv = _mesh()
+    _chart(pos, tv)
+    old = xatlas_worker._helper.proc
+    # a mesh large enough that its charting outlasts a tick
+    grid = np.stack(np.meshgrid(np.arange(120.0), np.arange(120.0), indexing="ij"), -1)
+    gpos = np.concatenate([grid.reshape(-1, 2), np.sin(grid.reshape(-1, 2)[:, :1])], 1)
+    i = np.arange(119)[:, None] * 120 + np.arange(119)[None, :]
+    gtv = np.concatenate([np.stack([i, i + 120, i + 1], -1).reshape(-1, 3),
+                          np.stack([i + 1, i + 120, i + 121], -1).reshape(-1, 3)])
+    waited = []
+
+    class Cancelled(Exception):
+        pass
+
+    def wait(seconds):
+        waited.append(seconds)
+        raise Cancelled
+
+    with pytest.raises(Cancelled):
+        xatlas_worker.run("chart", positions=gpos, tri_vertices=gtv, texels_per_unit=8.0,
+                          max_boundary_length=1e3, wait=wait)
+    assert len(waited) == 1 and waited[0] > 0
+    assert old.poll() is not None and xatlas_worker._helper is None  # killed, forgotten
+    again = _chart(pos, tv)
+    assert again["atlas_count"] == 1 and xatlas_worker._helper.proc is not old

@@ -12,7 +12,7 @@ from scipy.sparse.csgraph import connected_components
 
 from . import xatlas_worker
 from .raster import _bbox_cells, _pair_chunks
-from .types import InputError
+from .types import InputError, saturating_share
 
 #: Typical share of a square atlas that xatlas charts cover (used to size lightmaps).
 UTILIZATION_GUESS = 0.7
@@ -694,8 +694,8 @@ def _waiting(stats: dict, ticks: dict | None, expected: float):
 
     xatlas reports nothing while it works (a large mesh's charting takes seconds), so while
     it does the fraction moves from where the calls so far left it towards the mark the call
-    ends at, as ``1 - exp(-seconds / expected)``: steadily for a call as long as
-    ``expected``, slower and slower past it, never reaching the mark.
+    ends at, by :func:`types.saturating_share` of the seconds against ``expected``: three
+    quarters of the way for a call as long as expected, slower past it, never at the mark.
     """
     if ticks is None:
         return None
@@ -705,8 +705,8 @@ def _waiting(stats: dict, ticks: dict | None, expected: float):
         return None
     done = 1.0 - 0.5 ** stats["xatlas_calls"]
     share = 0.5 ** (stats["xatlas_calls"] + 1)
-    tau = max(float(expected), 1e-3)
-    return lambda seconds: check(done + share * -math.expm1(-seconds / tau))
+    expected = max(float(expected), 1e-3)
+    return lambda seconds: check(done + share * saturating_share(seconds, expected))
 
 
 def _fit(mesh_uv, inv, material, resolution, padding, uv_total, stats, tpu=None,

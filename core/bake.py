@@ -496,7 +496,11 @@ BACK_EMITTERS = "<back sides>"
 BACK_PROBES = ((1 / 3, 1 / 3, 1 / 3), (2 / 3, 1 / 6, 1 / 6), (1 / 6, 2 / 3, 1 / 6),
                (1 / 6, 1 / 6, 2 / 3))  # barycentric probe points of a back side
 BACK_RAYS = 16  # cosine-distributed rays per probe point
-BACK_CONTACT = 0.005  # a back side whose every ray ends this close (x diagonal) is in contact
+# a back side whose every ray ends this close is in contact: this share of the scene's
+# diagonal, or of the triangle's longest edge where that is shorter (a plate on a floor; not a
+# 3 m high eave of a town 3 km across, whose rays all end on the ground within 15 m)
+BACK_CONTACT = 0.005
+BACK_CONTACT_EDGE = 0.05
 
 
 def _back_sides_in_use(scene: Scene, valid: np.ndarray, tris: np.ndarray, tracer,
@@ -510,7 +514,8 @@ def _back_sides_in_use(scene: Scene, valid: np.ndarray, tris: np.ndarray, tracer
     so contact edges are not darkened), unless a source is in direct view of it: an emitter,
     or a Blender light (a room whose walls' normals point outwards, lit from inside). Back
     sides in contact with other geometry (every ray ends within :data:`BACK_CONTACT` of the
-    scene's diagonal: a plate lying on the floor) get no light and are left out too."""
+    scene's diagonal or :data:`BACK_CONTACT_EDGE` of the triangle's longest edge, whichever is
+    shorter: a plate lying on the floor) get no light and are left out too."""
     if len(tris) == 0:
         return np.zeros(0, dtype=bool)
     tri_obj = scene.object_index[np.flatnonzero(valid)]  # object of each tracer triangle
@@ -529,7 +534,8 @@ def _back_sides_in_use(scene: Scene, valid: np.ndarray, tris: np.ndarray, tracer
     sees = np.zeros(len(tris), dtype=bool)
     lit = np.zeros(len(tris), dtype=bool)
     sealed = np.zeros(len(tris), dtype=bool)
-    contact = BACK_CONTACT * scene.diagonal
+    edge = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1)
+    contact = np.repeat(np.minimum(BACK_CONTACT * scene.diagonal, BACK_CONTACT_EDGE * edge), p)
     owner = np.repeat(scene.object_index[tris], p)
     step = max(p, ((1 << 18) // BACK_RAYS) // p * p)
 
@@ -550,7 +556,7 @@ def _back_sides_in_use(scene: Scene, valid: np.ndarray, tris: np.ndarray, tracer
         emits = np.zeros(len(hit), dtype=bool)
         emits[ok] = tri_emits[hit[ok]]
         rows = ((front | other) & ok).reshape(-1, p * BACK_RAYS)
-        near = (ok & (dist < contact)).reshape(-1, p * BACK_RAYS)
+        near = (ok & (dist < np.repeat(contact[sl], BACK_RAYS))).reshape(-1, p * BACK_RAYS)
         return c // p, rows.any(1), emits.reshape(-1, p * BACK_RAYS).any(1), near.all(1)
 
     for first, s_, l_, n_ in ordered_map(block, range(0, len(pts), step), threads):

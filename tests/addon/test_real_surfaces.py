@@ -238,6 +238,33 @@ def test_single_sided_plane_lit_from_behind_bounces_like_cycles(addon):
     assert abs(ours["Floor"][m, :3].mean() / ref[m, :3].mean() - 1) < 0.03
 
 
+def test_an_eave_in_a_town_sized_scene_lights_the_wall_below_like_cycles(addon):
+    """A house whose top overhangs its walls as a one-sided rim 3 m above a ground 2 km
+    across, under a white sky: the walls' top rows see the rim's back side, which the ground
+    lights. The back side was left out as "in contact" because all its rays end on the
+    ground within 0.5 % of the scene's diagonal (15 m in truck_town, where House02's wall
+    under its eave baked 0.56 against Cycles' 0.82); the contact distance is now also bounded
+    by the triangle's size. Measured at 32 x 32, 256 spp: 3.4 % relative RMSE (the top rows
+    0.24 against 0.365) before, 0.9 % after."""
+    world = bpy.data.worlds.new("Sky")
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (1, 1, 1, 1)
+    bpy.context.scene.world = world
+    g = 1000.0
+    ground = _link("Ground", _mesh("GroundMesh", [(-g, -g, 0), (g, -g, 0), (g, g, 0),
+                                                  (-g, g, 0)], [(0, 1, 2, 3)]))
+    ground.data.materials.append(_grey("GroundMat", 0.5))
+    h, top, rim = 2.0, 3.0, 2.5
+    v = [(-h, -h, 0), (h, -h, 0), (h, h, 0), (-h, h, 0),
+         (-h, -h, top), (h, -h, top), (h, h, top), (-h, h, top),
+         (-rim, -rim, top), (rim, -rim, top), (rim, rim, top), (-rim, rim, top)]
+    f = [(0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7), (4, 5, 6, 7),  # walls, top
+         (8, 9, 5, 4), (9, 10, 6, 5), (10, 11, 7, 6), (11, 8, 4, 7)]  # the rim, facing up
+    house = _link("House", _mesh("HouseMesh", v, f))
+    house.data.materials.append(_grey("HouseMat", 0.8))
+    r, ours, refs = _bake_and_compare([house], 32, 64)
+    assert r["House"]["relative_rmse"] < 0.02, r["House"]
+
+
 def test_many_materials_and_a_degenerate_triangle(addon, capfd):
     """One mesh with six materials (one per face of a box standing on a floor, lit by a
     sun and a grey sky) and a zero-area face on the floor: the degenerate face is skipped

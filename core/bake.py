@@ -1556,19 +1556,7 @@ def geometry(
 
     hier_in = []  # per object: what the hierarchical gather after the loop needs
 
-    # the texel stages' parts of the progress (the hierarchical gather runs after the
-    # per-object loop, so the loop's indirect part is small there)
-    ind_end = 0.7 if hier else 0.8
-    texel_span = {
-        "direct": Span(progress, "texels", 0.62, 0.64),
-        "hidden": Span(progress, "texels", 0.64, 0.65),
-        "lights": Span(progress, "texels", 0.65, 0.66),
-        "indirect": Span(progress, "texels", 0.66, ind_end),
-        "footprint_direct": Span(progress, "texels", ind_end, ind_end + 0.04),
-        "footprint_lights": Span(progress, "texels", ind_end + 0.04, ind_end + 0.08),
-        "terms": Span(progress, "texels", ind_end + 0.08, ind_end + 0.1),
-        "hier_indirect": Span(progress, "texels", 0.8, 0.9),
-    }
+    texel_span = {k: Span(progress, "texels", lo, hi) for k, (lo, hi) in _texel_layout(hier)}
 
     # The texels' ray casting runs over all objects' texels at once, in a few large calls (a
     # scene of a thousand small objects would otherwise pay each call's fixed cost many
@@ -1887,17 +1875,45 @@ def geometry(
     return geo
 
 
+def _texel_layout(hier: bool) -> list[tuple[str, tuple[float, float]]]:
+    """The nominal parts of the texel stages in :func:`geometry` (``progress`` 0.6 to 0.9 of
+    the bake; :func:`shade`'s per-object texels take 0.9 to 1), in their order. The
+    hierarchical path gathers every object's indirect light after the per-object loop, in
+    its own tenth, so the loop's indirect part is small there."""
+    ind_end = 0.7 if hier else 0.8
+    return [
+        ("raster", (0.6, 0.62)),
+        ("direct", (0.62, 0.64)),
+        ("hidden", (0.64, 0.65)),
+        ("lights", (0.65, 0.66)),
+        ("indirect", (0.66, ind_end)),
+        ("footprint_direct", (ind_end, round(ind_end + 0.04, 6))),
+        ("footprint_lights", (round(ind_end + 0.04, 6), round(ind_end + 0.08, 6))),
+        ("terms", (round(ind_end + 0.08, 6), round(ind_end + 0.1, 6))),
+        ("hier_indirect", (0.8, 0.9)),
+        ("final", (0.9, 1.0)),
+    ]
+
+
 # Expected time of a hierarchical bake's stages (on 2 cores): the links per patch, the texel
-# stages per texel the charts cover (the gather apart; a lightmap's padding costs nothing:
-# zdm2's charts cover 21 % of its 1.0M texels, truck_town's 52 %). Fourteenth session, per
-# covered texel: the texel stages 5.2e-5 s on truck_town (textured), 4.2e-5 s on zdm2; the
-# final gather 2.4e-5 s and 7.2e-5 s (it follows the texels evaluated exactly: 30 % and 71 %
-# of them). (2026-12-24: the ray transport's links stage 7.8 s and its solve 2.6 s for 82,969
-# patches.)
+# stages per texel the charts cover (a lightmap's padding costs nothing: zdm2's charts cover
+# 21 % of its 1.0M texels, truck_town's 52 %). (2026-12-24: the ray transport's set-up,
+# links and solve 7.1 s for 80,843 patches on truck_town_sun, 5.0 s for 47,258 on its
+# emissive variant.)
 HIER_LINK_SECONDS = 3.0e-3
-RAY_LINK_SECONDS = 1.3e-4
-HIER_TEXEL_SECONDS = 5.0e-5
-HIER_GATHER_SECONDS = 4.5e-5
+RAY_LINK_SECONDS = 1.0e-4
+# Per covered texel and stage of _texel_layout ("hier_indirect" the final gather, "final"
+# shade()'s per-object texels): the base, the extra where the scene has Blender lights, and
+# where it has emitting faces. Fifteenth session, a quiet machine, 525k covered texels each:
+# truck_town_sun / truck_town_emissive raster 0.78 / 1.06 s, emitter rays - / 11.9 s,
+# hidden texels 1.78 / 1.93 s, lights 2.73 / - s, footprint 1.71 / 5.87 s, final gather
+# 8.0 / 10.9 s, the texels after it 8.5 / 8.0 s. (The fourteenth session's model, one
+# constant for every texel stage, gave the emissive variant's emitter rays and footprint,
+# 43 s of 173 s, 4 % of the fraction: its ETA was 2.7 times the time left.)
+TEXEL_STAGE_SECONDS = {"raster": 1.8e-6, "hidden": 3.5e-6, "terms": 4.0e-7,
+                       "hier_indirect": 1.8e-5, "final": 1.55e-5}
+TEXEL_LIGHT_SECONDS = {"lights": 5.2e-6, "footprint_lights": 3.3e-6}
+TEXEL_EMITTER_SECONDS = {"direct": 2.3e-5, "footprint_direct": 1.1e-5}
 # the patch stage (checks, refinement, hidden patches) per patch it starts from, and the
 # patches the refinement ends with per patch it starts from (twelfth session: truck_town
 # 3.2e-4 s and 2.6x, its emissive variant 7.2e-4 s and 1.5x, zdm2 1.1e-4 s and 2.3x; the
@@ -1932,22 +1948,32 @@ def _hier_progress(progress, m: int, scene: Scene, transport: str = "hierarchica
     stage's share."""
     texels = _covered_texels(scene)
     links = (HIER_LINK_SECONDS if transport == "hierarchical" else RAY_LINK_SECONDS) * m
-    texel = HIER_TEXEL_SECONDS * texels
-    gather = HIER_GATHER_SECONDS * texels
-    # (the texel stages outside the gather split their share 2 : 1 before and after it, as
-    # they do on truck_town)
-    w = np.array([links, 2.0 * texel / 3.0, gather, texel / 3.0])
+    layout = _texel_layout(True)
+    w = np.concatenate([[links], _texel_stage_seconds(scene, texels, [k for k, _ in layout])])
     if refine is not None:
         first = REFINE_SECONDS * refine / max(REFINE_SECONDS * refine + w.sum(), 1e-300)
     first = _NOMINAL[2] if first is None else max(float(first), 2.0 * VALIDATE_SHARE)
     if not w.sum() > 0:
         return first
     # (the input checks keep their share: they reported it before the knots were set)
+    nominal = [0.0, VALIDATE_SHARE, _NOMINAL[2], layout[0][1][0]] + [hi for _, (_, hi) in layout]
     knots = np.concatenate([[0.0, VALIDATE_SHARE, first],
                             first + (1.0 - first) * np.cumsum(w) / w.sum()])
     knots[-1] = 1.0
-    progress.set_knots(_NOMINAL, knots)
+    progress.set_knots(nominal, knots)
     return first
+
+
+def _texel_stage_seconds(scene: Scene, texels: float, stages) -> np.ndarray:
+    """Expected seconds of each of the large path's texel ``stages`` (names of
+    :func:`_texel_layout`) for ``texels`` covered texels: :data:`TEXEL_STAGE_SECONDS`, plus
+    :data:`TEXEL_LIGHT_SECONDS` if the scene has Blender lights and
+    :data:`TEXEL_EMITTER_SECONDS` if it has emitting faces."""
+    emits = bool((np.nan_to_num(scene.emission) > 0).any())
+    lit = len(scene.lights) > 0
+    return np.array([texels * (TEXEL_STAGE_SECONDS.get(k, 0.0)
+                               + lit * TEXEL_LIGHT_SECONDS.get(k, 0.0)
+                               + emits * TEXEL_EMITTER_SECONDS.get(k, 0.0)) for k in stages])
 
 
 def _covered_texels(scene: Scene) -> float:

@@ -243,3 +243,42 @@ def test_the_progress_model_counts_the_texels_the_charts_cover():
         objects=[ObjectInfo("Baked", True, (64, 32)), ObjectInfo("Not", False, (128, 128))],
     )
     assert _covered_texels(scene) == pytest.approx(0.5 * 64 * 32)
+
+
+def test_the_progress_model_gives_emitter_and_light_stages_time_only_where_they_have_work():
+    # the texel stages' shares follow their own expected time: the emitters' rays and
+    # footprint only where faces emit, the lights' only where there are lights (one constant
+    # for every texel stage gave truck_town_emissive's emitter rays and footprint, 43 s of
+    # its 173 s, 4 % of the fraction, and its ETA was 2.7 times the time left)
+    import dataclasses
+
+    from radiosity_baker.core.bake import _hier_progress, _texel_layout
+    from radiosity_baker.core.types import Progress, Remapped
+
+    from .scenes import sun_light
+
+    quad = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 1)
+    lamp = quad[:, ::-1] + [0, 0, 1]
+    emissive = Scene(
+        triangles=np.concatenate([quad, lamp]), albedo=np.full((4, 3), 0.5),
+        emission=np.array([[0, 0, 0]] * 2 + [[5, 5, 5]] * 2, dtype=float),
+        object_index=np.array([0, 0, 1, 1]), uvs=np.concatenate([quad[:, :, :2]] * 2),
+        objects=[ObjectInfo("Floor", True, (256, 256)), ObjectInfo("Lamp", False, (1, 1))],
+    )
+    sunlit = dataclasses.replace(emissive, emission=np.zeros((4, 3)),
+                                 lights=sun_light(0.8))
+    span = dict(_texel_layout(True))
+
+    def width(scene, stage):
+        layout = Remapped(Progress())
+        _hier_progress(layout, 1000, scene, "rays", first=0.05)
+        lo, hi = span[stage]
+        return layout.map(hi) - layout.map(lo)
+
+    for stage in ("direct", "footprint_direct"):
+        assert width(emissive, stage) > 0.05 and width(sunlit, stage) == 0.0
+    for stage in ("lights", "footprint_lights"):
+        assert width(sunlit, stage) > 0.01 and width(emissive, stage) == 0.0
+    assert width(emissive, "indirect") == 0.0  # the large path gathers after its loop
+    # the emitters' rays outweigh the final gather, which both scenes have
+    assert width(emissive, "direct") > width(emissive, "hier_indirect") > 0.0

@@ -71,6 +71,9 @@ def chart_padding(resolution: int) -> int:
     128 texels and more, 2 (bilinear filtering) for smaller maps, which could not fit 4."""
     return PADDING if resolution >= 128 else 2
 NON_MESH_SURFACES = {"CURVE", "SURFACE", "FONT", "META"}
+# read_scene's progress share for its objects; the texture means take the rest (truck_town:
+# 0.6 s of objects, 3.4 s of texture means)
+READ_OBJECTS_SHARE = 0.2
 MAX_UV_LAYERS = 8
 """Blender's limit of UV layers per mesh."""
 
@@ -1240,7 +1243,7 @@ def is_linked(obj) -> bool:
 
 
 def read_scene(
-    depsgraph, bake_objects=None, props=None, sizing=None, threads: int = 1
+    depsgraph, bake_objects=None, props=None, sizing=None, threads: int = 1, check=None
 ) -> tuple[Scene, ReadInfo]:
     """Read the evaluated depsgraph into a :class:`Scene`.
 
@@ -1267,6 +1270,10 @@ def read_scene(
     sizing : LightmapSizing, optional
         Texel density and cap of the objects sized by area (:func:`lightmap_sizing`);
         default ``props.texels_per_meter`` and no cap.
+    check : callable, optional
+        ``check(fraction)`` as the read goes: the objects, instance by instance, up to
+        :data:`READ_OBJECTS_SHARE`, then the triangles' texture means (most of a textured
+        scene's read: 3.4 s of 4.2 s on truck_town).
 
     Returns
     -------
@@ -1297,7 +1304,10 @@ def read_scene(
     light_rows: list[dict] = []
     light_names: list[str] = []
 
-    for inst in depsgraph.object_instances:
+    n_instances = sum(1 for _ in depsgraph.object_instances) if check is not None else 0
+    for count, inst in enumerate(depsgraph.object_instances):
+        if check is not None:
+            check(READ_OBJECTS_SHARE * count / max(n_instances, 1))
         ob = inst.object
         if ob.type == "LIGHT":
             if inst.show_self:
@@ -1477,6 +1487,8 @@ def read_scene(
         )
     # the albedo light is passed on with (a Principled BSDF's specular layer adds to it)
     passed = np.clip(np.nan_to_num(np.concatenate(pass_parts)), 0.0, 1.0)
+    if check is not None:
+        check(READ_OBJECTS_SHARE)
     textures = None
     if texture_refs:
         pixels: dict[int, np.ndarray] = {}
@@ -1494,12 +1506,20 @@ def read_scene(
             tri_offset=albedo,
             srgb=np.array([_is_srgb_bytes(r.image) for r in texture_refs], dtype=bool),
         )
-        # code that ignores the textures still gets each triangle's mean colour
-        albedo = triangle_mean(textures, fallback=albedo, threads=threads)
+        # code that ignores the textures still gets each triangle's mean colour (each of the
+        # two means half of what is left of the read)
+        half = (1.0 - READ_OBJECTS_SHARE) / 2.0
+
+        def part(k):
+            if check is None:
+                return None
+            return lambda f: check(READ_OBJECTS_SHARE + half * (k + f))
+
+        albedo = triangle_mean(textures, fallback=albedo, threads=threads, check=part(0))
         passed = np.clip(triangle_mean(
             dataclasses.replace(textures, tri_offset=passed,
                                 tri_scale=np.concatenate(pass_scale_parts)),
-            fallback=passed, threads=threads), 0.0, 1.0)
+            fallback=passed, threads=threads, check=part(1)), 0.0, 1.0)
     scene = Scene(
         triangles=np.concatenate(tri_parts),
         albedo=albedo,

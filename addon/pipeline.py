@@ -106,8 +106,9 @@ def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = N
     """Stage 1 (main thread): check, unwrap and read the scene.
 
     Parameters are those of :func:`bake_scene`; ``step(fraction)`` (optional) gets the share
-    of this stage done: the unwrap mesh by mesh up to 0.5, the scene read at 1. Raises
-    :class:`InputError` (and leaves the file as it was) if the bake cannot start.
+    of this stage done: the unwrap mesh by mesh up to 0.5, the scene read (object by object,
+    then its texture means) up to 1. Raises :class:`InputError` (and leaves the file as it
+    was) if the bake cannot start.
 
     Returns
     -------
@@ -153,8 +154,9 @@ def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = N
             check=None if step is None else (lambda f: step(0.5 * f)))
         depsgraph.update()
         t1 = time.perf_counter()
-        prep.scene, prep.info = bridge.read_scene(depsgraph, objects, props, prep.sizing,
-                                                  threads=settings.threads)
+        prep.scene, prep.info = bridge.read_scene(
+            depsgraph, objects, props, prep.sizing, threads=settings.threads,
+            check=None if step is None else (lambda f: step(0.5 + 0.5 * f)))
         if step is not None:
             step(1.0)
         if bridge.output_options(props)["atlas"]:

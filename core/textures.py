@@ -276,6 +276,7 @@ def region_mean(
     budget: int = SAMPLE_BUDGET,
     min_steps: int = 4,
     threads: int = 1,
+    check=None,
 ) -> np.ndarray:
     """Mean albedo over sub-triangles of textured triangles (area-weighted, stratified).
 
@@ -298,6 +299,8 @@ def region_mean(
     max_steps : int
     threads : int
         Chunks of lookups evaluated at once (:func:`core.parallel.ordered_map`).
+    check : callable, optional
+        ``check(fraction)`` after each chunk, with the share of the lookups done.
 
     Returns
     -------
@@ -340,8 +343,13 @@ def region_mean(
         val = sample(textures, t, b.reshape(-1, 3))
         return g, val.reshape(len(g), len(cells), 3).mean(axis=1)
 
-    for g, val in ordered_map(mean_of, jobs, threads):
+    lookups = float(sum(len(cells) * len(g) for cells, g in jobs))
+    done = 0.0
+    for (cells, _), (g, val) in zip(jobs, ordered_map(mean_of, jobs, threads), strict=True):
         out[g] = val
+        if check is not None:
+            done += len(cells) * len(g)
+            check(done / lookups)
     return out
 
 
@@ -352,6 +360,7 @@ def triangle_mean(
     texel_density: float = 2.0,
     max_steps: int = 64,
     threads: int = 1,
+    check=None,
 ) -> np.ndarray:
     """Mean albedo of whole triangles (see :func:`region_mean`).
 
@@ -364,6 +373,8 @@ def triangle_mean(
         Albedo of the untextured triangles; default 0.
     threads : int
         Chunks of lookups evaluated at once.
+    check : callable, optional
+        ``check(fraction)`` as the lookups go (:func:`region_mean`).
 
     Returns
     -------
@@ -374,7 +385,7 @@ def triangle_mean(
     triangles = np.asarray(triangles, dtype=np.int64).reshape(-1)
     eye = np.broadcast_to(np.eye(3), (len(triangles), 3, 3))
     return region_mean(textures, triangles, eye, fallback, texel_density, max_steps,
-                       threads=threads)
+                       threads=threads, check=check)
 
 
 def patch_mean(

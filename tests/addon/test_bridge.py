@@ -121,6 +121,18 @@ def test_unwrap_reports_its_progress_mesh_by_mesh(world):
     assert len(seen) >= 2 * n + 1  # at least one report inside each mesh
 
 
+def test_scene_read_reports_its_progress_instance_by_instance(world):
+    dg = bpy.context.evaluated_depsgraph_get()
+    bake = bridge.default_bake_objects(dg.view_layer)
+    bridge.ensure_lightmap_uvs(bake, bpy.context.scene.radiosity, dg)
+    dg.update()
+    seen = []
+    bridge.read_scene(dg, bake, check=seen.append)
+    n = sum(1 for _ in dg.object_instances)
+    assert seen[0] == 0.0 and np.all(np.diff(seen) > 0) and len(seen) == n + 1
+    assert seen[-1] == bridge.READ_OBJECTS_SHARE  # no image textures: nothing after
+
+
 def test_world_positions(world):
     s, _, _ = _read()
     for key in ("box", "dup", "mirrored", "lamp"):

@@ -123,6 +123,19 @@ def test_triangle_mean_of_a_checker_is_one_half(interp):
     assert abs(m.mean() - 0.5) < 0.01
 
 
+def test_triangle_mean_reports_its_lookups_as_they_go():
+    # (the texture means are most of a textured scene's read: truck_town 3.4 s of 4.2 s,
+    # with no progress inside before)
+    tex = _unit_square_textures(_checker(64), REPEAT, LINEAR)
+    tex.tri_uv = tex.tri_uv * 40.0  # 2,560 texels along an edge: the largest grids
+    many = Textures(tex.images, np.zeros(1000, int), np.repeat(tex.tri_uv, 500, axis=0),
+                    [REPEAT], [LINEAR])  # the whole lookup budget, in chunks
+    seen = []
+    m = triangle_mean(many, threads=2, check=seen.append)
+    assert len(seen) >= 4 and np.all(np.diff(seen) > 0) and seen[-1] == pytest.approx(1.0)
+    np.testing.assert_array_equal(m, triangle_mean(many))
+
+
 def test_triangle_mean_of_a_linear_texture_is_its_centroid_value():
     """A linear image under bilinear lookup is linear in UV: the mean is its centroid value."""
     img = _ramp(16, 16) / 64.0

@@ -1899,21 +1899,24 @@ def _texel_layout(hier: bool) -> list[tuple[str, tuple[float, float]]]:
 # stages per texel the charts cover (a lightmap's padding costs nothing: zdm2's charts cover
 # 21 % of its 1.0M texels, truck_town's 52 %). (2026-12-24: the ray transport's set-up,
 # links and solve 7.1 s for 80,843 patches on truck_town_sun, 5.0 s for 47,258 on its
-# emissive variant.)
+# emissive variant, 18.9 s for 167,616 on zdm2_sun.)
 HIER_LINK_SECONDS = 3.0e-3
-RAY_LINK_SECONDS = 1.0e-4
+RAY_LINK_SECONDS = 1.1e-4
 # Per covered texel and stage of _texel_layout ("hier_indirect" the final gather, "final"
-# shade()'s per-object texels): the base, the extra where the scene has Blender lights, and
-# where it has emitting faces. Fifteenth session, a quiet machine, 525k covered texels each:
-# truck_town_sun / truck_town_emissive raster 0.78 / 1.06 s, emitter rays - / 11.9 s,
-# hidden texels 1.78 / 1.93 s, lights 2.73 / - s, footprint 1.71 / 5.87 s, final gather
-# 8.0 / 10.9 s, the texels after it 8.5 / 8.0 s. (The fourteenth session's model, one
-# constant for every texel stage, gave the emissive variant's emitter rays and footprint,
-# 43 s of 173 s, 4 % of the fraction: its ETA was 2.7 times the time left.)
-TEXEL_STAGE_SECONDS = {"raster": 1.8e-6, "hidden": 3.5e-6, "terms": 4.0e-7,
-                       "hier_indirect": 1.8e-5, "final": 1.55e-5}
-TEXEL_LIGHT_SECONDS = {"lights": 5.2e-6, "footprint_lights": 3.3e-6}
+# shade()'s per-object texels): the base, and the extra where the scene has Blender lights,
+# emitting faces or image textures (the albedo filter). Fifteenth session, a quiet machine,
+# seconds for truck_town_sun / truck_town_emissive (525k covered texels, textured) / zdm2_sun
+# (212k, untextured): raster 0.78 / 1.06 / 0.69, emitter rays - / 11.9 / -, hidden texels
+# 1.78 / 1.93 / 1.86, lights 2.73 / - / 0.95, footprint 1.71 / 5.87 / 0.81, terms 0.2 / 0.2 /
+# 0.75, final gather 8.0 / 10.9 / 9.7 (it follows the texels gathered exactly: 30 / 45 /
+# 71 %), the texels after it 8.5 / 8.0 / 0.64. (The fourteenth session's model, one constant
+# for every texel stage, gave the emissive variant's emitter rays and footprint, 43 s of
+# 173 s, 4 % of the fraction: its ETA was 2.7 times the time left.)
+TEXEL_STAGE_SECONDS = {"raster": 2.5e-6, "hidden": 5.0e-6, "terms": 1.5e-6,
+                       "hier_indirect": 2.5e-5, "final": 3.0e-6}
+TEXEL_LIGHT_SECONDS = {"lights": 5.0e-6, "footprint_lights": 3.5e-6}
 TEXEL_EMITTER_SECONDS = {"direct": 2.3e-5, "footprint_direct": 1.1e-5}
+TEXEL_TEXTURE_SECONDS = {"final": 1.3e-5}
 # the patch stage (checks, refinement, hidden patches) per patch it starts from, and the
 # patches the refinement ends with per patch it starts from (twelfth session: truck_town
 # 3.2e-4 s and 2.6x, its emissive variant 7.2e-4 s and 1.5x, zdm2 1.1e-4 s and 2.3x; the
@@ -1967,13 +1970,15 @@ def _hier_progress(progress, m: int, scene: Scene, transport: str = "hierarchica
 def _texel_stage_seconds(scene: Scene, texels: float, stages) -> np.ndarray:
     """Expected seconds of each of the large path's texel ``stages`` (names of
     :func:`_texel_layout`) for ``texels`` covered texels: :data:`TEXEL_STAGE_SECONDS`, plus
-    :data:`TEXEL_LIGHT_SECONDS` if the scene has Blender lights and
-    :data:`TEXEL_EMITTER_SECONDS` if it has emitting faces."""
+    :data:`TEXEL_LIGHT_SECONDS` if the scene has Blender lights, :data:`TEXEL_EMITTER_SECONDS`
+    if it has emitting faces and :data:`TEXEL_TEXTURE_SECONDS` if it has image textures."""
     emits = bool((np.nan_to_num(scene.emission) > 0).any())
     lit = len(scene.lights) > 0
+    textured = scene.textures is not None and bool((scene.textures.tri_texture >= 0).any())
     return np.array([texels * (TEXEL_STAGE_SECONDS.get(k, 0.0)
                                + lit * TEXEL_LIGHT_SECONDS.get(k, 0.0)
-                               + emits * TEXEL_EMITTER_SECONDS.get(k, 0.0)) for k in stages])
+                               + emits * TEXEL_EMITTER_SECONDS.get(k, 0.0)
+                               + textured * TEXEL_TEXTURE_SECONDS.get(k, 0.0)) for k in stages])
 
 
 def _covered_texels(scene: Scene) -> float:

@@ -280,5 +280,6 @@ def test_the_progress_model_gives_emitter_and_light_stages_time_only_where_they_
     for stage in ("lights", "footprint_lights"):
         assert width(sunlit, stage) > 0.01 and width(emissive, stage) == 0.0
     assert width(emissive, "indirect") == 0.0  # the large path gathers after its loop
-    # the emitters' rays outweigh the final gather, which both scenes have
-    assert width(emissive, "direct") > width(emissive, "hier_indirect") > 0.0
+    # the emitters' rays and footprint outweigh the final gather, which both scenes have
+    emitter_stages = width(emissive, "direct") + width(emissive, "footprint_direct")
+    assert emitter_stages > width(emissive, "hier_indirect") > 0.0

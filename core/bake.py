@@ -1912,16 +1912,22 @@ RAY_LINK_SECONDS = 1.1e-4
 # 71 %), the texels after it 8.5 / 8.0 / 0.64. (The fourteenth session's model, one constant
 # for every texel stage, gave the emissive variant's emitter rays and footprint, 43 s of
 # 173 s, 4 % of the fraction: its ETA was 2.7 times the time left.)
-TEXEL_STAGE_SECONDS = {"raster": 2.5e-6, "hidden": 5.0e-6, "terms": 1.5e-6,
-                       "hier_indirect": 2.5e-5, "final": 3.0e-6}
+TEXEL_STAGE_SECONDS = {"raster": 2.5e-6, "hidden": 5.0e-6, "terms": 1.5e-6, "final": 3.0e-6}
+# the final gather per texel it gathers exactly, and that share of the covered texels: a
+# floor, plus what small charts add (per covered texel per baked triangle; few texels per
+# triangle leave the adaptive evaluation few texels to interpolate): truck_town 17 covered
+# texels per triangle and 30-45 % exact, zdm2 3.0 and 71 %; 4.6e-5 to 6.5e-5 s each
+GATHER_EXACT_SECONDS = 5.4e-5
+GATHER_EXACT_FLOOR = 0.3
+GATHER_EXACT_SMALL = 1.2
 TEXEL_LIGHT_SECONDS = {"lights": 5.0e-6, "footprint_lights": 3.5e-6}
 TEXEL_EMITTER_SECONDS = {"direct": 2.3e-5, "footprint_direct": 1.1e-5}
 TEXEL_TEXTURE_SECONDS = {"final": 1.3e-5}
 # the patch stage (checks, refinement, hidden patches) per patch it starts from, and the
-# patches the refinement ends with per patch it starts from (twelfth session: truck_town
-# 3.2e-4 s and 2.6x, its emissive variant 7.2e-4 s and 1.5x, zdm2 1.1e-4 s and 2.3x; the
-# final gather 13-16 s for 1.0M texels)
-REFINE_SECONDS = 3.0e-4
+# patches the refinement ends with per patch it starts from (fifteenth session: truck_town
+# 2.4e-4 s and 2.5x, its emissive variant 4.9e-4 s and 1.5x, zdm2 1.35e-4 s and 2.3x)
+REFINE_SECONDS = 1.9e-4
+REFINE_EMITTER_SECONDS = 3.0e-4  # more, where faces emit (their shadow probes)
 REFINE_GROWTH = 2.5
 # the nominal fraction the large path's transport (links) starts from; its patch set-up
 # (hidden patches, their lights, the ray scenes) reports between 0.05 and it (fourteenth
@@ -1954,7 +1960,9 @@ def _hier_progress(progress, m: int, scene: Scene, transport: str = "hierarchica
     layout = _texel_layout(True)
     w = np.concatenate([[links], _texel_stage_seconds(scene, texels, [k for k, _ in layout])])
     if refine is not None:
-        first = REFINE_SECONDS * refine / max(REFINE_SECONDS * refine + w.sum(), 1e-300)
+        emits = bool((np.nan_to_num(scene.emission) > 0).any())
+        patch = (REFINE_SECONDS + emits * REFINE_EMITTER_SECONDS) * refine
+        first = patch / max(patch + w.sum(), 1e-300)
     first = _NOMINAL[2] if first is None else max(float(first), 2.0 * VALIDATE_SHARE)
     if not w.sum() > 0:
         return first
@@ -1975,7 +1983,11 @@ def _texel_stage_seconds(scene: Scene, texels: float, stages) -> np.ndarray:
     emits = bool((np.nan_to_num(scene.emission) > 0).any())
     lit = len(scene.lights) > 0
     textured = scene.textures is not None and bool((scene.textures.tri_texture >= 0).any())
-    return np.array([texels * (TEXEL_STAGE_SECONDS.get(k, 0.0)
+    baked = np.array([bool(o.bake) for o in scene.objects], dtype=bool)
+    n_tri = int(baked[scene.object_index].sum()) if len(baked) else 0
+    exact = min(1.0, GATHER_EXACT_FLOOR + GATHER_EXACT_SMALL * n_tri / max(texels, 1.0))
+    gather = {"hier_indirect": GATHER_EXACT_SECONDS * exact}
+    return np.array([texels * (TEXEL_STAGE_SECONDS.get(k, 0.0) + gather.get(k, 0.0)
                                + lit * TEXEL_LIGHT_SECONDS.get(k, 0.0)
                                + emits * TEXEL_EMITTER_SECONDS.get(k, 0.0)
                                + textured * TEXEL_TEXTURE_SECONDS.get(k, 0.0)) for k in stages])

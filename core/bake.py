@@ -107,6 +107,11 @@ LOOK_REACH = 4.0
 LOOK_PROBES_MAX = 256
 LOOK_RAYS = 64  # look rays per patch at most
 LOOK_LEVELS = 6  # refinement levels past the preset's for patches with look probes
+# an emitting patch looked at from closer than this share of its size is split whatever its
+# direct light: what it reflects back onto the surface over it gathers under that surface
+# (a panel 0.24 m under an eave lit by it: one patch for the 1 m panel left the eave's light
+# 6 % low against Cycles, 12 x 12 faces 1 %), and its probes see no light of its own
+LOOK_EMITTER_SPLIT = 1.0
 # patches a refinement level may split at least, whatever refine_budget allows (a small scene
 # of a few large patches follows a shadow edge down like a large one)
 REFINE_BUDGET_MIN = 256
@@ -288,7 +293,7 @@ def _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings, rn
     return H.sum(axis=1)
 
 
-def _look_probes(patches, candidates, offset, probe_area, threads=1):
+def _look_probes(patches, candidates, offset, probe_area, threads=1, back=None):
     """Points of the candidate patches that other patches look at from close by: rays along
     each patch's normal from up to ``LOOK_RAYS`` stratified points of it (one per
     ``probe_area``), kept where they meet a candidate within ``LOOK_REACH`` times the looking
@@ -296,8 +301,13 @@ def _look_probes(patches, candidates, offset, probe_area, threads=1):
     ground patch hundreds of metres wide misses the track's shadow there, and the track's
     underside takes its light from it. At most ``LOOK_PROBES_MAX`` per patch.
 
-    Returns ``(points (k, 3), owner (k,))``."""
-    empty = (np.zeros((0, 3)), np.zeros(0, np.int64))
+    ``back`` (``(m,)`` bool): the patches of added back sides, which lie on their fronts: a
+    ray that meets a front from behind and its back side at the same distance looks at the
+    back side (an emitter's back side under an eave is what the eave sees).
+
+    Returns ``(points (k, 3), owner (k,), distance (k,))``, the distance from the looking
+    patch."""
+    empty = (np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0))
     if not candidates.any():
         return empty
     m = len(patches)
@@ -307,8 +317,19 @@ def _look_probes(patches, candidates, offset, probe_area, threads=1):
     first = np.repeat(np.cumsum(q) - q, q)
     uv = (r2_sequence(int(q.max()))[np.arange(len(src)) - first] + 0.5) % 1.0
     o = point_in_triangles(patches.corners[src], uv) + patches.normal[src] * offset
-    look = make_tracer(patches.corners, threads=threads)
-    hit, t = look.intersect(o, patches.normal[src])
+    d = patches.normal[src]
+    if back is None or not back.any():
+        hit, t = make_tracer(patches.corners, threads=threads).intersect(o, d)
+    else:
+        ids = [np.flatnonzero(~back), np.flatnonzero(back)]
+        (hf, tf), (hb, tb) = (make_tracer(patches.corners[i], threads=threads).intersect(o, d)
+                              for i in ids)
+        hf = np.where(hf >= 0, ids[0][np.maximum(hf, 0)], -1)
+        hb = np.where(hb >= 0, ids[1][np.maximum(hb, 0)], -1)
+        # (a back side facing the ray, no farther than the front it lies on)
+        take = (hb >= 0) & ((hf < 0) | (tb <= tf + offset))
+        take[take] &= np.einsum("ij,ij->i", patches.normal[hb[take]], d[take]) < 0
+        hit, t = np.where(take, hb, hf), np.where(take, tb, tf)
     reach = LOOK_REACH * np.sqrt(np.maximum(patches.area[src], 0.0))
     keep = (hit >= 0) & (t <= reach)
     keep[keep] &= candidates[hit[keep]]
@@ -322,7 +343,7 @@ def _look_probes(patches, candidates, offset, probe_area, threads=1):
     rank = np.arange(len(owner)) - np.searchsorted(owner, owner, side="left")
     sel = rank < LOOK_PROBES_MAX
     owner, k = owner[sel], k[sel]
-    return o[k] + patches.normal[src[k]] * t[k][:, None], owner
+    return o[k] + patches.normal[src[k]] * t[k][:, None], owner, t[k]
 
 
 def _probe_counts(area: np.ndarray, probe_area: np.ndarray) -> np.ndarray:
@@ -384,7 +405,7 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
     :data:`REFINE_BUDGET_MIN`) are split per level, those
     whose light varies by the most power first (spread times area: a large patch half in shadow
     misplaces more light than a small one). The probes run in blocks of :data:`PROBE_BLOCK`
-    patches, each followed by ``check(fraction done)``. ``looks`` (``(points, owner)``,
+    patches, each followed by ``check(fraction done)``. ``looks`` (``(points, owner, _)``,
     :func:`_look_probes`): more probes where other patches look at a candidate from close by;
     they widen its spread (their light is not an even sample, so the mean stays the grid's).
 
@@ -425,7 +446,7 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
         if check is not None:
             check(done / total)
     if looks is not None and len(looks[1]):
-        pts, owner = looks
+        pts, owner = looks[0], looks[1]
         row = np.full(m_all, -1, dtype=np.int64)
         row[cand] = np.arange(m)
         r = row[owner]
@@ -1267,7 +1288,7 @@ def geometry(
         looked = np.zeros(len(patches), dtype=bool)  # a look probe on it or an ancestor
         for level in range(levels):
             looks = _look_probes(patches, candidates, offset, probe_area[patches.tri],
-                                 settings.threads)
+                                 settings.threads, back=back_mask[patches.tri])
             looked[looks[1]] = True
             if level >= settings.refine_levels:
                 candidates &= looked
@@ -1281,6 +1302,11 @@ def geometry(
                            VALIDATE_SHARE + (0.05 - VALIDATE_SHARE) * (1 - 0.5**level),
                            VALIDATE_SHARE + (0.05 - VALIDATE_SHARE) * (1 - 0.5 ** (level + 1))),
             )
+            # emitting patches looked at from close by, whatever their direct light
+            near = np.full(len(patches), np.inf)
+            np.minimum.at(near, looks[1], looks[2])
+            emits = (patches.emission > 0).any(axis=1)
+            split |= candidates & emits & (np.sqrt(patches.area) > LOOK_EMITTER_SPLIT * near)
             if not split.any():
                 break
             patches = refine_patches(patches, split)  # the children come last

@@ -265,6 +265,50 @@ def test_an_eave_in_a_town_sized_scene_lights_the_wall_below_like_cycles(addon):
     assert r["House"]["relative_rmse"] < 0.02, r["House"]
 
 
+def test_a_panel_under_an_eave_lights_it_like_cycles(addon):
+    """An emissive panel (albedo 0.5, facing down) 0.24 m under a house's one-sided eave, 3 um
+    under a dark roof, black world: the panel's back side lights the eave's back side, which
+    the panel reflects back onto it and the wall's top row sees. The panel's light was one
+    patch: its probes see no light of its own, so it was never split, and what it reflects
+    was spread over the whole panel instead of gathering under the eave (measured at 64 x 64,
+    256 spp: 2.9 % relative RMSE, the wall's top row 7.05 against Cycles' 7.54 before; 1.0 %
+    and 7.28 with the emitter split where it is looked at from close by)."""
+    def mat(name, a, strength=0.0):
+        m = _grey(name, a)
+        if strength:
+            bsdf = m.node_tree.nodes["Principled BSDF"]
+            bsdf.inputs["Emission Color"].default_value = (1, 1, 1, 1)
+            bsdf.inputs["Emission Strength"].default_value = strength
+        return m
+
+    def add(name, v, f, m):
+        obj = _link(name, _mesh(name + "Mesh", v, f))
+        obj.data.materials.append(m)
+        return obj
+
+    _black_world()
+    g = 10.0
+    add("Ground", [(-g, -g, 0), (g, -g, 0), (g, g, 0), (-g, g, 0)], [(0, 1, 2, 3)],
+        mat("GroundMat", 0.5))
+    h, top, rim = 2.0, 2.75, 2.36
+    v = [(-h, -h, 0), (h, -h, 0), (h, h, 0), (-h, h, 0),
+         (-h, -h, top), (h, -h, top), (h, h, top), (-h, h, top),
+         (-rim, -rim, top), (rim, -rim, top), (rim, rim, top), (-rim, rim, top)]
+    f = [(0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7), (4, 5, 6, 7),
+         (8, 9, 5, 4), (9, 10, 6, 5), (10, 11, 7, 6), (11, 8, 4, 7)]
+    house = add("House", v, f, mat("HouseMat", 0.8))
+    z0, z1 = top + 3e-6, top + 1.0
+    v = [(-rim, -rim, z0), (rim, -rim, z0), (rim, rim, z0), (-rim, rim, z0),
+         (-rim, -rim, z1), (rim, -rim, z1), (rim, rim, z1), (-rim, rim, z1)]
+    f = [(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)]
+    add("Roof", v, f, mat("RoofMat", 0.03))
+    z, y = top - 0.24, -h - 0.64
+    add("Panel", [(-0.5, y - 0.5, z), (0.5, y - 0.5, z), (0.5, y + 0.5, z), (-0.5, y + 0.5, z)],
+        [(0, 3, 2, 1)], mat("PanelMat", 0.5, 20.0))
+    r, ours, refs = _bake_and_compare([house], 64, 256)
+    assert r["House"]["relative_rmse"] < 0.02, r["House"]
+
+
 def test_many_materials_and_a_degenerate_triangle(addon, capfd):
     """One mesh with six materials (one per face of a box standing on a floor, lit by a
     sun and a grey sky) and a zero-area face on the floor: the degenerate face is skipped

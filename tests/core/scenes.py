@@ -124,10 +124,11 @@ def cornell_scene(res: int = 24, n: int = 4):
 def large_bake_progress(scene, solver: str):
     """A draft bake of ``scene`` with the large path's ``solver``, its progress recorded and
     checked to rise to 1, and the progress layout it used, rebuilt (``core.bake``'s two
-    ``_hier_progress`` calls): ``(seen, layout)``, ``seen`` the ``(stage, fraction)`` pairs."""
+    ``progress_model.hier_progress`` calls): ``(seen, layout)``, ``seen`` the
+    ``(stage, fraction)`` pairs."""
     import pytest
     from radiosity_baker.core import bake as bake_module
-    from radiosity_baker.core import preset
+    from radiosity_baker.core import preset, progress_model
     from radiosity_baker.core.types import Remapped
 
     rec = RecordProgress()
@@ -136,9 +137,9 @@ def large_bake_progress(scene, solver: str):
     assert np.all(np.diff(fr) >= 0) and fr[-1] == pytest.approx(1.0)
     layout = Remapped(Progress())
     m0 = res.report.patches - 3 * res.report.patches_refined  # before the refinement
-    first = bake_module._hier_progress(layout, int(bake_module.REFINE_GROWTH * m0), scene,
+    first = progress_model.hier_progress(layout, int(progress_model.REFINE_GROWTH * m0), scene,
                                        solver, refine=m0)
-    bake_module._hier_progress(layout, res.report.patches, scene, solver, first=first)
+    progress_model.hier_progress(layout, res.report.patches, scene, solver, first=first)
     return rec.seen, layout
 
 

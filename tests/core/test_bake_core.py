@@ -232,7 +232,7 @@ def test_the_progress_model_counts_the_texels_the_charts_cover():
     # counts the UV area of the baked objects' triangles times their lightmaps' sizes (zdm2's
     # charts cover 21 % of its texels, truck_town's 52 %: counting every texel put the ETA
     # 2.9x off at the end of zdm2's bake)
-    from radiosity_baker.core.bake import _covered_texels
+    from radiosity_baker.core.progress_model import covered_texels
 
     quad = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 1)
     uv_half = quad[:, :, :2] * [0.5, 1.0]  # half of the unit square
@@ -242,7 +242,7 @@ def test_the_progress_model_counts_the_texels_the_charts_cover():
         object_index=np.array([0, 0, 1, 1]), uvs=np.concatenate([uv_half, uv_half]),
         objects=[ObjectInfo("Baked", True, (64, 32)), ObjectInfo("Not", False, (128, 128))],
     )
-    assert _covered_texels(scene) == pytest.approx(0.5 * 64 * 32)
+    assert covered_texels(scene) == pytest.approx(0.5 * 64 * 32)
 
 
 def test_the_progress_model_gives_emitter_and_light_stages_time_only_where_they_have_work():
@@ -252,7 +252,7 @@ def test_the_progress_model_gives_emitter_and_light_stages_time_only_where_they_
     # its 173 s, 4 % of the fraction, and its ETA was 2.7 times the time left)
     import dataclasses
 
-    from radiosity_baker.core.bake import _hier_progress, _texel_layout
+    from radiosity_baker.core.progress_model import hier_progress, texel_layout
     from radiosity_baker.core.types import Progress, Remapped
 
     from .scenes import sun_light
@@ -267,11 +267,11 @@ def test_the_progress_model_gives_emitter_and_light_stages_time_only_where_they_
     )
     sunlit = dataclasses.replace(emissive, emission=np.zeros((4, 3)),
                                  lights=sun_light(0.8))
-    span = dict(_texel_layout(True))
+    span = dict(texel_layout(True))
 
     def width(scene, stage):
         layout = Remapped(Progress())
-        _hier_progress(layout, 1000, scene, "rays", first=0.05)
+        hier_progress(layout, 1000, scene, "rays", first=0.05)
         lo, hi = span[stage]
         return layout.map(hi) - layout.map(lo)
 

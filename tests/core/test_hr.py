@@ -388,7 +388,7 @@ def test_hierarchical_bake_progress_moves_inside_links_and_texel_gather(monkeypa
     texels = sorted({f for s, f in seen if s == "texels"})
     lo, hi = layout.map(0.8), layout.map(0.9)
     # the gather's share is its expected time's, not the nominal tenth (0.034 here under the
-    # fifteenth session's per-stage model, bake.TEXEL_STAGE_SECONDS; 0.082 under the
+    # fifteenth session's per-stage model, progress_model.TEXEL_STAGE_SECONDS; 0.082 under the
     # fourteenth's, which gave every texel stage one constant)
     assert 0.02 < hi - lo < 0.09
     assert len([f for f in texels if lo <= f < hi]) > 1  # inside the hierarchical gather

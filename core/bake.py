@@ -515,8 +515,11 @@ def _check_inputs(scene: Scene, settings: BakeSettings, report: BakeReport) -> n
 
 
 BACK_EMITTERS = "<back sides>"
+# barycentric probe points of a back side: the centre, the inner points and points near
+# the corners (a large top face over a house, overhanging its walls: its inner points all
+# lie over the house, enclosed, and only the corner points see the eave's open side)
 BACK_PROBES = ((1 / 3, 1 / 3, 1 / 3), (2 / 3, 1 / 6, 1 / 6), (1 / 6, 2 / 3, 1 / 6),
-               (1 / 6, 1 / 6, 2 / 3))  # barycentric probe points of a back side
+               (1 / 6, 1 / 6, 2 / 3), (0.9, 0.05, 0.05), (0.05, 0.9, 0.05), (0.05, 0.05, 0.9))
 BACK_RAYS = 16  # cosine-distributed rays per probe point
 # a back side whose every ray ends this close is in contact: this share of the scene's
 # diagonal, or of the triangle's longest edge where that is shorter (a plate on a floor; not a

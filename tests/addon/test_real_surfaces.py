@@ -265,6 +265,31 @@ def test_an_eave_in_a_town_sized_scene_lights_the_wall_below_like_cycles(addon):
     assert r["House"]["relative_rmse"] < 0.02, r["House"]
 
 
+def test_an_overhanging_top_face_lights_the_wall_below_like_cycles(addon):
+    """A house whose walls are covered by one large one-sided top face facing up that
+    overhangs them by 0.5 m, under a white sky. The face's back side probes at its inner
+    points all lie over the house (enclosed), so its back side was left out and the eave
+    was black from below; points near its corners see the open side. Measured at 32 x 32,
+    256 spp: 7.1 % relative RMSE before, 0.9 % after (with a dark roof 1 cm above the top:
+    10.0 % and 2.7 %)."""
+    world = bpy.data.worlds.new("Sky")
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (1, 1, 1, 1)
+    bpy.context.scene.world = world
+    g = 10.0
+    ground = _link("Ground", _mesh("GroundMesh", [(-g, -g, 0), (g, -g, 0), (g, g, 0),
+                                                  (-g, g, 0)], [(0, 1, 2, 3)]))
+    ground.data.materials.append(_grey("GroundMat", 0.5))
+    h, top, rim = 2.0, 3.0, 2.5
+    v = [(-h, -h, 0), (h, -h, 0), (h, h, 0), (-h, h, 0),
+         (-h, -h, top), (h, -h, top), (h, h, top), (-h, h, top),
+         (-rim, -rim, top), (rim, -rim, top), (rim, rim, top), (-rim, rim, top)]
+    f = [(0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7), (8, 9, 10, 11)]
+    house = _link("House", _mesh("HouseMesh", v, f))
+    house.data.materials.append(_grey("HouseMat", 0.8))
+    r, ours, refs = _bake_and_compare([house], 32, 256)
+    assert r["House"]["relative_rmse"] < 0.03, r["House"]
+
+
 def test_a_panel_under_an_eave_lights_it_like_cycles(addon):
     """An emissive panel (albedo 0.5, facing down) 0.24 m under a house's one-sided eave, 3 um
     under a dark roof, black world: the panel's back side lights the eave's back side, which

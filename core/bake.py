@@ -1263,7 +1263,8 @@ def geometry(
         if hier and isinstance(progress, Remapped):
             # (the patch stage's share of the progress by its expected time)
             patch_share = hier_progress(progress, int(REFINE_GROWTH * len(patches)), scene,
-                                         large_solver(settings), refine=len(patches))
+                                        large_solver(settings), refine=len(patches),
+                                        spent=sum(report.timings.values()))
     with _stage(report, "refine"):
         # patches of at most a texel of their object (of REFINE_MIN_TEXELS finest texels after
         # REFINE_FINE_LEVELS levels) are not split: the texel gather resolves their direct

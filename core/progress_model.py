@@ -16,8 +16,10 @@ from .types import Scene
 
 # the nominal layout of the fractions bake(), geometry() and shade() report (the input
 # checks to VALIDATE_SHARE, patches to 0.05, links and solves to 0.6, texel stages to 0.8,
-# hierarchical gather to 0.9, the rest to 1)
-VALIDATE_SHARE = 0.004
+# hierarchical gather to 0.9, the rest to 1). (The checks, with the coincident faces and the
+# back sides, took 3-12 % of the real scenes' bakes, fifteenth session; at 0.4 % zdm2's ETA
+# during them ran 2.1x over the time left.)
+VALIDATE_SHARE = 0.04
 NOMINAL = (0.0, VALIDATE_SHARE, 0.05, 0.6, 0.8, 0.9, 1.0)
 
 
@@ -63,7 +65,7 @@ TEXEL_STAGE_SECONDS = {"raster": 2.5e-6, "hidden": 5.0e-6, "terms": 1.5e-6, "fin
 # floor, plus what small charts add (per covered texel per baked triangle; few texels per
 # triangle leave the adaptive evaluation few texels to interpolate): truck_town 17 covered
 # texels per triangle and 30-45 % exact, zdm2 3.0 and 71 %; 4.6e-5 to 6.5e-5 s each
-GATHER_EXACT_SECONDS = 5.4e-5
+GATHER_EXACT_SECONDS = 6.5e-5
 GATHER_EXACT_FLOOR = 0.3
 GATHER_EXACT_SMALL = 1.2
 TEXEL_LIGHT_SECONDS = {"lights": 5.0e-6, "footprint_lights": 3.5e-6}
@@ -78,7 +80,8 @@ REFINE_GROWTH = 2.5
 
 
 def hier_progress(progress, m: int, scene: Scene, transport: str = "hierarchical",
-                   refine: int | None = None, first: float | None = None) -> float:
+                   refine: int | None = None, first: float | None = None,
+                   spent: float | None = None) -> float:
     """Shares of a large bake's progress by the expected time of its stages (the nominal
     layout gave the gather a tenth of the fraction where it took two thirds of the time, and
     the ETA at a third of truck_town's bake said half of what was left).
@@ -87,21 +90,28 @@ def hier_progress(progress, m: int, scene: Scene, transport: str = "hierarchical
     then the patches expected after it, REFINE_GROWTH times as many), which gives the patch
     stage its share; after it with the patches made and that share as ``first``, which
     re-divides what is left (a fraction reported is never taken back). Returns the patch
-    stage's share."""
+    stage's share. ``spent`` (first call): the seconds the bake has taken so far, whose
+    progress reached VALIDATE_SHARE; the fraction then starts from their share of the whole
+    expected time (the input checks, the coincident faces and the back sides took 12 % of
+    zdm2's bake, where VALIDATE_SHARE is 0.4 %: its ETA ran 2.1x over the time left)."""
     texels = covered_texels(scene)
     links = (HIER_LINK_SECONDS if transport == "hierarchical" else RAY_LINK_SECONDS) * m
     layout = texel_layout(True)
     w = np.concatenate([[links], texel_stage_seconds(scene, texels, [k for k, _ in layout])])
+    # (where the input checks end: kept from the first call)
+    start = max(VALIDATE_SHARE, float(progress.map(VALIDATE_SHARE)))
     if refine is not None:
         emits = bool((np.nan_to_num(scene.emission) > 0).any())
         patch = (REFINE_SECONDS + emits * REFINE_EMITTER_SECONDS) * refine
-        first = patch / max(patch + w.sum(), 1e-300)
-    first = NOMINAL[2] if first is None else max(float(first), 2.0 * VALIDATE_SHARE)
+        total = max(patch + w.sum(), 1e-300)
+        if spent is not None and spent > 0:
+            start = min(max(VALIDATE_SHARE, spent / (spent + total)), 0.5)
+        first = start + (1.0 - start) * patch / total
+    first = NOMINAL[2] if first is None else max(float(first), start + VALIDATE_SHARE)
     if not w.sum() > 0:
         return first
-    # (the input checks keep their share: they reported it before the knots were set)
     nominal = [0.0, VALIDATE_SHARE, NOMINAL[2], layout[0][1][0]] + [hi for _, (_, hi) in layout]
-    knots = np.concatenate([[0.0, VALIDATE_SHARE, first],
+    knots = np.concatenate([[0.0, start, first],
                             first + (1.0 - first) * np.cumsum(w) / w.sum()])
     knots[-1] = 1.0
     progress.set_knots(nominal, knots)

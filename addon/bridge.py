@@ -6,7 +6,6 @@ Everything that is read from or written to Blender data goes through bulk ``fore
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import uuid
@@ -1506,20 +1505,14 @@ def read_scene(
             tri_offset=albedo,
             srgb=np.array([_is_srgb_bytes(r.image) for r in texture_refs], dtype=bool),
         )
-        # code that ignores the textures still gets each triangle's mean colour (each of the
-        # two means half of what is left of the read)
-        half = (1.0 - READ_OBJECTS_SHARE) / 2.0
-
-        def part(k):
-            if check is None:
-                return None
-            return lambda f: check(READ_OBJECTS_SHARE + half * (k + f))
-
-        albedo = triangle_mean(textures, fallback=albedo, threads=threads, check=part(0))
-        passed = np.clip(triangle_mean(
-            dataclasses.replace(textures, tri_offset=passed,
-                                tri_scale=np.concatenate(pass_scale_parts)),
-            fallback=passed, threads=threads, check=part(1)), 0.0, 1.0)
+        # code that ignores the textures still gets each triangle's mean colour, and the
+        # mean of what it passes on (the same lookups under its own offset and scale)
+        albedo, passed = triangle_mean(
+            textures, fallback=albedo, threads=threads,
+            check=None if check is None else (
+                lambda f: check(READ_OBJECTS_SHARE + (1.0 - READ_OBJECTS_SHARE) * f)),
+            also=[(passed, np.concatenate(pass_scale_parts), passed)])
+        passed = np.clip(passed, 0.0, 1.0)
     scene = Scene(
         triangles=np.concatenate(tri_parts),
         albedo=albedo,

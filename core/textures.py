@@ -212,16 +212,25 @@ def sample(
         if fallback is None
         else np.asarray(fallback, dtype=np.float64)[tri].copy()
     )
+    raw = _lookups(textures, tri, bary)
+    sel = textures.tri_texture[tri] >= 0
+    t = tri[sel]
+    out[sel] = np.clip(textures.tri_offset[t] + textures.tri_scale[t] * raw[sel], 0.0, 1.0)
+    return out
+
+
+def _lookups(textures: Textures, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """(s, 3) the images' linear values at the points (0 on untextured triangles), before
+    each triangle's ``offset + scale x value``."""
+    out = np.zeros((len(tri), 3))
     tex = textures.tri_texture[tri]
     for k in np.unique(tex[tex >= 0]):
         sel = np.flatnonzero(tex == k)
-        t = tri[sel]
-        uv = np.einsum("sb,sbx->sx", bary[sel], textures.tri_uv[t])
-        val = sample_image(
+        uv = np.einsum("sb,sbx->sx", bary[sel], textures.tri_uv[tri[sel]])
+        out[sel] = sample_image(
             textures.images[k], uv, int(textures.wrap[k]), int(textures.interpolation[k]),
             bool(textures.srgb[k]),
         )
-        out[sel] = np.clip(textures.tri_offset[t] + textures.tri_scale[t] * val, 0.0, 1.0)
     return out
 
 
@@ -277,7 +286,8 @@ def region_mean(
     min_steps: int = 4,
     threads: int = 1,
     check=None,
-) -> np.ndarray:
+    also=(),
+):
     """Mean albedo over sub-triangles of textured triangles (area-weighted, stratified).
 
     Each region is split on a barycentric grid of ``k`` steps (``k**2`` equal-area cells, one
@@ -301,22 +311,28 @@ def region_mean(
         Chunks of lookups evaluated at once (:func:`core.parallel.ordered_map`).
     check : callable, optional
         ``check(fraction)`` after each chunk, with the share of the lookups done.
+    also : sequence of (offset, scale, fallback), optional
+        More per-triangle ``(n, 3)`` maps ``offset + scale x texture`` (and fallbacks, or
+        None) whose means are wanted over the same regions: they share the lookups.
 
     Returns
     -------
-    (m, 3) float
+    (m, 3) float, or a list of them (the textures' own map first, then ``also``'s) when
+    ``also`` is given
     """
     tri = np.asarray(tri, dtype=np.int64).reshape(-1)
     corner_bary = np.asarray(corner_bary, dtype=np.float64).reshape(-1, 3, 3)
-    out = (
-        np.zeros((len(tri), 3))
-        if fallback is None
-        else np.asarray(fallback, dtype=np.float64)[tri].copy()
-    )
+    maps = [(textures.tri_offset, textures.tri_scale, fallback)] + [tuple(a) for a in also]
+    outs = [np.zeros((len(tri), 3)) if fb is None else np.asarray(fb, dtype=np.float64)[tri].copy()
+            for _, _, fb in maps]
+
+    def result():
+        return outs if also else outs[0]
+
     tex = textures.tri_texture[tri]
     rows = np.flatnonzero(tex >= 0)
     if len(rows) == 0:
-        return out
+        return result()
     # texture-space corners of each region, in texels
     sizes = np.array([im.shape[1::-1] for im in textures.images], dtype=np.float64)  # (w, h)
     uv = np.einsum("rcb,rbx->rcx", corner_bary[rows], textures.tri_uv[tri[rows]])
@@ -340,17 +356,19 @@ def region_mean(
         # (g, c, 3): cell centroids in the source triangle's barycentrics
         b = np.einsum("cq,gqb->gcb", cells, corner_bary[g])
         t = np.repeat(tri[g], len(cells))
-        val = sample(textures, t, b.reshape(-1, 3))
-        return g, val.reshape(len(g), len(cells), 3).mean(axis=1)
+        raw = _lookups(textures, t, b.reshape(-1, 3))
+        return g, [np.clip(np.asarray(off)[t] + np.asarray(scl)[t] * raw, 0.0, 1.0)
+                   .reshape(len(g), len(cells), 3).mean(axis=1) for off, scl, _ in maps]
 
     lookups = float(sum(len(cells) * len(g) for cells, g in jobs))
     done = 0.0
-    for (cells, _), (g, val) in zip(jobs, ordered_map(mean_of, jobs, threads), strict=True):
-        out[g] = val
+    for (cells, _), (g, vals) in zip(jobs, ordered_map(mean_of, jobs, threads), strict=True):
+        for out, val in zip(outs, vals, strict=True):
+            out[g] = val
         if check is not None:
             done += len(cells) * len(g)
             check(done / lookups)
-    return out
+    return result()
 
 
 def triangle_mean(
@@ -361,8 +379,10 @@ def triangle_mean(
     max_steps: int = 64,
     threads: int = 1,
     check=None,
-) -> np.ndarray:
-    """Mean albedo of whole triangles (see :func:`region_mean`).
+    also=(),
+):
+    """Mean albedo of whole triangles (see :func:`region_mean`; ``also``: more maps over
+    the same lookups, as there).
 
     Parameters
     ----------
@@ -385,7 +405,7 @@ def triangle_mean(
     triangles = np.asarray(triangles, dtype=np.int64).reshape(-1)
     eye = np.broadcast_to(np.eye(3), (len(triangles), 3, 3))
     return region_mean(textures, triangles, eye, fallback, texel_density, max_steps,
-                       threads=threads, check=check)
+                       threads=threads, check=check, also=also)
 
 
 def patch_mean(

@@ -136,6 +136,19 @@ def test_triangle_mean_reports_its_lookups_as_they_go():
     np.testing.assert_array_equal(m, triangle_mean(many))
 
 
+def test_more_maps_over_the_same_lookups_equal_their_own_means():
+    # (the scene read takes the albedo's and the passed-on light's means in one pass)
+    import dataclasses
+
+    tex = _unit_square_textures(_checker(8), REPEAT, LINEAR)
+    tex.tri_uv = tex.tri_uv * 3.0
+    off2, scl2, fb2 = np.full((2, 3), 0.2), np.full((2, 3), 0.9), np.full((2, 3), 0.4)
+    a, b = triangle_mean(tex, also=[(off2, scl2, fb2)])
+    np.testing.assert_array_equal(a, triangle_mean(tex))
+    np.testing.assert_array_equal(
+        b, triangle_mean(dataclasses.replace(tex, tri_offset=off2, tri_scale=scl2), fallback=fb2))
+
+
 def test_triangle_mean_of_a_linear_texture_is_its_centroid_value():
     """A linear image under bilinear lookup is linear in UV: the mean is its centroid value."""
     img = _ramp(16, 16) / 64.0

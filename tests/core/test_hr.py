@@ -445,8 +445,12 @@ def test_open_ground_links_loosely_and_bakes_as_when_linked_tightly(monkeypatch)
     settings = preset("default", solver="hierarchical")
     loose = bake(scene, settings)
     allow = loose.report.hierarchy["allowance"]
-    # the open ground at the loosest, the floor inside the box (closed, albedo 0.5) at 1
-    assert allow["max"] == hr.ALLOW_MAX and allow["min"] == pytest.approx(1.0, rel=0.05)
+    # the open ground at the loosest; the tightest inside the box, closed: the back sides of
+    # its walls (albedo 0.7, (1 - 0.7) / 0.7; the floor's bumps leave gaps of up to 1 cm under
+    # the walls, which the back sides' probes near their corners find, so they are kept),
+    # the floor in it (albedo 0.5) at 1
+    assert allow["max"] == hr.ALLOW_MAX
+    assert allow["min"] == pytest.approx((1 - 0.7) / 0.7, rel=0.05)
     assert loose.report.hierarchy["bounded"] > 0
     monkeypatch.setattr(bake_module, "link_allowance", lambda rho, c: np.ones(len(c)))
     exact = hr.pair_factors

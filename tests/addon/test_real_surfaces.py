@@ -238,6 +238,31 @@ def test_single_sided_plane_lit_from_behind_bounces_like_cycles(addon):
     assert abs(ours["Floor"][m, :3].mean() / ref[m, :3].mean() - 1) < 0.03
 
 
+def _overhanging_house(ground_half: float, ring: bool):
+    """A 4 x 4 x 3 m house of walls facing out on a grey ground ``2 ground_half`` across,
+    under a white sky, its top overhanging the walls by 0.5 m as one-sided faces facing up:
+    a top face inside a ring of four rim faces (``ring``), or one face over it all."""
+    world = bpy.data.worlds.new("Sky")
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (1, 1, 1, 1)
+    bpy.context.scene.world = world
+    g = ground_half
+    ground = _link("Ground", _mesh("GroundMesh", [(-g, -g, 0), (g, -g, 0), (g, g, 0),
+                                                  (-g, g, 0)], [(0, 1, 2, 3)]))
+    ground.data.materials.append(_grey("GroundMat", 0.5))
+    h, top, rim = 2.0, 3.0, 2.5
+    v = [(-h, -h, 0), (h, -h, 0), (h, h, 0), (-h, h, 0),
+         (-h, -h, top), (h, -h, top), (h, h, top), (-h, h, top),
+         (-rim, -rim, top), (rim, -rim, top), (rim, rim, top), (-rim, rim, top)]
+    walls = [(0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)]
+    if ring:  # the top, and the rim round it
+        f = walls + [(4, 5, 6, 7), (8, 9, 5, 4), (9, 10, 6, 5), (10, 11, 7, 6), (11, 8, 4, 7)]
+    else:
+        f = walls + [(8, 9, 10, 11)]
+    house = _link("House", _mesh("HouseMesh", v, f))
+    house.data.materials.append(_grey("HouseMat", 0.8))
+    return house
+
+
 def test_an_eave_in_a_town_sized_scene_lights_the_wall_below_like_cycles(addon):
     """A house whose top overhangs its walls as a one-sided rim 3 m above a ground 2 km
     across, under a white sky: the walls' top rows see the rim's back side, which the ground
@@ -246,21 +271,7 @@ def test_an_eave_in_a_town_sized_scene_lights_the_wall_below_like_cycles(addon):
     under its eave baked 0.56 against Cycles' 0.82); the contact distance is now also bounded
     by the triangle's size. Measured at 32 x 32, 256 spp: 3.4 % relative RMSE (the top rows
     0.24 against 0.365) before, 0.9 % after."""
-    world = bpy.data.worlds.new("Sky")
-    world.node_tree.nodes["Background"].inputs["Color"].default_value = (1, 1, 1, 1)
-    bpy.context.scene.world = world
-    g = 1000.0
-    ground = _link("Ground", _mesh("GroundMesh", [(-g, -g, 0), (g, -g, 0), (g, g, 0),
-                                                  (-g, g, 0)], [(0, 1, 2, 3)]))
-    ground.data.materials.append(_grey("GroundMat", 0.5))
-    h, top, rim = 2.0, 3.0, 2.5
-    v = [(-h, -h, 0), (h, -h, 0), (h, h, 0), (-h, h, 0),
-         (-h, -h, top), (h, -h, top), (h, h, top), (-h, h, top),
-         (-rim, -rim, top), (rim, -rim, top), (rim, rim, top), (-rim, rim, top)]
-    f = [(0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7), (4, 5, 6, 7),  # walls, top
-         (8, 9, 5, 4), (9, 10, 6, 5), (10, 11, 7, 6), (11, 8, 4, 7)]  # the rim, facing up
-    house = _link("House", _mesh("HouseMesh", v, f))
-    house.data.materials.append(_grey("HouseMat", 0.8))
+    house = _overhanging_house(1000.0, ring=True)
     r, ours, refs = _bake_and_compare([house], 32, 64)
     assert r["House"]["relative_rmse"] < 0.02, r["House"]
 
@@ -272,20 +283,7 @@ def test_an_overhanging_top_face_lights_the_wall_below_like_cycles(addon):
     was black from below; points near its corners see the open side. Measured at 32 x 32,
     256 spp: 7.1 % relative RMSE before, 0.9 % after (with a dark roof 1 cm above the top:
     10.0 % and 2.7 %)."""
-    world = bpy.data.worlds.new("Sky")
-    world.node_tree.nodes["Background"].inputs["Color"].default_value = (1, 1, 1, 1)
-    bpy.context.scene.world = world
-    g = 10.0
-    ground = _link("Ground", _mesh("GroundMesh", [(-g, -g, 0), (g, -g, 0), (g, g, 0),
-                                                  (-g, g, 0)], [(0, 1, 2, 3)]))
-    ground.data.materials.append(_grey("GroundMat", 0.5))
-    h, top, rim = 2.0, 3.0, 2.5
-    v = [(-h, -h, 0), (h, -h, 0), (h, h, 0), (-h, h, 0),
-         (-h, -h, top), (h, -h, top), (h, h, top), (-h, h, top),
-         (-rim, -rim, top), (rim, -rim, top), (rim, rim, top), (-rim, rim, top)]
-    f = [(0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7), (8, 9, 10, 11)]
-    house = _link("House", _mesh("HouseMesh", v, f))
-    house.data.materials.append(_grey("HouseMat", 0.8))
+    house = _overhanging_house(10.0, ring=False)
     r, ours, refs = _bake_and_compare([house], 32, 256)
     assert r["House"]["relative_rmse"] < 0.03, r["House"]
 

@@ -12,6 +12,7 @@ from .rays import surface_origins
 POINT_CHUNK = 1 << 16
 # a point whose hemisphere (cosine-weighted) is at least this much back faces is enclosed
 HIDDEN_BACK_SHARE = 0.5
+HIDDEN_REACH = 0.05  # rays looking for enclosing back faces, relative to the scene diagonal
 
 
 def _threads(tracer) -> int:

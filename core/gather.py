@@ -279,29 +279,43 @@ def gather_irradiance(
         shaft = source_shafts(shafts, corners, src[2], offset, s * rays)
 
     def factors(start):
+        """The chunk's unoccluded factors as rows ``(r, e)`` and the row of each point (None:
+        one row per point). Points sharing a centre's factors (and, with shaft culling, a
+        cluster: its proven-clear sources) share a row, and with it every per-source array
+        of the chunk: the sampling tables, the unoccluded and proven-clear sums."""
         sl = slice(start, min(s, start + per_chunk))
         if shared is None:
-            return _unoccluded_factors(points[sl], normals[sl], src, near, origin)
+            return _unoccluded_factors(points[sl], normals[sl], src, near, origin), None
         index = np.asarray(shared[0][sl], dtype=np.int64)
-        own = index < 0
-        F = np.empty((len(index), e))
-        if own.any():
-            F[own] = _unoccluded_factors(points[sl][own], normals[sl][own], src, near, origin)
-        if not own.all():
-            u, inv = np.unique(index[~own], return_inverse=True)
-            F[~own] = _unoccluded_factors(shared[1][u], shared[2][u], src, near, origin)[inv]
-        return F
+        own = np.flatnonzero(index < 0)
+        rest = np.flatnonzero(index >= 0)
+        key = index[rest]
+        if shaft is not None:
+            key = key * (int(shaft[0].max(initial=0)) + 1) + shaft[0][start + rest]
+        u, first, inv = np.unique(key, return_index=True, return_inverse=True)
+        rid = np.empty(len(index), dtype=np.int64)
+        rid[own] = np.arange(len(own))
+        rid[rest] = len(own) + inv.ravel()
+        F = np.empty((len(own) + len(u), e))
+        if len(own):
+            F[: len(own)] = _unoccluded_factors(points[sl][own], normals[sl][own], src, near,
+                                                origin)
+        if len(u):
+            c_ = index[rest[first]]
+            F[len(own):] = _unoccluded_factors(shared[1][c_], shared[2][c_], src, near, origin)
+        return F, rid
 
     # the factors of the next chunk are computed on a worker thread (numpy releases the GIL)
     # while this thread traces the current chunk's shadow rays
     with ThreadPoolExecutor(1) as pool:
         pending = pool.submit(factors, starts[0])
         for k, start in enumerate(starts):
-            F = pending.result()
+            F, rid = pending.result()
             if k + 1 < len(starts):
                 pending = pool.submit(factors, starts[k + 1])
             _gather_chunk(
                 F,
+                rid,
                 start,
                 points,
                 normals,
@@ -435,6 +449,7 @@ def regather(record: dict, src_radiosity: np.ndarray) -> np.ndarray:
 
 def _gather_chunk(
     F,
+    rid,
     start,
     points,
     normals,
@@ -452,48 +467,56 @@ def _gather_chunk(
     shaft=None,
     phase=None,
 ):
-    """Visibility-weighted irradiance of one chunk of points, written into ``H``."""
-    x = points[start : start + len(F)]
-    n = normals[start : start + len(F)]
-    ph = None if phase is None else np.asarray(phase[0])[start : start + len(F)]
+    """Visibility-weighted irradiance of one chunk of points, written into ``H``: the factors
+    ``F`` are rows ``(r, e)``, point ``i`` of the chunk on row ``rid[i]`` (None: a row per
+    point)."""
+    if rid is None:
+        rid = np.arange(len(F))
+    k = len(rid)
+    x = points[start : start + k]
+    n = normals[start : start + k]
+    ph = None if phase is None else np.asarray(phase[0])[start : start + k]
 
     def phase_of(sel):
         return None if ph is None else (ph[sel], phase[1])
 
     if record is not None:
-        record["F"][start : start + len(F)] = F
+        record["F"][start : start + k] = F[rid]
     if tracer is None:  # no shadows (a light with shadows off)
-        H[start : start + len(F)] = chan.times(F)
+        H[start : start + k] = chan.times(F)[rid]
         return
-    H_clear = 0.0
+    per_row = np.bincount(rid, minlength=len(F))  # points on each row
+    H[start : start + k] = 0.0
     if shaft is not None:
         pc, sc, M = shaft
-        clear = M[pc[start : start + len(F)]][:, sc]
+        first = np.empty(len(F), dtype=np.int64)
+        first[rid] = np.arange(k)  # (every point of a row is in the row's cluster)
+        clear = M[pc[start + first]][:, sc]
         Fc = np.where(clear, F, 0.0)
-        H_clear = chan.times(Fc)
+        H[start : start + k] = chan.times(Fc)[rid]
         F = F - Fc
         wc = (Fc * weight_e[None, :]).sum(axis=1)
-        stats["clear_weight"] += float(wc.sum())
-        stats["weight"] += float(wc.sum())
-    H_unocc = chan.times(F)  # (c, channels)
-    H[start : start + len(F)] = H_clear
+        stats["clear_weight"] += float(wc @ per_row)
+        stats["weight"] += float(wc @ per_row)
+    H_unocc = chan.times(F)  # (r, channels)
     Wt = F * weight_e[None, :]
-    lit = Wt.sum(axis=1) > 0
+    lit_row = Wt.sum(axis=1) > 0
     if shaft is not None:
-        stats["weight"] += float(Wt.sum())
-        stats["clear_points"] += int((~lit & (wc > 0)).sum())
+        stats["weight"] += float(Wt.sum(axis=1) @ per_row)
+        stats["clear_points"] += int(per_row[~lit_row & (wc > 0)].sum())
+    lit = lit_row[rid]
     if not lit.any():
         return
     idx = np.flatnonzero(lit)
     rec = None if record is None else (record, start + idx)
     if chan.one_hot:
-        _one_hot_visibility(x[idx], n[idx], Wt[idx], H_unocc[idx], src, chan, weight_e,
+        _one_hot_visibility(x[idx], n[idx], Wt, rid[idx], H_unocc, src, chan, weight_e,
                             tracer, offset, rays, rng, refine_factor, stats, H, start + idx,
                             rec, phase_of(idx))
         return
     vis_w, all_w, mixed = _visibility_pass(
-        x[idx], n[idx], Wt[idx], src, chan, weight_e, tracer, offset, rays, rng, stats, rec,
-        phase=phase_of(idx),
+        x[idx], n[idx], Wt, rid[idx], src, chan, weight_e, tracer, offset, rays, rng, stats,
+        rec, phase=phase_of(idx),
     )
     if refine_factor > 1 and mixed.any():
         m_idx = np.flatnonzero(mixed)
@@ -501,7 +524,8 @@ def _gather_chunk(
         v2, a2, _ = _visibility_pass(
             x[idx[m_idx]],
             n[idx[m_idx]],
-            Wt[idx[m_idx]],
+            Wt,
+            rid[idx[m_idx]],
             src,
             chan,
             weight_e,
@@ -516,10 +540,10 @@ def _gather_chunk(
         vis_w[m_idx] += v2
         all_w[m_idx] += a2
     frac = np.divide(vis_w, all_w, out=np.ones_like(vis_w), where=all_w > 0)
-    H[start + idx] += H_unocc[idx] * frac
+    H[start + idx] += H_unocc[rid[idx]] * frac
 
 
-def _one_hot_visibility(x, n, Wt, U, src, chan, weight_e, tracer, offset, rays, rng,
+def _one_hot_visibility(x, n, Wt, rid, U, src, chan, weight_e, tracer, offset, rays, rng,
                         refine_factor, stats, H, rows, rec, phase=None):
     """Visibility of sources of one channel each (the direct gather: a channel per emitter
     group), writing ``H[rows] += U * visible share``.
@@ -533,19 +557,22 @@ def _one_hot_visibility(x, n, Wt, U, src, chan, weight_e, tracer, offset, rays, 
     within the remainder get more rays at those sources only, in proportion to their share
     of the point's light (``refine_factor * rays`` for all of it, at least ``rays / 4``).
     Keys no ray reached (a remainder drawn no ray) take the visible share of the point's
-    other light."""
+    other light. ``Wt`` and ``U`` are rows, point ``i`` on row ``rid[i]``."""
     C = chan.c
     Wg = chan.group_sums(Wt)
     imp = rays * Wg >= Wg.sum(axis=1, keepdims=True)
-    key = np.where(imp, np.arange(C)[None, :], C)  # (k, C) -> C + 1 keys
-    vis_w, all_w, mixed = _visibility_pass(x, n, Wt, src, chan, weight_e, tracer, offset,
-                                           rays, rng, stats, rec, key=key, phase=phase)
+    key = np.where(imp, np.arange(C)[None, :], C)[rid]  # (k, C) -> C + 1 keys
+    U = U[rid]
+    vis_w, all_w, mixed = _visibility_pass(x, n, Wt, rid, src, chan, weight_e, tracer,
+                                           offset, rays, rng, stats, rec, key=key,
+                                           phase=phase)
     if refine_factor > 1 and mixed.any():
         m_idx = np.flatnonzero(mixed.any(axis=1))
         stats["penumbra_points"] += len(m_idx)
         src_key = key[m_idx][:, chan.ch]  # (k2, e)
-        W2 = Wt[m_idx] * np.take_along_axis(mixed[m_idx], src_key, axis=1)
-        share = W2.sum(axis=1) / np.maximum(Wt[m_idx].sum(axis=1), 1e-300)
+        Wm = Wt[rid[m_idx]]
+        W2 = Wm * np.take_along_axis(mixed[m_idx], src_key, axis=1)
+        share = W2.sum(axis=1) / np.maximum(Wm.sum(axis=1), 1e-300)
         top = rays * refine_factor
         levels = [top >> k for k in range(8) if (top >> k) >= max(rays // 4, 4)]
         need = np.ceil(top * share)
@@ -558,7 +585,7 @@ def _one_hot_visibility(x, n, Wt, U, src, chan, weight_e, tracer, offset, rays, 
                 continue
             pi = m_idx[sel]
             v2, a2, _ = _visibility_pass(
-                x[pi], n[pi], W2[sel], src, chan, weight_e, tracer, offset, r, rng, stats,
+                x[pi], n[pi], W2[sel], None, src, chan, weight_e, tracer, offset, r, rng, stats,
                 None if rec is None else (rec[0], rec[1][pi]), key=key[pi],
                 phase=None if phase is None else (phase[0][pi], phase[1]),
             )
@@ -574,10 +601,13 @@ def _one_hot_visibility(x, n, Wt, U, src, chan, weight_e, tracer, offset, rays, 
 
 
 def _visibility_pass(
-    x, n, W, src, chan, weight_e, tracer, offset, rays, rng, stats, rec=None, key=None,
+    x, n, W, rid, src, chan, weight_e, tracer, offset, rays, rng, stats, rec=None, key=None,
     phase=None,
 ):
     """Cast ``rays`` shadow rays per point; return weighted visible and total sums per channel.
+
+    The sampling weights ``W`` are rows ``(r, e)``, point ``i`` sampling by row ``rid[i]``
+    (None: a row per point); points sharing a row share its table.
 
     With ``key`` (c, channels) int (one channel per source only): the sums are kept per key
     instead, ``(c, keys)``: a ray to a source of channel ``g`` of point ``i`` counts in key
@@ -599,7 +629,15 @@ def _visibility_pass(
     together sample as one point with K R rays.
     """
     src_corners, _, src_normal = src[0], src[1], src[2]
-    c, e = W.shape
+    c = len(x)
+    if rid is None:
+        rid = np.arange(c)
+    else:  # the rows of these points only
+        used, rid = np.unique(rid, return_inverse=True)
+        rid = rid.ravel()
+        if len(used) < len(W):
+            W = W[used]
+    e = W.shape[1]
     cdf = np.cumsum(W, axis=1)
     cdf /= np.maximum(cdf[:, -1:], 1e-300)
     # systematic sampling: R evenly spaced strata in [0, 1), one random offset for the pass
@@ -612,10 +650,9 @@ def _visibility_pass(
         u = (seq.reshape(c, rays) + rng.random()) / (rays * K)
     # vectorised per-row searchsorted: shift each row into its own interval (in place: the
     # (c, e) table is the pass's largest array with many emitters)
-    rows = np.arange(c)[:, None]
-    cdf += 2.0 * rows
-    j = np.searchsorted(cdf.ravel(), (u + 2.0 * rows).ravel(), side="right")
-    j = j - np.repeat(np.arange(c) * e, rays)
+    cdf += 2.0 * np.arange(len(W))[:, None]
+    j = np.searchsorted(cdf.ravel(), (u + 2.0 * rid[:, None]).ravel(), side="right")
+    j = j - np.repeat(rid * e, rays)
     j = np.clip(j, 0, e - 1)
     point_of = np.repeat(np.arange(c), rays)
     # (K R, 2), the same for every point (of a phase)

@@ -6,6 +6,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from .parallel import single_blas
 from .types import InputError
 
 __all__ = [
@@ -621,15 +622,16 @@ def _run(fn, items, threads: int, done=None) -> None:
             if done is not None:
                 done(k + 1)
         return
-    pool = ThreadPoolExecutor(int(threads))
-    try:
-        for k, _ in enumerate(pool.map(fn, items)):
-            if done is not None:
-                done(k + 1)
-    except BaseException:
-        pool.shutdown(wait=True, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
+    with single_blas():
+        pool = ThreadPoolExecutor(int(threads))
+        try:
+            for k, _ in enumerate(pool.map(fn, items)):
+                if done is not None:
+                    done(k + 1)
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
 
 
 # --------------------------------------------------------------------------------------------
@@ -775,7 +777,7 @@ def _trace_pairs(C, I, J, shift, base, tracer, offset, chunk_rays, check=None):
 
     # Build the next chunk's segments on a helper thread while the tracer runs this one.
     starts = list(range(0, len(I), step))
-    with ThreadPoolExecutor(1) as pool:
+    with single_blas(), ThreadPoolExecutor(1) as pool:
         nxt = pool.submit(segments, 0)
         for n, s in enumerate(starts):
             a, b, ok = nxt.result()

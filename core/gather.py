@@ -8,6 +8,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .formfactor import point_triangle_factor
+from .parallel import single_blas
 from .patches import THREE_POINT_RULE
 
 
@@ -307,7 +308,7 @@ def gather_irradiance(
 
     # the factors of the next chunk are computed on a worker thread (numpy releases the GIL)
     # while this thread traces the current chunk's shadow rays
-    with ThreadPoolExecutor(1) as pool:
+    with single_blas(), ThreadPoolExecutor(1) as pool:
         pending = pool.submit(factors, starts[0])
         for k, start in enumerate(starts):
             F, rid = pending.result()

@@ -57,6 +57,7 @@ import numpy as np
 
 from .formfactor import _r4, _trace_pairs, pair_factors
 from .hierarchy import Tree, table_excess
+from .parallel import single_blas
 from .types import saturating_share
 
 __all__ = ["HierarchicalOperator", "LinkSettings", "build_operator", "link_allowance",
@@ -638,6 +639,8 @@ class _Builder:
         taken = 0
         lanes = min(max(int(s.threads), 1), REFINE_LANES)
         pool = ThreadPoolExecutor(lanes) if lanes > 1 else None
+        blas = single_blas()  # (the lanes' array work: one BLAS thread each)
+        blas.__enter__()
         try:
             while stack:
                 batch = []
@@ -700,6 +703,7 @@ class _Builder:
         finally:
             if pool is not None:
                 pool.shutdown(wait=True, cancel_futures=True)
+            blas.__exit__(None, None, None)
         self._batch = []
         if self._made:
             self.P, self.Q, self.V, self.F, self.X, self.G = (

@@ -12,14 +12,61 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from typing import TypeVar
 
 import numpy as np
 
-__all__ = ["ordered_map", "block_rngs", "progress_parts"]
+__all__ = ["ordered_map", "block_rngs", "progress_parts", "single_blas"]
 
 T = TypeVar("T")
 R = TypeVar("R")
+
+
+_blas = {"owner": None, "depth": 0, "limit": None, "controller": None}
+_blas_lock = threading.Lock()
+
+
+@contextmanager
+def single_blas():
+    """One BLAS thread per caller while our own threads run array work.
+
+    OpenBLAS keeps one pool of its own threads: two of our threads calling it at once (a
+    matrix product on each) queue for that pool and spin while they wait. Measured on this
+    2-core machine: two threads each running a (5000, 400) x (400, 1) product took 5x the
+    time of one thread alone with 2 BLAS threads, 1.0-1.9x with 1 BLAS thread each; the
+    100-panel hall's bake 24.2 -> 20.6 s wall, its system time 11.5 -> 2.9 s (3 runs each).
+
+    BLAS thread counts are process-wide, and OpenBLAS takes the count back only from the
+    thread that lowered it (measured: a restore from another thread left it at 1). So the
+    first caller's thread owns the limit, nested calls on it included, and restores it when
+    its outermost call ends; calls from other threads meanwhile run under that limit and
+    change nothing. No-op without ``threadpoolctl``.
+    """
+    me = threading.get_ident()
+    with _blas_lock:
+        if _blas["owner"] is None:
+            try:
+                if _blas["controller"] is None:
+                    from threadpoolctl import ThreadpoolController
+
+                    _blas["controller"] = ThreadpoolController()
+                _blas["limit"] = _blas["controller"].limit(limits=1, user_api="blas")
+                _blas["owner"] = me
+            except ImportError:
+                pass
+        mine = _blas["owner"] == me
+        if mine:
+            _blas["depth"] += 1
+    try:
+        yield
+    finally:
+        if mine:
+            with _blas_lock:
+                _blas["depth"] -= 1
+                if _blas["depth"] == 0:
+                    _blas["limit"].restore_original_limits()
+                    _blas["owner"] = _blas["limit"] = None
 
 
 def ordered_map(fn: Callable[[T], R], items: Iterable[T], threads: int) -> Iterator[R]:
@@ -35,7 +82,7 @@ def ordered_map(fn: Callable[[T], R], items: Iterable[T], threads: int) -> Itera
         for it in items:
             yield fn(it)
         return
-    with ThreadPoolExecutor(int(threads)) as pool:
+    with single_blas(), ThreadPoolExecutor(int(threads)) as pool:
         pending = []
         nxt = 0
         while nxt < len(items) and len(pending) < threads:

@@ -1,4 +1,5 @@
-"""Build the Blender extension zips (one per platform) with the scipy, embreex and xatlas wheels.
+"""Build the Blender extension zips (one per platform) with the scipy, embreex, xatlas and
+threadpoolctl wheels.
 
 ``make extension`` runs this. Steps:
 
@@ -45,7 +46,7 @@ BUILD = os.path.join(ROOT, "build")
 DIST = os.path.join(ROOT, "dist")
 
 #: Packages shipped as wheels inside the extension (numpy is not: Blender ships it).
-BUNDLED = ("scipy", "embreex", "xatlas")
+BUNDLED = ("scipy", "embreex", "xatlas", "threadpoolctl")
 #: Dependencies Blender itself provides (never bundled).
 PROVIDED_BY_BLENDER = ("numpy",)
 
@@ -191,6 +192,9 @@ def check_wheel(ext, path: str, pkg: str, platform: str, python: str) -> None:
     name = os.path.basename(path)
     if not ext.blender_platform_compatible_with_wheel_platform_from_filepath(platform, name):
         raise SystemExit(f"build_extension: Blender would not use {name} on {platform}")
+    if name.endswith("-none-any.whl"):  # pure Python (threadpoolctl): every platform and Python
+        _check_requirements(path, pkg)
+        return
     others = [p for p in ext.blender_platforms_from_wheel_platform(name[:-4].split("-")[-1])
               if p != platform]
     if others:
@@ -198,6 +202,11 @@ def check_wheel(ext, path: str, pkg: str, platform: str, python: str) -> None:
     versions = ext.python_versions_from_wheel(name)
     if versions != {tuple(int(x) for x in python.split("."))}:
         raise SystemExit(f"build_extension: {name} is for Python {versions}, not {python}")
+    _check_requirements(path, pkg)
+
+
+def _check_requirements(path: str, pkg: str) -> None:
+    """The wheel must need nothing that is neither bundled nor shipped by Blender."""
     for req in wheel_requirements(path):
         dep = re.match(r"[A-Za-z0-9_.-]+", req).group(0).lower().replace("_", "-")
         if dep not in BUNDLED and dep not in PROVIDED_BY_BLENDER:
@@ -221,7 +230,8 @@ def gather_wheels(platforms) -> dict[str, list[str]]:
                 check_wheel(ext, path, pkg, platform, python)
                 numpy_needs.update(r for r in wheel_requirements(path)
                                    if r.lower().startswith("numpy"))
-                out[platform].append(path)
+                if path not in out[platform]:  # (a pure-Python wheel serves both Pythons)
+                    out[platform].append(path)
     log(f"numpy (not bundled, Blender's own) must satisfy: {sorted(numpy_needs)}")
     return out
 

@@ -137,7 +137,7 @@ DRIVER = r'''
 import importlib, importlib.util, json, os, socket, sys
 
 zip_path, user_dir, l_e, albedo = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
-preinstalled = [m for m in ("radiosity_baker", "scipy", "embreex", "xatlas")
+preinstalled = [m for m in ("radiosity_baker", "scipy", "embreex", "xatlas", "threadpoolctl")
                 if importlib.util.find_spec(m) is not None]
 
 _connect = socket.socket.connect
@@ -158,7 +158,8 @@ installed = bpy.ops.extensions.package_install_files(
     filepath=zip_path, repo="user_default", enable_on_install=True)
 pkg = "bl_ext.user_default.radiosity_baker"
 addons = [a.module for a in bpy.context.preferences.addons]
-modules = {m: importlib.import_module(m).__file__ for m in ("scipy", "embreex", "xatlas", pkg)}
+modules = {m: importlib.import_module(m).__file__
+           for m in ("scipy", "embreex", "xatlas", "threadpoolctl", pkg)}
 ext_dir = os.path.join(user_dir, "extensions", "user_default", "radiosity_baker")
 wheels = sorted(os.listdir(os.path.join(ext_dir, "wheels")))
 
@@ -266,6 +267,8 @@ def test_zip_installs_into_bare_blender_and_bakes_the_closed_form(installed):
     tag = "cp" + r["version"].replace(".", "")
     assert sum(w.startswith(("scipy-", "embreex-", "xatlas-")) and f"-{tag}-" in w
                for w in r["wheels"]) == 3
+    assert [w for w in r["wheels"] if w.startswith("threadpoolctl-")] == [
+        "threadpoolctl-3.8.0-py3-none-any.whl"]
     # the numbers: floor = albedo * F * L_e (area mean = texel mean: affine lightmap UVs)
     floor, lamp = r["means"]["Floor"], r["means"]["Lamp"]
     assert r["sizes"]["Floor"][:2] == [32, 32] and r["sizes"]["Floor"][2] > 500
@@ -283,17 +286,18 @@ def test_installed_extension_runs_xatlas_in_its_helper_process(installed):
 
 def test_committed_manifest_lists_the_zip_wheels(linux_zip):
     """blender_manifest.toml lists every platform's wheels (make extension writes it): at
-    least the linux ones the build just picked, and 3 packages x 2 Pythons x 4 platforms."""
+    least the linux ones the build just picked: 3 compiled packages x 2 Pythons x 4 platforms
+    and the one pure-Python wheel (threadpoolctl)."""
     with open(ROOT / "blender_manifest.toml", "rb") as fh:
         manifest = tomllib.load(fh)
     listed = set(manifest["wheels"])
-    assert len(listed) == 24
+    assert len(listed) == 25
     assert set(manifest["platforms"]) == {"linux-x64", "windows-x64", "macos-arm64", "macos-x64"}
     with zipfile.ZipFile(linux_zip) as zf:
         names = zf.namelist()
         inner = tomllib.loads(zf.read("blender_manifest.toml").decode())
     in_zip = {"./" + n for n in names if n.startswith("wheels/")}
-    assert len(in_zip) == 6 and in_zip <= listed
+    assert len(in_zip) == 7 and in_zip <= listed
     assert inner["build"]["generated"]["platforms"] == ["linux-x64"]
     assert inner["permissions"]["files"]
     assert not [n for n in names if n.split("/")[0] in

@@ -92,3 +92,40 @@ def test_blocks_running_at_once_report_one_progress_that_never_goes_back():
     parts[0](0.1)  # a late, lower report of a block takes nothing back
     assert seen[-1] == 1.0
     assert len(progress_parts(None, [1])) == 1 and progress_parts(None, [1])[0](0.5) is None
+
+
+def test_blas_runs_one_thread_per_caller_while_our_blocks_run():
+    # two of our threads calling OpenBLAS at once queue for its one pool: inside the blocks
+    # BLAS has one thread, and the count outside comes back when the last caller leaves
+    from radiosity_baker.core.parallel import single_blas
+    from threadpoolctl import ThreadpoolController
+
+    ctl = ThreadpoolController()
+    blas = [lib for lib in ctl.info() if lib["user_api"] == "blas"]
+    assert blas, "numpy's BLAS must be visible to threadpoolctl"
+    before = [lib["num_threads"] for lib in blas]
+
+    def counts(_):
+        return [lib["num_threads"] for lib in ThreadpoolController().info()
+                if lib["user_api"] == "blas"]
+
+    inside = list(ordered_map(counts, range(4), 2))
+    assert all(c == [1] * len(blas) for c in inside)
+    assert counts(None) == before
+    # nested calls and calls from other threads: the limit holds until the outermost call of
+    # the thread that set it ends (OpenBLAS takes a count back only from that thread)
+    seen = []
+
+    def other():
+        with single_blas():
+            seen.append(counts(None))
+        seen.append(counts(None))
+
+    with single_blas():
+        with single_blas():
+            t = threading.Thread(target=other)
+            t.start()
+            t.join()
+        seen.append(counts(None))
+    assert seen == [[1] * len(blas)] * 3
+    assert counts(None) == before

@@ -243,7 +243,7 @@ def _texel_area(scene: Scene, valid: np.ndarray) -> np.ndarray:
 
 
 def _probe_light(patches, cand, lights, world, tracer, offset, diag, settings, rng,
-                 q=REFINE_PROBES):
+                 q=REFINE_PROBES, triangles=None):
     """Direct light (emitters, lights, world; hidden points unlit) at ``q`` stratified points
     of each of the patches ``cand``: ``(len(cand), q)``."""
     m = len(cand)
@@ -251,12 +251,14 @@ def _probe_light(patches, cand, lights, world, tracer, offset, diag, settings, r
     qp = point_in_triangles(np.repeat(patches.corners[cand], q, axis=0), uv)
     qn = np.repeat(patches.normal[cand], q, axis=0)
     return _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings,
-                     rng).reshape(m, q)
+                     rng, triangles).reshape(m, q)
 
 
-def _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings, rng):
+def _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings, rng,
+              triangles=None):
     """Direct light (summed over the channels) at points ``qp`` with normals ``qn``: what
-    :func:`_probe_light` evaluates at its probes."""
+    :func:`_probe_light` evaluates at its probes. ``triangles``: the scene's (the patches'
+    source triangles), so that far emitters count as whole triangles."""
     H = np.zeros((len(qp), 3))
     emitters = np.flatnonzero((patches.emission > 0).any(axis=1))
     if len(emitters):
@@ -271,6 +273,7 @@ def _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings, rn
             rng,
             near=DIRECT_NEAR,
             refine_factor=1,
+            parents=None if triangles is None else (patches.tri[emitters], triangles),
         )
         H += h
     if len(lights):
@@ -390,7 +393,8 @@ def _open_share(points, normals, owner, m, tracer, offset, rays):
 
 
 def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng,
-                     candidates=None, check=None, probe_area=None, looks=None) -> np.ndarray:
+                     candidates=None, check=None, probe_area=None, looks=None,
+                     triangles=None) -> np.ndarray:
     """Patches whose direct light changes strongly across them (shadow edges, contacts).
 
     The direct irradiance from emitters, lights and the world is evaluated at
@@ -433,7 +437,7 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
     def probe(job):
         (qb, sel), block_rng = job
         return sel, qb, _probe_light(patches, cand[sel], lights, world, tracer, offset, diag,
-                                     settings, block_rng, q=qb)
+                                     settings, block_rng, q=qb, triangles=triangles)
 
     jobs = zip(blocks, block_rngs(rng, len(blocks)), strict=True)
     for sel, qb, lum in ordered_map(probe, jobs, settings.threads):
@@ -452,7 +456,7 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
         pts, owner, r = pts[r >= 0], owner[r >= 0], r[r >= 0]
         if len(r):
             lum = _light_at(patches, pts, patches.normal[owner], lights, world, tracer,
-                            offset, diag, settings, rng)
+                            offset, diag, settings, rng, triangles)
             lo = np.full(m, np.inf)
             hi = np.full(m, -np.inf)
             np.minimum.at(lo, r, lum)
@@ -1104,6 +1108,7 @@ def geometry(
             split = _varying_patches(
                 patches, scene.lights, world, tracer, offset, diag, settings, rng,
                 candidates=candidates, probe_area=probe_area[patches.tri], looks=looks,
+                triangles=scene.triangles,
                 check=Span(progress, "patches",
                            VALIDATE_SHARE + (0.05 - VALIDATE_SHARE) * (1 - 0.5**level),
                            VALIDATE_SHARE + (0.05 - VALIDATE_SHARE) * (1 - 0.5 ** (level + 1))),
@@ -1252,6 +1257,8 @@ def geometry(
     lum = np.pi * emission[emitter_tri].mean(axis=1) if n_groups else np.zeros(0)
     src_direct = np.zeros((len(emitters), n_groups))
     src_direct[np.arange(len(emitters)), emitter_group] = lum[emitter_group]
+    # far from a whole emitting triangle, the direct gathers take it as one source
+    emitter_parents = (patches.tri[emitters], scene.triangles)
     open_share = emitter_light = None
     if hier:
         progress.check("rays", 0.18)
@@ -1275,7 +1282,8 @@ def geometry(
                 H, _ = gather_irradiance(ev_pts, ev_nrm, patches.corners[emitters], src_direct,
                                          tracer, offset, settings.patch_light_rays, rng,
                                          near=DIRECT_NEAR,
-                                         check=Span(progress, "links", 0.35, 0.45))
+                                         check=Span(progress, "links", 0.35, 0.45),
+                                         parents=emitter_parents)
                 unit = row_sums(ev_owner, H / np.maximum(lum, 1e-300)[None, :] * ev_w[:, None], m)
                 emitter_light = unit @ (np.pi * emission[emitter_tri])
                 report.rays["emitters_patches"] = int(tracer.rays_cast - rays_before)
@@ -1471,7 +1479,7 @@ def geometry(
             H, stats = gather_irradiance(
                 all_pts[sel], all_nrm[sel], patches.corners[emitters], src_direct, tracer,
                 offset, settings.direct_rays, block_rng, near=DIRECT_NEAR, shafts=sh,
-                check=check,
+                check=check, parents=emitter_parents,
             )
             H_all[sel] = H / np.maximum(lum, 1e-300)[None, :]
             return [("rays", "direct", stats["rays"]), cleared(stats, "texels_emitters_clear")]
@@ -1634,6 +1642,7 @@ def geometry(
                         offset, footprint_rays, block_rng, near=DIRECT_NEAR, shafts=sh,
                         check=check, phase=(sel % k_sub, k_sub),
                         shared=(share_index[sel], centres, centre_n),
+                        parents=emitter_parents,
                     )
                     sub_direct[sel] = H / np.maximum(lum, 1e-300)[None, :]
                     return [("rays", "direct", st["rays"]),

@@ -102,3 +102,55 @@ def test_rays_per_point_do_not_grow_with_the_number_of_groups():
         rays[p] = st["rays"] / len(pts)
     # (4 and 100 panels; the refinement's rays follow the penumbra share, not the count)
     assert rays[10] < 1.5 * rays[2] and rays[10] <= 32 * 5
+
+
+def _split4(T):
+    """Each triangle as its 4 midpoint sub-triangles (same winding), and the parent of each."""
+    a, b, c = T[:, 0], T[:, 1], T[:, 2]
+    ab, bc, ca = (a + b) / 2, (b + c) / 2, (c + a) / 2
+    parts = np.stack([np.stack(q, axis=1) for q in
+                      ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))], axis=1)
+    return parts.reshape(-1, 3, 3), np.repeat(np.arange(len(T)), 4)
+
+
+def test_far_triangles_stand_for_their_patches_within_the_far_field_error():
+    # 100 panels split into patches; far from a chunk of floor points, a whole panel
+    # triangle is one source: the factors are the far zone's (centroid kernel) either way
+    from radiosity_baker.core.gather import CUT_MIN_SOURCES, _cut_columns, _source_cut
+
+    tris, em, pts, nrm, E, W = _setup(10, n=60)
+    leaves, parent = _split4(E)
+    Wl = W[parent]
+    assert len(leaves) >= CUT_MIN_SOURCES
+    exact, _ = gather_irradiance(pts, nrm, E, W, None, 1e-4, 32, np.random.default_rng(1),
+                                 near=None)
+    H, _ = gather_irradiance(pts, nrm, leaves, Wl, None, 1e-4, 32, np.random.default_rng(1),
+                             near=3.0, parents=(parent, E))
+    H0, _ = gather_irradiance(pts, nrm, leaves, Wl, None, 1e-4, 32,
+                              np.random.default_rng(1), near=3.0)
+    tot, t0, te = H.sum(axis=1), H0.sum(axis=1), exact.sum(axis=1)
+    # measured: per point at most 0.041 % from the closed form, as with the patches alone
+    assert np.abs(tot / te - 1).max() < 1e-3 and np.abs(t0 / te - 1).max() < 1e-3
+    # per panel (each channel is one panel): at most 0.36 % (the patches alone: 0.15 %)
+    lit = exact > 1e-3 * exact.max()
+    assert np.abs(H[lit] / exact[lit] - 1).max() < 0.01
+    # the cut is in use: a chunk in one corner of the floor takes most panels whole
+    # (measured: 164 of the 200 triangles whole, 308 sources of 800 patches)
+    cut = _source_cut(parent, E, leaves, Wl)
+    corner = pts[(pts[:, 0] < 3) & (pts[:, 1] < 3)]
+    cols = _cut_columns(cut, corner)
+    whole = int((cols >= len(leaves)).sum())
+    assert whole > 0.5 * len(E) and len(cols) < 0.5 * len(leaves)
+
+
+def test_far_triangles_keep_the_shadows_of_the_brute_force_reference(reference):
+    tracer, pts, nrm, E, W, ref = reference
+    leaves, parent = _split4(E)
+    H, _ = gather_irradiance(pts, nrm, leaves, W[parent], tracer, 1e-4, 32,
+                             np.random.default_rng(5), near=3.0, parents=(parent, E))
+    tot, rt = H.sum(axis=1), ref.sum(axis=1)
+    lit = rt > 0
+    l1 = np.abs(tot - rt)[lit].sum() / rt[lit].sum()
+    bias = (tot - rt)[lit].sum() / rt[lit].sum()
+    # measured: L1 2.45 %, bias -0.46 % (the patches without whole triangles: 2.40 %, -0.40 %)
+    assert l1 < 0.03 and abs(bias) < 0.012

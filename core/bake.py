@@ -605,21 +605,41 @@ def _lex_less(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _varying_texels(xy, island, values, hidden, w, h, spread):
-    """Samples whose value differs from a 4-neighbour's (same island) by more than ``spread``
-    of the larger one, or that have a hidden neighbour: shadow edges and contacts."""
+    """Samples whose value bends by more than ``spread`` of the largest value around them,
+    or that have a hidden neighbour: shadow edges and contacts.
+
+    Along each axis with both neighbours in the sample's island, the second difference
+    ``|2 v - v_left - v_right|`` against ``spread`` times the largest of the three; with one
+    neighbour, the difference from it (as at a border, where the bend is unknown). A step
+    between two texels bends both by its whole height; a smooth falloff bends by its second
+    derivative only, and the footprint filter's correction there is that second difference
+    times its variance over two (s.d. 0.14 texel: 1 % of it), so a bend under ``spread``
+    leaves less than 0.1 % to filter. (A difference from a neighbour, the rule before,
+    flagged every texel of a steep smooth falloff: 83 % of the 100-panel hall's ceiling, lit
+    by the panels' backs 1 cm below it.)"""
     s = len(xy)
     grid = np.full((h, w), -1, dtype=np.int64)
     grid[xy[:, 1], xy[:, 0]] = np.arange(s)
     flag = np.zeros(s, dtype=bool)
-    for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-        nx, ny = xy[:, 0] + dx, xy[:, 1] + dy
-        ok = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < h)
-        j = np.where(ok, grid[np.clip(ny, 0, h - 1), np.clip(nx, 0, w - 1)], -1)
-        jj = np.maximum(j, 0)
-        has = (j >= 0) & (island[jj] == island)
-        differs = np.abs(values - values[jj]) > spread * np.maximum(values, values[jj])
-        flag |= has & (differs | hidden[jj])
-    return flag & ~hidden
+    near_hidden = np.zeros(s, dtype=bool)
+    for axis in ((1, 0), (0, 1)):
+        side = []
+        for sign in (1, -1):
+            nx, ny = xy[:, 0] + sign * axis[0], xy[:, 1] + sign * axis[1]
+            ok = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < h)
+            j = np.where(ok, grid[np.clip(ny, 0, h - 1), np.clip(nx, 0, w - 1)], -1)
+            jj = np.maximum(j, 0)
+            has = (j >= 0) & (island[jj] == island)
+            near_hidden |= has & hidden[jj]
+            side.append((has, values[jj]))
+        (ha, va), (hb, vb) = side
+        both = ha & hb
+        top = np.maximum(np.maximum(values, np.where(ha, va, 0.0)), np.where(hb, vb, 0.0))
+        bend = np.abs(2.0 * values - va - vb) > spread * top
+        one = np.where(ha, va, vb)
+        step = np.abs(values - one) > spread * np.maximum(values, one)
+        flag |= np.where(both, bend, (ha ^ hb) & step)
+    return (flag | near_hidden) & ~hidden
 
 
 # The texel filter: Cycles' bake jitters a texel's samples about its centre with a spread of

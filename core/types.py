@@ -390,8 +390,9 @@ class BakeSettings:
         (:func:`core.adaptive.adaptive_evaluate`). 0: every texel exactly.
     interpolate_levels : int
     footprint_spread : float
-        Texels whose direct light differs from a 4-neighbour's by more than this share of the
-        larger (shadow edges), or that border hidden texels (contacts), average their direct
+        Texels whose direct light bends by more than this share of the largest around them
+        (the second difference along an axis; at a border, the difference from the one
+        neighbour: shadow edges), or that border hidden texels (contacts), average their direct
         light over their footprint (Cycles' bake jitter as a Blackman-Harris rule, 9
         points). 0: centre samples only.
     tolerance : float

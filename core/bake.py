@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from .adaptive import adaptive_evaluate, replay
 from .back_sides import back_emitter_mask, has_back_side, with_back_sides
@@ -70,6 +71,12 @@ ALBEDO_MAX = 0.9999
 SMOOTH_COS = 0.99
 DIRECT_NEAR = 3.0  # emitters closer than this many sizes get the exact contour integral
 REFINE_PROBES = 12  # points per patch at which the refinement looks for varying direct light
+# the refinement's probes first visit the patches whose emitter-light bound (_emitter_bound)
+# is within EMITTER_FIRST of the largest; afterwards a patch whose bound is below
+# EMITTER_NEGLIGIBLE of the brightest probe so far takes the emitters' light unshadowed
+# (half the split's 1 % of the brightest: its shadows cannot decide a split)
+EMITTER_FIRST = 1e-2
+EMITTER_NEGLIGIBLE = 5e-3
 # sky rays per probe point: the probes look for a spread of ``refine_spread`` (50 %),
 # which 16 stratified rays resolve (their pattern is the same at every point: smooth, not
 # noisy); the sky of the patches themselves takes PATCH_SKY_RAYS, the texels' ``sky_rays``.
@@ -242,8 +249,28 @@ def _texel_area(scene: Scene, valid: np.ndarray) -> np.ndarray:
     return per[scene.object_index]
 
 
+def _emitter_bound(patches, cand):
+    """(len(cand),) an upper bound of the emitters' direct light (summed over the channels)
+    anywhere on each candidate patch: their whole power over pi d^2, d the distance from
+    the patch to the nearest emitter less both radii (inf where they may touch; 0 without
+    emitters)."""
+    emits = np.flatnonzero((patches.emission > 0).any(axis=1))
+    if not len(emits) or not len(cand):
+        return np.zeros(len(cand))
+    power = float((patches.area[emits] * np.pi * patches.emission[emits].sum(axis=1)).sum())
+    c_e = patches.centroid[emits]
+    r_e = float(np.linalg.norm(patches.corners[emits] - c_e[:, None, :], axis=2).max())
+    c = patches.centroid[cand]
+    r_p = np.linalg.norm(patches.corners[cand] - c[:, None, :], axis=2).max(axis=1)
+    d = cKDTree(c_e).query(c)[0] - r_e - r_p
+    out = np.full(len(cand), np.inf)
+    ok = d > 0
+    out[ok] = power / (np.pi * d[ok] ** 2)
+    return out
+
+
 def _probe_light(patches, cand, lights, world, tracer, offset, diag, settings, rng,
-                 q=REFINE_PROBES, triangles=None):
+                 q=REFINE_PROBES, triangles=None, unshadowed=None):
     """Direct light (emitters, lights, world; hidden points unlit) at ``q`` stratified points
     of each of the patches ``cand``: ``(len(cand), q)``."""
     m = len(cand)
@@ -251,31 +278,40 @@ def _probe_light(patches, cand, lights, world, tracer, offset, diag, settings, r
     qp = point_in_triangles(np.repeat(patches.corners[cand], q, axis=0), uv)
     qn = np.repeat(patches.normal[cand], q, axis=0)
     return _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings,
-                     rng, triangles).reshape(m, q)
+                     rng, triangles,
+                     None if unshadowed is None else np.repeat(unshadowed, q)).reshape(m, q)
 
 
 def _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings, rng,
-              triangles=None):
+              triangles=None, unshadowed=None):
     """Direct light (summed over the channels) at points ``qp`` with normals ``qn``: what
     :func:`_probe_light` evaluates at its probes. ``triangles``: the scene's (the patches'
-    source triangles), so that far emitters count as whole triangles."""
+    source triangles), so that far emitters count as whole triangles. ``unshadowed``
+    (len(qp),) bool: points that take the emitters' light unshadowed (no rays)."""
     H = np.zeros((len(qp), 3))
+    total = np.zeros(len(qp))  # (what comes summed over the channels already)
     emitters = np.flatnonzero((patches.emission > 0).any(axis=1))
     if len(emitters):
-        h, _ = gather_irradiance(
-            qp,
-            qn,
-            patches.corners[emitters],
-            np.pi * patches.emission[emitters],
-            tracer,
-            offset,
-            settings.patch_light_rays,
-            rng,
-            near=DIRECT_NEAR,
-            refine_factor=1,
-            parents=None if triangles is None else (patches.tri[emitters], triangles),
-        )
-        H += h
+        # the emitters' radiosity summed over the channels: one channel to gather (the same
+        # estimate of the sum, its per-ray sums a third of the work)
+        free = np.zeros(len(qp), dtype=bool) if unshadowed is None else unshadowed
+        for sel, tr in ((~free, tracer), (free, None)):
+            if not sel.any():
+                continue
+            h, _ = gather_irradiance(
+                qp[sel],
+                qn[sel],
+                patches.corners[emitters],
+                np.pi * patches.emission[emitters].sum(axis=1, keepdims=True),
+                tr,
+                offset,
+                settings.patch_light_rays,
+                rng,
+                near=DIRECT_NEAR,
+                refine_factor=1,
+                parents=None if triangles is None else (patches.tri[emitters], triangles),
+            )
+            total[sel] += h[:, 0]
     if len(lights):
         h, _ = light_irradiance(
             qp, qn, lights, tracer, offset, 4.0 * diag, REFINE_LIGHT_RAYS, rng
@@ -292,7 +328,8 @@ def _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings, rn
             # (the hidden rule's hemisphere test alone: its horizontal rays, a third of a
             # probe's rays, changed no error on truck_town: 2.07 % with, 2.08 % without)
             H[back >= HIDDEN_BACK_SHARE] = 0.0
-    return H.sum(axis=1)
+            total[back >= HIDDEN_BACK_SHARE] = 0.0
+    return H.sum(axis=1) + total
 
 
 def _look_probes(patches, candidates, offset, probe_area, threads=1, back=None):
@@ -426,28 +463,47 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
     spread, mean = np.zeros(m), np.zeros(m)
     grid_lo, grid_hi = np.zeros(m), np.zeros(m)
     total, done, brightest = float(q.sum()), 0.0, 0.0
-    # patches probed at ``qb`` points, in blocks of about PROBE_BLOCK x REFINE_PROBES points,
-    # each with its own random stream, settings.threads blocks at a time
-    blocks = []
-    for qb in np.unique(q):
-        rows = np.flatnonzero(q == qb)
-        step = max(PROBE_BLOCK * REFINE_PROBES // int(qb), 1)
-        blocks += [(int(qb), rows[b0 : b0 + step]) for b0 in range(0, len(rows), step)]
+    # Two passes: first the patches the emitters may light most (their bound within
+    # EMITTER_FIRST of the largest), then the rest, where a patch whose emitter light is
+    # bounded by less than EMITTER_NEGLIGIBLE of the brightest probe so far takes it
+    # unshadowed (no rays: its shadows move the spread by less than half the split's 1 %)
+    bound = _emitter_bound(patches, cand)
+    finite = bound[np.isfinite(bound)]
+    top = float(finite.max(initial=0.0))
+    first = ~(bound < EMITTER_FIRST * top) if np.isfinite(bound).all() else ~np.isfinite(bound)
+    unshadowed = np.zeros(m, dtype=bool)
+
+    def blocks_of(rows_all):
+        # patches probed at ``qb`` points, in blocks of about PROBE_BLOCK x REFINE_PROBES
+        # points, each with its own random stream, settings.threads blocks at a time
+        out = []
+        for qb in np.unique(q[rows_all]):
+            rows = rows_all[q[rows_all] == qb]
+            step = max(PROBE_BLOCK * REFINE_PROBES // int(qb), 1)
+            out += [(int(qb), rows[b0 : b0 + step]) for b0 in range(0, len(rows), step)]
+        return out
 
     def probe(job):
         (qb, sel), block_rng = job
         return sel, qb, _probe_light(patches, cand[sel], lights, world, tracer, offset, diag,
-                                     settings, block_rng, q=qb, triangles=triangles)
+                                     settings, block_rng, q=qb, triangles=triangles,
+                                     unshadowed=unshadowed[sel])
 
-    jobs = zip(blocks, block_rngs(rng, len(blocks)), strict=True)
-    for sel, qb, lum in ordered_map(probe, jobs, settings.threads):
-        spread[sel] = lum.max(axis=1) - lum.min(axis=1)
-        grid_lo[sel], grid_hi[sel] = lum.min(axis=1), lum.max(axis=1)
-        mean[sel] = lum.mean(axis=1)
-        brightest = max(brightest, float(lum.max(initial=0.0)))
-        done += len(sel) * float(qb)
-        if check is not None:
-            check(done / total)
+    for phase_rows in (np.flatnonzero(first), np.flatnonzero(~first)):
+        if not len(phase_rows):
+            continue
+        if brightest > 0:
+            unshadowed[phase_rows] = bound[phase_rows] < EMITTER_NEGLIGIBLE * brightest
+        blocks = blocks_of(phase_rows)
+        jobs = zip(blocks, block_rngs(rng, len(blocks)), strict=True)
+        for sel, qb, lum in ordered_map(probe, jobs, settings.threads):
+            spread[sel] = lum.max(axis=1) - lum.min(axis=1)
+            grid_lo[sel], grid_hi[sel] = lum.min(axis=1), lum.max(axis=1)
+            mean[sel] = lum.mean(axis=1)
+            brightest = max(brightest, float(lum.max(initial=0.0)))
+            done += len(sel) * float(qb)
+            if check is not None:
+                check(done / total)
     if looks is not None and len(looks[1]):
         pts, owner = looks[0], looks[1]
         row = np.full(m_all, -1, dtype=np.int64)

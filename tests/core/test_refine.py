@@ -215,3 +215,52 @@ def test_a_patch_without_visible_points_sees_no_sky():
     up = np.array([[0, 0, 1.0]] * 2)
     share = _open_share(pts, up, np.array([0, 2]), 3, make_tracer(tris), 1e-6, 64)
     assert share[0] < 0.5 and share[2] == 1.0 and share[1] == 0.0
+
+
+def test_the_emitter_bound_holds_and_far_probes_cast_no_rays_at_the_emitters():
+    # a 1 m emitting square over a floor 400 m long, a plate casting a shadow next to the
+    # square: the bound is above the emitter's exact unoccluded light everywhere, and the
+    # probes of patches whose bound is under EMITTER_NEGLIGIBLE of the brightest cast no
+    # ray at the emitter (the split patches are those across the shadow near it)
+    from radiosity_baker.core import bake as core_bake
+    from radiosity_baker.core.gather import gather_irradiance
+
+    floor = np.concatenate([quad_grid([-200 + 8 * i, -2, 0], [8, 0, 0], [0, 4, 0], 1)
+                            for i in range(50)])
+    lamp = quad_grid([-0.5, -0.5, 2.0], [1, 0, 0], [0, 1, 0], 1)[:, ::-1]  # faces down
+    plate = quad_grid([0.6, -1, 1.0], [1, 0, 0], [0, 2, 0], 1)[:, ::-1]
+    tris = np.concatenate([floor, lamp, plate])
+    emission = np.zeros((len(tris), 3))
+    emission[len(floor):len(floor) + 2] = 5.0
+    p = make_patches(tris, np.full((len(tris), 3), 0.5), emission, 0.5)
+    cand = np.flatnonzero(p.tri < len(floor))
+    bound = core_bake._emitter_bound(p, cand)
+    em = np.flatnonzero((p.emission > 0).any(axis=1))
+    pts = p.corners[cand].reshape(-1, 3) * 0.999 + p.centroid[cand].repeat(3, 0) * 0.001
+    exact, _ = gather_irradiance(pts, np.tile([0.0, 0, 1], (len(pts), 1)), p.corners[em],
+                                 np.pi * p.emission[em].sum(axis=1, keepdims=True), None,
+                                 1e-6, 8, np.random.default_rng(0), near=None)
+    assert (exact[:, 0].reshape(-1, 3).max(axis=1) <= bound * (1 + 1e-9)).all()
+    assert np.isfinite(bound).sum() > 0.9 * len(cand)
+    # probes: the far ones cast no ray at the emitters
+    calls = []
+    real = core_bake.gather_irradiance
+
+    def spy(points, normals, corners, W, tracer, *a, **k):
+        calls.append((len(points), tracer is not None))
+        return real(points, normals, corners, W, tracer, *a, **k)
+
+    tracer = make_tracer(tris)
+    core_bake.gather_irradiance = spy
+    try:
+        split = _varying_patches(p, Lights.empty(),
+                                 np.zeros(3), tracer, 1e-6, 400.0, preset("default"),
+                                 np.random.default_rng(0), candidates=p.tri < len(floor))
+    finally:
+        core_bake.gather_irradiance = real
+    free = sum(n for n, traced in calls if not traced)
+    traced = sum(n for n, traced in calls if traced)
+    # measured: 146,304 probe points unshadowed, 26,496 traced; 79 patches split
+    assert free > 0.5 * (free + traced)  # most of the 400 m floor is far from the lamp
+    xs = p.corners[split][:, :, 0]
+    assert split.any() and (np.abs(xs).min(axis=1) < 8).all()

@@ -10,19 +10,7 @@ from scipy.spatial import cKDTree
 from .formfactor import point_triangle_factor
 from .parallel import single_blas
 from .patches import THREE_POINT_RULE
-
-#: A chunk of points takes a source triangle whole (one source for its patches) beyond this
-#: many of its sizes (longest edge) from the chunk: the far zone of
-#: :func:`_unoccluded_factors`, where a patch's factor is the centroid kernel too, so the
-#: whole triangle's factor is as accurate as a patch's at the same relative distance.
-CUT_FAR = 6.0
-#: Points per chunk where whole triangles may stand in (compact runs of a spatial order: the
-#: smaller, the more triangles each chunk takes whole; measured on the 100-panel hall, mean
-#: sources per point 614 / 749 / 960 of 1,912 for 256 / 1,024 / 4,096 points).
-CUT_CHUNK = 1024
-#: Fewer sources than this are gathered without whole triangles (the smaller chunks' own
-#: cost outweighs the far-field work saved: measured on the 4-panel hall, 76 sources).
-CUT_MIN_SOURCES = 256
+from .source_cut import CUT_CHUNK, CUT_MIN_SOURCES, cut_columns, source_cut, spatial_order
 
 
 def point_in_triangles(corners: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -274,12 +262,12 @@ def gather_irradiance(
     W_src = src_radiosity[keep]
     cut = None
     if parents is not None and record is None and len(keep) >= CUT_MIN_SOURCES:
-        cut = _source_cut(np.asarray(parents[0])[keep], parents[1], corners, W_src)
+        cut = source_cut(np.asarray(parents[0])[keep], parents[1], corners, W_src)
     order = None
     if cut is not None:
         corners, W_src = cut["corners"], cut["W"]
         # (a chunk's cut depends on how far it reaches: chunks of nearby points)
-        order = _spatial_order(points)
+        order = spatial_order(points)
         points, normals = points[order], normals[order]
         if phase is not None:
             phase = (np.asarray(phase[0])[order], phase[1])
@@ -319,7 +307,7 @@ def gather_irradiance(
         cluster: its proven-clear sources) share a row, and with it every per-source array
         of the chunk: the sampling tables, the unoccluded and proven-clear sums."""
         sl = slice(start, min(s, start + per_chunk))
-        cols = None if cut is None else _cut_columns(cut, points[sl])
+        cols = None if cut is None else cut_columns(cut, points[sl])
         src_c = src if cols is None else tuple(a[cols] for a in src)
         if shared is None:
             return _unoccluded_factors(points[sl], normals[sl], src_c, near, origin), None, cols
@@ -390,73 +378,6 @@ def gather_irradiance(
         out[order] = H
         H = out
     return H, stats
-
-
-def _source_cut(parent: np.ndarray, triangles: np.ndarray, corners: np.ndarray,
-                W: np.ndarray) -> dict | None:
-    """The sources extended by the whole triangles that may stand for their patches, or None
-    when no triangle can: the triangles with more than one patch, all of one radiosity,
-    whose patches cover them (areas within 1e-6), appended after the patches.
-
-    Returns ``{"corners", "W"}`` (the extended sources), ``e`` (the patches), ``leaf_parent``
-    (e,) the appended triangle of each patch (-1: none), and per appended triangle its
-    ``centre``, ``radius`` (farthest corner) and ``size`` (longest edge)."""
-    e = len(corners)
-    tri, inv, count = np.unique(parent, return_inverse=True, return_counts=True)
-    inv = inv.ravel()
-    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    leaf_area = 0.5 * np.linalg.norm(cross, axis=1)
-    tc = np.asarray(triangles, dtype=np.float64)[tri]
-    t_area = 0.5 * np.linalg.norm(np.cross(tc[:, 1] - tc[:, 0], tc[:, 2] - tc[:, 0]), axis=1)
-    covered = np.abs(np.bincount(inv, weights=leaf_area, minlength=len(tri)) - t_area) \
-        <= 1e-6 * t_area
-    first = np.zeros(len(tri), dtype=np.int64)
-    first[inv[::-1]] = np.arange(e)[::-1]
-    uniform = np.ones(len(tri), dtype=bool)
-    np.logical_and.at(uniform, inv, (W == W[first[inv]]).all(axis=1))
-    ok = (count > 1) & covered & uniform
-    if not ok.any():
-        return None
-    new = np.full(len(tri), -1, dtype=np.int64)
-    new[ok] = np.arange(int(ok.sum()))
-    whole = tc[ok]
-    centre = whole.mean(axis=1)
-    return {
-        "corners": np.concatenate([corners, whole]),
-        "W": np.concatenate([W, W[first[ok]]]),
-        "e": e,
-        "leaf_parent": new[inv],
-        "centre": centre,
-        "radius": np.linalg.norm(whole - centre[:, None, :], axis=2).max(axis=1),
-        "size": np.linalg.norm(whole - np.roll(whole, 1, axis=1), axis=2).max(axis=1),
-    }
-
-
-def _cut_columns(cut: dict, points: np.ndarray) -> np.ndarray:
-    """The sources (columns of the extended set) a chunk of ``points`` takes: each whole
-    triangle farther than ``CUT_FAR`` of its sizes from the chunk's bounding sphere, and the
-    patches of every other one."""
-    m = points.mean(axis=0)
-    r = float(np.sqrt(((points - m) ** 2).sum(axis=1).max(initial=0.0)))
-    far = np.linalg.norm(cut["centre"] - m, axis=1) - r - cut["radius"] > CUT_FAR * cut["size"]
-    if not far.any():
-        return np.arange(cut["e"])
-    lp = cut["leaf_parent"]
-    leaves = np.flatnonzero((lp < 0) | ~far[np.maximum(lp, 0)])
-    return np.concatenate([leaves, cut["e"] + np.flatnonzero(far)])
-
-
-def _spatial_order(points: np.ndarray) -> np.ndarray:
-    """A permutation of ``points`` along a Morton (Z-order) curve of 10 bits per axis over
-    their bounding box: consecutive runs are compact."""
-    lo = points.min(axis=0)
-    span = max(float(np.ptp(points, axis=0).max()), 1e-300)
-    q = np.clip((points - lo) / span * 1023.0, 0, 1023).astype(np.int64)
-    code = np.zeros(len(points), dtype=np.int64)
-    for b in range(10):
-        for a in range(3):
-            code |= ((q[:, a] >> b) & 1) << (3 * b + a)
-    return np.argsort(code, kind="stable")
 
 
 def far_from_sources(points: np.ndarray, reach: np.ndarray, corners: np.ndarray,

@@ -116,7 +116,7 @@ def _split4(T):
 def test_far_triangles_stand_for_their_patches_within_the_far_field_error():
     # 100 panels split into patches; far from a chunk of floor points, a whole panel
     # triangle is one source: the factors are the far zone's (centroid kernel) either way
-    from radiosity_baker.core.gather import CUT_MIN_SOURCES, _cut_columns, _source_cut
+    from radiosity_baker.core.source_cut import CUT_MIN_SOURCES, cut_columns, source_cut
 
     tris, em, pts, nrm, E, W = _setup(10, n=60)
     leaves, parent = _split4(E)
@@ -136,9 +136,9 @@ def test_far_triangles_stand_for_their_patches_within_the_far_field_error():
     assert np.abs(H[lit] / exact[lit] - 1).max() < 0.01
     # the cut is in use: a chunk in one corner of the floor takes most panels whole
     # (measured: 164 of the 200 triangles whole, 308 sources of 800 patches)
-    cut = _source_cut(parent, E, leaves, Wl)
+    cut = source_cut(parent, E, leaves, Wl)
     corner = pts[(pts[:, 0] < 3) & (pts[:, 1] < 3)]
-    cols = _cut_columns(cut, corner)
+    cols = cut_columns(cut, corner)
     whole = int((cols >= len(leaves)).sum())
     assert whole > 0.5 * len(E) and len(cols) < 0.5 * len(leaves)
 

@@ -80,11 +80,12 @@ class RayGatherer:
         s, c = len(points), src.shape[1]
         H, open_ = np.zeros((s, c)), np.zeros(s)
         per = max(1, RAY_CHUNK // max(rays, 1))
+        # a zero row last: a ray that meets no patch (-1) reads it
+        src0 = np.concatenate([src, np.zeros((1, c))])
 
         def chunk(a):
             patch, miss = self.hits(points[a : a + per], normals[a : a + per], offset, rays)
-            value = np.where((patch >= 0)[..., None], src[np.maximum(patch, 0)], 0.0)
-            H[a : a + per] = value.mean(axis=1)
+            H[a : a + per] = src0[patch].mean(axis=1)
             open_[a : a + per] = miss.mean(axis=1)
             return a
 

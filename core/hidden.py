@@ -81,18 +81,11 @@ def _back_hits(tracer, tri: np.ndarray, d: np.ndarray) -> np.ndarray:
     """(r,) bool: rays that hit the back of a one-sided triangle (``tri`` -1 for a miss)."""
     hit = tri >= 0
     facing = np.zeros(len(tri))
-    facing[hit] = np.einsum("ij,ij->i", _hit_normals(tracer.triangles, tri[hit]), d[hit])
+    facing[hit] = np.einsum("ij,ij->i", tracer.face_normals[tri[hit]], d[hit])
     back = hit & (facing > 0)
     if tracer.two_sided is not None and back.any():
         back[back] = ~tracer.two_sided[tri[back]]
     return back
-
-
-def _hit_normals(tris: np.ndarray, hit: np.ndarray) -> np.ndarray:
-    """Unnormalised normals of the hit triangles only (a scene's million triangles would
-    cost more than the rays)."""
-    t = tris[hit]
-    return np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
 
 
 def hidden_samples(

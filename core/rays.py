@@ -34,8 +34,18 @@ class Tracer:
         self.triangles = np.ascontiguousarray(triangles, dtype=np.float64).reshape(-1, 3, 3)
         self.rays_cast = 0
         self.two_sided = None
+        self._face_normals = None
         # (callers may trace from several threads at once: the count stays exact)
         self._count_lock = threading.Lock()
+
+    @property
+    def face_normals(self) -> np.ndarray:
+        """(n, 3) unnormalised front normals (the edges' cross product), made on first use and
+        kept: the hidden tests read them for every ray that hits."""
+        if self._face_normals is None:
+            t = self.triangles
+            self._face_normals = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        return self._face_normals
 
     def _count(self, n: int) -> None:
         with self._count_lock:

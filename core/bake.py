@@ -464,13 +464,13 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
     grid_lo, grid_hi = np.zeros(m), np.zeros(m)
     total, done, brightest = float(q.sum()), 0.0, 0.0
     # Two passes: first the patches the emitters may light most (their bound within
-    # EMITTER_FIRST of the largest), then the rest, where a patch whose emitter light is
+    # EMITTER_FIRST of the largest finite one, or infinite: they may touch an emitter),
+    # then the rest, where a patch whose emitter light is
     # bounded by less than EMITTER_NEGLIGIBLE of the brightest probe so far takes it
     # unshadowed (no rays: its shadows move the spread by less than half the split's 1 %)
     bound = _emitter_bound(patches, cand)
-    finite = bound[np.isfinite(bound)]
-    top = float(finite.max(initial=0.0))
-    first = ~(bound < EMITTER_FIRST * top) if np.isfinite(bound).all() else ~np.isfinite(bound)
+    top = float(bound[np.isfinite(bound)].max(initial=0.0))
+    first = bound >= EMITTER_FIRST * top
     unshadowed = np.zeros(m, dtype=bool)
 
     def blocks_of(rows_all):

@@ -15,7 +15,7 @@ from .adaptive import adaptive_evaluate, replay
 from .back_sides import back_emitter_mask, has_back_side, with_back_sides
 from .coincident import COINCIDENT_DISTANCE, coincident_samples, coplanar_pairs
 from .dilate import dilate
-from .final_gather import RayGatherer
+from .final_gather import LocalRadiance, RayGatherer
 from .formfactor import patch_factor_matrix, visibility_matrix
 from .gather import (
     far_from_sources,
@@ -1777,8 +1777,14 @@ def geometry(
             # the final gather into the solved patches, for all objects' texels in one
             # adaptive evaluation: few, large calls (a scene of a thousand small objects
             # would otherwise pay each call's fixed cost many times)
+            local = LocalRadiance(
+                total=geo.solved, albedo=_patch_albedo(scene, patches, albedo, settings.threads),
+                lights=scene.lights, tracer=tracer, far=4.0 * diag,
+                world=world if world_on else None, seed=settings.seed)
             per_object = _hier_indirect(hier_in, gatherer, src, offset, settings, report,
-                                        texel_span["hier_indirect"], world_on, world)
+                                        texel_span["hier_indirect"], world_on, world, local)
+            report.hierarchy.update(
+                {f"gather_{k}": v for k, v in gatherer.local_stats.items()})
             for oi, (exact, values, open_sky, plan) in per_object.items():
                 ob = geo.objects[oi]
                 ob.exact, ob.record, ob.open_sky, ob.plan = (exact, {"values": values},
@@ -1809,7 +1815,7 @@ def _share(check, done: int, size: int, total: int):
 
 
 def _hier_indirect(objects, gatherer, src, offset, settings, report, check, with_sky,
-                   world):
+                   world, local=None):
     """The hierarchical bake's texel gather (the final gather, :mod:`core.final_gather`) of
     every object at once.
 
@@ -1819,7 +1825,8 @@ def _hier_indirect(objects, gatherer, src, offset, settings, report, check, with
     to). Their texels are laid side by side in one texel plane (islands numbered apart) for
     one :func:`adaptive_evaluate`, so each lattice level is one call over all objects. The
     same rays give the bounce light and, with ``with_sky``, the share of the world each
-    sample sees. Returns per object ``(exact, values, open_sky, plan)`` in its own sample
+    sample sees; ``local`` (:class:`core.final_gather.LocalRadiance`): near hits read the
+    radiance at the hit. Returns per object ``(exact, values, open_sky, plan)`` in its own sample
     indices."""
     sizes = np.array([len(o[1]) for o in objects])
     start = np.concatenate([[0], np.cumsum(sizes)])
@@ -1849,7 +1856,7 @@ def _hier_indirect(objects, gatherer, src, offset, settings, report, check, with
 
         cast0 = gatherer.rays_cast
         H, open_ = gatherer.gather(pts[idx], nrm[idx], src, offset, settings.sky_rays,
-                                   check=gather_check)
+                                   check=gather_check, local=local)
         sky = open_ if with_sky else None
         report.hierarchy["gather_points"] = report.hierarchy.get("gather_points", 0) + len(idx)
         report.rays["indirect"] += gatherer.rays_cast - cast0

@@ -21,20 +21,63 @@ Measured on truck_town's captured lattice texels (11,760 points, against the sam
 with 4,096 rays): 256 rays 0.74 % RMS of each texel's whole light, 1.9 % with 64; the
 cluster cut with 64 shadow rays (:class:`core.hierarchy.CutGatherer`) 5.1 %, in 12x the
 time.
+
+A patch's radiosity is its mean: where a ray meets a patch closer than the patch's own size
+(:data:`NEAR_HIT`), the texel sees a small part of it whose light may differ from the mean
+(a sun shadow across a floor patch next to the wall the texel is on, the darker corner of a
+wall patch). And where a ray meets the back of a face that has no back-side patch (one the
+bake left out), the patch solution has nothing for it. Those hits read the radiance at the
+hit point instead (:class:`LocalRadiance`): the Blender lights' irradiance there by shadow
+rays, plus a gather of :data:`LOCAL_RAYS` stratified rays into the solved patches, times
+the hit patch's albedo: one bounce of path tracing, whose noise averages out over the many
+near hits of a texel. Measured on zdm2_sun (a game level; Cycles 2 x 256 samples on the same
+UVs): 3.59 % -> 2.85 %; 25 % of its 38M gather rays met a patch nearer than its size and
+0.8 % a back without a patch, and the gather took 1.4x its time before. The rays that met
+a back without a patch alone: 3.31 %; the near hits with the lights' part alone read at
+the hit (the patch's mean light replaced): 3.04 %.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .hidden import hemisphere_directions
+from .lights import light_irradiance
 from .parallel import ordered_map
 from .rays import make_tracer, surface_origins
+from .types import Lights
 
-__all__ = ["RayGatherer"]
+__all__ = ["LocalRadiance", "RayGatherer"]
 
 # rays traced at a time (directions, hits and looked-up radiosities: about 100 bytes a ray)
 RAY_CHUNK = 1 << 20
+# a hit nearer than this many of its patch's sizes (the square root of its area) reads the
+# radiance at the hit point, not the patch's mean (zdm2_sun against Cycles: 0.5 2.91 %,
+# 1 2.87 %, 2 2.86 % at 1.2x the time of 1)
+NEAR_HIT = 1.0
+# the gather rays at such a hit (zdm2_sun: 2 2.88 %, 4 2.87 %, 16 2.87 % at 1.7x the time)
+# and the shadow rays to each soft light (1 and 4: 2.86 and 2.87 %)
+LOCAL_RAYS = 1
+LOCAL_LIGHT_RAYS = 1
+
+
+@dataclass
+class LocalRadiance:
+    """What the final gather needs to read the radiance at a hit point (see the module
+    docstring): the solved radiosity ``total`` ``(m, c)`` (emission included: a near hit's
+    own gather sees the emitters), each patch's albedo ``(m, c)``, the Blender ``lights``
+    with a ``tracer`` over the occluders and a distance ``far`` beyond the scene (sun shadow
+    rays), and the world colour ``(c,)`` (None: no world light)."""
+
+    total: np.ndarray
+    albedo: np.ndarray
+    lights: Lights
+    tracer: object
+    far: float
+    world: np.ndarray | None = None
+    seed: int = 0
 
 
 class RayGatherer:
@@ -64,16 +107,23 @@ class RayGatherer:
         self.front = make_tracer(fc, backend=backend, threads=threads)
         self.backs = (make_tracer(corners[self.back_ids], backend=backend, threads=threads)
                       if len(self.back_ids) else None)
+        # each patch's size (the square root of its area), for the near hits
+        area = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0],
+                                       corners[:, 2] - corners[:, 0]), axis=1) / 2
+        self.size = np.sqrt(area)
+        self.local_stats = {"near": 0, "open_back": 0}
 
     @property
     def rays_cast(self) -> int:
         return self.front.rays_cast + (self.backs.rays_cast if self.backs is not None else 0)
 
-    def gather(self, points, normals, src, offset: float, rays: int, check=None):
+    def gather(self, points, normals, src, offset: float, rays: int, check=None,
+               local: LocalRadiance | None = None):
         """``(H, open)``: the irradiance ``(s, c)`` the patches' radiosity ``src`` ``(m, c)``
         sends the points and the share of each point's cosine-weighted hemisphere that sees
         nothing ``(s,)`` (the world, for the caller's sky). ``check(fraction)`` is called
-        after every chunk (progress; it may raise)."""
+        after every chunk (progress; it may raise). With ``local``, near hits and backs
+        without a patch read the radiance at the hit (:meth:`local_radiance`)."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
         src = np.maximum(np.asarray(src, dtype=np.float64), 0.0)
@@ -84,8 +134,18 @@ class RayGatherer:
         src0 = np.concatenate([src, np.zeros((1, c))])
 
         def chunk(a):
-            patch, miss = self.hits(points[a : a + per], normals[a : a + per], offset, rays)
-            H[a : a + per] = src0[patch].mean(axis=1)
+            if local is None:
+                patch, miss = self.hits(points[a : a + per], normals[a : a + per], offset,
+                                        rays)
+                H[a : a + per] = src0[patch].mean(axis=1)
+            else:
+                patch, miss, o, d, t, face = self._trace(points[a : a + per],
+                                                         normals[a : a + per], offset, rays)
+                value = src0[patch]
+                self.local_radiance(value, patch, miss, o, d, t, face, offset, local,
+                                    np.random.default_rng((local.seed, a)))
+                H[a : a + per] = value.reshape(-1, rays, c).mean(axis=1)
+                miss = miss.reshape(-1, rays)
             open_[a : a + per] = miss.mean(axis=1)
             return a
 
@@ -94,6 +154,52 @@ class RayGatherer:
             if check is not None:
                 check(min(1.0, (a + per) / max(s, 1)))
         return H, open_
+
+    def local_radiance(self, value, patch, miss, o, d, t, face, offset: float,
+                       local: LocalRadiance, rng: np.random.Generator) -> None:
+        """Replace, in ``value`` ``(n, c)`` (the looked-up radiosity of ``n`` rays, from
+        :meth:`_trace`), that of the rays meeting a patch nearer than :data:`NEAR_HIT` of its
+        size or the back of a face without a back-side patch by the radiosity at the hit:
+        the albedo of the patch met (the front's, at a back) times the irradiance there from
+        the lights (:data:`LOCAL_LIGHT_RAYS` shadow rays a soft light) and from the patches'
+        ``total`` radiosity and the world (:data:`LOCAL_RAYS` stratified rays)."""
+        met = ~miss
+        open_back = met & (patch < 0)
+        near = np.zeros(len(patch), dtype=bool)
+        own = np.flatnonzero(patch >= 0)
+        near[own] = t[own] < NEAR_HIT * self.size[patch[own]]
+        sel = np.flatnonzero(near | open_back)
+        self.local_stats["near"] += int(near.sum())
+        self.local_stats["open_back"] += int(open_back.sum())
+        if not len(sel):
+            return
+        y = o[sel] + t[sel, None] * d[sel]
+        fn = self.front_normals[face[sel]]
+        fn = fn / np.linalg.norm(fn, axis=1, keepdims=True)
+        # the side the ray meets
+        ny = np.where((np.einsum("ij,ij->i", fn, d[sel]) < 0)[:, None], fn, -fn)
+        which = np.where(patch[sel] >= 0, patch[sel], self.front_ids[face[sel]])
+        c = value.shape[1]
+        E = np.zeros((len(sel), c))
+        if local.lights is not None and len(local.lights):
+            E += light_irradiance(y, ny, local.lights, local.tracer, offset, local.far,
+                                  LOCAL_LIGHT_RAYS, rng)[0][:, :c]
+        p2, m2 = self.hits(y, ny, offset, LOCAL_RAYS, rng)
+        total0 = np.concatenate([np.maximum(local.total, 0.0), np.zeros((1, c))])
+        E += total0[p2].mean(axis=1)
+        if local.world is not None:
+            E += np.pi * local.world[None, :c] * m2.mean(axis=1)[:, None]
+        value[sel] = local.albedo[which] * E
+
+    def _trace(self, points, normals, offset: float, rays: int, rng=None):
+        """The stratified rays of :meth:`hits` and what they meet, flat ``(s rays,)``:
+        ``(patch, miss, origins, directions, t, face)`` (``face``: the front triangle met,
+        -1 for a miss)."""
+        d = hemisphere_directions(normals, rays, rng).reshape(-1, 3)
+        o = surface_origins(points, normals, d, offset)
+        hit, t = self.front.intersect(o, d)
+        patch, miss = self._patches_met(o, d, hit)
+        return patch, miss, o, d, t, hit
 
     def hits(self, points, normals, offset: float, rays: int, rng=None):
         """``(patch, miss)``, both ``(s, rays)``: the patch each stratified ray meets (-1 for
@@ -104,6 +210,11 @@ class RayGatherer:
         d = hemisphere_directions(normals, rays, rng).reshape(-1, 3)
         o = surface_origins(points, normals, d, offset)
         hit, _ = self.front.intersect(o, d)
+        patch, miss = self._patches_met(o, d, hit)
+        return patch.reshape(n, rays), miss.reshape(n, rays)
+
+    def _patches_met(self, o, d, hit):
+        """The patch each ray meets (see :meth:`hits`), flat, and whether it met nothing."""
         miss = hit < 0
         patch = np.full(len(o), -1, dtype=np.int64)
         h = np.flatnonzero(~miss)
@@ -116,4 +227,4 @@ class RayGatherer:
             bh, _ = self.backs.intersect(o[behind], d[behind])
             ok = bh >= 0
             patch[behind[ok]] = self.back_ids[bh[ok]]
-        return patch.reshape(n, rays), miss.reshape(n, rays)
+        return patch, miss

@@ -85,3 +85,102 @@ def test_inside_a_uniform_closed_room_the_gather_is_the_walls_radiosity():
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     H, open_ = g.gather(p, n, src, 1e-6, 256)
     assert np.allclose(H, 0.7, rtol=1e-12) and np.all(open_ == 0)
+
+
+def _sun_from_below(strength):
+    """A sun shining straight up (it lights faces that face down)."""
+    from radiosity_baker.core import Lights
+    from radiosity_baker.core.types import SQUARE, SUN
+
+    return Lights(
+        kind=np.array([SUN]), position=np.zeros((1, 3)), direction=np.array([[0.0, 0.0, 1.0]]),
+        axis_u=np.array([[1.0, 0, 0]]), axis_v=np.array([[0, 1.0, 0]]),
+        color=np.full((1, 3), float(strength)), radius=np.array([0.0]),
+        spot_size=np.array([0.5]), spot_blend=np.array([0.0]), shape=np.array([SQUARE]),
+        size=np.ones((1, 2)), cast_shadow=np.array([True]), name=["Sun"])
+
+
+def _half_shadowed_ceiling(h=0.5, half=10.0, facing_down=True):
+    """One patch pair (two triangles) of a ceiling 2 half x 2 half at height h, lit from
+    below by a sun that a blocker (only in the shadow tracer) shades where x < 0."""
+    from radiosity_baker.core.rays import make_tracer
+
+    ceiling = quad_grid([-half, -half, h], [0, 2 * half, 0], [2 * half, 0, 0], 1)  # faces down
+    if not facing_down:
+        ceiling = ceiling[:, ::-1].copy()
+    blocker = quad_grid([-half, -half, h / 2], [0, 2 * half, 0], [half, 0, 0], 1)
+    shadows = make_tracer(np.concatenate([ceiling, blocker]))
+    return ceiling, shadows
+
+
+def test_a_near_hit_reads_the_light_at_the_hit_not_the_patch_mean():
+    # a floor point under a ceiling far larger than its height: the ceiling is one patch,
+    # lit (from below) on its x > 0 half only. Its mean radiosity rho S / 2 seen over the
+    # whole view gives rho S F / 2 (F the view factor), and so does reading the light at
+    # each hit: the halves are seen equally from x = 0. From x = 0.4 the lit half fills
+    # more of the view (the factor of a half-plane at distance a: 1/2 + a / (2 sqrt(a^2 +
+    # h^2))), which only the hits' own light shows.
+    from radiosity_baker.core.final_gather import NEAR_HIT, LocalRadiance
+
+    h, S, rho = 0.5, 2.0, 0.5
+    ceiling, shadows = _half_shadowed_ceiling(h)
+    g = RayGatherer(ceiling, np.zeros(len(ceiling), bool), np.zeros(len(ceiling), bool))
+    assert h < NEAR_HIT * g.size.min()
+    mean = np.full((len(ceiling), 3), rho * S / 2)
+    local = LocalRadiance(total=mean, albedo=np.full((len(ceiling), 3), rho),
+                          lights=_sun_from_below(S), tracer=shadows, far=100.0)
+    p = np.array([[0.0, 0.0, 0.0], [0.4, 0.0, 0.0]])
+    n = np.tile([0.0, 0.0, 1.0], (2, 1))
+    H0, open0 = g.gather(p, n, mean, 1e-6, 4096)
+    H, open_ = g.gather(p, n, mean, 1e-6, 4096, local=local)
+    assert np.array_equal(open_, open0)
+    seen = 1 - open_
+    # the secondary rays from the ceiling look down and meet nothing (no world): the light
+    # at a hit is the sun's alone
+    lit = 0.5 + 0.4 / (2 * np.sqrt(0.4**2 + h**2))
+    assert abs(H0[1, 0] / (rho * S / 2 * seen[1]) - 1) < 1e-9
+    assert abs(H[0, 0] / (rho * S * 0.5 * seen[0]) - 1) < 0.02
+    assert abs(H[1, 0] / (rho * S * lit) - 1) < 0.02
+    assert H[1, 0] > 1.5 * H0[1, 0]
+    # (all but the grazing hits beyond the patch's size were read at the hit, in both calls)
+    hits = 4096 * seen.sum()
+    assert 0.99 * hits <= g.local_stats["near"] <= hits
+
+
+def test_a_back_without_a_patch_reads_the_light_on_that_side():
+    # the ceiling faces up (away from the point) and has no back-side patch: before, its
+    # back sent nothing; read at the hit, it sends what the sun puts on the side the point
+    # sees (lit where x > 0)
+    from radiosity_baker.core.final_gather import LocalRadiance
+
+    h, S, rho = 0.5, 2.0, 0.5
+    ceiling, shadows = _half_shadowed_ceiling(h, facing_down=False)
+    g = RayGatherer(ceiling, np.zeros(len(ceiling), bool), np.zeros(len(ceiling), bool))
+    zero = np.zeros((len(ceiling), 3))
+    local = LocalRadiance(total=zero, albedo=np.full((len(ceiling), 3), rho),
+                          lights=_sun_from_below(S), tracer=shadows, far=100.0)
+    p, n = np.array([[0.4, 0.0, 0.0]]), np.array([[0.0, 0.0, 1.0]])
+    H0, _ = g.gather(p, n, zero, 1e-6, 4096)
+    H, _ = g.gather(p, n, zero, 1e-6, 4096, local=local)
+    lit = 0.5 + 0.4 / (2 * np.sqrt(0.4**2 + h**2))
+    assert H0[0, 0] == 0.0
+    assert abs(H[0, 0] / (rho * S * lit) - 1) < 0.02
+    assert g.local_stats["open_back"] > 0
+
+
+def test_far_hits_read_the_patch_mean():
+    # a ceiling of small patches high above: no hit is nearer than its patch's size, so
+    # reading locally changes nothing
+    from radiosity_baker.core.final_gather import LocalRadiance
+
+    ceiling = quad_grid([-40, -40, 20.0], [0, 80, 0], [80, 0, 0], 64)  # faces down
+    g = RayGatherer(ceiling, np.zeros(len(ceiling), bool), np.zeros(len(ceiling), bool))
+    rng = np.random.default_rng(5)
+    src = rng.random((len(ceiling), 3))
+    local = LocalRadiance(total=src, albedo=np.full((len(ceiling), 3), 0.5),
+                          lights=_sun_from_below(1.0), tracer=g.front, far=200.0)
+    p, n = np.zeros((3, 3)), np.tile([0.0, 0.0, 1.0], (3, 1))
+    H0, o0 = g.gather(p, n, src, 1e-6, 1024)
+    H, o1 = g.gather(p, n, src, 1e-6, 1024, local=local)
+    assert np.array_equal(H, H0) and np.array_equal(o0, o1)
+    assert g.local_stats == {"near": 0, "open_back": 0}

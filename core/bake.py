@@ -1778,9 +1778,11 @@ def geometry(
             # adaptive evaluation: few, large calls (a scene of a thousand small objects
             # would otherwise pay each call's fixed cost many times)
             local = LocalRadiance(
-                total=geo.solved, albedo=_patch_albedo(scene, patches, albedo, settings.threads),
+                radiosity=geo.solved if geo.emitter_light is None else src,
+                albedo=_patch_albedo(scene, patches, albedo, settings.threads),
                 lights=scene.lights, tracer=tracer, far=4.0 * diag,
-                world=world if world_on else None, seed=settings.seed)
+                world=world if world_on else None, emitter_light=geo.emitter_light,
+                seed=settings.seed)
             per_object = _hier_indirect(hier_in, gatherer, src, offset, settings, report,
                                         texel_span["hier_indirect"], world_on, world, local)
             report.hierarchy.update(

@@ -66,17 +66,23 @@ LOCAL_LIGHT_RAYS = 1
 @dataclass
 class LocalRadiance:
     """What the final gather needs to read the radiance at a hit point (see the module
-    docstring): the solved radiosity ``total`` ``(m, c)`` (emission included: a near hit's
-    own gather sees the emitters), each patch's albedo ``(m, c)``, the Blender ``lights``
-    with a ``tracer`` over the occluders and a distance ``far`` beyond the scene (sun shadow
-    rays), and the world colour ``(c,)`` (None: no world light)."""
+    docstring): the solved radiosity ``radiosity`` ``(m, c)`` that a hit's own gather
+    rays read, each patch's albedo ``(m, c)``, the Blender ``lights`` with a ``tracer``
+    over the occluders and a distance ``far`` beyond the scene (sun shadow rays), the world
+    colour ``(c,)`` (None: no world light) and ``emitter_light`` ``(m, c)``, the emitting
+    faces' irradiance on each patch (its mean). With ``emitter_light`` the radiosity is the
+    reflected light alone and the emitters' part of a hit's light is its patch's mean: one
+    gather ray a hit would see a small emitter seldom and brightly (truck_town_emissive
+    2.72 % -> 3.37 % against Cycles when it did); None: ``radiosity`` includes the
+    emission."""
 
-    total: np.ndarray
+    radiosity: np.ndarray
     albedo: np.ndarray
     lights: Lights
     tracer: object
     far: float
     world: np.ndarray | None = None
+    emitter_light: np.ndarray | None = None
     seed: int = 0
 
 
@@ -161,8 +167,9 @@ class RayGatherer:
         :meth:`_trace`), that of the rays meeting a patch nearer than :data:`NEAR_HIT` of its
         size or the back of a face without a back-side patch by the radiosity at the hit:
         the albedo of the patch met (the front's, at a back) times the irradiance there from
-        the lights (:data:`LOCAL_LIGHT_RAYS` shadow rays a soft light) and from the patches'
-        ``total`` radiosity and the world (:data:`LOCAL_RAYS` stratified rays)."""
+        the lights (:data:`LOCAL_LIGHT_RAYS` shadow rays a soft light), from the patches'
+        ``radiosity`` and the world (:data:`LOCAL_RAYS` stratified rays) and, with
+        ``emitter_light``, the patch's mean light from the emitters."""
         met = ~miss
         open_back = met & (patch < 0)
         near = np.zeros(len(patch), dtype=bool)
@@ -184,9 +191,11 @@ class RayGatherer:
         if local.lights is not None and len(local.lights):
             E += light_irradiance(y, ny, local.lights, local.tracer, offset, local.far,
                                   LOCAL_LIGHT_RAYS, rng)[0][:, :c]
+        if local.emitter_light is not None:
+            E += local.emitter_light[which][:, :c]
         p2, m2 = self.hits(y, ny, offset, LOCAL_RAYS, rng)
-        total0 = np.concatenate([np.maximum(local.total, 0.0), np.zeros((1, c))])
-        E += total0[p2].mean(axis=1)
+        read0 = np.concatenate([np.maximum(local.radiosity, 0.0), np.zeros((1, c))])
+        E += read0[p2].mean(axis=1)
         if local.world is not None:
             E += np.pi * local.world[None, :c] * m2.mean(axis=1)[:, None]
         value[sel] = local.albedo[which] * E

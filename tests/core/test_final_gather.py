@@ -127,7 +127,7 @@ def test_a_near_hit_reads_the_light_at_the_hit_not_the_patch_mean():
     g = RayGatherer(ceiling, np.zeros(len(ceiling), bool), np.zeros(len(ceiling), bool))
     assert h < NEAR_HIT * g.size.min()
     mean = np.full((len(ceiling), 3), rho * S / 2)
-    local = LocalRadiance(total=mean, albedo=np.full((len(ceiling), 3), rho),
+    local = LocalRadiance(radiosity=mean, albedo=np.full((len(ceiling), 3), rho),
                           lights=_sun_from_below(S), tracer=shadows, far=100.0)
     p = np.array([[0.0, 0.0, 0.0], [0.4, 0.0, 0.0]])
     n = np.tile([0.0, 0.0, 1.0], (2, 1))
@@ -157,7 +157,7 @@ def test_a_back_without_a_patch_reads_the_light_on_that_side():
     ceiling, shadows = _half_shadowed_ceiling(h, facing_down=False)
     g = RayGatherer(ceiling, np.zeros(len(ceiling), bool), np.zeros(len(ceiling), bool))
     zero = np.zeros((len(ceiling), 3))
-    local = LocalRadiance(total=zero, albedo=np.full((len(ceiling), 3), rho),
+    local = LocalRadiance(radiosity=zero, albedo=np.full((len(ceiling), 3), rho),
                           lights=_sun_from_below(S), tracer=shadows, far=100.0)
     p, n = np.array([[0.4, 0.0, 0.0]]), np.array([[0.0, 0.0, 1.0]])
     H0, _ = g.gather(p, n, zero, 1e-6, 4096)
@@ -177,7 +177,7 @@ def test_far_hits_read_the_patch_mean():
     g = RayGatherer(ceiling, np.zeros(len(ceiling), bool), np.zeros(len(ceiling), bool))
     rng = np.random.default_rng(5)
     src = rng.random((len(ceiling), 3))
-    local = LocalRadiance(total=src, albedo=np.full((len(ceiling), 3), 0.5),
+    local = LocalRadiance(radiosity=src, albedo=np.full((len(ceiling), 3), 0.5),
                           lights=_sun_from_below(1.0), tracer=g.front, far=200.0)
     p, n = np.zeros((3, 3)), np.tile([0.0, 0.0, 1.0], (3, 1))
     H0, o0 = g.gather(p, n, src, 1e-6, 1024)

@@ -64,8 +64,9 @@ TEXEL_STAGE_SECONDS = {"raster": 2.5e-6, "hidden": 5.0e-6, "terms": 1.5e-6, "fin
 # the final gather per texel it gathers exactly, and that share of the covered texels: a
 # floor, plus what small charts add (per covered texel per baked triangle; few texels per
 # triangle leave the adaptive evaluation few texels to interpolate): truck_town 17 covered
-# texels per triangle and 30-45 % exact, zdm2 3.0 and 71 %; 4.6e-5 to 6.5e-5 s each
-GATHER_EXACT_SECONDS = 6.5e-5
+# texels per triangle and 30-45 % exact, zdm2 3.0 and 71 %; 4.6e-5 to 6.5e-5 s each, and
+# since the near hits read the light at the hit (seventeenth session) 8.5e-5 to 1.15e-4 s
+GATHER_EXACT_SECONDS = 1.0e-4
 GATHER_EXACT_FLOOR = 0.3
 GATHER_EXACT_SMALL = 1.2
 TEXEL_LIGHT_SECONDS = {"lights": 5.0e-6, "footprint_lights": 3.5e-6}

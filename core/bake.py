@@ -1777,16 +1777,21 @@ def geometry(
             # the final gather into the solved patches, for all objects' texels in one
             # adaptive evaluation: few, large calls (a scene of a thousand small objects
             # would otherwise pay each call's fixed cost many times)
-            local = LocalRadiance(
-                radiosity=geo.solved if geo.emitter_light is None else src,
+            # (where the transport carries the emission, the emitters' part of a hit's light
+            # is not apart from the rest: one gather ray a hit would then have to find the
+            # emitters, too noisy, so such hits keep their patch's mean)
+            carried = geo.emitter_light is None and bool((patches.emission > 0).any())
+            local = None if carried else LocalRadiance(
+                radiosity=src,
                 albedo=_patch_albedo(scene, patches, albedo, settings.threads),
                 lights=scene.lights, tracer=tracer, far=4.0 * diag,
                 world=world if world_on else None, emitter_light=geo.emitter_light,
                 seed=settings.seed)
             per_object = _hier_indirect(hier_in, gatherer, src, offset, settings, report,
                                         texel_span["hier_indirect"], world_on, world, local)
-            report.hierarchy.update(
-                {f"gather_{k}": v for k, v in gatherer.local_stats.items()})
+            if local is not None:
+                report.hierarchy.update(
+                    {f"gather_{k}": v for k, v in gatherer.local_stats.items()})
             for oi, (exact, values, open_sky, plan) in per_object.items():
                 ob = geo.objects[oi]
                 ob.exact, ob.record, ob.open_sky, ob.plan = (exact, {"values": values},

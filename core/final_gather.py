@@ -66,15 +66,13 @@ LOCAL_LIGHT_RAYS = 1
 @dataclass
 class LocalRadiance:
     """What the final gather needs to read the radiance at a hit point (see the module
-    docstring): the solved radiosity ``radiosity`` ``(m, c)`` that a hit's own gather
-    rays read, each patch's albedo ``(m, c)``, the Blender ``lights`` with a ``tracer``
-    over the occluders and a distance ``far`` beyond the scene (sun shadow rays), the world
-    colour ``(c,)`` (None: no world light) and ``emitter_light`` ``(m, c)``, the emitting
-    faces' irradiance on each patch (its mean). With ``emitter_light`` the radiosity is the
-    reflected light alone and the emitters' part of a hit's light is its patch's mean: one
-    gather ray a hit would see a small emitter seldom and brightly (truck_town_emissive
-    2.72 % -> 3.37 % against Cycles when it did); None: ``radiosity`` includes the
-    emission."""
+    docstring): the patches' reflected radiosity ``radiosity`` ``(m, c)`` that a hit's own
+    gather rays read, each patch's albedo ``(m, c)``, the Blender ``lights`` with a
+    ``tracer`` over the occluders and a distance ``far`` beyond the scene (sun shadow rays),
+    the world colour ``(c,)`` (None: no world light) and ``emitter_light`` ``(m, c)``, the
+    emitting faces' irradiance on each patch (its mean; None: no emitters). The emitters'
+    part of a hit's light is its patch's mean: one gather ray a hit would see a small emitter
+    seldom and brightly (truck_town_emissive 2.72 % -> 3.37 % against Cycles when it did)."""
 
     radiosity: np.ndarray
     albedo: np.ndarray

@@ -452,3 +452,29 @@ def test_texel_row_on_a_wall_foot_takes_the_side_cycles_gives_it(addon, split):
     expect = 0.0 if split else 0.5
     assert np.all(np.abs(theirs - expect) < 0.12), theirs  # Cycles, 2 x 256 samples
     assert np.all(np.abs(mine - expect) < 1.0 / 18 + 0.02), mine
+
+
+def test_a_crevice_under_a_ledge_is_dark_like_cycles(addon):
+    """A ledge (a closed slab 1 x 4 m, 0.1 m thick) 3 cm over a sunlit ground, the sun 40
+    degrees up across it: the ledge's underside sees the ground 3 cm away, in the ledge's
+    shadow but for a strip of about 4 cm at the sunward edge. The ground's patches, a
+    texel or more across, carry their sunlit means into the gap (zdm2's crevices: a strip
+    0.5-0.7 against Cycles' 0.05-0.08); the large scenes' final gather now reads the light
+    at such near hits (core.final_gather.LocalRadiance). Measured at 32 x 32, 64 spp with
+    the ray transport: 15.4 % relative RMSE before, 6.9 % after (the dense path, which small
+    scenes take, still 15.1 %: README limits)."""
+    _black_world()
+    _sun(3.0, rotation=(np.radians(50.0), 0.0, 0.0))
+    g = 4.0
+    ground = _link("Ground", _mesh("GroundMesh", [(-g, -g, 0), (g, -g, 0), (g, g, 0),
+                                                  (-g, g, 0)], [(0, 1, 2, 3)]))
+    ground.data.materials.append(_grey("GroundMat", 0.8))
+    z0, z1, hx, hy = 0.03, 0.13, 2.0, 0.5
+    v = [(-hx, -hy, z0), (hx, -hy, z0), (hx, hy, z0), (-hx, hy, z0),
+         (-hx, -hy, z1), (hx, -hy, z1), (hx, hy, z1), (-hx, hy, z1)]
+    f = [(3, 2, 1, 0), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)]
+    ledge = _link("Ledge", _mesh("LedgeMesh", v, f))
+    ledge.data.materials.append(_grey("LedgeMat", 0.8))
+    bpy.context.scene.radiosity.solver = "RAYS"  # (the large scenes' path)
+    r, ours, refs = _bake_and_compare([ledge, ground], 32, 64)
+    assert r["Ledge"]["relative_rmse"] < 0.10, r["Ledge"]

@@ -39,6 +39,7 @@ the hit (the patch's mean light replaced): 3.04 %.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,11 +55,13 @@ __all__ = ["LocalRadiance", "RayGatherer"]
 # rays traced at a time (directions, hits and looked-up radiosities: about 100 bytes a ray)
 RAY_CHUNK = 1 << 20
 # a hit nearer than this many of its patch's sizes (the square root of its area) reads the
-# radiance at the hit point, not the patch's mean (zdm2_sun against Cycles: 0.5 2.91 %,
-# 1 2.87 %, 2 2.86 % at 1.2x the time of 1)
+# radiance at the hit point, not the patch's mean (zdm2_sun against Cycles, 3.59 % without:
+# 0.5 2.91 %, 1 2.87 %, 2 2.86 % with 4 to 8 gather rays a hit; 2 took 1.2x the time of 1)
 NEAR_HIT = 1.0
-# the gather rays at such a hit (zdm2_sun: 2 2.88 %, 4 2.87 %, 16 2.87 % at 1.7x the time)
-# and the shadow rays to each soft light (1 and 4: 2.86 and 2.87 %)
+# the gather rays at such a hit (zdm2_sun: 1 2.85 %, 2 2.88 %, 4 2.87 %, 16 2.87 %: their
+# noise averages out over a texel's near hits, a quarter of its rays there; truck_town_sun
+# 1.79 % with 1 and with 4) and the shadow rays to each soft light (1 and 4: 2.86 and
+# 2.87 % with 4 gather rays)
 LOCAL_RAYS = 1
 LOCAL_LIGHT_RAYS = 1
 
@@ -116,6 +119,7 @@ class RayGatherer:
                                        corners[:, 2] - corners[:, 0]), axis=1) / 2
         self.size = np.sqrt(area)
         self.local_stats = {"near": 0, "open_back": 0}
+        self._stats_lock = threading.Lock()  # (the gather's chunks run on several threads)
 
     @property
     def rays_cast(self) -> int:
@@ -174,8 +178,9 @@ class RayGatherer:
         own = np.flatnonzero(patch >= 0)
         near[own] = t[own] < NEAR_HIT * self.size[patch[own]]
         sel = np.flatnonzero(near | open_back)
-        self.local_stats["near"] += int(near.sum())
-        self.local_stats["open_back"] += int(open_back.sum())
+        with self._stats_lock:
+            self.local_stats["near"] += int(near.sum())
+            self.local_stats["open_back"] += int(open_back.sum())
         if not len(sel):
             return
         y = o[sel] + t[sel, None] * d[sel]

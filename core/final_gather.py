@@ -64,6 +64,10 @@ NEAR_HIT = 1.0
 # 2.87 % with 4 gather rays)
 LOCAL_RAYS = 1
 LOCAL_LIGHT_RAYS = 1
+# how many times more a hit's gather ray that meets a back without a patch reads the light
+# there in turn (zdm2_sun: 0 2.85 %, 3 2.75 %, 8 2.74 %, for 0.4M more rays of 123M; the
+# near hits read again too, 3 times: 2.68 % for 10M more)
+LOCAL_BACK_DEPTH = 8
 
 
 @dataclass
@@ -170,8 +174,10 @@ class RayGatherer:
         size or the back of a face without a back-side patch by the radiosity at the hit:
         the albedo of the patch met (the front's, at a back) times the irradiance there from
         the lights (:data:`LOCAL_LIGHT_RAYS` shadow rays a soft light), from the patches'
-        ``radiosity`` and the world (:data:`LOCAL_RAYS` stratified rays) and, with
-        ``emitter_light``, the patch's mean light from the emitters."""
+        ``radiosity`` and the world (:data:`LOCAL_RAYS` stratified rays; where one meets a
+        back without a patch, the light there in turn, :data:`LOCAL_BACK_DEPTH` deep) and,
+        with ``emitter_light``, the patch's mean light from the emitters (none at a back
+        without a patch: the mean of its front is the light on the other side)."""
         met = ~miss
         open_back = met & (patch < 0)
         near = np.zeros(len(patch), dtype=bool)
@@ -183,25 +189,42 @@ class RayGatherer:
             self.local_stats["open_back"] += int(open_back.sum())
         if not len(sel):
             return
-        y = o[sel] + t[sel, None] * d[sel]
-        fn = self.front_normals[face[sel]]
+        value[sel] = self._radiance_at(o[sel], d[sel], t[sel], face[sel], patch[sel], offset,
+                                       local, rng, LOCAL_BACK_DEPTH)
+
+    def _radiance_at(self, o, d, t, face, patch, offset: float, local: LocalRadiance,
+                     rng: np.random.Generator, depth: int) -> np.ndarray:
+        """The reflected radiosity ``(n, c)`` where the rays ``o + t d`` meet ``face`` (a
+        front triangle, met from either side; ``patch``: the patch met, -1 for a back
+        without one), on the side they meet (see :meth:`local_radiance`). Where this point's
+        own gather rays meet a back without a patch in turn, their light is read there too,
+        ``depth`` times more (a pocket of such backs passes light on by them alone)."""
+        y = o + t[:, None] * d
+        fn = self.front_normals[face]
         fn = fn / np.linalg.norm(fn, axis=1, keepdims=True)
         # the side the ray meets
-        ny = np.where((np.einsum("ij,ij->i", fn, d[sel]) < 0)[:, None], fn, -fn)
-        which = np.where(patch[sel] >= 0, patch[sel], self.front_ids[face[sel]])
-        c = value.shape[1]
-        E = np.zeros((len(sel), c))
+        ny = np.where((np.einsum("ij,ij->i", fn, d) < 0)[:, None], fn, -fn)
+        which = np.where(patch >= 0, patch, self.front_ids[face])
+        c = local.radiosity.shape[1]
+        E = np.zeros((len(y), c))
         if local.lights is not None and len(local.lights):
             E += light_irradiance(y, ny, local.lights, local.tracer, offset, local.far,
                                   LOCAL_LIGHT_RAYS, rng)[0][:, :c]
         if local.emitter_light is not None:
-            E += local.emitter_light[which][:, :c]
-        p2, m2 = self.hits(y, ny, offset, LOCAL_RAYS, rng)
-        read0 = np.concatenate([np.maximum(local.radiosity, 0.0), np.zeros((1, c))])
-        E += read0[p2].mean(axis=1)
+            # (a back without a patch: its front's mean is the light on the other side)
+            E += np.where((patch >= 0)[:, None], local.emitter_light[which][:, :c], 0.0)
+        p2, m2, o2, d2, t2, f2 = self._trace(y, ny, offset, LOCAL_RAYS, rng)
+        read = np.concatenate([np.maximum(local.radiosity, 0.0), np.zeros((1, c))])[p2]
+        if depth > 0:
+            again = np.flatnonzero(~m2 & (p2 < 0))
+            if len(again):
+                read[again] = self._radiance_at(o2[again], d2[again], t2[again], f2[again],
+                                                p2[again], offset, local, rng, depth - 1)
+        E += read.reshape(len(y), LOCAL_RAYS, c).mean(axis=1)
         if local.world is not None:
-            E += np.pi * local.world[None, :c] * m2.mean(axis=1)[:, None]
-        value[sel] = local.albedo[which] * E
+            open_ = m2.reshape(len(y), LOCAL_RAYS).mean(axis=1)
+            E += np.pi * local.world[None, :c] * open_[:, None]
+        return local.albedo[which] * E
 
     def _trace(self, points, normals, offset: float, rays: int, rng=None):
         """The stratified rays of :meth:`hits` and what they meet, flat ``(s rays,)``:

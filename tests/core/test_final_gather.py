@@ -184,3 +184,51 @@ def test_far_hits_read_the_patch_mean():
     H, o1 = g.gather(p, n, src, 1e-6, 1024, local=local)
     assert np.array_equal(H, H0) and np.array_equal(o0, o1)
     assert g.local_stats == {"near": 0, "open_back": 0}
+
+
+def test_a_pocket_of_backs_passes_light_on_by_them_alone():
+    # a point between two large planes whose backs face it and have no patches: the one
+    # above faces up, the one below faces down. A sun shining down lights only the lower
+    # plane's back (the shadow tracer holds that plane alone). The backs light each other:
+    # B_low = rho (S + B_up), B_up = rho B_low, so the point gathers B_up = rho^2 S /
+    # (1 - rho^2) (the chain of backs read LOCAL_BACK_DEPTH deep: rho^8 of it left out).
+    # Read at the first back alone (LOCAL_BACK_DEPTH 0), it gathered nothing.
+    from radiosity_baker.core import Lights
+    from radiosity_baker.core.final_gather import LOCAL_BACK_DEPTH, LocalRadiance
+    from radiosity_baker.core.rays import make_tracer
+    from radiosity_baker.core.types import SQUARE, SUN
+
+    assert LOCAL_BACK_DEPTH >= 6
+    S, rho, half = 3.0, 0.5, 200.0
+    up = quad_grid([-half, -half, 1.0], [2 * half, 0, 0], [0, 2 * half, 0], 1)  # faces up
+    down = quad_grid([-half, -half, -1.0], [0, 2 * half, 0], [2 * half, 0, 0], 1)  # down
+    corners = np.concatenate([up, down])
+    g = RayGatherer(corners, np.zeros(len(corners), bool), np.zeros(len(corners), bool))
+    sun = Lights(
+        kind=np.array([SUN]), position=np.zeros((1, 3)), direction=np.array([[0.0, 0.0, -1.0]]),
+        axis_u=np.array([[1.0, 0, 0]]), axis_v=np.array([[0, 1.0, 0]]),
+        color=np.full((1, 3), S), radius=np.array([0.0]), spot_size=np.array([0.5]),
+        spot_blend=np.array([0.0]), shape=np.array([SQUARE]), size=np.ones((1, 2)),
+        cast_shadow=np.array([True]), name=["Sun"])
+    zero = np.zeros((len(corners), 3))
+    local = LocalRadiance(radiosity=zero, albedo=np.full((len(corners), 3), rho), lights=sun,
+                          tracer=make_tracer(down), far=1000.0)
+    H, open_ = g.gather(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), zero, 1e-6, 1024,
+                        local=local)
+    assert open_[0] < 0.01
+    assert abs(H[0, 0] / (rho**2 * S / (1 - rho**2)) - 1) < 0.02, H
+
+
+def test_a_back_without_a_patch_does_not_take_its_fronts_emitter_light():
+    # a floor lit from above by emitters (its patch's mean emitter light), seen from below:
+    # the light on its front must not leak to its back
+    from radiosity_baker.core.final_gather import LocalRadiance
+
+    floor = quad_grid([-5, -5, 1.0], [10, 0, 0], [0, 10, 0], 1)  # faces up, away from p
+    g = RayGatherer(floor, np.zeros(len(floor), bool), np.zeros(len(floor), bool))
+    zero = np.zeros((len(floor), 3))
+    local = LocalRadiance(radiosity=zero, albedo=np.full((len(floor), 3), 0.5), lights=None,
+                          tracer=g.front, far=100.0, emitter_light=np.full((len(floor), 3), 7.0))
+    H, open_ = g.gather(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), zero, 1e-6, 256,
+                        local=local)
+    assert open_[0] < 0.2 and H[0, 0] == 0.0

@@ -34,7 +34,8 @@ near hits of a texel. Measured on zdm2_sun (a game level; Cycles 2 x 256 samples
 UVs): 3.59 % -> 2.85 %; 25 % of its 38M gather rays met a patch nearer than its size and
 0.8 % a back without a patch, and the gather took 1.4x its time before. The rays that met
 a back without a patch alone: 3.31 %; the near hits with the lights' part alone read at
-the hit (the patch's mean light replaced): 3.04 %.
+the hit (the patch's mean light replaced): 3.04 %. A hit's gather ray that meets a back
+without a patch reads the light there in turn (:data:`LOCAL_BACK_DEPTH`): 2.74 %.
 """
 
 from __future__ import annotations

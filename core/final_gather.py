@@ -91,6 +91,11 @@ class LocalRadiance:
     emitter_light: np.ndarray | None = None
     seed: int = 0
 
+    def __post_init__(self):
+        # what a hit's gather rays read, a zero row last for those that meet no patch
+        r = np.maximum(np.asarray(self.radiosity, dtype=np.float64), 0.0)
+        self.read = np.concatenate([r, np.zeros((1, r.shape[1]))])
+
 
 class RayGatherer:
     """Rays into the patches: the texels' final gather and the patches' own transport
@@ -215,7 +220,7 @@ class RayGatherer:
             # (a back without a patch: its front's mean is the light on the other side)
             E += np.where((patch >= 0)[:, None], local.emitter_light[which][:, :c], 0.0)
         p2, m2, o2, d2, t2, f2 = self._trace(y, ny, offset, LOCAL_RAYS, rng)
-        read = np.concatenate([np.maximum(local.radiosity, 0.0), np.zeros((1, c))])[p2]
+        read = local.read[p2]
         if depth > 0:
             again = np.flatnonzero(~m2 & (p2 < 0))
             if len(again):

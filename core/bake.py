@@ -1416,9 +1416,9 @@ def geometry(
     )
     progress.check("solve", 0.45 if hier else 0.5)
     with _stage(report, "solve"):
-        B_first = _solve(scene, settings, geo, albedo, emission, report,
-                         check=Span(progress, "solve", 0.45 if hier else 0.5, 0.5 if hier
-                                    else 0.58))[0]
+        B_first, rho_first, _ = _solve(scene, settings, geo, albedo, emission, report,
+                                       check=Span(progress, "solve", 0.45 if hier else 0.5,
+                                                  0.5 if hier else 0.58))
     if links:
         with _stage(report, "links"):
             # Hanrahan's iteration: links whose error fails with the solved radiosity are
@@ -1783,7 +1783,7 @@ def geometry(
             carried = geo.emitter_light is None and bool((patches.emission > 0).any())
             local = None if carried else LocalRadiance(
                 radiosity=src,
-                albedo=_patch_albedo(scene, patches, albedo, settings.threads),
+                albedo=rho_first,
                 lights=scene.lights, tracer=tracer, far=4.0 * diag,
                 world=world if world_on else None, emitter_light=geo.emitter_light,
                 seed=settings.seed)

@@ -248,10 +248,7 @@ class RayGatherer:
         ``rng``: each point's pattern turned at random (:func:`core.hidden.hemisphere_directions`).
         """
         n = len(points)
-        d = hemisphere_directions(normals, rays, rng).reshape(-1, 3)
-        o = surface_origins(points, normals, d, offset)
-        hit, _ = self.front.intersect(o, d)
-        patch, miss = self._patches_met(o, d, hit)
+        patch, miss, *_ = self._trace(points, normals, offset, rays, rng)
         return patch.reshape(n, rays), miss.reshape(n, rays)
 
     def _patches_met(self, o, d, hit):

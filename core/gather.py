@@ -380,6 +380,9 @@ def gather_irradiance(
     return H, stats
 
 
+FAR_RADIUS_CLASS = 2.0  # far_from_sources: the sources' radii within a class differ by at most this
+
+
 def far_from_sources(points: np.ndarray, reach: np.ndarray, corners: np.ndarray,
                      ratio: float) -> np.ndarray:
     """(s,) bool: the points farther than ``ratio`` times their ``reach`` from every point of
@@ -402,16 +405,32 @@ def far_from_sources(points: np.ndarray, reach: np.ndarray, corners: np.ndarray,
     centroid = corners.mean(axis=1)
     radius = np.linalg.norm(corners - centroid[:, None, :], axis=2).max(axis=1)  # (e,)
     bound = ratio * np.asarray(reach, dtype=np.float64).reshape(-1)
-    # candidates: a centroid within the bound plus the largest radius; then the exact test
-    # against each source's own radius, a block of candidates at a time
-    near = np.asarray(cKDTree(centroid).query_ball_point(points, bound + radius.max(),
-                                                         return_length=True)) > 0
-    cand = np.flatnonzero(near)
-    step = max(1, (1 << 22) // len(corners))
-    for a in range(0, len(cand), step):
-        c = cand[a : a + step]
-        d = np.linalg.norm(points[c, None, :] - centroid[None, :, :], axis=2) - radius[None, :]
-        out[c] = (d > bound[c, None]).all(axis=1)
+    # the sources in classes of radius within a factor FAR_RADIUS_CLASS. In each, a k-d tree
+    # of the centroids: a point whose nearest centroid is within the bound plus the class's
+    # smallest radius is near; beyond the bound plus its largest radius, far from the class;
+    # the points in between take the exact test against the candidates' own radii
+    order = np.argsort(radius)
+    r_sorted = radius[order]
+    lo = 0
+    while lo < len(order) and out.any():
+        hi = max(lo + 1, int(np.searchsorted(
+            r_sorted, FAR_RADIUS_CLASS * max(r_sorted[lo], 1e-300), side="right")))
+        members, r_min, r_max = order[lo:hi], r_sorted[lo], r_sorted[hi - 1]
+        lo = hi
+        live = np.flatnonzero(out)
+        tree = cKDTree(centroid[members])
+        d1, _ = tree.query(points[live])
+        out[live[d1 <= bound[live] + r_min]] = False
+        open_ = live[(d1 > bound[live] + r_min) & (d1 <= bound[live] + r_max)]
+        step = max(1, (1 << 20) // len(members))
+        for a in range(0, len(open_), step):
+            c = open_[a : a + step]
+            lists = tree.query_ball_point(points[c], bound[c] + r_max)
+            counts = np.fromiter(map(len, lists), dtype=np.int64, count=len(lists))
+            pi = np.repeat(c, counts)
+            ei = members[np.concatenate(lists).astype(np.int64)]
+            d = np.linalg.norm(points[pi] - centroid[ei], axis=1) - radius[ei]
+            out[pi[d <= bound[pi]]] = False
     return out
 
 

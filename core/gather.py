@@ -12,6 +12,10 @@ from .parallel import single_blas
 from .patches import THREE_POINT_RULE
 from .source_cut import CUT_CHUNK, CUT_MIN_SOURCES, cut_columns, source_cut, spatial_order
 
+BEHIND_TOLERANCE = 1e-5  # _unoccluded_factors: behind a source by this share of the sizes
+TABLE_COMPACT = 0.8  # _visibility_pass: tables keep only their sampled sources below this share
+FAR_RADIUS_CLASS = 2.0  # far_from_sources: the sources' radii within a class differ by at most this
+
 
 def point_in_triangles(corners: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Area-uniform map of unit-square points to points on triangles, one per row.
@@ -62,6 +66,18 @@ def _unoccluded_factors(x, n, src, near, origin, mid=6.0):
         return point_triangle_factor(
             np.repeat(x, e, axis=0), np.repeat(n, e, axis=0), np.tile(corners, (c, 1, 1))
         ).reshape(c, e)
+    # sources that every point of the chunk lies behind give it nothing: their columns stay 0
+    # (a chunk of nearby points faces the fronts or the backs of two-sided emitters, not both)
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    ahead = (np.einsum("ej,ej->e", normal, 0.5 * (lo + hi) - centroid)
+             + np.abs(normal) @ (0.5 * (hi - lo)))  # the largest n_j . (x - c_j) over the box
+    live = ahead > -BEHIND_TOLERANCE * (size + float(np.linalg.norm(hi - lo)))
+    if not live.all():
+        F = np.zeros((c, e))
+        if live.any():
+            F[:, live] = _unoccluded_factors(x, n, tuple(a[live] for a in src), near, origin,
+                                             mid)
+        return F
     X = (x - origin).astype(np.float32)
     C = (centroid - origin).astype(np.float32)
     n32 = n.astype(np.float32)
@@ -380,9 +396,6 @@ def gather_irradiance(
     return H, stats
 
 
-FAR_RADIUS_CLASS = 2.0  # far_from_sources: the sources' radii within a class differ by at most this
-
-
 def far_from_sources(points: np.ndarray, reach: np.ndarray, corners: np.ndarray,
                      ratio: float) -> np.ndarray:
     """(s,) bool: the points farther than ``ratio`` times their ``reach`` from every point of
@@ -685,13 +698,24 @@ def _visibility_pass(
     """
     src_corners, _, src_normal = src[0], src[1], src[2]
     c = len(x)
+    used = None
     if rid is None:
         rid = np.arange(c)
     else:  # the rows of these points only
         used, rid = np.unique(rid, return_inverse=True)
         rid = rid.ravel()
-        if len(used) < len(W):
-            W = W[used]
+        if len(used) == len(W):
+            used = None
+    # the sampling table holds the sources some row may sample only (a chunk of nearby
+    # points faces away from about half of the sources: the table is the pass's main work)
+    e_all = W.shape[1]
+    cols = np.flatnonzero(W.any(axis=0))
+    if len(cols) > TABLE_COMPACT * e_all:
+        cols = None
+    if used is not None:
+        W = W[used] if cols is None else W[np.ix_(used, cols)]
+    elif cols is not None:
+        W = W[:, cols]
     e = W.shape[1]
     cdf = np.cumsum(W, axis=1)
     cdf /= np.maximum(cdf[:, -1:], 1e-300)
@@ -709,6 +733,9 @@ def _visibility_pass(
     j = np.searchsorted(cdf.ravel(), (u + 2.0 * rid[:, None]).ravel(), side="right")
     j = j - np.repeat(rid * e, rays)
     j = np.clip(j, 0, e - 1)
+    if cols is not None:
+        j = cols[j]
+    e = e_all
     point_of = np.repeat(np.arange(c), rays)
     # (K R, 2), the same for every point (of a phase)
     uv = (r2_sequence(rays * K) + rng.random(2)) % 1.0

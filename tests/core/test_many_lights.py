@@ -154,3 +154,44 @@ def test_far_triangles_keep_the_shadows_of_the_brute_force_reference(reference):
     bias = (tot - rt)[lit].sum() / rt[lit].sum()
     # measured: L1 2.45 %, bias -0.46 % (the patches without whole triangles: 2.40 %, -0.40 %)
     assert l1 < 0.03 and abs(bias) < 0.012
+
+
+def test_sources_a_chunk_is_behind_are_skipped_without_changing_the_light(monkeypatch):
+    # two-sided panels (each front has a back facing up): the floor's chunks lie behind every
+    # back, so the factors leave the backs' columns at 0 and the sampling tables drop them;
+    # the images must be those of the full tables, ray for ray
+    import radiosity_baker.core.gather as gather
+
+    tris, em, pts, nrm, E, W = _setup(4, n=30)
+    backs = E[:, ::-1, :] + [0.0, 0.0, 0.005]
+    E2 = np.concatenate([E, backs])
+    W2 = np.concatenate([W, W])
+    pts = np.concatenate([pts, pts * [1, 1, 0] + [0, 0, tris[:, :, 2].max() - 1e-4]])
+    nrm = np.concatenate([nrm, -nrm])  # the floor and the ceiling
+    tracer = make_tracer(tris[~em])
+
+    def run():
+        # (a chunk of floor points, then one of ceiling points)
+        return gather_irradiance(pts, nrm, E2, W2, tracer, 1e-4, 16,
+                                 np.random.default_rng(3), near=3.0,
+                                 chunk_pairs=len(E2) * len(pts) // 2)
+
+    H, st = run()
+    ahead = {"n": 0}
+    original = gather._unoccluded_factors
+
+    def counting(x, n, src, near, origin, mid=6.0):
+        F = original(x, n, src, near, origin, mid)
+        ahead["n"] += int((F == 0).all(axis=0).sum())
+        return F
+
+    monkeypatch.setattr(gather, "_unoccluded_factors", counting)
+    run()
+    assert ahead["n"] > 0  # some chunk skipped some source
+    monkeypatch.setattr(gather, "BEHIND_TOLERANCE", np.inf)  # every source of every chunk
+    monkeypatch.setattr(gather, "TABLE_COMPACT", 2.0)  # full tables
+    H_full, st_full = run()
+    assert st["rays"] == st_full["rays"] > 0
+    np.testing.assert_allclose(H, H_full, rtol=1e-6, atol=1e-12)
+    lit = H.sum(axis=1) > 0
+    assert lit[: len(pts) // 2].mean() > 0.5 and lit[len(pts) // 2 :].mean() > 0.5

@@ -286,7 +286,10 @@ def _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings, rn
               triangles=None, unshadowed=None):
     """Direct light (summed over the channels) at points ``qp`` with normals ``qn``: what
     :func:`_probe_light` evaluates at its probes. ``triangles``: the scene's (the patches'
-    source triangles), so that far emitters count as whole triangles. ``unshadowed``
+    source triangles), so that emitters count as whole triangles, near as far: the same
+    unoccluded light, its shadowed share by the triangle's area rather than by its patches'
+    factors (what the probes compare is light within a patch; the sources per point no longer
+    grow with the emitters' refinement). ``unshadowed``
     (len(qp),) bool: points that take the emitters' light unshadowed (no rays)."""
     H = np.zeros((len(qp), 3))
     total = np.zeros(len(qp))  # (what comes summed over the channels already)
@@ -310,6 +313,7 @@ def _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings, rn
                 near=DIRECT_NEAR,
                 refine_factor=1,
                 parents=None if triangles is None else (patches.tri[emitters], triangles),
+                whole=True,
             )
             total[sel] += h[:, 0]
     if len(lights):

@@ -190,6 +190,7 @@ def gather_irradiance(
     phase: tuple | None = None,
     shared: tuple | None = None,
     parents: tuple | None = None,
+    whole: bool = False,
 ) -> tuple[np.ndarray, dict]:
     """Irradiance ``H(x) = sum_j F(x -> j) V(x, j) W_j`` at surface points, with shadows.
 
@@ -250,6 +251,15 @@ def gather_irradiance(
         term alike; its rays still start at the point. The filter points of a texel far from
         every source (relative to the footprint) share its centre's factors: they vary by
         the footprint's second order there, and what the filter integrates is visibility.
+    parents : ((e,) int, (t, 3, 3) float), optional
+        Each source's triangle and the triangles: a chunk of points far from a triangle all
+        of whose patches are sources of one radiosity takes it whole
+        (:mod:`core.source_cut`).
+    whole : bool
+        With ``parents``, every such triangle is taken whole by every point, near or far: the
+        same unoccluded factors (exact near a triangle as near a patch), only the shadow rays
+        spread over the triangle instead of by its patches' importance (the refinement's
+        probes, which compare light within a patch).
 
     Returns
     -------
@@ -277,8 +287,12 @@ def gather_irradiance(
     corners = src_corners[keep]
     W_src = src_radiosity[keep]
     cut = None
-    if parents is not None and record is None and len(keep) >= CUT_MIN_SOURCES:
+    if parents is not None and record is None and (whole or len(keep) >= CUT_MIN_SOURCES):
         cut = source_cut(np.asarray(parents[0])[keep], parents[1], corners, W_src)
+    if cut is not None and whole:  # every chunk takes every triangle whole: no chunk cut
+        lone = np.flatnonzero(cut["leaf_parent"] < 0)
+        cols = np.concatenate([lone, cut["e"] + np.arange(len(cut["centre"]))])
+        corners, W_src, cut = cut["corners"][cols], cut["W"][cols], None
     order = None
     if cut is not None:
         corners, W_src = cut["corners"], cut["W"]

@@ -156,6 +156,29 @@ def test_far_triangles_keep_the_shadows_of_the_brute_force_reference(reference):
     assert l1 < 0.03 and abs(bias) < 0.012
 
 
+def test_whole_triangles_everywhere_keep_the_light_and_its_shadows(reference):
+    # the refinement's probes take every uniform emitter triangle whole, near or far: the
+    # unoccluded light is the patches' (exact near-field integrals on either), the shadows
+    # the brute-force reference's within the patch-wise gather's own error
+    tracer, pts, nrm, E, W, ref = reference
+    leaves, parent = _split4(E)
+    kw = dict(near=3.0, parents=(parent, E), whole=True)
+    U, _ = gather_irradiance(pts, nrm, leaves, W[parent], None, 1e-4, 32,
+                             np.random.default_rng(5), **kw)
+    U0, _ = gather_irradiance(pts, nrm, leaves, W[parent], None, 1e-4, 32,
+                              np.random.default_rng(5), near=3.0)
+    # (measured: at most 0.14 %, the mid zone's 3-point rule on a triangle against its patches)
+    np.testing.assert_allclose(U.sum(axis=1), U0.sum(axis=1), rtol=2e-3)
+    H, _ = gather_irradiance(pts, nrm, leaves, W[parent], tracer, 1e-4, 32,
+                             np.random.default_rng(5), **kw)
+    tot, rt = H.sum(axis=1), ref.sum(axis=1)
+    lit = rt > 0
+    l1 = np.abs(tot - rt)[lit].sum() / rt[lit].sum()
+    bias = (tot - rt)[lit].sum() / rt[lit].sum()
+    # measured: L1 2.38 %, bias -0.67 % (patch-wise: 2.40 %, -0.40 %)
+    assert l1 < 0.03 and abs(bias) < 0.012, (l1, bias)
+
+
 def test_sources_a_chunk_is_behind_are_skipped_without_changing_the_light(monkeypatch):
     # two-sided panels (each front has a back facing up): the floor's chunks lie behind every
     # back, so the factors leave the backs' columns at 0 and the sampling tables drop them;

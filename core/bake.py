@@ -15,7 +15,7 @@ from .adaptive import adaptive_evaluate, replay
 from .back_sides import back_emitter_mask, has_back_side, with_back_sides
 from .coincident import COINCIDENT_DISTANCE, coincident_samples, coplanar_pairs
 from .dilate import dilate
-from .final_gather import LocalRadiance, RayGatherer
+from .final_gather import NEAR_HIT, LocalRadiance, RayGatherer, near_correction, near_light
 from .formfactor import patch_factor_matrix, visibility_matrix
 from .gather import (
     far_from_sources,
@@ -1610,6 +1610,14 @@ def geometry(
         return out
     # per object: the indirect light of the dense solver (the hierarchical one gathers every
     # object's texels at once after this)
+    near_gatherer = []
+
+    def local_rays():
+        # (the dense path's rays into the patches for its near hits, made on first use)
+        if not near_gatherer:
+            near_gatherer.append(_ray_gatherer(scene, patches, back_mask, settings))
+        return near_gatherer
+
     with _stage(report, "indirect"):
         n_all = max(len(all_pts), 1)
         for count, o in enumerate(objs):
@@ -1635,14 +1643,23 @@ def geometry(
                          parts=parts, tcheck=tcheck):
                 k = visible[idx]
                 rec = {}
-                # one sample pattern for every call: lattice and fill-in texels agree
+                # one sample pattern for every call: lattice and fill-in texels agree; the
+                # rays that end near read the direct light there (gather.near_correction)
                 H, st = gather_irradiance(
                     pts[k], nrm[k], patches.corners, src, tracer, offset,
                     settings.indirect_rays, np.random.default_rng(seed), record=rec,
                     check=_share(tcheck, sum(len(q[0]) for q in parts), len(k),
                                  max(len(visible), 1)),
+                    near_hit=NEAR_HIT if len(scene.lights) or world_on else None,
                 )
                 report.rays["indirect"] += st["rays"]
+                if "near_hit" in rec and rec["near"].any():
+                    before = tracer.rays_cast + local_rays()[0].rays_cast
+                    near_light(rec, pts[k], nrm[k], local_rays()[0], scene.lights, tracer,
+                               offset, 4.0 * diag, world_on,
+                               np.random.default_rng((seed, int(k[0]))))
+                    report.rays["indirect"] += int(tracer.rays_cast
+                                                   + local_rays()[0].rays_cast - before)
                 parts.append((np.asarray(idx), rec))
                 if world_on:
                     rec["open"] = _open_sky(pts[k], nrm[k])
@@ -1802,6 +1819,7 @@ def geometry(
                                                              open_sky, plan)
     # hidden-point probes, sky and back-face rays
     final_rays = gatherer.rays_cast if gatherer is not None else 0  # its own tracers'
+    final_rays += near_gatherer[0].rays_cast if near_gatherer else 0
     report.rays["other"] = int(tracer.rays_cast + final_rays - sum(report.rays.values()))
     geo.rays = dict(report.rays)
     geo.nbytes = _nbytes(geo)
@@ -1927,6 +1945,24 @@ def _merge_records(parts, m, world_on):
         "visible": np.concatenate([rec["visible"] for _, rec in parts]),
         "weight": weight,
     }
+    with_local = [rec for _, rec in parts if "local_rays" in rec]
+    if with_local:  # the near hits' light (final_gather.near_light; not every part has it)
+        none = np.zeros(0, np.int32)
+        merged["local_rays"] = with_local[0]["local_rays"]
+        merged["local_point"] = np.concatenate(
+            [rec.get("local_point", none) + o
+             for (_, rec), o in zip(parts, offsets[:-1], strict=True)]).astype(np.int32)
+        merged["local_patch"] = np.concatenate([rec.get("local_patch", none)
+                                                for _, rec in parts])
+        n_lights = [rec["local_lights"].shape[0] for _, rec in parts if "local_lights" in rec]
+        if n_lights:  # (a part with no near hit has no lights' array: zero columns)
+            merged["local_lights"] = np.concatenate(
+                [rec.get("local_lights", np.zeros((n_lights[0], len(rec.get("local_patch", ()))),
+                                                  np.float32)) for _, rec in parts], axis=1)
+        if any("local_open" in rec for _, rec in parts):
+            merged["local_open"] = np.concatenate(
+                [rec.get("local_open", np.zeros(len(rec.get("local_patch", ())), np.float32))
+                 for _, rec in parts])
     return exact, merged, open_sky
 
 
@@ -2018,9 +2054,9 @@ def shade(
     world = np.clip(np.nan_to_num(scene.world_color), 0.0, None)
     if solved is None:
         with _stage(report, "solve"):
-            B, _, E = _solve(scene, settings, geo, albedo, emission, report)
+            B, rho, E = _solve(scene, settings, geo, albedo, emission, report)
     else:
-        B, E = solved, np.pi * emission[geo.patches.tri]
+        B, E, rho = solved, np.pi * emission[geo.patches.tri], None
     reflected = B - E  # radiosity from reflection alone; the texel gather adds emission exactly
     group_exitance = np.pi * emission[geo.emitter_tri]  # (G, 3)
     images: dict[int, np.ndarray] = {}
@@ -2059,6 +2095,13 @@ def shade(
                     exact_vals = ob.record["values"]
                 else:
                     exact_vals = regather(ob.record, reflected)
+                    if len(ob.record.get("local_patch", ())):
+                        if rho is None:
+                            rho = _patch_albedo(scene, geo.patches, albedo, settings.threads)
+                        exact_vals = np.maximum(exact_vals + near_correction(
+                            ob.record, rho, geo.light_patch,
+                            scene.lights.color if len(scene.lights) else None, geo.escape,
+                            world), 0.0)
                 if ob.open_sky is not None:
                     exact_vals = exact_vals + np.pi * world[None, :] * ob.open_sky[:, None]
                 vals[ob.exact] = exact_vals

@@ -26,7 +26,7 @@ from collections import OrderedDict
 import numpy as np
 
 #: Bumped whenever GeometryTerms or what it means changes: old cache files are ignored.
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 #: Settings that do not shape the geometry terms (the solve and the output only).
 _SHADING_SETTINGS = ("mode", "tolerance", "max_iterations", "threads", "memory_budget")
 _LIGHT_LAYOUT = (

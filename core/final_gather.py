@@ -51,7 +51,7 @@ from .parallel import ordered_map
 from .rays import make_tracer, surface_origins
 from .types import Lights
 
-__all__ = ["LocalRadiance", "RayGatherer"]
+__all__ = ["LocalRadiance", "RayGatherer", "near_correction", "near_light"]
 
 # rays traced at a time (directions, hits and looked-up radiosities: about 100 bytes a ray)
 RAY_CHUNK = 1 << 20
@@ -69,6 +69,12 @@ LOCAL_LIGHT_RAYS = 1
 # there in turn (zdm2_sun: 0 2.85 %, 3 2.75 %, 8 2.74 %, for 0.4M more rays of 123M; the
 # near hits read again too, 3 times: 2.68 % for 10M more)
 LOCAL_BACK_DEPTH = 8
+# the dense path's gather (core.gather) reads the light where it meets a patch nearer than
+# its size by this many cosine rays from each point with such a ray (:func:`near_light`),
+# and at each near hit the share of LOCAL_SKY_RAYS rays open to the world (one pattern
+# turned at random per hit: their noise averages over a point's hits)
+LOCAL_GATHER_RAYS = 64
+LOCAL_SKY_RAYS = 4
 
 
 @dataclass
@@ -266,3 +272,71 @@ class RayGatherer:
             ok = bh >= 0
             patch[behind[ok]] = self.back_ids[bh[ok]]
         return patch, miss
+
+
+
+def near_light(record: dict, points: np.ndarray, normals: np.ndarray, gatherer: RayGatherer,
+               lights: Lights | None, tracer, offset: float, far: float, world_on: bool,
+               rng: np.random.Generator) -> None:
+    """Where the dense path's gather (``core.gather``, recorded with ``near_hit``) met a patch
+    nearer than its size, the light at the hits, light-independent, into the record.
+
+    A patch's radiosity is its mean; a point that sees it from closer than its size sees a
+    small part of it, whose direct light may differ from the mean (a crevice under a ledge
+    over a sunlit ground patch, the floor next to the wall a texel is on). The points with
+    such rays (``record["near"] > 0``) cast :data:`LOCAL_GATHER_RAYS` cosine-distributed rays
+    into the patches; where one meets a patch nearer than :data:`NEAR_HIT` of its size, the
+    hit takes each light's irradiance at unit colour (:data:`LOCAL_LIGHT_RAYS` shadow rays a
+    soft light) and, with ``world_on``, the share of :data:`LOCAL_SKY_RAYS` cosine rays that
+    meet nothing: ``local_point``, ``local_patch``, ``local_lights`` (L, n), ``local_open``
+    (n,) and ``local_rays``, what :func:`near_correction` reads."""
+    sel = np.flatnonzero(record.get("near", np.zeros(0)) > 0)
+    record.update(local_point=np.zeros(0, np.int32), local_patch=np.zeros(0, np.int32),
+                  local_rays=LOCAL_GATHER_RAYS)
+    if not len(sel):
+        return
+    patch, miss, o, d, t, face = gatherer._trace(points[sel], normals[sel], offset,
+                                                 LOCAL_GATHER_RAYS, rng)
+    own = np.flatnonzero(patch >= 0)
+    near = own[t[own] < NEAR_HIT * gatherer.size[patch[own]]]
+    y = o[near] + t[near, None] * d[near]
+    fn = gatherer.front_normals[face[near]]
+    fn = fn / np.linalg.norm(fn, axis=1, keepdims=True)
+    ny = np.where((np.einsum("ij,ij->i", fn, d[near]) < 0)[:, None], fn, -fn)  # side met
+    record["local_point"] = sel[near // LOCAL_GATHER_RAYS].astype(np.int32)
+    record["local_patch"] = patch[near].astype(np.int32)
+    if lights is not None and len(lights):
+        record["local_lights"] = light_irradiance(y, ny, lights, tracer, offset, far,
+                                                  LOCAL_LIGHT_RAYS, rng,
+                                                  per_light=True)[0].astype(np.float32)
+    if world_on and len(y):
+        d2 = hemisphere_directions(ny, LOCAL_SKY_RAYS, rng).reshape(-1, 3)
+        hit = tracer.occluded(surface_origins(y, ny, d2, offset), d2, np.full(len(d2), far))
+        record["local_open"] = (1.0 - hit.reshape(len(y), LOCAL_SKY_RAYS).mean(axis=1)
+                                ).astype(np.float32)
+
+
+def near_correction(record: dict, albedo: np.ndarray, light_patch: np.ndarray | None,
+                    colors: np.ndarray | None, escape: np.ndarray | None,
+                    world: np.ndarray | None) -> np.ndarray:
+    """``(s, c)``: what the near hits of :func:`near_light` add to the dense gather's
+    estimate (``core.gather.regather``): the mean over each point's local rays of the hit's
+    direct light less its patch's mean (``light_patch`` (L, m) at unit colour, ``escape``
+    (m,) the open share), times the patch's ``albedo`` (m, c). With cosine-distributed rays
+    the mean radiosity they meet is the irradiance, so this replaces, in the near part of
+    the view, each patch's mean direct light by the light where it is seen. Light values
+    enter here only: a re-shade from the cache recomputes it for new colours, albedos and
+    world."""
+    s = len(record["F"])
+    c = albedo.shape[1]
+    j = record.get("local_patch", np.zeros(0, np.int32))
+    if not len(j):
+        return np.zeros((s, c))
+    delta = np.zeros((len(j), c))
+    if colors is not None and len(colors) and "local_lights" in record:
+        delta += (record["local_lights"] - light_patch[:, j]).T @ colors[:, :c]
+    if world is not None and escape is not None and "local_open" in record:
+        delta += np.pi * world[None, :c] * (record["local_open"] - escape[j])[:, None]
+    out = np.zeros((s, c))
+    np.add.at(out, record["local_point"], albedo[j] * delta)
+    return out / record["local_rays"]

@@ -191,6 +191,7 @@ def gather_irradiance(
     shared: tuple | None = None,
     parents: tuple | None = None,
     whole: bool = False,
+    near_hit: float | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Irradiance ``H(x) = sum_j F(x -> j) V(x, j) W_j`` at surface points, with shadows.
 
@@ -231,6 +232,10 @@ def gather_irradiance(
         small defensive sampling weight), and the dict receives ``F`` (s, e) float32
         unoccluded factors, ``point``, ``source`` and ``visible`` per ray, and ``weight``
         (e,) the sampling weight of each source.
+    near_hit : float, optional
+        With ``record``: ``near`` (s,) int, the rays of each point whose end lies nearer
+        than ``near_hit`` times the square root of their source's area (the points whose
+        bounce light :func:`core.final_gather.near_light` reads where it comes from).
     shafts : (Clusters, occluders, eps), optional
         Shaft culling (:mod:`core.shaft`): ``Clusters`` of the points (lifted by ``offset``),
         every triangle rays can hit, and the tolerance. Point-source pairs whose cluster pair
@@ -280,6 +285,8 @@ def gather_irradiance(
             F=np.zeros((s, len(keep)), dtype=np.float32),
             point=[], source=[], visible=[], weight=np.zeros(len(keep)),
         )
+        if near_hit is not None:
+            record.update(near_hit=float(near_hit), near=np.zeros(s, dtype=np.int32))
     if s == 0 or len(keep) == 0:
         if record is not None:
             _finish_record(record)
@@ -487,7 +494,8 @@ def source_shafts(shafts, corners, normals, offset, rays: int, leaf: int = 8):
 
 def _finish_record(record: dict) -> None:
     # int32 indices: the cache keeps millions of rays
-    for key, dtype in (("point", np.int32), ("source", np.int32), ("visible", bool)):
+    keys = [("point", np.int32), ("source", np.int32), ("visible", bool)]
+    for key, dtype in keys:
         parts = record[key]
         record[key] = np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
 
@@ -779,6 +787,11 @@ def _visibility_pass(
         record["point"].append(global_index[point_of[valid]])
         record["source"].append(j[valid])
         record["visible"].append(~occluded[valid])
+        if "near_hit" in record:
+            gap = y - xp
+            near = valid & (np.einsum("ij,ij->i", gap, gap)
+                            < record["near_hit"] ** 2 * src[3][j])
+            np.add.at(record["near"], global_index[point_of[near]], 1)
     # channel weight of each ray: W_c / w_j (the sampling pdf is proportional to F w)
     w_ray = valid / np.maximum(weight_e[j], 1e-300)
     if key is not None:

@@ -454,15 +454,16 @@ def test_texel_row_on_a_wall_foot_takes_the_side_cycles_gives_it(addon, split):
     assert np.all(np.abs(mine - expect) < 1.0 / 18 + 0.02), mine
 
 
-def test_a_crevice_under_a_ledge_is_dark_like_cycles(addon):
+@pytest.mark.parametrize("solver", ["AUTO", "RAYS"])
+def test_a_crevice_under_a_ledge_is_dark_like_cycles(addon, solver):
     """A ledge (a closed slab 1 x 4 m, 0.1 m thick) 3 cm over a sunlit ground, the sun 40
     degrees up across it: the ledge's underside sees the ground 3 cm away, in the ledge's
     shadow but for a strip of about 4 cm at the sunward edge. The ground's patches, a
     texel or more across, carry their sunlit means into the gap (zdm2's crevices: a strip
-    0.5-0.7 against Cycles' 0.05-0.08); the large scenes' final gather now reads the light
-    at such near hits (core.final_gather.LocalRadiance). Measured at 32 x 32, 64 spp with
-    the ray transport: 15.4 % relative RMSE before, 6.9 % after (the dense path, which small
-    scenes take, still 15.1 %: README limits)."""
+    0.5-0.7 against Cycles' 0.05-0.08); both final gathers read the light at such near hits
+    (the large scenes': core.final_gather.LocalRadiance; the dense path's, which this small
+    scene takes by default: near_light). Measured at 32 x 32, 64 spp: the ray transport
+    15.4 % relative RMSE before, 6.9 % after; the dense path 15.1 % before, 6.3 % after."""
     _black_world()
     _sun(3.0, rotation=(np.radians(50.0), 0.0, 0.0))
     g = 4.0
@@ -475,6 +476,6 @@ def test_a_crevice_under_a_ledge_is_dark_like_cycles(addon):
     f = [(3, 2, 1, 0), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)]
     ledge = _link("Ledge", _mesh("LedgeMesh", v, f))
     ledge.data.materials.append(_grey("LedgeMat", 0.8))
-    bpy.context.scene.radiosity.solver = "RAYS"  # (the large scenes' path)
+    bpy.context.scene.radiosity.solver = solver  # (AUTO: the dense path; RAYS: the large one)
     r, ours, refs = _bake_and_compare([ledge, ground], 32, 64)
     assert r["Ledge"]["relative_rmse"] < 0.10, r["Ledge"]

@@ -232,3 +232,48 @@ def test_a_back_without_a_patch_does_not_take_its_fronts_emitter_light():
     H, open_ = g.gather(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), zero, 1e-6, 256,
                         local=local)
     assert open_[0] < 0.2 and H[0, 0] == 0.0
+
+
+def test_the_dense_gathers_near_hits_read_the_light_where_they_are():
+    # the dense path's gather (analytic factors, shadow rays to points of the patches) on the
+    # half-lit ceiling: each of its two triangles shows its mean (its lit share of the sun),
+    # and from x = 0.4 the lit half fills more of the view than those means say. The points
+    # whose rays end near cast cosine rays into the patches, and the near hits take the
+    # sun's light there (near_light, near_correction): the estimate must reach the closed
+    # form of the lit half (a contour integral over its rectangle), from either side of it
+    from radiosity_baker.core.final_gather import NEAR_HIT, near_correction, near_light
+    from radiosity_baker.core.formfactor import point_triangle_factor
+    from radiosity_baker.core.gather import gather_irradiance, regather
+    from radiosity_baker.core.rays import make_tracer
+
+    h, S, rho, half = 0.5, 2.0, 0.5, 10.0
+    ceiling, shadows = _half_shadowed_ceiling(h, half=half)
+    # each triangle's lit share, by a fine grid of its area (independent of the bake)
+    u, v = np.meshgrid((np.arange(400) + 0.5) / 400, (np.arange(400) + 0.5) / 400)
+    u, v = u.ravel(), v.ravel()
+    inside = u + v < 1
+    pts = (ceiling[:, 0, None] + u[inside, None] * (ceiling[:, 1] - ceiling[:, 0])[:, None]
+           + v[inside, None] * (ceiling[:, 2] - ceiling[:, 0])[:, None])
+    lit_share = (pts[..., 0] > 0).mean(axis=1)  # (2,)
+    assert 0.1 < lit_share.min() < 0.4 and lit_share.max() > 0.6
+    B = rho * S * np.repeat(lit_share[:, None], 3, axis=1)
+    p = np.array([[0.4, 0.0, 0.0], [-0.4, 0.0, 0.0]])
+    n = np.tile([0.0, 0.0, 1.0], (2, 1))
+    rec = {}
+    gather_irradiance(p, n, ceiling, B, make_tracer(ceiling), 1e-6, 1024,
+                      np.random.default_rng(7), record=rec, near_hit=NEAR_HIT)
+    assert (rec["near"] > 0).all()
+    g = RayGatherer(ceiling, np.zeros(len(ceiling), bool), np.zeros(len(ceiling), bool))
+    near_light(rec, p, n, g, _sun_from_below(S), shadows, 1e-6, 100.0, False,
+               np.random.default_rng(8))
+    H0 = regather(rec, B)
+    H = H0 + near_correction(rec, np.full((2, 3), rho), lit_share[None, :],
+                             np.full((1, 3), S), None, None)
+    lit = quad_grid([0.0, -half, h], [0, 2 * half, 0], [half, 0, 0], 1)  # x > 0, faces down
+    F = np.array([point_triangle_factor(np.repeat(q[None], 2, axis=0), n[:2], lit).sum()
+                  for q in p])
+    expect = rho * S * F
+    # (measured: 0.8095 / 0.1923 against 0.8113 / 0.1867 of rho S = 1; the means alone
+    # 0.6209 / 0.3751; what is left is the 64 local rays' noise)
+    assert np.all(np.abs(H[:, 0] - expect) < 0.015 * rho * S), (H[:, 0], expect, H0[:, 0])
+    assert np.all(np.abs(H0[:, 0] - expect) > 0.15 * rho * S)  # the patches' means alone

@@ -36,6 +36,16 @@ UVs): 3.59 % -> 2.85 %; 25 % of its 38M gather rays met a patch nearer than its 
 a back without a patch alone: 3.31 %; the near hits with the lights' part alone read at
 the hit (the patch's mean light replaced): 3.04 %. A hit's gather ray that meets a back
 without a patch reads the light there in turn (:data:`LOCAL_BACK_DEPTH`): 2.74 %.
+
+The dense path (small scenes) gathers its texels differently (``core.gather``: analytic
+factors to every patch, shadow rays for their visibility), and its near patches show their
+means too. The points whose shadow rays end near a patch cast :data:`LOCAL_GATHER_RAYS`
+cosine rays of their own into the patches (:func:`near_light`), and the near hits replace
+their patch's mean light from the Blender lights and the world by the light there
+(:func:`near_correction`, light-independent in the gather's record, so a re-shade from the
+cache stays right). A ledge 3 cm over a sunlit ground (32 x 32, Cycles 2 x 64 samples):
+15.1 % -> 6.3 % off Cycles; the accuracy scenes (``bench/accuracy.py``): point 0.88 ->
+0.63 %, spot 0.59 -> 0.44 %, sun 0.76 -> 0.52 %, area 1.23 -> 1.18 %, world 1.47 -> 1.31 %.
 """
 
 from __future__ import annotations

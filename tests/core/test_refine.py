@@ -131,8 +131,9 @@ def test_a_thin_shadow_on_a_large_patch_is_found_and_followed_down(monkeypatch):
 def test_the_underside_of_a_plate_sees_the_shadowed_ground_as_fine_patches_do():
     # the plate's underside gathers the ground right below it, which its own shadow darkens:
     # the refined coarse ground must give it about the light a uniformly fine ground gives
-    # (0.5 m and 0.25 m patches agree within 1.3 %), where the two unrefined ground patches'
-    # sunlit mean gives +45 %
+    # (0.5 m and 0.25 m patches agree within 1.3 %; measured -0.8 %). The two unrefined
+    # ground patches' sunlit mean gave +45 %; their near hits now read the sun where they
+    # are (final_gather.near_light): -15 %, still far from the refined ground
     scene = _plate_over_ground(W=1.0)
     i = scene.objects.index(next(o for o in scene.objects if o.name == "Under"))
 
@@ -141,8 +142,9 @@ def test_the_underside_of_a_plate_sees_the_shadowed_ground_as_fine_patches_do():
         return img[..., :3][img[..., 3] > 0].mean()
 
     ref = under(patch_size=0.5, refine_levels=0, solver="dense")
-    assert abs(under(patch_size=20.0, refine_levels=0) / ref - 1) > 0.3
-    assert abs(under(patch_size=20.0) / ref - 1) < 0.1
+    coarse, refined = under(patch_size=20.0, refine_levels=0), under(patch_size=20.0)
+    assert abs(refined / ref - 1) < 0.1
+    assert abs(coarse / ref - 1) > 2 * abs(refined / ref - 1)
 
 
 def test_a_coarse_ground_under_a_fine_plate_is_probed_at_the_plate_s_scale():

@@ -1643,8 +1643,8 @@ def geometry(
                          parts=parts, tcheck=tcheck):
                 k = visible[idx]
                 rec = {}
-                # one sample pattern for every call: lattice and fill-in texels agree; the
-                # rays that end near read the direct light there (gather.near_correction)
+                # one sample pattern for every call: lattice and fill-in texels agree; where
+                # rays end near a patch, the light there (final_gather.near_light)
                 H, st = gather_irradiance(
                     pts[k], nrm[k], patches.corners, src, tracer, offset,
                     settings.indirect_rays, np.random.default_rng(seed), record=rec,

@@ -284,7 +284,6 @@ class RayGatherer:
         return patch, miss
 
 
-
 def near_light(record: dict, points: np.ndarray, normals: np.ndarray, gatherer: RayGatherer,
                lights: Lights | None, tracer, offset: float, far: float, world_on: bool,
                rng: np.random.Generator) -> None:

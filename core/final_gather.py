@@ -82,7 +82,10 @@ LOCAL_BACK_DEPTH = 8
 # the dense path's gather (core.gather) reads the light where it meets a patch nearer than
 # its size by this many cosine rays from each point with such a ray (:func:`near_light`),
 # and at each near hit the share of LOCAL_SKY_RAYS rays open to the world (one pattern
-# turned at random per hit: their noise averages over a point's hits)
+# turned at random per hit: their noise averages over a point's hits). bench/accuracy.py,
+# point / spot / sun / area / world against Cycles 2 x 1024: 16 rays 0.64 / 0.48 / 0.55 /
+# 1.20 / 1.39 %, 32 0.63 / 0.46 / 0.52 / 1.19 / 1.34 %, 64 0.63 / 0.44 / 0.52 / 1.18 /
+# 1.31 %, 128 0.63 / 0.43 / 0.52 / 1.17 / 1.34 % (none: 0.88 / 0.59 / 0.76 / 1.23 / 1.47 %)
 LOCAL_GATHER_RAYS = 64
 LOCAL_SKY_RAYS = 4
 

@@ -494,8 +494,7 @@ def source_shafts(shafts, corners, normals, offset, rays: int, leaf: int = 8):
 
 def _finish_record(record: dict) -> None:
     # int32 indices: the cache keeps millions of rays
-    keys = [("point", np.int32), ("source", np.int32), ("visible", bool)]
-    for key, dtype in keys:
+    for key, dtype in (("point", np.int32), ("source", np.int32), ("visible", bool)):
         parts = record[key]
         record[key] = np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
 

@@ -224,11 +224,7 @@ class RayGatherer:
         without one), on the side they meet (see :meth:`local_radiance`). Where this point's
         own gather rays meet a back without a patch in turn, their light is read there too,
         ``depth`` times more (a pocket of such backs passes light on by them alone)."""
-        y = o + t[:, None] * d
-        fn = self.front_normals[face]
-        fn = fn / np.linalg.norm(fn, axis=1, keepdims=True)
-        # the side the ray meets
-        ny = np.where((np.einsum("ij,ij->i", fn, d) < 0)[:, None], fn, -fn)
+        y, ny = self._met_side(o, d, t, face)
         which = np.where(patch >= 0, patch, self.front_ids[face])
         c = local.radiosity.shape[1]
         E = np.zeros((len(y), c))
@@ -250,6 +246,14 @@ class RayGatherer:
             open_ = m2.reshape(len(y), LOCAL_RAYS).mean(axis=1)
             E += np.pi * local.world[None, :c] * open_[:, None]
         return local.albedo[which] * E
+
+    def _met_side(self, o, d, t, face):
+        """Where the rays ``o + t d`` meet their front triangle ``face``, and the unit normal
+        of the side they meet: ``(y, n)``, both ``(n, 3)``."""
+        y = o + t[:, None] * d
+        fn = self.front_normals[face]
+        fn = fn / np.linalg.norm(fn, axis=1, keepdims=True)
+        return y, np.where((np.einsum("ij,ij->i", fn, d) < 0)[:, None], fn, -fn)
 
     def _trace(self, points, normals, offset: float, rays: int, rng=None):
         """The stratified rays of :meth:`hits` and what they meet, flat ``(s rays,)``:
@@ -311,10 +315,7 @@ def near_light(record: dict, points: np.ndarray, normals: np.ndarray, gatherer: 
                                                  LOCAL_GATHER_RAYS, rng)
     own = np.flatnonzero(patch >= 0)
     near = own[t[own] < NEAR_HIT * gatherer.size[patch[own]]]
-    y = o[near] + t[near, None] * d[near]
-    fn = gatherer.front_normals[face[near]]
-    fn = fn / np.linalg.norm(fn, axis=1, keepdims=True)
-    ny = np.where((np.einsum("ij,ij->i", fn, d[near]) < 0)[:, None], fn, -fn)  # side met
+    y, ny = gatherer._met_side(o[near], d[near], t[near], face[near])
     record["local_point"] = sel[near // LOCAL_GATHER_RAYS].astype(np.int32)
     record["local_patch"] = patch[near].astype(np.int32)
     if lights is not None and len(lights):

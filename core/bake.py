@@ -50,7 +50,7 @@ from .rays import make_tracer
 from .seams import seam_edges, stitch
 from .shaft import SHAFT_WORK, make_clusters, plane_groups
 from .solve import energy_balance, solve
-from .textures import barycentric, patch_mean, texel_mean
+from .textures import barycentric, filter_points, patch_mean, texel_mean
 from .types import (
     AREA,
     BakeReport,
@@ -702,23 +702,23 @@ def _varying_texels(xy, island, values, hidden, w, h, spread):
     return (flag | near_hidden) & ~hidden
 
 
-# The texel filter: Cycles' bake jitters a texel's samples about its centre with a spread of
-# s.d. 0.14 texel, whatever the film's filter width (measured in bpy 5.0.1, bench/cycles_ref.py):
-# a Blackman-Harris of width 1 texel (s.d. 0.139). What the filter meets on a flagged texel is a
-# step (a shadow edge, a contact), so the rule is built for steps: 9 points of equal weight
-# whose x and whose y take each of the filter's 9 quantiles ((i + 0.5) / 9) once (an N-rooks
-# pattern), the permutation the one of all 9! with the least error on straight edges through
-# the footprint (measured against the filter itself, 3,000 fresh edges: RMS 0.045 of the
-# step at random angles, 0.026 along the texel axes; the 3-point Gauss product rule it
-# replaces, exact for smooth integrands, gave 0.069 and 0.101, as its 0.64-weight centre
-# row put a grid-aligned edge's texels at 0.18 or 0.82 wherever the edge fell between its
-# nodes). The pattern is symmetric about the centre and holds it: the centre point is the
-# texel's own sample.
-_BH_QUANTILES = np.array([-0.221831, -0.137086, -0.084054, -0.040357, 0.0,
-                          0.040357, 0.084054, 0.137086, 0.221831])
+# The texel filter: Cycles' bake jitters a texel's samples uniformly over a square
+# TEXEL_JITTER = 0.5 texel wide about its centre, whatever the film's filter (measured in bpy
+# 5.0.1, tests/addon/test_cycles_jitter.py: a step texture baked as DIFFUSE COLOR and as
+# emission at 21 sub-texel offsets falls linearly from 1 to 0 between -0.25 and +0.25; the
+# Blackman-Harris of width 1 this rule used before has about the same s.d., 0.139 against
+# 0.144, but another shape). The textures' filter (core.textures.filter_points) is the same
+# model. What the filter meets on a flagged texel is a step (a shadow edge, a contact), so the
+# rule is built for steps: 9 points of equal weight whose x and whose y take each of the
+# filter's 9 quantiles ((i + 0.5) / 9) once (an N-rooks pattern). Against the box itself
+# (3,000 fresh straight edges through the footprint) its RMS error is 0.053 of the step at
+# random angles and 0.029 along the texel axes (the Blackman-Harris points: 0.062 / 0.047;
+# the best of the 384 permutations symmetric about the centre: 0.051 / 0.029). The pattern
+# is symmetric about the centre and holds it: the centre point is the texel's own sample.
+_JITTER_QUANTILES = filter_points(9)
 _ROOKS = (1, 6, 3, 8, 4, 0, 5, 2, 7)  # y quantile of the point at x quantile i
 FOOTPRINT_OFFSETS = np.array(
-    [(_BH_QUANTILES[i], _BH_QUANTILES[j]) for i, j in enumerate(_ROOKS) if i != 4]
+    [(_JITTER_QUANTILES[i], _JITTER_QUANTILES[j]) for i, j in enumerate(_ROOKS) if i != 4]
 )
 FOOTPRINT_WEIGHTS = np.full(len(FOOTPRINT_OFFSETS), 1.0 / 9.0)
 FOOTPRINT_CENTRE = 1.0 / 9.0
@@ -773,7 +773,7 @@ def _fold_centres(samples, uvs: np.ndarray, w: int, h: int) -> np.ndarray:
     where two triangles of a floor meet takes all its light from the one Blender's rasteriser
     gave it, the side a wall standing on that line shades or not). Where the filter's
     footprint (:data:`FOOTPRINT_OFFSETS` and the centre) crosses an edge, the sample moves to
-    the mean of the folded points (a centre on an edge: 0.107 texel inside); elsewhere it is
+    the mean of the folded points (a centre on an edge: 0.12 texel inside); elsewhere it is
     the centre. Border texels (the centre outside every triangle) are left as they are.
 
     Parameters

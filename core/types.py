@@ -393,7 +393,7 @@ class BakeSettings:
         Texels whose direct light bends by more than this share of the largest around them
         (the second difference along an axis; at a border, the difference from the one
         neighbour: shadow edges), or that border hidden texels (contacts), average their direct
-        light over their footprint (Cycles' bake jitter as a Blackman-Harris rule, 9
+        light over their footprint (Cycles' bake jitter, a square 0.5 texel wide, as a rule of 9
         points). 0: centre samples only.
     tolerance : float
         Relative residual at which the solver stops.

@@ -1,5 +1,6 @@
-"""Texel footprints: Cycles' bake jitter (Blackman-Harris, width 1 texel) as a 9-point rule
-built for the steps it meets (shadow edges, contacts)."""
+"""Texel footprints: Cycles' bake jitter (uniform over a square 0.5 texel wide, measured in
+tests/addon/test_cycles_jitter.py) as a 9-point rule built for the steps it meets (shadow
+edges, contacts)."""
 
 import numpy as np
 import pytest
@@ -13,20 +14,12 @@ from radiosity_baker.core.bake import (
 )
 from radiosity_baker.core.raster import rasterize
 
-
-def _blackman_harris(x, width=1.0):
-    t = x / width + 0.5
-    return (0.35875 - 0.48829 * np.cos(2 * np.pi * t) + 0.14128 * np.cos(4 * np.pi * t)
-            - 0.01168 * np.cos(6 * np.pi * t))
+JITTER = 0.5  # the width of Cycles' bake jitter, in texels
 
 
 def _filter_cdf(t):
-    """Share of the Blackman-Harris filter (width 1) below ``t`` (closed form)."""
-    u = np.asarray(t) + 0.5
-    v = (0.35875 * u - 0.48829 * np.sin(2 * np.pi * u) / (2 * np.pi)
-         + 0.14128 * np.sin(4 * np.pi * u) / (4 * np.pi)
-         - 0.01168 * np.sin(6 * np.pi * u) / (6 * np.pi))
-    return v / 0.35875
+    """Share of the jitter below ``t`` along one axis."""
+    return np.clip((np.asarray(t) + JITTER / 2) / JITTER, 0.0, 1.0)
 
 
 def _rule():
@@ -43,7 +36,6 @@ def test_the_rule_takes_each_quantile_of_the_filter_once_per_axis():
         np.testing.assert_allclose(_filter_cdf(q), (np.arange(9) + 0.5) / 9, atol=2e-6)
     # symmetric about the centre: the rule's mean is the centre, every odd moment vanishes
     np.testing.assert_allclose(np.sort(nodes, axis=0), np.sort(-nodes, axis=0), atol=1e-12)
-    assert np.isclose(_blackman_harris(0.0), 1.0)
 
 
 def test_the_rule_follows_the_filter_across_straight_edges():
@@ -51,9 +43,8 @@ def test_the_rule_follows_the_filter_across_straight_edges():
     # the filter's own (a fine product grid of it): at random angles and along the texel
     # axes, where grid-aligned geometry (levels, architecture) puts its shadow edges
     nodes, weights = _rule()
-    g = np.linspace(-0.5, 0.5, 301)
-    gw = np.outer(_blackman_harris(g), _blackman_harris(g)).ravel()
-    gw /= gw.sum()
+    g = ((np.arange(300) + 0.5) / 300 - 0.5) * JITTER
+    gw = np.full(g.size**2, 1.0 / g.size**2)
     gx, gy = (a.ravel() for a in np.meshgrid(g, g))
     rng = np.random.default_rng(7)
     for angles, bound in ((rng.uniform(0, np.pi, 600), 0.05), (np.zeros(600), 0.03)):
@@ -252,7 +243,8 @@ def test_texels_centred_on_a_wall_standing_on_them_see_the_sky_of_either_side():
 
 def test_centres_move_to_the_mean_of_their_folded_footprint():
     # Cycles folds a texel's jittered samples into its triangle: a texel centred on an edge
-    # samples on average 0.107 texel inside it, one well inside keeps its centre, and one at
+    # samples on average 0.125 texel inside it (the mean |x| of the jitter, uniform over 0.5
+    # texel; the rule's 9 points 0.1235), one well inside keeps its centre, and one at
     # a sliver's sharp corner stays near that corner (pulling it 0.1 texel from both long
     # edges would send it to the far end)
     w = h = 16
@@ -264,7 +256,7 @@ def test_centres_move_to_the_mean_of_their_folded_footprint():
     p = np.einsum("sk,skd->sd", b, uv[s.tri]) * w
     at = {tuple(xy): i for i, xy in enumerate(s.xy)}
     i = at[(7, 2)]  # centre (7.5, 2.5) on the square's lower edge
-    assert s.inside[i] and abs(p[i, 1] - 2.5 - 0.107) < 0.005 and abs(p[i, 0] - 7.5) < 0.01
+    assert s.inside[i] and abs(p[i, 1] - 2.5 - 0.125) < 0.005 and abs(p[i, 0] - 7.5) < 0.01
     i = at[(6, 6)]  # centre on the diagonal both triangles share: folded into its own
     assert 0.07 < abs(p[i, 0] - p[i, 1]) / np.sqrt(2) < 0.12
     assert (b[i] > 0).all()

@@ -290,8 +290,13 @@ def test_smooth_shading_normals_set_the_texels_cosine_under_a_sun(tilt):
     cos = np.cos(t) / np.sqrt(np.cos(t) ** 2 + ((2 * xc - 1) * np.sin(t)) ** 2)
     expect = rho * E * cos / np.pi  # per column x (the image is indexed [y, x])
     inner = slice(1, res - 1)  # (edge texels are sampled pulled inside their triangle)
-    np.testing.assert_allclose(img[inner, inner, 0], np.broadcast_to(
-        expect[inner], (res - 2, res - 2)), rtol=2e-3)
+    got, want = img[inner, inner, 0], np.broadcast_to(expect[inner], (res - 2, res - 2)).copy()
+    # so are the texels centred on the quad's diagonal, the edge its triangles share: their
+    # samples fold into their own triangle, on average 0.12 texel from the centre (Cycles'
+    # square jitter), where the cosine has moved by up to 0.2 %
+    off = ~np.eye(res - 2, dtype=bool)
+    np.testing.assert_allclose(got[off], want[off], rtol=2e-3)
+    np.testing.assert_allclose(got[~off], want[~off], rtol=5e-3)
 
 
 @pytest.mark.parametrize("elevation", [10.0, -10.0])

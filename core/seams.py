@@ -6,6 +6,17 @@ import numpy as np
 from scipy.sparse import coo_matrix, diags
 from scipy.sparse.linalg import cg
 
+SEAM_JUMP = 0.2
+"""A seam point whose two sides' lookups differ by more than this share of the brighter one
+is left unstitched: the light itself changes there within a texel (a shadow finer than the
+texels running along the seam, each side's texels folded into their own side), and a stitch
+would move the texels by that much. Measured on zdm2 (a railing's shadow along its floor
+seams): 56 texels moved by more than 20 % held 10 % of the bake's squared error against
+Cycles (2.75 % -> 2.61 % unstitched)."""
+SEAM_FLOOR = 1e-3
+"""Lookups darker than this share of the covered texels' mean count as that level when
+their mismatch is compared (:data:`SEAM_JUMP`)."""
+
 
 def seam_edges(
     triangles: np.ndarray,
@@ -100,6 +111,7 @@ def stitch(
     samples_per_texel: float = 2.0,
     strength: float = 1000.0,
     free_weight: float = 0.05,
+    jump: float = SEAM_JUMP,
 ) -> tuple[np.ndarray, dict]:
     """Least-squares seam stitching of a lightmap.
 
@@ -108,7 +120,8 @@ def stitch(
     these lookups touch are adjusted to minimise ``strength * sum(mismatch^2) +
     sum_i mu_i (x_i - x0_i)^2`` with ``mu = 1`` on covered texels and ``free_weight`` on
     padding texels (which only exist for filtering and may move freely). Other texels do not
-    change.
+    change. Points where the two sides differ by more than ``jump`` of the brighter side's
+    lookup (luminance; :data:`SEAM_JUMP`) are left out: the light changes there.
 
     Parameters
     ----------
@@ -121,7 +134,8 @@ def stitch(
     -------
     image : (h, w, c) float
     stats : dict
-        ``seams``, ``constraints``, ``texels`` adjusted, RMS ``mismatch_before`` / ``after``.
+        ``seams``, ``constraints``, ``texels`` adjusted, RMS ``mismatch_before`` / ``after``
+        (over the constraints kept), ``jumps`` (seam points left out).
     """
     h, w, c = image.shape
     stats = {"seams": int(len(uv_a)), "constraints": 0, "texels": 0}
@@ -140,6 +154,18 @@ def stitch(
     pb = uv_b[seam_of, 0] + s[:, None] * (uv_b[seam_of, 1] - uv_b[seam_of, 0])
     ia, wa = _bilinear(pa, w, h)
     ib, wb = _bilinear(pb, w, h)
+    flat = image.reshape(-1, c).astype(np.float64)
+    lum = flat.mean(axis=1)
+    look_a = (lum[ia] * wa).sum(axis=1)
+    look_b = (lum[ib] * wb).sum(axis=1)
+    covered = coverage.ravel()
+    level = SEAM_FLOOR * (float(np.abs(lum[covered]).mean()) if covered.any() else 0.0)
+    scale = np.maximum(np.maximum(np.abs(look_a), np.abs(look_b)), max(level, 1e-300))
+    keep = np.abs(look_a - look_b) <= jump * scale
+    stats["jumps"] = int((~keep).sum())
+    ia, wa, ib, wb, pa = ia[keep], wa[keep], ib[keep], wb[keep], pa[keep]
+    if len(pa) == 0:
+        return image, stats
     rows = np.repeat(np.arange(len(pa)), 8)
     cols = np.concatenate([ia, ib], axis=1).ravel()
     vals = np.concatenate([wa, -wb], axis=1).ravel()
@@ -147,7 +173,6 @@ def stitch(
     A = coo_matrix((vals, (rows, local.ravel())), shape=(len(pa), len(touched))).tocsr()
     mu = np.where(coverage.ravel()[touched], 1.0, free_weight)
     M = (strength * (A.T @ A) + diags(mu)).tocsr()
-    flat = image.reshape(-1, c).astype(np.float64)
     x0 = flat[touched]
     before = A @ x0
     x = np.empty_like(x0)

@@ -69,3 +69,27 @@ def test_material_boundaries_are_not_stitched():
     n = np.tile([0.0, 0.0, 1.0], (2, 1))
     assert len(seam_edges(tris, uvs, n, 1e-9, 0.99, group=np.array([0, 1]))[0]) == 0
     assert len(seam_edges(tris, uvs, n, 1e-9, 0.99, group=np.array([3, 3]))[0]) == 1
+
+
+def test_a_seam_the_light_jumps_across_is_left_alone():
+    # each side's texels fold into their own side: where a shadow finer than a texel runs
+    # along the seam the two sides differ by that much, and a stitch would move them by it
+    tris, uvs = _split_square()
+    W = H = 32
+    smp = rasterize(uvs, W, H)
+    pts = np.einsum("sb,sbx->sx", smp.bary, tris[smp.tri])
+    base = np.zeros((H * W, 3))
+    base[smp.pixel] = _field(pts)
+    n = np.tile([0.0, 0.0, 1.0], (2, 1))
+    ua, ub = seam_edges(tris, uvs, n, 1e-9, 0.99)
+    lit = np.zeros(H * W)
+    lit[smp.pixel] = np.where(smp.tri == 0, 1.0, 0.3)  # side b in a shadow: 70 % darker
+    img = dilate((base * lit[:, None]).reshape(H, W, 3), smp.coverage, 4)
+    out, st = stitch(img, smp.coverage, ua, ub)
+    assert st["jumps"] > 0 and st["constraints"] == 0
+    assert np.array_equal(out, img)
+    # a step under SEAM_JUMP is stitched as before
+    lit[smp.pixel] = np.where(smp.tri == 0, 1.0, 0.9)
+    img = dilate((base * lit[:, None]).reshape(H, W, 3), smp.coverage, 4)
+    out, st = stitch(img, smp.coverage, ua, ub)
+    assert st["jumps"] == 0 and st["mismatch_after"] < 0.05 * st["mismatch_before"]

@@ -30,12 +30,13 @@ bake left out), the patch solution has nothing for it. Those hits read the radia
 hit point instead (:class:`LocalRadiance`): the Blender lights' irradiance there by shadow
 rays, plus a gather of :data:`LOCAL_RAYS` stratified rays into the solved patches, times
 the hit patch's albedo: one bounce of path tracing, whose noise averages out over the many
-near hits of a texel. Measured on zdm2_sun (a game level; Cycles 2 x 256 samples on the same
-UVs): 3.59 % -> 2.85 %; 25 % of its 38M gather rays met a patch nearer than its size and
+near hits of a texel. Measured on zdm2_sun (a game level; Cycles 2 x 256 samples on the
+same UVs): 3.59 % -> 2.85 %; 25 % of its 38M gather rays met a patch nearer than its size and
 0.8 % a back without a patch, and the gather took 1.4x its time before. The rays that met
 a back without a patch alone: 3.31 %; the near hits with the lights' part alone read at
 the hit (the patch's mean light replaced): 3.04 %. A hit's gather ray that meets a back
-without a patch reads the light there in turn (:data:`LOCAL_BACK_DEPTH`): 2.74 %.
+without a patch reads the light there in turn (:data:`LOCAL_BACK_DEPTH`): 2.74 %; one that
+meets a patch near too (:data:`LOCAL_NEAR_DEPTH`, with the seams gated): 2.62 % -> 2.47 %.
 
 The dense path (small scenes) gathers its texels differently (``core.gather``: analytic
 factors to every patch, shadow rays for their visibility), and its near patches show their
@@ -76,9 +77,16 @@ NEAR_HIT = 1.0
 LOCAL_RAYS = 1
 LOCAL_LIGHT_RAYS = 1
 # how many times more a hit's gather ray that meets a back without a patch reads the light
-# there in turn (zdm2_sun: 0 2.85 %, 3 2.75 %, 8 2.74 %, for 0.4M more rays of 123M; the
-# near hits read again too, 3 times: 2.68 % for 10M more)
+# there in turn (zdm2_sun: 0 2.85 %, 3 2.75 %, 8 2.74 %, for 0.4M more rays of 123M)
 LOCAL_BACK_DEPTH = 8
+# and one that meets a patch nearer than NEAR_HIT of its size (a crevice's two faces see
+# each other near: the first hit's gather ray reads the other face's mean, which carries
+# the sunlit part of that patch into the crevice). zdm2_sun (twentieth session, seams
+# gated): 0 2.62 %, 1 2.56 %, 3 2.47 %, 8 2.42 %, for 7M / 15M / 25M more rays of 124M
+# (its indirect gather 15 s -> 17 s with 3); truck_town_sun 1.767 -> 1.774 %,
+# truck_town_emissive 2.95 -> 2.93 % with 3; the ledge over a sunlit ground
+# (tests/addon/test_real_surfaces.py, the ray transport) 7.0 % -> 3.2 % off Cycles
+LOCAL_NEAR_DEPTH = 3
 # the dense path's gather (core.gather) reads the light where it meets a patch nearer than
 # its size by this many cosine rays from each point with such a ray (:func:`near_light`),
 # and at each near hit the share of LOCAL_SKY_RAYS rays open to the world (one pattern
@@ -200,7 +208,8 @@ class RayGatherer:
         the albedo of the patch met (the front's, at a back) times the irradiance there from
         the lights (:data:`LOCAL_LIGHT_RAYS` shadow rays a soft light), from the patches'
         ``radiosity`` and the world (:data:`LOCAL_RAYS` stratified rays; where one meets a
-        back without a patch, the light there in turn, :data:`LOCAL_BACK_DEPTH` deep) and,
+        back without a patch or a patch near, the light there in turn,
+        :data:`LOCAL_BACK_DEPTH` and :data:`LOCAL_NEAR_DEPTH` deep) and,
         with ``emitter_light``, the patch's mean light from the emitters (none at a back
         without a patch: the mean of its front is the light on the other side)."""
         met = ~miss
@@ -215,15 +224,17 @@ class RayGatherer:
         if not len(sel):
             return
         value[sel] = self._radiance_at(o[sel], d[sel], t[sel], face[sel], patch[sel], offset,
-                                       local, rng, LOCAL_BACK_DEPTH)
+                                       local, rng, LOCAL_BACK_DEPTH, LOCAL_NEAR_DEPTH)
 
     def _radiance_at(self, o, d, t, face, patch, offset: float, local: LocalRadiance,
-                     rng: np.random.Generator, depth: int) -> np.ndarray:
+                     rng: np.random.Generator, depth: int, near_depth: int = 0) -> np.ndarray:
         """The reflected radiosity ``(n, c)`` where the rays ``o + t d`` meet ``face`` (a
         front triangle, met from either side; ``patch``: the patch met, -1 for a back
         without one), on the side they meet (see :meth:`local_radiance`). Where this point's
         own gather rays meet a back without a patch in turn, their light is read there too,
-        ``depth`` times more (a pocket of such backs passes light on by them alone)."""
+        ``depth`` times more (a pocket of such backs passes light on by them alone), and
+        where they meet a patch nearer than :data:`NEAR_HIT` of its size, ``near_depth``
+        times more (a crevice's faces light each other by the light where they are)."""
         y, ny = self._met_side(o, d, t, face)
         which = np.where(patch >= 0, patch, self.front_ids[face])
         c = local.radiosity.shape[1]
@@ -236,11 +247,17 @@ class RayGatherer:
             E += np.where((patch >= 0)[:, None], local.emitter_light[which][:, :c], 0.0)
         p2, m2, o2, d2, t2, f2 = self._trace(y, ny, offset, LOCAL_RAYS, rng)
         read = local.read[p2]
-        if depth > 0:
-            again = np.flatnonzero(~m2 & (p2 < 0))
+        if depth > 0 or near_depth > 0:
+            back = ~m2 & (p2 < 0)
+            near = np.zeros(len(p2), dtype=bool)
+            if near_depth > 0:
+                own = np.flatnonzero(p2 >= 0)
+                near[own] = t2[own] < NEAR_HIT * self.size[p2[own]]
+            again = np.flatnonzero((back if depth > 0 else False) | near)
             if len(again):
-                read[again] = self._radiance_at(o2[again], d2[again], t2[again], f2[again],
-                                                p2[again], offset, local, rng, depth - 1)
+                read[again] = self._radiance_at(
+                    o2[again], d2[again], t2[again], f2[again], p2[again], offset, local, rng,
+                    max(depth - 1, 0), max(near_depth - 1, 0))
         E += read.reshape(len(y), LOCAL_RAYS, c).mean(axis=1)
         if local.world is not None:
             open_ = m2.reshape(len(y), LOCAL_RAYS).mean(axis=1)

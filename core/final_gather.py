@@ -36,7 +36,8 @@ same UVs): 3.59 % -> 2.85 %; 25 % of its 38M gather rays met a patch nearer than
 a back without a patch alone: 3.31 %; the near hits with the lights' part alone read at
 the hit (the patch's mean light replaced): 3.04 %. A hit's gather ray that meets a back
 without a patch reads the light there in turn (:data:`LOCAL_BACK_DEPTH`): 2.74 %; one that
-meets a patch near too (:data:`LOCAL_NEAR_DEPTH`, with the seams gated): 2.62 % -> 2.47 %.
+meets a patch near too (:data:`LOCAL_NEAR_DEPTH`, with the seams gated): 2.62 % -> 2.47 %,
+and past those levels by Russian roulette (:data:`LOCAL_NEAR_ROULETTE`): 2.41 %.
 
 The dense path (small scenes) gathers its texels differently (``core.gather``: analytic
 factors to every patch, shadow rays for their visibility), and its near patches show their
@@ -87,6 +88,17 @@ LOCAL_BACK_DEPTH = 8
 # truck_town_emissive 2.95 -> 2.93 % with 3; the ledge over a sunlit ground
 # (tests/addon/test_real_surfaces.py, the ray transport) 7.0 % -> 3.2 % off Cycles
 LOCAL_NEAR_DEPTH = 3
+# past those levels the chain of near hits goes on by Russian roulette: each near hit with
+# probability LOCAL_NEAR_SURVIVE, its light counted 1 / that, for LOCAL_NEAR_ROULETTE more
+# levels at most; the others read nothing, so a crevice's chain ends unbiased instead of on
+# a patch's mean (a ledge's underside 2.5 cm over zdm2's sunlit floor: 0.24-0.30 with the
+# fixed levels alone, 0.05-0.07 with the roulette, Cycles 0.04-0.08 and bench/path_ref.py
+# 0.069). zdm2_sun 2.469 % -> 2.410 % (0.5 survival and 16 levels: 2.463 %; 0.8 and 16:
+# 2.412 %) for 4M more rays of 139M and 2 % of the indirect gather's time, back to back;
+# truck_town_sun 1.774 -> 1.773 %, truck_town_emissive 2.933 -> 2.946 %; the ledge test on
+# the ray transport 3.2 % -> 1.2 % off Cycles
+LOCAL_NEAR_SURVIVE = 0.8
+LOCAL_NEAR_ROULETTE = 6
 # the dense path's gather (core.gather) reads the light where it meets a patch nearer than
 # its size by this many cosine rays from each point with such a ray (:func:`near_light`),
 # and at each near hit the share of LOCAL_SKY_RAYS rays open to the world (one pattern
@@ -224,17 +236,20 @@ class RayGatherer:
         if not len(sel):
             return
         value[sel] = self._radiance_at(o[sel], d[sel], t[sel], face[sel], patch[sel], offset,
-                                       local, rng, LOCAL_BACK_DEPTH, LOCAL_NEAR_DEPTH)
+                                       local, rng, LOCAL_BACK_DEPTH, LOCAL_NEAR_DEPTH,
+                                       LOCAL_NEAR_ROULETTE)
 
     def _radiance_at(self, o, d, t, face, patch, offset: float, local: LocalRadiance,
-                     rng: np.random.Generator, depth: int, near_depth: int = 0) -> np.ndarray:
+                     rng: np.random.Generator, depth: int, near_depth: int = 0,
+                     roulette: int = 0) -> np.ndarray:
         """The reflected radiosity ``(n, c)`` where the rays ``o + t d`` meet ``face`` (a
         front triangle, met from either side; ``patch``: the patch met, -1 for a back
         without one), on the side they meet (see :meth:`local_radiance`). Where this point's
         own gather rays meet a back without a patch in turn, their light is read there too,
         ``depth`` times more (a pocket of such backs passes light on by them alone), and
         where they meet a patch nearer than :data:`NEAR_HIT` of its size, ``near_depth``
-        times more (a crevice's faces light each other by the light where they are)."""
+        times more (a crevice's faces light each other by the light where they are), then
+        ``roulette`` levels more by Russian roulette (:data:`LOCAL_NEAR_SURVIVE`)."""
         y, ny = self._met_side(o, d, t, face)
         which = np.where(patch >= 0, patch, self.front_ids[face])
         c = local.radiosity.shape[1]
@@ -247,17 +262,29 @@ class RayGatherer:
             E += np.where((patch >= 0)[:, None], local.emitter_light[which][:, :c], 0.0)
         p2, m2, o2, d2, t2, f2 = self._trace(y, ny, offset, LOCAL_RAYS, rng)
         read = local.read[p2]
-        if depth > 0 or near_depth > 0:
-            back = ~m2 & (p2 < 0)
+        if depth > 0 or near_depth > 0 or roulette > 0:
+            back = ~m2 & (p2 < 0) if depth > 0 else np.zeros(len(p2), dtype=bool)
             near = np.zeros(len(p2), dtype=bool)
-            if near_depth > 0:
-                own = np.flatnonzero(p2 >= 0)
-                near[own] = t2[own] < NEAR_HIT * self.size[p2[own]]
-            again = np.flatnonzero((back if depth > 0 else False) | near)
+            own = np.flatnonzero(p2 >= 0)
+            near[own] = t2[own] < NEAR_HIT * self.size[p2[own]]
+            weight = np.ones(len(p2))
+            if near_depth == 0:
+                # past the fixed levels a near hit goes on with probability
+                # LOCAL_NEAR_SURVIVE (its light counted 1 / that) or reads nothing: a
+                # crevice's chain of near hits ends unbiased, not on a patch's mean
+                if roulette > 0:
+                    go_on = rng.random(len(p2)) < LOCAL_NEAR_SURVIVE
+                    read[near & ~go_on] = 0.0
+                    near &= go_on
+                    weight[near] = 1.0 / LOCAL_NEAR_SURVIVE
+                else:
+                    near[:] = False
+            again = np.flatnonzero(back | near)
             if len(again):
-                read[again] = self._radiance_at(
+                read[again] = weight[again, None] * self._radiance_at(
                     o2[again], d2[again], t2[again], f2[again], p2[again], offset, local, rng,
-                    max(depth - 1, 0), max(near_depth - 1, 0))
+                    max(depth - 1, 0), max(near_depth - 1, 0),
+                    roulette - 1 if near_depth == 0 else roulette)
         E += read.reshape(len(y), LOCAL_RAYS, c).mean(axis=1)
         if local.world is not None:
             open_ = m2.reshape(len(y), LOCAL_RAYS).mean(axis=1)

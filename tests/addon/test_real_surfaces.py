@@ -463,7 +463,7 @@ def test_a_crevice_under_a_ledge_is_dark_like_cycles(addon, solver):
     0.5-0.7 against Cycles' 0.05-0.08); both final gathers read the light at such near hits
     (the large scenes': core.final_gather.LocalRadiance; the dense path's, which this small
     scene takes by default: near_light). Measured at 32 x 32, 64 spp: the ray transport
-    15.4 % relative RMSE before, 6.9 % after, 3.2 % with the near hits read in turn; the
+    15.4 % relative RMSE before, 6.9 % after, 1.2 % with the near hits read in turn; the
     dense path 15.1 % before, 6.3-6.5 % after."""
     _black_world()
     _sun(3.0, rotation=(np.radians(50.0), 0.0, 0.0))
@@ -480,6 +480,7 @@ def test_a_crevice_under_a_ledge_is_dark_like_cycles(addon, solver):
     bpy.context.scene.radiosity.solver = solver  # (AUTO: the dense path; RAYS: the large one)
     r, ours, refs = _bake_and_compare([ledge, ground], 32, 64)
     # (the ray transport's near hits read the light where their own rays meet the other
-    # face near in turn: 7.0 % with one level, 3.2 % with final_gather.LOCAL_NEAR_DEPTH)
-    bound = 0.05 if solver == "RAYS" else 0.10
+    # face near in turn: 7.0 % with one level, 3.2 % with final_gather.LOCAL_NEAR_DEPTH,
+    # 1.2 % with its Russian roulette after those levels, LOCAL_NEAR_ROULETTE)
+    bound = 0.03 if solver == "RAYS" else 0.10
     assert r["Ledge"]["relative_rmse"] < bound, r["Ledge"]

@@ -124,15 +124,25 @@ def row_args(row: str, density: float) -> list[str]:
     raise ValueError(f"unknown row {row!r}")
 
 
-def cached_masks(names, res_of, cache: str, key: str):
+def cached_masks(names, res_of, cache: str, key: str, hidden_counts=None):
     """:func:`speed.baker_masks` of the open output copy, kept in ``cache`` beside the Cycles
     bakes of the same UVs (``key``): a bake of other code on the same UVs is scored on the
-    same texels, and the draft bake behind the masks (minutes on a real scene) runs once."""
+    same texels, and the draft bake behind the masks (minutes on a real scene) runs once.
+    ``hidden_counts`` (object -> the bake's ``report.json`` ``hidden_texels``): cached masks
+    whose hidden texels number otherwise were made by another hidden test and are made again
+    (scored with stale masks, texels the bake fills from their neighbours count as baked:
+    zdm2's 627 of them moved its error 2.47 % -> 2.41 %)."""
     path = os.path.join(cache, f"masks_{key}.npz")
     kinds = ("emitting", "hidden", "coincident")
     if os.path.exists(path):
         with np.load(path) as d:
-            return tuple({n: d[f"{k}|{n}"] for n in names} for k in kinds)
+            masks = tuple({n: d[f"{k}|{n}"] for n in names} for k in kinds)
+        stale = [n for n in names if hidden_counts is not None and n in hidden_counts
+                 and int(masks[1][n].sum()) != int(hidden_counts[n])]
+        if not stale:
+            return masks
+        print(f"    masks made again: hidden texels of {stale[0]} {int(masks[1][stale[0]].sum())}"
+              f" in the cache, {hidden_counts[stale[0]]} in the bake's report", flush=True)
     masks = speed.baker_masks(names, res_of)
     os.makedirs(cache, exist_ok=True)
     np.savez_compressed(path + ".tmp.npz", **{f"{k}|{n}": m[n] for k, m in zip(kinds, masks,
@@ -163,7 +173,8 @@ def versus_cycles(run: dict, source: str, args, tmp: str) -> dict:
         .encode()).hexdigest()[:20]
     cache = os.path.join(args.out, "cycles_cache")
     t0 = time.perf_counter()
-    emitting, hidden, coincident = cached_masks(names, res_of, cache, key)
+    emitting, hidden, coincident = cached_masks(names, res_of, cache, key,
+                                                run["report"].get("hidden_texels"))
     mask_seconds = time.perf_counter() - t0
 
     def cycles(samples, seed):

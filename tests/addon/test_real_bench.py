@@ -292,3 +292,28 @@ def test_combine_runs(tmp_path):
     assert (tmp_path / "out" / "real.png").stat().st_size > 0
     data = json.loads((tmp_path / "out" / "real.json").read_text())
     assert len(data["rows"]) == 2 and len(data["settings"]["runs"]) == 2
+
+
+def test_cached_masks_are_made_again_when_the_hidden_test_changed(tmp_path, monkeypatch):
+    # masks cached by another version of the hidden test would score texels the bake fills
+    # from their neighbours as baked: a report whose hidden count differs makes them again
+    shape = (4, 4)
+    old = np.zeros(shape, bool)
+    old[0, :3] = True
+    np.savez(tmp_path / "masks_k.npz", **{"emitting|A": np.zeros(shape, bool),
+                                          "hidden|A": old, "coincident|A": np.zeros(shape, bool)})
+    new = np.zeros(shape, bool)
+    new[0, :2] = True
+    calls = []
+
+    def baker_masks(names, res_of):
+        calls.append(names)
+        return ({"A": np.zeros(shape, bool)}, {"A": new}, {"A": np.zeros(shape, bool)})
+
+    monkeypatch.setattr(speed, "baker_masks", baker_masks)
+    kept = real.cached_masks(["A"], {"A": shape}, str(tmp_path), "k", {"A": 3})
+    assert not calls and int(kept[1]["A"].sum()) == 3
+    made = real.cached_masks(["A"], {"A": shape}, str(tmp_path), "k", {"A": 2})
+    assert calls == [["A"]] and np.array_equal(made[1]["A"], new)
+    again = real.cached_masks(["A"], {"A": shape}, str(tmp_path), "k", {"A": 2})
+    assert len(calls) == 1 and np.array_equal(again[1]["A"], new)

@@ -38,16 +38,23 @@ def test_seam_edges_finds_the_diagonal_in_matching_order():
     assert len(seam_edges(folded, uvs, nf, 1e-9, 0.99)[0]) == 0
 
 
-def test_stitching_removes_the_mismatch_and_changes_little_else():
+def _baked_square(W, H, side_scale=(1.0, 1.0)):
+    """The split square's lightmap: :func:`_field` at its texels, each side's texels scaled
+    by ``side_scale``, dilated into the padding; its texel samples and seams."""
     tris, uvs = _split_square()
-    W = H = 32
     smp = rasterize(uvs, W, H)
     pts = np.einsum("sb,sbx->sx", smp.bary, tris[smp.tri])
     img = np.zeros((H * W, 3))
-    img[smp.pixel] = _field(pts)
+    img[smp.pixel] = _field(pts) * np.asarray(side_scale)[smp.tri][:, None]
     img = dilate(img.reshape(H, W, 3), smp.coverage, 4)
     n = np.tile([0.0, 0.0, 1.0], (2, 1))
     ua, ub = seam_edges(tris, uvs, n, 1e-9, 0.99)
+    return img, smp, ua, ub
+
+
+def test_stitching_removes_the_mismatch_and_changes_little_else():
+    W = H = 32
+    img, smp, ua, ub = _baked_square(W, H)
     out, st = stitch(img, smp.coverage, ua, ub)
     assert st["mismatch_after"] < 0.05 * st["mismatch_before"]
     # the stitched lookups along the seam match the true field well
@@ -74,22 +81,11 @@ def test_material_boundaries_are_not_stitched():
 def test_a_seam_the_light_jumps_across_is_left_alone():
     # each side's texels fold into their own side: where a shadow finer than a texel runs
     # along the seam the two sides differ by that much, and a stitch would move them by it
-    tris, uvs = _split_square()
-    W = H = 32
-    smp = rasterize(uvs, W, H)
-    pts = np.einsum("sb,sbx->sx", smp.bary, tris[smp.tri])
-    base = np.zeros((H * W, 3))
-    base[smp.pixel] = _field(pts)
-    n = np.tile([0.0, 0.0, 1.0], (2, 1))
-    ua, ub = seam_edges(tris, uvs, n, 1e-9, 0.99)
-    lit = np.zeros(H * W)
-    lit[smp.pixel] = np.where(smp.tri == 0, 1.0, 0.3)  # side b in a shadow: 70 % darker
-    img = dilate((base * lit[:, None]).reshape(H, W, 3), smp.coverage, 4)
+    img, smp, ua, ub = _baked_square(32, 32, (1.0, 0.3))  # side b in a shadow: 70 % darker
     out, st = stitch(img, smp.coverage, ua, ub)
     assert st["jumps"] > 0 and st["constraints"] == 0
     assert np.array_equal(out, img)
     # a step under SEAM_JUMP is stitched as before
-    lit[smp.pixel] = np.where(smp.tri == 0, 1.0, 0.9)
-    img = dilate((base * lit[:, None]).reshape(H, W, 3), smp.coverage, 4)
+    img, smp, ua, ub = _baked_square(32, 32, (1.0, 0.9))
     out, st = stitch(img, smp.coverage, ua, ub)
     assert st["jumps"] == 0 and st["mismatch_after"] < 0.05 * st["mismatch_before"]

@@ -10,11 +10,17 @@ from scipy.spatial import cKDTree
 from .formfactor import point_triangle_factor
 from .parallel import single_blas
 from .patches import THREE_POINT_RULE
-from .source_cut import CUT_CHUNK, CUT_MIN_SOURCES, cut_columns, source_cut, spatial_order
+from .source_cut import whole_triangles
 
 BEHIND_TOLERANCE = 1e-5  # _unoccluded_factors: behind a source by this share of the sizes
 TABLE_COMPACT = 0.8  # _visibility_pass: tables keep only their sampled sources below this share
 FAR_RADIUS_CLASS = 2.0  # far_from_sources: the sources' radii within a class differ by at most this
+# _unoccluded_factors: sources farther than this many of their sizes take the centroid kernel,
+# nearer ones (beyond ``near``) a 3-point rule; the direct gathers' whole emitter triangles
+# (core.source_cut) sum their light over fewer, larger sources than their patches did (the
+# 100-panel hall's floor: at most 0.097 % off the closed form per point at 6, 0.039 % at 8,
+# 0.041 % with the patches)
+MID_ZONE = 8.0
 
 
 def point_in_triangles(corners: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -46,7 +52,7 @@ def r2_sequence(n: int) -> np.ndarray:
     return k % 1.0
 
 
-def _unoccluded_factors(x, n, src, near, origin, mid=6.0):
+def _unoccluded_factors(x, n, src, near, origin, mid=MID_ZONE):
     """Point-to-patch form factors for every (point, source) pair of a chunk.
 
     Three zones by the distance to the source's centroid, in units of the source's longest
@@ -190,7 +196,6 @@ def gather_irradiance(
     phase: tuple | None = None,
     shared: tuple | None = None,
     parents: tuple | None = None,
-    whole: bool = False,
     near_hit: float | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Irradiance ``H(x) = sum_j F(x -> j) V(x, j) W_j`` at surface points, with shadows.
@@ -257,14 +262,10 @@ def gather_irradiance(
         every source (relative to the footprint) share its centre's factors: they vary by
         the footprint's second order there, and what the filter integrates is visibility.
     parents : ((e,) int, (t, 3, 3) float), optional
-        Each source's triangle and the triangles: a chunk of points far from a triangle all
-        of whose patches are sources of one radiosity takes it whole
-        (:mod:`core.source_cut`).
-    whole : bool
-        With ``parents``, every such triangle is taken whole by every point, near or far: the
-        same unoccluded factors (exact near a triangle as near a patch), only the shadow rays
-        spread over the triangle instead of by its patches' importance (the refinement's
-        probes, which compare light within a patch).
+        Each source's triangle and the triangles: every triangle all of whose patches are
+        sources of one radiosity is taken whole (:mod:`core.source_cut`): the same
+        unoccluded factors, the shadow rays spread over the triangle instead of by its
+        patches' factors. Not with ``record`` (whose sources are the patches).
 
     Returns
     -------
@@ -293,23 +294,10 @@ def gather_irradiance(
         return H, stats
     corners = src_corners[keep]
     W_src = src_radiosity[keep]
-    cut = None
-    if parents is not None and record is None and (whole or len(keep) >= CUT_MIN_SOURCES):
-        cut = source_cut(np.asarray(parents[0])[keep], parents[1], corners, W_src)
-    if cut is not None and whole:  # every chunk takes every triangle whole: no chunk cut
-        lone = np.flatnonzero(cut["leaf_parent"] < 0)
-        cols = np.concatenate([lone, cut["e"] + np.arange(len(cut["centre"]))])
-        corners, W_src, cut = cut["corners"][cols], cut["W"][cols], None
-    order = None
-    if cut is not None:
-        corners, W_src = cut["corners"], cut["W"]
-        # (a chunk's cut depends on how far it reaches: chunks of nearby points)
-        order = spatial_order(points)
-        points, normals = points[order], normals[order]
-        if phase is not None:
-            phase = (np.asarray(phase[0])[order], phase[1])
-        if shared is not None:
-            shared = (np.asarray(shared[0])[order], shared[1], shared[2])
+    if parents is not None and record is None:
+        whole = whole_triangles(np.asarray(parents[0])[keep], parents[1], corners, W_src)
+        if whole is not None:
+            corners, W_src = whole
     chan = _Channels(W_src)
     cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     norm = np.linalg.norm(cross, axis=1)
@@ -329,14 +317,10 @@ def gather_irradiance(
         weight_e = weight_e + 1e-3 * max(float(weight_e.mean()), 1e-300)
         record["weight"] = weight_e
     per_chunk = max(1, chunk_pairs // e)
-    if cut is not None:
-        per_chunk = min(per_chunk, CUT_CHUNK)
     starts = list(range(0, s, per_chunk))
     shaft = None
     if shafts is not None and tracer is not None:
         shaft = source_shafts(shafts, corners, src[2], offset, s * rays)
-        if shaft is not None and order is not None:  # (the clusters hold the caller's order)
-            shaft = (shaft[0][order], shaft[1], shaft[2])
 
     def factors(start):
         """The chunk's unoccluded factors as rows ``(r, e)`` and the row of each point (None:
@@ -344,10 +328,8 @@ def gather_irradiance(
         cluster: its proven-clear sources) share a row, and with it every per-source array
         of the chunk: the sampling tables, the unoccluded and proven-clear sums."""
         sl = slice(start, min(s, start + per_chunk))
-        cols = None if cut is None else cut_columns(cut, points[sl])
-        src_c = src if cols is None else tuple(a[cols] for a in src)
         if shared is None:
-            return _unoccluded_factors(points[sl], normals[sl], src_c, near, origin), None, cols
+            return _unoccluded_factors(points[sl], normals[sl], src, near, origin), None
         index = np.asarray(shared[0][sl], dtype=np.int64)
         own = np.flatnonzero(index < 0)
         rest = np.flatnonzero(index >= 0)
@@ -358,39 +340,32 @@ def gather_irradiance(
         rid = np.empty(len(index), dtype=np.int64)
         rid[own] = np.arange(len(own))
         rid[rest] = len(own) + inv.ravel()
-        F = np.empty((len(own) + len(u), len(src_c[0])))
+        F = np.empty((len(own) + len(u), e))
         if len(own):
-            F[: len(own)] = _unoccluded_factors(points[sl][own], normals[sl][own], src_c, near,
+            F[: len(own)] = _unoccluded_factors(points[sl][own], normals[sl][own], src, near,
                                                 origin)
         if len(u):
             c_ = index[rest[first]]
-            F[len(own):] = _unoccluded_factors(shared[1][c_], shared[2][c_], src_c, near,
-                                               origin)
-        return F, rid, cols
+            F[len(own):] = _unoccluded_factors(shared[1][c_], shared[2][c_], src, near, origin)
+        return F, rid
 
     # the factors of the next chunk are computed on a worker thread (numpy releases the GIL)
     # while this thread traces the current chunk's shadow rays
     with single_blas(), ThreadPoolExecutor(1) as pool:
         pending = pool.submit(factors, starts[0])
         for k, start in enumerate(starts):
-            F, rid, cols = pending.result()
+            F, rid = pending.result()
             if k + 1 < len(starts):
                 pending = pool.submit(factors, starts[k + 1])
-            if cols is None:
-                src_c, chan_c, weight_c, shaft_c = src, chan, weight_e, shaft
-            else:
-                src_c = tuple(a[cols] for a in src)
-                chan_c, weight_c = _Channels(W_src[cols]), weight_e[cols]
-                shaft_c = None if shaft is None else (shaft[0], shaft[1][cols], shaft[2])
             _gather_chunk(
                 F,
                 rid,
                 start,
                 points,
                 normals,
-                src_c,
-                chan_c,
-                weight_c,
+                src,
+                chan,
+                weight_e,
                 tracer,
                 offset,
                 rays,
@@ -399,7 +374,7 @@ def gather_irradiance(
                 stats,
                 H,
                 record,
-                shaft_c,
+                shaft,
                 phase,
             )
             if check is not None:
@@ -410,10 +385,6 @@ def gather_irradiance(
         _finish_record(record)
     if stats["weight"] > 0:
         stats["clear_share"] = stats["clear_weight"] / stats["weight"]
-    if order is not None:
-        out = np.empty_like(H)
-        out[order] = H
-        H = out
     return H, stats
 
 

@@ -1,42 +1,52 @@
-"""Whole emitter triangles standing for their patches where a chunk of points is far from them.
+"""Whole emitter triangles standing for their patches in the direct gathers.
 
 The direct gathers' sources are patches: an emitting triangle split by the refinement into
-many. Seen from far away (beyond :data:`CUT_FAR` of its sizes) a triangle's patches all sit
-in the far zone of the factors, where each one's factor is the centroid kernel: the whole
-triangle's centroid kernel is as accurate there, and one source instead of its patches. A
-chunk of nearby points (runs of a Z-order) takes each far triangle whole and the patches of
-the others (:func:`cut_columns`), so a point's work grows with the sources near it rather
-than with all of them (the 100-panel hall: 1,912 emitter patches, 600-770 sources per point).
+many, all of the triangle's one emission. The unoccluded light of such a triangle is the
+same taken whole: the exact contour integral near it (``gather._unoccluded_factors``'
+``near`` zone, exact for a triangle as for a patch), the 3-point rule in the mid zone and the
+centroid kernel beyond, each as accurate at the triangle's size as at the patches'. Only the
+shadow rays spread differently, uniformly over the triangle instead of by its patches'
+factors. So every point takes every such triangle whole, and a point's work (its factor row
+and its sampling table) grows with the emitting triangles rather than with their patches.
+
+Measured (twenty-first session): the 100-panel hall (``bench/many_lights.py``, 8 texels/m,
+1,912 emitter patches on 200 panel triangles) baked in 14.1 s against 18.6 s with patches
+near the points and triangles whole beyond 6 of their sizes from a chunk of 1,024 points
+(the rule before: 1,008 sources a point); against the same bake with 16x the direct rays,
+0.553 % against 0.548 % (4 panels: 0.515 % against 0.514 %); ``truck_town_emissive`` 2.97 %
+against 2.98 % off Cycles.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-#: A chunk of points takes a source triangle whole (one source for its patches) beyond this
-#: many of its sizes (longest edge) from the chunk: the far zone of
-#: ``gather._unoccluded_factors``, where a patch's factor is the centroid kernel too, so the
-#: whole triangle's factor is as accurate as a patch's at the same relative distance.
-CUT_FAR = 6.0
-#: Points per chunk where whole triangles may stand in (compact runs of a spatial order: the
-#: smaller, the more triangles each chunk takes whole; measured on the 100-panel hall, mean
-#: sources per point 614 / 749 / 960 of 1,912 for 256 / 1,024 / 4,096 points).
-CUT_CHUNK = 1024
-#: Fewer sources than this are gathered without whole triangles (the smaller chunks' own
-#: cost outweighs the far-field work saved: the 4-panel hall, 76 sources, baked 0.3-0.8 s
-#: slower with them).
-CUT_MIN_SOURCES = 256
+#: Patches cover their triangle when their areas sum to the triangle's within this share.
+COVER_TOLERANCE = 1e-6
 
 
-def source_cut(parent: np.ndarray, triangles: np.ndarray, corners: np.ndarray,
-               W: np.ndarray) -> dict | None:
-    """The sources extended by the whole triangles that may stand for their patches, or None
-    when no triangle can: the triangles with more than one patch, all of one radiosity,
-    whose patches cover them (areas within 1e-6), appended after the patches.
+def whole_triangles(parent: np.ndarray, triangles: np.ndarray, corners: np.ndarray,
+                    W: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The sources with every triangle that may stand for its patches taken whole, or None
+    when no triangle may: those with more than one patch, all of one radiosity, whose
+    patches cover them (areas within :data:`COVER_TOLERANCE`).
 
-    Returns ``{"corners", "W"}`` (the extended sources), ``e`` (the patches), ``leaf_parent``
-    (e,) the appended triangle of each patch (-1: none), and per appended triangle its
-    ``centre``, ``radius`` (farthest corner) and ``size`` (longest edge)."""
+    Parameters
+    ----------
+    parent : (e,) int
+        Each source patch's triangle (a row of ``triangles``).
+    triangles : (t, 3, 3) float
+    corners : (e, 3, 3) float
+        The patches.
+    W : (e, c) float
+        Their radiosity.
+
+    Returns
+    -------
+    corners : (e', 3, 3) float
+        The patches that stay (their triangle not whole), then the whole triangles.
+    W : (e', c) float
+    """
     e = len(corners)
     tri, inv, count = np.unique(parent, return_inverse=True, return_counts=True)
     inv = inv.ravel()
@@ -45,7 +55,7 @@ def source_cut(parent: np.ndarray, triangles: np.ndarray, corners: np.ndarray,
     tc = np.asarray(triangles, dtype=np.float64)[tri]
     t_area = 0.5 * np.linalg.norm(np.cross(tc[:, 1] - tc[:, 0], tc[:, 2] - tc[:, 0]), axis=1)
     covered = np.abs(np.bincount(inv, weights=leaf_area, minlength=len(tri)) - t_area) \
-        <= 1e-6 * t_area
+        <= COVER_TOLERANCE * t_area
     first = np.zeros(len(tri), dtype=np.int64)
     first[inv[::-1]] = np.arange(e)[::-1]
     uniform = np.ones(len(tri), dtype=bool)
@@ -53,43 +63,6 @@ def source_cut(parent: np.ndarray, triangles: np.ndarray, corners: np.ndarray,
     ok = (count > 1) & covered & uniform
     if not ok.any():
         return None
-    new = np.full(len(tri), -1, dtype=np.int64)
-    new[ok] = np.arange(int(ok.sum()))
-    whole = tc[ok]
-    centre = whole.mean(axis=1)
-    return {
-        "corners": np.concatenate([corners, whole]),
-        "W": np.concatenate([W, W[first[ok]]]),
-        "e": e,
-        "leaf_parent": new[inv],
-        "centre": centre,
-        "radius": np.linalg.norm(whole - centre[:, None, :], axis=2).max(axis=1),
-        "size": np.linalg.norm(whole - np.roll(whole, 1, axis=1), axis=2).max(axis=1),
-    }
-
-
-def cut_columns(cut: dict, points: np.ndarray) -> np.ndarray:
-    """The sources (columns of the extended set) a chunk of ``points`` takes: each whole
-    triangle farther than ``CUT_FAR`` of its sizes from the chunk's bounding sphere, and the
-    patches of every other one."""
-    m = points.mean(axis=0)
-    r = float(np.sqrt(((points - m) ** 2).sum(axis=1).max(initial=0.0)))
-    far = np.linalg.norm(cut["centre"] - m, axis=1) - r - cut["radius"] > CUT_FAR * cut["size"]
-    if not far.any():
-        return np.arange(cut["e"])
-    lp = cut["leaf_parent"]
-    leaves = np.flatnonzero((lp < 0) | ~far[np.maximum(lp, 0)])
-    return np.concatenate([leaves, cut["e"] + np.flatnonzero(far)])
-
-
-def spatial_order(points: np.ndarray) -> np.ndarray:
-    """A permutation of ``points`` along a Morton (Z-order) curve of 10 bits per axis over
-    their bounding box: consecutive runs are compact."""
-    lo = points.min(axis=0)
-    span = max(float(np.ptp(points, axis=0).max()), 1e-300)
-    q = np.clip((points - lo) / span * 1023.0, 0, 1023).astype(np.int64)
-    code = np.zeros(len(points), dtype=np.int64)
-    for b in range(10):
-        for a in range(3):
-            code |= ((q[:, a] >> b) & 1) << (3 * b + a)
-    return np.argsort(code, kind="stable")
+    lone = np.flatnonzero(~ok[inv])
+    return (np.concatenate([corners[lone], tc[ok]]),
+            np.concatenate([W[lone], W[first[ok]]]))

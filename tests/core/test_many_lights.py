@@ -113,15 +113,17 @@ def _split4(T):
     return parts.reshape(-1, 3, 3), np.repeat(np.arange(len(T)), 4)
 
 
-def test_far_triangles_stand_for_their_patches_within_the_far_field_error():
-    # 100 panels split into patches; far from a chunk of floor points, a whole panel
-    # triangle is one source: the factors are the far zone's (centroid kernel) either way
-    from radiosity_baker.core.source_cut import CUT_MIN_SOURCES, cut_columns, source_cut
+def test_whole_triangles_keep_the_closed_form_light_of_their_patches():
+    # 100 panels split into patches: every panel triangle is one source, at every point, and
+    # its unoccluded light is the closed form's (exact near it, the 3-point rule and the
+    # centroid kernel further, as for the patches)
+    from radiosity_baker.core.source_cut import whole_triangles
 
     tris, em, pts, nrm, E, W = _setup(10, n=60)
     leaves, parent = _split4(E)
     Wl = W[parent]
-    assert len(leaves) >= CUT_MIN_SOURCES
+    sources, _ = whole_triangles(parent, E, leaves, Wl)
+    assert len(sources) == len(E)
     exact, _ = gather_irradiance(pts, nrm, E, W, None, 1e-4, 32, np.random.default_rng(1),
                                  near=None)
     H, _ = gather_irradiance(pts, nrm, leaves, Wl, None, 1e-4, 32, np.random.default_rng(1),
@@ -129,45 +131,42 @@ def test_far_triangles_stand_for_their_patches_within_the_far_field_error():
     H0, _ = gather_irradiance(pts, nrm, leaves, Wl, None, 1e-4, 32,
                               np.random.default_rng(1), near=3.0)
     tot, t0, te = H.sum(axis=1), H0.sum(axis=1), exact.sum(axis=1)
-    # measured: per point at most 0.041 % from the closed form, as with the patches alone
+    # measured: per point at most 0.039 % from the closed form (the patches: 0.041 %)
     assert np.abs(tot / te - 1).max() < 1e-3 and np.abs(t0 / te - 1).max() < 1e-3
-    # per panel (each channel is one panel): at most 0.36 % (the patches alone: 0.15 %)
+    # per panel (each channel is one panel): at most 0.39 % (the patches: 0.15 %)
     lit = exact > 1e-3 * exact.max()
     assert np.abs(H[lit] / exact[lit] - 1).max() < 0.01
-    # the cut is in use: a chunk in one corner of the floor takes most panels whole
-    # (measured: 164 of the 200 triangles whole, 308 sources of 800 patches)
-    cut = source_cut(parent, E, leaves, Wl)
-    corner = pts[(pts[:, 0] < 3) & (pts[:, 1] < 3)]
-    cols = cut_columns(cut, corner)
-    whole = int((cols >= len(leaves)).sum())
-    assert whole > 0.5 * len(E) and len(cols) < 0.5 * len(leaves)
 
 
-def test_far_triangles_keep_the_shadows_of_the_brute_force_reference(reference):
+def test_a_triangle_patches_of_several_radiosities_stays_in_patches():
+    # a triangle whose patches differ (or do not cover it) is not taken whole
+    from radiosity_baker.core.source_cut import whole_triangles
+
+    _, _, _, _, E, W = _setup(2, n=4)
+    leaves, parent = _split4(E)
+    Wl = W[parent].copy()
+    Wl[0] *= 2.0  # the first triangle's first patch
+    sources, Ws = whole_triangles(parent, E, leaves, Wl)
+    assert len(sources) == 4 + (len(E) - 1)
+    np.testing.assert_array_equal(sources[:4], leaves[:4])
+    np.testing.assert_array_equal(Ws[:4], Wl[:4])
+    assert whole_triangles(parent[1:], E, leaves[1:], Wl[1:]) is not None  # (3 of 4 cover)
+    part, _ = whole_triangles(parent[1:], E, leaves[1:], Wl[1:])
+    assert len(part) == 3 + (len(E) - 1)
+
+
+def test_whole_triangles_keep_the_light_and_its_shadows(reference):
+    # the unoccluded light is the patches' (exact near-field integrals on either), the
+    # shadows the brute-force reference's within the patch-wise gather's own error
     tracer, pts, nrm, E, W, ref = reference
     leaves, parent = _split4(E)
-    H, _ = gather_irradiance(pts, nrm, leaves, W[parent], tracer, 1e-4, 32,
-                             np.random.default_rng(5), near=3.0, parents=(parent, E))
-    tot, rt = H.sum(axis=1), ref.sum(axis=1)
-    lit = rt > 0
-    l1 = np.abs(tot - rt)[lit].sum() / rt[lit].sum()
-    bias = (tot - rt)[lit].sum() / rt[lit].sum()
-    # measured: L1 2.45 %, bias -0.46 % (the patches without whole triangles: 2.40 %, -0.40 %)
-    assert l1 < 0.03 and abs(bias) < 0.012
-
-
-def test_whole_triangles_everywhere_keep_the_light_and_its_shadows(reference):
-    # the refinement's probes take every uniform emitter triangle whole, near or far: the
-    # unoccluded light is the patches' (exact near-field integrals on either), the shadows
-    # the brute-force reference's within the patch-wise gather's own error
-    tracer, pts, nrm, E, W, ref = reference
-    leaves, parent = _split4(E)
-    kw = dict(near=3.0, parents=(parent, E), whole=True)
+    kw = dict(near=3.0, parents=(parent, E))
     U, _ = gather_irradiance(pts, nrm, leaves, W[parent], None, 1e-4, 32,
                              np.random.default_rng(5), **kw)
     U0, _ = gather_irradiance(pts, nrm, leaves, W[parent], None, 1e-4, 32,
                               np.random.default_rng(5), near=3.0)
-    # (measured: at most 0.14 %, the mid zone's 3-point rule on a triangle against its patches)
+    # (measured: at most 0.081 %, the 3-point rule and the far kernel on a triangle against
+    # its patches)
     np.testing.assert_allclose(U.sum(axis=1), U0.sum(axis=1), rtol=2e-3)
     H, _ = gather_irradiance(pts, nrm, leaves, W[parent], tracer, 1e-4, 32,
                              np.random.default_rng(5), **kw)
@@ -175,7 +174,7 @@ def test_whole_triangles_everywhere_keep_the_light_and_its_shadows(reference):
     lit = rt > 0
     l1 = np.abs(tot - rt)[lit].sum() / rt[lit].sum()
     bias = (tot - rt)[lit].sum() / rt[lit].sum()
-    # measured: L1 2.38 %, bias -0.67 % (patch-wise: 2.40 %, -0.40 %)
+    # measured: L1 2.40 %, bias -0.69 % (patch-wise: 2.40 %, -0.43 %)
     assert l1 < 0.03 and abs(bias) < 0.012, (l1, bias)
 
 
@@ -203,7 +202,7 @@ def test_sources_a_chunk_is_behind_are_skipped_without_changing_the_light(monkey
     ahead = {"n": 0}
     original = gather._unoccluded_factors
 
-    def counting(x, n, src, near, origin, mid=6.0):
+    def counting(x, n, src, near, origin, mid=gather.MID_ZONE):
         F = original(x, n, src, near, origin, mid)
         ahead["n"] += int((F == 0).all(axis=0).sum())
         return F

@@ -152,6 +152,23 @@ FOOTPRINT_RAY_SHARE = 0.25
 # take the texel centre's unoccluded factors (gather's ``shared``): the factors' mean over
 # the footprint then differs from the centre's by about (1 / ratio)^2 / 3
 FOOTPRINT_SHARE_RATIO = 8.0
+# the final gather's footprint filter (_indirect_footprint, the hierarchical and ray
+# transports): the exact samples whose gathered light bends by more than this share of the
+# largest whole light around them, and the rays of each of their nine points. zdm2_sun
+# against Cycles on the same masks, 2.48 % without the filter; first rule (every bend over
+# 0.1 of the gathered light, 26k texels): 64 rays 2.13 % for 33M more rays, 32 rays 2.19 %,
+# 16 rays 2.34 %; with 32 rays a spread of 0.2 2.17 % (13k texels), 0.35 2.19 % (7k). A
+# bend of the gathered light is a contact or a crease in view (the direct filter's spread,
+# settings.footprint_spread, finds shadow edges), and a texel there costs nine gathers: the
+# larger share. With the noise floor below and the filled samples' light as neighbours:
+# 8.4k texels, 64 rays 2.13 % for 13M more rays (32 rays 2.16 %, 7M; the ledge of
+# tests/addon/test_real_surfaces.py 2.1 % off Cycles with 64 and 128 rays, 3.4 % with 32,
+# 1.2 % without the filter)
+INDIRECT_FOOTPRINT_SPREAD = 0.2
+FOOTPRINT_GATHER_RAYS = 64
+# ... and only where the bend exceeds this many standard errors of the sample's gather
+# (the bend's own error is about sqrt(6) of them: 3 sigma)
+BEND_SIGMAS = 7.5
 BYTES_PER_PAIR = 8 + 4 + 8 + 8  # F, V, A*F (solver), one temporary
 # hierarchical solver, per patch: 2 tree nodes (ranges, centre, radius, tables, 6 sigma
 # points, bounding box), the 7-channel basis and the push-pull temporaries of 4 channels,
@@ -663,9 +680,11 @@ def _lex_less(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
-def _varying_texels(xy, island, values, hidden, w, h, spread):
+def _varying_texels(xy, island, values, hidden, w, h, spread, whole=None, floor=None):
     """Samples whose value bends by more than ``spread`` of the largest value around them,
-    or that have a hidden neighbour: shadow edges and contacts.
+    or that have a hidden neighbour: shadow edges and contacts. ``whole`` (s,): the largest
+    around is taken of these values instead (the texels' whole light, of which ``values``
+    is a part); ``floor`` (s,): a bend (or step) must exceed it too (the values' noise).
 
     Along each axis with both neighbours in the sample's island, the second difference
     ``|2 v - v_left - v_right|`` against ``spread`` times the largest of the three; with one
@@ -690,13 +709,16 @@ def _varying_texels(xy, island, values, hidden, w, h, spread):
             jj = np.maximum(j, 0)
             has = (j >= 0) & (island[jj] == island)
             near_hidden |= has & hidden[jj]
-            side.append((has, values[jj]))
-        (ha, va), (hb, vb) = side
+            side.append((has, values[jj], jj))
+        (ha, va, ja), (hb, vb, jb) = side
         both = ha & hb
-        top = np.maximum(np.maximum(values, np.where(ha, va, 0.0)), np.where(hb, vb, 0.0))
-        bend = np.abs(2.0 * values - va - vb) > spread * top
+        ref, ra, rb = (values, va, vb) if whole is None else (whole, whole[ja], whole[jb])
+        top = np.maximum(np.maximum(ref, np.where(ha, ra, 0.0)), np.where(hb, rb, 0.0))
+        lo = 0.0 if floor is None else floor
+        bend = np.abs(2.0 * values - va - vb) > np.maximum(spread * top, lo)
         one = np.where(ha, va, vb)
-        step = np.abs(values - one) > spread * np.maximum(values, one)
+        step = np.abs(values - one) > np.maximum(spread * np.maximum(ref, np.where(ha, ra, rb)),
+                                                 lo)
         flag |= np.where(both, bend, (ha ^ hb) & step)
     return (flag | near_hidden) & ~hidden
 
@@ -1611,6 +1633,15 @@ def geometry(
     # object's texels at once after this)
     near_gatherer = []
 
+    def footprint_points(o, rows, sel):
+        # the footprint points (FOOTPRINT_OFFSETS, folded into the triangle) of the samples
+        # rows[sel] of an object and their shading normals, ``(len(sel) * 8, 3)`` each
+        i = rows[sel]
+        sb = _footprint_bary(o.samples.xy[i], scene.uvs[o.tri[i]], o.w, o.h)
+        st_ = np.repeat(o.tri[i], len(FOOTPRINT_OFFSETS))
+        return (np.einsum("sb,sbx->sx", sb, scene.triangles[st_]),
+                shading_normals(scene, st_, sb, tri_normal[st_]))
+
     def local_rays():
         # (the dense path's rays into the patches for its near hits, made on first use)
         if not near_gatherer:
@@ -1633,7 +1664,9 @@ def geometry(
                 o.exact = o.record = o.open_sky = None
                 hier_in.append((o.oi, pts[visible], nrm[visible], samples.xy[visible],
                                 o.island[visible], moved[visible],
-                                o.gnrm[visible], direct_lum(o)[visible]))
+                                o.gnrm[visible], direct_lum(o)[visible],
+                                samples.inside[visible],
+                                lambda sel, o=o, rows=visible: footprint_points(o, rows, sel)))
                 continue
             ind_seed = int(rng.integers(1 << 62))
             parts = []
@@ -1883,12 +1916,13 @@ def _hier_indirect(objects, gatherer, src, offset, settings, report, check, with
             return check(saturating_share(done + f * len(idx), forecast[0], GATHER_KNEE))
 
         cast0 = gatherer.rays_cast
-        H, open_ = gatherer.gather(pts[idx], nrm[idx], src, offset, settings.sky_rays,
-                                   check=gather_check, local=local)
+        H, open_, se = gatherer.gather(
+            pts[idx], nrm[idx], src, offset, settings.sky_rays, check=gather_check,
+            local=local, error=np.pi * float(np.sum(world)) if with_sky else 0.0)
         sky = open_ if with_sky else None
         report.hierarchy["gather_points"] = report.hierarchy.get("gather_points", 0) + len(idx)
         report.rays["indirect"] += gatherer.rays_cast - cast0
-        parts.append((np.asarray(idx), H, sky))
+        parts.append((np.asarray(idx), H, sky, se))
         if sky is not None:
             return H + np.pi * world[None, :] * sky[:, None]
         return H
@@ -1899,15 +1933,19 @@ def _hier_indirect(objects, gatherer, src, offset, settings, report, check, with
     def expect(n):
         forecast[0] = max(float(n), 1.0)
 
-    _, st = adaptive_evaluate(xy, label, gnrm, moved, indirect, settings.interpolate_tolerance,
-                              settings.interpolate_levels, plan=plan, expect=expect,
-                              base=direct, plane_cos=SMOOTH_COS)
+    field, st = adaptive_evaluate(xy, label, gnrm, moved, indirect,
+                                  settings.interpolate_tolerance, settings.interpolate_levels,
+                                  plan=plan, expect=expect, base=direct, plane_cos=SMOOTH_COS)
     for key, val in st.items():
         report.texels[key] = report.texels.get(key, 0) + val
     idx = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
     values = np.concatenate([p[1] for p in parts]) if parts else np.zeros((0, 3))
     sky = np.concatenate([p[2] for p in parts]) if parts and with_sky else None
     owner = np.searchsorted(start, idx, side="right") - 1
+    if settings.footprint_spread > 0 and len(idx):
+        se = np.concatenate([p[3] for p in parts])
+        _indirect_footprint(objects, start, idx, owner, xy, label, field, values, sky, se,
+                            gatherer, src, offset, report, local)
     out = {}
     for i, o in enumerate(objects):
         mine = owner == i
@@ -1920,6 +1958,67 @@ def _hier_indirect(objects, gatherer, src, offset, settings, report, check, with
         out[o[0]] = (idx[mine] - start[i], values[mine],
                      sky[mine] if sky is not None else None, steps)
     return out
+
+
+def _indirect_footprint(objects, start, idx, owner, xy, label, field, values, sky, se,
+                        gatherer, src, offset, report, local):
+    """The footprint filter of the gathered light, in place on ``values`` (and ``sky``).
+
+    The exactly gathered samples whose gathered light (bounce and world) bends by more than
+    :data:`INDIRECT_FOOTPRINT_SPREAD` of the largest whole light (with the direct) around
+    them take their footprint's mean, as Cycles' jittered samples do (only the direct light
+    was filtered before): a contact line through the texel, where a ramp meets a wall. The
+    bends are those of ``field``, the adaptive evaluation's light at every sample, the
+    filled ones' too (:func:`_varying_texels`). The mean is the centre's value plus the mean
+    difference of the footprint points (:data:`FOOTPRINT_OFFSETS`) from the centre, each of
+    the nine gathered with :data:`FOOTPRINT_GATHER_RAYS` rays of the same stratified
+    pattern (their shared directions cancel in the differences: correlated sampling), so
+    the filter adds no grain where the light is smooth. Border samples (taken off their
+    triangle) keep their value, as in the direct filter. A bend must also exceed
+    :data:`BEND_SIGMAS` times the gather's standard error ``se`` at the sample: the gathers'
+    own noise bends too (the emissive truck_town: 89k of its 160k exact samples flagged
+    without, its error 2.97 % -> 2.94 % for 38M more rays)."""
+    w = int(xy[:, 0].max(initial=-1)) + 1
+    h = int(xy[:, 1].max(initial=-1)) + 1
+    lum = field.sum(axis=1)  # every sample's gathered light, the filled ones' too
+    floor = np.zeros(len(xy))
+    floor[idx] = BEND_SIGMAS * se
+    flag = _varying_texels(xy, label, lum, np.zeros(len(xy), dtype=bool), w, h,
+                           INDIRECT_FOOTPRINT_SPREAD,
+                           whole=lum + np.concatenate([o[7] for o in objects]), floor=floor)
+    inside = np.concatenate([o[8] for o in objects])
+    rows = np.flatnonzero((flag & inside)[idx])  # (the exact samples only)
+    report.texels["indirect_footprint"] = (report.texels.get("indirect_footprint", 0)
+                                           + len(rows))
+    if not len(rows):
+        return
+    k = len(FOOTPRINT_OFFSETS)
+    pts, nrm = [], []
+    for i, o in enumerate(objects):
+        mine = rows[owner[rows] == i]
+        if len(mine):
+            p_, n_ = o[9](idx[mine] - start[i])
+            pts.append(np.concatenate([o[1][idx[mine] - start[i]], p_]))
+            nrm.append(np.concatenate([o[2][idx[mine] - start[i]], n_]))
+    # (object by object, each object's centres first, then their footprint points)
+    pts, nrm = np.concatenate(pts), np.concatenate(nrm)
+    cast0 = gatherer.rays_cast
+    H, open_ = gatherer.gather(pts, nrm, src, offset, FOOTPRINT_GATHER_RAYS, local=local)
+    report.rays["indirect"] += gatherer.rays_cast - cast0
+    at = 0
+    for i in range(len(objects)):
+        mine = rows[owner[rows] == i]
+        f = len(mine)
+        if not f:
+            continue
+        centre, subs = H[at : at + f], H[at + f : at + f + k * f].reshape(f, k, -1)
+        values[mine] += (subs - centre[:, None, :]).sum(axis=1) / (k + 1)
+        if sky is not None:
+            oc, os_ = open_[at : at + f], open_[at + f : at + f + k * f].reshape(f, k)
+            sky[mine] = np.clip(sky[mine] + (os_ - oc[:, None]).sum(axis=1) / (k + 1),
+                                0.0, 1.0)
+        at += f + k * f
+    np.maximum(values, 0.0, out=values)
 
 
 def _merge_records(parts, m, world_on):

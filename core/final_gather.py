@@ -175,17 +175,21 @@ class RayGatherer:
         return self.front.rays_cast + (self.backs.rays_cast if self.backs is not None else 0)
 
     def gather(self, points, normals, src, offset: float, rays: int, check=None,
-               local: LocalRadiance | None = None):
+               local: LocalRadiance | None = None, error: float | None = None):
         """``(H, open)``: the irradiance ``(s, c)`` the patches' radiosity ``src`` ``(m, c)``
         sends the points and the share of each point's cosine-weighted hemisphere that sees
         nothing ``(s,)`` (the world, for the caller's sky). ``check(fraction)`` is called
         after every chunk (progress; it may raise). With ``local``, near hits and backs
-        without a patch read the radiance at the hit (:meth:`local_radiance`)."""
+        without a patch read the radiance at the hit (:meth:`local_radiance`). With
+        ``error`` (the irradiance a ray that meets nothing brings, summed over the
+        channels: pi times the world's), ``(H, open, se)``: ``se`` ``(s,)`` the standard
+        error of each point's irradiance summed over the channels, world included, from the
+        spread of its rays (an upper bound: the rays are stratified)."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
         src = np.maximum(np.asarray(src, dtype=np.float64), 0.0)
         s, c = len(points), src.shape[1]
-        H, open_ = np.zeros((s, c)), np.zeros(s)
+        H, open_, se = np.zeros((s, c)), np.zeros(s), np.zeros(s)
         per = max(1, RAY_CHUNK // max(rays, 1))
         # a zero row last: a ray that meets no patch (-1) reads it
         src0 = np.concatenate([src, np.zeros((1, c))])
@@ -194,23 +198,27 @@ class RayGatherer:
             if local is None:
                 patch, miss = self.hits(points[a : a + per], normals[a : a + per], offset,
                                         rays)
-                H[a : a + per] = src0[patch].mean(axis=1)
+                value = src0[patch]
             else:
                 patch, miss, o, d, t, face = self._trace(points[a : a + per],
                                                          normals[a : a + per], offset, rays)
                 value = src0[patch]
                 self.local_radiance(value, patch, miss, o, d, t, face, offset, local,
                                     np.random.default_rng((local.seed, a)))
-                H[a : a + per] = value.reshape(-1, rays, c).mean(axis=1)
+                value = value.reshape(-1, rays, c)
                 miss = miss.reshape(-1, rays)
+            H[a : a + per] = value.mean(axis=1)
             open_[a : a + per] = miss.mean(axis=1)
+            if error is not None:
+                per_ray = value.sum(axis=2) + error * miss
+                se[a : a + per] = per_ray.std(axis=1) / np.sqrt(max(rays - 1, 1))
             return a
 
         # (chunks write disjoint rows; settings.threads of them at once)
         for a in ordered_map(chunk, range(0, s, per), self.threads):
             if check is not None:
                 check(min(1.0, (a + per) / max(s, 1)))
-        return H, open_
+        return (H, open_) if error is None else (H, open_, se)
 
     def local_radiance(self, value, patch, miss, o, d, t, face, offset: float,
                        local: LocalRadiance, rng: np.random.Generator) -> None:

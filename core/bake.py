@@ -330,6 +330,7 @@ def _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings, rn
                 near=DIRECT_NEAR,
                 refine_factor=1,
                 parents=None if triangles is None else (patches.tri[emitters], triangles),
+                whole=True,
             )
             total[sel] += h[:, 0]
     if len(lights):
@@ -1358,7 +1359,7 @@ def geometry(
     lum = np.pi * emission[emitter_tri].mean(axis=1) if n_groups else np.zeros(0)
     src_direct = np.zeros((len(emitters), n_groups))
     src_direct[np.arange(len(emitters)), emitter_group] = lum[emitter_group]
-    # the direct gathers take every emitting triangle whole (core.source_cut)
+    # the direct gathers take emitting triangles whole where they are many (core.source_cut)
     emitter_parents = (patches.tri[emitters], scene.triangles)
     open_share = emitter_light = None
     if hier:

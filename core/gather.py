@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 from .formfactor import point_triangle_factor
 from .parallel import single_blas
 from .patches import THREE_POINT_RULE
-from .source_cut import whole_triangles
+from .source_cut import WHOLE_MIN_SOURCES, whole_triangles
 
 BEHIND_TOLERANCE = 1e-5  # _unoccluded_factors: behind a source by this share of the sizes
 TABLE_COMPACT = 0.8  # _visibility_pass: tables keep only their sampled sources below this share
@@ -196,6 +196,7 @@ def gather_irradiance(
     phase: tuple | None = None,
     shared: tuple | None = None,
     parents: tuple | None = None,
+    whole: bool | None = None,
     near_hit: float | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Irradiance ``H(x) = sum_j F(x -> j) V(x, j) W_j`` at surface points, with shadows.
@@ -263,9 +264,12 @@ def gather_irradiance(
         the footprint's second order there, and what the filter integrates is visibility.
     parents : ((e,) int, (t, 3, 3) float), optional
         Each source's triangle and the triangles: every triangle all of whose patches are
-        sources of one radiosity is taken whole (:mod:`core.source_cut`): the same
+        sources of one radiosity may be taken whole (:mod:`core.source_cut`): the same
         unoccluded factors, the shadow rays spread over the triangle instead of by its
         patches' factors. Not with ``record`` (whose sources are the patches).
+    whole : bool, optional
+        With ``parents``: take such triangles whole (True), or keep the patches (False);
+        None: whole where there are :data:`core.source_cut.WHOLE_MIN_SOURCES` sources or more.
 
     Returns
     -------
@@ -294,10 +298,12 @@ def gather_irradiance(
         return H, stats
     corners = src_corners[keep]
     W_src = src_radiosity[keep]
-    if parents is not None and record is None:
-        whole = whole_triangles(np.asarray(parents[0])[keep], parents[1], corners, W_src)
-        if whole is not None:
-            corners, W_src = whole
+    if whole is None:
+        whole = len(keep) >= WHOLE_MIN_SOURCES
+    if parents is not None and record is None and whole:
+        taken = whole_triangles(np.asarray(parents[0])[keep], parents[1], corners, W_src)
+        if taken is not None:
+            corners, W_src = taken
     chan = _Channels(W_src)
     cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     norm = np.linalg.norm(cross, axis=1)

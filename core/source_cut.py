@@ -6,8 +6,9 @@ same taken whole: the exact contour integral near it (``gather._unoccluded_facto
 ``near`` zone, exact for a triangle as for a patch), the 3-point rule in the mid zone and the
 centroid kernel beyond, each as accurate at the triangle's size as at the patches'. Only the
 shadow rays spread differently, uniformly over the triangle instead of by its patches'
-factors. So every point takes every such triangle whole, and a point's work (its factor row
-and its sampling table) grows with the emitting triangles rather than with their patches.
+factors. So where the sources are many (:data:`WHOLE_MIN_SOURCES`) every point takes every
+such triangle whole, and a point's work (its factor row and its sampling table) grows with
+the emitting triangles rather than with their patches.
 
 Measured (twenty-first session): the 100-panel hall (``bench/many_lights.py``, 8 texels/m,
 1,912 emitter patches on 200 panel triangles) baked in 14.1 s against 18.6 s with patches
@@ -23,6 +24,13 @@ import numpy as np
 
 #: Patches cover their triangle when their areas sum to the triangle's within this share.
 COVER_TOLERANCE = 1e-6
+#: Fewer source patches than this keep their patches in the texels' direct gathers: the
+#: shadow rays then spread by the patches' factors, finer strata over a large light, at
+#: little cost (the Cornell box's floor, its ceiling light refined into patches: 1.69 % off
+#: Cycles with them, 2.06 % with the light's two triangles whole; the 4-panel hall's 76
+#: patches were gathered so before). The refinement's probes take every such triangle
+#: whole whatever the count (``bake._light_at``: what they compare is light within a patch).
+WHOLE_MIN_SOURCES = 256
 
 
 def whole_triangles(parent: np.ndarray, triangles: np.ndarray, corners: np.ndarray,

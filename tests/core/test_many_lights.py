@@ -127,7 +127,7 @@ def test_whole_triangles_keep_the_closed_form_light_of_their_patches():
     exact, _ = gather_irradiance(pts, nrm, E, W, None, 1e-4, 32, np.random.default_rng(1),
                                  near=None)
     H, _ = gather_irradiance(pts, nrm, leaves, Wl, None, 1e-4, 32, np.random.default_rng(1),
-                             near=3.0, parents=(parent, E))
+                             near=3.0, parents=(parent, E), whole=True)
     H0, _ = gather_irradiance(pts, nrm, leaves, Wl, None, 1e-4, 32,
                               np.random.default_rng(1), near=3.0)
     tot, t0, te = H.sum(axis=1), H0.sum(axis=1), exact.sum(axis=1)
@@ -160,7 +160,7 @@ def test_whole_triangles_keep_the_light_and_its_shadows(reference):
     # shadows the brute-force reference's within the patch-wise gather's own error
     tracer, pts, nrm, E, W, ref = reference
     leaves, parent = _split4(E)
-    kw = dict(near=3.0, parents=(parent, E))
+    kw = dict(near=3.0, parents=(parent, E), whole=True)
     U, _ = gather_irradiance(pts, nrm, leaves, W[parent], None, 1e-4, 32,
                              np.random.default_rng(5), **kw)
     U0, _ = gather_irradiance(pts, nrm, leaves, W[parent], None, 1e-4, 32,

@@ -1634,14 +1634,14 @@ def geometry(
     # object's texels at once after this)
     near_gatherer = []
 
-    def footprint_points(o, rows, sel):
-        # the footprint points (FOOTPRINT_OFFSETS, folded into the triangle) of the samples
-        # rows[sel] of an object and their shading normals, ``(len(sel) * 8, 3)`` each
-        i = rows[sel]
+    def footprint_points(o, i):
+        # the footprint points (FOOTPRINT_OFFSETS, folded into the triangle as Cycles folds
+        # its jitter) of an object's samples ``i``: positions, shading normals, triangles and
+        # barycentrics, ``len(i) * 8`` rows each (the direct filter's and the final gather's)
         sb = _footprint_bary(o.samples.xy[i], scene.uvs[o.tri[i]], o.w, o.h)
         st_ = np.repeat(o.tri[i], len(FOOTPRINT_OFFSETS))
         return (np.einsum("sb,sbx->sx", sb, scene.triangles[st_]),
-                shading_normals(scene, st_, sb, tri_normal[st_]))
+                shading_normals(scene, st_, sb, tri_normal[st_]), st_, sb)
 
     def local_rays():
         # (the dense path's rays into the patches for its near hits, made on first use)
@@ -1667,7 +1667,7 @@ def geometry(
                                 o.island[visible], moved[visible],
                                 o.gnrm[visible], direct_lum(o)[visible],
                                 samples.inside[visible],
-                                lambda sel, o=o, rows=visible: footprint_points(o, rows, sel)))
+                                lambda sel, o=o, rows=visible: footprint_points(o, rows[sel])))
                 continue
             ind_seed = int(rng.integers(1 << 62))
             parts = []
@@ -1736,11 +1736,8 @@ def geometry(
                 # (folded into the texel's triangle as Cycles folds its jitter: kept an eighth
                 # of a texel from borders and creases as well, truck_town_sun 1.86 % -> 1.92 %,
                 # zdm2 4.30 % -> 4.53 %, House02's wall top 0.56 -> 0.51 of Cycles' 0.82)
-                sb = _footprint_bary(samples.xy[flag], scene.uvs[tri[flag]], o.w, o.h)
-                st_ = tri[sub_parent]
-                sub.append((np.einsum("sb,sbx->sx", sb, scene.triangles[st_]),
-                            shading_normals(scene, st_, sb, tri_normal[st_]), st_, sb,
-                            o.pts[flag], o.nrm[flag]))
+                sub.append((*footprint_points(o, np.flatnonzero(flag)), o.pts[flag],
+                            o.nrm[flag]))
             # (4) their direct light and lights, all objects' footprint points at once
             sub_start = np.concatenate([[0], np.cumsum([len(s[0]) for s in sub])]).astype(
                 np.int64)
@@ -1994,11 +1991,11 @@ def _indirect_footprint(objects, start, idx, owner, xy, label, field, values, sk
     if not len(rows):
         return
     k = len(FOOTPRINT_OFFSETS)
+    per_object = [rows[owner[rows] == i] for i in range(len(objects))]
     pts, nrm = [], []
-    for i, o in enumerate(objects):
-        mine = rows[owner[rows] == i]
+    for i, (o, mine) in enumerate(zip(objects, per_object, strict=True)):
         if len(mine):
-            p_, n_ = o[9](idx[mine] - start[i])
+            p_, n_, *_ = o[9](idx[mine] - start[i])
             pts.append(np.concatenate([o[1][idx[mine] - start[i]], p_]))
             nrm.append(np.concatenate([o[2][idx[mine] - start[i]], n_]))
     # (object by object, each object's centres first, then their footprint points)
@@ -2007,8 +2004,7 @@ def _indirect_footprint(objects, start, idx, owner, xy, label, field, values, sk
     H, open_ = gatherer.gather(pts, nrm, src, offset, FOOTPRINT_GATHER_RAYS, local=local)
     report.rays["indirect"] += gatherer.rays_cast - cast0
     at = 0
-    for i in range(len(objects)):
-        mine = rows[owner[rows] == i]
+    for mine in per_object:
         f = len(mine)
         if not f:
             continue

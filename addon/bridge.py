@@ -15,11 +15,8 @@ from types import SimpleNamespace
 import bpy
 import numpy as np
 
-# Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
-from ..core import atlas as _atlas  # noqa: TID252
-from ..core import encode as _encode  # noqa: TID252
-from ..core.principled import diffuse_weight, specular_mean  # noqa: TID252
-from ..core.textures import (  # noqa: TID252
+from ..core.materials.principled import diffuse_weight, specular_mean
+from ..core.materials.textures import (
     CLIP,
     CLOSEST,
     EXTEND,
@@ -30,7 +27,7 @@ from ..core.textures import (  # noqa: TID252
     srgb_to_linear,
     triangle_mean,
 )
-from ..core.types import (  # noqa: TID252
+from ..core.model.types import (
     AREA,
     DISK,
     ELLIPSE,
@@ -48,6 +45,10 @@ from ..core.types import (  # noqa: TID252
     RadiosityError,
     Scene,
 )
+
+# Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
+from ..core.output import atlas as _atlas
+from ..core.output import encode as _encode
 from . import paths
 
 UV_LAYER = "Lightmap"
@@ -79,7 +80,7 @@ MAX_UV_LAYERS = 8
 
 def _core_uv():
     # Imported on first use so that registering the add-on does not load xatlas.
-    from ..core import uv  # noqa: TID252
+    from ..core.uv import unwrap as uv
 
     return uv
 
@@ -247,7 +248,7 @@ def lightmap_sizing(objects, props, depsgraph) -> LightmapSizing | None:
 
     - ``DENSITY``: ``props.texels_per_meter``, no cap.
     - ``AUTO``: ``props.texels_per_meter``, lowered so that all lightmaps together stay
-      within ``props.texel_budget`` texels (:func:`core.uv.budget_density`), an object taking
+      within ``props.texel_budget`` texels (:func:`core.uv.unwrap.budget_density`), an object taking
       more than ``MAX_OBJECT_SHARE`` of the budget only what the others leave (a ground skirt
       of square kilometres does not take the texels of the town on it); objects with a
       resolution override keep it and their texels count against the budget.
@@ -574,9 +575,9 @@ class TextureRef:
     uv_map : str
         UV layer the node reads; "" means the mesh's active render UV layer.
     wrap : int
-        ``core.textures`` REPEAT, EXTEND, CLIP or MIRROR.
+        ``core.materials.textures`` REPEAT, EXTEND, CLIP or MIRROR.
     interpolation : int
-        ``core.textures`` LINEAR or CLOSEST.
+        ``core.materials.textures`` LINEAR or CLOSEST.
     """
 
     image: object
@@ -614,7 +615,7 @@ class MaterialInfo:
     pass_offset, pass_scale : (3,) float or None
         The albedo the surface passes light on to others with, ``pass_offset + pass_scale x
         texture`` (a Principled BSDF: ``Base Color x (1 - E_mean) + E_mean``, its specular
-        layer's reflection included, :func:`core.principled.specular_mean`); None: the
+        layer's reflection included, :func:`core.materials.principled.specular_mean`); None: the
         albedo.
     """
 
@@ -854,7 +855,8 @@ def _closure(node, mat_name: str, notes: list,
         if metallic > 0 or transmission > 0:
             notes.append("is metallic or transmissive: baked as a diffuse surface with its "
                          "Base Color")
-        # the diffuse lobe keeps what the specular layer does not reflect (core.principled)
+        # the diffuse lobe keeps what the specular layer does not reflect
+        # (core.materials.principled)
         layer = {}
         for name, default in (("Roughness", 0.5), ("IOR", 1.5), ("Specular IOR Level", 0.5)):
             sock = node.inputs.get(name)
@@ -865,7 +867,7 @@ def _closure(node, mat_name: str, notes: list,
         params = (layer["Roughness"], layer["IOR"], layer["Specular IOR Level"])
         weight = float(diffuse_weight(*params))
         # what it passes on: the diffuse lobe's hemispherical share and the specular layer's
-        # reflection, both as diffuse light (core.principled)
+        # reflection, both as diffuse light (core.materials.principled)
         e_mean = float(specular_mean(*params))
         passed = _add_colors(base.weighted(1.0 - e_mean), _Color.const(np.full(3, e_mean)),
                              "Principled BSDF")
@@ -901,7 +903,7 @@ def material_info(mat) -> MaterialInfo:
     """Albedo (constant + scaled image texture), emission and warnings of one material.
 
     Supported: Principled BSDF (Base Color times the diffuse weight its specular layer leaves,
-    :func:`core.principled.diffuse_weight` of its Roughness, IOR and Specular IOR Level;
+    :func:`core.materials.principled.diffuse_weight` of its Roughness, IOR and Specular IOR Level;
     Emission Color x Emission Strength), Diffuse BSDF
     (Color), Emission (Color x Strength, albedo 0), and Add / Mix Shaders (constant factor) of
     those (Mix: ``(1 - f)`` of its first shader plus ``f`` of its second). A colour input may
@@ -1752,14 +1754,14 @@ def write_images(
     read_info : ReadInfo
     out_dir : str, optional
     output_format : {"EXR", "EXR_HALF", "HDR", "PNG_RGBM", "PNG_LOGLUV"}
-        The files' format (:data:`core.encode.FORMATS`): float or half OpenEXR RGBA, Radiance
+        The files' format (:data:`core.output.encode.FORMATS`): float or half OpenEXR RGBA, Radiance
         HDR (RGBE, no alpha), or 8-bit PNG holding RGBM (range 8) or LogLuv bytes exactly.
         A PNG image is ``Non-Color`` and marked with the custom properties
         ``radiosity_encoding`` ("RGBM" / "LOGLUV") and ``radiosity_rgbm_range``. Without
         ``out_dir`` the images stay float in the blend file whatever the format.
     atlas : bool
         Pack every object's whole lightmap into one image ``Lightmap_Atlas`` (file
-        ``atlas.<ext>``; :func:`core.atlas.pack`, power-of-two size, 4-texel gaps), rewrite
+        ``atlas.<ext>``; :func:`core.output.atlas.pack`, power-of-two size, 4-texel gaps), rewrite
         each object's "Lightmap" UVs by ``u' = (x0 + u w) / W``, ``v' = (y0 + v h) / H`` and
         point every ``object.radiosity.image`` at the atlas. The atlas image's custom property
         ``radiosity_atlas`` holds ``{object name: [x0, y0, w, h]}``. Needs Lightmap layers

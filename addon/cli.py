@@ -25,15 +25,16 @@ import time
 
 import bpy
 
-# Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
-from ..core.encode import CLI_NAMES as FORMAT_NAMES  # noqa: TID252
-from ..core.types import (  # noqa: TID252
+from ..core.model.types import (
     DEFAULT_TEXEL_BUDGET,
     MIN_TEXEL_BUDGET,
     Progress,
     RadiosityError,
     eta_seconds,
 )
+
+# Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
+from ..core.output.encode import CLI_NAMES as FORMAT_NAMES
 from . import bridge, paths, pipeline
 
 PROG = "radiosity_baker"
@@ -350,7 +351,7 @@ def _bake_into(args, path, scene, objects, out, sub, blend_out, report_out, t0,
     depsgraph = bpy.context.evaluated_depsgraph_get()
     cache = None
     if args.cache:
-        from ..core.cache import GeometryCache  # noqa: TID252
+        from ..core.pipeline.cache import GeometryCache
 
         cache = GeometryCache(directory=paths.child_path(out, ".cache"))
     lo, hi = _FileProgress.PREPARE, _FileProgress.CORE[0]

@@ -7,7 +7,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
-from ..core.types import BakeCancelled, InputError, Progress, RadiosityError  # noqa: TID252
+from ..core.model.types import BakeCancelled, InputError, Progress, RadiosityError
 from . import bridge, pipeline, preview
 
 TIMER_STEP = 0.1

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import bpy
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
-from ..core.types import (  # noqa: TID252
+from ..core.model.types import (
     BakeResult,
     BakeSettings,
     InputError,
@@ -55,7 +55,7 @@ def session_cache():
     whose geometry did not change re-shades it without casting rays."""
     global _SESSION_CACHE
     if _SESSION_CACHE is None:
-        from ..core.cache import GeometryCache  # noqa: TID252
+        from ..core.pipeline.cache import GeometryCache
 
         _SESSION_CACHE = GeometryCache(max_bytes=1024**3, max_entries=1)
     return _SESSION_CACHE
@@ -134,7 +134,7 @@ def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = N
     settings = settings_from_props(props)
     # Imported here (main thread, first use) so that registering the add-on does not load
     # embreex and scipy, and the worker thread never imports.
-    from ..core import bake as _core_bake  # noqa: F401, TID252
+    from ..core.pipeline import bake as _core_bake  # noqa: F401
 
     prep = PreparedBake(context_scene, depsgraph, objects, out_dir, settings, warnings=warnings)
     # Before anything changes: the output folder must be writable.
@@ -172,7 +172,7 @@ def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = N
 
 def run_core(prep: PreparedBake, progress: Progress | None = None, cache=None) -> BakeResult:
     """Stage 2 (any thread): the core bake of ``prep.scene``. Touches no bpy data."""
-    from ..core.bake import bake  # noqa: TID252 - already imported by prepare_bake
+    from ..core.pipeline.bake import bake  # (already imported by prepare_bake)
 
     with _CORE_LOCK:
         return bake(prep.scene, prep.settings, progress, cache=cache)
@@ -278,7 +278,7 @@ def bake_scene(
     out_dir : str, optional
         Folder for one EXR per object; None keeps the images in the blend file only.
     progress : Progress, optional
-    cache : core.cache.GeometryCache, optional
+    cache : core.pipeline.cache.GeometryCache, optional
         Geometry terms of earlier bakes (:func:`session_cache` in Blender, a folder with
         ``--cache`` on the command line); None bakes from scratch.
     prepare_step : callable, optional

@@ -23,7 +23,7 @@ import json
 import bpy
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
-from ..core.types import InputError  # noqa: TID252
+from ..core.model.types import InputError
 from .bridge import ENCODING_KEY, RGBM_RANGE_KEY, UV_LAYER
 
 GROUP_NAME = "Radiosity Lightmap Preview"
@@ -212,7 +212,7 @@ def _shown_image(image):
         return image
     import numpy as np
 
-    from ..core import encode  # noqa: TID252
+    from ..core.output import encode
 
     for other in bpy.data.images:
         if other.get(OURS) and other.get("radiosity_decoded_from") == image.name:

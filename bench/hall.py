@@ -54,7 +54,7 @@ def hall(triangles: int, box_resolution: int = 16, room_resolution: int = 128,
     ``panels``: a ``panels x panels`` grid of emissive panels spread evenly over the ceiling
     instead of one over every other box row (the same boxes: an emitter-count sweep at fixed
     geometry). ``texels_per_meter``: size every lightmap by its object's area
-    (``core.uv.resolution_for_area``, as the add-on does) instead of the fixed resolutions.
+    (``core.uv.unwrap.resolution_for_area``, as the add-on does) instead of the fixed resolutions.
     """
     # boxes per side k and face subdivision n with 12 n^2 k^2 ~ triangles (n <= 8 keeps the
     # boxes many rather than finely diced)
@@ -96,8 +96,8 @@ def hall(triangles: int, box_resolution: int = 16, room_resolution: int = 128,
         t, st = _grid((x, y, height - 0.01), (0, 0.5, 0), (0.5, 0, 0), 1)
         add(f"Panel_{x:.2f}_{y:.2f}", t, st, (0.0, 0.0, 0.0), (8.0, 7.5, 7.0), 4, bake=False)
     if texels_per_meter is not None:
-        from radiosity_baker.core.patches import triangle_areas_normals
-        from radiosity_baker.core.uv import resolution_for_area
+        from radiosity_baker.core.geometry.patches import triangle_areas_normals
+        from radiosity_baker.core.uv.unwrap import resolution_for_area
 
         objs = [(o[0], o[1], o[2], resolution_for_area(
             triangle_areas_normals(o[1])[0].sum(), texels_per_meter, minimum=8), o[4])

@@ -46,7 +46,7 @@ def worker(panels: int, triangles: int, tpm: float, preset_name: str, solver: st
     import numpy as np
     from hall import hall
     from radiosity_baker.core import preset
-    from radiosity_baker.core.bake import bake
+    from radiosity_baker.core.pipeline.bake import bake
 
     scene = hall(triangles, panels=panels, texels_per_meter=tpm)
     t0 = time.perf_counter()

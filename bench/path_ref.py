@@ -38,8 +38,8 @@ import tempfile
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-SUN = 2  # core.types.SUN
-TEXEL_JITTER = 0.5  # core.textures.TEXEL_JITTER: the width of Cycles' bake jitter, in texels
+SUN = 2  # core.model.types.SUN
+TEXEL_JITTER = 0.5  # core.materials.textures.TEXEL_JITTER: Cycles' bake jitter, in texels
 OFFSET = 1e-5  # ray origins off the surface (scene units)
 
 
@@ -68,10 +68,11 @@ def _fold(z, size):
 
 
 class PathTracer:
-    """Paths in a core :class:`~radiosity_baker.core.types.Scene` (see the module docstring)."""
+    """Paths in a core :class:`~radiosity_baker.core.model.types.Scene` (see the module
+    docstring)."""
 
     def __init__(self, scene, seed: int = 0):
-        from radiosity_baker.core.rays import make_tracer
+        from radiosity_baker.core.geometry.rays import make_tracer
 
         self.scene = scene
         t = scene.triangles

@@ -228,7 +228,7 @@ def hidden_ring(hidden, width: int):
     """Texels within ``width`` texels (8-neighbourhood) of a hidden texel, not hidden
     themselves: they straddle the contact edge, where Cycles averages its samples over the
     part of the texel inside the other geometry (black) and ours fills from the visible part
-    (``core.bake``'s hidden-texel fill), so neither value is the other's to compare."""
+    (``core.pipeline.bake``'s hidden-texel fill), so neither value is the other's to compare."""
     from scipy.ndimage import binary_dilation
 
     if width <= 0 or not hidden.any():

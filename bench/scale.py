@@ -7,7 +7,7 @@ Usage::
         [--out bench/out/scale]
 
 Each member of the generated hall family (``bench/hall.py``: boxes under emissive panels)
-is baked by ``core.bake.bake`` in its own child process, timed from the call (the scene is
+is baked by ``core.pipeline.bake.bake`` in its own child process, timed from the call (the scene is
 built before), with the child's peak RSS. A bake the memory check refuses, or one that runs
 past ``--timeout``, is a row of the table, not an error. The growth exponent ``t ~ N^p`` is
 fitted over the members that completed (least squares on log-log) and printed with the
@@ -36,7 +36,7 @@ def worker(triangles: int, preset_name: str, solver: str, dense_up_to: int) -> i
     import numpy as np
     from hall import hall
     from radiosity_baker.core import MemoryBudgetError, preset
-    from radiosity_baker.core.bake import bake
+    from radiosity_baker.core.pipeline.bake import bake
 
     scene = hall(triangles)
     out = {"triangles": int(len(scene.triangles)), "objects": len(scene.objects)}
@@ -104,8 +104,8 @@ def write(rows, args) -> None:
     p = growth_exponent(rows)
     lines = [
         f"Scale benchmark, preset `{args.preset}`: the hall family (`bench/hall.py`), each "
-        "member baked by `core.bake.bake` in a child process (time from the call, peak RSS of "
-        "the child). Command: `.venv/bin/python bench/scale.py`.",
+        "member baked by `core.pipeline.bake.bake` in a child process (time from the call, "
+        "peak RSS of the child). Command: `.venv/bin/python bench/scale.py`.",
         "",
         "| triangles | objects | patches | solver | status | bake time (s) | peak memory (MiB) "
         "| links (node + exact) | error bound | links, solve, indirect (s) | rays "

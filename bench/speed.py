@@ -50,12 +50,13 @@ emission is copied, not computed, and would dominate the pooled figure) and the 
 (inside other geometry, e.g. the floor under a box: never visible, ours fills them from their
 visible neighbours on purpose) and the *coincident* texels (on a face lying on another face
 that faces the same way, z-fighting: Cycles' value there is its ray tie-break, about half of
-them black, see ``core/coincident.py``). The CLI does not write those masks, so they are
+them black, see ``core/texels/coincident.py``). The CLI does not write those masks, so they are
 recomputed exactly as the baker computes them (``BakeResult.emitting`` / ``.hidden`` /
 ``.coincident``, the masks
 ``compare_cycles.py`` uses): this process opens an output copy and runs the core once more on
 it, ``bridge.read_scene`` (the copy's Lightmap UVs as they are, no re-unwrap) and
-``core.bake.bake`` with the draft preset (untimed). The masks depend only on the geometry, the
+``core.pipeline.bake.bake`` with the draft preset (untimed). The masks depend only on the geometry,
+the
 materials and the UVs, not on the preset: the emitting mask is the rasterised triangle's
 emission, the hidden test uses fixed stratified ray directions and no random numbers, the
 coincident one is geometry alone. As a
@@ -395,7 +396,8 @@ def load_output(run: dict) -> tuple[str, dict]:
 
 def baker_masks(names: list[str], res_of: dict | None = None) -> tuple[dict, dict, dict]:
     """Our baker's emitting, hidden and coincident texel masks of the open output copy (see the
-    module docstring): ``bridge.read_scene`` on the copy's UVs, then one draft ``core.bake.bake``.
+    module docstring): ``bridge.read_scene`` on the copy's UVs, then one draft
+    ``core.pipeline.bake.bake``.
     ``res_of`` (name -> (w, h)): the resolutions of the bake being scored; without it the
     copy's settings decide (a scene sized by the texel budget would be read at the fixed
     density instead: truck_town at 32 texels/m took 24 GB and was killed).
@@ -406,8 +408,8 @@ def baker_masks(names: list[str], res_of: dict | None = None) -> tuple[dict, dic
     """
     import radiosity_baker
     from radiosity_baker.addon import bridge, is_registered
-    from radiosity_baker.core.bake import bake
-    from radiosity_baker.core.types import preset
+    from radiosity_baker.core.model.types import preset
+    from radiosity_baker.core.pipeline.bake import bake
 
     if not is_registered():
         radiosity_baker.register()

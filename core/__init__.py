@@ -1,6 +1,6 @@
 """Headless radiosity core: numpy, scipy, embreex and xatlas only (never bpy)."""
 
-from .types import (
+from .model.types import (
     BakeCancelled,
     BakeReport,
     BakeResult,

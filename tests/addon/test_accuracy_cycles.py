@@ -79,9 +79,10 @@ def _folded_positions(obj, res: int) -> tuple[np.ndarray, np.ndarray]:
     filter points, ``(res, res, 8, 3)`` (NaN where no texel centre lies inside a triangle):
     the centre, or where the texel's footprint crosses an edge of its triangle, the mean of
     the footprint folded into it, and the folded points (as Cycles folds its jitter:
-    ``core.bake._fold_centres``, checked against Cycles in tests/addon/test_real_surfaces.py)."""
-    from radiosity_baker.core.bake import FOOTPRINT_OFFSETS, _fold_centres, _footprint_bary
-    from radiosity_baker.core.raster import rasterize
+    ``core.pipeline.bake._fold_centres``, checked against Cycles in
+    tests/addon/test_real_surfaces.py)."""
+    from radiosity_baker.core.pipeline.bake import FOOTPRINT_OFFSETS, _fold_centres, _footprint_bary
+    from radiosity_baker.core.texels.raster import rasterize
 
     mesh = obj.data
     mesh.calc_loop_triangles()
@@ -222,7 +223,7 @@ def _line_closed_form_texels(results):
     """The closed form per selected texel: Cycles' pixel filter (the baker's 9-point rule) over
     the texel footprint where ours filters (interior texels whose closed-form value differs
     from a neighbour's by > 10 %), the value at the texel's sample elsewhere."""
-    from radiosity_baker.core.bake import FOOTPRINT_CENTRE, FOOTPRINT_WEIGHTS
+    from radiosity_baker.core.pipeline.bake import FOOTPRINT_CENTRE, FOOTPRINT_WEIGHTS
 
     m = results["line_emitter"]["floor_maps"]
     pos = m["pos"]

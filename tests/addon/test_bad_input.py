@@ -11,7 +11,7 @@ import bpy
 import numpy as np
 import pytest
 from radiosity_baker.addon import bridge, cli, operators, pipeline
-from radiosity_baker.core import bake as core_bake
+from radiosity_baker.core.pipeline import bake as core_bake
 
 from .conftest import files_under, snapshot_file
 

@@ -9,9 +9,9 @@ import pytest
 from mathutils import Matrix, Vector
 from radiosity_baker.addon import bridge
 from radiosity_baker.core import BakeReport, BakeResult, InputError
-from radiosity_baker.core.principled import diffuse_weight
-from radiosity_baker.core.types import AREA, DISK, POINT, RECTANGLE, SPOT, SUN
-from radiosity_baker.core.uv import resolution_for_area
+from radiosity_baker.core.materials.principled import diffuse_weight
+from radiosity_baker.core.model.types import AREA, DISK, POINT, RECTANGLE, SPOT, SUN
+from radiosity_baker.core.uv.unwrap import resolution_for_area
 
 
 @pytest.fixture

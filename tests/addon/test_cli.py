@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import radiosity_baker
 from radiosity_baker.addon import is_registered
-from radiosity_baker.core.uv import resolution_for_area
+from radiosity_baker.core.uv.unwrap import resolution_for_area
 
 from .conftest import emissive_lamp, plane_mesh, principled, tiny_room
 

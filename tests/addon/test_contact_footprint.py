@@ -1,4 +1,4 @@
-"""The final gather's footprint filter at a contact (``core.bake._indirect_footprint``).
+"""The final gather's footprint filter at a contact (``core.pipeline.bake._indirect_footprint``).
 
 A ramp meets a wall along the centre line of a row of the wall's texels (zdm2's ramps meet
 its walls so), under a white sky: the row's footprint lies half over the ramp, lit, half
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 from radiosity_baker.core import ObjectInfo, Scene, preset
-from radiosity_baker.core.bake import bake
+from radiosity_baker.core.pipeline.bake import bake
 
 from ..core.scenes import quad_grid
 from .conftest import REPO, load_script

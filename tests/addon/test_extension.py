@@ -214,7 +214,7 @@ for ob in (floor, lamp):
     means[ob.name] = px[covered, :3].mean(axis=0).tolist()
     sizes[ob.name] = [w, h, int(covered.sum())]
 
-worker = sys.modules.get(pkg + ".core.xatlas_worker")
+worker = sys.modules.get(pkg + ".core.uv.xatlas_worker")
 print("RESULT " + json.dumps(dict(
     preinstalled=preinstalled, installed=sorted(installed), baked=sorted(baked),
     addons=addons, modules=modules, wheels=wheels, means=means, sizes=sizes,

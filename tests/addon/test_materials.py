@@ -5,8 +5,8 @@ import bpy
 import numpy as np
 import pytest
 from radiosity_baker.addon import bridge, pipeline
-from radiosity_baker.core.principled import diffuse_weight
-from radiosity_baker.core.textures import CLIP, CLOSEST, LINEAR, REPEAT
+from radiosity_baker.core.materials.principled import diffuse_weight
+from radiosity_baker.core.materials.textures import CLIP, CLOSEST, LINEAR, REPEAT
 
 SQUARE_UV = [(0, 0), (1, 0), (1, 1), (0, 1)]
 

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from radiosity_baker.addon import bridge
 from radiosity_baker.core import BakeReport, BakeResult, InputError
-from radiosity_baker.core import encode as E
+from radiosity_baker.core.output import encode as E
 
 from ..core.test_encode import read_hdr, read_png
 from .conftest import files_under, snapshot_file

@@ -4,7 +4,11 @@ import bpy
 import numpy as np
 import pytest
 from radiosity_baker.addon import bridge
-from radiosity_baker.core.principled import diffuse_weight, normal_reflectance, specular_mean
+from radiosity_baker.core.materials.principled import (
+    diffuse_weight,
+    normal_reflectance,
+    specular_mean,
+)
 
 # (roughness, IOR, Specular IOR Level) away from the measured table's IOR 1.5 / level 0.5
 CASES = [(0.35, 1.45, 0.6), (0.8, 1.33, 0.5), (0.65, 1.5, 0.3), (0.25, 1.4, 0.8),
@@ -137,7 +141,7 @@ def _closed_room_blend(path, roughness):
 
 def test_a_closed_principled_room_matches_cycles(tmp_path):
     """In a closed room most light has bounced, and a Principled wall passes on its specular
-    layer's reflection too (Base Color x (1 - E_mean) + E_mean, core.principled). Measured
+    layer's reflection too (Base Color x (1 - E_mean) + E_mean, core.materials.principled). Measured
     against Cycles (Filter Glossy off): +3.6 % at roughness 0.3 (the point light's first
     bounce meets the layer near normal incidence, where it reflects less than its mean),
     +0.7 % at roughness 1; with the lightmap albedo alone -9.9 % and -3.4 %."""

@@ -461,7 +461,7 @@ def test_a_crevice_under_a_ledge_is_dark_like_cycles(addon, solver):
     shadow but for a strip of about 4 cm at the sunward edge. The ground's patches, a
     texel or more across, carry their sunlit means into the gap (zdm2's crevices: a strip
     0.5-0.7 against Cycles' 0.05-0.08); both final gathers read the light at such near hits
-    (the large scenes': core.final_gather.LocalRadiance; the dense path's, which this small
+    (the large scenes': core.texels.final_gather.LocalRadiance; the dense path's, which this small
     scene takes by default: near_light). Measured at 32 x 32, 64 spp: the ray transport
     15.4 % relative RMSE before, 6.9 % after, 1.2 % with the near hits read in turn; the
     dense path 15.1 % before, 6.3-6.5 % after."""

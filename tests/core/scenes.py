@@ -123,13 +123,14 @@ def cornell_scene(res: int = 24, n: int = 4):
 
 def large_bake_progress(scene, solver: str):
     """A draft bake of ``scene`` with the large path's ``solver``, its progress recorded and
-    checked to rise to 1, and the progress layout it used, rebuilt (``core.bake``'s two
+    checked to rise to 1, and the progress layout it used, rebuilt (``core.pipeline.bake``'s two
     ``progress_model.hier_progress`` calls): ``(seen, layout)``, ``seen`` the
     ``(stage, fraction)`` pairs."""
     import pytest
-    from radiosity_baker.core import bake as bake_module
-    from radiosity_baker.core import preset, progress_model
-    from radiosity_baker.core.types import Remapped
+    from radiosity_baker.core import preset
+    from radiosity_baker.core.model import progress_model
+    from radiosity_baker.core.model.types import Remapped
+    from radiosity_baker.core.pipeline import bake as bake_module
 
     rec = RecordProgress()
     res = bake_module.bake(scene, preset("draft", solver=solver), rec)
@@ -146,7 +147,7 @@ def large_bake_progress(scene, solver: str):
 def sun_light(elevation: float, strength: float = 3.0):
     """A sun ``elevation`` (rad) above the horizon, shining towards +y."""
     from radiosity_baker.core import Lights
-    from radiosity_baker.core.types import SQUARE, SUN
+    from radiosity_baker.core.model.types import SQUARE, SUN
 
     return Lights(
         kind=np.array([SUN]), position=np.zeros((1, 3)),

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from radiosity_baker.core.adaptive import adaptive_evaluate, replay
+from radiosity_baker.core.texels.adaptive import adaptive_evaluate, replay
 
 
 def _grid(w, h):
@@ -209,7 +209,7 @@ def test_the_forecast_of_exact_evaluations_ends_at_their_count():
 
 
 def test_saturating_share_follows_the_count_then_stays_below_one():
-    from radiosity_baker.core.types import saturating_share
+    from radiosity_baker.core.model.types import saturating_share
 
     x = np.linspace(0.0, 5.0, 501)
     f = np.array([saturating_share(v, 1.0) for v in x])

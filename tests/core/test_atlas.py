@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from radiosity_baker.core import atlas
+from radiosity_baker.core.output import atlas
 
 
 def _check(p, gap):

@@ -1,4 +1,4 @@
-"""Back sides of reflecting triangles: which the bake adds (``core.back_sides``).
+"""Back sides of reflecting triangles: which the bake adds (``core.sources.back_sides``).
 
 Cycles' diffuse surfaces reflect on both sides, so which way a wall's normal points changes
 nothing in its render. A roofless courtyard whose walls face outwards (a game level's brush
@@ -11,10 +11,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from radiosity_baker.core import ObjectInfo, Scene, preset
-from radiosity_baker.core.back_sides import back_sides_in_use
-from radiosity_baker.core.bake import bake
-from radiosity_baker.core.hidden import HIDDEN_REACH, hidden_samples
-from radiosity_baker.core.rays import make_tracer
+from radiosity_baker.core.geometry.hidden import HIDDEN_REACH, hidden_samples
+from radiosity_baker.core.geometry.rays import make_tracer
+from radiosity_baker.core.pipeline.bake import bake
+from radiosity_baker.core.sources.back_sides import back_sides_in_use
 
 from .scenes import grid_uvs, quad_grid
 

@@ -5,16 +5,16 @@ import dataclasses
 import numpy as np
 import pytest
 from radiosity_baker.core import Lights, ObjectInfo, Scene, preset
-from radiosity_baker.core import shaft as shaft_mod
-from radiosity_baker.core.bake import (
+from radiosity_baker.core.geometry import shaft as shaft_mod
+from radiosity_baker.core.geometry.shaft import make_clusters, plane_groups
+from radiosity_baker.core.model.types import POINT, SQUARE
+from radiosity_baker.core.pipeline.bake import (
     _batches,
     _object_clusters,
     _source_clusters,
     bake,
 )
-from radiosity_baker.core.gather import source_shafts
-from radiosity_baker.core.shaft import make_clusters, plane_groups
-from radiosity_baker.core.types import POINT, SQUARE
+from radiosity_baker.core.transport.gather import source_shafts
 
 from .scenes import cornell_scene, grid_uvs, quad_grid
 

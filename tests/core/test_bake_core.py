@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 from radiosity_baker.core import InputError, MemoryBudgetError, ObjectInfo, Scene, preset
-from radiosity_baker.core.bake import FOOTPRINT_OFFSETS, FOOTPRINT_RAY_SHARE, bake
+from radiosity_baker.core.pipeline.bake import FOOTPRINT_OFFSETS, FOOTPRINT_RAY_SHARE, bake
 
 from .scenes import closed_cube, grid_uvs, quad_grid
 
@@ -215,7 +215,7 @@ def test_the_input_checks_report_their_share_of_the_progress_first():
     # the back sides' rays take seconds on a real level (zdm2: 4 s of a 6.6 s silence
     # before the patches' first report); they report inside the bake's first VALIDATE_SHARE
     from radiosity_baker.core import preset
-    from radiosity_baker.core.bake import VALIDATE_SHARE, bake
+    from radiosity_baker.core.pipeline.bake import VALIDATE_SHARE, bake
 
     from .scenes import RecordProgress, floor_with_wall, sun_light
 
@@ -232,7 +232,7 @@ def test_the_progress_model_counts_the_texels_the_charts_cover():
     # counts the UV area of the baked objects' triangles times their lightmaps' sizes (zdm2's
     # charts cover 21 % of its texels, truck_town's 52 %: counting every texel put the ETA
     # 2.9x off at the end of zdm2's bake)
-    from radiosity_baker.core.progress_model import covered_texels
+    from radiosity_baker.core.model.progress_model import covered_texels
 
     quad = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 1)
     uv_half = quad[:, :, :2] * [0.5, 1.0]  # half of the unit square
@@ -252,8 +252,8 @@ def test_the_progress_model_gives_emitter_and_light_stages_time_only_where_they_
     # its 173 s, 4 % of the fraction, and its ETA was 2.7 times the time left)
     import dataclasses
 
-    from radiosity_baker.core.progress_model import hier_progress, texel_layout
-    from radiosity_baker.core.types import Progress, Remapped
+    from radiosity_baker.core.model.progress_model import hier_progress, texel_layout
+    from radiosity_baker.core.model.types import Progress, Remapped
 
     from .scenes import sun_light
 

@@ -4,9 +4,9 @@ import dataclasses
 
 import numpy as np
 from radiosity_baker.core import preset
-from radiosity_baker.core.bake import bake
-from radiosity_baker.core.cache import GeometryCache, geometry_key
-from radiosity_baker.core.types import Lights
+from radiosity_baker.core.model.types import Lights
+from radiosity_baker.core.pipeline.bake import bake
+from radiosity_baker.core.pipeline.cache import GeometryCache, geometry_key
 
 from .scenes import closed_cube, quad_grid
 from .test_bake_core import F_PARALLEL, _mean_covered, _scene

@@ -3,8 +3,12 @@ lit from outside with the texels reported. Faces touching back to back: their ov
 
 import numpy as np
 from radiosity_baker.core import ObjectInfo, Scene, preset
-from radiosity_baker.core.bake import bake
-from radiosity_baker.core.coincident import coincident_pairs, coincident_samples, coplanar_pairs
+from radiosity_baker.core.pipeline.bake import bake
+from radiosity_baker.core.texels.coincident import (
+    coincident_pairs,
+    coincident_samples,
+    coplanar_pairs,
+)
 
 from .scenes import cornell_scene, quad_grid
 

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from radiosity_baker.core.dilate import dilate
-from radiosity_baker.core.types import InputError
+from radiosity_baker.core.model.types import InputError
+from radiosity_baker.core.texels.dilate import dilate
 
 
 def _chebyshev_to_mask(mask):

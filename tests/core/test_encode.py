@@ -1,6 +1,6 @@
 """RGBM, LogLuv and RGBE round trips, known values, and the PNG / HDR files byte for byte.
 
-The PNG and HDR readers below are written independently of core/encode.py (from the PNG and
+The PNG and HDR readers below are written independently of core/output/encode.py (from the PNG and
 Radiance specifications) so the files are checked, not the writer against itself.
 """
 
@@ -12,7 +12,7 @@ import zlib
 
 import numpy as np
 import pytest
-from radiosity_baker.core import encode as E
+from radiosity_baker.core.output import encode as E
 
 R = E.RGBM_RANGE
 

@@ -1,7 +1,8 @@
-"""The texels' final gather into the patch radiosity (core.final_gather) against closed forms."""
+"""The texels' final gather into the patch radiosity (core.texels.final_gather) against closed
+forms."""
 
 import numpy as np
-from radiosity_baker.core.final_gather import RayGatherer
+from radiosity_baker.core.texels.final_gather import RayGatherer
 
 from .scenes import closed_cube, quad_grid
 
@@ -90,7 +91,7 @@ def test_inside_a_uniform_closed_room_the_gather_is_the_walls_radiosity():
 def _sun_from_below(strength):
     """A sun shining straight up (it lights faces that face down)."""
     from radiosity_baker.core import Lights
-    from radiosity_baker.core.types import SQUARE, SUN
+    from radiosity_baker.core.model.types import SQUARE, SUN
 
     return Lights(
         kind=np.array([SUN]), position=np.zeros((1, 3)), direction=np.array([[0.0, 0.0, 1.0]]),
@@ -103,7 +104,7 @@ def _sun_from_below(strength):
 def _half_shadowed_ceiling(h=0.5, half=10.0, facing_down=True):
     """One patch pair (two triangles) of a ceiling 2 half x 2 half at height h, lit from
     below by a sun that a blocker (only in the shadow tracer) shades where x < 0."""
-    from radiosity_baker.core.rays import make_tracer
+    from radiosity_baker.core.geometry.rays import make_tracer
 
     ceiling = quad_grid([-half, -half, h], [0, 2 * half, 0], [2 * half, 0, 0], 1)  # faces down
     if not facing_down:
@@ -120,7 +121,7 @@ def test_a_near_hit_reads_the_light_at_the_hit_not_the_patch_mean():
     # each hit: the halves are seen equally from x = 0. From x = 0.4 the lit half fills
     # more of the view (the factor of a half-plane at distance a: 1/2 + a / (2 sqrt(a^2 +
     # h^2))), which only the hits' own light shows.
-    from radiosity_baker.core.final_gather import NEAR_HIT, LocalRadiance
+    from radiosity_baker.core.texels.final_gather import NEAR_HIT, LocalRadiance
 
     h, S, rho = 0.5, 2.0, 0.5
     ceiling, shadows = _half_shadowed_ceiling(h)
@@ -151,7 +152,7 @@ def test_a_back_without_a_patch_reads_the_light_on_that_side():
     # the ceiling faces up (away from the point) and has no back-side patch: before, its
     # back sent nothing; read at the hit, it sends what the sun puts on the side the point
     # sees (lit where x > 0)
-    from radiosity_baker.core.final_gather import LocalRadiance
+    from radiosity_baker.core.texels.final_gather import LocalRadiance
 
     h, S, rho = 0.5, 2.0, 0.5
     ceiling, shadows = _half_shadowed_ceiling(h, facing_down=False)
@@ -171,7 +172,7 @@ def test_a_back_without_a_patch_reads_the_light_on_that_side():
 def test_far_hits_read_the_patch_mean():
     # a ceiling of small patches high above: no hit is nearer than its patch's size, so
     # reading locally changes nothing
-    from radiosity_baker.core.final_gather import LocalRadiance
+    from radiosity_baker.core.texels.final_gather import LocalRadiance
 
     ceiling = quad_grid([-40, -40, 20.0], [0, 80, 0], [80, 0, 0], 64)  # faces down
     g = RayGatherer(ceiling, np.zeros(len(ceiling), bool), np.zeros(len(ceiling), bool))
@@ -194,9 +195,9 @@ def test_a_pocket_of_backs_passes_light_on_by_them_alone():
     # (1 - rho^2) (the chain of backs read LOCAL_BACK_DEPTH deep: rho^8 of it left out).
     # Read at the first back alone (LOCAL_BACK_DEPTH 0), it gathered nothing.
     from radiosity_baker.core import Lights
-    from radiosity_baker.core.final_gather import LOCAL_BACK_DEPTH, LocalRadiance
-    from radiosity_baker.core.rays import make_tracer
-    from radiosity_baker.core.types import SQUARE, SUN
+    from radiosity_baker.core.geometry.rays import make_tracer
+    from radiosity_baker.core.model.types import SQUARE, SUN
+    from radiosity_baker.core.texels.final_gather import LOCAL_BACK_DEPTH, LocalRadiance
 
     assert LOCAL_BACK_DEPTH >= 6
     S, rho, half = 3.0, 0.5, 200.0
@@ -222,7 +223,7 @@ def test_a_pocket_of_backs_passes_light_on_by_them_alone():
 def test_a_back_without_a_patch_does_not_take_its_fronts_emitter_light():
     # a floor lit from above by emitters (its patch's mean emitter light), seen from below:
     # the light on its front must not leak to its back
-    from radiosity_baker.core.final_gather import LocalRadiance
+    from radiosity_baker.core.texels.final_gather import LocalRadiance
 
     floor = quad_grid([-5, -5, 1.0], [10, 0, 0], [0, 10, 0], 1)  # faces up, away from p
     g = RayGatherer(floor, np.zeros(len(floor), bool), np.zeros(len(floor), bool))
@@ -241,10 +242,10 @@ def test_the_dense_gathers_near_hits_read_the_light_where_they_are():
     # whose rays end near cast cosine rays into the patches, and the near hits take the
     # sun's light there (near_light, near_correction): the estimate must reach the closed
     # form of the lit half (a contour integral over its rectangle), from either side of it
-    from radiosity_baker.core.final_gather import NEAR_HIT, near_correction, near_light
-    from radiosity_baker.core.formfactor import point_triangle_factor
-    from radiosity_baker.core.gather import gather_irradiance, regather
-    from radiosity_baker.core.rays import make_tracer
+    from radiosity_baker.core.geometry.rays import make_tracer
+    from radiosity_baker.core.texels.final_gather import NEAR_HIT, near_correction, near_light
+    from radiosity_baker.core.transport.formfactor import point_triangle_factor
+    from radiosity_baker.core.transport.gather import gather_irradiance, regather
 
     h, S, rho, half = 0.5, 2.0, 0.5, 10.0
     ceiling, shadows = _half_shadowed_ceiling(h, half=half)

@@ -4,7 +4,7 @@ edges, contacts)."""
 
 import numpy as np
 import pytest
-from radiosity_baker.core.bake import (
+from radiosity_baker.core.pipeline.bake import (
     FOOTPRINT_CENTRE,
     FOOTPRINT_OFFSETS,
     FOOTPRINT_WEIGHTS,
@@ -12,7 +12,7 @@ from radiosity_baker.core.bake import (
     _footprint_bary,
     _varying_texels,
 )
-from radiosity_baker.core.raster import rasterize
+from radiosity_baker.core.texels.raster import rasterize
 
 JITTER = 0.5  # the width of Cycles' bake jitter, in texels
 
@@ -69,7 +69,7 @@ def test_a_shadow_edge_through_the_texel_centres_takes_the_side_cycles_gives_the
     # triangle across the line gives it half (0.53; the rule measures 0.49, the Gauss product
     # rule it replaced 0.72). tests/addon/test_real_surfaces.py bakes both in Cycles too.
     from radiosity_baker.core import preset
-    from radiosity_baker.core.bake import bake
+    from radiosity_baker.core.pipeline.bake import bake
 
     from .scenes import floor_with_wall, sun_light
 
@@ -120,7 +120,7 @@ def test_only_texels_next_to_a_jump_or_a_hidden_texel_are_flagged():
 
 def _penumbra_scene():
     """A 1 m emitter facing down 2 m over a floor point, half hidden by a blocker's edge."""
-    from radiosity_baker.core.rays import make_tracer
+    from radiosity_baker.core.geometry.rays import make_tracer
 
     em = np.array([[[-0.5, -0.5, 2.0], [0.5, 0.5, 2.0], [0.5, -0.5, 2.0]],
                    [[-0.5, -0.5, 2.0], [-0.5, 0.5, 2.0], [0.5, 0.5, 2.0]]])
@@ -130,7 +130,7 @@ def _penumbra_scene():
 
 
 def test_a_texels_filter_points_share_out_their_strata():
-    from radiosity_baker.core.gather import gather_irradiance
+    from radiosity_baker.core.transport.gather import gather_irradiance
 
     em, tracer = _penumbra_scene()
     k, rays = len(FOOTPRINT_OFFSETS), 4
@@ -165,7 +165,7 @@ def test_filter_points_far_from_the_sources_share_their_centre_s_factors():
     # penumbra of the blocker's edge: with the centre's unoccluded factors the texel's
     # filtered light is the per-point filter's within the footprint's second order; only the
     # visibility is per point
-    from radiosity_baker.core.gather import far_from_sources, gather_irradiance
+    from radiosity_baker.core.transport.gather import far_from_sources, gather_irradiance
 
     em, tracer = _penumbra_scene()
     k = len(FOOTPRINT_OFFSETS)
@@ -193,7 +193,7 @@ def test_filter_points_far_from_the_sources_share_their_centre_s_factors():
 def test_far_from_sources_is_the_bound_it_states():
     # True exactly where every source's centroid lies beyond the bound plus the source's
     # radius about its centroid (then every point of every source lies beyond the bound)
-    from radiosity_baker.core.gather import far_from_sources
+    from radiosity_baker.core.transport.gather import far_from_sources
 
     rng = np.random.default_rng(4)
     src = rng.random((30, 3, 3)) * [10, 10, 1] + [0, 0, 3]
@@ -220,8 +220,8 @@ def test_texels_centred_on_a_wall_standing_on_them_see_the_sky_of_either_side():
     # texel sees 1 - F of the sky, F the view factor from a point at the wall's foot to the
     # wall (the mean of both sides' limits, the exact contour integral)
     from radiosity_baker.core import preset
-    from radiosity_baker.core.bake import bake
-    from radiosity_baker.core.formfactor import point_triangle_factor
+    from radiosity_baker.core.pipeline.bake import bake
+    from radiosity_baker.core.transport.formfactor import point_triangle_factor
 
     from .scenes import floor_with_wall
 

@@ -2,15 +2,15 @@
 
 import numpy as np
 import pytest
-from radiosity_baker.core.formfactor import (
+from radiosity_baker.core.geometry.rays import EmbreeTracer, NumpyTracer
+from radiosity_baker.core.model.types import InputError
+from radiosity_baker.core.transport.formfactor import (
     facing_mask,
     patch_factor_matrix,
     point_triangle_factor,
     triangle_rule,
     visibility_matrix,
 )
-from radiosity_baker.core.rays import EmbreeTracer, NumpyTracer
-from radiosity_baker.core.types import InputError
 
 # ---------------------------------------------------------------------------------------------
 # Closed forms
@@ -486,7 +486,7 @@ def test_visibility_inside_an_empty_box_is_exactly_one():
 def test_pair_factors_per_pair_tolerance_against_the_closed_form():
     # two unit squares sharing an edge at 90 degrees (Howell C-14: F = 0.20004), as two
     # triangles each: the four cross pairs touch, so each is integrated adaptively
-    from radiosity_baker.core.formfactor import pair_factors
+    from radiosity_baker.core.transport.formfactor import pair_factors
 
     floor = [[[0, 0, 0], [1, 0, 0], [1, 1, 0]], [[0, 0, 0], [1, 1, 0], [0, 1, 0]]]
     wall = [[[0, 0, 0], [0, 1, 0], [0, 1, 1]], [[0, 0, 0], [0, 1, 1], [0, 0, 1]]]  # faces +x
@@ -511,7 +511,7 @@ def test_near_pairs_whose_points_agree_keep_the_first_rule():
     # every cross pair is near (within 3 diameters), wholly in front and a diameter away, so
     # where the tolerance is loose the rule's six points agree to within it and the pairs
     # keep the unsubdivided rule, still within the tolerance of the closed form
-    from radiosity_baker.core.formfactor import pair_factors
+    from radiosity_baker.core.transport.formfactor import pair_factors
 
     down = [[[0, 0, 1], [1, 1, 1], [1, 0, 1]], [[0, 0, 1], [0, 1, 1], [1, 1, 1]]]
     up = [[[0, 0, 0], [1, 0, 0], [1, 1, 0]], [[0, 0, 0], [1, 1, 0], [0, 1, 0]]]
@@ -537,7 +537,7 @@ def test_near_pairs_whose_points_agree_keep_the_first_rule():
 def test_pair_factors_reports_progress_through_many_near_pairs():
     # a chunk of many touching pairs (each subdivided along its shared edge) reports after
     # every NEAR_PART pairs, not after a fixed number of parts
-    from radiosity_baker.core.formfactor import NEAR_PART, pair_factors
+    from radiosity_baker.core.transport.formfactor import NEAR_PART, pair_factors
 
     floor = [[[0, 0, 0], [1, 0, 0], [1, 1, 0]]]
     wall = [[[0, 0, 0], [0, 1, 0], [0, 1, 1]]]
@@ -557,7 +557,7 @@ def test_a_creased_pair_takes_at_most_the_half_plane_share_and_keeps_its_first_r
     # of a hemisphere facing the front of the other's plane, (1 - n_i . n_j) / 2 (the
     # factor to the whole half-plane, closed form), bounds F both ways; ``coarse`` keeps the
     # first receiver rule for them, which lies within that bound of the refined factor
-    from radiosity_baker.core.formfactor import pair_factors
+    from radiosity_baker.core.transport.formfactor import pair_factors
 
     C, I, J, bound = [], [], [], []
     for k, deg in enumerate([2.0, 5.0, 15.0, 30.0, 60.0]):

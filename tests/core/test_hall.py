@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from radiosity_baker.core.patches import triangle_areas_normals
+from radiosity_baker.core.geometry.patches import triangle_areas_normals
 
 _spec = importlib.util.spec_from_file_location(
     "hall", Path(__file__).resolve().parents[2] / "bench" / "hall.py"

@@ -9,7 +9,8 @@ CORE = pathlib.Path(__file__).resolve().parents[2] / "core"
 
 
 def test_importing_core_does_not_import_bpy():
-    modules = sorted(p.stem for p in CORE.glob("*.py") if p.stem != "__init__")
+    modules = sorted(".".join(p.relative_to(CORE).with_suffix("").parts)
+                     for p in CORE.rglob("*.py") if p.stem != "__init__")
     code = (
         "import importlib, sys\n"
         f"for m in {modules!r}: importlib.import_module('radiosity_baker.core.' + m)\n"
@@ -22,7 +23,7 @@ def test_importing_core_does_not_import_bpy():
 
 
 def test_core_sources_have_no_bpy_or_absolute_package_imports():
-    for path in CORE.glob("*.py"):
+    for path in CORE.rglob("*.py"):
         text = path.read_text()
         assert "import bpy" not in text and "from bpy" not in text, path
         absolute = re.search(r"^\s*(from|import)\s+radiosity_baker", text, re.M)

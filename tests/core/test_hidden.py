@@ -1,8 +1,8 @@
 """Texels inside other geometry are found (and only those)."""
 
 import numpy as np
-from radiosity_baker.core.hidden import hidden_samples
-from radiosity_baker.core.rays import make_tracer
+from radiosity_baker.core.geometry.hidden import hidden_samples
+from radiosity_baker.core.geometry.rays import make_tracer
 
 from .scenes import closed_cube, quad_grid
 
@@ -52,7 +52,7 @@ def test_floor_under_a_wide_box_is_hidden_beyond_the_ray_length():
 def test_points_in_chunks_give_the_same_answer(monkeypatch):
     # large point sets are traced POINT_CHUNK at a time (memory): the answer must not depend
     # on the chunk size (the rays are a fixed pattern per point)
-    from radiosity_baker.core import hidden
+    from radiosity_baker.core.geometry import hidden
 
     box = [f[:, ::-1] for f in (f * 0.4 + [0.8, 0.8, 0.0] for f in closed_cube(1)[1:])]
     floor = quad_grid([0, 0, 0], [2, 0, 0], [0, 2, 0], 4)
@@ -71,7 +71,7 @@ def test_points_in_chunks_give_the_same_answer(monkeypatch):
 def test_one_pass_gives_the_sky_cover_and_the_back_face_share():
     # hemisphere_shares traces backface_fraction's rays once (nearest hits): its two shares
     # are the any-face cover and the back-face share of the separate queries
-    from radiosity_baker.core import hidden
+    from radiosity_baker.core.geometry import hidden
 
     box = [f[:, ::-1] for f in (f * 0.4 + [0.8, 0.8, 0.0] for f in closed_cube(1)[1:])]
     floor = quad_grid([0, 0, 0], [2, 0, 0], [0, 2, 0], 4)

@@ -1,4 +1,4 @@
-"""The cluster tree of the hierarchical links (core.hierarchy)."""
+"""The cluster tree of the hierarchical links (core.transport.hierarchy)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
-from radiosity_baker.core.hierarchy import build_tree
-from radiosity_baker.core.patches import make_patches, triangle_areas_normals
-from radiosity_baker.core.shaft import plane_groups
+from radiosity_baker.core.geometry.patches import make_patches, triangle_areas_normals
+from radiosity_baker.core.geometry.shaft import plane_groups
+from radiosity_baker.core.transport.hierarchy import build_tree
 
 _spec = importlib.util.spec_from_file_location(
     "hall", Path(__file__).resolve().parents[2] / "bench" / "hall.py"

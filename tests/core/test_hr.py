@@ -1,4 +1,4 @@
-"""Hierarchical radiosity (core.hr): the link operator against independent references, and
+"""Hierarchical radiosity (core.transport.hr): the link operator against independent references, and
 hierarchical bakes against the dense path and closed forms."""
 
 from __future__ import annotations
@@ -7,15 +7,16 @@ import threading
 
 import numpy as np
 import pytest
-from radiosity_baker.core import MemoryBudgetError, hr, preset
-from radiosity_baker.core import bake as bake_module
-from radiosity_baker.core.bake import bake
-from radiosity_baker.core.formfactor import patch_factor_matrix
-from radiosity_baker.core.hierarchy import build_tree
-from radiosity_baker.core.patches import make_patches, triangle_areas_normals
-from radiosity_baker.core.rays import make_tracer
-from radiosity_baker.core.shaft import plane_groups
-from radiosity_baker.core.types import saturating_share
+from radiosity_baker.core import MemoryBudgetError, preset
+from radiosity_baker.core.geometry.patches import make_patches, triangle_areas_normals
+from radiosity_baker.core.geometry.rays import make_tracer
+from radiosity_baker.core.geometry.shaft import plane_groups
+from radiosity_baker.core.model.types import saturating_share
+from radiosity_baker.core.pipeline import bake as bake_module
+from radiosity_baker.core.pipeline.bake import bake
+from radiosity_baker.core.transport import hr
+from radiosity_baker.core.transport.formfactor import patch_factor_matrix
+from radiosity_baker.core.transport.hierarchy import build_tree
 
 from .scenes import closed_cube, cornell_scene, large_bake_progress, quad_grid
 from .test_bake_core import _mean_covered, _scene
@@ -257,7 +258,7 @@ def test_auto_chooses_the_large_solver_above_the_patch_threshold_and_refuses_bel
 
 
 def test_pair_factors_match_the_dense_matrix():
-    from radiosity_baker.core.formfactor import _normals_areas, pair_factors
+    from radiosity_baker.core.transport.formfactor import _normals_areas, pair_factors
 
     rng = np.random.default_rng(3)
     soup = rng.random((60, 3, 3))

@@ -3,15 +3,15 @@
 import numpy as np
 import pytest
 from radiosity_baker.core import Lights, ObjectInfo, Scene, preset
-from radiosity_baker.core.bake import bake
-from radiosity_baker.core.lights import (
+from radiosity_baker.core.geometry.rays import make_tracer
+from radiosity_baker.core.model.types import AREA, DISK, POINT, SPOT, SQUARE, SUN
+from radiosity_baker.core.pipeline.bake import bake
+from radiosity_baker.core.sources.lights import (
     light_irradiance,
     spot_mask,
     terminator_lift,
     terminator_share,
 )
-from radiosity_baker.core.rays import make_tracer
-from radiosity_baker.core.types import AREA, DISK, POINT, SPOT, SQUARE, SUN
 
 from .scenes import closed_cube, grid_uvs, quad_grid
 
@@ -165,7 +165,7 @@ def test_point_light_in_closed_box_injects_its_power_and_bounces():
 def test_textured_floor_bakes_texture_times_light():
     # a 2 x 2 checker (albedo 0.2 / 0.8, closest lookup) on a floor under a point light: each
     # texel = albedo of its checker cell x the point light's closed-form irradiance / pi
-    from radiosity_baker.core.textures import CLOSEST, EXTEND, Textures
+    from radiosity_baker.core.materials.textures import CLOSEST, EXTEND, Textures
 
     floor = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 2)
     n = len(floor)
@@ -235,7 +235,7 @@ def test_spot_on_a_red_wall_bleeds_red_onto_the_floor():
 
 def test_textured_scene_with_an_emitter_bakes_with_two_sided_emission():
     # the back sides of emitters are added to a textured scene: the texture table grows too
-    from radiosity_baker.core.textures import CLOSEST, EXTEND, Textures
+    from radiosity_baker.core.materials.textures import CLOSEST, EXTEND, Textures
 
     floor = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 2)
     lamp = quad_grid([0, 0, 1], [0, 1, 0], [1, 0, 0], 2)

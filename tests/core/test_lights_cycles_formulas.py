@@ -12,9 +12,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 from radiosity_baker.core import Lights
-from radiosity_baker.core.lights import light_irradiance
-from radiosity_baker.core.rays import make_tracer
-from radiosity_baker.core.types import AREA, DISK, ELLIPSE, POINT, RECTANGLE, SPOT, SQUARE, SUN
+from radiosity_baker.core.geometry.rays import make_tracer
+from radiosity_baker.core.model.types import (
+    AREA,
+    DISK,
+    ELLIPSE,
+    POINT,
+    RECTANGLE,
+    SPOT,
+    SQUARE,
+    SUN,
+)
+from radiosity_baker.core.sources.lights import light_irradiance
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
 import light_units as lu  # noqa: E402

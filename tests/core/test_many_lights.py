@@ -2,7 +2,7 @@
 
 The direct gather keeps one channel per emitter group (a panel). Its visibility rays are
 spread over all groups by importance; groups expected to get a ray keep their own ratio
-estimator, the rest share one (``core.gather._one_hot_visibility``). Checked against the
+estimator, the rest share one (``core.transport.gather._one_hot_visibility``). Checked against the
 unoccluded closed form, fully hidden points, and a brute-force 2048-ray reference.
 """
 
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from radiosity_baker.core.gather import gather_irradiance
-from radiosity_baker.core.rays import make_tracer
+from radiosity_baker.core.geometry.rays import make_tracer
+from radiosity_baker.core.transport.gather import gather_irradiance
 
 _spec = importlib.util.spec_from_file_location(
     "hall", Path(__file__).resolve().parents[2] / "bench" / "hall.py"
@@ -117,7 +117,7 @@ def test_whole_triangles_keep_the_closed_form_light_of_their_patches():
     # 100 panels split into patches: every panel triangle is one source, at every point, and
     # its unoccluded light is the closed form's (exact near it, the 3-point rule and the
     # centroid kernel further, as for the patches)
-    from radiosity_baker.core.source_cut import whole_triangles
+    from radiosity_baker.core.transport.source_cut import whole_triangles
 
     tris, em, pts, nrm, E, W = _setup(10, n=60)
     leaves, parent = _split4(E)
@@ -140,7 +140,7 @@ def test_whole_triangles_keep_the_closed_form_light_of_their_patches():
 
 def test_a_triangle_patches_of_several_radiosities_stays_in_patches():
     # a triangle whose patches differ (or do not cover it) is not taken whole
-    from radiosity_baker.core.source_cut import whole_triangles
+    from radiosity_baker.core.transport.source_cut import whole_triangles
 
     _, _, _, _, E, W = _setup(2, n=4)
     leaves, parent = _split4(E)
@@ -182,7 +182,7 @@ def test_sources_a_chunk_is_behind_are_skipped_without_changing_the_light(monkey
     # two-sided panels (each front has a back facing up): the floor's chunks lie behind every
     # back, so the factors leave the backs' columns at 0 and the sampling tables drop them;
     # the images must be those of the full tables, ray for ray
-    import radiosity_baker.core.gather as gather
+    import radiosity_baker.core.transport.gather as gather
 
     tris, em, pts, nrm, E, W = _setup(4, n=30)
     backs = E[:, ::-1, :] + [0.0, 0.0, 0.005]

@@ -6,8 +6,8 @@ import time
 import numpy as np
 import pytest
 from radiosity_baker.core import preset
-from radiosity_baker.core.bake import bake
-from radiosity_baker.core.parallel import block_rngs, ordered_map, progress_parts
+from radiosity_baker.core.model.parallel import block_rngs, ordered_map, progress_parts
+from radiosity_baker.core.pipeline.bake import bake
 
 from .scenes import cornell_scene
 
@@ -97,7 +97,7 @@ def test_blocks_running_at_once_report_one_progress_that_never_goes_back():
 def test_blas_runs_one_thread_per_caller_while_our_blocks_run():
     # two of our threads calling OpenBLAS at once queue for its one pool: inside the blocks
     # BLAS has one thread, and the count outside comes back when the last caller leaves
-    from radiosity_baker.core.parallel import single_blas
+    from radiosity_baker.core.model.parallel import single_blas
     from threadpoolctl import ThreadpoolController
 
     ctl = ThreadpoolController()

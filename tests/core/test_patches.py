@@ -1,7 +1,7 @@
 """Patch subdivision: exact partition of each triangle, and point location."""
 
 import numpy as np
-from radiosity_baker.core.patches import (
+from radiosity_baker.core.geometry.patches import (
     make_patches,
     subdivision_steps,
     triangle_areas_normals,

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from radiosity_baker.core.raster import inside_pairs, rasterize
-from radiosity_baker.core.types import InputError
+from radiosity_baker.core.model.types import InputError
+from radiosity_baker.core.texels.raster import inside_pairs, rasterize
 
 
 def _area(tri):

@@ -1,12 +1,13 @@
-"""The ray transport (core.ray_transport): closed forms, the furnace and the dense bake."""
+"""The ray transport (core.transport.ray_transport): closed forms, the furnace and the dense
+bake."""
 
 import numpy as np
 import pytest
 from radiosity_baker.core import preset
-from radiosity_baker.core.bake import bake
-from radiosity_baker.core.final_gather import RayGatherer
-from radiosity_baker.core.patches import THREE_POINT_RULE, make_patches
-from radiosity_baker.core.ray_transport import ray_operator
+from radiosity_baker.core.geometry.patches import THREE_POINT_RULE, make_patches
+from radiosity_baker.core.pipeline.bake import bake
+from radiosity_baker.core.texels.final_gather import RayGatherer
+from radiosity_baker.core.transport.ray_transport import ray_operator
 
 from .scenes import closed_cube, cornell_scene
 from .test_bake_core import _mean_covered, _scene
@@ -29,7 +30,7 @@ def test_the_balance_stays_bounded_and_stops_where_a_patch_asks_for_more_than_it
     # a star: patch 0 exchanges with four others, which exchange with nothing else. Its
     # target asks 4x what the others' targets can give it (t_0 <= sum_j t_j is needed), so
     # Sinkhorn's scales would diverge (d_0 -> inf, d_j -> 0) and never meet the tolerance
-    from radiosity_baker.core import ray_transport
+    from radiosity_baker.core.transport import ray_transport
     from scipy import sparse
 
     K = np.zeros((5, 5))
@@ -93,7 +94,7 @@ def test_cornell_box_with_the_ray_transport_within_a_percent_of_dense():
 
 
 def test_ray_bake_progress_moves_inside_the_transport_and_the_texel_gather(monkeypatch):
-    from radiosity_baker.core import ray_transport
+    from radiosity_baker.core.transport import ray_transport
 
     from .scenes import large_bake_progress
 

@@ -2,10 +2,14 @@
 
 import numpy as np
 from radiosity_baker.core import Lights, preset
-from radiosity_baker.core.bake import _varying_patches, bake
-from radiosity_baker.core.patches import make_patches, refine_patches, triangle_areas_normals
-from radiosity_baker.core.rays import make_tracer
-from radiosity_baker.core.types import POINT, SQUARE, SUN
+from radiosity_baker.core.geometry.patches import (
+    make_patches,
+    refine_patches,
+    triangle_areas_normals,
+)
+from radiosity_baker.core.geometry.rays import make_tracer
+from radiosity_baker.core.model.types import POINT, SQUARE, SUN
+from radiosity_baker.core.pipeline.bake import _varying_patches, bake
 
 from .scenes import RecordProgress, cornell_scene, quad_grid
 
@@ -59,7 +63,7 @@ def test_patch_refinement_probes_in_blocks_report_progress(monkeypatch):
     # each block: blocks of 7 patches split the same patches as one block up to borderline
     # ones (the probes' random light samples are drawn per block, so a patch whose spread is
     # at the threshold may flip; measured 521 against 530 patches after three levels)
-    from radiosity_baker.core import bake as core_bake
+    from radiosity_baker.core.pipeline import bake as core_bake
 
     scene = cornell_scene(n=2)
     one = core_bake.bake(scene, preset("draft"))
@@ -103,7 +107,7 @@ def test_a_thin_shadow_on_a_large_patch_is_found_and_followed_down(monkeypatch):
     # with REFINE_PROBES points on each of the ground's two 72 m^2 patches the 0.3 m shadow
     # strip is missed; one probe per 8 ground texels finds it, and the later levels split only
     # the children that straddle it (the preset's levels: the look probes' extra levels off)
-    from radiosity_baker.core import bake as core_bake
+    from radiosity_baker.core.pipeline import bake as core_bake
 
     monkeypatch.setattr(core_bake, "LOOK_LEVELS", 0)
 
@@ -210,7 +214,7 @@ def test_the_ground_a_plate_s_underside_looks_at_is_refined_on_a_wide_ground():
 def test_a_patch_without_visible_points_sees_no_sky():
     # (a patch wholly inside other geometry has no visible point left to cast its sky rays
     # from: it took the whole world, 1, and lit what was around it)
-    from radiosity_baker.core.bake import _open_share
+    from radiosity_baker.core.pipeline.bake import _open_share
 
     tris = quad_grid([-1, -1, 1], [2, 0, 0], [0, 2, 0], 1)  # a roof over patch 0's point
     pts = np.array([[0.0, 0.0, 0.0], [5.0, 5.0, 0.0]])
@@ -224,8 +228,8 @@ def test_the_emitter_bound_holds_and_far_probes_cast_no_rays_at_the_emitters():
     # square: the bound is above the emitter's exact unoccluded light everywhere, and the
     # probes of patches whose bound is under EMITTER_NEGLIGIBLE of the brightest cast no
     # ray at the emitter (the split patches are those across the shadow near it)
-    from radiosity_baker.core import bake as core_bake
-    from radiosity_baker.core.gather import gather_irradiance
+    from radiosity_baker.core.pipeline import bake as core_bake
+    from radiosity_baker.core.transport.gather import gather_irradiance
 
     floor = np.concatenate([quad_grid([-200 + 8 * i, -2, 0], [8, 0, 0], [0, 4, 0], 1)
                             for i in range(50)])

@@ -1,9 +1,9 @@
 """Seam stitching: both sides of a smooth UV seam read the same value after stitching."""
 
 import numpy as np
-from radiosity_baker.core.dilate import dilate
-from radiosity_baker.core.raster import rasterize
-from radiosity_baker.core.seams import _bilinear, seam_edges, stitch
+from radiosity_baker.core.texels.dilate import dilate
+from radiosity_baker.core.texels.raster import rasterize
+from radiosity_baker.core.texels.seams import _bilinear, seam_edges, stitch
 
 
 def _split_square():

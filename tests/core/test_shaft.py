@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-from radiosity_baker.core.patches import triangle_areas_normals
-from radiosity_baker.core.rays import make_tracer
-from radiosity_baker.core.shaft import clear_pairs, make_clusters, plane_groups
+from radiosity_baker.core.geometry.patches import triangle_areas_normals
+from radiosity_baker.core.geometry.rays import make_tracer
+from radiosity_baker.core.geometry.shaft import clear_pairs, make_clusters, plane_groups
 
 from .scenes import closed_cube, quad_grid
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from radiosity_baker.core.solve import energy_balance, reference_solve, solve
+from radiosity_baker.core.transport.solve import energy_balance, reference_solve, solve
 
 
 def test_two_patch_analytic():

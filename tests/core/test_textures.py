@@ -1,10 +1,11 @@
-"""core/textures.py: bilinear / closest lookups, wrap modes, triangle and patch means, sRGB."""
+"""core/materials/textures.py: bilinear / closest lookups, wrap modes, triangle and patch means,
+sRGB."""
 
 import numpy as np
 import pytest
-from radiosity_baker.core.patches import make_patches
-from radiosity_baker.core.texture_box import box_mean, box_table
-from radiosity_baker.core.textures import (
+from radiosity_baker.core.geometry.patches import make_patches
+from radiosity_baker.core.materials.texture_box import box_mean, box_table
+from radiosity_baker.core.materials.textures import (
     CLIP,
     CLOSEST,
     EXTEND,
@@ -288,7 +289,7 @@ def test_texel_mean_integrates_a_texture_much_finer_than_the_texel(monkeypatch):
     4 m texel over grass pixels of 1.6 cm, ~250 pixels a texel): 8 x 8 point lookups a
     texel were 3.0 % off the texel's mean albedo, the whole error of that ground against
     Cycles; the boxed points are exact. Reference: 128 x 128 plain lookups a texel."""
-    import radiosity_baker.core.textures as T
+    import radiosity_baker.core.materials.textures as T
     rng = np.random.default_rng(5)
     image = rng.integers(0, 256, (64, 48, 3)).astype(np.float32) / 255.0
     uv = np.array([[[0, 0], [40, 0], [40, 40]], [[0, 0], [40, 40], [0, 40]]], float)

@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
-from radiosity_baker.core.raster import inside_pairs, rasterize
-from radiosity_baker.core.types import InputError
-from radiosity_baker.core.uv import resolution_for_area, unwrap
+from radiosity_baker.core.model.types import InputError
+from radiosity_baker.core.texels.raster import inside_pairs, rasterize
+from radiosity_baker.core.uv.unwrap import resolution_for_area, unwrap
 
 # ---------------------------------------------------------------------------------- meshes
 
@@ -300,7 +300,7 @@ def _assert_no_overlap(px):
 
 
 def test_budget_density():
-    from radiosity_baker.core.uv import budget_density
+    from radiosity_baker.core.uv.unwrap import budget_density
 
     assert budget_density(30.0, 1e6, 32.0) == (32.0, float("inf"))  # a room keeps its 32
     # a 29,000 m^2 level: sqrt(0.7 * 1e6 / 29,000) = 4.91 texels/m
@@ -342,7 +342,7 @@ def test_the_unwrap_reports_its_progress_after_every_xatlas_call():
 def test_the_fraction_moves_while_xatlas_works_and_stays_below_each_calls_mark(monkeypatch):
     # xatlas reports nothing during a call (seconds on a real level's mesh): the fraction
     # advances while the helper works, never past the mark the running call ends at
-    from radiosity_baker.core import xatlas_worker
+    from radiosity_baker.core.uv.unwrap import xatlas_worker
 
     monkeypatch.setattr(xatlas_worker, "WAIT_TICK", 0.001)
     pos, tri = _fragments()

@@ -11,47 +11,27 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .adaptive import adaptive_evaluate, replay
-from .back_sides import back_emitter_mask, has_back_side, with_back_sides
-from .coincident import COINCIDENT_DISTANCE, coincident_samples, coplanar_pairs
-from .dilate import dilate
-from .final_gather import NEAR_HIT, LocalRadiance, RayGatherer, near_correction, near_light
-from .formfactor import patch_factor_matrix, visibility_matrix
-from .gather import (
-    far_from_sources,
-    gather_irradiance,
-    point_in_triangles,
-    r2_sequence,
-    regather,
-    row_sums,
-)
-from .hidden import (
+from ..geometry.hidden import (
     HIDDEN_BACK_SHARE,
     HIDDEN_REACH,
     backface_fraction,
     hemisphere_shares,
     hidden_samples,
 )
-from .hierarchy import build_tree
-from .hr import LinkSettings, build_operator, h_reference, link_allowance
-from .lights import area_light_triangles, light_irradiance, terminator_lift
-from .parallel import block_rngs, ordered_map, progress_parts
-from .patches import (
+from ..geometry.patches import (
     THREE_POINT_RULE,
     make_patches,
     refine_patches,
     triangle_areas_normals,
     valid_triangles,
 )
-from .progress_model import REFINE_GROWTH, VALIDATE_SHARE, hier_progress, texel_layout
-from .raster import rasterize
-from .ray_transport import ray_operator
-from .rays import make_tracer
-from .seams import seam_edges, stitch
-from .shaft import SHAFT_WORK, make_clusters, plane_groups
-from .solve import energy_balance, solve
-from .textures import barycentric, filter_points, patch_mean, texel_mean
-from .types import (
+from ..geometry.rays import make_tracer
+from ..geometry.sequences import r_sequence
+from ..geometry.shaft import SHAFT_WORK, make_clusters, plane_groups
+from ..materials.textures import barycentric, filter_points, patch_mean, texel_mean
+from ..model.parallel import block_rngs, ordered_map, progress_parts
+from ..model.progress_model import REFINE_GROWTH, VALIDATE_SHARE, hier_progress, texel_layout
+from ..model.types import (
     AREA,
     BakeReport,
     BakeResult,
@@ -64,6 +44,26 @@ from .types import (
     Span,
     saturating_share,
 )
+from ..sources.back_sides import back_emitter_mask, has_back_side, with_back_sides
+from ..sources.lights import area_light_triangles, light_irradiance, terminator_lift
+from ..texels.adaptive import adaptive_evaluate, replay
+from ..texels.coincident import COINCIDENT_DISTANCE, coincident_samples, coplanar_pairs
+from ..texels.dilate import dilate
+from ..texels.final_gather import NEAR_HIT, LocalRadiance, RayGatherer, near_correction, near_light
+from ..texels.raster import rasterize
+from ..texels.seams import seam_edges, stitch
+from ..transport.formfactor import patch_factor_matrix, visibility_matrix
+from ..transport.gather import (
+    far_from_sources,
+    gather_irradiance,
+    point_in_triangles,
+    regather,
+    row_sums,
+)
+from ..transport.hierarchy import build_tree
+from ..transport.hr import LinkSettings, build_operator, h_reference, link_allowance
+from ..transport.ray_transport import ray_operator
+from ..transport.solve import energy_balance, solve
 
 ALBEDO_MAX = 0.9999
 # UV seams between triangles this close to coplanar are stitched, and the indirect light is
@@ -91,7 +91,7 @@ REFINE_LIGHT_RAYS = 1
 # 64 stratified rays are 2.4 % RMSE on truck_town, and a patch's light is averaged again by
 # the texels that gather it
 PATCH_SKY_RAYS = 64
-# the ray transport (core.ray_transport): rays per evaluation point of a patch (3 points a
+# the ray transport (core.transport.ray_transport): rays per evaluation point of a patch (3 points a
 # whole patch), and the transport past the dense path unless the hierarchical one is asked for
 PATCH_GATHER_RAYS = 32
 LARGE_SOLVER = "rays"
@@ -235,8 +235,9 @@ def _check_memory(m: int, settings: BakeSettings, report: BakeReport) -> bool:
 
 
 def large_solver(settings: BakeSettings) -> str:
-    """The transport of a bake past the dense path: ``rays`` (:mod:`core.ray_transport`) or
-    ``hierarchical`` (:mod:`core.hr`)."""
+    """The transport of a bake past the dense path: ``rays`` (:mod:`core.transport.ray_transport`)
+    or
+    ``hierarchical`` (:mod:`core.transport.hr`)."""
     return settings.solver if settings.solver in ("hierarchical", "rays") else LARGE_SOLVER
 
 
@@ -291,7 +292,7 @@ def _probe_light(patches, cand, lights, world, tracer, offset, diag, settings, r
     """Direct light (emitters, lights, world; hidden points unlit) at ``q`` stratified points
     of each of the patches ``cand``: ``(len(cand), q)``."""
     m = len(cand)
-    uv = np.tile((r2_sequence(q) + 0.5) % 1.0, (m, 1))
+    uv = np.tile((r_sequence(q, 2) + 0.5) % 1.0, (m, 1))
     qp = point_in_triangles(np.repeat(patches.corners[cand], q, axis=0), uv)
     qn = np.repeat(patches.normal[cand], q, axis=0)
     return _light_at(patches, qp, qn, lights, world, tracer, offset, diag, settings,
@@ -375,7 +376,7 @@ def _look_probes(patches, candidates, offset, probe_area, threads=1, back=None):
         np.int64)
     src = np.repeat(np.arange(m), q)
     first = np.repeat(np.cumsum(q) - q, q)
-    uv = (r2_sequence(int(q.max()))[np.arange(len(src)) - first] + 0.5) % 1.0
+    uv = (r_sequence(int(q.max()), 2)[np.arange(len(src)) - first] + 0.5) % 1.0
     o = point_in_triangles(patches.corners[src], uv) + patches.normal[src] * offset
     d = patches.normal[src]
     if back is None or not back.any():
@@ -596,7 +597,7 @@ def _check_inputs(scene: Scene, settings: BakeSettings, report: BakeReport) -> n
 def _coincident_faces(scene: Scene, valid: np.ndarray, report: BakeReport):
     """Pairs of usable triangles lying on each other, facing the same way (z-fighting, one
     warning per object that has them) and facing opposite ways (touching: their overlap is
-    hidden) (:func:`core.coincident.coplanar_pairs`)."""
+    hidden) (:func:`core.texels.coincident.coplanar_pairs`)."""
     tris = np.where(valid[:, None, None], scene.triangles, np.nan)
     twins, contacts = coplanar_pairs(tris, COINCIDENT_DISTANCE * scene.diagonal)
     faces = np.unique(np.concatenate(twins))
@@ -729,7 +730,8 @@ def _varying_texels(xy, island, values, hidden, w, h, spread, whole=None, floor=
 # 5.0.1, tests/addon/test_cycles_jitter.py: a step texture baked as DIFFUSE COLOR and as
 # emission at 21 sub-texel offsets falls linearly from 1 to 0 between -0.25 and +0.25; the
 # Blackman-Harris of width 1 this rule used before has about the same s.d., 0.139 against
-# 0.144, but another shape). The textures' filter (core.textures.filter_points) is the same
+# 0.144, but another shape). The textures' filter (core.materials.textures.filter_points) is the
+# same
 # model. What the filter meets on a flagged texel is a step (a shadow edge, a contact), so the
 # rule is built for steps: 9 points of equal weight whose x and whose y take each of the
 # filter's 9 quantiles ((i + 0.5) / 9) once (an N-rooks pattern). Against the box itself
@@ -838,7 +840,8 @@ def shading_normals(scene: Scene, tri: np.ndarray, bary: np.ndarray,
 
 def _terminator_lift(scene: Scene, tri: np.ndarray, bary: np.ndarray,
                      tri_normal: np.ndarray) -> np.ndarray | None:
-    """(s, 3) :func:`core.lights.terminator_lift` of texel samples (None: no shading normals,
+    """(s, 3) :func:`core.sources.lights.terminator_lift` of texel samples (None: no shading
+    normals,
     every triangle flat)."""
     if scene.shading_normals is None:
         return None
@@ -912,7 +915,7 @@ class _ObjectTexels:
 
 
 def _object_clusters(group: np.ndarray, owner: np.ndarray, n: int, leaf: int) -> np.ndarray:
-    """Per owner (object), how many clusters :func:`core.shaft.make_clusters` forms of its
+    """Per owner (object), how many clusters :func:`core.geometry.shaft.make_clusters` forms of its
     items alone: ``ceil(count / leaf)`` per ``group`` (plane groups never span objects).
 
     Parameters
@@ -933,7 +936,7 @@ def _object_clusters(group: np.ndarray, owner: np.ndarray, n: int, leaf: int) ->
 
 
 def _source_clusters(corners: np.ndarray, eps: float, leaf: int = 8) -> int:
-    """How many clusters :func:`core.gather.source_shafts` forms of these source triangles
+    """How many clusters :func:`core.transport.gather.source_shafts` forms of these source triangles
     (``(e, 3, 3)``): its culling gives up on a call whose point clusters times these times
     the occluders exceed ``SHAFT_WORK``."""
     if not len(corners):
@@ -1076,7 +1079,7 @@ def bake(
     settings : BakeSettings
     progress : Progress, optional
         Receives ``update(stage, fraction)``; cancelling raises :class:`BakeCancelled`.
-    cache : core.cache.GeometryCache, optional
+    cache : core.pipeline.cache.GeometryCache, optional
         Geometry terms of earlier bakes: a scene whose geometry (and light layout) is unchanged
         is re-shaded from them without casting a ray.
 
@@ -1142,7 +1145,7 @@ def geometry(
 ) -> GeometryTerms:
     """All ray casting and form factors of a bake: patches, visibility, texel samples, and the
     light-independent parts of every light term (see :class:`GeometryTerms`). ``contacts``:
-    pairs of touching triangles (:func:`core.coincident.coplanar_pairs`), whose texel samples
+    pairs of touching triangles (:func:`core.texels.coincident.coplanar_pairs`), whose texel samples
     in the overlap are hidden."""
     rng = np.random.default_rng(settings.seed)
     diag = scene.diagonal
@@ -1307,7 +1310,7 @@ def geometry(
             suspect = np.flatnonzero(~seen.all(axis=1))
             if len(suspect):
                 k = HIDDEN_PROBES
-                uv = np.tile((r2_sequence(k) + 0.5) % 1.0, (len(suspect), 1))
+                uv = np.tile((r_sequence(k, 2) + 0.5) % 1.0, (len(suspect), 1))
                 probe = point_in_triangles(np.repeat(patches.corners[suspect], k, axis=0), uv)
                 probe_n = np.repeat(patches.normal[suspect], k, axis=0)
                 vis = ~_hidden_points(probe, probe_n, tracer, offset, HIDDEN_REACH * diag,
@@ -1359,7 +1362,8 @@ def geometry(
     lum = np.pi * emission[emitter_tri].mean(axis=1) if n_groups else np.zeros(0)
     src_direct = np.zeros((len(emitters), n_groups))
     src_direct[np.arange(len(emitters)), emitter_group] = lum[emitter_group]
-    # the direct gathers take emitting triangles whole where they are many (core.source_cut)
+    # the direct gathers take emitting triangles whole where they are many
+    # (core.transport.source_cut)
     emitter_parents = (patches.tri[emitters], scene.triangles)
     open_share = emitter_light = None
     if hier:
@@ -1863,7 +1867,7 @@ def geometry(
 # 5.7 s and 8.7 s against 12.5 s; at 0.06 the fraction stood still through it)
 HIER_LINKS_FROM = 0.2
 # the gather's progress follows the adaptive evaluation's forecast of its exact count up to
-# this share of it, then saturates (core.types.saturating_share)
+# this share of it, then saturates (core.model.types.saturating_share)
 GATHER_KNEE = 0.9
 
 
@@ -1875,7 +1879,7 @@ def _share(check, done: int, size: int, total: int):
 
 def _hier_indirect(objects, gatherer, src, offset, settings, report, check, with_sky,
                    world, local=None):
-    """The hierarchical bake's texel gather (the final gather, :mod:`core.final_gather`) of
+    """The hierarchical bake's texel gather (the final gather, :mod:`core.texels.final_gather`) of
     every object at once.
 
     ``objects``: ``(oi, points, normals, xy, island, moved, geometric normals, direct
@@ -1884,7 +1888,7 @@ def _hier_indirect(objects, gatherer, src, offset, settings, report, check, with
     to). Their texels are laid side by side in one texel plane (islands numbered apart) for
     one :func:`adaptive_evaluate`, so each lattice level is one call over all objects. The
     same rays give the bounce light and, with ``with_sky``, the share of the world each
-    sample sees; ``local`` (:class:`core.final_gather.LocalRadiance`): near hits read the
+    sample sees; ``local`` (:class:`core.texels.final_gather.LocalRadiance`): near hits read the
     radiance at the hit. Returns per object ``(exact, values, open_sky, plan)`` in its own sample
     indices."""
     sizes = np.array([len(o[1]) for o in objects])
@@ -2088,7 +2092,7 @@ def _patch_albedo(scene: Scene, patches, albedo: np.ndarray, threads: int = 1) -
 def _solve(scene, settings, geo, albedo, emission, report, x0=None, check=None):
     """The patch radiosity for this scene's lights, emission and albedo; returns (B, rho, E).
     ``x0``: a starting radiosity (the solution before the links were refined again);
-    ``check``: progress inside the solve (:func:`core.solve.solve`)."""
+    ``check``: progress inside the solve (:func:`core.transport.solve.solve`)."""
     patches = geo.patches
     rho = _patch_albedo(scene, patches, albedo, settings.threads)
     E = np.pi * emission[patches.tri]

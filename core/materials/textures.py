@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .parallel import ordered_map
+from ..model.parallel import ordered_map
 from .texture_box import box_mean, box_table
 
 REPEAT, EXTEND, CLIP, MIRROR = 0, 1, 2, 3
@@ -308,7 +308,7 @@ def region_mean(
     texel_density : float
     max_steps : int
     threads : int
-        Chunks of lookups evaluated at once (:func:`core.parallel.ordered_map`).
+        Chunks of lookups evaluated at once (:func:`core.model.parallel.ordered_map`).
     check : callable, optional
         ``check(fraction)`` after each chunk, with the share of the lookups done.
     also : sequence of (offset, scale, fallback), optional
@@ -577,7 +577,7 @@ def texel_mean(
     budget : int
         Most lookups; the point counts are lowered together to fit.
     threads : int
-        Chunks of lookups evaluated at once (:func:`core.parallel.ordered_map`).
+        Chunks of lookups evaluated at once (:func:`core.model.parallel.ordered_map`).
     check : callable, optional
         ``check(fraction)`` after every chunk, with the share of the lookups done (progress;
         it may raise to cancel).

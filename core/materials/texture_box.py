@@ -1,6 +1,6 @@
 """Exact box means of repeating textures: summed-area tables of what a lookup returns.
 
-:func:`core.textures.texel_mean` integrates a texture over a lightmap texel's footprint;
+:func:`core.materials.textures.texel_mean` integrates a texture over a lightmap texel's footprint;
 where one of its filter points stands for a cell wider than a texture pixel, a few point
 lookups alias (a 4 m texel over 1.6 cm grass pixels), and the point takes the exact mean of
 a box instead.
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .parallel import ordered_map
+from ..model.parallel import ordered_map
 
 __all__ = ["box_table", "box_mean"]
 

@@ -7,9 +7,10 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..geometry.patches import THREE_POINT_RULE
+from ..geometry.sequences import r_sequence
+from ..model.parallel import single_blas
 from .formfactor import point_triangle_factor
-from .parallel import single_blas
-from .patches import THREE_POINT_RULE
 from .source_cut import WHOLE_MIN_SOURCES, whole_triangles
 
 BEHIND_TOLERANCE = 1e-5  # _unoccluded_factors: behind a source by this share of the sizes
@@ -17,7 +18,7 @@ TABLE_COMPACT = 0.8  # _visibility_pass: tables keep only their sampled sources 
 FAR_RADIUS_CLASS = 2.0  # far_from_sources: the sources' radii within a class differ by at most this
 # _unoccluded_factors: sources farther than this many of their sizes take the centroid kernel,
 # nearer ones (beyond ``near``) a 3-point rule; the direct gathers' whole emitter triangles
-# (core.source_cut) sum their light over fewer, larger sources than their patches did (the
+# (core.transport.source_cut) sum their light over fewer, larger sources than their patches did (the
 # 100-panel hall's floor: at most 0.097 % off the closed form per point at 6, 0.039 % at 8,
 # 0.041 % with the patches)
 MID_ZONE = 8.0
@@ -43,13 +44,6 @@ def point_in_triangles(corners: np.ndarray, uv: np.ndarray) -> np.ndarray:
         + b1[:, None] * corners[:, 1]
         + b2[:, None] * corners[:, 2]
     )
-
-
-def r2_sequence(n: int) -> np.ndarray:
-    """First ``n`` points of Roberts' 2-D R-sequence (plastic number), (n, 2) in [0, 1)."""
-    g = 1.32471795724474602596
-    k = np.arange(1, n + 1)[:, None] * np.array([1.0 / g, 1.0 / (g * g)])
-    return k % 1.0
 
 
 def _unoccluded_factors(x, n, src, near, origin, mid=MID_ZONE):
@@ -241,13 +235,14 @@ def gather_irradiance(
     near_hit : float, optional
         With ``record``: ``near`` (s,) int, the rays of each point whose end lies nearer
         than ``near_hit`` times the square root of their source's area (the points whose
-        bounce light :func:`core.final_gather.near_light` reads where it comes from).
+        bounce light :func:`core.texels.final_gather.near_light` reads where it comes from).
     shafts : (Clusters, occluders, eps), optional
-        Shaft culling (:mod:`core.shaft`): ``Clusters`` of the points (lifted by ``offset``),
+        Shaft culling (:mod:`core.geometry.shaft`): ``Clusters`` of the points (lifted by
+        ``offset``),
         every triangle rays can hit, and the tolerance. Point-source pairs whose cluster pair
         is proven clear contribute their unoccluded irradiance exactly and get no rays; the
         rays go to the other sources only. Skipped when the test would exceed
-        ``core.shaft.SHAFT_WORK``.
+        ``core.geometry.shaft.SHAFT_WORK``.
     check : callable, optional
         ``check(fraction)`` after every chunk of points, with the share of the points done
         (progress; it may raise to cancel the bake).
@@ -264,12 +259,13 @@ def gather_irradiance(
         the footprint's second order there, and what the filter integrates is visibility.
     parents : ((e,) int, (t, 3, 3) float), optional
         Each source's triangle and the triangles: every triangle all of whose patches are
-        sources of one radiosity may be taken whole (:mod:`core.source_cut`): the same
+        sources of one radiosity may be taken whole (:mod:`core.transport.source_cut`): the same
         unoccluded factors, the shadow rays spread over the triangle instead of by its
         patches' factors. Not with ``record`` (whose sources are the patches).
     whole : bool, optional
         With ``parents``: take such triangles whole (True), or keep the patches (False);
-        None: whole where there are :data:`core.source_cut.WHOLE_MIN_SOURCES` sources or more.
+        None: whole where there are :data:`core.transport.source_cut.WHOLE_MIN_SOURCES` sources or
+        more.
 
     Returns
     -------
@@ -449,7 +445,7 @@ def source_shafts(shafts, corners, normals, offset, rays: int, leaf: int = 8):
     """Shaft culling of points against source triangles: ``(point cluster (s,), source
     cluster (e,), clear (kA, kB) bool)``, or None when the test would cost more than half of
     the ``rays`` it could save, or exceed ``SHAFT_WORK``."""
-    from .shaft import (
+    from ..geometry.shaft import (
         CANDIDATE_RAYS,
         SHAFT_WORK,
         clear_matrix,
@@ -736,7 +732,7 @@ def _visibility_pass(
     e = e_all
     point_of = np.repeat(np.arange(c), rays)
     # (K R, 2), the same for every point (of a phase)
-    uv = (r2_sequence(rays * K) + rng.random(2)) % 1.0
+    uv = (r_sequence(rays * K, 2) + rng.random(2)) % 1.0
     if e * K <= c:
         # every ray of sequence point k to source j ends at the same point: place the
         # e x K R ends once and look them up

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .parallel import ordered_map
+from ..model.parallel import ordered_map
 from .rays import surface_origins
 
 # points traced at a time: the rays, hits and normals of a 1M-patch scene's 3M rule points

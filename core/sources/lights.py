@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .gather import gather_irradiance
-from .hidden import tangent_frame
-from .types import AREA, DISK, ELLIPSE, POINT, SPOT, SUN, TERMINATOR_OFFSET, Lights
+from ..geometry.hidden import tangent_frame
+from ..model.types import AREA, DISK, ELLIPSE, POINT, SPOT, SUN, TERMINATOR_OFFSET, Lights
+from ..transport.gather import gather_irradiance
 
 DISK_SEGMENTS = 48
 
@@ -160,7 +160,7 @@ def _light_clear(shafts, lights: Lights, li: int, far: float, offset: float, ray
     """Per point cluster: whether its shaft to point, spot or sun light ``li`` is proven free
     of occluders (None when the test would cost more than half of the ``rays`` it could save,
     or exceed ``SHAFT_WORK``)."""
-    from .shaft import CANDIDATE_RAYS, SHAFT_WORK, clear_pairs, make_clusters
+    from ..geometry.shaft import CANDIDATE_RAYS, SHAFT_WORK, clear_pairs, make_clusters
 
     A, occluders, eps = shafts
     k = len(A)
@@ -225,7 +225,7 @@ def light_irradiance(
         Return each light's irradiance for a unit colour instead, ``(k, s)``: the shadows
         are geometry, the colour and power a factor (``H = sum_k unit[k] * color[k]``).
     shafts : (Clusters, occluders, eps), optional
-        Shaft culling (:mod:`core.shaft`) with clusters of the points lifted by ``offset``:
+        Shaft culling (:mod:`core.geometry.shaft`) with clusters of the points lifted by ``offset``:
         points whose cluster's shaft to the light (its sphere, its rectangle, or for a sun
         the cluster moved ``far`` towards it, widened by the sun's angle) is proven free of
         occluders cast no shadow rays.

@@ -1,7 +1,7 @@
 """Cache of geometry terms: re-bakes that change only light values cast no rays.
 
 A bake's form factors, visibility, texel samples and the light-independent part of every light
-term (:class:`core.bake.GeometryTerms`) depend on the geometry, the UVs, the light *layout*
+term (:class:`core.pipeline.bake.GeometryTerms`) depend on the geometry, the UVs, the light *layout*
 and the settings, not on light colours or powers, emission values, albedos, the world colour
 or the output mode. :func:`geometry_key` hashes exactly the former; :class:`GeometryCache`
 keeps the terms of recent keys in memory (the add-on) and, with a folder, on disk (the

@@ -1,4 +1,4 @@
-"""A cluster hierarchy over patches, for the hierarchical links (:mod:`core.hr`).
+"""A cluster hierarchy over patches, for the hierarchical links (:mod:`core.transport.hr`).
 
 Hierarchical radiosity with clustering (Hanrahan, Salzman & Aupperle 1991; Smits, Arvo &
 Greenberg 1994) links nodes of a cluster tree instead of every pair of patches. This module
@@ -17,7 +17,7 @@ degrees off the other way; :func:`table_excess` bounds that excess per node.
 
 (Until 2026-12-24 the texels' indirect light was gathered through cuts of this tree, a
 lightcut-style gather with shadow rays; the final gather by rays into the patches,
-:mod:`core.final_gather`, replaced it: on truck_town's lattice texels 0.74 % RMS of the whole
+:mod:`core.texels.final_gather`, replaced it: on truck_town's lattice texels 0.74 % RMS of the whole
 light against 5.1 %, in a twelfth of the time.)
 """
 

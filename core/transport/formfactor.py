@@ -6,8 +6,9 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from .parallel import single_blas
-from .types import InputError
+from ..geometry.sequences import r_sequence
+from ..model.parallel import single_blas
+from ..model.types import InputError
 
 __all__ = [
     "point_triangle_factor",
@@ -639,15 +640,6 @@ def _run(fn, items, threads: int, done=None) -> None:
 # --------------------------------------------------------------------------------------------
 
 
-def _r4(n: int) -> np.ndarray:
-    """First ``n`` points of Roberts' 4-D R-sequence, (n, 4) in [0, 1)."""
-    phi = 1.0
-    for _ in range(64):  # root of x^5 = x + 1
-        phi = (1.0 + phi) ** 0.2
-    alpha = phi ** -np.arange(1, 5, dtype=np.float64)
-    return np.mod(0.5 + np.arange(1, n + 1)[:, None] * alpha[None, :], 1.0)
-
-
 def _sample(tri: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Area-uniform map of unit-square samples ``u, v`` (k, r) onto triangles (k, 3, 3).
 
@@ -712,11 +704,11 @@ def visibility_matrix(
     if len(I) == 0 or r <= 0:
         return Vis
     r0 = max(1, min(int(first_rays), r))
-    base = _r4(r).T[:, None, :]  # (4, 1, r)
+    base = r_sequence(r, 4, 0.5).T[:, None, :]  # (4, 1, r)
     shift = rng.random((len(I), 4))
     if stats is not None:
         stats.update(pairs=len(I), mixed=0)
-    blocked0, valid0 = _trace_pairs(C, I, J, shift, base[:, :, :r0], tracer, offset, chunk_rays,
+    blocked0, valid0 = trace_pairs(C, I, J, shift, base[:, :, :r0], tracer, offset, chunk_rays,
                                     check and (lambda f: check(0.5 * f)))
     blocked, valid = blocked0, valid0
     if r > r0:
@@ -726,7 +718,7 @@ def visibility_matrix(
         if stats is not None:
             stats["mixed"] = len(mixed)
         if len(mixed):
-            blocked1, valid1 = _trace_pairs(
+            blocked1, valid1 = trace_pairs(
                 C, I[mixed], J[mixed], shift[mixed], base[:, :, r0:], tracer, offset, chunk_rays,
                 check and (lambda f: check(0.5 + 0.5 * f)),
             )
@@ -743,7 +735,7 @@ def visibility_matrix(
     return Vis
 
 
-def _trace_pairs(C, I, J, shift, base, tracer, offset, chunk_rays, check=None):
+def trace_pairs(C, I, J, shift, base, tracer, offset, chunk_rays, check=None):
     """Blocked and valid segment counts per pair ``(I[k], J[k])`` for the point set
     ``base + shift``; a segment is valid when it leaves the front of both patches (only those
     are traced).

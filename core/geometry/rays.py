@@ -7,7 +7,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from .types import InputError
+from ..model.types import InputError
 
 __all__ = ["Tracer", "EmbreeTracer", "NumpyTracer", "make_tracer", "surface_origins"]
 
@@ -26,7 +26,7 @@ class Tracer:
         Number of rays cast so far (each segment counts as one ray).
     two_sided : (n,) bool or None
         Triangles whose back side is a surface of the scene too (a reflecting or emitting
-        back side): the tests for points inside closed geometry (:mod:`core.hidden`) do not
+        back side): the tests for points inside closed geometry (:mod:`core.geometry.hidden`) do not
         count hits on their back as enclosing back faces. None: no such triangle.
     """
 

@@ -2,13 +2,14 @@
 
 The dense path stores a form factor for every pair of patches (N^2 memory and work). Here the
 interaction between two groups of patches far enough apart, or dim enough, is one *link*
-between two nodes of the cluster tree (:func:`core.hierarchy.build_tree`), as in Hanrahan,
+between two nodes of the cluster tree (:func:`core.transport.hierarchy.build_tree`), as in Hanrahan,
 Salzman & Aupperle (1991) with the clusters of Smits, Arvo & Greenberg (1994) and Sillion
 (1995). A link is refined (replaced by the links of the larger node's children) while its
 estimated error ``B x F`` exceeds the tolerance, while its visibility is partial and its
 transport large (shadow boundaries), and where the nodes' bounding spheres come too close
 (near field). Two leaves that still fail get an exact link: the patch pair's contour-integral
-factor (:func:`core.formfactor.pair_factors`) times its ray-traced visibility. A leaf and a
+factor (:func:`core.transport.formfactor.pair_factors`) times its ray-traced visibility. A leaf and
+a
 plane node small against its distance get a polygon link instead of one exact link per patch
 of the node (the point-to-polygon factor at the node's sigma points), near pairs whose
 rigorous bound meets the tolerance are links where they are, and nodes of at most
@@ -24,7 +25,8 @@ with ``k_i(u) = max(n_i . u, 0)`` when the node is one plane group (exact) and
 ``k_i(u) = sum_a |u_a| max(sign(u_a) n_ia, 0)`` (the projected-area table, exact for
 axis-aligned normals, an upper bound otherwise) for a cluster of several groups. The same
 link serves both directions with the same ``V / (pi d^2)``, so the leaf operator ``K`` is
-symmetric: ``(diag(A / rho) - K) B = A E / rho`` stays SPD and :func:`core.solve.solve` runs
+symmetric: ``(diag(A / rho) - K) B = A E / rho`` stays SPD and :func:`core.transport.solve.solve`
+runs
 conjugate gradients on it matrix-free. Push-pull in 7 channels: the pull sums ``A_j B_j`` times
 the leaf's basis ``[1, max(n_x, 0), max(-n_x, 0), ...]`` over each node by prefix sums in leaf
 order; the links move them into the receivers' channels; the push adds every node's channels
@@ -55,10 +57,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .formfactor import _r4, _trace_pairs, pair_factors
+from ..geometry.sequences import r_sequence
+from ..model.parallel import single_blas
+from ..model.types import saturating_share
+from .formfactor import pair_factors, trace_pairs
 from .hierarchy import Tree, table_excess
-from .parallel import single_blas
-from .types import saturating_share
 
 __all__ = ["HierarchicalOperator", "LinkSettings", "build_operator", "link_allowance",
            "BYTES_PER_LINK"]
@@ -147,7 +150,8 @@ class HierarchicalOperator:
 
     ``op.power(B)`` is ``K B`` (``(m, c) -> (m, c)``, in watts per patch), ``op @ B`` is the
     irradiance ``K B / area`` and ``op.sum(axis=1)`` the row sums of the implied ``F`` (the
-    duck type :func:`core.solve.solve` and :func:`core.solve.energy_balance` use in place of a
+    duck type :func:`core.transport.solve.solve` and :func:`core.transport.solve.energy_balance`
+    use in place of a
     dense matrix). ``area`` is the patches' (visible) area.
     """
 
@@ -975,12 +979,12 @@ class _Builder:
         # the dense path's pair tracer: stratified 4-D points, the next chunk built while
         # Embree traces this one
         r0, r1 = self.s.vis_rays, self.s.vis_refine_rays
-        base = _r4(r0 + r1).T[:, None, :]
+        base = r_sequence(r0 + r1, 4, 0.5).T[:, None, :]
         shift = ck.rng.random((len(i), 4))
         if self.tracer is None:
             vis = np.ones(len(i))
         else:
-            bl, va = _trace_pairs(self.corners, i, j, shift, base[:, :, :r0], self.tracer,
+            bl, va = trace_pairs(self.corners, i, j, shift, base[:, :, :r0], self.tracer,
                                   self.offset, 1 << 18)
             partial = ((bl > 0) & (bl < va)) | (va < r0)
             if h is not None:
@@ -988,7 +992,7 @@ class _Builder:
                                                                          self.allow[qn])
             partial = np.flatnonzero(partial)
             if len(partial) and r1 > 0:
-                b2, v2 = _trace_pairs(self.corners, i[partial], j[partial], shift[partial],
+                b2, v2 = trace_pairs(self.corners, i[partial], j[partial], shift[partial],
                                       base[:, :, r0:], self.tracer, self.offset, 1 << 18)
                 bl[partial] += b2
                 va[partial] += v2

@@ -6,7 +6,8 @@ along ``w``. With cosine-distributed directions that is ``pi`` times the mean ra
 them, and a patch of radiosity ``B`` shows the radiance ``B / pi``: the irradiance is the
 mean of the hit patches' radiosities, and the rays that hit nothing see the world. The
 directions follow one stratified pattern in every point's normal frame
-(:func:`core.hidden.hemisphere_directions`, the pattern of the sky estimate), so neighbouring
+(:func:`core.geometry.hidden.hemisphere_directions`, the pattern of the sky estimate), so
+neighbouring
 texels see nearly the same directions and the estimate varies smoothly over a surface: no
 grain for the adaptive fill to chase.
 
@@ -19,7 +20,7 @@ side the bake left out sees nothing it could light).
 
 Measured on truck_town's captured lattice texels (11,760 points, against the same estimate
 with 4,096 rays): 256 rays 0.74 % RMS of each texel's whole light, 1.9 % with 64; the
-cluster cut with 64 shadow rays (:class:`core.hierarchy.CutGatherer`) 5.1 %, in 12x the
+cluster cut with 64 shadow rays (:class:`core.transport.hierarchy.CutGatherer`) 5.1 %, in 12x the
 time.
 
 A patch's radiosity is its mean: where a ray meets a patch closer than the patch's own size
@@ -39,7 +40,7 @@ without a patch reads the light there in turn (:data:`LOCAL_BACK_DEPTH`): 2.74 %
 meets a patch near too (:data:`LOCAL_NEAR_DEPTH`, with the seams gated): 2.62 % -> 2.47 %,
 and past those levels by Russian roulette (:data:`LOCAL_NEAR_ROULETTE`): 2.41 %.
 
-The dense path (small scenes) gathers its texels differently (``core.gather``: analytic
+The dense path (small scenes) gathers its texels differently (``core.transport.gather``: analytic
 factors to every patch, shadow rays for their visibility), and its near patches show their
 means too. The points whose shadow rays end near a patch cast :data:`LOCAL_GATHER_RAYS`
 cosine rays of their own into the patches (:func:`near_light`), and the near hits replace
@@ -57,11 +58,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .hidden import hemisphere_directions
-from .lights import light_irradiance
-from .parallel import ordered_map
-from .rays import make_tracer, surface_origins
-from .types import Lights
+from ..geometry.hidden import hemisphere_directions
+from ..geometry.rays import make_tracer, surface_origins
+from ..model.parallel import ordered_map
+from ..model.types import Lights
+from ..sources.lights import light_irradiance
 
 __all__ = ["LocalRadiance", "RayGatherer", "near_correction", "near_light"]
 
@@ -99,7 +100,7 @@ LOCAL_NEAR_DEPTH = 3
 # the ray transport 3.2 % -> 1.2 % off Cycles
 LOCAL_NEAR_SURVIVE = 0.8
 LOCAL_NEAR_ROULETTE = 6
-# the dense path's gather (core.gather) reads the light where it meets a patch nearer than
+# the dense path's gather (core.transport.gather) reads the light where it meets a patch nearer than
 # its size by this many cosine rays from each point with such a ray (:func:`near_light`),
 # and at each near hit the share of LOCAL_SKY_RAYS rays open to the world (one pattern
 # turned at random per hit: their noise averages over a point's hits). bench/accuracy.py,
@@ -138,7 +139,7 @@ class LocalRadiance:
 
 class RayGatherer:
     """Rays into the patches: the texels' final gather and the patches' own transport
-    (:func:`core.ray_transport.ray_operator`), built once per bake.
+    (:func:`core.transport.ray_transport.ray_operator`), built once per bake.
 
     Parameters
     ----------
@@ -148,7 +149,7 @@ class RayGatherer:
         Patches of the added back sides (they lie on their fronts).
     two_sided : (m,) bool
         Front patches whose triangle has an added back side.
-    backend, threads : the ray tracer's (:func:`core.rays.make_tracer`).
+    backend, threads : the ray tracer's (:func:`core.geometry.rays.make_tracer`).
     """
 
     def __init__(self, corners, back, two_sided, backend: str = "embree", threads: int = 2):
@@ -320,7 +321,8 @@ class RayGatherer:
     def hits(self, points, normals, offset: float, rays: int, rng=None):
         """``(patch, miss)``, both ``(s, rays)``: the patch each stratified ray meets (-1 for
         none: a miss, or the back of a patch without a back side) and whether it met nothing.
-        ``rng``: each point's pattern turned at random (:func:`core.hidden.hemisphere_directions`).
+        ``rng``: each point's pattern turned at random
+        (:func:`core.geometry.hidden.hemisphere_directions`).
         """
         n = len(points)
         patch, miss, *_ = self._trace(points, normals, offset, rays, rng)
@@ -346,7 +348,8 @@ class RayGatherer:
 def near_light(record: dict, points: np.ndarray, normals: np.ndarray, gatherer: RayGatherer,
                lights: Lights | None, tracer, offset: float, far: float, world_on: bool,
                rng: np.random.Generator) -> None:
-    """Where the dense path's gather (``core.gather``, recorded with ``near_hit``) met a patch
+    """Where the dense path's gather (``core.transport.gather``, recorded with ``near_hit``) met a
+    patch
     nearer than its size, the light at the hits, light-independent, into the record.
 
     A patch's radiosity is its mean; a point that sees it from closer than its size sees a
@@ -385,7 +388,8 @@ def near_correction(record: dict, albedo: np.ndarray, light_patch: np.ndarray | 
                     colors: np.ndarray | None, escape: np.ndarray | None,
                     world: np.ndarray | None) -> np.ndarray:
     """``(s, c)``: what the near hits of :func:`near_light` add to the dense gather's
-    estimate (``core.gather.regather``): the mean over each point's local rays of the hit's
+    estimate (``core.transport.gather.regather``): the mean over each point's local rays of the
+    hit's
     direct light less its patch's mean (``light_patch`` (L, m) at unit colour, ``escape``
     (m,) the open share), times the patch's ``albedo`` (m, c). With cosine-distributed rays
     the mean radiosity they meet is the irradiance, so this replaces, in the near part of

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from .textures import Textures
+    from ..materials.textures import Textures
 
 
 DEFAULT_TEXEL_BUDGET = 1_000_000
@@ -159,7 +159,7 @@ class Tolerances:
 
 #: Cycles' default Shadow Terminator Geometry Offset (Object Properties > Shading): shadow
 #: rays of smooth-shaded points within this cosine of the terminator start from the lifted
-#: surface (:func:`core.lights.terminator_lift`)
+#: surface (:func:`core.sources.lights.terminator_lift`)
 TERMINATOR_OFFSET = 0.1
 
 
@@ -178,7 +178,7 @@ class ObjectInfo:
     terminator : float
         Blender's Shadow Terminator Geometry Offset of the object (Cycles' default 0.1; 0:
         the shadow rays of its smooth-shaded texels leave the flat facets, see
-        :func:`core.lights.terminator_lift`).
+        :func:`core.sources.lights.terminator_lift`).
     """
 
     name: str
@@ -291,7 +291,8 @@ class Scene:
     lights : Lights
         Blender light objects.
     textures : Textures or None
-        Image textures on the diffuse colour of some triangles (``core.textures``); ``albedo``
+        Image textures on the diffuse colour of some triangles (``core.materials.textures``);
+        ``albedo``
         then holds each textured triangle's mean. None: ``albedo`` is all there is.
     shading_normals : (n, 3, 3) float or None
         Unit shading normal at each corner (smooth shading, custom normals), interpolated
@@ -300,7 +301,8 @@ class Scene:
     passed_on : (n, 3) float or None
         The albedo each triangle passes light on to other surfaces with, where it differs from
         the albedo its lightmap shows: a Principled BSDF's specular layer reflects light that
-        lights other surfaces but not its own lightmap (``core.principled``). The transport
+        lights other surfaces but not its own lightmap (``core.materials.principled``). The
+        transport
         takes it as diffuse reflection; textured triangles keep their texture's detail (the
         difference to ``albedo`` is added). None: ``albedo``.
     """
@@ -381,13 +383,13 @@ class BakeSettings:
         Stratified rays per texel (one pattern in every texel's normal frame, so it varies
         smoothly) whose share that hits nothing is the texel's view of the world (only with a
         world colour). The hierarchical and ray transports' final gather takes the texels'
-        bounce light from the same rays, world or not (:mod:`core.final_gather`).
+        bounce light from the same rays, world or not (:mod:`core.texels.final_gather`).
     interpolate_tolerance : float
         Indirect light is gathered exactly on a lattice of every ``2**interpolate_levels``-th
         texel and filled in between by cubic interpolation (same island, facets within 8
         degrees) where the estimated error of a fill is at most this share of the texel's
         whole light (the fill plus its direct light); elsewhere exactly
-        (:func:`core.adaptive.adaptive_evaluate`). 0: every texel exactly.
+        (:func:`core.texels.adaptive.adaptive_evaluate`). 0: every texel exactly.
     interpolate_levels : int
     footprint_spread : float
         Texels whose direct light bends by more than this share of the largest around them
@@ -418,17 +420,19 @@ class BakeSettings:
         front side, as Cycles' bake does. False: surfaces reflect on their front side only.
     shaft_culling : bool
         Skip the rays of patch pairs, and of texels towards sources, whose shaft (the convex
-        hull of both ends) provably contains no occluder (:mod:`core.shaft`).
+        hull of both ends) provably contains no occluder (:mod:`core.geometry.shaft`).
     memory_budget : int
         Bytes the patch interactions may use: the dense form factors, or the hierarchical
         solver's links. 0 (the default): half of the memory free when the bake starts.
     solver : {"auto", "dense", "hierarchical", "rays"}
         How patches interact. ``dense``: every pair's form factor (N^2 memory, exact to the
         rays). ``hierarchical``: links between clusters of patches refined by their estimated
-        B x F error (:mod:`core.hr`; memory and time about N log N). ``rays``: each patch's
-        stratified rays into the others (:mod:`core.ray_transport`; memory and time about N).
+        B x F error (:mod:`core.transport.hr`; memory and time about N log N). ``rays``: each
+        patch's
+        stratified rays into the others (:mod:`core.transport.ray_transport`; memory and time about
+        N).
         Both of the latter gather the texels' indirect light by rays into the solved patches
-        (:mod:`core.final_gather`). ``auto``: dense up to ``hierarchy_patches`` patches while
+        (:mod:`core.texels.final_gather`). ``auto``: dense up to ``hierarchy_patches`` patches while
         the dense matrix fits the budget, ``bake.LARGE_SOLVER`` beyond.
     hierarchy_patches : int
         Patch count above which ``auto`` chooses the hierarchical solver.
@@ -570,7 +574,7 @@ class BakeResult:
         Texels sampled on an emissive triangle.
     coincident : dict of int -> (h, w) bool
         Texels on a face that lies on another face facing the same way (z-fighting,
-        :mod:`core.coincident`); baked as lit from outside.
+        :mod:`core.texels.coincident`); baked as lit from outside.
     object_names : list of str
         ``scene.objects[i].name`` for the indices above.
     """

@@ -6,7 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .types import InputError
+from ..geometry.planar import bbox_cells, pair_chunks
+from ..model.types import InputError
 
 #: Candidate (triangle, texel) pairs handled per chunk; bounds the temporaries to ~250 MB.
 CHUNK_PAIRS = 1 << 20
@@ -68,51 +69,10 @@ def _check(uvs, width, height) -> tuple[np.ndarray, int, int]:
     return uvs, width, height
 
 
-def _bbox_cells(pts: np.ndarray, width: int, height: int):
-    """Texel ranges of triangle bounding boxes.
-
-    Parameters
-    ----------
-    pts : (t, 3, 2) float
-        Corners in texel units.
-
-    Returns
-    -------
-    x0, y0 : (t,) int64
-        First texel of each box.
-    bw, count : (t,) int64
-        Box width in texels and number of texels (0 for boxes outside the image or NaN rows).
-    """
-    lo = pts.min(axis=1)
-    hi = pts.max(axis=1)
-    finite = np.isfinite(lo).all(axis=1) & np.isfinite(hi).all(axis=1)
-    lo = np.where(finite[:, None], lo, 0.0)
-    hi = np.where(finite[:, None], hi, -1.0)
-    size = np.array([width, height])
-    first = np.floor(lo).astype(np.int64)
-    last = np.maximum(first, np.ceil(hi).astype(np.int64) - 1)
-    first = np.clip(first, 0, size)
-    last = np.clip(last, -1, size - 1)
-    ext = np.maximum(last - first + 1, 0)
-    ext[~finite] = 0
-    return first[:, 0], first[:, 1], ext[:, 0], ext[:, 0] * ext[:, 1]
-
-
-def _pair_chunks(count: np.ndarray, chunk: int):
-    """Yield ``(row, offset)`` arrays enumerating ``count[i]`` items per row, ``chunk`` at once."""
-    ends = np.cumsum(count)
-    total = int(ends[-1]) if len(ends) else 0
-    starts = ends - count
-    for k0 in range(0, total, chunk):
-        k = np.arange(k0, min(k0 + chunk, total), dtype=np.int64)
-        tri = np.searchsorted(ends, k, side="right")
-        yield tri, k - starts[tri]
-
-
 def _chunk_pairs(pts: np.ndarray, width: int, height: int, chunk: int):
     """Yield candidate ``(tri, x, y)`` arrays of texels inside triangle bounding boxes."""
-    x0, y0, bw, count = _bbox_cells(pts, width, height)
-    for tri, off in _pair_chunks(count, chunk):
+    x0, y0, bw, count = bbox_cells(pts, width, height)
+    for tri, off in pair_chunks(count, chunk):
         yield tri, x0[tri] + off % bw[tri], y0[tri] + off // bw[tri]
 
 

@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .hidden import HIDDEN_REACH, hidden_samples, tangent_frame
-from .parallel import ordered_map
-from .patches import triangle_areas_normals
-from .rays import make_tracer, surface_origins
-from .textures import Textures
-from .types import SUN, BakeReport, BakeSettings, ObjectInfo, Scene
+from ..geometry.hidden import HIDDEN_REACH, hidden_samples, tangent_frame
+from ..geometry.patches import triangle_areas_normals
+from ..geometry.rays import make_tracer, surface_origins
+from ..materials.textures import Textures
+from ..model.parallel import ordered_map
+from ..model.types import SUN, BakeReport, BakeSettings, ObjectInfo, Scene
 
 BACK_EMITTERS = "<back sides>"
 # barycentric probe points of a back side: the centre, the inner points and points near

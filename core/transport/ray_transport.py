@@ -1,9 +1,9 @@
 """Patch-to-patch transport from stratified rays: a sparse, symmetric operator for the solve.
 
 Each patch casts ``rays`` stratified, cosine-distributed rays from each of its evaluation
-points (the pattern of :func:`core.hidden.hemisphere_directions`, turned at random per
+points (the pattern of :func:`core.geometry.hidden.hemisphere_directions`, turned at random per
 point) into the patches
-(:class:`core.final_gather.RayGatherer`). The share of patch ``i``'s rays that meet patch
+(:class:`core.texels.final_gather.RayGatherer`). The share of patch ``i``'s rays that meet patch
 ``j``, ``M_ij``, is an unbiased estimate of the form factor ``F_ij`` (visibility included);
 the share that meets nothing is the patch's view of the world. The rays of both patches
 estimate the same ``A_i F_ij = A_j F_ji``; weighted by their variances (``var(M_ij)`` about
@@ -13,10 +13,12 @@ combination is
     K_ij = A_i A_j (M_ij + M_ji) / (A_i + A_j),
 
 symmetric, so the solve stays conjugate gradients on ``(diag(A / rho) - K) B = A E / rho``
-(:func:`core.solve.solve`). Every ray lands somewhere in a closed room, so there the rows of
+(:func:`core.transport.solve.solve`). Every ray lands somewhere in a closed room, so there the rows
+of
 ``M`` sum to 1 exactly and those of ``K / A`` to 1 in expectation.
 
-What the cluster hierarchy (:mod:`core.hr`) computes with its links and their error bounds,
+What the cluster hierarchy (:mod:`core.transport.hr`) computes with its links and their error
+bounds,
 this estimates with a fixed number of rays per patch: its cost is the rays (``m x points x
 rays``), whatever the scene's near fields, and its noise averages out in the texels' final
 gather, which meets many patches per texel.
@@ -27,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import sparse
 
-from .parallel import block_rngs, ordered_map
+from ..model.parallel import block_rngs, ordered_map
 
 __all__ = ["RayOperator", "ray_operator"]
 
@@ -44,7 +46,8 @@ BALANCE_WINDOW = 10  # sweeps in which the worst row must halve, or the sweeps s
 
 class RayOperator:
     """``A F`` as a symmetric sparse matrix ``K`` (``power``), ``F @ X`` and row sums, the
-    interface :func:`core.solve.solve` and :func:`core.solve.energy_balance` take."""
+    interface :func:`core.transport.solve.solve` and :func:`core.transport.solve.energy_balance`
+    take."""
 
     def __init__(self, K: sparse.csr_matrix, area: np.ndarray):
         self.K = K
@@ -80,7 +83,7 @@ def ray_operator(gatherer, points, normals, owner, weight, area, offset: float, 
 
     Parameters
     ----------
-    gatherer : core.final_gather.RayGatherer
+    gatherer : core.texels.final_gather.RayGatherer
         Over the same ``m`` patches (its ``hits``).
     points, normals : (q, 3) float
         The patches' evaluation points (the visible ones of patches partly inside geometry).

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .types import InputError
+from ..model.types import InputError
 
 
 @dataclass
@@ -84,7 +84,7 @@ def solve(
 
     Parameters
     ----------
-    F : (m, m) float or core.hr.HierarchicalOperator
+    F : (m, m) float or core.transport.hr.HierarchicalOperator
         Form factors with visibility; ``area[:, None] * F`` must be symmetric. An operator
         gives ``F.power(X) = A F X`` (symmetric) and ``F @ X`` matrix-free.
     area : (m,) float
@@ -132,7 +132,7 @@ def solve(
         G = area[:, None] * F  # symmetric
         gather = G.__matmul__
     else:
-        gather = F.power  # a matrix-free symmetric operator (core.hr)
+        gather = F.power  # a matrix-free symmetric operator (core.transport.hr)
 
     def matvec(X):
         # (diag(A/rho) - G) restricted to active rows/cols of each channel

@@ -101,9 +101,8 @@ class _Helper:
         env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
         flags = getattr(subprocess, "CREATE_NO_WINDOW", 0)
         self.proc = subprocess.Popen(
-            # -P: the script's folder (core/) must not go first on sys.path, where core/types.py
-            # would hide the standard library's ``types`` (an installed extension has no
-            # editable-install .pth that imports it earlier)
+            # -P: the script's folder (core/uv/) must not go first on sys.path, where a
+            # module of ours could hide a standard library one of the same name
             [sys.executable, "-P", "-u", os.path.abspath(__file__)],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
@@ -120,7 +119,7 @@ class _Helper:
         ok, value = pickle.loads(reply)
         self.atlases += 1
         if not ok:
-            from .types import RadiosityError  # noqa: PLC0415 - not in the helper
+            from ..model.types import RadiosityError  # noqa: PLC0415 - not in the helper
 
             raise RadiosityError(value)
         return value
@@ -212,7 +211,7 @@ def run(name: str, wait=None, **kwargs) -> dict:
                 raise
         else:
             if _served:
-                from .types import RadiosityError  # noqa: PLC0415 - not in the helper
+                from ..model.types import RadiosityError  # noqa: PLC0415 - not in the helper
 
                 raise RadiosityError(f"xatlas failed twice on a mesh ({name} pass)")
             _in_process = True  # a helper never answered: run xatlas here

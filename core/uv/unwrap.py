@@ -10,9 +10,9 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from ..geometry.planar import bbox_cells, pair_chunks, triangles_overlap
+from ..model.types import InputError, saturating_share
 from . import xatlas_worker
-from .raster import _bbox_cells, _pair_chunks
-from .types import InputError, saturating_share
 
 #: Typical share of a square atlas that xatlas charts cover (used to size lightmaps).
 UTILIZATION_GUESS = 0.7
@@ -203,25 +203,6 @@ def _unfold(pa, pb, pc, ua, ub, orient):
     return np.where((length > 0)[:, None], out, ua)
 
 
-def triangles_overlap(a, b, eps):
-    """Whether 2D triangles ``a[i]`` and ``b[i]`` (``(p, 3, 2)``) overlap by more than ``eps``.
-
-    Separating-axis test on the six edge normals; touching triangles do not overlap.
-    """
-    separated = np.zeros(len(a), dtype=bool)
-    for tri in (a, b):
-        for i in range(3):
-            e = tri[:, (i + 1) % 3] - tri[:, i]
-            n = np.stack([-e[:, 1], e[:, 0]], axis=1)
-            nn = np.linalg.norm(n, axis=1)
-            n = n / np.where(nn > 0, nn, 1.0)[:, None]
-            pa = np.einsum("pkd,pd->pk", a, n)
-            pb = np.einsum("pkd,pd->pk", b, n)
-            gap = np.maximum(pa.min(axis=1) - pb.max(axis=1), pb.min(axis=1) - pa.max(axis=1))
-            separated |= (nn > 0) & (gap >= -eps)
-    return ~separated
-
-
 def _overlapping(tri_uv, movers, others, eps):
     """Pairs ``(mover, other)`` of UV triangles that overlap, found through a uniform grid.
 
@@ -250,8 +231,8 @@ def _overlapping(tri_uv, movers, others, eps):
     gw, gh = (np.ceil((top - origin) / cell).astype(np.int64) + 1).tolist()
 
     def cells(idx):
-        x0, y0, bw, count = _bbox_cells((tri_uv[idx] - origin) / cell, gw, gh)
-        for tri, off in _pair_chunks(count, _CHUNK):
+        x0, y0, bw, count = bbox_cells((tri_uv[idx] - origin) / cell, gw, gh)
+        for tri, off in pair_chunks(count, _CHUNK):
             yield idx[tri], (y0[tri] + off // bw[tri]) * gw + x0[tri] + off % bw[tri]
 
     m_tri, m_key = (np.concatenate(v) for v in zip(*cells(movers), strict=True))

@@ -23,9 +23,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .hidden import tangent_frame
-from .patches import triangle_areas_normals
-from .uv import triangles_overlap
+from ..geometry.hidden import tangent_frame
+from ..geometry.patches import triangle_areas_normals
+from ..geometry.planar import triangles_overlap
 
 # faces within this distance of each other's plane (relative to the scene diagonal) ...
 COINCIDENT_DISTANCE = 1e-6

@@ -1,0 +1,1 @@
+"""Rays, shafts, the hidden test, patch subdivision."""

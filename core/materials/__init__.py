@@ -1,0 +1,1 @@
+"""Albedo from Principled BSDFs and image textures."""

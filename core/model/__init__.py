@@ -1,0 +1,1 @@
+"""Scene, settings and presets, the report and errors; thread pools."""

@@ -1,0 +1,1 @@
+"""Image encodings and the atlas."""

@@ -1,0 +1,1 @@
+"""The bake: its stages in order, and the geometry cache."""

@@ -1,0 +1,1 @@
+"""Blender lights and the back sides of emitters."""

@@ -1,0 +1,1 @@
+"""The texel stages: raster, gather, adaptive fill, dilation, seams."""

@@ -1,0 +1,1 @@
+"""Form factors, the hierarchy, the ray transport and the solve."""

@@ -1,0 +1,1 @@
+"""Lightmap unwrapping (xatlas in a worker process)."""

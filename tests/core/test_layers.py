@@ -1,0 +1,65 @@
+"""The layout of core/ is its data flow: each stage package imports only the packages below it.
+
+model -> geometry -> materials -> transport -> sources -> texels -> uv, output -> pipeline.
+Checked over every module's imports (those inside functions included; ``TYPE_CHECKING`` blocks,
+annotations only, excepted), with the private names (``_x``) no module may take from another.
+"""
+
+import ast
+import pathlib
+
+CORE = pathlib.Path(__file__).resolve().parents[2] / "core"
+# each package's rank: a module may import from packages of a lower rank or its own
+LAYERS = {"model": 0, "geometry": 1, "materials": 2, "transport": 3, "sources": 4,
+          "texels": 5, "uv": 6, "output": 6, "pipeline": 7}
+
+
+def _imports(path: pathlib.Path):
+    """``(lineno, target package, names)`` of the package-relative imports of a module."""
+    tree = ast.parse(path.read_text())
+    skip = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            skip.update(id(n) for b in node.body for n in ast.walk(b))
+    here = path.relative_to(CORE).parts[:-1]
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.ImportFrom) or node.level == 0 or id(node) in skip:
+            continue
+        base = list(here[: len(here) - (node.level - 1)]) if node.level > 1 else list(here)
+        target = base + (node.module.split(".") if node.module else [])
+        names = [a.name for a in node.names]
+        if not target:  # from . import x (core/__init__): x is the package
+            target = names[:1]
+        yield node.lineno, target[0], target, names
+
+
+def test_every_module_lives_in_a_stage_package():
+    loose = [p.name for p in CORE.glob("*.py") if p.name != "__init__.py"]
+    assert loose == []
+    assert {p.name for p in CORE.iterdir() if (p / "__init__.py").exists()} == set(LAYERS)
+
+
+def test_stage_packages_import_downward_only():
+    bad = []
+    for path in CORE.rglob("*.py"):
+        rel = path.relative_to(CORE)
+        if len(rel.parts) < 2:
+            continue
+        mine = LAYERS[rel.parts[0]]
+        for line, pkg, _, _ in _imports(path):
+            if pkg in LAYERS and LAYERS[pkg] > mine:
+                bad.append(f"{rel}:{line} imports core/{pkg}/")
+    assert bad == []
+
+
+def test_no_private_names_across_modules():
+    bad = []
+    for path in CORE.rglob("*.py"):
+        rel = path.relative_to(CORE)
+        for line, _, target, names in _imports(path):
+            if target[-1] == rel.stem and len(target) > 1 and target[-2] == rel.parts[-2]:
+                continue
+            private = [n for n in names if n.startswith("_")]
+            if private:
+                bad.append(f"{rel}:{line} takes {', '.join(private)} from {'.'.join(target)}")
+    assert bad == []

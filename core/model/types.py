@@ -433,7 +433,7 @@ class BakeSettings:
         N).
         Both of the latter gather the texels' indirect light by rays into the solved patches
         (:mod:`core.texels.final_gather`). ``auto``: dense up to ``hierarchy_patches`` patches while
-        the dense matrix fits the budget, ``bake.LARGE_SOLVER`` beyond.
+        the dense matrix fits the budget, ``core.transport.memory.LARGE_SOLVER`` beyond.
     hierarchy_patches : int
         Patch count above which ``auto`` chooses the hierarchical solver.
     link_eps : float

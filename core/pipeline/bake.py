@@ -7,8 +7,6 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ..geometry.hidden import (
@@ -23,21 +21,18 @@ from ..geometry.patches import (
     make_patches,
     refine_patches,
     triangle_areas_normals,
-    valid_triangles,
 )
 from ..geometry.rays import make_tracer
 from ..geometry.sequences import r_sequence
 from ..geometry.shaft import SHAFT_WORK, make_clusters, plane_groups
-from ..materials.textures import barycentric, filter_points, patch_mean, texel_mean
+from ..geometry.topology import open_edges, uv_islands
+from ..materials.textures import barycentric, patch_mean, texel_mean
 from ..model.parallel import block_rngs, ordered_map, progress_parts
 from ..model.progress_model import REFINE_GROWTH, VALIDATE_SHARE, hier_progress, texel_layout
 from ..model.types import (
-    AREA,
     BakeReport,
     BakeResult,
     BakeSettings,
-    InputError,
-    MemoryBudgetError,
     Progress,
     Remapped,
     Scene,
@@ -45,12 +40,30 @@ from ..model.types import (
     saturating_share,
 )
 from ..sources.back_sides import back_emitter_mask, has_back_side, with_back_sides
-from ..sources.lights import area_light_triangles, light_irradiance, terminator_lift
+from ..sources.lights import light_irradiance
 from ..texels.adaptive import adaptive_evaluate, replay
-from ..texels.coincident import COINCIDENT_DISTANCE, coincident_samples, coplanar_pairs
+from ..texels.batching import (
+    CAST_BLOCK,
+    batches,
+    light_shaft_caps,
+    object_clusters,
+    source_clusters,
+)
+from ..texels.coincident import COINCIDENT_DISTANCE, coincident_samples
 from ..texels.dilate import dilate
 from ..texels.final_gather import NEAR_HIT, LocalRadiance, RayGatherer, near_correction, near_light
+from ..texels.footprint import (
+    FOOTPRINT_CENTRE,
+    FOOTPRINT_OFFSETS,
+    FOOTPRINT_RAY_SHARE,
+    FOOTPRINT_SHARE_RATIO,
+    FOOTPRINT_WEIGHTS,
+    footprint_bary,
+    indirect_footprint,
+    varying_texels,
+)
 from ..texels.raster import rasterize
+from ..texels.samples import fold_centres, pull_inside, samples_lift, shading_normals
 from ..texels.seams import seam_edges, stitch
 from ..transport.formfactor import patch_factor_matrix, visibility_matrix
 from ..transport.gather import (
@@ -62,8 +75,10 @@ from ..transport.gather import (
 )
 from ..transport.hierarchy import build_tree
 from ..transport.hr import LinkSettings, build_operator, h_reference, link_allowance
+from ..transport.memory import HIER_BYTES_PER_PATCH, check_memory, large_solver, memory_budget
 from ..transport.ray_transport import ray_operator
 from ..transport.solve import energy_balance, solve
+from .validate import check_inputs, coincident_faces
 
 ALBEDO_MAX = 0.9999
 # UV seams between triangles this close to coplanar are stitched, and the indirect light is
@@ -91,11 +106,9 @@ REFINE_LIGHT_RAYS = 1
 # 64 stratified rays are 2.4 % RMSE on truck_town, and a patch's light is averaged again by
 # the texels that gather it
 PATCH_SKY_RAYS = 64
-# the ray transport (core.transport.ray_transport): rays per evaluation point of a patch (3 points a
-# whole patch), and the transport past the dense path unless the hierarchical one is asked for
+# the ray transport (core.transport.ray_transport): rays per evaluation point of a patch (3
+# points a whole patch)
 PATCH_GATHER_RAYS = 32
-LARGE_SOLVER = "rays"
-SOLVERS = ("auto", "dense", "hierarchical", "rays")
 # the first REFINE_FINE_LEVELS levels split patches down to a texel of their own lightmap (at
 # most REFINE_MIN_TEXELS texels of the finest one); later levels only patches larger than
 # REFINE_MIN_TEXELS texels of the finest lightmap (a receiver over a coarse ground, the
@@ -128,122 +141,13 @@ LINK_MIN_TEXELS = 1.0
 HIDDEN_PROBES = 16  # probe points of patches with a hidden rule point
 SHAFT_LEAF = 16  # texels per shaft-culling cluster
 HIDDEN_FILL = 12  # extra dilation rings that fill hidden texels from visible neighbours
-TEXEL_BATCH = 1 << 17  # texel points per batched ray-casting call at most (its temporaries)
-CAST_BLOCK = 1 << 15  # texel points per block of a batch (settings.threads blocks at once)
 HIDDEN_BATCH = 1 << 15  # texel points per block of the hidden test (settings.threads at once)
-# texel samples pulled inside their triangle (_pull_inside) by at most this many texels are
+# texel samples pulled inside their triangle (pull_inside) by at most this many texels are
 # interpolated like those at their texel's centre (the indirect light hardly varies over it;
 # truck_town's terrain, triangles of a texel or less with creases between, pulled most of its
 # texels and evaluated them all exactly); those pulled farther (slivers, sampled at their
 # centroid) and border texels are evaluated exactly
 FILL_SHIFT = 0.5
-# border texels' samples (the closest point of the nearest triangle, on an edge) move this
-# many texels inside their triangle (_pull_inside): where Cycles' jittered samples of a
-# texel centred on an edge fall on average (0.1 texel in, folded into the triangle;
-# bench/cycles_ref.py; texels whose centre is inside sample that mean, _fold_centres). A
-# quarter texel sampled the wall top of truck_town_emissive's House02 next to a panel's plane
-# at 0.72 of Cycles' direct light, 0.1 texel at 0.99; the emissive variant 8.42 % -> 5.74 %
-PULL_DEPTH = 0.1
-# the filter points of a shadow-edge texel's footprint (FOOTPRINT_OFFSETS) each cast this share
-# of ``direct_rays`` to the emitters; sharing out their strata, the texel's 8 cast twice the
-# centre's
-FOOTPRINT_RAY_SHARE = 0.25
-# filter points of a texel whose emitters all lie farther than this many footprint radii
-# take the texel centre's unoccluded factors (gather's ``shared``): the factors' mean over
-# the footprint then differs from the centre's by about (1 / ratio)^2 / 3
-FOOTPRINT_SHARE_RATIO = 8.0
-# the final gather's footprint filter (_indirect_footprint, the hierarchical and ray
-# transports): the exact samples whose gathered light bends by more than this share of the
-# largest whole light around them, and the rays of each of their nine points. zdm2_sun
-# against Cycles on the same masks, 2.48 % without the filter; first rule (every bend over
-# 0.1 of the gathered light, 26k texels): 64 rays 2.13 % for 33M more rays, 32 rays 2.19 %,
-# 16 rays 2.34 %; with 32 rays a spread of 0.2 2.17 % (13k texels), 0.35 2.19 % (7k). A
-# bend of the gathered light is a contact or a crease in view (the direct filter's spread,
-# settings.footprint_spread, finds shadow edges), and a texel there costs nine gathers: the
-# larger share. With the noise floor below and the filled samples' light as neighbours:
-# 8.4k texels, 64 rays 2.13 % for 13M more rays (32 rays 2.16 %, 7M; the ledge of
-# tests/addon/test_real_surfaces.py 2.1 % off Cycles with 64 and 128 rays, 3.4 % with 32,
-# 1.2 % without the filter)
-INDIRECT_FOOTPRINT_SPREAD = 0.2
-FOOTPRINT_GATHER_RAYS = 64
-# ... and only where the bend exceeds this many standard errors of the sample's gather
-# (the bend's own error is about sqrt(6) of them: 3 sigma)
-BEND_SIGMAS = 7.5
-BYTES_PER_PAIR = 8 + 4 + 8 + 8  # F, V, A*F (solver), one temporary
-# hierarchical solver, per patch: 2 tree nodes (ranges, centre, radius, tables, 6 sigma
-# points, bounding box), the 7-channel basis and the push-pull temporaries of 4 channels,
-# solver vectors
-HIER_BYTES_PER_PATCH = (2 * (5 * 8 + 4 * 8 + 6 * 8 + 18 * 8 + 6 * 8) + 7 * 8 + 3 * 7 * 4 * 8
-                        + 20 * 24)
-
-
-def available_memory() -> int:
-    """Bytes of memory free now (Linux: MemAvailable; elsewhere the free physical pages)."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        import os  # noqa: PLC0415
-
-        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
-    except (ValueError, OSError, AttributeError):
-        return 8 * 1024**3
-
-
-def memory_budget(settings: BakeSettings) -> int:
-    """The bake's budget in bytes: ``settings.memory_budget``, or half of the free memory."""
-    if settings.memory_budget and settings.memory_budget > 0:
-        return int(settings.memory_budget)
-    return max(1, available_memory() // 2)
-
-
-def _check_memory(m: int, settings: BakeSettings, report: BakeReport) -> bool:
-    """Choose the solver for ``m`` patches and refuse, before allocating, a bake over the
-    budget. Returns True for the hierarchical solver."""
-    budget = memory_budget(settings)
-    need = estimate_memory(m)
-    dense = settings.solver == "dense" or (
-        settings.solver == "auto" and m <= settings.hierarchy_patches and need <= budget
-    )
-    if settings.solver not in SOLVERS:
-        raise InputError(f"unknown solver {settings.solver!r}; choose {', '.join(SOLVERS)}")
-    if dense:
-        report.memory = {"solver": "dense", "form_factor_bytes": need, "budget_bytes": budget}
-        if need > budget:
-            raise MemoryBudgetError(
-                f"{m} patches need {need / 2**30:.1f} GiB of form factors, over the "
-                f"{budget / 2**30:.1f} GiB budget: use a coarser preset "
-                "(--preset draft), a larger patch size or the hierarchical solver"
-            )
-        return False
-    need = HIER_BYTES_PER_PATCH * m
-    solver = large_solver(settings)
-    report.memory = {"solver": solver, "node_bytes": need, "budget_bytes": budget}
-    if need > budget:
-        what = ("the hierarchical solver's nodes" if solver == "hierarchical"
-                else "the ray transport's patches and entries")
-        raise MemoryBudgetError(
-            f"{m} patches need at least {need / 2**30:.2f} GiB for {what}, over the "
-            f"{budget / 2**30:.2f} GiB budget: use a coarser preset (--preset draft) or a "
-            "larger patch size"
-        )
-    return True
-
-
-def large_solver(settings: BakeSettings) -> str:
-    """The transport of a bake past the dense path: ``rays`` (:mod:`core.transport.ray_transport`)
-    or
-    ``hierarchical`` (:mod:`core.transport.hr`)."""
-    return settings.solver if settings.solver in ("hierarchical", "rays") else LARGE_SOLVER
-
-
-def estimate_memory(n_patches: int) -> int:
-    """Bytes of dense form-factor storage (and solver copies) for ``n_patches`` patches."""
-    return int(BYTES_PER_PAIR) * int(n_patches) ** 2
 
 
 @contextmanager
@@ -553,339 +457,6 @@ def _varying_patches(patches, lights, world, tracer, offset, diag, settings, rng
     return out
 
 
-def _check_inputs(scene: Scene, settings: BakeSettings, report: BakeReport) -> np.ndarray:
-    """Validate the scene; return the mask of usable triangles and fill warnings."""
-    if settings.mode not in ("radiance", "irradiance"):
-        raise InputError(f"unknown mode {settings.mode!r}; use 'radiance' or 'irradiance'")
-    if len(scene.triangles) == 0:
-        raise InputError("the scene has no triangles to bake")
-    if not any(o.bake for o in scene.objects):
-        raise InputError("no object is selected for baking")
-    diag = scene.diagonal
-    valid = valid_triangles(scene.triangles, settings.tolerances.degenerate_area * diag**2)
-    dropped = np.flatnonzero(~valid)
-    if len(dropped):
-        per_obj = np.bincount(scene.object_index[dropped], minlength=len(scene.objects))
-        for oi in np.flatnonzero(per_obj):
-            report.warnings.append(
-                f"{scene.objects[oi].name}: {per_obj[oi]} degenerate or non-finite "
-                "triangles skipped"
-            )
-    # albedo in (ALBEDO_MAX, 1] (a white material) is clamped silently: a closed room of
-    # albedo 1 has no finite solution, and 0.9999 differs from 1 by less than any texture
-    bad_albedo = (
-        ~np.isfinite(scene.albedo).all(axis=1)
-        | (scene.albedo < 0).any(axis=1)
-        | (scene.albedo > 1.0).any(axis=1)
-    )
-    bad_emission = ~np.isfinite(scene.emission).all(axis=1) | (scene.emission < 0).any(axis=1)
-    for bad, what in ((bad_albedo, "albedo outside [0, 1]: clamped"),
-                      (bad_emission, "negative or non-finite emission: clamped to 0")):
-        per_obj = np.bincount(scene.object_index[bad & valid], minlength=len(scene.objects))
-        for oi in np.flatnonzero(per_obj):
-            report.warnings.append(f"{scene.objects[oi].name}: {per_obj[oi]} triangles had {what}")
-    emission = np.where(np.isfinite(scene.emission), np.maximum(scene.emission, 0.0), 0.0)
-    lights_on = len(scene.lights) and (scene.lights.color > 0).any()
-    world_on = (scene.world_color > 0).any()
-    if not (emission[valid] > 0).any() and not lights_on and not world_on:
-        raise InputError(
-            "the scene has no light: no emissive material, no Blender light and a black world"
-        )
-    return valid
-
-
-def _coincident_faces(scene: Scene, valid: np.ndarray, report: BakeReport):
-    """Pairs of usable triangles lying on each other, facing the same way (z-fighting, one
-    warning per object that has them) and facing opposite ways (touching: their overlap is
-    hidden) (:func:`core.texels.coincident.coplanar_pairs`)."""
-    tris = np.where(valid[:, None, None], scene.triangles, np.nan)
-    twins, contacts = coplanar_pairs(tris, COINCIDENT_DISTANCE * scene.diagonal)
-    faces = np.unique(np.concatenate(twins))
-    if len(faces):
-        area, _ = triangle_areas_normals(scene.triangles[faces])
-        obj = scene.object_index[faces]
-        for oi in np.unique(obj):
-            report.warnings.append(
-                f"{scene.objects[oi].name}: {int((obj == oi).sum())} faces "
-                f"({area[obj == oi].sum():.3g} m²) lie on other faces facing the same way "
-                "(z-fighting); baked as lit from outside"
-            )
-    return twins, contacts
-
-
-def open_edges(triangles: np.ndarray, normals: np.ndarray, weld: float) -> np.ndarray:
-    """Which triangle edges are borders or creases (not shared with a coplanar neighbour).
-
-    Parameters
-    ----------
-    triangles : (n, 3, 3) float
-    normals : (n, 3) float
-    weld : float
-        Positions closer than this are the same point.
-
-    Returns
-    -------
-    (n, 3) bool
-        ``out[t, k]`` for the edge opposite corner ``k`` (from corner k+1 to corner k+2).
-    """
-    n = len(triangles)
-    if n == 0:
-        return np.zeros((0, 3), dtype=bool)
-    q = np.floor(triangles / max(weld, 1e-300) + 0.5).astype(np.int64)  # (n, 3, 3)
-    a = q[:, [1, 2, 0]].reshape(-1, 3)
-    b = q[:, [2, 0, 1]].reshape(-1, 3)
-    less = _lex_less(a, b)[:, None]
-    key = np.concatenate([np.where(less, a, b), np.where(less, b, a)], axis=1)
-    _, inv = np.unique(key, axis=0, return_inverse=True)
-    inv = inv.ravel()
-    edge_tri = np.repeat(np.arange(n), 3)
-    # an edge is soft if another triangle shares it with (nearly) the same normal
-    order = np.argsort(inv, kind="stable")
-    si = inv[order]
-    same_next = si[1:] == si[:-1]
-    t0 = edge_tri[order[:-1]][same_next]
-    t1 = edge_tri[order[1:]][same_next]
-    coplanar = np.einsum("ij,ij->i", normals[t0], normals[t1]) > 0.9999
-    soft = np.zeros(3 * n, dtype=bool)
-    soft[order[:-1][same_next][coplanar]] = True
-    soft[order[1:][same_next][coplanar]] = True
-    return ~soft.reshape(n, 3)
-
-
-def uv_islands(uvs: np.ndarray) -> np.ndarray:
-    """Chart of every triangle: connected components of triangles sharing a UV corner.
-
-    Parameters
-    ----------
-    uvs : (t, 3, 2) float
-
-    Returns
-    -------
-    (t,) int
-    """
-    t = len(uvs)
-    if t == 0:
-        return np.zeros(0, dtype=np.int64)
-    key = np.round(uvs.reshape(-1, 2) * 2**24).astype(np.int64)
-    _, corner = np.unique(key, axis=0, return_inverse=True)
-    corner = corner.ravel()
-    tri = np.repeat(np.arange(t), 3)
-    graph = coo_matrix((np.ones(3 * t), (tri, t + corner)), shape=(t + corner.max() + 1,) * 2)
-    _, comp = connected_components(graph, directed=False)
-    return comp[:t].astype(np.int64)
-
-
-def _lex_less(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise lexicographic ``a < b`` for (n, 3) integer arrays."""
-    return (a[:, 0] < b[:, 0]) | (
-        (a[:, 0] == b[:, 0]) & ((a[:, 1] < b[:, 1]) | ((a[:, 1] == b[:, 1]) & (a[:, 2] < b[:, 2])))
-    )
-
-
-def _varying_texels(xy, island, values, hidden, w, h, spread, whole=None, floor=None):
-    """Samples whose value bends by more than ``spread`` of the largest value around them,
-    or that have a hidden neighbour: shadow edges and contacts. ``whole`` (s,): the largest
-    around is taken of these values instead (the texels' whole light, of which ``values``
-    is a part); ``floor`` (s,): a bend (or step) must exceed it too (the values' noise).
-
-    Along each axis with both neighbours in the sample's island, the second difference
-    ``|2 v - v_left - v_right|`` against ``spread`` times the largest of the three; with one
-    neighbour, the difference from it (as at a border, where the bend is unknown). A step
-    between two texels bends both by its whole height; a smooth falloff bends by its second
-    derivative only, and the footprint filter's correction there is that second difference
-    times its variance over two (s.d. 0.14 texel: 1 % of it), so a bend under ``spread``
-    leaves less than 0.1 % to filter. (A difference from a neighbour, the rule before,
-    flagged every texel of a steep smooth falloff: 83 % of the 100-panel hall's ceiling, lit
-    by the panels' backs 1 cm below it.)"""
-    s = len(xy)
-    grid = np.full((h, w), -1, dtype=np.int64)
-    grid[xy[:, 1], xy[:, 0]] = np.arange(s)
-    flag = np.zeros(s, dtype=bool)
-    near_hidden = np.zeros(s, dtype=bool)
-    for axis in ((1, 0), (0, 1)):
-        side = []
-        for sign in (1, -1):
-            nx, ny = xy[:, 0] + sign * axis[0], xy[:, 1] + sign * axis[1]
-            ok = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < h)
-            j = np.where(ok, grid[np.clip(ny, 0, h - 1), np.clip(nx, 0, w - 1)], -1)
-            jj = np.maximum(j, 0)
-            has = (j >= 0) & (island[jj] == island)
-            near_hidden |= has & hidden[jj]
-            side.append((has, values[jj], jj))
-        (ha, va, ja), (hb, vb, jb) = side
-        both = ha & hb
-        ref, ra, rb = (values, va, vb) if whole is None else (whole, whole[ja], whole[jb])
-        top = np.maximum(np.maximum(ref, np.where(ha, ra, 0.0)), np.where(hb, rb, 0.0))
-        lo = 0.0 if floor is None else floor
-        bend = np.abs(2.0 * values - va - vb) > np.maximum(spread * top, lo)
-        one = np.where(ha, va, vb)
-        step = np.abs(values - one) > np.maximum(spread * np.maximum(ref, np.where(ha, ra, rb)),
-                                                 lo)
-        flag |= np.where(both, bend, (ha ^ hb) & step)
-    return (flag | near_hidden) & ~hidden
-
-
-# The texel filter: Cycles' bake jitters a texel's samples uniformly over a square
-# TEXEL_JITTER = 0.5 texel wide about its centre, whatever the film's filter (measured in bpy
-# 5.0.1, tests/addon/test_cycles_jitter.py: a step texture baked as DIFFUSE COLOR and as
-# emission at 21 sub-texel offsets falls linearly from 1 to 0 between -0.25 and +0.25; the
-# Blackman-Harris of width 1 this rule used before has about the same s.d., 0.139 against
-# 0.144, but another shape). The textures' filter (core.materials.textures.filter_points) is the
-# same
-# model. What the filter meets on a flagged texel is a step (a shadow edge, a contact), so the
-# rule is built for steps: 9 points of equal weight whose x and whose y take each of the
-# filter's 9 quantiles ((i + 0.5) / 9) once (an N-rooks pattern). Against the box itself
-# (3,000 fresh straight edges through the footprint) its RMS error is 0.053 of the step at
-# random angles and 0.029 along the texel axes (the Blackman-Harris points: 0.062 / 0.047;
-# the best of the 384 permutations symmetric about the centre: 0.051 / 0.029). The pattern
-# is symmetric about the centre and holds it: the centre point is the texel's own sample.
-_JITTER_QUANTILES = filter_points(9)
-_ROOKS = (1, 6, 3, 8, 4, 0, 5, 2, 7)  # y quantile of the point at x quantile i
-FOOTPRINT_OFFSETS = np.array(
-    [(_JITTER_QUANTILES[i], _JITTER_QUANTILES[j]) for i, j in enumerate(_ROOKS) if i != 4]
-)
-FOOTPRINT_WEIGHTS = np.full(len(FOOTPRINT_OFFSETS), 1.0 / 9.0)
-FOOTPRINT_CENTRE = 1.0 / 9.0
-
-
-def _footprint_bary(xy, uvs, w, h):
-    """Barycentrics of the :data:`FOOTPRINT_OFFSETS` points of each texel's footprint in its
-    triangle, ``(s * 8, 3)``, folded into it as Cycles folds its bake jitter: a point beyond
-    an edge is mirrored back across it (every edge, shared or not: Cycles mirrors in the
-    triangle's barycentrics, whatever lies beyond), and one still outside after two rounds
-    (a sliver's sharp corner) moves onto the triangle."""
-    t = uvs * np.array([w, h], dtype=np.float64)  # (s, 3, 2) texel units
-    p = (xy[:, None, :] + 0.5) + FOOTPRINT_OFFSETS[None]  # (s, k, 2)
-    # each edge's inward unit normal and offset, once per texel: edge e runs opposite corner e
-    a = t[:, [1, 2, 0]]
-    d = t[:, [2, 0, 1]] - a
-    n = np.stack([-d[..., 1], d[..., 0]], axis=-1)
-    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
-    n *= np.where(((t - a) * n).sum(axis=-1) < 0, -1.0, 1.0)[..., None]
-    c = (a * n).sum(axis=-1)  # (s, 3): inside where p . n >= c
-    for _ in range(2):  # a point may cross two edges near a corner
-        for e in range(3):
-            ne = n[:, None, e]  # (s, 1, 2)
-            dist = np.einsum("skx,sx->sk", p, n[:, e]) - c[:, e, None]
-            p -= (2.0 * np.minimum(dist, 0.0))[..., None] * ne
-    e1 = t[:, 1] - t[:, 0]
-    e2 = t[:, 2] - t[:, 0]
-    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    det = np.where(np.abs(det) > 1e-300, det, 1e-300)[:, None]
-    q = p - t[:, None, 0]
-    b1 = (q[..., 0] * e2[:, None, 1] - q[..., 1] * e2[:, None, 0]) / det
-    b2 = (e1[:, None, 0] * q[..., 1] - e1[:, None, 1] * q[..., 0]) / det
-    b = np.maximum(np.stack([1.0 - b1 - b2, b1, b2], axis=-1), 0.0).reshape(-1, 3)
-    return b / np.maximum(b.sum(axis=1, keepdims=True), 1e-300)
-
-
-def _heights(t: np.ndarray) -> np.ndarray:
-    """(s, 3) distance from each corner k of the (s, 3, 2) triangles to the edge facing it:
-    a point's distance to that edge is its barycentric ``b_k`` times it."""
-    e1 = t[:, 1] - t[:, 0]
-    e2 = t[:, 2] - t[:, 0]
-    twice_area = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    opposite = np.linalg.norm(t[:, [2, 0, 1]] - t[:, [1, 2, 0]], axis=2)  # edge facing corner k
-    return twice_area[:, None] / np.maximum(opposite, 1e-300)
-
-
-def _fold_centres(samples, uvs: np.ndarray, w: int, h: int) -> np.ndarray:
-    """Barycentrics of the texel samples at the mean of their folded footprints.
-
-    Cycles' bake jitters a texel's samples about its centre and folds those beyond the
-    triangle's edges back into it (every edge, shared or not: a texel centred on the line
-    where two triangles of a floor meet takes all its light from the one Blender's rasteriser
-    gave it, the side a wall standing on that line shades or not). Where the filter's
-    footprint (:data:`FOOTPRINT_OFFSETS` and the centre) crosses an edge, the sample moves to
-    the mean of the folded points (a centre on an edge: 0.12 texel inside); elsewhere it is
-    the centre. Border texels (the centre outside every triangle) are left as they are.
-
-    Parameters
-    ----------
-    samples : TexelSamples
-    uvs : (s, 3, 2) float
-        UVs of each sample's triangle.
-    w, h : int
-
-    Returns
-    -------
-    (s, 3) float
-    """
-    b = samples.bary.copy()
-    height = _heights(uvs * np.array([w, h], dtype=np.float64))
-    reach = np.abs(FOOTPRINT_OFFSETS).sum(axis=1).max()  # L1 bound of the offsets
-    near = np.flatnonzero(samples.inside & (b * height < reach).any(axis=1))
-    if len(near):
-        k = len(FOOTPRINT_OFFSETS)
-        folded = _footprint_bary(samples.xy[near], uvs[near], w, h).reshape(len(near), k, 3)
-        b[near] = (folded.sum(axis=1) + b[near]) / (k + 1)
-    return b
-
-
-def shading_normals(scene: Scene, tri: np.ndarray, bary: np.ndarray,
-                    geometric: np.ndarray) -> np.ndarray:
-    """Unit shading normals (s, 3) at barycentrics ``bary`` of triangles ``tri``: the scene's
-    corner normals interpolated (flat shading where it has none; the geometric normal
-    ``geometric`` where they cancel out). A shading normal that turns away from the surface
-    (more than 90 degrees from the geometric normal: a terrain's rim smoothed with its top)
-    is kept, as Cycles keeps it: the texel's light comes from that normal's side, which is
-    often inside the mesh (black in Cycles too; ``tests/addon/test_real_surfaces.py``)."""
-    if scene.shading_normals is None:
-        return geometric
-    n = np.einsum("sb,sbx->sx", bary, scene.shading_normals[tri])
-    length = np.linalg.norm(n, axis=1)
-    n = n / np.maximum(length, 1e-300)[:, None]
-    return np.where((length > 1e-12)[:, None], n, geometric)
-
-
-def _terminator_lift(scene: Scene, tri: np.ndarray, bary: np.ndarray,
-                     tri_normal: np.ndarray) -> np.ndarray | None:
-    """(s, 3) :func:`core.sources.lights.terminator_lift` of texel samples (None: no shading
-    normals,
-    every triangle flat)."""
-    if scene.shading_normals is None:
-        return None
-    return terminator_lift(scene.triangles[tri], scene.shading_normals[tri], bary,
-                           tri_normal[tri])
-
-
-def _pull_inside(
-    samples, uvs: np.ndarray, w: int, h: int, open_edge: np.ndarray, depth: float = PULL_DEPTH
-) -> np.ndarray:
-    """Barycentrics of the texel samples, moved at least ``depth`` texels inside their triangle.
-
-    Border texels (sampled at the triangle's closest point, which lies on an edge) sit where
-    the surface usually meets another one; rays from there graze the neighbour and see it as
-    an occluder. Such samples move towards the triangle's centroid until they are ``depth``
-    texels from every open edge (triangles thinner than that are sampled at the centroid).
-    Texels whose centre is inside take the mean of their folded footprint instead
-    (:func:`_fold_centres`).
-
-    Parameters
-    ----------
-    samples : TexelSamples
-    uvs : (s, 3, 2) float
-        UVs of each sample's triangle.
-    w, h : int
-    open_edge : (s, 3) bool
-        Edges of each sample's triangle (opposite corner k) that are borders or creases; edges
-        shared with a coplanar neighbour do not push samples away.
-
-    Returns
-    -------
-    (s, 3) float
-    """
-    b = samples.bary.copy()
-    height = _heights(uvs * np.array([w, h], dtype=np.float64))  # texel units
-    need = np.minimum(depth / np.maximum(height, 1e-300), 1.0 / 3.0)  # smallest allowed b_k
-    need = np.where(open_edge, need, 0.0)
-    # move along b -> centroid by the least lambda that lifts every b_k to its bound
-    gap = np.maximum(need - b, 0.0)
-    room = np.maximum(1.0 / 3.0 - b, 1e-300)
-    lam = np.clip(np.where(gap > 0, gap / room, 0.0).max(axis=1), 0.0, 1.0)[:, None]
-    return (1.0 - lam) * b + lam / 3.0
-
-
 @dataclass
 class _ObjectTexels:
     """One object's texel samples while :func:`geometry` casts all objects' rays at once."""
@@ -912,94 +483,6 @@ class _ObjectTexels:
     sub_parent: np.ndarray | None = None
     sub_direct: np.ndarray | None = None
     sub_lights: np.ndarray | None = None
-
-
-def _object_clusters(group: np.ndarray, owner: np.ndarray, n: int, leaf: int) -> np.ndarray:
-    """Per owner (object), how many clusters :func:`core.geometry.shaft.make_clusters` forms of its
-    items alone: ``ceil(count / leaf)`` per ``group`` (plane groups never span objects).
-
-    Parameters
-    ----------
-    group, owner : (s,) int
-    n : int
-        Owners.
-    leaf : int
-
-    Returns
-    -------
-    (n,) int
-    """
-    if not len(group):
-        return np.zeros(n, dtype=np.int64)
-    _, first, counts = np.unique(group, return_index=True, return_counts=True)
-    return np.bincount(owner[first], weights=-(-counts // leaf), minlength=n).astype(np.int64)
-
-
-def _source_clusters(corners: np.ndarray, eps: float, leaf: int = 8) -> int:
-    """How many clusters :func:`core.transport.gather.source_shafts` forms of these source triangles
-    (``(e, 3, 3)``): its culling gives up on a call whose point clusters times these times
-    the occluders exceed ``SHAFT_WORK``."""
-    if not len(corners):
-        return 0
-    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    normals = cross / np.maximum(np.linalg.norm(cross, axis=1), 1e-300)[:, None]
-    groups = plane_groups(corners, normals, np.zeros(len(corners)), max(eps, 1e-300) * 10.0)
-    return int((-(-np.bincount(groups) // leaf)).sum())
-
-
-def _light_caps(lights, eps: float, occluders: int):
-    """``(strict, loose)``: the most point clusters one :func:`light_irradiance` call may hold
-    and still be shaft-culled for its strictest and its most lenient shadow-casting light
-    (None: no light casts shadows)."""
-    caps = []
-    for li in range(len(lights)):
-        if not lights.cast_shadow[li]:
-            continue
-        k = 1  # a point, spot or sun light: one source cluster
-        if lights.kind[li] == AREA:  # gather_irradiance over the light's triangles
-            k = _source_clusters(area_light_triangles(lights, li), eps)
-        caps.append(SHAFT_WORK / (max(k, 1) * occluders))
-    return (min(caps), max(caps)) if caps else None
-
-
-def _batches(sizes, clusters, caps, limit: int = TEXEL_BATCH) -> list:
-    """Batches of objects for one ray-casting call each: ``[(objects, cull)]``.
-
-    Shaft culling gives up on a call whose point clusters exceed its work bound, so batching
-    must not turn off the culling objects would have alone. With ``caps = (strict, loose)``,
-    the bounds on one call's clusters for the strictest and the most lenient source: objects
-    within ``strict`` share culled batches of at most ``strict`` clusters, objects within
-    ``loose`` are culled alone, and the rest (culled by no source alone) share batches without
-    culling. ``caps`` None: no culling. A batch holds at most ``limit`` points, unless one
-    object alone has more.
-
-    Parameters
-    ----------
-    sizes, clusters : (n,) int
-        Points and shaft clusters per object.
-    caps : (float, float) or None
-    limit : int
-
-    Returns
-    -------
-    list of (list of int, bool)
-    """
-    strict, loose = caps if caps is not None else (-1.0, -1.0)
-    out, current = [], {}
-    for i, (s, c) in enumerate(zip(sizes, clusters, strict=True)):
-        if strict < c <= loose:
-            out.append(([i], True))
-            continue
-        cull = bool(c <= strict)
-        cur = current.get(cull)
-        if (cur is None or cur[1] + s > limit
-                or (cull and cur[2] + c > strict)):
-            cur = current[cull] = [[], 0, 0]
-            out.append((cur[0], cull))
-        cur[0].append(i)
-        cur[1] += int(s)
-        cur[2] += int(c)
-    return out
 
 
 @dataclass
@@ -1096,8 +579,8 @@ def bake(
     t_total = time.perf_counter()
     with _stage(report, "validate"):
         # (seconds on a real level: the checks report the first VALIDATE_SHARE of the bake)
-        valid = _check_inputs(scene, settings, report)
-        twins, contacts = _coincident_faces(scene, valid, report)
+        valid = check_inputs(scene, settings, report)
+        twins, contacts = coincident_faces(scene, valid, report)
         progress.check("patches", 0.3 * VALIDATE_SHARE)
         scene, valid = with_back_sides(
             scene, valid, settings, report,
@@ -1168,7 +651,7 @@ def geometry(
         size = settings.patch_size if settings.patch_size else settings.patch_size_rel * diag
         patches = make_patches(scene.triangles, albedo, emission, size, valid=valid)
         # refinement only adds patches: a scene already over the budget is refused before it
-        hier = _check_memory(len(patches), settings, report)
+        hier = check_memory(len(patches), settings, report)
         patch_share = None
         if hier and isinstance(progress, Remapped):
             # (the patch stage's share of the progress by its expected time)
@@ -1237,7 +720,7 @@ def geometry(
     with _stage(report, "patches"):
         m = len(patches)
         report.patches = m
-        hier = _check_memory(m, settings, report)
+        hier = check_memory(m, settings, report)
     if hier and isinstance(progress, Remapped):
         hier_progress(progress, m, scene, large_solver(settings), first=patch_share)
     progress.check("rays", 0.05)
@@ -1519,8 +1002,8 @@ def geometry(
             # (texels whose centre lies inside a triangle sample the mean of their footprint
             # as Cycles folds it into that triangle; border texels move inside)
             bary = np.where(samples.inside[:, None],
-                            _fold_centres(samples, scene.uvs[tri], w, h),
-                            _pull_inside(samples, scene.uvs[tri], w, h, edge_open[tri]))
+                            fold_centres(samples, scene.uvs[tri], w, h),
+                            pull_inside(samples, scene.uvs[tri], w, h, edge_open[tri]))
             gnrm = tri_normal[tri]
             objs.append(_ObjectTexels(
                 oi=oi, w=w, h=h, tris=tris, samples=samples, tri=tri, bary=bary,
@@ -1533,7 +1016,7 @@ def geometry(
     all_nrm = np.concatenate([o.nrm for o in objs]) if objs else np.zeros((0, 3))
     all_gnrm = np.concatenate([o.gnrm for o in objs]) if objs else np.zeros((0, 3))
     all_tri = np.concatenate([o.tri for o in objs]) if objs else np.zeros(0, np.int64)
-    all_lift = _terminator_lift(
+    all_lift = samples_lift(
         scene, all_tri, np.concatenate([o.bary for o in objs]) if objs else np.zeros((0, 3)),
         tri_normal)
     tri_terminator = np.array([o.terminator for o in scene.objects])[scene.object_index]
@@ -1543,9 +1026,9 @@ def geometry(
     # the calls' batches: each object keeps the shaft culling it would have had alone
     direct_cap = light_caps = None
     if settings.shaft_culling:
-        k_src = _source_clusters(patches.corners[emitters][(src_direct > 0).any(axis=1)], weld)
+        k_src = source_clusters(patches.corners[emitters][(src_direct > 0).any(axis=1)], weld)
         direct_cap = (SHAFT_WORK / (k_src * n_occ),) * 2 if k_src else None
-        light_caps = _light_caps(scene.lights, weld, n_occ)
+        light_caps = light_shaft_caps(scene.lights, weld, n_occ)
 
     def cast(points, normals, tris, run_start, caps, span, call):
         """``call(sel, shafts, rng, check)`` for each block of the objects' ``points`` (object
@@ -1557,11 +1040,11 @@ def geometry(
         clusters = np.zeros(n_obj, dtype=np.int64)
         if caps is not None:
             owner = np.repeat(np.arange(n_obj), np.diff(run_start))
-            clusters = _object_clusters(planes[tris], owner, n_obj, SHAFT_LEAF)
+            clusters = object_clusters(planes[tris], owner, n_obj, SHAFT_LEAF)
         blocks = []
         # (a texel's footprint points stay in one block, which shares out their strata)
         size = CAST_BLOCK - CAST_BLOCK % len(FOOTPRINT_OFFSETS)
-        for items, cull in _batches(np.diff(run_start), clusters, caps):
+        for items, cull in batches(np.diff(run_start), clusters, caps):
             sel = np.concatenate([np.arange(run_start[i], run_start[i + 1]) for i in items])
             # (a part of a culled batch has at most its clusters: still culled)
             blocks += [(sel[b : b + size], cull) for b in range(0, len(sel), size)]
@@ -1642,7 +1125,7 @@ def geometry(
         # the footprint points (FOOTPRINT_OFFSETS, folded into the triangle as Cycles folds
         # its jitter) of an object's samples ``i``: positions, shading normals, triangles and
         # barycentrics, ``len(i) * 8`` rows each (the direct filter's and the final gather's)
-        sb = _footprint_bary(o.samples.xy[i], scene.uvs[o.tri[i]], o.w, o.h)
+        sb = footprint_bary(o.samples.xy[i], scene.uvs[o.tri[i]], o.w, o.h)
         st_ = np.repeat(o.tri[i], len(FOOTPRINT_OFFSETS))
         return (np.einsum("sb,sbx->sx", sb, scene.triangles[st_]),
                 shading_normals(scene, st_, sb, tri_normal[st_]), st_, sb)
@@ -1728,7 +1211,7 @@ def geometry(
                 lum_now = direct_lum(o)
                 # (border texels, sampled at the triangle's closest point to their centre,
                 # keep that sample: their footprint lies mostly outside the triangle)
-                flag = _varying_texels(
+                flag = varying_texels(
                     samples.xy, o.island, lum_now, o.hidden, o.w, o.h, settings.footprint_spread
                 ) & samples.inside
                 o.sub_parent = sub_parent = np.repeat(np.flatnonzero(flag), k_sub)
@@ -1749,8 +1232,8 @@ def geometry(
                 sp = np.concatenate([s[0] for s in sub])
                 sn = np.concatenate([s[1] for s in sub])
                 s_tri = np.concatenate([s[2] for s in sub])
-                s_lift = _terminator_lift(scene, s_tri, np.concatenate([s[3] for s in sub]),
-                                          tri_normal)
+                s_lift = samples_lift(scene, s_tri, np.concatenate([s[3] for s in sub]),
+                                       tri_normal)
                 sub_direct = np.zeros((len(sp), n_groups))
                 footprint_rays = max(4, int(np.ceil(settings.direct_rays
                                                     * FOOTPRINT_RAY_SHARE)))
@@ -1946,7 +1429,7 @@ def _hier_indirect(objects, gatherer, src, offset, settings, report, check, with
     owner = np.searchsorted(start, idx, side="right") - 1
     if settings.footprint_spread > 0 and len(idx):
         se = np.concatenate([p[3] for p in parts])
-        _indirect_footprint(objects, start, idx, owner, xy, label, field, values, sky, se,
+        indirect_footprint(objects, start, idx, owner, xy, label, field, values, sky, se,
                             gatherer, src, offset, report, local)
     out = {}
     for i, o in enumerate(objects):
@@ -1960,66 +1443,6 @@ def _hier_indirect(objects, gatherer, src, offset, settings, report, check, with
         out[o[0]] = (idx[mine] - start[i], values[mine],
                      sky[mine] if sky is not None else None, steps)
     return out
-
-
-def _indirect_footprint(objects, start, idx, owner, xy, label, field, values, sky, se,
-                        gatherer, src, offset, report, local):
-    """The footprint filter of the gathered light, in place on ``values`` (and ``sky``).
-
-    The exactly gathered samples whose gathered light (bounce and world) bends by more than
-    :data:`INDIRECT_FOOTPRINT_SPREAD` of the largest whole light (with the direct) around
-    them take their footprint's mean, as Cycles' jittered samples do (only the direct light
-    was filtered before): a contact line through the texel, where a ramp meets a wall. The
-    bends are those of ``field``, the adaptive evaluation's light at every sample, the
-    filled ones' too (:func:`_varying_texels`). The mean is the centre's value plus the mean
-    difference of the footprint points (:data:`FOOTPRINT_OFFSETS`) from the centre, each of
-    the nine gathered with :data:`FOOTPRINT_GATHER_RAYS` rays of the same stratified
-    pattern (their shared directions cancel in the differences: correlated sampling), so
-    the filter adds no grain where the light is smooth. Border samples (taken off their
-    triangle) keep their value, as in the direct filter. A bend must also exceed
-    :data:`BEND_SIGMAS` times the gather's standard error ``se`` at the sample: the gathers'
-    own noise bends too (the emissive truck_town: 89k of its 160k exact samples flagged
-    without, its error 2.97 % -> 2.94 % for 38M more rays)."""
-    w = int(xy[:, 0].max(initial=-1)) + 1
-    h = int(xy[:, 1].max(initial=-1)) + 1
-    lum = field.sum(axis=1)  # every sample's gathered light, the filled ones' too
-    floor = np.zeros(len(xy))
-    floor[idx] = BEND_SIGMAS * se
-    flag = _varying_texels(xy, label, lum, np.zeros(len(xy), dtype=bool), w, h,
-                           INDIRECT_FOOTPRINT_SPREAD,
-                           whole=lum + np.concatenate([o[7] for o in objects]), floor=floor)
-    inside = np.concatenate([o[8] for o in objects])
-    rows = np.flatnonzero((flag & inside)[idx])  # (the exact samples only)
-    report.texels["indirect_footprint"] = (report.texels.get("indirect_footprint", 0)
-                                           + len(rows))
-    if not len(rows):
-        return
-    k = len(FOOTPRINT_OFFSETS)
-    per_object = [rows[owner[rows] == i] for i in range(len(objects))]
-    pts, nrm = [], []
-    for i, (o, mine) in enumerate(zip(objects, per_object, strict=True)):
-        if len(mine):
-            p_, n_, *_ = o[9](idx[mine] - start[i])
-            pts.append(np.concatenate([o[1][idx[mine] - start[i]], p_]))
-            nrm.append(np.concatenate([o[2][idx[mine] - start[i]], n_]))
-    # (object by object, each object's centres first, then their footprint points)
-    pts, nrm = np.concatenate(pts), np.concatenate(nrm)
-    cast0 = gatherer.rays_cast
-    H, open_ = gatherer.gather(pts, nrm, src, offset, FOOTPRINT_GATHER_RAYS, local=local)
-    report.rays["indirect"] += gatherer.rays_cast - cast0
-    at = 0
-    for mine in per_object:
-        f = len(mine)
-        if not f:
-            continue
-        centre, subs = H[at : at + f], H[at + f : at + f + k * f].reshape(f, k, -1)
-        values[mine] += (subs - centre[:, None, :]).sum(axis=1) / (k + 1)
-        if sky is not None:
-            oc, os_ = open_[at : at + f], open_[at + f : at + f + k * f].reshape(f, k)
-            sky[mine] = np.clip(sky[mine] + (os_ - oc[:, None]).sum(axis=1) / (k + 1),
-                                0.0, 1.0)
-        at += f + k * f
-    np.maximum(values, 0.0, out=values)
 
 
 def _merge_records(parts, m, world_on):

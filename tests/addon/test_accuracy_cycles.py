@@ -79,9 +79,9 @@ def _folded_positions(obj, res: int) -> tuple[np.ndarray, np.ndarray]:
     filter points, ``(res, res, 8, 3)`` (NaN where no texel centre lies inside a triangle):
     the centre, or where the texel's footprint crosses an edge of its triangle, the mean of
     the footprint folded into it, and the folded points (as Cycles folds its jitter:
-    ``core.pipeline.bake._fold_centres``, checked against Cycles in
+    ``core.pipeline.bake.fold_centres``, checked against Cycles in
     tests/addon/test_real_surfaces.py)."""
-    from radiosity_baker.core.pipeline.bake import FOOTPRINT_OFFSETS, _fold_centres, _footprint_bary
+    from radiosity_baker.core.pipeline.bake import FOOTPRINT_OFFSETS, fold_centres, footprint_bary
     from radiosity_baker.core.texels.raster import rasterize
 
     mesh = obj.data
@@ -99,9 +99,9 @@ def _folded_positions(obj, res: int) -> tuple[np.ndarray, np.ndarray]:
     co = co.reshape(-1, 3).astype(np.float64) @ m[:3, :3].T + m[:3, 3]
     tris = co[verts].reshape(-1, 3, 3)
     s = rasterize(uvs, res, res)
-    bary = _fold_centres(s, uvs[s.tri], res, res)
+    bary = fold_centres(s, uvs[s.tri], res, res)
     k = len(FOOTPRINT_OFFSETS)
-    fb = _footprint_bary(s.xy, uvs[s.tri], res, res).reshape(len(s.tri), k, 3)
+    fb = footprint_bary(s.xy, uvs[s.tri], res, res).reshape(len(s.tri), k, 3)
     out = np.full((res * res, 3), np.nan)
     out[s.pixel[s.inside]] = np.einsum("sk,skx->sx", bary, tris[s.tri])[s.inside]
     feet = np.full((res * res, k, 3), np.nan)

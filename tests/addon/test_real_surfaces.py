@@ -482,6 +482,6 @@ def test_a_crevice_under_a_ledge_is_dark_like_cycles(addon, solver):
     # (the ray transport's near hits read the light where their own rays meet the other
     # face near in turn: 7.0 % with one level, 3.2 % with final_gather.LOCAL_NEAR_DEPTH,
     # 1.2 % with its Russian roulette after those levels, LOCAL_NEAR_ROULETTE; 2.1 % with
-    # the final gather's footprint filter, bake._indirect_footprint)
+    # the final gather's footprint filter, bake.indirect_footprint)
     bound = 0.03 if solver == "RAYS" else 0.10
     assert r["Ledge"]["relative_rmse"] < bound, r["Ledge"]

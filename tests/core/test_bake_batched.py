@@ -9,10 +9,10 @@ from radiosity_baker.core.geometry import shaft as shaft_mod
 from radiosity_baker.core.geometry.shaft import make_clusters, plane_groups
 from radiosity_baker.core.model.types import POINT, SQUARE
 from radiosity_baker.core.pipeline.bake import (
-    _batches,
-    _object_clusters,
-    _source_clusters,
     bake,
+    batches,
+    object_clusters,
+    source_clusters,
 )
 from radiosity_baker.core.transport.gather import source_shafts
 
@@ -99,7 +99,7 @@ def test_batches_keep_each_objects_culling_and_bounds():
     sizes = rng.integers(0, 400, 60)
     clusters = -(-sizes // 16) + rng.integers(0, 3, 60) * (sizes > 0)
     strict, loose = 30.0, 45.0
-    runs = _batches(sizes, clusters, (strict, loose), limit=1000)
+    runs = batches(sizes, clusters, (strict, loose), limit=1000)
     seen = np.concatenate([items for items, _ in runs])
     np.testing.assert_array_equal(np.sort(seen), np.arange(60))  # each object once
     for items, cull in runs:
@@ -115,7 +115,7 @@ def test_batches_keep_each_objects_culling_and_bounds():
             assert s.sum() <= 1000
     assert max(len(items) for items, _ in runs) > 1  # it does batch
     # no culling: every batch unculled, up to the point limit
-    plain = _batches(sizes, clusters, None, limit=1000)
+    plain = batches(sizes, clusters, None, limit=1000)
     assert not any(cull for _, cull in plain)
     assert len(plain) <= 2 + sizes.sum() // 500
 
@@ -131,7 +131,7 @@ def test_cluster_counts_match_the_shaft_module(monkeypatch):
     rng = np.random.default_rng(1)
     pick = np.sort(rng.choice(len(tris), 3000))  # texel points: repeated triangles, sorted
     owner = scene.object_index[pick]
-    counts = _object_clusters(planes[pick], owner, len(scene.objects), 16)
+    counts = object_clusters(planes[pick], owner, len(scene.objects), 16)
     pts = tris[pick].mean(axis=1)
     for oi in range(len(scene.objects)):
         mine = owner == oi
@@ -153,4 +153,4 @@ def test_cluster_counts_match_the_shaft_module(monkeypatch):
 
     monkeypatch.setattr(shaft_mod, "make_clusters", spy)
     source_shafts((A, tris, 1e-6), sources, src_n, 1e-6, 10**9)
-    assert seen and seen[0] == _source_clusters(sources, 1e-6) > 1
+    assert seen and seen[0] == source_clusters(sources, 1e-6) > 1

@@ -8,9 +8,9 @@ from radiosity_baker.core.pipeline.bake import (
     FOOTPRINT_CENTRE,
     FOOTPRINT_OFFSETS,
     FOOTPRINT_WEIGHTS,
-    _fold_centres,
-    _footprint_bary,
-    _varying_texels,
+    fold_centres,
+    footprint_bary,
+    varying_texels,
 )
 from radiosity_baker.core.texels.raster import rasterize
 
@@ -87,11 +87,11 @@ def test_a_shadow_edge_through_the_texel_centres_takes_the_side_cycles_gives_the
 def test_footprint_points_stay_in_the_triangle_mirrored_at_edges():
     uv = np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]])  # the lower-left half of the image
     w = h = 16
-    inside = _footprint_bary(np.array([[3, 3]]), uv, w, h)
+    inside = footprint_bary(np.array([[3, 3]]), uv, w, h)
     pos = inside @ (uv[0] * 16)
     np.testing.assert_allclose(pos, 3.5 + FOOTPRINT_OFFSETS, atol=1e-9)
     # a texel on the diagonal edge: the points beyond it are mirrored back across it
-    edge = _footprint_bary(np.array([[7, 8]]), uv, w, h)
+    edge = footprint_bary(np.array([[7, 8]]), uv, w, h)
     assert (edge >= 0).all()
     np.testing.assert_allclose(edge.sum(axis=1), 1.0)
     p = edge @ (uv[0] * 16)
@@ -109,13 +109,13 @@ def test_only_texels_next_to_a_jump_or_a_hidden_texel_are_flagged():
     hidden = np.zeros(64, bool)
     hidden[(xy[:, 0] == 0) & (xy[:, 1] == 0)] = True
     island = np.zeros(64, int)
-    flag = _varying_texels(xy, island, values, hidden, 8, 8, 0.1)
+    flag = varying_texels(xy, island, values, hidden, 8, 8, 0.1)
     expect = np.isin(xy[:, 0], (3, 4))
     expect |= ((xy[:, 0] == 1) & (xy[:, 1] == 0)) | ((xy[:, 0] == 0) & (xy[:, 1] == 1))
     np.testing.assert_array_equal(flag, expect)
     # another island is never a neighbour
     island = (xy[:, 0] >= 4).astype(int)
-    assert not _varying_texels(xy, island, values, np.zeros(64, bool), 8, 8, 0.1).any()
+    assert not varying_texels(xy, island, values, np.zeros(64, bool), 8, 8, 0.1).any()
 
 
 def _penumbra_scene():
@@ -252,7 +252,7 @@ def test_centres_move_to_the_mean_of_their_folded_footprint():
                    [[2.5, 2.5], [12.5, 12.5], [2.5, 12.5]],
                    [[0.5, 14.5], [15.5, 14.5], [15.5, 15.0]]]) / w  # a sliver, corner (0.5, 14.5)
     s = rasterize(uv, w, h)
-    b = _fold_centres(s, uv[s.tri], w, h)
+    b = fold_centres(s, uv[s.tri], w, h)
     p = np.einsum("sk,skd->sd", b, uv[s.tri]) * w
     at = {tuple(xy): i for i, xy in enumerate(s.xy)}
     i = at[(7, 2)]  # centre (7.5, 2.5) on the square's lower edge

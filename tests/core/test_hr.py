@@ -14,7 +14,7 @@ from radiosity_baker.core.geometry.shaft import plane_groups
 from radiosity_baker.core.model.types import saturating_share
 from radiosity_baker.core.pipeline import bake as bake_module
 from radiosity_baker.core.pipeline.bake import bake
-from radiosity_baker.core.transport import hr
+from radiosity_baker.core.transport import hr, memory
 from radiosity_baker.core.transport.formfactor import patch_factor_matrix
 from radiosity_baker.core.transport.hierarchy import build_tree
 
@@ -248,7 +248,7 @@ def test_auto_chooses_the_large_solver_above_the_patch_threshold_and_refuses_bel
     small = bake(scene, preset("draft", hierarchy_patches=10**6))
     assert small.report.memory["solver"] == "dense" and not small.report.hierarchy
     big = bake(scene, preset("draft", hierarchy_patches=10))
-    assert big.report.memory["solver"] == bake_module.LARGE_SOLVER == "rays"
+    assert big.report.memory["solver"] == memory.LARGE_SOLVER == "rays"
     assert big.report.hierarchy["entries"] > 0
     with pytest.raises(MemoryBudgetError, match="hierarchical solver.*budget"):
         bake(scene, preset("draft", solver="hierarchical", memory_budget=10_000))

@@ -21,14 +21,7 @@ from dataclasses import dataclass, field
 import bpy
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
-from ..core.model.types import (
-    BakeResult,
-    BakeSettings,
-    InputError,
-    Progress,
-    eta_seconds,
-    preset,
-)
+from ..core.model.types import BakeResult, BakeSettings, InputError, Progress, eta_seconds, preset
 from . import bridge, paths, preview
 
 

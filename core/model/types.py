@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -11,6 +13,10 @@ import numpy as np
 
 if TYPE_CHECKING:
     from ..materials.textures import Textures
+
+# albedos are clamped to this (a white material): a closed room of albedo 1 has no finite
+# solution, and 0.9999 differs from 1 by less than any texture
+ALBEDO_MAX = 0.9999
 
 
 DEFAULT_TEXEL_BUDGET = 1_000_000
@@ -555,6 +561,15 @@ class BakeReport:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+    @contextmanager
+    def stage(self, name: str):
+        """Time the ``with`` block into ``timings[name]`` (added to what is there)."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
 
 
 @dataclass

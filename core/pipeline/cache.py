@@ -1,9 +1,9 @@
 """Cache of geometry terms: re-bakes that change only light values cast no rays.
 
 A bake's form factors, visibility, texel samples and the light-independent part of every light
-term (:class:`core.pipeline.bake.GeometryTerms`) depend on the geometry, the UVs, the light *layout*
-and the settings, not on light colours or powers, emission values, albedos, the world colour
-or the output mode. :func:`geometry_key` hashes exactly the former; :class:`GeometryCache`
+term (:class:`core.pipeline.terms.GeometryTerms`) depend on the geometry, the UVs, the light
+*layout* and the settings, not on light colours or powers, emission values, albedos, the world
+colour or the output mode. :func:`geometry_key` hashes exactly the former; :class:`GeometryCache`
 keeps the terms of recent keys in memory (the add-on) and, with a folder, on disk (the
 command line's ``--cache``). Editing geometry, UVs, lights' positions / shapes / shadows, the
 set of emitting surfaces or a setting that shapes the rays gives a new key, so nothing stale
@@ -25,8 +25,10 @@ from collections import OrderedDict
 
 import numpy as np
 
+from .terms import emitter_groups
+
 #: Bumped whenever GeometryTerms or what it means changes: old cache files are ignored.
-CACHE_VERSION = 3
+CACHE_VERSION = 4
 #: Settings that do not shape the geometry terms (the solve and the output only).
 _SHADING_SETTINGS = ("mode", "tolerance", "max_iterations", "threads", "memory_budget")
 _LIGHT_LAYOUT = (
@@ -37,8 +39,6 @@ _LIGHT_LAYOUT = (
 
 def geometry_key(scene, settings, valid: np.ndarray) -> str:
     """Hash of everything the geometry terms depend on (not the light values)."""
-    from .bake import emitter_groups  # noqa: PLC0415 - bake imports this module lazily
-
     h = hashlib.sha256()
 
     def add(*arrays):

@@ -4,16 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry.patches import (
-    triangle_areas_normals,
-    valid_triangles,
-)
-from ..model.types import (
-    BakeReport,
-    BakeSettings,
-    InputError,
-    Scene,
-)
+from ..geometry.patches import triangle_areas_normals, valid_triangles
+from ..model.types import BakeReport, BakeSettings, InputError, Scene
 from ..texels.coincident import COINCIDENT_DISTANCE, coplanar_pairs
 
 

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model.types import (
-    Scene,
-)
+from ..model.types import Scene
 from ..sources.lights import terminator_lift
 from .footprint import FOOTPRINT_OFFSETS, footprint_bary
 

@@ -17,6 +17,10 @@ SEAM_FLOOR = 1e-3
 """Lookups darker than this share of the covered texels' mean count as that level when
 their mismatch is compared (:data:`SEAM_JUMP`)."""
 
+# UV seams between triangles this close to coplanar are stitched, and the indirect light is
+# interpolated across their edges (a terrain's facets)
+SMOOTH_COS = 0.99
+
 
 def seam_edges(
     triangles: np.ndarray,

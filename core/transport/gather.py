@@ -23,6 +23,9 @@ FAR_RADIUS_CLASS = 2.0  # far_from_sources: the sources' radii within a class di
 # 0.041 % with the patches)
 MID_ZONE = 8.0
 
+# the direct gathers: emitters closer than this many of their sizes get the exact contour
+# integral
+DIRECT_NEAR = 3.0
 
 def point_in_triangles(corners: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Area-uniform map of unit-square points to points on triangles, one per row.

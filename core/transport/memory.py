@@ -6,12 +6,7 @@ Dense form factors while they fit in the memory budget, the large path (``rays``
 
 from __future__ import annotations
 
-from ..model.types import (
-    BakeReport,
-    BakeSettings,
-    InputError,
-    MemoryBudgetError,
-)
+from ..model.types import BakeReport, BakeSettings, InputError, MemoryBudgetError
 
 # the transport past the dense path unless the hierarchical one is asked for
 LARGE_SOLVER = "rays"

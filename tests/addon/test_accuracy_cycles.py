@@ -81,8 +81,9 @@ def _folded_positions(obj, res: int) -> tuple[np.ndarray, np.ndarray]:
     the footprint folded into it, and the folded points (as Cycles folds its jitter:
     ``core.pipeline.bake.fold_centres``, checked against Cycles in
     tests/addon/test_real_surfaces.py)."""
-    from radiosity_baker.core.pipeline.bake import FOOTPRINT_OFFSETS, fold_centres, footprint_bary
+    from radiosity_baker.core.texels.footprint import FOOTPRINT_OFFSETS, footprint_bary
     from radiosity_baker.core.texels.raster import rasterize
+    from radiosity_baker.core.texels.samples import fold_centres
 
     mesh = obj.data
     mesh.calc_loop_triangles()
@@ -223,7 +224,7 @@ def _line_closed_form_texels(results):
     """The closed form per selected texel: Cycles' pixel filter (the baker's 9-point rule) over
     the texel footprint where ours filters (interior texels whose closed-form value differs
     from a neighbour's by > 10 %), the value at the texel's sample elsewhere."""
-    from radiosity_baker.core.pipeline.bake import FOOTPRINT_CENTRE, FOOTPRINT_WEIGHTS
+    from radiosity_baker.core.texels.footprint import FOOTPRINT_CENTRE, FOOTPRINT_WEIGHTS
 
     m = results["line_emitter"]["floor_maps"]
     pos = m["pos"]

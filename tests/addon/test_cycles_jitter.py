@@ -13,7 +13,7 @@ the light's footprint rule assumed before (0.75 where the square gives 0.70 at -
 import numpy as np
 import pytest
 from radiosity_baker.core.materials.textures import TEXEL_JITTER, filter_points
-from radiosity_baker.core.pipeline.bake import FOOTPRINT_OFFSETS
+from radiosity_baker.core.texels.footprint import FOOTPRINT_OFFSETS
 
 bpy = pytest.importorskip("bpy")
 

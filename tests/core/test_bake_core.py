@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 from radiosity_baker.core import InputError, MemoryBudgetError, ObjectInfo, Scene, preset
-from radiosity_baker.core.pipeline.bake import FOOTPRINT_OFFSETS, FOOTPRINT_RAY_SHARE, bake
+from radiosity_baker.core.pipeline.bake import bake
+from radiosity_baker.core.texels.footprint import FOOTPRINT_OFFSETS, FOOTPRINT_RAY_SHARE
 
 from .scenes import closed_cube, grid_uvs, quad_grid
 
@@ -215,7 +216,8 @@ def test_the_input_checks_report_their_share_of_the_progress_first():
     # the back sides' rays take seconds on a real level (zdm2: 4 s of a 6.6 s silence
     # before the patches' first report); they report inside the bake's first VALIDATE_SHARE
     from radiosity_baker.core import preset
-    from radiosity_baker.core.pipeline.bake import VALIDATE_SHARE, bake
+    from radiosity_baker.core.model.progress_model import VALIDATE_SHARE
+    from radiosity_baker.core.pipeline.bake import bake
 
     from .scenes import RecordProgress, floor_with_wall, sun_light
 

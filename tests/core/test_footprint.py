@@ -4,15 +4,15 @@ edges, contacts)."""
 
 import numpy as np
 import pytest
-from radiosity_baker.core.pipeline.bake import (
+from radiosity_baker.core.texels.footprint import (
     FOOTPRINT_CENTRE,
     FOOTPRINT_OFFSETS,
     FOOTPRINT_WEIGHTS,
-    fold_centres,
     footprint_bary,
     varying_texels,
 )
 from radiosity_baker.core.texels.raster import rasterize
+from radiosity_baker.core.texels.samples import fold_centres
 
 JITTER = 0.5  # the width of Cycles' bake jitter, in texels
 

@@ -9,7 +9,9 @@ from radiosity_baker.core.geometry.patches import (
 )
 from radiosity_baker.core.geometry.rays import make_tracer
 from radiosity_baker.core.model.types import POINT, SQUARE, SUN
-from radiosity_baker.core.pipeline.bake import _varying_patches, bake
+from radiosity_baker.core.pipeline import refine
+from radiosity_baker.core.pipeline.bake import bake
+from radiosity_baker.core.pipeline.refine import varying_patches
 
 from .scenes import RecordProgress, cornell_scene, quad_grid
 
@@ -47,7 +49,7 @@ def test_only_patches_across_a_shadow_edge_are_split():
         cast_shadow=np.array([True]),
         name=["L"],
     )
-    split = _varying_patches(
+    split = varying_patches(
         p, lights, np.zeros(3), tracer, 1e-6, 1.7, preset("default"), np.random.default_rng(0)
     )
     # the plate's edge x = 0.45 at z = 0.5, seen from the light at x = 0.5, z = 2, casts the
@@ -67,7 +69,7 @@ def test_patch_refinement_probes_in_blocks_report_progress(monkeypatch):
 
     scene = cornell_scene(n=2)
     one = core_bake.bake(scene, preset("draft"))
-    monkeypatch.setattr(core_bake, "PROBE_BLOCK", 7)
+    monkeypatch.setattr(refine, "PROBE_BLOCK", 7)
     rec = RecordProgress()
     many = core_bake.bake(scene, preset("draft"), rec)
     assert abs(many.report.patches / one.report.patches - 1) < 0.03
@@ -118,10 +120,10 @@ def test_a_thin_shadow_on_a_large_patch_is_found_and_followed_down(monkeypatch):
     patches = core_bake.make_patches(scene.triangles, scene.albedo, scene.emission, 20.0)
     args = (patches, scene.lights, np.zeros(3), make_tracer(scene.triangles), 1e-6, 17.0,
             settings, np.random.default_rng(0))
-    assert not _varying_patches(*args)[:2].any()
+    assert not varying_patches(*args)[:2].any()
     texel = 12.0 / 64
-    per_probe = np.full(len(patches), core_bake.REFINE_PROBE_TEXELS * texel**2)
-    assert _varying_patches(*args, probe_area=per_probe)[:2].all()
+    per_probe = np.full(len(patches), refine.REFINE_PROBE_TEXELS * texel**2)
+    assert varying_patches(*args, probe_area=per_probe)[:2].all()
     deep = core_bake.bake(scene, settings)
     one = core_bake.bake(scene, preset("default", patch_size=20.0, refine_budget=1.0,
                                        refine_levels=1))
@@ -228,7 +230,6 @@ def test_the_emitter_bound_holds_and_far_probes_cast_no_rays_at_the_emitters():
     # square: the bound is above the emitter's exact unoccluded light everywhere, and the
     # probes of patches whose bound is under EMITTER_NEGLIGIBLE of the brightest cast no
     # ray at the emitter (the split patches are those across the shadow near it)
-    from radiosity_baker.core.pipeline import bake as core_bake
     from radiosity_baker.core.transport.gather import gather_irradiance
 
     floor = np.concatenate([quad_grid([-200 + 8 * i, -2, 0], [8, 0, 0], [0, 4, 0], 1)
@@ -240,7 +241,7 @@ def test_the_emitter_bound_holds_and_far_probes_cast_no_rays_at_the_emitters():
     emission[len(floor):len(floor) + 2] = 5.0
     p = make_patches(tris, np.full((len(tris), 3), 0.5), emission, 0.5)
     cand = np.flatnonzero(p.tri < len(floor))
-    bound = core_bake._emitter_bound(p, cand)
+    bound = refine.emitter_bound(p, cand)
     em = np.flatnonzero((p.emission > 0).any(axis=1))
     pts = p.corners[cand].reshape(-1, 3) * 0.999 + p.centroid[cand].repeat(3, 0) * 0.001
     exact, _ = gather_irradiance(pts, np.tile([0.0, 0, 1], (len(pts), 1)), p.corners[em],
@@ -250,20 +251,20 @@ def test_the_emitter_bound_holds_and_far_probes_cast_no_rays_at_the_emitters():
     assert np.isfinite(bound).sum() > 0.9 * len(cand)
     # probes: the far ones cast no ray at the emitters
     calls = []
-    real = core_bake.gather_irradiance
+    real = refine.gather_irradiance
 
     def spy(points, normals, corners, W, tracer, *a, **k):
         calls.append((len(points), tracer is not None))
         return real(points, normals, corners, W, tracer, *a, **k)
 
     tracer = make_tracer(tris)
-    core_bake.gather_irradiance = spy
+    refine.gather_irradiance = spy
     try:
-        split = _varying_patches(p, Lights.empty(),
+        split = varying_patches(p, Lights.empty(),
                                  np.zeros(3), tracer, 1e-6, 400.0, preset("default"),
                                  np.random.default_rng(0), candidates=p.tri < len(floor))
     finally:
-        core_bake.gather_irradiance = real
+        refine.gather_irradiance = real
     free = sum(n for n, traced in calls if not traced)
     traced = sum(n for n, traced in calls if traced)
     # measured: 146,304 probe points unshadowed, 26,496 traced; 79 patches split

@@ -1,0 +1,214 @@
+"""Shading: the patch solve for this bake's light values, then every texel's light.
+
+From the geometry terms alone: no ray is cast unless a term asks for one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..materials.textures import barycentric, patch_mean, texel_mean
+from ..model.types import ALBEDO_MAX, BakeReport, BakeResult, BakeSettings, Progress, Scene, Span
+from ..texels.adaptive import replay
+from ..texels.dilate import dilate
+from ..texels.final_gather import near_correction
+from ..texels.footprint import FOOTPRINT_CENTRE, FOOTPRINT_OFFSETS, FOOTPRINT_WEIGHTS
+from ..texels.seams import stitch
+from ..transport.gather import regather
+from ..transport.solve import energy_balance, solve
+from .terms import GeometryTerms
+
+HIDDEN_FILL = 12  # extra dilation rings that fill hidden texels from visible neighbours
+
+
+def patch_albedo(scene: Scene, patches, albedo: np.ndarray, threads: int = 1) -> np.ndarray:
+    """The albedo each patch passes light on with: its mean texture colour (or its
+    triangle's albedo), plus what ``Scene.passed_on`` adds to its triangle's albedo."""
+    if scene.textures is None:
+        rho = albedo[patches.tri]
+    else:
+        # bounces see each patch's mean texture colour
+        patch_bary = barycentric(scene.triangles[patches.tri], patches.corners)
+        rho = patch_mean(scene.textures, patches.tri, patch_bary, fallback=albedo,
+                         threads=threads)
+    if scene.passed_on is not None:
+        extra = np.nan_to_num(scene.passed_on) - albedo
+        rho = rho + extra[patches.tri]
+    return np.clip(rho, 0.0, ALBEDO_MAX)
+
+
+def solve_patches(scene, settings, geo, albedo, emission, report, x0=None, check=None):
+    """The patch radiosity for this scene's lights, emission and albedo; returns (B, rho, E).
+    ``x0``: a starting radiosity (the solution before the links were refined again);
+    ``check``: progress inside the solve (:func:`core.transport.solve.solve`)."""
+    patches = geo.patches
+    rho = patch_albedo(scene, patches, albedo, settings.threads)
+    E = np.pi * emission[patches.tri]
+    # the ray transport takes the emitters' light on the patches from their own gather
+    # (geo.emitter_light) and solves for the reflected radiosity alone
+    E_total = E.copy() if geo.emitter_light is None else rho * geo.emitter_light
+    if len(scene.lights):
+        E_total += rho * (geo.light_patch.T @ scene.lights.color)
+    world = np.clip(np.nan_to_num(scene.world_color), 0.0, None)
+    if geo.escape is not None:
+        E_total += rho * (np.pi * world)[None, :] * geo.escape[:, None]
+    # A patch cannot gather more than its hemisphere, but its row of F can say so: a link
+    # gives all of its receiver the same irradiance, so a patch at the edge of its receiver
+    # nodes is credited with more (row sums up to 1.14 measured on the hall), and a partly
+    # hidden patch's row is divided by its visible share (dense and hierarchical). Reflecting
+    # more than it receives would make the system indefinite (CG would not converge): such
+    # patches reflect at most 0.999 of what their rows allow.
+    rows = geo.F.sum(axis=1)
+    cap = np.divide(0.999, rows, out=np.ones_like(rows), where=rows > 0)
+    rho_solve = np.minimum(rho, cap[:, None])
+    capped = int((rho_solve < rho).any(axis=1).sum())
+    sol = solve(geo.F, geo.area, rho_solve, E_total, settings.tolerance, settings.max_iterations,
+                x0=x0, check=check)
+    report.solver = {
+        "albedo_capped": capped,
+        "method": sol.method,
+        "iterations": sol.iterations,
+        "residual": sol.residual,
+        "tolerance": settings.tolerance,
+        "converged": sol.converged,
+    }
+    if not sol.converged:
+        report.warnings.append(
+            f"solver stopped at {sol.iterations} iterations with residual {sol.residual:.2e}"
+        )
+    report.energy = energy_balance(geo.F, geo.area, rho_solve, E_total, sol.radiosity)
+    if geo.emitter_light is not None:
+        return sol.radiosity + E, rho, E
+    return sol.radiosity, rho, E
+
+
+def shade(
+    scene: Scene,
+    settings: BakeSettings,
+    valid: np.ndarray,
+    geo: GeometryTerms,
+    report: BakeReport,
+    progress=None,
+    solved: np.ndarray | None = None,
+) -> BakeResult:
+    """Images from geometry terms and this scene's light values: no ray is cast.
+
+    ``solved``: the patch radiosity :func:`geometry` already solved for these very lights
+    (``report.solver`` and ``report.energy`` hold that solve); otherwise solved here."""
+    progress = progress or Progress()
+    albedo = np.clip(np.nan_to_num(scene.albedo, nan=0.0), 0.0, ALBEDO_MAX)
+    emission = np.where(np.isfinite(scene.emission), np.maximum(scene.emission, 0.0), 0.0)
+    world = np.clip(np.nan_to_num(scene.world_color), 0.0, None)
+    if solved is None:
+        with report.stage("solve"):
+            B, rho, E = solve_patches(scene, settings, geo, albedo, emission, report)
+    else:
+        B, E, rho = solved, np.pi * emission[geo.patches.tri], None
+    reflected = B - E  # radiosity from reflection alone; the texel gather adds emission exactly
+    group_exitance = np.pi * emission[geo.emitter_tri]  # (G, 3)
+    images: dict[int, np.ndarray] = {}
+    hidden_maps: dict[int, np.ndarray] = {}
+    emitting_maps: dict[int, np.ndarray] = {}
+    # (each object's part of the stage's progress by its texels; its albedo filter reports
+    # inside it)
+    order = sorted(geo.objects.items())
+    sizes = np.array([ob.w * ob.h for _, ob in order], dtype=np.float64)
+    ends = np.cumsum(sizes) / max(float(sizes.sum()), 1.0)
+    for count, (oi, ob) in enumerate(order):
+        info = scene.objects[oi]
+        w, h, samples, tri = ob.w, ob.h, ob.samples, ob.tri
+        span = Span(progress, "texels", 0.9 + 0.1 * (ends[count] - sizes[count] / max(
+            float(sizes.sum()), 1.0)), 0.9 + 0.1 * ends[count])
+        with report.stage("texels"):
+            direct, lights_unit = ob.direct, ob.lights
+            if len(ob.sub_parent):
+                # footprint-filtered direct light on shadow-edge and contact texels
+                k = len(FOOTPRINT_OFFSETS)
+                flagged = ob.sub_parent[::k]
+                direct = direct.copy()
+                direct[flagged] = FOOTPRINT_CENTRE * direct[flagged] + np.einsum(
+                    "k,fkg->fg", FOOTPRINT_WEIGHTS, ob.sub_direct.reshape(len(flagged), k, -1)
+                )
+                lights_unit = lights_unit.copy()
+                lights_unit[:, flagged] = FOOTPRINT_CENTRE * lights_unit[:, flagged] + np.einsum(
+                    "k,lfk->lf", FOOTPRINT_WEIGHTS,
+                    ob.sub_lights.reshape(len(lights_unit), len(flagged), k),
+                )
+            H_dir = direct @ group_exitance if len(group_exitance) else 0.0
+            H_light = lights_unit.T @ scene.lights.color if len(scene.lights) else 0.0
+            vals = np.zeros((len(ob.visible), 3))
+            if len(ob.exact):
+                if "values" in ob.record:  # hierarchical: gathered for this radiosity
+                    exact_vals = ob.record["values"]
+                else:
+                    exact_vals = regather(ob.record, reflected)
+                    if len(ob.record.get("local_patch", ())):
+                        if rho is None:
+                            rho = patch_albedo(scene, geo.patches, albedo, settings.threads)
+                        exact_vals = np.maximum(exact_vals + near_correction(
+                            ob.record, rho, geo.light_patch,
+                            scene.lights.color if len(scene.lights) else None, geo.escape,
+                            world), 0.0)
+                if ob.open_sky is not None:
+                    exact_vals = exact_vals + np.pi * world[None, :] * ob.open_sky[:, None]
+                vals[ob.exact] = exact_vals
+            replay(ob.plan, vals)
+            H_ind = np.zeros((len(tri), 3))
+            H_ind[ob.visible] = vals
+            H = H_dir + H_light + H_ind
+            if settings.mode == "radiance":
+                alb = albedo[tri]
+                if scene.textures is not None:
+                    # the texture's mean over each lightmap texel's footprint, around the
+                    # texel's centre as in Cycles (not the sample pulled inside for the light)
+                    alb = np.clip(
+                        texel_mean(scene.textures, tri, samples.bary, scene.uvs[tri], (w, h),
+                                   albedo, threads=settings.threads,
+                                   check=span.part(0.0, 0.8)),
+                        0.0,
+                        ALBEDO_MAX,
+                    )
+                rgb = emission[tri] + alb * H / np.pi
+            else:
+                rgb = H / np.pi
+            img = np.zeros((h, w, 4), dtype=np.float64)
+            flat = img.reshape(-1, 4)
+            flat[samples.pixel, :3] = rgb
+            flat[samples.pixel, 3] = 1.0
+            emitting = np.zeros(h * w, dtype=bool)
+            emitting[samples.pixel] = (emission[tri] > 0).any(axis=1)
+            emitting_maps[oi] = emitting.reshape(h, w)
+            labels = np.full(h * w, -1, dtype=np.int64)
+            labels[samples.pixel] = ob.island
+            known = samples.coverage
+            if settings.fix_hidden:
+                # texels inside other geometry take their visible neighbours' values; a
+                # chart with none (a box's bottom on a floor, a face flush against a wall)
+                # stays black, as Cycles bakes it, padding and all
+                if ob.hidden.any():
+                    seen = np.unique(ob.island[~ob.hidden])
+                    unseen = ob.hidden & ~np.isin(ob.island, seen)
+                    flat[samples.pixel[unseen], :3] = 0.0
+                    known = known.copy().reshape(-1)
+                    known[samples.pixel[ob.hidden & ~unseen]] = False
+                    known = known.reshape(h, w)
+                report.hidden_texels[info.name] = int(ob.hidden.sum())
+                hidden_map = np.zeros(h * w, dtype=bool)
+                hidden_map[samples.pixel[ob.hidden]] = True
+                hidden_maps[oi] = hidden_map.reshape(h, w)
+            img[..., :3] = dilate(
+                img[..., :3], known, settings.padding + HIDDEN_FILL, labels.reshape(h, w)
+            )
+        with report.stage("seams"):
+            if ob.seams is not None:
+                img[..., :3], st = stitch(img[..., :3], samples.coverage, *ob.seams)
+                report.seams[info.name] = st
+            images[oi] = img.astype(np.float32)
+        span(1.0)
+    return BakeResult(
+        images=images,
+        report=report,
+        hidden=hidden_maps,
+        emitting=emitting_maps,
+        object_names=[o.name for o in scene.objects],
+    )

@@ -1,0 +1,108 @@
+"""The geometry terms of a bake: what its rays and form factors found, independent of the
+lights' values (what the cache keeps and :func:`core.pipeline.shade.shade` lights).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class ObjectTexels:
+    """One object's texel samples while :func:`geometry` casts all objects' rays at once."""
+
+    oi: int
+    w: int
+    h: int
+    tris: np.ndarray
+    samples: object
+    tri: np.ndarray
+    bary: np.ndarray
+    pts: np.ndarray
+    nrm: np.ndarray  # shading normal (the cosines of the light it gets)
+    gnrm: np.ndarray  # geometric normal (hidden tests, plane tests of the interpolation)
+    island: np.ndarray
+    direct: np.ndarray | None = None
+    hidden: np.ndarray | None = None
+    lights: np.ndarray | None = None
+    visible: np.ndarray | None = None
+    exact: np.ndarray | None = None
+    record: dict | None = None
+    open_sky: np.ndarray | None = None
+    plan: list | None = None
+    sub_parent: np.ndarray | None = None
+    sub_direct: np.ndarray | None = None
+    sub_lights: np.ndarray | None = None
+
+
+@dataclass
+class ObjectTerms:
+    """What the texels of one object need besides the lights' values (all geometry)."""
+
+    w: int
+    h: int
+    tris: np.ndarray  # the object's valid triangles
+    samples: object  # TexelSamples
+    tri: np.ndarray  # (s,) triangle of each sample
+    bary: np.ndarray  # (s, 3) sample barycentrics (pulled inside)
+    island: np.ndarray  # (s,) UV island
+    hidden: np.ndarray  # (s,) inside other geometry
+    direct: np.ndarray  # (s, G) irradiance per emitter group at unit luminance
+    lights: np.ndarray  # (k, s) irradiance per light at unit colour
+    visible: np.ndarray  # (v,) indices of the samples not hidden
+    exact: np.ndarray  # (q,) indices into ``visible`` gathered exactly
+    record: dict  # the indirect gather of the exact ones (gather.regather)
+    open_sky: np.ndarray | None  # (q,) share of the hemisphere that sees the world
+    plan: list  # the adaptive fills (adaptive.replay)
+    seams: tuple | None  # (ua, ub) texel pairs to stitch
+    sub_parent: np.ndarray  # (8 f,) texel of each footprint point (shadow edges, contacts)
+    sub_direct: np.ndarray  # (8 f, G) their ``direct``
+    sub_lights: np.ndarray  # (k, 8 f) their ``lights``
+
+
+@dataclass
+class GeometryTerms:
+    """Everything a bake computes that depends on geometry only (cacheable).
+
+    Re-shading these with other light colours or powers, emission values, albedos, world
+    colours or mode casts no ray (:func:`shade`).
+    """
+
+    patches: object  # Patches (after refinement)
+    F: np.ndarray  # (m, m) form factors with visibility, hidden parts corrected
+    area: np.ndarray  # (m,) visible area
+    light_patch: np.ndarray  # (k, m) patches' mean irradiance per light at unit colour
+    escape: np.ndarray | None  # (m,) the patches' share of the hemisphere open to the world
+    emitter_tri: np.ndarray  # (g,) a triangle of each emitter group (for its emission)
+    emitter_patches: np.ndarray  # (e,) emitting patches
+    emitter_group: np.ndarray  # (e,) their group
+    objects: dict  # object index -> ObjectTerms
+    rays: dict = field(default_factory=dict)
+    nbytes: int = 0
+    reusable: bool = True  # False: shade() cannot re-light it (the hierarchical gather)
+    # the patch radiosity solved for the scene's own lights while the terms were made (not
+    # stored in the cache: a re-lit scene needs its own solve)
+    solved: np.ndarray | None = None
+    # (m, 3) the emitters' irradiance on the patches, where the transport does not carry
+    # their emission (the ray transport); None: the emission is in the transport's source
+    emitter_light: np.ndarray | None = None
+
+
+def emitter_groups(emission: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Group id per triangle: triangles of equal emission share one, -1 for non-emitters."""
+    group = np.full(len(emission), -1, dtype=np.int64)
+    emits = np.flatnonzero(valid & (emission > 0).any(axis=1))
+    if len(emits):
+        _, inv = np.unique(emission[emits], axis=0, return_inverse=True)
+        group[emits] = inv.ravel()
+    return group
+
+
+def terms_nbytes(geo: GeometryTerms) -> int:
+    total = geo.F.nbytes + geo.light_patch.nbytes
+    for ob in geo.objects.values():
+        total += ob.direct.nbytes + ob.lights.nbytes
+        total += sum(v.nbytes for v in ob.record.values() if isinstance(v, np.ndarray))
+    return int(total)

@@ -25,7 +25,7 @@ NOMINAL = (0.0, VALIDATE_SHARE, 0.05, 0.6, 0.8, 0.9, 1.0)
 
 def texel_layout(hier: bool) -> list[tuple[str, tuple[float, float]]]:
     """The nominal parts of the texel stages in :func:`core.pipeline.bake.geometry` (the progress
-    fraction 0.6 to 0.9; :func:`core.pipeline.bake.shade`'s per-object texels take 0.9 to 1), in
+    fraction 0.6 to 0.9; :func:`core.pipeline.shade.shade`'s per-object texels take 0.9 to 1), in
     their order. The hierarchical path gathers every object's indirect light after the
     per-object loop, in its own tenth, so the loop's indirect part is small there."""
     ind_end = 0.7 if hier else 0.8

@@ -380,7 +380,7 @@ class BakeSettings:
         first ``bake.REFINE_FINE_LEVELS`` down to a texel of the patch's lightmap, later ones
         down to ``bake.REFINE_MIN_TEXELS`` texels of the finest lightmap). When it is not 0,
         ``bake.LOOK_LEVELS`` more follow for the patches that other patches look at from
-        close by (``bake._look_probes``: the ground under a racetrack).
+        close by (``core.pipeline.refine.look_probes``: the ground under a racetrack).
     refine_spread : float
         Spread of a patch's direct light, relative to its mean, above which it is split.
     refine_budget : float

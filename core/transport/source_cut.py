@@ -29,7 +29,8 @@ COVER_TOLERANCE = 1e-6
 #: little cost (the Cornell box's floor, its ceiling light refined into patches: 1.69 % off
 #: Cycles with them, 2.06 % with the light's two triangles whole; the 4-panel hall's 76
 #: patches were gathered so before). The refinement's probes take every such triangle
-#: whole whatever the count (``bake._light_at``: what they compare is light within a patch).
+#: whole whatever the count (``core.pipeline.refine.light_at``: what they compare is light
+#: within a patch).
 WHOLE_MIN_SOURCES = 256
 
 

@@ -79,7 +79,7 @@ def _folded_positions(obj, res: int) -> tuple[np.ndarray, np.ndarray]:
     filter points, ``(res, res, 8, 3)`` (NaN where no texel centre lies inside a triangle):
     the centre, or where the texel's footprint crosses an edge of its triangle, the mean of
     the footprint folded into it, and the folded points (as Cycles folds its jitter:
-    ``core.pipeline.bake.fold_centres``, checked against Cycles in
+    ``core.texels.samples.fold_centres``, checked against Cycles in
     tests/addon/test_real_surfaces.py)."""
     from radiosity_baker.core.texels.footprint import FOOTPRINT_OFFSETS, footprint_bary
     from radiosity_baker.core.texels.raster import rasterize

@@ -1,4 +1,4 @@
-"""The final gather's footprint filter at a contact (``core.pipeline.bake.indirect_footprint``).
+"""The final gather's footprint filter at a contact (``core.texels.footprint.indirect_footprint``).
 
 A ramp meets a wall along the centre line of a row of the wall's texels (zdm2's ramps meet
 its walls so), under a white sky: the row's footprint lies half over the ramp, lit, half

@@ -14,12 +14,13 @@ from ..geometry.sequences import r_sequence
 from ..model.progress_model import REFINE_GROWTH, VALIDATE_SHARE, hier_progress
 from ..model.types import Remapped, Span
 from ..sources.lights import light_irradiance
-from ..transport.formfactor import patch_factor_matrix, visibility_matrix
+from ..transport.formfactor import patch_factor_matrix
 from ..transport.gather import DIRECT_NEAR, gather_irradiance, point_in_triangles, row_sums
 from ..transport.hierarchy import build_tree
 from ..transport.hr import LinkSettings, build_operator, h_reference, link_allowance
 from ..transport.memory import HIER_BYTES_PER_PATCH, check_memory, large_solver, memory_budget
 from ..transport.ray_transport import ray_operator
+from ..transport.visibility import visibility_matrix
 from .context import Context
 from .refine import (
     LOOK_EMITTER_SPLIT,
@@ -130,7 +131,7 @@ def make_initial_patches(ctx: Context):
     return patches, hier, patch_share
 
 
-def refine(ctx: Context, patches):
+def refine_stage(ctx: Context, patches):
     """Split the patches whose direct light varies, level by level (the ``refine`` stage).
 
     Patches of at most a texel of their object (of REFINE_MIN_TEXELS finest texels after
@@ -199,7 +200,7 @@ def patch_stage(ctx: Context) -> Patches:
     """The patches, refined, and the transport their count chooses."""
     scene, settings, report, progress = ctx.scene, ctx.settings, ctx.report, ctx.progress
     patches, _, patch_share = make_initial_patches(ctx)
-    patches, texel_area = refine(ctx, patches)
+    patches, texel_area = refine_stage(ctx, patches)
     with report.stage("patches"):
         m = len(patches)
         report.patches = m
@@ -332,7 +333,8 @@ def emitter_channels(ctx: Context, patches) -> Emitters:
                     src=src, parents=(patches.tri[emitters], ctx.scene.triangles))
 
 
-def ray_transport(ctx: Context, patches, ev: EvalPoints, em: Emitters, tr: Transport) -> None:
+def ray_transport_stage(ctx: Context, patches, ev: EvalPoints, em: Emitters,
+                        tr: Transport) -> None:
     """The patches' transport from stratified rays from their evaluation points (``links``),
     and the emitters' light on the patches as the texels get it (``emitters_patches``:
     shadow rays towards sampled emitter points, contour integrals near them; a small lamp is
@@ -422,7 +424,7 @@ def transport_stage(ctx: Context, pa: Patches):
         ctx.progress.check("rays", 0.18)
         tr.gatherer = ctx.ray_gatherer(patches)
     if hier and not links:
-        ray_transport(ctx, patches, ev, em, tr)
+        ray_transport_stage(ctx, patches, ev, em, tr)
     if links:
         hierarchical_links(ctx, pa, ev, light_patch, tr)
     return tr, ev, light_patch, em

@@ -6,19 +6,16 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from ..geometry.sequences import r_sequence
 from ..model.parallel import single_blas
 from ..model.types import InputError
+from .contour import clipped_kernel, contour_sum, front_tolerance, normal_frames
 
 __all__ = [
-    "point_triangle_factor",
     "patch_factor_matrix",
     "facing_mask",
-    "visibility_matrix",
     "triangle_rule",
 ]
 
-_TWO_PI = 2.0 * np.pi
 
 # Symmetric (Dunavant) rules on the triangle: barycentric points and weights summing to 1.
 _A6, _B6 = 0.445948490915965, 0.091576213509771
@@ -78,45 +75,6 @@ def triangle_rule(points: int) -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------------------------
 
 
-def _contour(R, normal=None) -> np.ndarray:
-    """Contour-integral form factor of the polygon ``R`` (K, 3, ...) in the local frame.
-
-    ``R`` may also be nested sequences ``R[vertex][component]`` of broadcastable arrays. With
-    ``normal`` (3, ...) the corners are in any frame (world space) and ``normal`` is the
-    receiver's unit normal there; without it the frame's z axis is the normal.
-
-    ``theta = 2 atan(|a x b| / (|a||b| + a.b))`` (accurate for every angle); zero-length edges
-    (repeated vertices) and edges through the point contribute 0 and never NaN.
-    """
-    K = len(R)
-    lengths = [np.sqrt(R[k][0] * R[k][0] + R[k][1] * R[k][1] + R[k][2] * R[k][2]) for k in range(K)]
-    total = np.zeros(np.broadcast_shapes(*(x.shape for x in lengths)))
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        for e in range(K):
-            f = (e + 1) % K
-            ax, ay, az = R[e]
-            bx, by, bz = R[f]
-            cx = ay * bz - az * by
-            cy = az * bx - ax * bz
-            cz = ax * by - ay * bx
-            s = np.sqrt(cx * cx + cy * cy + cz * cz)
-            if normal is not None:  # the normal component of a x b
-                cz = normal[0] * cx + normal[1] * cy + normal[2] * cz
-            den = lengths[e] * lengths[f]
-            den += ax * bx + ay * by + az * bz
-            np.abs(den, out=den)
-            den += _TINY
-            theta = np.arctan(s / den)
-            # |cz| <= s, so the quotient is bounded; s == 0 implies cz == 0 and gives 0.
-            s += _TINY
-            cz /= s
-            theta *= cz
-            total -= theta
-    total *= 2.0 / _TWO_PI
-    return total
-
-
-_TINY = 1e-300
 # A near pair of ``pair_factors`` keeps its first receiver rule (no subdivision) where the
 # rule's point values differ by at most NEAR_SPREAD x its tolerance, both patches lie wholly
 # in front of each other and the larger is at least NEAR_KEEP_REACH of the smaller's diameter
@@ -131,168 +89,14 @@ NEAR_KEEP_REACH = 0.5
 NEAR_PART = 4096
 
 
-_SLOT_BITS = 1 << np.arange(6)
-# per pattern of the 6 clip slots' validity (bit s: slot s), the first 4 valid slots in order
-# (padded with 0) and how many there are
-_CLIP_ORDER = np.array([([s for s in range(6) if c >> s & 1] + [0] * 4)[:4] for c in range(64)])
-_CLIP_COUNT = np.array([bin(c).count("1") for c in range(64)])
-
-
-def _clip(R: np.ndarray) -> np.ndarray:
-    """Sutherland–Hodgman clip of local-frame triangles to the half space ``z >= 0``.
-
-    Parameters
-    ----------
-    R : (3, 3, k) float
-        Corners (vertex, component, row); ``R[:, 2]`` is the height above the tangent plane.
-
-    Returns
-    -------
-    Q : (4, 3, k) float
-        The clipped polygon as a quad; a triangle repeats its first vertex, fewer than three
-        vertices collapse onto one point (zero factor).
-    """
-    d = R[:, 2]
-    k = R.shape[2]
-    slots = np.empty((6, 3, k))
-    valid = np.empty((6, k), dtype=bool)
-    for e in range(3):
-        f = (e + 1) % 3
-        de, df = d[e], d[f]
-        slots[2 * e] = R[e]
-        valid[2 * e] = de >= 0
-        cross = ((de > 0) & (df < 0)) | ((de < 0) & (df > 0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.where(cross, de / (de - df), 0.0)
-        slots[2 * e + 1] = R[e] + t * (R[f] - R[e])
-        slots[2 * e + 1, 2][cross] = 0.0  # exactly on the plane
-        valid[2 * e + 1] = cross
-    # valid slots first, in order: by a table over the 64 patterns of valid slots (an argsort
-    # of the 6 flags per row took a sixth of the exact pairs' time)
-    code = np.einsum("sk,s->k", valid.astype(np.int64), _SLOT_BITS)
-    order = _CLIP_ORDER[code].T  # (4, k)
-    count = _CLIP_COUNT[code]
-    cols = np.arange(k)
-    Q = np.moveaxis(slots[order, :, cols[None, :]], 2, 1)  # (4, 3, k)
-    for v in range(1, 4):
-        pad = v >= count
-        Q[v][:, pad] = Q[0][:, pad]
-    return Q
-
-
-def _kernel(R: np.ndarray, front: np.ndarray) -> np.ndarray:
-    """Form factor from points to triangles given in the receivers' local frames.
-
-    Parameters
-    ----------
-    R : (3, 3, ...) float
-        Triangle corners minus the point, local frame (z = receiver normal).
-    front : (...) bool
-        Rows whose point is strictly in front of the triangle's plane.
-    """
-    d = R[:, 2]
-    # Corners within a relative hair of the tangent plane count as on it (no clipping needed).
-    h = -1e-12 * np.sqrt(R[0, 0] * R[0, 0] + R[0, 1] * R[0, 1] + R[0, 2] * R[0, 2])
-    full = front & (d[0] >= h) & (d[1] >= h) & (d[2] >= h)
-    # (the rows that need no clipping only: callers send straddling pairs, where few do)
-    if full.all():
-        F = _contour(R)
-    else:
-        F = np.zeros(full.shape)
-        if full.any():
-            F[full] = _contour(R[:, :, full])
-    part = front & ~full & ((d[0] > 0) | (d[1] > 0) | (d[2] > 0))
-    if part.any():
-        F[part] = _contour(_clip(R[:, :, part]))
-    np.maximum(F, 0.0, out=F)  # round-off only: a front-facing polygon gives F >= 0
-    return F
-
-
-def _frames(n: np.ndarray) -> np.ndarray:
-    """Orthonormal frames (k, 3, 3) whose last row is the unit normal ``n`` (k, 3).
-
-    Rows with a zero normal get the identity (their factors are zeroed by the callers).
-    """
-    k = len(n)
-    nn = np.sqrt((n * n).sum(axis=1))
-    ok = nn > 0
-    z = np.zeros_like(n)
-    z[:, 2] = 1.0
-    np.divide(n, nn[:, None], out=z, where=ok[:, None])
-    helper = np.zeros((k, 3))
-    helper[np.arange(k), np.argmin(np.abs(z), axis=1)] = 1.0
-    x = np.cross(helper, z)
-    x /= np.sqrt((x * x).sum(axis=1))[:, None]
-    y = np.cross(z, x)
-    return np.stack([x, y, z], axis=1)
-
-
-def _front_tol(N: np.ndarray) -> np.ndarray:
-    """Threshold on ``N . (x - v0)`` (N un-normalised): in front by more than a relative hair."""
-    nn = np.sqrt((N * N).sum(axis=-1))
-    return 1e-9 * nn * np.sqrt(nn)
-
-
-def point_triangle_factor(points, normals, triangles) -> np.ndarray:
-    """Unoccluded form factor from differential areas to one-sided triangles, row-paired.
-
-    The triangle emits from its front (right-hand normal of the corner order) and is clipped to
-    the half space above the point's tangent plane; the exact contour integral
-    ``F = 1/(2 pi) sum_e theta_e n . (R_{e+1} x R_e) / |R_{e+1} x R_e|`` is then evaluated.
-
-    Parameters
-    ----------
-    points : (p, 3) float
-        Positions of the differential areas.
-    normals : (p, 3) float
-        Normals of the differential areas (normalised here; zero rows give 0).
-    triangles : (p, 3, 3) float
-        One triangle per point.
-
-    Returns
-    -------
-    F : (p,) float
-        In [0, 1]; 0 where the point is behind or in the triangle's plane, where the triangle is
-        below the tangent plane, and for degenerate or non-finite rows (never NaN).
-    """
-    x = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
-    V = np.asarray(triangles, dtype=np.float64).reshape(-1, 3, 3)
-    ok = np.isfinite(V).all(axis=(1, 2)) & np.isfinite(x).all(axis=1) & np.isfinite(n).all(axis=1)
-    ok &= (n * n).sum(axis=1) > 0
-    x = np.where(ok[:, None], x, 0.0)
-    n = np.where(ok[:, None], n, 0.0)
-    V = np.where(ok[:, None, None], V, 0.0)
-    nn = np.sqrt((n * n).sum(axis=1))
-    n = n / np.where(nn > 0, nn, 1.0)[:, None]
-    Rw = V - x[:, None, :]  # (p, 3 vertices, 3)
-    N = np.cross(V[:, 1] - V[:, 0], V[:, 2] - V[:, 0])
-    front = (-(N * Rw[:, 0]).sum(axis=1) > _front_tol(N)) & ok
-    R = np.ascontiguousarray(Rw.transpose(1, 2, 0))  # (3 vertices, 3, p), world frame
-    nT = np.ascontiguousarray(n.T)
-    # heights of the corners above the tangent plane; a relative hair below counts as on it
-    d = [nT[0] * R[v, 0] + nT[1] * R[v, 1] + nT[2] * R[v, 2] for v in range(3)]
-    h = -1e-12 * np.sqrt(R[0, 0] * R[0, 0] + R[0, 1] * R[0, 1] + R[0, 2] * R[0, 2])
-    full = front & (d[0] >= h) & (d[1] >= h) & (d[2] >= h)
-    F = np.zeros(len(x))
-    if full.any():  # wholly above the horizon: the contour integral in world space
-        F[full] = _contour(R[:, :, full], nT[:, full])
-    part = front & ~full & ((d[0] > 0) | (d[1] > 0) | (d[2] > 0))
-    if part.any():  # straddling the horizon: clip in the receiver's local frame
-        M = _frames(n[part])
-        Rl = np.ascontiguousarray(np.einsum("pab,pvb->vap", M, Rw[part]))
-        F[part] = _contour(_clip(Rl))
-    np.maximum(F, 0.0, out=F)  # round-off only: a front-facing polygon gives F >= 0
-    F[~ok] = 0.0
-    return F
-
-
 # --------------------------------------------------------------------------------------------
 # Patch-to-patch matrix
 # --------------------------------------------------------------------------------------------
 
 
-def _normals_areas(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def normals_areas(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Right-hand normals (twice the area long), unit normals (zero for degenerate rows) and
+    areas of triangles ``corners`` (n, 3, 3)."""
     N = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     norm = np.sqrt((N * N).sum(axis=1))
     unit = np.zeros_like(N)
@@ -385,7 +189,7 @@ def _pair_values(xl, zc, M, C, V, N) -> np.ndarray:
     size = np.sqrt(np.sqrt((N * N).sum(axis=1)))
     full = (d >= -1e-12 * size).all(axis=0)
     part = ~full & (d > 0).any(axis=0)
-    tol = _front_tol(N)
+    tol = front_tolerance(N)
     # receiver corners against the emitter plane: N . (c - v0)
     off = (N * V[:, 0]).sum(axis=1)
     cs = np.stack([N[:, 0] * C[:, v, 0] + N[:, 1] * C[:, v, 1] + N[:, 2] * C[:, v, 2] - off
@@ -405,7 +209,7 @@ def _pair_values(xl, zc, M, C, V, N) -> np.ndarray:
         whole = len(sel) == k
         x, y = (xl[:, 0], xl[:, 1]) if whole else (xl[sel, 0], xl[sel, 1])
         R = [(Vl[v, 0, sel, None] - x, Vl[v, 1, sel, None] - y, d[v, sel, None]) for v in range(3)]
-        vals = _contour(R)
+        vals = contour_sum(R)
         some = ~all_front[sel]
         if some.any():
             vals[some] *= rows_front(sel[some])
@@ -421,7 +225,7 @@ def _pair_values(xl, zc, M, C, V, N) -> np.ndarray:
             R[v, 0] = Vl[v, 0, sel, None] - xl[sel, 0]
             R[v, 1] = Vl[v, 1, sel, None] - xl[sel, 1]
             R[v, 2] = d[v, sel, None]
-        F[sel] = _kernel(R, rows_front(sel))
+        F[sel] = clipped_kernel(R, rows_front(sel))
     return F
 
 
@@ -488,10 +292,10 @@ def _clean_geometry(V: np.ndarray):
     non-finite patches with zero area and normal."""
     bad = ~np.isfinite(V).all(axis=(1, 2))
     V = np.where(bad[:, None, None], 0.0, V)
-    N, unit, area = _normals_areas(V)
+    N, unit, area = normals_areas(V)
     area[bad] = 0.0
     unit[area <= 0] = 0.0
-    return V, N, unit, area, _frames(unit), V.mean(axis=1)
+    return V, N, unit, area, normal_frames(unit), V.mean(axis=1)
 
 
 def patch_factor_matrix(
@@ -508,7 +312,8 @@ def patch_factor_matrix(
     """Unoccluded form-factor matrix between triangle patches, reciprocity enforced.
 
     ``F_ij = (1/A_i) int_i F(x -> j) dA_x``: the inner integral is the exact contour integral
-    (:func:`point_triangle_factor`), the outer one a symmetric triangle rule on the receiver.
+    (:func:`core.transport.contour.point_triangle_factor`), the outer one a symmetric
+    triangle rule on the receiver.
     Far pairs are integrated once, over the smaller patch, and mirrored; near pairs (centroid
     distance below ``near`` times the larger patch diameter, e.g. patches sharing an edge) are
     integrated in both directions and refined adaptively by splitting the receiver into 4^k
@@ -638,152 +443,6 @@ def _run(fn, items, threads: int, done=None) -> None:
 # --------------------------------------------------------------------------------------------
 # Visibility
 # --------------------------------------------------------------------------------------------
-
-
-def _sample(tri: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Area-uniform map of unit-square samples ``u, v`` (k, r) onto triangles (k, 3, 3).
-
-    Returns (k, r, 3) points (the square's strata map to strata of the triangle).
-    """
-    s = np.sqrt(u)
-    w2 = s * v
-    w1 = s - w2  # s (1 - v)
-    o, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-    out = np.empty(u.shape + (3,))
-    for c in range(3):
-        out[..., c] = o[:, c, None] + w1 * e1[:, c, None] + w2 * e2[:, c, None]
-    return out
-
-
-def visibility_matrix(
-    corners, mask, tracer, rays_per_pair: int, rng: np.random.Generator, offset: float,
-    chunk_rays: int = 1 << 18, first_rays: int = 4, stats: dict | None = None, check=None,
-) -> np.ndarray:
-    """Fraction of unoccluded segments between patches, ray traced for masked pairs.
-
-    For every pair ``i < j`` with ``mask[i, j]``, segments join stratified points of patch ``i``
-    to stratified points of patch ``j`` (a 4-D low-discrepancy set with a seeded random shift
-    per pair, mapped area-uniformly onto both triangles); all segments go through
-    ``tracer.segments_occluded`` in big batches. Adaptive: every pair first gets the
-    ``first_rays`` leading points of the set; only pairs whose segments disagree (partly
-    occluded: shadow boundaries) get the remaining ``rays_per_pair - first_rays``.
-
-    Parameters
-    ----------
-    corners : (m, 3, 3) float
-    mask : (m, m) bool
-        Pairs to trace (only the upper triangle is read).
-    tracer : Tracer
-        Counts the rays in ``tracer.rays_cast``.
-    rays_per_pair : int
-        Rays of a partly occluded pair.
-    rng : numpy.random.Generator
-    offset : float
-        Absolute segment shortening at both ends (``Tolerances.ray_offset * diagonal``).
-    chunk_rays : int
-        Segments built and traced per chunk.
-    first_rays : int
-        Rays of every pair in the first pass (``>= rays_per_pair`` disables the second pass).
-    stats : dict, optional
-        Receives ``pairs`` (masked pairs) and ``mixed`` (partly occluded pairs given the
-        second pass).
-    check : callable, optional
-        ``check(fraction)`` after every traced chunk (progress; it may raise to cancel).
-
-    Returns
-    -------
-    V : (m, m) float32
-        Symmetric; 1 where ``mask`` is False (and on the diagonal).
-    """
-    C = np.asarray(corners, dtype=np.float64).reshape(-1, 3, 3)
-    m = len(C)
-    Vis = np.ones((m, m), dtype=np.float32)
-    mask = np.asarray(mask, dtype=bool).reshape(m, m)
-    I, J = np.nonzero(np.triu(mask, 1))
-    r = int(rays_per_pair)
-    if len(I) == 0 or r <= 0:
-        return Vis
-    r0 = max(1, min(int(first_rays), r))
-    base = r_sequence(r, 4, 0.5).T[:, None, :]  # (4, 1, r)
-    shift = rng.random((len(I), 4))
-    if stats is not None:
-        stats.update(pairs=len(I), mixed=0)
-    blocked0, valid0 = trace_pairs(C, I, J, shift, base[:, :, :r0], tracer, offset, chunk_rays,
-                                    check and (lambda f: check(0.5 * f)))
-    blocked, valid = blocked0, valid0
-    if r > r0:
-        # second pass: pairs whose rays disagree, and pairs reaching behind each other's
-        # planes (some segments invalid: one patch straddles the other's plane)
-        mixed = np.flatnonzero(((blocked0 > 0) & (blocked0 < valid0)) | (valid0 < r0))
-        if stats is not None:
-            stats["mixed"] = len(mixed)
-        if len(mixed):
-            blocked1, valid1 = trace_pairs(
-                C, I[mixed], J[mixed], shift[mixed], base[:, :, r0:], tracer, offset, chunk_rays,
-                check and (lambda f: check(0.5 + 0.5 * f)),
-            )
-            blocked, valid = blocked0.copy(), valid0.copy()
-            blocked[mixed] += blocked1
-            valid[mixed] += valid1
-    # the share of the *valid* segments that is clear: a segment leaving the back of either
-    # patch carries no light (the unoccluded factor already clips those parts), so it must
-    # not count as blocked either (it would darken a floor patch reaching under a box for
-    # the light of that box's own faces)
-    vis = np.divide(valid - blocked, valid, out=np.ones_like(valid), where=valid > 0)
-    Vis[I, J] = vis
-    Vis[J, I] = vis
-    return Vis
-
-
-def trace_pairs(C, I, J, shift, base, tracer, offset, chunk_rays, check=None):
-    """Blocked and valid segment counts per pair ``(I[k], J[k])`` for the point set
-    ``base + shift``; a segment is valid when it leaves the front of both patches (only those
-    are traced).
-
-    Returns
-    -------
-    blocked, valid : (len(I),) float
-    """
-    r = base.shape[2]
-    step = max(1, int(chunk_rays) // r)
-    out = np.zeros(len(I))
-    valid = np.zeros(len(I))
-
-    def segments(s):
-        i, j = I[s : s + step], J[s : s + step]
-        Ci, Cj = C[i], C[j]
-        u = base + shift[s : s + step].T[:, :, None]  # (4, k, r)
-        u -= np.floor(u)
-        a = _sample(Ci, u[0], u[1])
-        b = _sample(Cj, u[2], u[3])
-        seg = b - a
-        # (the normals of this chunk's patches only: the hierarchical solver calls this for
-        # small batches of a million-patch scene)
-        ui, uj = _normals_areas(Ci)[1], _normals_areas(Cj)[1]
-        ok = (np.einsum("kx,krx->kr", ui, seg) > 0) & (np.einsum("kx,krx->kr", uj, seg) < 0)
-        # lift both ends off their patches along the normals: segments between patches that
-        # meet at an edge would otherwise graze the neighbouring surfaces and count as occluded
-        a = a + (ui * offset)[:, None, :]
-        b = b + (uj * offset)[:, None, :]
-        return a.reshape(-1, 3), b.reshape(-1, 3), ok.reshape(-1)
-
-    # Build the next chunk's segments on a helper thread while the tracer runs this one.
-    starts = list(range(0, len(I), step))
-    with single_blas(), ThreadPoolExecutor(1) as pool:
-        nxt = pool.submit(segments, 0)
-        for n, s in enumerate(starts):
-            a, b, ok = nxt.result()
-            if n + 1 < len(starts):
-                nxt = pool.submit(segments, starts[n + 1])
-            k = min(step, len(I) - s)
-            hit = np.zeros(len(ok), dtype=bool)
-            if ok.any():
-                hit[ok] = tracer.segments_occluded(a[ok], b[ok], offset)
-            out[s : s + k] = hit.reshape(k, r).sum(axis=1)
-            valid[s : s + k] = ok.reshape(k, r).sum(axis=1)
-            if check is not None:
-                check((n + 1) / len(starts))
-    return out, valid
 
 
 def pair_factors(

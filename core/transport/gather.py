@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 from ..geometry.patches import THREE_POINT_RULE
 from ..geometry.sequences import r_sequence
 from ..model.parallel import single_blas
-from .formfactor import point_triangle_factor
+from .contour import point_triangle_factor
 from .source_cut import WHOLE_MIN_SOURCES, whole_triangles
 
 BEHIND_TOLERANCE = 1e-5  # _unoccluded_factors: behind a source by this share of the sizes

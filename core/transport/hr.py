@@ -60,8 +60,10 @@ import numpy as np
 from ..geometry.sequences import r_sequence
 from ..model.parallel import single_blas
 from ..model.types import saturating_share
-from .formfactor import pair_factors, trace_pairs
+from .contour import point_triangle_factor
+from .formfactor import pair_factors
 from .hierarchy import Tree, table_excess
+from .visibility import trace_pairs
 
 __all__ = ["HierarchicalOperator", "LinkSettings", "build_operator", "link_allowance",
            "BYTES_PER_LINK"]
@@ -930,8 +932,6 @@ class _Builder:
         Returns ``(ok, G, err)``: which pairs the geometry lets through, ``A_N F_N->L`` per
         pair (0 where the two do not face each other) and the estimated error (inf where the
         geometry does not let the pair through)."""
-        from .formfactor import point_triangle_factor
-
         t = self.t
         L = np.where(t.is_leaf[P], P, Q)
         N = np.where(t.is_leaf[P], Q, P)

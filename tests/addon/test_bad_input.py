@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from radiosity_baker.addon import bridge, cli, operators, pipeline
 from radiosity_baker.core.pipeline import bake as core_bake
+from radiosity_baker.core.pipeline import patch_stages
 
 from .conftest import files_under, snapshot_file
 
@@ -536,7 +537,7 @@ def _tiny_budget(monkeypatch):
     def never(*args, **kwargs):
         raise AssertionError("form factors allocated")
 
-    monkeypatch.setattr(core_bake, "patch_factor_matrix", never)
+    monkeypatch.setattr(patch_stages, "patch_factor_matrix", never)
 
 
 def test_scene_over_the_memory_budget_is_refused_before_allocating(addon, build, monkeypatch):

@@ -244,7 +244,7 @@ def test_the_dense_gathers_near_hits_read_the_light_where_they_are():
     # form of the lit half (a contour integral over its rectangle), from either side of it
     from radiosity_baker.core.geometry.rays import make_tracer
     from radiosity_baker.core.texels.final_gather import NEAR_HIT, near_correction, near_light
-    from radiosity_baker.core.transport.formfactor import point_triangle_factor
+    from radiosity_baker.core.transport.contour import point_triangle_factor
     from radiosity_baker.core.transport.gather import gather_irradiance, regather
 
     h, S, rho, half = 0.5, 2.0, 0.5, 10.0

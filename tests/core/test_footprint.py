@@ -221,7 +221,7 @@ def test_texels_centred_on_a_wall_standing_on_them_see_the_sky_of_either_side():
     # wall (the mean of both sides' limits, the exact contour integral)
     from radiosity_baker.core import preset
     from radiosity_baker.core.pipeline.bake import bake
-    from radiosity_baker.core.transport.formfactor import point_triangle_factor
+    from radiosity_baker.core.transport.contour import point_triangle_factor
 
     from .scenes import floor_with_wall
 

@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 from radiosity_baker.core.geometry.rays import EmbreeTracer, NumpyTracer
 from radiosity_baker.core.model.types import InputError
+from radiosity_baker.core.transport.contour import point_triangle_factor
 from radiosity_baker.core.transport.formfactor import (
     facing_mask,
     patch_factor_matrix,
-    point_triangle_factor,
     triangle_rule,
-    visibility_matrix,
 )
+from radiosity_baker.core.transport.visibility import visibility_matrix
 
 # ---------------------------------------------------------------------------------------------
 # Closed forms

@@ -12,7 +12,7 @@ from radiosity_baker.core.geometry.patches import make_patches, triangle_areas_n
 from radiosity_baker.core.geometry.rays import make_tracer
 from radiosity_baker.core.geometry.shaft import plane_groups
 from radiosity_baker.core.model.types import saturating_share
-from radiosity_baker.core.pipeline import bake as bake_module
+from radiosity_baker.core.pipeline import patch_stages
 from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.transport import hr, memory
 from radiosity_baker.core.transport.formfactor import patch_factor_matrix
@@ -258,11 +258,11 @@ def test_auto_chooses_the_large_solver_above_the_patch_threshold_and_refuses_bel
 
 
 def test_pair_factors_match_the_dense_matrix():
-    from radiosity_baker.core.transport.formfactor import _normals_areas, pair_factors
+    from radiosity_baker.core.transport.formfactor import normals_areas, pair_factors
 
     rng = np.random.default_rng(3)
     soup = rng.random((60, 3, 3))
-    A = _normals_areas(soup)[2]
+    A = normals_areas(soup)[2]
     G = A[:, None] * patch_factor_matrix(soup)
     I, J = np.triu_indices(60, 1)
     got = pair_factors(soup, I, J)
@@ -274,7 +274,7 @@ def test_pair_factors_match_the_dense_matrix():
     small = rng.random((200, 3, 3)) * 0.2 + 0.5 + rng.random((200, 1, 3)) * [2, 2, 1]
     small[..., 2] -= 0.2
     C = np.concatenate([big, small])
-    A = _normals_areas(C)[2]
+    A = normals_areas(C)[2]
     ref = (A[:, None] * patch_factor_matrix(C, max_level=8, tol=1e-7))[0, 1:]
     got = pair_factors(C, np.zeros(200, int), np.arange(1, 201))
     assert abs(got.sum() / ref.sum() - 1) < 1e-3
@@ -453,7 +453,7 @@ def test_open_ground_links_loosely_and_bakes_as_when_linked_tightly(monkeypatch)
     assert allow["max"] == hr.ALLOW_MAX
     assert allow["min"] == pytest.approx((1 - 0.7) / 0.7, rel=0.05)
     assert loose.report.hierarchy["bounded"] > 0
-    monkeypatch.setattr(bake_module, "link_allowance", lambda rho, c: np.ones(len(c)))
+    monkeypatch.setattr(patch_stages, "link_allowance", lambda rho, c: np.ones(len(c)))
     exact = hr.pair_factors
     monkeypatch.setattr(hr, "pair_factors", lambda *a, coarse=None, **kw: exact(*a, **kw))
     tight = bake(scene, settings)

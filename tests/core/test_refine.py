@@ -9,7 +9,7 @@ from radiosity_baker.core.geometry.patches import (
 )
 from radiosity_baker.core.geometry.rays import make_tracer
 from radiosity_baker.core.model.types import POINT, SQUARE, SUN
-from radiosity_baker.core.pipeline import refine
+from radiosity_baker.core.pipeline import patch_stages, refine
 from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.pipeline.refine import varying_patches
 
@@ -111,13 +111,13 @@ def test_a_thin_shadow_on_a_large_patch_is_found_and_followed_down(monkeypatch):
     # the children that straddle it (the preset's levels: the look probes' extra levels off)
     from radiosity_baker.core.pipeline import bake as core_bake
 
-    monkeypatch.setattr(core_bake, "LOOK_LEVELS", 0)
+    monkeypatch.setattr(patch_stages, "LOOK_LEVELS", 0)
 
     scene = _plate_over_ground()
     # (the ground's two triangles stay whole; with 6 patches the per-level budget would allow
     # one split)
     settings = preset("default", patch_size=20.0, refine_budget=1.0)
-    patches = core_bake.make_patches(scene.triangles, scene.albedo, scene.emission, 20.0)
+    patches = make_patches(scene.triangles, scene.albedo, scene.emission, 20.0)
     args = (patches, scene.lights, np.zeros(3), make_tracer(scene.triangles), 1e-6, 17.0,
             settings, np.random.default_rng(0))
     assert not varying_patches(*args)[:2].any()
@@ -216,12 +216,12 @@ def test_the_ground_a_plate_s_underside_looks_at_is_refined_on_a_wide_ground():
 def test_a_patch_without_visible_points_sees_no_sky():
     # (a patch wholly inside other geometry has no visible point left to cast its sky rays
     # from: it took the whole world, 1, and lit what was around it)
-    from radiosity_baker.core.pipeline.bake import _open_share
+    from radiosity_baker.core.pipeline.context import open_share
 
     tris = quad_grid([-1, -1, 1], [2, 0, 0], [0, 2, 0], 1)  # a roof over patch 0's point
     pts = np.array([[0.0, 0.0, 0.0], [5.0, 5.0, 0.0]])
     up = np.array([[0, 0, 1.0]] * 2)
-    share = _open_share(pts, up, np.array([0, 2]), 3, make_tracer(tris), 1e-6, 64)
+    share = open_share(pts, up, np.array([0, 2]), 3, make_tracer(tris), 1e-6, 64)
     assert share[0] < 0.5 and share[2] == 1.0 and share[1] == 0.0
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from radiosity_baker.core import ObjectInfo, Scene, preset
 from radiosity_baker.core.pipeline.bake import bake
-from radiosity_baker.core.transport.formfactor import point_triangle_factor
+from radiosity_baker.core.transport.contour import point_triangle_factor
 
 from .scenes import closed_cube, grid_uvs, quad_grid
 

@@ -35,7 +35,8 @@ from ..core.model.types import (
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
 from ..core.output.encode import CLI_NAMES as FORMAT_NAMES
-from . import bridge, paths, pipeline
+from . import paths, pipeline
+from .blender.images import ATLAS_RECTS, output_options
 
 PROG = "radiosity_baker"
 BLEND_MAGIC = (b"BLENDER", b"\x1f\x8b", b"\x28\xb5\x2f\xfd")
@@ -383,12 +384,12 @@ def _bake_into(args, path, scene, objects, out, sub, blend_out, report_out, t0,
 def _output_report(report: dict, images: dict, props) -> None:
     """Add ``format`` (the --format name), ``atlas`` (its image and size, or None) and, for
     an atlas, each object's ``atlas_rect`` ``[x0, y0, w, h]`` to the report."""
-    key = bridge.output_options(props)["output_format"]
+    key = output_options(props)["output_format"]
     report["format"] = next((n for n, k in FORMAT_NAMES.items() if k == key), key)
     report["atlas"] = None
     for name, entry in report["objects"].items():
         img = images.get(name)
-        rects = img.get(bridge.ATLAS_RECTS) if img is not None else None
+        rects = img.get(ATLAS_RECTS) if img is not None else None
         if rects is None or name not in rects:
             continue
         entry["atlas_rect"] = [int(v) for v in rects[name]]

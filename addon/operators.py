@@ -8,7 +8,8 @@ from bpy.props import BoolProperty, EnumProperty
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
 from ..core.model.types import BakeCancelled, InputError, Progress, RadiosityError
-from . import bridge, pipeline, preview
+from . import pipeline, preview
+from .blender.clear import clear_bake
 
 TIMER_STEP = 0.1
 """Seconds between the modal bake's progress updates."""
@@ -306,7 +307,7 @@ class RADIOSITY_OT_clear(bpy.types.Operator):
         if context.mode != "OBJECT" and bpy.ops.object.mode_set.poll():
             bpy.ops.object.mode_set(mode="OBJECT")
         preview.disable()
-        done = bridge.clear_bake()
+        done = clear_bake()
         for name in done["kept"]:
             self.report({"WARNING"}, f"image '{name}' is still used elsewhere (e.g. by a "
                                      "material): kept")

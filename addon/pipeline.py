@@ -22,7 +22,15 @@ import bpy
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
 from ..core.model.types import BakeResult, BakeSettings, InputError, Progress, eta_seconds, preset
-from . import bridge, paths, preview
+from . import paths, preview
+from .blender.images import check_atlas, output_options, write_images
+from .blender.scene import default_bake_objects, linked_mesh_objects, read_scene
+from .blender.uvs import (
+    ensure_lightmap_uvs,
+    lightmap_sizing,
+    restore_lightmap_uvs,
+    snapshot_lightmap_uvs,
+)
 
 
 def settings_from_props(props):
@@ -78,7 +86,7 @@ class PreparedBake:
     preview_was_on: bool = False
     timings: dict = field(default_factory=dict)
     rolled_back: bool = False
-    sizing: object = None  # bridge.LightmapSizing of the objects sized by area (None: fixed)
+    sizing: object = None  # blender.uvs.LightmapSizing of the objects sized by area (None: fixed)
 
 
 _CORE_LOCK = threading.Lock()
@@ -112,8 +120,8 @@ def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = N
     props = context_scene.radiosity
     warnings: list[str] = []
     if objects is None:
-        objects = bridge.default_bake_objects(depsgraph.view_layer)
-        linked = bridge.linked_mesh_objects(depsgraph.view_layer)
+        objects = default_bake_objects(depsgraph.view_layer)
+        linked = linked_mesh_objects(depsgraph.view_layer)
         if linked:
             names = ", ".join(f"'{o.name}'" for o in linked[:3])
             more = f" and {len(linked) - 3} more" if len(linked) > 3 else ""
@@ -134,27 +142,27 @@ def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = N
     prep.created = paths.ensure_writable_dir(out_dir) if out_dir is not None else []
     # A failure or a cancel anywhere below leaves the blend file as it was: the Lightmap UV
     # layers are put back, and write_images changes no image unless every file was written.
-    prep.snapshot = bridge.snapshot_lightmap_uvs(objects)
+    prep.snapshot = snapshot_lightmap_uvs(objects)
     try:
         # the bake reads the user's materials, not the lightmap preview
         prep.preview_was_on = preview.is_on()
         if prep.preview_was_on:
             preview.disable()
         t0 = time.perf_counter()
-        prep.sizing = bridge.lightmap_sizing(objects, props, depsgraph)
-        prep.warnings += bridge.ensure_lightmap_uvs(
+        prep.sizing = lightmap_sizing(objects, props, depsgraph)
+        prep.warnings += ensure_lightmap_uvs(
             objects, props, depsgraph, prep.sizing,
             check=None if step is None else (lambda f: step(0.5 * f)))
         depsgraph.update()
         t1 = time.perf_counter()
-        prep.scene, prep.info = bridge.read_scene(
+        prep.scene, prep.info = read_scene(
             depsgraph, objects, props, prep.sizing, threads=settings.threads,
             check=None if step is None else (lambda f: step(0.5 + 0.5 * f)))
         if step is not None:
             step(1.0)
-        if bridge.output_options(props)["atlas"]:
+        if output_options(props)["atlas"]:
             # refuse what the atlas cannot do before the long core bake, not after it
-            bridge.check_atlas(prep.info)
+            check_atlas(prep.info)
         t2 = time.perf_counter()
     except BaseException:
         rollback_bake(prep)
@@ -178,7 +186,7 @@ def rollback_bake(prep: PreparedBake) -> None:
         return
     prep.rolled_back = True
     # meshes removed since stage 1 (the UI stays usable during a modal bake) have no UVs left
-    bridge.restore_lightmap_uvs([st for st in prep.snapshot if _alive(st.mesh)])
+    restore_lightmap_uvs([st for st in prep.snapshot if _alive(st.mesh)])
     if _alive(prep.depsgraph):
         prep.depsgraph.update()
     paths.remove_empty_dirs(prep.created)
@@ -207,8 +215,8 @@ def finish_bake(prep: PreparedBake, result: BakeResult) -> tuple[BakeResult, dic
         if gone:
             raise InputError("objects of the bake were removed while it ran (undo, delete or "
                              "file load): nothing was written, bake again")
-        images = bridge.write_images(result, prep.info, prep.out_dir,
-                                     **bridge.output_options(prep.context_scene.radiosity))
+        images = write_images(result, prep.info, prep.out_dir,
+                              **output_options(prep.context_scene.radiosity))
     except BaseException:
         rollback_bake(prep)
         raise

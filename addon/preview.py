@@ -24,7 +24,8 @@ import bpy
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
 from ..core.model.types import InputError
-from .bridge import ENCODING_KEY, RGBM_RANGE_KEY, UV_LAYER
+from .blender.images import ENCODING_KEY, decoded_image
+from .blender.uvs import UV_LAYER
 
 GROUP_NAME = "Radiosity Lightmap Preview"
 KEY = "radiosity_preview"
@@ -210,27 +211,10 @@ def _shown_image(image):
     encoding = image.get(ENCODING_KEY)
     if encoding not in ("RGBM", "LOGLUV"):
         return image
-    import numpy as np
-
-    from ..core.output import encode
-
     for other in bpy.data.images:
         if other.get(OURS) and other.get("radiosity_decoded_from") == image.name:
             return other
-    w, h = image.size
-    px = np.empty(w * h * 4, dtype=np.float32)
-    image.pixels.foreach_get(px)
-    # Blender gives the stored bytes / 255 for a Non-Color, channel-packed 8-bit image
-    rgba8 = np.rint(px.reshape(-1, 4) * 255.0).astype(np.uint8)
-    if encoding == "RGBM":
-        rgb = encode.rgbm_decode(rgba8, float(image.get(RGBM_RANGE_KEY, encode.RGBM_RANGE)))
-    else:
-        rgb = encode.logluv_decode(rgba8)
-    out = np.ones((w * h, 4), dtype=np.float32)
-    out[:, :3] = rgb.reshape(-1, 3)
-    decoded = bpy.data.images.new(f"{image.name} (preview)", w, h, alpha=True, float_buffer=True)
-    decoded.colorspace_settings.name = "Linear Rec.709"
-    decoded.pixels.foreach_set(out.ravel())
+    decoded = decoded_image(image, f"{image.name} (preview)")
     decoded[OURS] = 1
     decoded["radiosity_decoded_from"] = image.name
     return decoded

@@ -54,7 +54,7 @@ them black, see ``core/texels/coincident.py``). The CLI does not write those mas
 recomputed exactly as the baker computes them (``BakeResult.emitting`` / ``.hidden`` /
 ``.coincident``, the masks
 ``compare_cycles.py`` uses): this process opens an output copy and runs the core once more on
-it, ``bridge.read_scene`` (the copy's Lightmap UVs as they are, no re-unwrap) and
+it, ``addon.blender.scene.read_scene`` (the copy's Lightmap UVs as they are, no re-unwrap) and
 ``core.pipeline.bake.bake`` with the draft preset (untimed). The masks depend only on the geometry,
 the
 materials and the UVs, not on the preset: the emitting mask is the rasterised triangle's
@@ -396,7 +396,7 @@ def load_output(run: dict) -> tuple[str, dict]:
 
 def baker_masks(names: list[str], res_of: dict | None = None) -> tuple[dict, dict, dict]:
     """Our baker's emitting, hidden and coincident texel masks of the open output copy (see the
-    module docstring): ``bridge.read_scene`` on the copy's UVs, then one draft
+    module docstring): ``addon.blender.scene.read_scene`` on the copy's UVs, then one draft
     ``core.pipeline.bake.bake``.
     ``res_of`` (name -> (w, h)): the resolutions of the bake being scored; without it the
     copy's settings decide (a scene sized by the texel budget would be read at the fixed
@@ -407,7 +407,8 @@ def baker_masks(names: list[str], res_of: dict | None = None) -> tuple[dict, dic
     emitting, hidden, coincident : dict str -> (h, w) bool
     """
     import radiosity_baker
-    from radiosity_baker.addon import bridge, is_registered
+    from radiosity_baker.addon import is_registered
+    from radiosity_baker.addon.blender.scene import read_scene
     from radiosity_baker.core.model.types import preset
     from radiosity_baker.core.pipeline.bake import bake
 
@@ -415,7 +416,7 @@ def baker_masks(names: list[str], res_of: dict | None = None) -> tuple[dict, dic
         radiosity_baker.register()
     objects = [bpy.data.objects[n] for n in names]
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    scene, _ = bridge.read_scene(depsgraph, objects, bpy.context.scene.radiosity)
+    scene, _ = read_scene(depsgraph, objects, bpy.context.scene.radiosity)
     if res_of:
         for o in scene.objects:
             if o.bake and o.name in res_of:

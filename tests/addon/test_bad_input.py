@@ -10,7 +10,8 @@ import stat
 import bpy
 import numpy as np
 import pytest
-from radiosity_baker.addon import bridge, cli, operators, pipeline
+from radiosity_baker.addon import cli, operators, pipeline
+from radiosity_baker.addon.blender import images
 from radiosity_baker.core.pipeline import bake as core_bake
 
 from .conftest import files_under, snapshot_file
@@ -501,7 +502,7 @@ def test_ctrl_c_in_the_cli_writes_nothing(addon, build, monkeypatch, tmp_path, c
 def test_ctrl_c_while_writing_the_images_leaves_no_file(addon, build, monkeypatch, tmp_path,
                                                         capsys):
     blend, digest = _saved_room(build, tmp_path)
-    real, calls = bridge.save_exr, []
+    real, calls = images.save_exr, []
 
     def save_exr(image, path, *args, **kwargs):
         calls.append(path)
@@ -509,7 +510,7 @@ def test_ctrl_c_while_writing_the_images_leaves_no_file(addon, build, monkeypatc
             raise KeyboardInterrupt
         real(image, path, *args, **kwargs)
 
-    monkeypatch.setattr(bridge, "save_exr", save_exr)
+    monkeypatch.setattr(images, "save_exr", save_exr)
     code = cli.main(["bake", str(blend), "--out", str(tmp_path / "out"), "--resolution", "16",
                      "--preset", "draft"])
     assert code == 130 and len(calls) == 2

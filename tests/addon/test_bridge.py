@@ -1,4 +1,4 @@
-"""addon/bridge.py: Lightmap UVs, reading the evaluated depsgraph, writing images."""
+"""addon/blender/: Lightmap UVs, reading the evaluated depsgraph, writing images."""
 
 import math
 import os
@@ -7,7 +7,11 @@ import bpy
 import numpy as np
 import pytest
 from mathutils import Matrix, Vector
-from radiosity_baker.addon import bridge
+from radiosity_baker.addon.blender.images import write_images
+from radiosity_baker.addon.blender.mesh import to_world
+from radiosity_baker.addon.blender.scene import READ_OBJECTS_SHARE, default_bake_objects, read_scene
+from radiosity_baker.addon.blender.uvs import ensure_lightmap_uvs
+from radiosity_baker.addon.blender.world import world_color
 from radiosity_baker.core import BakeReport, BakeResult, InputError
 from radiosity_baker.core.materials.principled import diffuse_weight
 from radiosity_baker.core.model.types import AREA, DISK, POINT, RECTANGLE, SPOT, SUN
@@ -63,10 +67,10 @@ def _read(objects=None):
     """ensure_lightmap_uvs + read_scene as the pipeline does it."""
     scene = bpy.context.scene
     dg = bpy.context.evaluated_depsgraph_get()
-    bake = objects if objects is not None else bridge.default_bake_objects(dg.view_layer)
-    warnings = bridge.ensure_lightmap_uvs(bake, scene.radiosity, dg)
+    bake = objects if objects is not None else default_bake_objects(dg.view_layer)
+    warnings = ensure_lightmap_uvs(bake, scene.radiosity, dg)
     dg.update()
-    s, info = bridge.read_scene(dg, bake)
+    s, info = read_scene(dg, bake)
     return s, info, warnings
 
 
@@ -111,9 +115,9 @@ def test_unwrap_reports_its_progress_mesh_by_mesh(world):
     # (the command line's "prepare" stage moves while the meshes are unwrapped, and inside
     # a mesh after every xatlas call)
     dg = bpy.context.evaluated_depsgraph_get()
-    bake = bridge.default_bake_objects(dg.view_layer)
+    bake = default_bake_objects(dg.view_layer)
     seen = []
-    bridge.ensure_lightmap_uvs(bake, bpy.context.scene.radiosity, dg, check=seen.append)
+    ensure_lightmap_uvs(bake, bpy.context.scene.radiosity, dg, check=seen.append)
     n = len({o.data.as_pointer() for o in bake})
     assert seen[0] == 0.0 and seen[-1] == 1.0 and np.all(np.diff(seen) > 0)
     starts = [f for f in seen if np.isclose(f * n, round(f * n))]
@@ -123,14 +127,14 @@ def test_unwrap_reports_its_progress_mesh_by_mesh(world):
 
 def test_scene_read_reports_its_progress_instance_by_instance(world):
     dg = bpy.context.evaluated_depsgraph_get()
-    bake = bridge.default_bake_objects(dg.view_layer)
-    bridge.ensure_lightmap_uvs(bake, bpy.context.scene.radiosity, dg)
+    bake = default_bake_objects(dg.view_layer)
+    ensure_lightmap_uvs(bake, bpy.context.scene.radiosity, dg)
     dg.update()
     seen = []
-    bridge.read_scene(dg, bake, check=seen.append)
+    read_scene(dg, bake, check=seen.append)
     n = sum(1 for _ in dg.object_instances)
     assert seen[0] == 0.0 and np.all(np.diff(seen) > 0) and len(seen) == n + 1
-    assert seen[-1] == bridge.READ_OBJECTS_SHARE  # no image textures: nothing after
+    assert seen[-1] == READ_OBJECTS_SHARE  # no image textures: nothing after
 
 
 def test_world_positions(world):
@@ -271,7 +275,7 @@ def test_lightmap_layer_keeps_topology_user_uvs_and_active_layers(addon, build):
     obj = build.link("Obj", mesh)
     before = _mesh_snapshot(mesh)
     for _ in range(2):  # a second bake re-uses our layer, it does not add another
-        bridge.ensure_lightmap_uvs([obj], bpy.context.scene.radiosity,
+        ensure_lightmap_uvs([obj], bpy.context.scene.radiosity,
                                    bpy.context.evaluated_depsgraph_get())
         assert [u.name for u in mesh.uv_layers] == ["UVMap", "Second", "Lightmap"]
         assert mesh.uv_layers.active.name == "Second"
@@ -287,7 +291,7 @@ def test_mesh_without_uvs_gets_lightmap(addon, build):
     mesh = build.make_mesh("Bare", [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)], [(0, 1, 2, 3)],
                            uv_name=None)
     obj = build.link("Bare", mesh)
-    bridge.ensure_lightmap_uvs([obj], bpy.context.scene.radiosity,
+    ensure_lightmap_uvs([obj], bpy.context.scene.radiosity,
                                bpy.context.evaluated_depsgraph_get())
     assert [u.name for u in mesh.uv_layers] == ["Lightmap"]
 
@@ -301,9 +305,9 @@ def test_foreign_lightmap_layer_is_refused_unless_reused(addon, build):
     props = bpy.context.scene.radiosity
     dg = bpy.context.evaluated_depsgraph_get()
     with pytest.raises(InputError, match="Lightmap"):
-        bridge.ensure_lightmap_uvs([obj], props, dg)
+        ensure_lightmap_uvs([obj], props, dg)
     props.reuse_uv = True
-    bridge.ensure_lightmap_uvs([obj], props, dg)
+    ensure_lightmap_uvs([obj], props, dg)
     after = np.empty_like(data)
     mesh.uv_layers["Lightmap"].uv.foreach_get("vector", after)
     assert after.tobytes() == data.tobytes()
@@ -330,14 +334,14 @@ def test_errors_nothing_to_bake_and_no_emitters(addon, build):
     floor = build.link("Floor", build.plane_mesh("F", 1.0))
     dg = bpy.context.evaluated_depsgraph_get()
     with pytest.raises(InputError, match="nothing to bake"):
-        bridge.read_scene(dg, [])
+        read_scene(dg, [])
     floor.radiosity.include = False
-    assert bridge.default_bake_objects(dg.view_layer) == []
+    assert default_bake_objects(dg.view_layer) == []
     floor.radiosity.include = True
-    bridge.ensure_lightmap_uvs([floor], bpy.context.scene.radiosity, dg)
+    ensure_lightmap_uvs([floor], bpy.context.scene.radiosity, dg)
     dg.update()
     with pytest.raises(InputError, match="no emitters"):
-        bridge.read_scene(dg, [floor])
+        read_scene(dg, [floor])
 
 
 def test_write_images(addon, build, tmp_path):
@@ -352,7 +356,7 @@ def test_write_images(addon, build, tmp_path):
             a[..., 3] = rng.random((h, w)) > 0.5
             arrays[i] = a
     result = BakeResult(images=arrays, report=BakeReport())
-    images = bridge.write_images(result, info, None)
+    images = write_images(result, info, None)
     assert set(images) == {"Floor", "Box"}
     for i, a in arrays.items():
         obj = info.objects[i].object
@@ -367,7 +371,7 @@ def test_write_images(addon, build, tmp_path):
     # second write: replaced in place (same image, new size), saved as EXR, exact round trip
     arrays = {i: np.ascontiguousarray(a[:-2]) for i, a in arrays.items()}
     first = {n: img.name for n, img in images.items()}
-    images = bridge.write_images(BakeResult(arrays, BakeReport()), info, str(tmp_path))
+    images = write_images(BakeResult(arrays, BakeReport()), info, str(tmp_path))
     assert {n: img.name for n, img in images.items()} == first
     assert len([im for im in bpy.data.images if im.name.startswith("Lightmap_")]) == 2
     assert sorted(os.listdir(tmp_path)) == ["Box.exr", "Floor.exr"]
@@ -388,7 +392,7 @@ def test_matrix_helper_matches_mathutils():
         (2, -1, 0.5, 1))
     co = np.array([[0.1, 0.2, 0.3], [1, -2, 4]])
     expected = np.array([tuple(m @ Vector(c)) for c in co])
-    assert np.allclose(bridge._to_world(co, m), expected)
+    assert np.allclose(to_world(co, m), expected)
 
 
 def test_write_images_replaces_saved_file_images(addon, build, tmp_path):
@@ -398,7 +402,7 @@ def test_write_images_replaces_saved_file_images(addon, build, tmp_path):
     for k, size in enumerate([(8, 12), (8, 12), (10, 6)]):
         a = np.full((*size, 4), float(k + 1), np.float32)
         a[0, 0] = (7.0, 8.0, 9.0, 0.0)  # colour under alpha 0 must survive (dilated texels)
-        images = bridge.write_images(BakeResult({oi: a}, BakeReport()), info, str(tmp_path))
+        images = write_images(BakeResult({oi: a}, BakeReport()), info, str(tmp_path))
         img = images["Floor"]
         assert img.source == "FILE" and tuple(img.size) == (size[1], size[0])
         px = np.empty(a.size, np.float32)
@@ -428,22 +432,22 @@ def test_world_color_from_background_node(addon):
     bg = world.node_tree.nodes["Background"]
     bg.inputs["Color"].default_value = (0.1, 0.2, 0.3, 1.0)
     bg.inputs["Strength"].default_value = 2.0
-    color, warning = bridge.world_color(bpy.context.scene)
+    color, warning = world_color(bpy.context.scene)
     assert np.allclose(color, [0.2, 0.4, 0.6]) and warning is None
     # a texture on the colour: black, with a warning naming the world
     tex = world.node_tree.nodes.new("ShaderNodeTexSky")
     world.node_tree.links.new(tex.outputs["Color"], bg.inputs["Color"])
-    color, warning = bridge.world_color(bpy.context.scene)
+    color, warning = world_color(bpy.context.scene)
     assert np.all(color == 0) and "'Sky'" in warning and "black" in warning
     # another shader on the output: black, with a warning
     world.node_tree.nodes.remove(tex)
     emit = world.node_tree.nodes.new("ShaderNodeEmission")
     out = world.node_tree.nodes["World Output"]
     world.node_tree.links.new(emit.outputs[0], out.inputs["Surface"])
-    color, warning = bridge.world_color(bpy.context.scene)
+    color, warning = world_color(bpy.context.scene)
     assert np.all(color == 0) and "Background" in warning
     bpy.context.scene.world = None
-    color, warning = bridge.world_color(bpy.context.scene)
+    color, warning = world_color(bpy.context.scene)
     assert np.all(color == 0) and warning is None
 
 
@@ -703,7 +707,7 @@ def test_exr_file_is_linear_float_rgba_bottom_row_first(addon, build, tmp_path):
     oi = next(i for i, o in enumerate(s.objects) if o.bake)
     a = np.random.default_rng(3).random((5, 7, 4)).astype(np.float32) * 4
     a[..., 3] = np.arange(7)[None] % 2  # colour under alpha 0 too
-    bridge.write_images(BakeResult({oi: a}, BakeReport()), info, str(tmp_path))
+    write_images(BakeResult({oi: a}, BakeReport()), info, str(tmp_path))
     chans, header = _read_exr(tmp_path / "Floor.exr")
     assert sorted(chans) == ["A", "B", "G", "R"]
     rgba = np.stack([chans[c] for c in "RGBA"], axis=-1)[::-1]  # EXR row 0 is the top
@@ -714,7 +718,7 @@ def test_exr_file_is_linear_float_rgba_bottom_row_first(addon, build, tmp_path):
     g[..., 0] = np.arange(12)[None] / 4.0
     g[..., 1] = np.arange(20)[:, None] / 8.0
     g[..., 3] = 1.0
-    bridge.write_images(BakeResult({oi: g}, BakeReport()), info, str(tmp_path))
+    write_images(BakeResult({oi: g}, BakeReport()), info, str(tmp_path))
     size = os.path.getsize(tmp_path / "Floor.exr")
     assert size < 20 * 12 * 16  # really compressed
     chans, _ = _read_exr(tmp_path / "Floor.exr")

@@ -1,10 +1,13 @@
-"""Materials in the bridge: image textures on the diffuse colour, Add / Mix Shaders, and
-linked duplicates that each get their own lightmap."""
+"""Materials as addon/blender/ reads them: image textures on the diffuse colour, Add / Mix
+Shaders, and linked duplicates that each get their own lightmap."""
 
 import bpy
 import numpy as np
 import pytest
-from radiosity_baker.addon import bridge, pipeline
+from radiosity_baker.addon import pipeline
+from radiosity_baker.addon.blender.materials import image_pixels, material_info, material_values
+from radiosity_baker.addon.blender.scene import default_bake_objects, read_scene
+from radiosity_baker.addon.blender.uvs import ensure_lightmap_uvs
 from radiosity_baker.core.materials.principled import diffuse_weight
 from radiosity_baker.core.materials.textures import CLIP, CLOSEST, LINEAR, REPEAT
 
@@ -14,10 +17,10 @@ SQUARE_UV = [(0, 0), (1, 0), (1, 1), (0, 1)]
 def _read(objects=None):
     scene = bpy.context.scene
     dg = bpy.context.evaluated_depsgraph_get()
-    bake = objects if objects is not None else bridge.default_bake_objects(dg.view_layer)
-    bridge.ensure_lightmap_uvs(bake, scene.radiosity, dg)
+    bake = objects if objects is not None else default_bake_objects(dg.view_layer)
+    ensure_lightmap_uvs(bake, scene.radiosity, dg)
     dg.update()
-    return bridge.read_scene(dg, bake)
+    return read_scene(dg, bake)
 
 
 def _rows(s, name):
@@ -189,7 +192,7 @@ def test_srgb_byte_images_are_linearised_float_images_are_not(lit_plane):
 
 def test_image_colour_matches_cycles(lit_plane, tmp_path):
     """Independent check of the colour handling: Cycles renders an Emission shader fed by the
-    same images; the emitted radiance equals the linear value the bridge reads."""
+    same images; the emitted radiance equals the linear value addon/blender/ reads."""
     scene = bpy.context.scene
     scene.render.engine = "CYCLES"
     scene.cycles.samples = 1
@@ -219,7 +222,7 @@ def test_image_colour_matches_cycles(lit_plane, tmp_path):
                                            (True, "sRGB")]):
         img = _image(f"Img{i}", rgb, float_buffer=is_float, colorspace=space)
         tex.image = img
-        ours = bridge._image_pixels(img)[0, 0]
+        ours = image_pixels(img)[0, 0]
         scene.render.filepath = str(tmp_path / f"r{i}.exr")
         bpy.ops.render.render(write_still=True)
         r = bpy.data.images.load(scene.render.filepath)
@@ -273,11 +276,11 @@ EMISSION = ("ShaderNodeEmission", {"Color": (1.0, 0.5, 0.0, 1.0), "Strength": 3.
 )
 def test_add_and_mix_shaders(addon, kind, first, second, factor, albedo, emission):
     mat = _mix_material("MixMat", kind, first, second, factor)
-    info = bridge.material_info(mat)
+    info = material_info(mat)
     assert info.warning is None
     np.testing.assert_allclose(info.offset, albedo, atol=1e-6)
     np.testing.assert_allclose(info.emission, emission, atol=1e-6)
-    a, e, w = bridge.material_values(mat)
+    a, e, w = material_values(mat)
     np.testing.assert_allclose(a, albedo, atol=1e-6)
     assert w is None
 
@@ -305,7 +308,7 @@ def test_unsupported_set_ups_fall_back_with_a_warning(addon, build):
     mat.diffuse_color = (0.1, 0.2, 0.3, 1.0)
     nt = mat.node_tree
     nt.links.new(nt.nodes.new("ShaderNodeValue").outputs[0], nt.nodes["Mix Shader"].inputs[0])
-    info = bridge.material_info(mat)
+    info = material_info(mat)
     assert "Factor" in info.warning and "Display Color" in info.warning
     np.testing.assert_allclose(info.offset, [0.1, 0.2, 0.3])
     # Generated texture coordinates (through a Mapping node) on the texture's Vector
@@ -316,21 +319,21 @@ def test_unsupported_set_ups_fall_back_with_a_warning(addon, build):
     nt.links.new(mapping.outputs[0], nt.nodes["Image Texture"].inputs["Vector"])
     coords = nt.nodes.new("ShaderNodeTexCoord")
     nt.links.new(coords.outputs["Generated"], mapping.inputs["Vector"])
-    info = bridge.material_info(mat)
+    info = material_info(mat)
     assert info.texture is None and "Vector" in info.warning
     # a Normal-type Mapping node
     nt.links.new(coords.outputs["UV"], mapping.inputs["Vector"])
     mapping.vector_type = "NORMAL"
-    info = bridge.material_info(mat)
+    info = material_info(mat)
     assert info.texture is None and "Normal-type Mapping" in info.warning
     # a Glossy shader inside an Add
     mat = _mix_material("Gloss", "ShaderNodeAddShader", DIFFUSE, ("ShaderNodeBsdfGlossy", {}))
-    assert "Glossy" in bridge.material_info(mat).warning
+    assert "Glossy" in material_info(mat).warning
     # an image without pixels (missing file)
     missing = bpy.data.images.new("Missing", 4, 4)
     missing.source = "FILE"
     missing.filepath = "//does/not/exist.png"
-    info = bridge.material_info(_textured("Missing", missing))
+    info = material_info(_textured("Missing", missing))
     assert info.texture is None and "without pixels" in info.warning
 
 

@@ -17,7 +17,9 @@ from pathlib import Path
 import bpy
 import numpy as np
 import pytest
-from radiosity_baker.addon import bridge
+from radiosity_baker.addon.blender.images import write_images
+from radiosity_baker.addon.blender.scene import read_scene
+from radiosity_baker.addon.blender.uvs import ensure_lightmap_uvs
 from radiosity_baker.core import BakeReport, BakeResult, InputError
 from radiosity_baker.core.output import encode as E
 
@@ -273,13 +275,13 @@ def test_atlas_refuses_shared_meshes_and_leaves_the_file(addon, build, tmp_path,
 def test_write_images_rejects_an_unknown_format(addon, build):
     floor, box, lamp = build.tiny_room()
     dg = bpy.context.evaluated_depsgraph_get()
-    bridge.ensure_lightmap_uvs([floor], bpy.context.scene.radiosity, dg)
+    ensure_lightmap_uvs([floor], bpy.context.scene.radiosity, dg)
     dg.update()
-    _, info = bridge.read_scene(dg, [floor])
+    _, info = read_scene(dg, [floor])
     oi = next(i for i, o in enumerate(info.objects) if o.name == "Floor")
     result = BakeResult({oi: np.zeros((8, 8, 4), np.float32)}, BakeReport())
     with pytest.raises(InputError, match="unknown output format 'TGA'"):
-        bridge.write_images(result, info, None, output_format="TGA")
+        write_images(result, info, None, output_format="TGA")
 
 
 # --------------------------------------------------------------------------------------------

@@ -3,7 +3,7 @@
 import bpy
 import numpy as np
 import pytest
-from radiosity_baker.addon import bridge
+from radiosity_baker.addon.blender.materials import material_info
 from radiosity_baker.core.materials.principled import (
     diffuse_weight,
     normal_reflectance,
@@ -51,7 +51,7 @@ def test_diffuse_weight_matches_cycles_and_the_bridge_reads_it(roughness, ior, l
     cyc, mat = _cycles_diffuse_color(roughness, ior, level)
     want = float(diffuse_weight(roughness, ior, level))
     np.testing.assert_allclose(cyc, want, atol=3e-4)
-    info = bridge.material_info(mat)
+    info = material_info(mat)
     np.testing.assert_allclose(info.offset, want, atol=1e-12)
 
 
@@ -99,13 +99,13 @@ def test_specular_mean_matches_cycles_and_the_bridge_passes_it_on(roughness, ior
     e_mean = 2.0 * float((w * mu * E).sum())
     assert float(specular_mean(roughness, ior, level)) == pytest.approx(e_mean, abs=1e-3)
     # a white Principled BSDF passes on all it receives: 1 - E_mean diffusely, E_mean glossily
-    info = bridge.material_info(mat)
+    info = material_info(mat)
     offset, scale = info.passed_on()
     np.testing.assert_allclose(offset, 1.0, atol=1e-9)
     # a grey one passes on grey x (1 - E_mean) + E_mean, more than its lightmap albedo
     bsdf = mat.node_tree.nodes["Principled BSDF"]
     bsdf.inputs["Base Color"].default_value = (0.5, 0.5, 0.5, 1)
-    info = bridge.material_info(mat)
+    info = material_info(mat)
     want = 0.5 * (1.0 - float(specular_mean(roughness, ior, level))) + float(
         specular_mean(roughness, ior, level))
     np.testing.assert_allclose(info.passed_on()[0], want, atol=1e-9)

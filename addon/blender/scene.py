@@ -1,0 +1,440 @@
+"""Scene assembly: the evaluated depsgraph's meshes, materials, lights and world read into a
+:class:`Scene`, and which objects are baked."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
+from ...core.materials.textures import Textures, triangle_mean
+from ...core.model.types import TERMINATOR_OFFSET, InputError, ObjectInfo, Scene
+from .lights import lights_from_rows, read_light
+from .materials import MaterialInfo, TextureRef, image_pixels, is_srgb_bytes, material_info
+from .mesh import (
+    corner_normals,
+    finite_rows,
+    loop_uvs,
+    mesh_geometry,
+    surface_area,
+    to_world,
+    uv_area,
+    world_normals,
+)
+from .uvs import UV_LAYER, grown_resolution, object_resolution
+from .world import world_color
+
+NON_MESH_SURFACES = {"CURVE", "SURFACE", "FONT", "META"}
+# read_scene's progress share for its objects; the texture means take the rest (truck_town:
+# 0.6 s of objects, 3.4 s of texture means)
+READ_OBJECTS_SHARE = 0.2
+
+
+@dataclass
+class ReadObject:
+    """One entry of :attr:`Scene.objects`, with the Blender object it came from.
+
+    Attributes
+    ----------
+    name : str
+        Same as ``ObjectInfo.name``.
+    object : bpy.types.Object
+        The original (not evaluated) object.
+    bake : bool
+    triangles : int
+        Number of triangles this entry contributed to the scene.
+    instance : bool
+        True for a depsgraph instance (collection, particle or geometry-nodes instance).
+    """
+
+    name: str
+    object: object
+    bake: bool
+    triangles: int
+    instance: bool = False
+
+
+@dataclass
+class ReadInfo:
+    """What :func:`read_scene` learnt besides the :class:`Scene` itself."""
+
+    objects: list[ReadObject] = field(default_factory=list)
+    lights: int = 0
+    """Number of Blender light instances read into :attr:`Scene.lights`."""
+    warnings: list[str] = field(default_factory=list)
+
+    def baked(self) -> dict[int, ReadObject]:
+        """Scene object index -> entry, for the objects that get a lightmap."""
+        return {i: o for i, o in enumerate(self.objects) if o.bake}
+
+
+def _object_materials(obj_eval) -> list:
+    mats = [slot.material for slot in obj_eval.material_slots]
+    if not mats:
+        mats = list(obj_eval.data.materials)
+    return mats
+
+
+def _instance_name(inst) -> str:
+    """Name of a depsgraph instance: ``<instancer>/<object>#<random id>``."""
+    parent = inst.parent.name if inst.parent is not None else "?"
+    return f"{parent}/{inst.object.original.name}#{inst.random_id & 0xFFFFFFFF:08x}"
+
+
+def default_bake_objects(view_layer) -> list:
+    """Visible local mesh objects of ``view_layer`` with ``object.radiosity.include`` set.
+
+    Objects linked from a library (see :func:`linked_mesh_objects`) are left out: they occlude
+    and reflect but cannot get a Lightmap UV layer.
+    """
+    out = []
+    for obj in view_layer.objects:
+        settings = getattr(obj, "radiosity", None)
+        include = True if settings is None else bool(settings.include)
+        if (obj.type == "MESH" and include and obj.visible_get(view_layer=view_layer)
+                and not is_linked(obj)):
+            out.append(obj)
+    return out
+
+
+def linked_mesh_objects(view_layer) -> list:
+    """Visible mesh objects of ``view_layer`` that come from a library (not baked by default)."""
+    return [o for o in view_layer.objects
+            if o.type == "MESH" and o.visible_get(view_layer=view_layer) and is_linked(o)]
+
+
+def _clamp_colors(albedo, emission, object_index, objects, warnings):
+    """Albedo into [0, 1] and emission to finite values >= 0, with one warning per object
+    that names it and counts its triangles.
+
+    Parameters
+    ----------
+    albedo : (n, 3) float
+    emission : (n, 3) float
+    object_index : (n,) int
+    objects : list of ObjectInfo
+    warnings : list of str
+        Appended to.
+
+    Returns
+    -------
+    albedo : (n, 3) float
+    emission : (n, 3) float
+    """
+    bad_albedo = ~(np.isfinite(albedo) & (albedo >= 0.0) & (albedo <= 1.0)).all(axis=1)
+    bad_emission = ~(np.isfinite(emission) & (emission >= 0.0)).all(axis=1)
+    k = len(objects)
+    for what, bad, fix in (
+        ("a diffuse colour outside [0, 1]", bad_albedo, "clamped to [0, 1]"),
+        ("a negative or non-finite emission", bad_emission, "clamped to 0"),
+    ):
+        if bad.any():
+            counts = np.bincount(object_index[bad], minlength=k)
+            for oi in np.flatnonzero(counts):
+                warnings.append(
+                    f"object '{objects[oi].name}': {int(counts[oi])} triangles have {what}: "
+                    f"{fix}"
+                )
+    albedo = np.clip(np.nan_to_num(albedo, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+    emission = np.where(np.isfinite(emission), np.maximum(emission, 0.0), 0.0)
+    return albedo, emission
+
+
+def is_linked(obj) -> bool:
+    """True if ``obj`` or its mesh comes from a library (its Lightmap UVs cannot be written)."""
+    data = getattr(obj, "data", None)
+    return obj.library is not None or (
+        data is not None
+        and (data.library is not None or getattr(data, "override_library", None) is not None)
+    )
+
+
+def read_scene(
+    depsgraph, bake_objects=None, props=None, sizing=None, threads: int = 1, check=None
+) -> tuple[Scene, ReadInfo]:
+    """Read the evaluated depsgraph into a :class:`Scene`.
+
+    Modifiers are applied, instances expanded (``depsgraph.object_instances``) and world
+    matrices applied; a negative-determinant matrix swaps two corners so front faces stay
+    front. Every visible mesh occludes and reflects; only the (original, non-instanced)
+    objects of ``bake_objects`` get ``ObjectInfo.bake = True``, with their "Lightmap" UVs.
+    Every visible light instance becomes a row of ``Scene.lights`` (:func:`read_light`) and a
+    constant Background the ``Scene.world_color`` (:func:`world_color`). Materials are read by
+    :func:`material_info`; image textures on the diffuse colour become ``Scene.textures`` (one
+    pixel array per distinct image, corner UVs from the UV layer the node names or the active
+    render layer of each evaluated mesh), and ``Scene.albedo`` then holds each triangle's mean.
+
+    Parameters
+    ----------
+    depsgraph : bpy.types.Depsgraph
+        Evaluated after :func:`ensure_lightmap_uvs` (call ``depsgraph.update()`` in between).
+    bake_objects : iterable of bpy.types.Object, optional
+        Default: :func:`default_bake_objects` of the depsgraph's view layer.
+    props : scene.radiosity, optional
+        Resolution settings; default the depsgraph scene's ``radiosity``.
+    threads : int
+        Blocks of texture lookups evaluated at once (the triangles' mean albedo).
+    sizing : LightmapSizing, optional
+        Texel density and cap of the objects sized by area (:func:`lightmap_sizing`);
+        default ``props.texels_per_meter`` and no cap.
+    check : callable, optional
+        ``check(fraction)`` as the read goes: the objects, instance by instance, up to
+        :data:`READ_OBJECTS_SHARE`, then the triangles' texture means (most of a textured
+        scene's read: 3.4 s of 4.2 s on truck_town).
+
+    Returns
+    -------
+    scene : Scene
+    info : ReadInfo
+    """
+    if props is None:
+        props = depsgraph.scene.radiosity
+    if bake_objects is None:
+        bake_objects = default_bake_objects(depsgraph.view_layer)
+    wanted = {o.original.as_pointer(): o.original for o in bake_objects}
+    if not wanted:
+        raise InputError("nothing to bake: no visible mesh object has 'Bake Lightmap' enabled")
+
+    info = ReadInfo()
+    material_cache: dict[int, MaterialInfo] = {}
+    mesh_cache: dict[int, tuple] = {}
+    uv_area_cache: dict[int, float] = {}
+    ignored = 0
+    tri_parts, alb_parts, emi_parts, idx_parts, uv_parts = [], [], [], [], []
+    pass_parts, pass_scale_parts = [], []
+    scale_parts, tex_parts, tex_uv_parts, normal_parts = [], [], [], []
+    texture_index: dict[tuple, int] = {}  # TextureRef.key() -> index into texture_refs
+    texture_refs: list[TextureRef] = []
+    tex_uv_cache: dict[tuple, np.ndarray | None] = {}
+    objects: list[ObjectInfo] = []
+    seen_bake: set[int] = set()
+    light_rows: list[dict] = []
+    light_names: list[str] = []
+
+    n_instances = sum(1 for _ in depsgraph.object_instances) if check is not None else 0
+    for count, inst in enumerate(depsgraph.object_instances):
+        if check is not None:
+            check(READ_OBJECTS_SHARE * count / max(n_instances, 1))
+        ob = inst.object
+        if ob.type == "LIGHT":
+            if inst.show_self:
+                name = _instance_name(inst) if inst.is_instance else ob.original.name
+                row, warnings = read_light(ob, inst.matrix_world.copy(), name)
+                info.warnings.extend(warnings)
+                if row is not None:
+                    light_rows.append(row)
+                    light_names.append(name)
+            continue
+        if ob.type in NON_MESH_SURFACES and inst.show_self:
+            ignored += 1
+        if ob.type != "MESH" or not inst.show_self:
+            continue
+        is_instance = bool(inst.is_instance)
+        original = ob.original
+        bake = (not is_instance) and original.as_pointer() in wanted
+        mesh = ob.data
+        key = mesh.as_pointer()
+        if key not in mesh_cache:
+            mesh_cache[key] = mesh_geometry(mesh) + (loop_uvs(mesh, UV_LAYER),
+                                                      corner_normals(mesh))
+        co, tri_v, tri_l, tri_m, loop_uv, corner_n = mesh_cache[key]
+        matrix = inst.matrix_world.copy()
+        if is_instance:
+            name = _instance_name(inst)
+        else:
+            name = original.name
+        if bake:
+            seen_bake.add(original.as_pointer())
+        n = len(tri_v)
+        if n == 0:
+            if bake:
+                info.warnings.append(f"object '{name}' has no faces after its modifiers: skipped")
+            continue
+
+        world = to_world(co, matrix)[tri_v]  # (n, 3, 3)
+        finite = finite_rows(world)
+        if not finite.all():
+            bad = int(n - finite.sum())
+            info.warnings.append(
+                f"object '{name}': {bad} of its {n} triangles have NaN or infinite coordinates"
+                + (": skipped" if bad < n else ": the object is skipped")
+            )
+            world, tri_l, tri_m = world[finite], tri_l[finite], tri_m[finite]
+            n = len(world)
+            if n == 0:
+                continue
+        if bake:
+            if loop_uv is None:
+                raise InputError(
+                    f"object '{name}' has no '{UV_LAYER}' UV layer after its modifiers "
+                    "(a modifier removed it?)"
+                )
+            uvs = loop_uv[tri_l]
+            base = original.data
+            if base.as_pointer() not in uv_area_cache:
+                _, _, base_l, _ = mesh_geometry(base)
+                base_uv = loop_uvs(base, UV_LAYER)
+                uv_area_cache[base.as_pointer()] = (
+                    uv_area(base_uv[base_l]) if base_uv is not None else 0.0
+                )
+            if uv_area(uvs) > 1.05 * uv_area_cache[base.as_pointer()] + 1e-9:
+                info.warnings.append(
+                    f"object '{name}': its modifiers repeat faces (Array, Mirror, ...) that "
+                    f"share lightmap texels; apply those modifiers for a correct lightmap"
+                )
+        else:
+            uvs = np.zeros((n, 3, 2))
+        if corner_n is not None:
+            shading = world_normals(corner_n[tri_l], matrix)
+        else:  # (flat: each corner the face's normal, filled in by the bake)
+            shading = np.zeros((n, 3, 3))
+        flipped = np.linalg.det(np.array(matrix, dtype=np.float64)[:3, :3]) < 0
+        if flipped:
+            world = world[:, (0, 2, 1)]
+            uvs = uvs[:, (0, 2, 1)]
+            shading = shading[:, (0, 2, 1)]
+
+        mats = _object_materials(ob)
+        n_slots = max(len(mats), 1)
+        albedo_table = np.empty((n_slots, 3))
+        emission_table = np.empty((n_slots, 3))
+        scale_table = np.zeros((n_slots, 3))
+        pass_table = np.empty((n_slots, 3))
+        pass_scale_table = np.zeros((n_slots, 3))
+        tex_table = np.full(n_slots, -1, dtype=np.int64)
+        for k, mat in enumerate(mats or [None]):
+            mkey = mat.original.as_pointer() if mat is not None else 0
+            if mkey not in material_cache:
+                material_cache[mkey] = material_info(mat)
+                if material_cache[mkey].warning:
+                    info.warnings.append(material_cache[mkey].warning)
+            m_info = material_cache[mkey]
+            albedo_table[k], emission_table[k] = m_info.offset, m_info.emission
+            pass_table[k], pass_scale_table[k] = m_info.passed_on()
+            if m_info.texture is not None:
+                tkey = m_info.texture.key()
+                if tkey not in texture_index:
+                    texture_index[tkey] = len(texture_refs)
+                    texture_refs.append(m_info.texture)
+                tex_table[k] = texture_index[tkey]
+                scale_table[k] = m_info.scale
+        slot = np.clip(tri_m, 0, n_slots - 1)
+        tri_tex = tex_table[slot]
+        tex_uv = np.zeros((n, 3, 2))
+        for t in np.unique(tri_tex[tri_tex >= 0]):
+            ref = texture_refs[t]
+            layer_name = ref.uv_map or next(
+                (u.name for u in mesh.uv_layers if u.active_render), "")
+            ukey = (key, layer_name)
+            if ukey not in tex_uv_cache:
+                tex_uv_cache[ukey] = loop_uvs(mesh, layer_name) if layer_name else None
+                if tex_uv_cache[ukey] is None:
+                    info.warnings.append(
+                        f"object '{name}' has no UV map '{layer_name or '(active render)'}' for "
+                        f"image '{ref.image.name}': the texture is read at UV (0, 0), as Cycles "
+                        "does"
+                    )
+            loop_tex_uv = tex_uv_cache[ukey]
+            sel = tri_tex == t
+            if loop_tex_uv is not None:
+                tex_uv[sel] = ref.apply(loop_tex_uv[tri_l[sel]])
+            else:
+                tex_uv[sel] = ref.apply(np.zeros((int(sel.sum()), 3, 2)))
+        if flipped:
+            tex_uv = tex_uv[:, (0, 2, 1)]
+
+        oi = len(objects)
+        if bake:
+            area = surface_area(world)
+            res = max(object_resolution(original, props, area, sizing),
+                      grown_resolution(getattr(original, "data", None)))
+            objects.append(ObjectInfo(
+                name=name, bake=True, resolution=(res, res),
+                terminator=float(getattr(original, "shadow_terminator_geometry_offset",
+                                         TERMINATOR_OFFSET))))
+        else:
+            objects.append(ObjectInfo(name=name, bake=False, resolution=(1, 1)))
+        info.objects.append(ReadObject(name, original, bake, n, is_instance))
+        tri_parts.append(world)
+        alb_parts.append(albedo_table[slot])
+        pass_parts.append(pass_table[slot])
+        pass_scale_parts.append(pass_scale_table[slot])
+        emi_parts.append(emission_table[slot])
+        idx_parts.append(np.full(n, oi, dtype=np.int64))
+        uv_parts.append(uvs)
+        scale_parts.append(scale_table[slot])
+        tex_parts.append(tri_tex)
+        tex_uv_parts.append(tex_uv)
+        normal_parts.append(shading)
+
+    missing = [o.name for p, o in wanted.items() if p not in seen_bake]
+    if missing:
+        raise InputError(
+            f"object '{missing[0]}' is not visible in the view layer, so it cannot be baked"
+        )
+    if not any(o.bake for o in objects):
+        raise InputError("nothing to bake: the objects to bake have no faces")
+    if ignored:
+        info.warnings.append(
+            f"{ignored} curve, surface, text or metaball objects ignored (convert them to "
+            "meshes to bake them or let them occlude)"
+        )
+    lights = lights_from_rows(light_rows, light_names)
+    info.lights = len(lights)
+    world, warning = world_color(depsgraph.scene, depsgraph.view_layer)
+    if warning:
+        info.warnings.append(warning)
+    emission = np.concatenate(emi_parts)
+    object_index = np.concatenate(idx_parts)
+    albedo = np.concatenate(alb_parts)
+    albedo, emission = _clamp_colors(albedo, emission, object_index, objects, info.warnings)
+    if not ((emission > 0).any() or len(lights) or (world > 0).any()):
+        raise InputError(
+            "the scene has no emitters: add a light, give a material an Emission Strength "
+            "above 0 or give the world a colour"
+        )
+    # the albedo light is passed on with (a Principled BSDF's specular layer adds to it)
+    passed = np.clip(np.nan_to_num(np.concatenate(pass_parts)), 0.0, 1.0)
+    if check is not None:
+        check(READ_OBJECTS_SHARE)
+    textures = None
+    if texture_refs:
+        pixels: dict[int, np.ndarray] = {}
+        for ref in texture_refs:
+            ptr = ref.image.as_pointer()
+            if ptr not in pixels:
+                pixels[ptr] = image_pixels(ref.image, decode=False)
+        textures = Textures(
+            images=[pixels[r.image.as_pointer()] for r in texture_refs],
+            tri_texture=np.concatenate(tex_parts),
+            tri_uv=np.concatenate(tex_uv_parts),
+            wrap=np.array([r.wrap for r in texture_refs], dtype=np.int64),
+            interpolation=np.array([r.interpolation for r in texture_refs], dtype=np.int64),
+            tri_scale=np.concatenate(scale_parts),
+            tri_offset=albedo,
+            srgb=np.array([is_srgb_bytes(r.image) for r in texture_refs], dtype=bool),
+        )
+        # code that ignores the textures still gets each triangle's mean colour, and the
+        # mean of what it passes on (the same lookups under its own offset and scale)
+        albedo, passed = triangle_mean(
+            textures, fallback=albedo, threads=threads,
+            check=None if check is None else (
+                lambda f: check(READ_OBJECTS_SHARE + (1.0 - READ_OBJECTS_SHARE) * f)),
+            also=[(passed, np.concatenate(pass_scale_parts), passed)])
+        passed = np.clip(passed, 0.0, 1.0)
+    scene = Scene(
+        triangles=np.concatenate(tri_parts),
+        albedo=albedo,
+        emission=emission,
+        object_index=object_index,
+        uvs=np.concatenate(uv_parts),
+        objects=objects,
+        world_color=world,
+        lights=lights,
+        warnings=list(info.warnings),
+        textures=textures,
+        shading_normals=np.concatenate(normal_parts),
+        passed_on=passed,
+    )
+    return scene, info

@@ -4,7 +4,7 @@
 images and returns them as numpy arrays, with every scene / material / selection change undone
 afterwards. In the bpy 5.0.1 Cycles, a texel of a Lambertian surface holds its outgoing radiance
 L = L_e + rho * H / pi, linear, with no view transform: an emitter of L_e = Color x Strength
-bakes to exactly L_e (see DESIGN.md, "Units").
+bakes to exactly L_e (see docs/units.md).
 
 :func:`relative_rmse` compares a lightmap against two Cycles bakes made with different seeds and
 removes the reference's own Monte Carlo noise from the error estimate.

@@ -7,7 +7,7 @@ All materials are a Principled BSDF made pure diffuse (Lambertian): Roughness 1,
 Level 0, Metallic 0, Diffuse Roughness 0, no coat / sheen / transmission / subsurface. Emitters use
 the Principled emission (Emission Color x Emission Strength = radiance L_e) on top of the diffuse
 base colour. In Cycles' Combined bake a texel of such a surface holds its outgoing radiance
-L = L_e + rho * H / pi (H = irradiance); see DESIGN.md, "Units".
+L = L_e + rho * H / pi (H = irradiance); see docs/units.md.
 
 ``cornell_box.blend``
     The original Cornell box (Cornell University Program of Computer Graphics, "Cornell Box Data",

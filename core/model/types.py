@@ -199,7 +199,7 @@ SQUARE, RECTANGLE, DISK, ELLIPSE = 0, 1, 2, 3
 
 @dataclass
 class Lights:
-    """Blender light objects as arrays, in world space, in Cycles' units (see DESIGN.md).
+    """Blender light objects as arrays, in world space, in Cycles' units (see docs/units.md).
 
     Attributes
     ----------

@@ -201,7 +201,7 @@ def light_irradiance(
 ) -> tuple[np.ndarray, dict]:
     """Irradiance from every light at surface points, with (soft) shadows.
 
-    Units as Cycles (DESIGN.md): a point or spot light of power P has intensity P / (4 pi)
+    Units as Cycles (docs/units.md): a point or spot light of power P has intensity P / (4 pi)
     W/sr (the spot cone masks it); a sun of strength S gives irradiance S on a facing surface;
     an area light of power P and area A is a one-sided Lambertian emitter of radiance
     P / (pi A). The unoccluded term is analytic (the contour integral for area lights). Lights

@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup bake preview test lint accuracy bench samples extension clean real-scenes bench-real
+.PHONY: setup bake preview test test-fast lint accuracy bench samples extension clean real-scenes bench-real
 
 setup: $(STAMP)
 
@@ -30,6 +30,11 @@ lint: setup
 
 test: setup lint
 	$(PY) -m pytest -q tests
+
+# the inner loop: every test but the slow files (Cycles bakes, the extension, the benchmarks'
+# harness; tests/conftest.py)
+test-fast: setup lint
+	$(PY) -m pytest -q -m "not slow" tests
 
 # accuracy against Cycles for every sample scene (about 10 minutes on 2 cores, Cycles cached
 # in bench/out/cycles_cache afterwards); writes bench/out/accuracy.md and accuracy.json

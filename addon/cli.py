@@ -28,6 +28,9 @@ import bpy
 from ..core.model.types import (
     DEFAULT_TEXEL_BUDGET,
     MIN_TEXEL_BUDGET,
+    MODES,
+    PRESETS,
+    SOLVERS,
     Progress,
     RadiosityError,
     eta_seconds,
@@ -113,7 +116,7 @@ def _add_bake_arguments(bake: argparse.ArgumentParser) -> None:
     bake.add_argument("--out", required=True, metavar="DIR",
                       help="output folder; each input gets DIR/<stem>/ with one EXR per object, "
                            "<stem>.blend (a copy with the Lightmap UVs) and report.json")
-    bake.add_argument("--preset", choices=("draft", "default", "high"),
+    bake.add_argument("--preset", choices=PRESETS,
                       help="quality preset (default: the file's setting)")
     size = bake.add_mutually_exclusive_group()
     size.add_argument("--resolution", type=_resolution, metavar="N",
@@ -130,7 +133,7 @@ def _add_bake_arguments(bake: argparse.ArgumentParser) -> None:
     bake.add_argument("--objects", nargs="+", metavar="NAME",
                       help="bake only these mesh objects (all others still occlude and "
                            "reflect); every input must have them")
-    bake.add_argument("--solver", choices=("auto", "dense", "hierarchical", "rays"),
+    bake.add_argument("--solver", choices=SOLVERS,
                       help="dense form factors, hierarchical links between clusters (large "
                            "scenes: memory and time about N log N), or auto: dense up to "
                            "12,000 patches within the memory budget (default: the file's "
@@ -138,7 +141,7 @@ def _add_bake_arguments(bake: argparse.ArgumentParser) -> None:
     bake.add_argument("--memory-budget", type=_density, metavar="GIB",
                       help="memory in GiB the patch interactions may use (default: the file's "
                            "setting, else half of the free memory)")
-    bake.add_argument("--mode", choices=("radiance", "irradiance"),
+    bake.add_argument("--mode", choices=MODES,
                       help="what the texels store: outgoing radiance, or irradiance / pi "
                            "without albedo and emission (default: the file's setting)")
     bake.add_argument("--format", choices=tuple(FORMAT_NAMES), metavar="FORMAT",

@@ -12,18 +12,20 @@ from bpy.props import (
     StringProperty,
 )
 
-from ..core.model.types import DEFAULT_TEXEL_BUDGET, MIN_TEXEL_BUDGET
+from ..core.model.types import DEFAULT_TEXEL_BUDGET, MIN_TEXEL_BUDGET, MODES, PRESETS, SOLVERS
 from . import preview
 
 # Blender 4.5+ warns when "//" is assigned to a path property without this flag; older
 # versions (the manifest allows 4.2) do not know the flag and would refuse to register.
 PATH_OPTIONS = {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (4, 5, 0) else set()
 
-PRESET_ITEMS = (
-    ("draft", "Draft", "Coarse patches and few rays: quick previews"),
-    ("default", "Default", "Balanced quality and time"),
-    ("high", "High", "Fine patches and many rays: final bakes"),
-)
+# (the names come from core: a preset, mode or solver added there needs its label here)
+_PRESET_LABELS = {
+    "draft": ("Draft", "Coarse patches and few rays: quick previews"),
+    "default": ("Default", "Balanced quality and time"),
+    "high": ("High", "Fine patches and many rays: final bakes"),
+}
+PRESET_ITEMS = tuple((name, *_PRESET_LABELS[name]) for name in PRESETS)
 RESOLUTION_MODE_ITEMS = (
     (
         "AUTO",
@@ -34,19 +36,24 @@ RESOLUTION_MODE_ITEMS = (
     ("FIXED", "Fixed", "Every baked object gets a Resolution x Resolution lightmap"),
     ("DENSITY", "Texel Density", "Size each lightmap from the object's world surface area"),
 )
-MODE_ITEMS = (
-    (
-        "radiance",
-        "Radiance",
-        "Store outgoing radiance L = emission + albedo x irradiance / pi (like a Cycles "
-        "Combined bake of a diffuse surface)",
-    ),
-    (
-        "irradiance",
-        "Irradiance",
-        "Store irradiance / pi only (light without albedo or emission): multiply by albedo later",
-    ),
-)
+_MODE_LABELS = {
+    "radiance": ("Radiance", "Store outgoing radiance L = emission + albedo x irradiance / pi "
+                 "(like a Cycles Combined bake of a diffuse surface)"),
+    "irradiance": ("Irradiance", "Store irradiance / pi only (light without albedo or "
+                   "emission): multiply by albedo later"),
+}
+MODE_ITEMS = tuple((name, *_MODE_LABELS[name]) for name in MODES)
+_SOLVER_LABELS = {
+    "auto": ("Automatic", "Dense form factors for small scenes, the ray transport for large "
+             "ones (over 12,000 patches or over the memory budget)"),
+    "dense": ("Dense", "A form factor for every pair of patches: memory grows with the square "
+              "of the patch count"),
+    "hierarchical": ("Hierarchical", "Links between clusters of patches, refined by their "
+                     "estimated error: memory and time grow about as N log N"),
+    "rays": ("Rays", "Stratified rays from every patch into the others: memory and time grow "
+             "about as N"),
+}
+SOLVER_ITEMS = tuple((name.upper(), *_SOLVER_LABELS[name]) for name in SOLVERS)
 
 OUTPUT_FORMAT_ITEMS = (
     ("EXR", "OpenEXR Float", "32-bit float RGBA OpenEXR: exact linear values, alpha = coverage"),
@@ -165,16 +172,7 @@ class RadiositySceneSettings(bpy.types.PropertyGroup):
     solver: EnumProperty(
         name="Solver",
         description="How patches exchange light",
-        items=(
-            ("AUTO", "Automatic", "Dense form factors for small scenes, the hierarchical "
-             "solver for large ones (over 12,000 patches or over the memory budget)"),
-            ("DENSE", "Dense", "A form factor for every pair of patches: memory grows with "
-             "the square of the patch count"),
-            ("HIERARCHICAL", "Hierarchical", "Links between clusters of patches, refined by "
-             "their estimated error: memory and time grow about as N log N"),
-            ("RAYS", "Rays", "Stratified rays from every patch into the others: memory and "
-             "time grow about as N"),
-        ),
+        items=SOLVER_ITEMS,
         default="AUTO",
     )
     memory_budget_gib: FloatProperty(

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.numeric import TINY
+
 __all__ = ["Clusters", "make_clusters", "clear_pairs", "clear_matrix", "plane_groups",
            "facing_pairs", "SHAFT_WORK", "CANDIDATE_RAYS"]
 
@@ -82,7 +84,7 @@ def plane_groups(triangles: np.ndarray, normals: np.ndarray, key: np.ndarray, to
     q = np.column_stack([
         np.asarray(key, dtype=np.float64),
         np.round(normals * 1e3),
-        np.round(d / max(float(tol), 1e-300)),
+        np.round(d / max(float(tol), TINY)),
     ])
     _, ids = np.unique(q, axis=0, return_inverse=True)
     return ids.ravel()
@@ -91,7 +93,7 @@ def plane_groups(triangles: np.ndarray, normals: np.ndarray, key: np.ndarray, to
 def _morton(x: np.ndarray) -> np.ndarray:
     """63-bit Morton codes of points (n, 3) quantised over their bounding box."""
     lo, hi = x.min(axis=0), x.max(axis=0)
-    q = ((x - lo) / np.maximum(hi - lo, 1e-300) * ((1 << 21) - 1)).astype(np.uint64)
+    q = ((x - lo) / np.maximum(hi - lo, TINY) * ((1 << 21) - 1)).astype(np.uint64)
     code = np.zeros(len(x), dtype=np.uint64)
     for bit in range(21):
         for axis in range(3):
@@ -149,7 +151,7 @@ def make_clusters(points, normals, group, leaf: int = 32, pad=0.0) -> Clusters:
     nrm = np.asarray(normals, dtype=np.float64)[order]
     nsum = np.add.reduceat(nrm, item_start[:-1], axis=0)
     nlen = np.linalg.norm(nsum, axis=1)
-    unit = nsum / np.maximum(nlen, 1e-300)[:, None]
+    unit = nsum / np.maximum(nlen, TINY)[:, None]
     normal = np.where(nlen[:, None] > 0.5 * counts[:, None], unit, 0.0)
     proj = np.einsum("ik,ik->i", pts, normal[owner])
     nlo = np.minimum.reduceat(proj, start[:-1]) - cpad
@@ -201,10 +203,10 @@ def _edge_planes_separate(tv, XA, XB, eps) -> np.ndarray:
     for e in range(3):
         v0, v1, w = tv[:, e], tv[:, (e + 1) % 3], tv[:, (e + 2) % 3]
         ed = v1 - v0
-        ed /= np.maximum(np.linalg.norm(ed, axis=1), 1e-300)[:, None]
+        ed /= np.maximum(np.linalg.norm(ed, axis=1), TINY)[:, None]
         pw = w - v0
         pw -= np.einsum("pk,pk->p", pw, ed)[:, None] * ed
-        pw /= np.maximum(np.linalg.norm(pw, axis=1), 1e-300)[:, None]
+        pw /= np.maximum(np.linalg.norm(pw, axis=1), TINY)[:, None]
         qw = np.cross(ed, pw)
         rel = X - v0[:, None, :]
         x = np.einsum("pnk,pk->pn", rel, pw)
@@ -214,7 +216,7 @@ def _edge_planes_separate(tv, XA, XB, eps) -> np.ndarray:
         ok = (r > eps).all(axis=1)
         lo, hi = ang.min(axis=1), ang.max(axis=1)
         # a wedge clear of the triangle's direction (angle 0) by more than eps at every point
-        margin = eps / np.maximum(r.min(axis=1), 1e-300)
+        margin = eps / np.maximum(r.min(axis=1), TINY)
         out |= ok & (lo > margin) & (hi < 2.0 * np.pi - margin) & (hi - lo < np.pi - margin)
     return out
 
@@ -316,7 +318,7 @@ def clear_pairs(A: Clusters, B: Clusters, pa, pb, occluders, eps: float,
     if len(p) == 0:
         return clear
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    tn = cross / np.maximum(np.linalg.norm(cross, axis=1), 1e-300)[:, None]
+    tn = cross / np.maximum(np.linalg.norm(cross, axis=1), TINY)[:, None]
     td = np.einsum("tk,tk->t", tn, tri[:, 0])
     edges = tri - np.roll(tri, 1, axis=1)  # (T, 3, 3)
     used = np.unique(t)  # triangle planes: exact cluster intervals, only where needed

@@ -6,6 +6,8 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from ..model.numeric import TINY
+
 
 def open_edges(triangles: np.ndarray, normals: np.ndarray, weld: float) -> np.ndarray:
     """Which triangle edges are borders or creases (not shared with a coplanar neighbour).
@@ -25,7 +27,7 @@ def open_edges(triangles: np.ndarray, normals: np.ndarray, weld: float) -> np.nd
     n = len(triangles)
     if n == 0:
         return np.zeros((0, 3), dtype=bool)
-    q = np.floor(triangles / max(weld, 1e-300) + 0.5).astype(np.int64)  # (n, 3, 3)
+    q = np.floor(triangles / max(weld, TINY) + 0.5).astype(np.int64)  # (n, 3, 3)
     a = q[:, [1, 2, 0]].reshape(-1, 3)
     b = q[:, [2, 0, 1]].reshape(-1, 3)
     less = _lex_less(a, b)[:, None]

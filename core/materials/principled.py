@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..model.numeric import TINY
+
 _ROUGHNESS = np.linspace(0.0, 1.0, 21)
 _F0 = np.array([0.01, 0.02, 0.04, 0.08, 0.16, 0.32, 0.64])
 # Cycles' DIFFUSE COLOR of a white Principled BSDF (Specular IOR Level 0.5, the IOR giving
@@ -146,7 +148,7 @@ def _table_value(g_table, roughness, f0) -> np.ndarray:
     r, f0 = np.broadcast_arrays(np.clip(np.asarray(roughness, np.float64), 0.0, 1.0), f0)
     shape = r.shape
     r, f0 = r.reshape(-1), f0.reshape(-1)
-    x = np.interp(np.log(np.maximum(f0, 1e-300)), np.log(_F0), np.arange(len(_F0)))
+    x = np.interp(np.log(np.maximum(f0, TINY)), np.log(_F0), np.arange(len(_F0)))
     i = np.minimum(np.floor(x).astype(np.int64), len(_F0) - 2)
     t = x - i
     g_rows = np.stack([np.interp(r, _ROUGHNESS, row) for row in g_table])  # (F0 rows, n)

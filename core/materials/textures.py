@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..model.numeric import TINY
 from ..model.parallel import ordered_map
 from .texture_box import box_mean, box_table
 
@@ -504,7 +505,7 @@ def texel_jacobian(
     Jl = np.stack([lm[:, 1] - lm[:, 0], lm[:, 2] - lm[:, 0]], axis=2)  # texels / bary
     Jt = np.stack([tx[:, 1] - tx[:, 0], tx[:, 2] - tx[:, 0]], axis=2)  # pixels / bary
     det = Jl[:, 0, 0] * Jl[:, 1, 1] - Jl[:, 0, 1] * Jl[:, 1, 0]
-    ok = np.abs(det) > 1e-300
+    ok = np.abs(det) > TINY
     inv = np.stack([np.stack([Jl[:, 1, 1], -Jl[:, 0, 1]], 1),
                     np.stack([-Jl[:, 1, 0], Jl[:, 0, 0]], 1)], 1) / np.where(ok, det, 1.0)[
         :, None, None]
@@ -608,7 +609,7 @@ def texel_mean(
     uv = lmuv[rows]
     J = np.stack([uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]], axis=2)  # d uv / d (b1, b2)
     det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
-    ok = np.abs(det) > 1e-300
+    ok = np.abs(det) > TINY
     safe = np.where(ok, det, 1.0)
     inv = np.stack(
         [np.stack([J[:, 1, 1], -J[:, 0, 1]], 1), np.stack([-J[:, 1, 0], J[:, 0, 0]], 1)], 1
@@ -628,7 +629,7 @@ def texel_mean(
     M, _ = texel_jacobian(textures, t_rows, uv, resolution)  # pixels / texel
     reach = 0.5 * (np.abs(M[:, :, 0]) + np.abs(M[:, :, 1]))  # (r, 2) bbox half-size / texel
     area = np.abs(M[:, 0, 0] * M[:, 1, 1] - M[:, 0, 1] * M[:, 1, 0])
-    reach *= np.sqrt(area / np.maximum(4.0 * reach[:, 0] * reach[:, 1], 1e-300))[:, None]
+    reach *= np.sqrt(area / np.maximum(4.0 * reach[:, 0] * reach[:, 1], TINY))[:, None]
     boxed = (np.isin(textures.wrap[tex], (REPEAT, MIRROR)) & ok & np.isfinite(reach).all(1)
              & (np.sqrt(area) * TEXEL_JITTER / steps > BOX_PIXELS))
     for img in np.unique(tex[boxed]):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .numeric import TINY
 from .types import Scene
 
 # the nominal layout of the fractions bake(), geometry() and shade() report (the input
@@ -104,7 +105,7 @@ def hier_progress(progress, m: int, scene: Scene, transport: str = "hierarchical
     if refine is not None:
         emits = bool((np.nan_to_num(scene.emission) > 0).any())
         patch = (REFINE_SECONDS + emits * REFINE_EMITTER_SECONDS) * refine
-        total = max(patch + w.sum(), 1e-300)
+        total = max(patch + w.sum(), TINY)
         if spent is not None and spent > 0:
             start = min(max(VALIDATE_SHARE, spent / (spent + total)), 0.5)
         first = start + (1.0 - start) * patch / total

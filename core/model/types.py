@@ -11,6 +11,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .numeric import TINY
+
 if TYPE_CHECKING:
     from ..materials.textures import Textures
 
@@ -81,7 +83,7 @@ def saturating_share(done: float, expected: float, knee: float = 0.5) -> float:
     estimate is passed: with the knee at 0.5, 0.75 where the estimate is met, 0.875 at twice
     it and 0.99 at 25 times. (An exponential tail reached the stages' 0.99 cap at 2.3 times the
     estimate: zdm2's links, past it, reported nothing for minutes.) The stage's end reports 1."""
-    x = max(float(done), 0.0) / max(float(expected), 1e-300)
+    x = max(float(done), 0.0) / max(float(expected), TINY)
     k = min(max(float(knee), 0.0), 0.999)
     if x <= k:
         return x
@@ -456,10 +458,10 @@ class BakeSettings:
     """
 
     patch_size: float | None = None
-    patch_size_rel: float = 0.04
+    patch_size_rel: float = 0.12
     receiver_points: int = 6
     visibility_rays: int = 16
-    direct_rays: int = 16
+    direct_rays: int = 32
     indirect_rays: int = 64
     patch_light_rays: int = 8
     refine_levels: int = 6
@@ -502,15 +504,7 @@ _PRESETS = {
         sky_rays=64,
         interpolate_tolerance=0.03,
     ),
-    "default": dict(
-        patch_size_rel=0.12,
-        receiver_points=6,
-        visibility_rays=16,
-        direct_rays=32,
-        indirect_rays=64,
-        refine_levels=6,
-        interpolate_tolerance=0.01,
-    ),
+    "default": dict(),  # the defaults of BakeSettings
     "high": dict(
         patch_size_rel=0.04,
         receiver_points=12,
@@ -522,6 +516,13 @@ _PRESETS = {
         interpolate_tolerance=0.0,
     ),
 }
+
+
+#: the preset names, the output modes and the solvers: the Blender properties and the command
+#: line list these (``addon/properties.py``, ``addon/cli.py``)
+PRESETS = tuple(_PRESETS)
+MODES = ("radiance", "irradiance")
+SOLVERS = ("auto", "dense", "hierarchical", "rays")
 
 
 def preset(name: str = "default", **overrides) -> BakeSettings:

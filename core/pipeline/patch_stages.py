@@ -11,6 +11,7 @@ import numpy as np
 
 from ..geometry.patches import THREE_POINT_RULE, make_patches, refine_patches
 from ..geometry.sequences import r_sequence
+from ..model.numeric import TINY
 from ..model.progress_model import REFINE_GROWTH, VALIDATE_SHARE, hier_progress
 from ..model.types import Remapped, Span
 from ..sources.lights import light_irradiance
@@ -357,7 +358,7 @@ def ray_transport_stage(ctx: Context, patches, ev: EvalPoints, em: Emitters,
                                  ctx.tracer, ctx.offset, settings.patch_light_rays, ctx.rng,
                                  near=DIRECT_NEAR, check=Span(progress, "links", 0.35, 0.45),
                                  parents=em.parents)
-        unit = row_sums(ev.owner, H / np.maximum(em.lum, 1e-300)[None, :] * ev.weight[:, None],
+        unit = row_sums(ev.owner, H / np.maximum(em.lum, TINY)[None, :] * ev.weight[:, None],
                         m)
         tr.emitter_light = unit @ (np.pi * ctx.emission[em.tri])
         report.rays["emitters_patches"] = int(ctx.tracer.rays_cast - rays_before)
@@ -389,7 +390,7 @@ def hierarchical_links(ctx: Context, pa: Patches, ev: EvalPoints, light_patch: n
         allowance = link_allowance(rho_p, 1.0 - tr.open_share)
         report.hierarchy["allowance"] = {
             "min": float(allowance.min(initial=1.0)), "max": float(allowance.max(initial=1.0)),
-            "area_mean": float(np.average(allowance, weights=np.maximum(patches.area, 1e-300)))}
+            "area_mean": float(np.average(allowance, weights=np.maximum(patches.area, TINY)))}
         lset = LinkSettings(eps=settings.link_eps, budget_bytes=max(budget, 0),
                             vis_refine_rays=max(settings.visibility_rays - 4, 0),
                             min_area=LINK_MIN_TEXELS * pa.finest, threads=settings.threads)

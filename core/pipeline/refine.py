@@ -13,6 +13,7 @@ from ..geometry.hidden import HIDDEN_BACK_SHARE, hemisphere_shares
 from ..geometry.patches import triangle_areas_normals
 from ..geometry.rays import make_tracer
 from ..geometry.sequences import r_sequence
+from ..model.numeric import TINY
 from ..model.parallel import block_rngs, ordered_map
 from ..model.types import Scene
 from ..sources.lights import light_irradiance
@@ -180,7 +181,7 @@ def look_probes(patches, candidates, offset, probe_area, threads=1, back=None):
     if not candidates.any():
         return empty
     m = len(patches)
-    q = np.clip(np.ceil(patches.area / np.maximum(probe_area, 1e-300)), 1, LOOK_RAYS).astype(
+    q = np.clip(np.ceil(patches.area / np.maximum(probe_area, TINY)), 1, LOOK_RAYS).astype(
         np.int64)
     src = np.repeat(np.arange(m), q)
     first = np.repeat(np.cumsum(q) - q, q)
@@ -218,7 +219,7 @@ def look_probes(patches, candidates, offset, probe_area, threads=1, back=None):
 def probe_counts(area: np.ndarray, probe_area: np.ndarray) -> np.ndarray:
     """Probe points per patch: :data:`REFINE_PROBES`, or one per ``probe_area`` on larger
     patches (a power of two, at most :data:`REFINE_PROBES_MAX`)."""
-    want = np.maximum(area / np.maximum(probe_area, 1e-300), 1.0)
+    want = np.maximum(area / np.maximum(probe_area, TINY), 1.0)
     q = 2 ** np.ceil(np.log2(np.minimum(want, REFINE_PROBES_MAX))).astype(np.int64)
     return np.maximum(q, REFINE_PROBES)
 
@@ -313,7 +314,7 @@ def varying_patches(patches, lights, world, tracer, offset, diag, settings, rng,
             np.maximum.at(hi, r, lum)
             spread = np.maximum(hi, grid_hi) - np.minimum(lo, grid_lo)
             brightest = max(brightest, float(lum.max(initial=0.0)))
-    score = spread / np.maximum(mean, 1e-300)
+    score = spread / np.maximum(mean, TINY)
     split = (score > settings.refine_spread) & (spread > 0.01 * brightest)
     budget = max(int(settings.refine_budget * m_all), REFINE_BUDGET_MIN)
     if split.sum() > budget:

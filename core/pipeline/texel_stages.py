@@ -15,6 +15,7 @@ import numpy as np
 from ..geometry.hidden import backface_fraction
 from ..geometry.shaft import SHAFT_WORK, make_clusters
 from ..geometry.topology import open_edges, uv_islands
+from ..model.numeric import TINY
 from ..model.parallel import block_rngs, ordered_map, progress_parts
 from ..model.progress_model import texel_layout
 from ..model.types import Span
@@ -174,7 +175,7 @@ class TexelStages:
                 ctx.tracer, ctx.offset, rays, block_rng, near=DIRECT_NEAR, shafts=sh,
                 check=check, parents=em.parents, **extra,
             )
-            out[sel] = H / np.maximum(em.lum, 1e-300)[None, :]
+            out[sel] = H / np.maximum(em.lum, TINY)[None, :]
             return [("rays", "direct", st["rays"]), _cleared(st, "texels_emitters_clear")]
 
         self.cast(points, normals, tris, run_start, self.direct_cap, span, call)

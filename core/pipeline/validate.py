@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.patches import triangle_areas_normals, valid_triangles
-from ..model.types import BakeReport, BakeSettings, InputError, Scene
+from ..model.types import MODES, BakeReport, BakeSettings, InputError, Scene
 from ..texels.coincident import COINCIDENT_DISTANCE, coplanar_pairs
 
 
 def check_inputs(scene: Scene, settings: BakeSettings, report: BakeReport) -> np.ndarray:
     """Validate the scene; return the mask of usable triangles and fill warnings."""
-    if settings.mode not in ("radiance", "irradiance"):
-        raise InputError(f"unknown mode {settings.mode!r}; use 'radiance' or 'irradiance'")
+    if settings.mode not in MODES:
+        raise InputError(f"unknown mode {settings.mode!r}; use {' or '.join(map(repr, MODES))}")
     if len(scene.triangles) == 0:
         raise InputError("the scene has no triangles to bake")
     if not any(o.bake for o in scene.objects):

@@ -15,6 +15,7 @@ from ..geometry.hidden import HIDDEN_REACH, hidden_samples, tangent_frame
 from ..geometry.patches import triangle_areas_normals
 from ..geometry.rays import make_tracer, surface_origins
 from ..materials.textures import Textures
+from ..model.numeric import TINY
 from ..model.parallel import ordered_map
 from ..model.types import SUN, BakeReport, BakeSettings, ObjectInfo, Scene
 
@@ -124,7 +125,7 @@ def back_sides_in_use(scene: Scene, valid: np.ndarray, tris: np.ndarray, tracer,
             else:
                 to = lights.position[i] - o
                 dist = np.linalg.norm(to, axis=1)
-                to = to / np.maximum(dist, 1e-300)[:, None]
+                to = to / np.maximum(dist, TINY)[:, None]
             facing = (to * nrm[cp]).sum(axis=1) > 0
             if facing.any():
                 free = ~tracer.occluded(o[facing], to[facing], dist[facing] - offset)

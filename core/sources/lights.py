@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.hidden import tangent_frame
+from ..model.numeric import TINY
 from ..model.types import AREA, DISK, ELLIPSE, POINT, SPOT, SUN, TERMINATOR_OFFSET, Lights
 from ..transport.gather import gather_irradiance
 
@@ -267,7 +268,7 @@ def light_irradiance(
                     np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1
                 ).sum()
             )
-            radiosity = np.full((len(tris), 1), 1.0 / max(area, 1e-300))  # pi L, unit colour
+            radiosity = np.full((len(tris), 1), 1.0 / max(area, TINY))  # pi L, unit colour
             h, st = gather_irradiance(
                 points,
                 normals,
@@ -294,13 +295,13 @@ def light_irradiance(
         else:
             d = lights.position[li] - points
             dist = np.linalg.norm(d, axis=1)
-            to_light = d / np.maximum(dist, 1e-300)[:, None]
+            to_light = d / np.maximum(dist, TINY)[:, None]
             cos_x = np.maximum(np.einsum("ij,ij->i", normals, to_light), 0.0)
             R = lights.radius[li]
             # a sphere above the horizon acts as a point; Soft Falloff's disk facing the
             # receiver subtends sin^2 = r^2 / (d^2 + r^2) instead of r^2 / d^2
             d2 = dist**2 + (R * R if lights.soft_falloff[li] else 0.0)
-            scalar = cos_x / np.maximum(d2, 1e-300) / (4.0 * np.pi)
+            scalar = cos_x / np.maximum(d2, TINY) / (4.0 * np.pi)
             if kind == SPOT and not (R > 0 and rays > 1):
                 cos_axis = -np.einsum("ij,j->i", to_light, lights.direction[li])
                 scalar = scalar * spot_mask(cos_axis, lights.spot_size[li], lights.spot_blend[li])

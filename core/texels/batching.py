@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.shaft import SHAFT_WORK, plane_groups
+from ..model.numeric import TINY
 from ..model.types import AREA
 from ..sources.lights import area_light_triangles
 
@@ -44,8 +45,8 @@ def source_clusters(corners: np.ndarray, eps: float, leaf: int = 8) -> int:
     if not len(corners):
         return 0
     cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    normals = cross / np.maximum(np.linalg.norm(cross, axis=1), 1e-300)[:, None]
-    groups = plane_groups(corners, normals, np.zeros(len(corners)), max(eps, 1e-300) * 10.0)
+    normals = cross / np.maximum(np.linalg.norm(cross, axis=1), TINY)[:, None]
+    groups = plane_groups(corners, normals, np.zeros(len(corners)), max(eps, TINY) * 10.0)
     return int((-(-np.bincount(groups) // leaf)).sum())
 
 

@@ -26,6 +26,7 @@ from scipy.spatial import cKDTree
 from ..geometry.hidden import tangent_frame
 from ..geometry.patches import triangle_areas_normals
 from ..geometry.planar import triangles_overlap
+from ..model.numeric import TINY
 
 # faces within this distance of each other's plane (relative to the scene diagonal) ...
 COINCIDENT_DISTANCE = 1e-6
@@ -84,7 +85,7 @@ def coincident_pairs(triangles: np.ndarray, distance: float,
     # 2D coordinates in each group's plane (the frame of its mean normal)
     gn = np.zeros((sizes.size, 3))
     np.add.at(gn, np.repeat(np.arange(sizes.size), sizes), n[ok][order])
-    gn /= np.maximum(np.linalg.norm(gn, axis=1, keepdims=True), 1e-300)
+    gn /= np.maximum(np.linalg.norm(gn, axis=1, keepdims=True), TINY)
     t, b = tangent_frame(gn)
     member_group = np.repeat(np.arange(sizes.size), sizes)
     pts = tri[ok][order]
@@ -216,7 +217,7 @@ def coincident_samples(points: np.ndarray, tri: np.ndarray, triangles: np.ndarra
     inside = (den > 0) & (u > 0) & (v > 0) & (u + v < 1)
     if gap is not None:
         n = np.cross(e1, e2)
-        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), TINY)
         front = np.einsum("ij,ij->i", w, n)  # the point's distance in front of the partner
         inside &= (front >= gap[0]) & (front <= gap[1])
     np.logical_or.at(out, s[inside], True)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..materials.textures import filter_points
+from ..model.numeric import TINY
 
 # the filter points of a shadow-edge texel's footprint (FOOTPRINT_OFFSETS) each cast this share
 # of ``direct_rays`` to the emitters; sharing out their strata, the texel's 8 cast twice the
@@ -115,7 +116,7 @@ def footprint_bary(xy, uvs, w, h):
     a = t[:, [1, 2, 0]]
     d = t[:, [2, 0, 1]] - a
     n = np.stack([-d[..., 1], d[..., 0]], axis=-1)
-    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), TINY)
     n *= np.where(((t - a) * n).sum(axis=-1) < 0, -1.0, 1.0)[..., None]
     c = (a * n).sum(axis=-1)  # (s, 3): inside where p . n >= c
     for _ in range(2):  # a point may cross two edges near a corner
@@ -126,12 +127,12 @@ def footprint_bary(xy, uvs, w, h):
     e1 = t[:, 1] - t[:, 0]
     e2 = t[:, 2] - t[:, 0]
     det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    det = np.where(np.abs(det) > 1e-300, det, 1e-300)[:, None]
+    det = np.where(np.abs(det) > TINY, det, TINY)[:, None]
     q = p - t[:, None, 0]
     b1 = (q[..., 0] * e2[:, None, 1] - q[..., 1] * e2[:, None, 0]) / det
     b2 = (e1[:, None, 0] * q[..., 1] - e1[:, None, 1] * q[..., 0]) / det
     b = np.maximum(np.stack([1.0 - b1 - b2, b1, b2], axis=-1), 0.0).reshape(-1, 3)
-    return b / np.maximum(b.sum(axis=1, keepdims=True), 1e-300)
+    return b / np.maximum(b.sum(axis=1, keepdims=True), TINY)
 
 
 def indirect_footprint(objects, start, idx, owner, xy, label, field, values, sky, se,

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.planar import bbox_cells, pair_chunks
+from ..model.numeric import TINY
 from ..model.types import InputError
 
 #: Candidate (triangle, texel) pairs handled per chunk; bounds the temporaries to ~250 MB.
@@ -207,7 +208,7 @@ def rasterize(uvs, width: int, height: int, chunk: int = CHUNK_PAIRS) -> TexelSa
     # (an inside texel samples its true centre, on its triangle's edge at worst: the test
     # point only decides which triangle holds a centre on an edge)
     np.clip(bary, 0.0, 1.0, out=bary)
-    bary /= np.maximum(bary.sum(axis=1, keepdims=True), 1e-300)
+    bary /= np.maximum(bary.sum(axis=1, keepdims=True), TINY)
     coverage = np.zeros(width * height, dtype=bool)
     coverage[pixel] = True
     return TexelSamples(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..model.numeric import TINY
 from ..model.types import Scene
 from ..sources.lights import terminator_lift
 from .footprint import FOOTPRINT_OFFSETS, footprint_bary
@@ -24,7 +25,7 @@ def _heights(t: np.ndarray) -> np.ndarray:
     e2 = t[:, 2] - t[:, 0]
     twice_area = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
     opposite = np.linalg.norm(t[:, [2, 0, 1]] - t[:, [1, 2, 0]], axis=2)  # edge facing corner k
-    return twice_area[:, None] / np.maximum(opposite, 1e-300)
+    return twice_area[:, None] / np.maximum(opposite, TINY)
 
 
 def fold_centres(samples, uvs: np.ndarray, w: int, h: int) -> np.ndarray:
@@ -72,7 +73,7 @@ def shading_normals(scene: Scene, tri: np.ndarray, bary: np.ndarray,
         return geometric
     n = np.einsum("sb,sbx->sx", bary, scene.shading_normals[tri])
     length = np.linalg.norm(n, axis=1)
-    n = n / np.maximum(length, 1e-300)[:, None]
+    n = n / np.maximum(length, TINY)[:, None]
     return np.where((length > 1e-12)[:, None], n, geometric)
 
 
@@ -115,10 +116,10 @@ def pull_inside(
     """
     b = samples.bary.copy()
     height = _heights(uvs * np.array([w, h], dtype=np.float64))  # texel units
-    need = np.minimum(depth / np.maximum(height, 1e-300), 1.0 / 3.0)  # smallest allowed b_k
+    need = np.minimum(depth / np.maximum(height, TINY), 1.0 / 3.0)  # smallest allowed b_k
     need = np.where(open_edge, need, 0.0)
     # move along b -> centroid by the least lambda that lifts every b_k to its bound
     gap = np.maximum(need - b, 0.0)
-    room = np.maximum(1.0 / 3.0 - b, 1e-300)
+    room = np.maximum(1.0 / 3.0 - b, TINY)
     lam = np.clip(np.where(gap > 0, gap / room, 0.0).max(axis=1), 0.0, 1.0)[:, None]
     return (1.0 - lam) * b + lam / 3.0

@@ -6,6 +6,8 @@ import numpy as np
 from scipy.sparse import coo_matrix, diags
 from scipy.sparse.linalg import cg
 
+from ..model.numeric import TINY
+
 SEAM_JUMP = 0.2
 """A seam point whose two sides' lookups differ by more than this share of the brighter one
 is left unstitched: the light itself changes there within a texel (a shadow finer than the
@@ -56,7 +58,7 @@ def seam_edges(
     t = len(triangles)
     if t == 0:
         return np.zeros((0, 2, 2)), np.zeros((0, 2, 2))
-    q = np.floor(triangles / max(weld, 1e-300) + 0.5).astype(np.int64)
+    q = np.floor(triangles / max(weld, TINY) + 0.5).astype(np.int64)
     i0 = np.array([0, 1, 2])
     i1 = np.array([1, 2, 0])
     a = q[:, i0].reshape(-1, 3)
@@ -164,7 +166,7 @@ def stitch(
     look_b = (lum[ib] * wb).sum(axis=1)
     covered = coverage.ravel()
     level = SEAM_FLOOR * (float(np.abs(lum[covered]).mean()) if covered.any() else 0.0)
-    scale = np.maximum(np.maximum(np.abs(look_a), np.abs(look_b)), max(level, 1e-300))
+    scale = np.maximum(np.maximum(np.abs(look_a), np.abs(look_b)), max(level, TINY))
     keep = np.abs(look_a - look_b) <= jump * scale
     stats["jumps"] = int((~keep).sum())
     ia, wa, ib, wb, pa = ia[keep], wa[keep], ib[keep], wb[keep], pa[keep]

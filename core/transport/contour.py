@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..model.numeric import TINY
+
 __all__ = ["clipped_kernel", "contour_sum", "front_tolerance", "normal_frames",
            "point_triangle_factor"]
 
@@ -42,10 +44,10 @@ def contour_sum(R, normal=None) -> np.ndarray:
             den = lengths[e] * lengths[f]
             den += ax * bx + ay * by + az * bz
             np.abs(den, out=den)
-            den += _TINY
+            den += TINY
             theta = np.arctan(s / den)
             # |cz| <= s, so the quotient is bounded; s == 0 implies cz == 0 and gives 0.
-            s += _TINY
+            s += TINY
             cz /= s
             theta *= cz
             total -= theta
@@ -53,7 +55,6 @@ def contour_sum(R, normal=None) -> np.ndarray:
     return total
 
 
-_TINY = 1e-300
 _SLOT_BITS = 1 << np.arange(6)
 # per pattern of the 6 clip slots' validity (bit s: slot s), the first 4 valid slots in order
 # (padded with 0) and how many there are

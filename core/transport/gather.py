@@ -9,6 +9,7 @@ from scipy.spatial import cKDTree
 
 from ..geometry.patches import THREE_POINT_RULE
 from ..geometry.sequences import r_sequence
+from ..model.numeric import TINY
 from ..model.parallel import single_blas
 from .contour import point_triangle_factor
 from .source_cut import WHOLE_MIN_SOURCES, whole_triangles
@@ -128,7 +129,7 @@ def _unoccluded_factors(x, n, src, near, origin, mid=MID_ZONE):
         F[ni, nj] = point_triangle_factor(x[ni], n[ni], corners[nj])
         mi, mj = ii[~is_near], jj[~is_near]
         d = rule_points[mj] - x[mi][:, None, :]  # (p, 3 rule points, 3)
-        r2m = np.maximum(np.einsum("pqk,pqk->pq", d, d), 1e-300)
+        r2m = np.maximum(np.einsum("pqk,pqk->pq", d, d), TINY)
         cx = np.maximum(np.einsum("pk,pqk->pq", n[mi], d), 0.0)
         cy = np.maximum(-np.einsum("pk,pqk->pq", normal[mj], d), 0.0)
         F[mi, mj] = (cx * cy / (r2m * r2m)).sum(axis=1) * (area[mj] / (3.0 * np.pi))
@@ -309,7 +310,7 @@ def gather_irradiance(
     src = (
         corners,
         corners.mean(axis=1),
-        cross / np.maximum(norm, 1e-300)[:, None],
+        cross / np.maximum(norm, TINY)[:, None],
         0.5 * norm,
         np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1),
         np.einsum("qb,ebx->eqx", THREE_POINT_RULE, corners),
@@ -319,7 +320,7 @@ def gather_irradiance(
     weight_e = W_src.sum(axis=1)  # importance weight per unit factor
     if record is not None:
         # defensive: every source keeps a share, so other radiosities stay estimable
-        weight_e = weight_e + 1e-3 * max(float(weight_e.mean()), 1e-300)
+        weight_e = weight_e + 1e-3 * max(float(weight_e.mean()), TINY)
         record["weight"] = weight_e
     per_chunk = max(1, chunk_pairs // e)
     starts = list(range(0, s, per_chunk))
@@ -424,7 +425,7 @@ def far_from_sources(points: np.ndarray, reach: np.ndarray, corners: np.ndarray,
     lo = 0
     while lo < len(order) and out.any():
         hi = max(lo + 1, int(np.searchsorted(
-            r_sorted, FAR_RADIUS_CLASS * max(r_sorted[lo], 1e-300), side="right")))
+            r_sorted, FAR_RADIUS_CLASS * max(r_sorted[lo], TINY), side="right")))
         members, r_min, r_max = order[lo:hi], r_sorted[lo], r_sorted[hi - 1]
         lo = hi
         live = np.flatnonzero(out)
@@ -458,7 +459,7 @@ def source_shafts(shafts, corners, normals, offset, rays: int, leaf: int = 8):
     )
 
     A, occluders, eps = shafts
-    groups = plane_groups(corners, normals, np.zeros(len(corners)), max(eps, 1e-300) * 10.0)
+    groups = plane_groups(corners, normals, np.zeros(len(corners)), max(eps, TINY) * 10.0)
     B = make_clusters(corners + offset * normals[:, None, :], normals, groups, leaf=leaf)
     if len(A) * len(B) * max(len(occluders), 1) > SHAFT_WORK:
         return None
@@ -637,7 +638,7 @@ def _one_hot_visibility(x, n, Wt, rid, U, src, chan, weight_e, tracer, offset, r
         src_key = key[m_idx][:, chan.ch]  # (k2, e)
         Wm = Wt[rid[m_idx]]
         W2 = Wm * np.take_along_axis(mixed[m_idx], src_key, axis=1)
-        share = W2.sum(axis=1) / np.maximum(Wm.sum(axis=1), 1e-300)
+        share = W2.sum(axis=1) / np.maximum(Wm.sum(axis=1), TINY)
         top = rays * refine_factor
         levels = [top >> k for k in range(8) if (top >> k) >= max(rays // 4, 4)]
         need = np.ceil(top * share)
@@ -715,7 +716,7 @@ def _visibility_pass(
         W = W[:, cols]
     e = W.shape[1]
     cdf = np.cumsum(W, axis=1)
-    cdf /= np.maximum(cdf[:, -1:], 1e-300)
+    cdf /= np.maximum(cdf[:, -1:], TINY)
     # systematic sampling: R evenly spaced strata in [0, 1), one random offset for the pass
     if phase is None:
         K, seq = 1, np.tile(np.arange(rays), c)
@@ -768,7 +769,7 @@ def _visibility_pass(
                             < record["near_hit"] ** 2 * src[3][j])
             np.add.at(record["near"], global_index[point_of[near]], 1)
     # channel weight of each ray: W_c / w_j (the sampling pdf is proportional to F w)
-    w_ray = valid / np.maximum(weight_e[j], 1e-300)
+    w_ray = valid / np.maximum(weight_e[j], TINY)
     if key is not None:
         nk = int(key.max(initial=0)) + 1
         slot = point_of * nk + key[point_of, chan.ch[j]]

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.numeric import TINY
+
 __all__ = ["Tree", "build_tree", "table_excess"]
 
 @dataclass
@@ -107,7 +109,7 @@ def build_tree(corners, normals, area, group) -> Tree:
     ginv = ginv.ravel()
     garea = np.bincount(ginv, weights=area, minlength=len(gid))
     gcent = np.stack([np.bincount(ginv, weights=area * cent[:, a], minlength=len(gid))
-                      for a in range(3)], axis=1) / np.maximum(garea, 1e-300)[:, None]
+                      for a in range(3)], axis=1) / np.maximum(garea, TINY)[:, None]
     # rank[a, j]: patch j's place in the order (group centroid, group, patch centroid, j)
     # along axis a
     rank = np.empty((3, m), dtype=np.int64)
@@ -168,7 +170,7 @@ def build_tree(corners, normals, area, group) -> Tree:
         return cs[end] - cs[start]
 
     node_area = range_sum(pa)
-    centre = range_sum(pa[:, None] * pc) / np.maximum(node_area, 1e-300)[:, None]
+    centre = range_sum(pa[:, None] * pc) / np.maximum(node_area, TINY)[:, None]
     proj = np.stack([range_sum(pa[:, None] * np.maximum(pn, 0.0)),
                      range_sum(pa[:, None] * np.maximum(-pn, 0.0))], axis=-1)
     pg = ginv[order]
@@ -205,7 +207,7 @@ def _sigma_points(corners, weight, order, start, end) -> np.ndarray:
         cs = np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, axis=0)])
         return cs[end] - cs[start]
 
-    total = np.maximum(range_sum(w), 1e-300)
+    total = np.maximum(range_sum(w), TINY)
     c = range_sum(w[:, None] * cent) / total[:, None]
     rel = corners - cent[:, None, :]
     own = np.einsum("tix,tiy->txy", rel, rel) * (w / 12.0)[:, None, None]

@@ -58,6 +58,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..geometry.sequences import r_sequence
+from ..model.numeric import TINY
 from ..model.parallel import single_blas
 from ..model.types import saturating_share
 from .contour import point_triangle_factor
@@ -262,7 +263,7 @@ class HierarchicalOperator:
 
 def _node_normals(tree: Tree) -> np.ndarray:
     P = tree.proj
-    return (P[:, :, 0] - P[:, :, 1]) / np.maximum(tree.area, 1e-300)[:, None]
+    return (P[:, :, 0] - P[:, :, 1]) / np.maximum(tree.area, TINY)[:, None]
 
 
 def _leaf_basis(normals, area, order) -> np.ndarray:
@@ -308,7 +309,7 @@ class _Pairs:
         self.nP, self.nQ = b.nn[P], b.nn[Q]
         self.rP, self.rQ = t.radius[P], t.radius[Q]
         v = t.centre[Q] - t.centre[P]
-        self.d2 = np.maximum(np.einsum("lk,lk->l", v, v), 1e-300)
+        self.d2 = np.maximum(np.einsum("lk,lk->l", v, v), TINY)
         self.d = np.sqrt(self.d2)
         self.u = v / self.d[:, None]
         self.hPQ = np.einsum("lk,lk->l", self.nP, v)
@@ -400,7 +401,7 @@ class _Builder:
         # how far a cluster's projected-area table may overstate a patch's cosine
         # (hierarchy.table_excess), area-weighted per node; plane nodes use their cosine
         self.xi = np.where(tree.planar, 0.0, table_excess(tree, self.normals, self.area)
-                           / np.maximum(tree.area, 1e-300))
+                           / np.maximum(tree.area, TINY))
         # accepted node links (undirected) and exact leaf links
         self.P = np.zeros(0, np.int32)
         self.Q = np.zeros(0, np.int32)
@@ -465,7 +466,7 @@ class _Builder:
         the plane's cosine, or a cluster's projected-area table."""
         t = self.t
         cos = np.maximum(np.einsum("lk,...lk->...l", self.nn[nodes], w), 0.0)
-        P = t.proj[nodes] / np.maximum(t.area[nodes], 1e-300)[:, None, None]
+        P = t.proj[nodes] / np.maximum(t.area[nodes], TINY)[:, None, None]
         tab = (np.einsum("...lk,lk->...l", np.maximum(w, 0.0), P[:, :, 0])
                + np.einsum("...lk,lk->...l", np.maximum(-w, 0.0), P[:, :, 1]))
         return np.where(t.planar[nodes], cos, tab)
@@ -483,7 +484,7 @@ class _Builder:
             a = t.sigma[p][:, :, None, :]
             b = t.sigma[q][:, None, :, :]
             v = (b - a).reshape(len(p), 36, 3).transpose(1, 0, 2)  # (36, L, 3)
-            r2 = np.maximum(np.einsum("slk,slk->sl", v, v), 1e-300)
+            r2 = np.maximum(np.einsum("slk,slk->sl", v, v), TINY)
             w = v / np.sqrt(r2)[..., None]
             k = (self._shown(p, w) * self._shown(q, -w) / r2).mean(axis=0)
             uu = u[s0 : s0 + step]
@@ -847,7 +848,7 @@ class _Builder:
             # patch of the node A_j / A_N of G B_L); the others' is computed by the operator
             ck.links.append((P[acc], Q[acc], vis, forced[acc], poly[acc],
                              np.where(poly[acc], vis * G_poly[acc] / np.maximum(
-                                 t.area[P[acc]] * t.area[Q[acc]], 1e-300), np.nan)))
+                                 t.area[P[acc]] * t.area[Q[acc]], TINY), np.nan)))
             ck.bytes += float(self._link_bytes(P[acc], Q[acc], vis).sum())
         ck.stats["split_error"] += int((split & (sep <= s.theta)).sum())
         ck.stats["split_near"] += int((split & (sep > s.theta)).sum())
@@ -886,7 +887,7 @@ class _Builder:
         one, two = k == 1, k == 2
         area = np.where(one, corner_area, area)
         out_c = np.where(one[:, None], corner_c, out_c)
-        rest = np.maximum(A - corner_area, 1e-300)
+        rest = np.maximum(A - corner_area, TINY)
         area = np.where(two, A - corner_area, area)
         out_c = np.where(two[:, None],
                          (A[:, None] * cen - corner_area[:, None] * corner_c) / rest[:, None],
@@ -903,15 +904,15 @@ class _Builder:
         Ai, ca = self._front(self.corners[i], nj, cj)
         Aj, cb = self._front(self.corners[j], ni, ci)
         v = cb - ca
-        d2 = np.maximum(np.einsum("kx,kx->k", v, v), 1e-300)
+        d2 = np.maximum(np.einsum("kx,kx->k", v, v), TINY)
         u = v / np.sqrt(d2)[:, None]
         G = Ai * Aj * np.maximum(np.einsum("kx,kx->k", ni, u), 0.0) * np.maximum(
             -np.einsum("kx,kx->k", nj, u), 0.0) / (np.pi * d2)
         sep = (t.radius[P] + t.radius[Q]) / np.sqrt(d2)
-        lum_i = table[P, 0] / np.maximum(self.area[i], 1e-300)
-        lum_j = table[Q, 0] / np.maximum(self.area[j], 1e-300)
-        h = G * np.maximum(lum_j / np.maximum(self.area[i], 1e-300),
-                           lum_i / np.maximum(self.area[j], 1e-300))
+        lum_i = table[P, 0] / np.maximum(self.area[i], TINY)
+        lum_j = table[Q, 0] / np.maximum(self.area[j], TINY)
+        h = G * np.maximum(lum_j / np.maximum(self.area[i], TINY),
+                           lum_i / np.maximum(self.area[j], TINY))
         ok = (sep <= CLIP_THETA) & (KAPPA * sep**2 * h <= eps_abs)
         keep = np.flatnonzero(ok & (G > 0))
         if len(keep):
@@ -964,7 +965,7 @@ class _Builder:
                            out=np.zeros_like(F), where=F > 0)
         # the irradiance the node's patches get from the triangle (the triangle gets its
         # whole share exactly)
-        H = G[k] * table[L[k], 0] / np.maximum(t.area[L[k]] * t.area[N[k]], 1e-300)
+        H = G[k] * table[L[k], 0] / np.maximum(t.area[L[k]] * t.area[N[k]], TINY)
         err = np.full(len(P), np.inf)
         err[k] = spread * H
         return ok, G, err
@@ -1014,9 +1015,9 @@ class _Builder:
                                                  self.normals[j]), 0.0)
         coarse = None
         if table is not None and np.any(eps_abs > 0):
-            lum = np.maximum(table[P, 0] / np.maximum(self.area[i], 1e-300),
-                             table[Q, 0] / np.maximum(self.area[j], 1e-300))
-            tol = np.maximum(PAIR_TOL, EXACT_SHARE * eps_abs / np.maximum(lum, 1e-300))
+            lum = np.maximum(table[P, 0] / np.maximum(self.area[i], TINY),
+                             table[Q, 0] / np.maximum(self.area[j], TINY))
+            tol = np.maximum(PAIR_TOL, EXACT_SHARE * eps_abs / np.maximum(lum, TINY))
             coarse = lum * reach <= eps_abs
             ck.stats["bounded"] += int(coarse.sum())
         G = pair_factors(self.corners, i, j, tol=tol, threads=ck.threads, check=ck.inside,
@@ -1029,7 +1030,7 @@ class _Builder:
         h = None
         if table is not None:  # (a leaf's table is its power, A B)
             h = G * np.maximum(table[Q, 0], table[P, 0]) / np.maximum(
-                self.area[i] * self.area[j], 1e-300)
+                self.area[i] * self.area[j], TINY)
         self._store_exact(P, Q, i, j, G, ck, h)
 
     def _link_errors(self, table):
@@ -1091,7 +1092,7 @@ class _Builder:
             k = need[b0 : b0 + (1 << 20)]
             p, q = self.P[k], self.Q[k]
             v = t.centre[q] - t.centre[p]
-            d2 = np.maximum(np.einsum("lk,lk->l", v, v), 1e-300)
+            d2 = np.maximum(np.einsum("lk,lk->l", v, v), TINY)
             u = v / np.sqrt(d2)[:, None]
             self.G[k] = self.V[k] * self.unscented(p, q, u, d2) / (
                 np.pi * np.maximum(d2, (t.radius[p] + t.radius[q]) ** 2))
@@ -1112,7 +1113,7 @@ class _Builder:
             P[fw], Q[fw], P[bw], Q[bw] = p, q, q, p
             g[fw] = g[bw] = self.G[k]
             v = t.centre[q] - t.centre[p]
-            u = v / np.sqrt(np.maximum(np.einsum("lk,lk->l", v, v), 1e-300))[:, None]
+            u = v / np.sqrt(np.maximum(np.einsum("lk,lk->l", v, v), TINY))[:, None]
             ch, co = _kernel_terms(t.planar[p], self.nn[p], u)
             rch[fw], rco[fw], sch[bw], sco[bw] = ch, co, ch, co
             ch, co = _kernel_terms(t.planar[q], self.nn[q], -u)
@@ -1197,10 +1198,10 @@ def link_allowance(albedo, closure, lo: float = ALLOW_MIN, hi: float = ALLOW_MAX
     rho = np.clip(np.asarray(albedo, dtype=np.float64), 0.0, 1.0)
     rho = rho.mean(axis=1) if rho.ndim > 1 else rho
     rc = rho * np.clip(np.asarray(closure, dtype=np.float64).ravel(), 0.0, 1.0)
-    a = rc / np.maximum(1.0 - rc, 1e-300)
+    a = rc / np.maximum(1.0 - rc, TINY)
     return np.clip(np.divide(1.0, a, out=np.full_like(a, np.inf), where=a > 0), lo, hi)
 
 
 def h_reference(area, lum) -> float:
     area = np.asarray(area, dtype=np.float64)
-    return max(float((area * lum).sum() / max(area.sum(), 1e-300)), 1e-300)
+    return max(float((area * lum).sum() / max(area.sum(), TINY)), TINY)

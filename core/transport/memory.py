@@ -6,11 +6,10 @@ Dense form factors while they fit in the memory budget, the large path (``rays``
 
 from __future__ import annotations
 
-from ..model.types import BakeReport, BakeSettings, InputError, MemoryBudgetError
+from ..model.types import SOLVERS, BakeReport, BakeSettings, InputError, MemoryBudgetError
 
 # the transport past the dense path unless the hierarchical one is asked for
 LARGE_SOLVER = "rays"
-SOLVERS = ("auto", "dense", "hierarchical", "rays")
 BYTES_PER_PAIR = 8 + 4 + 8 + 8  # F, V, A*F (solver), one temporary
 # hierarchical solver, per patch: 2 tree nodes (ranges, centre, radius, tables, 6 sigma
 # points, bounding box), the 7-channel basis and the push-pull temporaries of 4 channels,

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.numeric import TINY
 from ..model.types import InputError
 
 
@@ -166,7 +167,7 @@ def solve(
         res = rel_residual(r)
         converged = bool(np.all(res <= tolerance))
         if check is not None:
-            gained = math.log(res0 / max(float(np.max(res)), 1e-300))
+            gained = math.log(res0 / max(float(np.max(res)), TINY))
             check(min(max(gained / decades, 0.0), 1.0))
         if converged:
             break

@@ -25,16 +25,9 @@ import time
 
 import bpy
 
-from ..core.model.types import (
-    DEFAULT_TEXEL_BUDGET,
-    MIN_TEXEL_BUDGET,
-    MODES,
-    PRESETS,
-    SOLVERS,
-    Progress,
-    RadiosityError,
-    eta_seconds,
-)
+from ..core.model.errors import RadiosityError
+from ..core.model.progress import Progress, eta_seconds
+from ..core.model.settings import DEFAULT_TEXEL_BUDGET, MIN_TEXEL_BUDGET, MODES, PRESETS, SOLVERS
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
 from ..core.output.encode import CLI_NAMES as FORMAT_NAMES

@@ -7,7 +7,8 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
-from ..core.model.types import BakeCancelled, InputError, Progress, RadiosityError
+from ..core.model.errors import BakeCancelled, InputError, RadiosityError
+from ..core.model.progress import Progress
 from . import pipeline, preview
 from .blender.clear import clear_bake
 

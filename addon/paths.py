@@ -14,7 +14,7 @@ import tempfile
 import unicodedata
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
-from ..core.model.types import InputError
+from ..core.model.errors import InputError
 
 # Windows device names are reserved with or without an extension ("CON", "con.exr", "COM1.txt").
 _RESERVED = {"CON", "PRN", "AUX", "NUL", "CONIN$", "CONOUT$"}

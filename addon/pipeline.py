@@ -21,7 +21,10 @@ from dataclasses import dataclass, field
 import bpy
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
-from ..core.model.types import BakeResult, BakeSettings, InputError, Progress, eta_seconds, preset
+from ..core.model.errors import InputError
+from ..core.model.progress import Progress, eta_seconds
+from ..core.model.report import BakeResult
+from ..core.model.settings import BakeSettings, preset
 from . import paths, preview
 from .blender.images import check_atlas, output_options, write_images
 from .blender.scene import default_bake_objects, linked_mesh_objects, read_scene

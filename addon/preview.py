@@ -23,7 +23,7 @@ import json
 import bpy
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
-from ..core.model.types import InputError
+from ..core.model.errors import InputError
 from .blender.images import ENCODING_KEY, decoded_image
 from .blender.uvs import UV_LAYER
 

@@ -12,7 +12,7 @@ from bpy.props import (
     StringProperty,
 )
 
-from ..core.model.types import DEFAULT_TEXEL_BUDGET, MIN_TEXEL_BUDGET, MODES, PRESETS, SOLVERS
+from ..core.model.settings import DEFAULT_TEXEL_BUDGET, MIN_TEXEL_BUDGET, MODES, PRESETS, SOLVERS
 from . import preview
 
 # Blender 4.5+ warns when "//" is assigned to a path property without this flag; older

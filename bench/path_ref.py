@@ -38,7 +38,7 @@ import tempfile
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-SUN = 2  # core.model.types.SUN
+SUN = 2  # core.model.scene.SUN
 TEXEL_JITTER = 0.5  # core.materials.textures.TEXEL_JITTER: Cycles' bake jitter, in texels
 OFFSET = 1e-5  # ray origins off the surface (scene units)
 
@@ -68,7 +68,7 @@ def _fold(z, size):
 
 
 class PathTracer:
-    """Paths in a core :class:`~radiosity_baker.core.model.types.Scene` (see the module
+    """Paths in a core :class:`~radiosity_baker.core.model.scene.Scene` (see the module
     docstring)."""
 
     def __init__(self, scene, seed: int = 0):

@@ -409,7 +409,7 @@ def baker_masks(names: list[str], res_of: dict | None = None) -> tuple[dict, dic
     import radiosity_baker
     from radiosity_baker.addon import is_registered
     from radiosity_baker.addon.blender.scene import read_scene
-    from radiosity_baker.core.model.types import preset
+    from radiosity_baker.core.model.settings import preset
     from radiosity_baker.core.pipeline.bake import bake
 
     if not is_registered():

@@ -12,7 +12,8 @@ import bpy
 import numpy as np
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
-from ...core.model.types import BakeResult, InputError, RadiosityError
+from ...core.model.errors import InputError, RadiosityError
+from ...core.model.report import BakeResult
 from ...core.output import atlas as _atlas
 from ...core.output import encode as _encode
 from .. import paths

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
-from ...core.model.types import AREA, DISK, ELLIPSE, POINT, RECTANGLE, SPOT, SQUARE, SUN, Lights
+from ...core.model.scene import AREA, DISK, ELLIPSE, POINT, RECTANGLE, SPOT, SQUARE, SUN, Lights
 
 _LIGHT_KINDS = {"POINT": POINT, "SPOT": SPOT, "SUN": SUN, "AREA": AREA}
 _AREA_SHAPES = {"SQUARE": SQUARE, "RECTANGLE": RECTANGLE, "DISK": DISK, "ELLIPSE": ELLIPSE}

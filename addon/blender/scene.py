@@ -9,7 +9,8 @@ import numpy as np
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
 from ...core.materials.textures import Textures, triangle_mean
-from ...core.model.types import TERMINATOR_OFFSET, InputError, ObjectInfo, Scene
+from ...core.model.errors import InputError
+from ...core.model.scene import TERMINATOR_OFFSET, ObjectInfo, Scene
 from .lights import lights_from_rows, read_light
 from .materials import MaterialInfo, TextureRef, image_pixels, is_srgb_bytes, material_info
 from .mesh import (

@@ -9,7 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
-from ...core.model.types import MAX_OBJECT_SHARE, InputError
+from ...core.model.errors import InputError
+from ...core.model.settings import MAX_OBJECT_SHARE
 from .materials import material_info
 from .mesh import mesh_geometry, to_world, world_area
 

@@ -7,7 +7,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from ..model.types import InputError
+from ..model.errors import InputError
 
 __all__ = ["Tracer", "EmbreeTracer", "NumpyTracer", "make_tracer", "surface_origins"]
 

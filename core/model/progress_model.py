@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .numeric import TINY
-from .types import Scene
+from .scene import Scene
 
 # the nominal layout of the fractions bake(), geometry() and shade() report (the input
 # checks to VALIDATE_SHARE, patches to 0.05, links and solves to 0.6, texel stages to 0.8,

@@ -6,8 +6,11 @@ import time
 
 import numpy as np
 
+from ..model.progress import Progress, Remapped, Span
 from ..model.progress_model import VALIDATE_SHARE
-from ..model.types import BakeReport, BakeResult, BakeSettings, Progress, Remapped, Scene, Span
+from ..model.report import BakeReport, BakeResult
+from ..model.scene import Scene
+from ..model.settings import BakeSettings
 from ..sources.back_sides import with_back_sides
 from ..texels.coincident import coincident_samples
 from .cache import geometry_key

@@ -14,7 +14,9 @@ from ..geometry.rays import Tracer, make_tracer
 from ..geometry.shaft import plane_groups
 from ..model.parallel import ordered_map
 from ..model.progress_model import VALIDATE_SHARE
-from ..model.types import ALBEDO_MAX, BakeReport, BakeSettings, Scene
+from ..model.report import BakeReport
+from ..model.scene import ALBEDO_MAX, Scene
+from ..model.settings import BakeSettings
 from ..sources.back_sides import back_emitter_mask, has_back_side
 from ..texels.final_gather import RayGatherer
 

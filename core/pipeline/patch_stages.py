@@ -12,8 +12,8 @@ import numpy as np
 from ..geometry.patches import THREE_POINT_RULE, make_patches, refine_patches
 from ..geometry.sequences import r_sequence
 from ..model.numeric import TINY
+from ..model.progress import Remapped, Span
 from ..model.progress_model import REFINE_GROWTH, VALIDATE_SHARE, hier_progress
-from ..model.types import Remapped, Span
 from ..sources.lights import light_irradiance
 from ..transport.formfactor import patch_factor_matrix
 from ..transport.gather import DIRECT_NEAR, gather_irradiance, point_in_triangles, row_sums

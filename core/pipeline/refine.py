@@ -15,7 +15,7 @@ from ..geometry.rays import make_tracer
 from ..geometry.sequences import r_sequence
 from ..model.numeric import TINY
 from ..model.parallel import block_rngs, ordered_map
-from ..model.types import Scene
+from ..model.scene import Scene
 from ..sources.lights import light_irradiance
 from ..transport.gather import DIRECT_NEAR, gather_irradiance, point_in_triangles
 

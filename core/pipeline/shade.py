@@ -8,7 +8,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..materials.textures import barycentric, patch_mean, texel_mean
-from ..model.types import ALBEDO_MAX, BakeReport, BakeResult, BakeSettings, Progress, Scene, Span
+from ..model.progress import Progress, Span
+from ..model.report import BakeReport, BakeResult
+from ..model.scene import ALBEDO_MAX, Scene
+from ..model.settings import BakeSettings
 from ..texels.adaptive import replay
 from ..texels.dilate import dilate
 from ..texels.final_gather import near_correction

@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model.types import saturating_share
+from ..model.progress import saturating_share
 from ..texels.adaptive import adaptive_evaluate
 from ..texels.footprint import indirect_footprint
 from ..texels.seams import SMOOTH_COS
 
 # the gather's progress follows the adaptive evaluation's forecast of its exact count up to
-# this share of it, then saturates (core.model.types.saturating_share)
+# this share of it, then saturates (core.model.progress.saturating_share)
 GATHER_KNEE = 0.9
 
 

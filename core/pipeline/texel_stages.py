@@ -17,8 +17,8 @@ from ..geometry.shaft import SHAFT_WORK, make_clusters
 from ..geometry.topology import open_edges, uv_islands
 from ..model.numeric import TINY
 from ..model.parallel import block_rngs, ordered_map, progress_parts
+from ..model.progress import Span
 from ..model.progress_model import texel_layout
-from ..model.types import Span
 from ..sources.lights import light_irradiance
 from ..texels.adaptive import adaptive_evaluate
 from ..texels.batching import (

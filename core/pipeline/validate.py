@@ -5,7 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.patches import triangle_areas_normals, valid_triangles
-from ..model.types import MODES, BakeReport, BakeSettings, InputError, Scene
+from ..model.errors import InputError
+from ..model.report import BakeReport
+from ..model.scene import Scene
+from ..model.settings import MODES, BakeSettings
 from ..texels.coincident import COINCIDENT_DISTANCE, coplanar_pairs
 
 

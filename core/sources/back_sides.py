@@ -17,7 +17,9 @@ from ..geometry.rays import make_tracer, surface_origins
 from ..materials.textures import Textures
 from ..model.numeric import TINY
 from ..model.parallel import ordered_map
-from ..model.types import SUN, BakeReport, BakeSettings, ObjectInfo, Scene
+from ..model.report import BakeReport
+from ..model.scene import SUN, ObjectInfo, Scene
+from ..model.settings import BakeSettings
 
 BACK_EMITTERS = "<back sides>"
 # barycentric probe points of a back side: the centre, the inner points and points near

@@ -6,7 +6,7 @@ import numpy as np
 
 from ..geometry.hidden import tangent_frame
 from ..model.numeric import TINY
-from ..model.types import AREA, DISK, ELLIPSE, POINT, SPOT, SUN, TERMINATOR_OFFSET, Lights
+from ..model.scene import AREA, DISK, ELLIPSE, POINT, SPOT, SUN, TERMINATOR_OFFSET, Lights
 from ..transport.gather import gather_irradiance
 
 DISK_SEGMENTS = 48

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..geometry.shaft import SHAFT_WORK, plane_groups
 from ..model.numeric import TINY
-from ..model.types import AREA
+from ..model.scene import AREA
 from ..sources.lights import area_light_triangles
 
 TEXEL_BATCH = 1 << 17  # texel points per batched ray-casting call at most (its temporaries)

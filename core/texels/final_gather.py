@@ -61,7 +61,7 @@ import numpy as np
 from ..geometry.hidden import hemisphere_directions
 from ..geometry.rays import make_tracer, surface_origins
 from ..model.parallel import ordered_map
-from ..model.types import Lights
+from ..model.scene import Lights
 from ..sources.lights import light_irradiance
 
 __all__ = ["LocalRadiance", "RayGatherer", "near_correction", "near_light"]

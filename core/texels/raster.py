@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.planar import bbox_cells, pair_chunks
+from ..model.errors import InputError
 from ..model.numeric import TINY
-from ..model.types import InputError
 
 #: Candidate (triangle, texel) pairs handled per chunk; bounds the temporaries to ~250 MB.
 CHUNK_PAIRS = 1 << 20

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..model.numeric import TINY
-from ..model.types import Scene
+from ..model.scene import Scene
 from ..sources.lights import terminator_lift
 from .footprint import FOOTPRINT_OFFSETS, footprint_bary
 

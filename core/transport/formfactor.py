@@ -6,8 +6,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from ..model.errors import InputError
 from ..model.parallel import single_blas
-from ..model.types import InputError
 from .contour import clipped_kernel, contour_sum, front_tolerance, normal_frames
 
 __all__ = [

@@ -60,7 +60,7 @@ import numpy as np
 from ..geometry.sequences import r_sequence
 from ..model.numeric import TINY
 from ..model.parallel import single_blas
-from ..model.types import saturating_share
+from ..model.progress import saturating_share
 from .contour import point_triangle_factor
 from .formfactor import pair_factors
 from .hierarchy import Tree, table_excess

@@ -6,7 +6,9 @@ Dense form factors while they fit in the memory budget, the large path (``rays``
 
 from __future__ import annotations
 
-from ..model.types import SOLVERS, BakeReport, BakeSettings, InputError, MemoryBudgetError
+from ..model.errors import InputError, MemoryBudgetError
+from ..model.report import BakeReport
+from ..model.settings import SOLVERS, BakeSettings
 
 # the transport past the dense path unless the hierarchical one is asked for
 LARGE_SOLVER = "rays"

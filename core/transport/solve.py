@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.errors import InputError
 from ..model.numeric import TINY
-from ..model.types import InputError
 
 
 @dataclass

@@ -11,7 +11,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from ..geometry.planar import bbox_cells, pair_chunks, triangles_overlap
-from ..model.types import InputError, saturating_share
+from ..model.errors import InputError
+from ..model.progress import saturating_share
 from . import xatlas_worker
 
 #: Typical share of a square atlas that xatlas charts cover (used to size lightmaps).

@@ -119,7 +119,7 @@ class _Helper:
         ok, value = pickle.loads(reply)
         self.atlases += 1
         if not ok:
-            from ..model.types import RadiosityError  # noqa: PLC0415 - not in the helper
+            from ..model.errors import RadiosityError  # noqa: PLC0415 - not in the helper
 
             raise RadiosityError(value)
         return value
@@ -211,7 +211,7 @@ def run(name: str, wait=None, **kwargs) -> dict:
                 raise
         else:
             if _served:
-                from ..model.types import RadiosityError  # noqa: PLC0415 - not in the helper
+                from ..model.errors import RadiosityError  # noqa: PLC0415 - not in the helper
 
                 raise RadiosityError(f"xatlas failed twice on a mesh ({name} pass)")
             _in_process = True  # a helper never answered: run xatlas here

@@ -14,7 +14,7 @@ from radiosity_baker.addon.blender.uvs import ensure_lightmap_uvs
 from radiosity_baker.addon.blender.world import world_color
 from radiosity_baker.core import BakeReport, BakeResult, InputError
 from radiosity_baker.core.materials.principled import diffuse_weight
-from radiosity_baker.core.model.types import AREA, DISK, POINT, RECTANGLE, SPOT, SUN
+from radiosity_baker.core.model.scene import AREA, DISK, POINT, RECTANGLE, SPOT, SUN
 from radiosity_baker.core.uv.unwrap import resolution_for_area
 
 

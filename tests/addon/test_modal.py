@@ -9,7 +9,8 @@ import bpy
 import numpy as np
 import pytest
 from radiosity_baker.addon import operators, pipeline
-from radiosity_baker.core.model.types import BakeCancelled, InputError, Scene
+from radiosity_baker.core.model.errors import BakeCancelled, InputError
+from radiosity_baker.core.model.scene import Scene
 from radiosity_baker.core.pipeline import bake as core_bake
 
 from .conftest import ESC, TIMER, fake_context, run_modal, snapshot_file

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from radiosity_baker.core.model.types import ObjectInfo, Scene
+from radiosity_baker.core.model.scene import ObjectInfo, Scene
 
 from ..core.scenes import closed_cube, grid_uvs, quad_grid, sun_light
 from .conftest import REPO, load_script

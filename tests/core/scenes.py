@@ -129,7 +129,7 @@ def large_bake_progress(scene, solver: str):
     import pytest
     from radiosity_baker.core import preset
     from radiosity_baker.core.model import progress_model
-    from radiosity_baker.core.model.types import Remapped
+    from radiosity_baker.core.model.progress import Remapped
     from radiosity_baker.core.pipeline import bake as bake_module
 
     rec = RecordProgress()
@@ -147,7 +147,7 @@ def large_bake_progress(scene, solver: str):
 def sun_light(elevation: float, strength: float = 3.0):
     """A sun ``elevation`` (rad) above the horizon, shining towards +y."""
     from radiosity_baker.core import Lights
-    from radiosity_baker.core.model.types import SQUARE, SUN
+    from radiosity_baker.core.model.scene import SQUARE, SUN
 
     return Lights(
         kind=np.array([SUN]), position=np.zeros((1, 3)),

@@ -209,7 +209,7 @@ def test_the_forecast_of_exact_evaluations_ends_at_their_count():
 
 
 def test_saturating_share_follows_the_count_then_stays_below_one():
-    from radiosity_baker.core.model.types import saturating_share
+    from radiosity_baker.core.model.progress import saturating_share
 
     x = np.linspace(0.0, 5.0, 501)
     f = np.array([saturating_share(v, 1.0) for v in x])

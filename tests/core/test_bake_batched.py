@@ -7,7 +7,7 @@ import pytest
 from radiosity_baker.core import Lights, ObjectInfo, Scene, preset
 from radiosity_baker.core.geometry import shaft as shaft_mod
 from radiosity_baker.core.geometry.shaft import make_clusters, plane_groups
-from radiosity_baker.core.model.types import POINT, SQUARE
+from radiosity_baker.core.model.scene import POINT, SQUARE
 from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.texels.batching import batches, object_clusters, source_clusters
 from radiosity_baker.core.transport.gather import source_shafts

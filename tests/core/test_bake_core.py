@@ -254,8 +254,8 @@ def test_the_progress_model_gives_emitter_and_light_stages_time_only_where_they_
     # its 173 s, 4 % of the fraction, and its ETA was 2.7 times the time left)
     import dataclasses
 
+    from radiosity_baker.core.model.progress import Progress, Remapped
     from radiosity_baker.core.model.progress_model import hier_progress, texel_layout
-    from radiosity_baker.core.model.types import Progress, Remapped
 
     from .scenes import sun_light
 

@@ -4,7 +4,7 @@ import dataclasses
 
 import numpy as np
 from radiosity_baker.core import preset
-from radiosity_baker.core.model.types import Lights
+from radiosity_baker.core.model.scene import Lights
 from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.pipeline.cache import GeometryCache, geometry_key
 

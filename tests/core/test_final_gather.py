@@ -91,7 +91,7 @@ def test_inside_a_uniform_closed_room_the_gather_is_the_walls_radiosity():
 def _sun_from_below(strength):
     """A sun shining straight up (it lights faces that face down)."""
     from radiosity_baker.core import Lights
-    from radiosity_baker.core.model.types import SQUARE, SUN
+    from radiosity_baker.core.model.scene import SQUARE, SUN
 
     return Lights(
         kind=np.array([SUN]), position=np.zeros((1, 3)), direction=np.array([[0.0, 0.0, 1.0]]),
@@ -196,7 +196,7 @@ def test_a_pocket_of_backs_passes_light_on_by_them_alone():
     # Read at the first back alone (LOCAL_BACK_DEPTH 0), it gathered nothing.
     from radiosity_baker.core import Lights
     from radiosity_baker.core.geometry.rays import make_tracer
-    from radiosity_baker.core.model.types import SQUARE, SUN
+    from radiosity_baker.core.model.scene import SQUARE, SUN
     from radiosity_baker.core.texels.final_gather import LOCAL_BACK_DEPTH, LocalRadiance
 
     assert LOCAL_BACK_DEPTH >= 6

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 from radiosity_baker.core.geometry.rays import EmbreeTracer, NumpyTracer
-from radiosity_baker.core.model.types import InputError
+from radiosity_baker.core.model.errors import InputError
 from radiosity_baker.core.transport.contour import point_triangle_factor
 from radiosity_baker.core.transport.formfactor import (
     facing_mask,

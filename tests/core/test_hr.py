@@ -11,7 +11,7 @@ from radiosity_baker.core import MemoryBudgetError, preset
 from radiosity_baker.core.geometry.patches import make_patches, triangle_areas_normals
 from radiosity_baker.core.geometry.rays import make_tracer
 from radiosity_baker.core.geometry.shaft import plane_groups
-from radiosity_baker.core.model.types import saturating_share
+from radiosity_baker.core.model.progress import saturating_share
 from radiosity_baker.core.pipeline import patch_stages
 from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.transport import hr, memory

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from radiosity_baker.core import Lights, ObjectInfo, Scene, preset
 from radiosity_baker.core.geometry.rays import make_tracer
-from radiosity_baker.core.model.types import AREA, DISK, POINT, SPOT, SQUARE, SUN
+from radiosity_baker.core.model.scene import AREA, DISK, POINT, SPOT, SQUARE, SUN
 from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.sources.lights import (
     light_irradiance,

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from radiosity_baker.core import Lights
 from radiosity_baker.core.geometry.rays import make_tracer
-from radiosity_baker.core.model.types import (
+from radiosity_baker.core.model.scene import (
     AREA,
     DISK,
     ELLIPSE,

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from radiosity_baker.core.model.types import InputError
+from radiosity_baker.core.model.errors import InputError
 from radiosity_baker.core.texels.raster import inside_pairs, rasterize
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 from radiosity_baker.core.geometry.rays import EmbreeTracer, NumpyTracer, Tracer, make_tracer
-from radiosity_baker.core.model.types import InputError
+from radiosity_baker.core.model.errors import InputError
 
 
 def random_scene(rng, n=300, spread=0.25, offset=(0.0, 0.0, 0.0)):

@@ -8,7 +8,7 @@ from radiosity_baker.core.geometry.patches import (
     triangle_areas_normals,
 )
 from radiosity_baker.core.geometry.rays import make_tracer
-from radiosity_baker.core.model.types import POINT, SQUARE, SUN
+from radiosity_baker.core.model.scene import POINT, SQUARE, SUN
 from radiosity_baker.core.pipeline import patch_stages, refine
 from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.pipeline.refine import varying_patches

@@ -36,7 +36,7 @@ def _grid(origin, u, v, n):
     return tris, uv
 
 
-def _box(lo, size, n):
+def box_triangles(lo, size, n):
     """Outward box faces: triangles and per-corner lightmap UVs in a 3 x 2 cell layout."""
     tris, uvs = [], []
     for f, (o, u, v) in enumerate(_FACES):
@@ -83,7 +83,7 @@ def hall(triangles: int, box_resolution: int = 16, room_resolution: int = 128,
     for a in range(k):
         for b in range(k):
             h = 0.5 + 1.5 * rng.random()
-            t, uv = _box((2.0 * a + 0.5, 2.0 * b + 0.5, 0.0), (1.0, 1.0, h), n)
+            t, uv = box_triangles((2.0 * a + 0.5, 2.0 * b + 0.5, 0.0), (1.0, 1.0, h), n)
             rho = 0.3 + 0.6 * rng.random(3)
             add(f"Box_{a}_{b}", t, uv, rho, (0, 0, 0), box_resolution)
     # emissive panels 1 cm below the ceiling over every other box row, facing down

@@ -112,7 +112,7 @@ def summarise(rows: list) -> list:
     return out
 
 
-def _ratio(r) -> str:
+def ratio_text(r) -> str:
     """``median`` or ``median (min-max)`` of a row's ratios."""
     med, lo, hi = r
     return f"{med:.2f}x" if hi - lo < 1e-9 else f"{med:.2f}x ({lo:.2f}-{hi:.2f})"
@@ -179,8 +179,8 @@ def main(argv=None) -> int:
                 f"{100 * vs['object_worst']:.2f} %" if vs else "")
         lines.append(
             f"| {r['code']} | {r['panels']} | {n:,} | {r['seconds']:.1f} | "
-            f"{1e6 * r['seconds'] / n:.0f} | {_ratio(r['ratio'])} | "
-            f"{1e6 * r['cpu'] / n:.0f} | {_ratio(r['cpu_ratio'])} | "
+            f"{1e6 * r['seconds'] / n:.0f} | {ratio_text(r['ratio'])} | "
+            f"{1e6 * r['cpu'] / n:.0f} | {ratio_text(r['cpu_ratio'])} | "
             f"{r['rays'].get('direct', 0) / n:.1f} | "
             f"{r['rays'].get('total', 0) / n:.1f} | {per} | {r['footprint_texels']:,} | "
             f"{cmp_} |")

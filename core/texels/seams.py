@@ -89,7 +89,7 @@ def seam_edges(
     return uv_a[seam], uv_b[seam]
 
 
-def _bilinear(uv: np.ndarray, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
+def seam_bilinear(uv: np.ndarray, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
     """Texel indices (flat) and weights of bilinear lookups at ``uv`` (texel centres at +0.5).
 
     Returns
@@ -158,8 +158,8 @@ def stitch(
     s = (np.arange(n.sum()) - np.repeat(first, n) + 0.5) / np.repeat(n, n)
     pa = uv_a[seam_of, 0] + s[:, None] * (uv_a[seam_of, 1] - uv_a[seam_of, 0])
     pb = uv_b[seam_of, 0] + s[:, None] * (uv_b[seam_of, 1] - uv_b[seam_of, 0])
-    ia, wa = _bilinear(pa, w, h)
-    ib, wb = _bilinear(pb, w, h)
+    ia, wa = seam_bilinear(pa, w, h)
+    ib, wb = seam_bilinear(pb, w, h)
     flat = image.reshape(-1, c).astype(np.float64)
     lum = flat.mean(axis=1)
     look_a = (lum[ia] * wa).sum(axis=1)

@@ -261,7 +261,7 @@ class HierarchicalOperator:
         return self @ np.ones(len(self.area))
 
 
-def _node_normals(tree: Tree) -> np.ndarray:
+def node_normals(tree: Tree) -> np.ndarray:
     P = tree.proj
     return (P[:, :, 0] - P[:, :, 1]) / np.maximum(tree.area, TINY)[:, None]
 
@@ -383,7 +383,7 @@ class _Builder:
         self.rng = rng
         self.s = settings
         self.check = check or (lambda f: None)
-        self.nn = _node_normals(tree)
+        self.nn = node_normals(tree)
         # nodes that are not split: leaves, and nodes of at most ``min_area``
         self.terminal = tree.is_leaf | (tree.area <= settings.min_area)
         # per node, its patches' allowance as their light's errors come back on average: a

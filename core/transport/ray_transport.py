@@ -158,13 +158,13 @@ def ray_operator(gatherer, points, normals, owner, weight, area, offset: float, 
     K.data = np.divide(a_r * a_c * K.data, denom, out=np.zeros_like(K.data), where=denom > 0)
     del a_r, a_c, denom
     assembled(0.6)
-    d = _balance(K, target, lambda f: assembled(0.6 + 0.4 * f))
+    d = balance_rows(K, target, lambda f: assembled(0.6 + 0.4 * f))
     K.data *= d[row] * d[K.indices]
     assembled(1.0)
     return RayOperator(K, a_), np.clip(open_, 0.0, 1.0)
 
 
-def _balance(K: sparse.csr_matrix, target: np.ndarray, check=None) -> np.ndarray:
+def balance_rows(K: sparse.csr_matrix, target: np.ndarray, check=None) -> np.ndarray:
     """``d`` such that ``D K D`` (``D = diag(d)``, so still symmetric) has row sums ``target``.
 
     Each patch's own rays say what share of them lands on some patch, and the symmetric

@@ -25,5 +25,5 @@ def test_rounds_pair_each_count_with_the_first_of_its_round():
     med, lo, hi = table[1]["ratio"]
     assert (med, lo, hi) == pytest.approx((1.6, 1.3, 1.6))
     assert table[1]["seconds"] == 16.0 and table[1]["rounds"] == 3
-    assert many_lights._ratio(table[1]["ratio"]) == "1.60x (1.30-1.60)"
-    assert many_lights._ratio(table[0]["ratio"]) == "1.00x"
+    assert many_lights.ratio_text(table[1]["ratio"]) == "1.60x (1.30-1.60)"
+    assert many_lights.ratio_text(table[0]["ratio"]) == "1.00x"

@@ -73,7 +73,7 @@ def _box_faces(lo, size, angle: float = 0.0):
         "hall", Path(__file__).resolve().parents[2] / "bench" / "hall.py")
     hall = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(hall)
-    t, uv = hall._box(np.zeros(3), np.ones(3), 2)
+    t, uv = hall.box_triangles(np.zeros(3), np.ones(3), 2)
     t = t * np.asarray(size, float)
     c = np.asarray(size, float) * np.array([0.5, 0.5, 0.0])
     ca, sa = np.cos(angle), np.sin(angle)

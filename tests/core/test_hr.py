@@ -43,7 +43,7 @@ def _implied(op, P, tree, polygon=None):
     visible links, whose kernel is all in ``g`` (areas only)."""
     t = tree
     K = op.exact.toarray()
-    nn = hr._node_normals(t)
+    nn = hr.node_normals(t)
     poly = np.zeros(len(op.rec), bool) if polygon is None else np.concatenate([polygon] * 2)
 
     def kern(node, idx, u):

@@ -38,13 +38,13 @@ def test_the_balance_stays_bounded_and_stops_where_a_patch_asks_for_more_than_it
     K = sparse.csr_matrix(K)
     target = np.array([1.6, 0.1, 0.1, 0.1, 0.1])
     sweeps = []
-    d = ray_transport._balance(K, target, sweeps.append)
+    d = ray_transport.balance_rows(K, target, sweeps.append)
     lo, hi = 1.0 / ray_transport.BALANCE_RANGE, ray_transport.BALANCE_RANGE
     assert np.all((d >= lo) & (d <= hi))
     assert len(sweeps) < ray_transport.BALANCE_ITERATIONS // 4
     # a feasible one is met to the tolerance: the same star asking what it can get
     target = np.array([0.4, 0.1, 0.1, 0.1, 0.1]) * 1.3
-    d = ray_transport._balance(K, target)
+    d = ray_transport.balance_rows(K, target)
     rows = d * (K @ d)
     np.testing.assert_allclose(rows, target, rtol=ray_transport.BALANCE_TOL * 10)
 

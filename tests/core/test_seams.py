@@ -3,7 +3,7 @@
 import numpy as np
 from radiosity_baker.core.texels.dilate import dilate
 from radiosity_baker.core.texels.raster import rasterize
-from radiosity_baker.core.texels.seams import _bilinear, seam_edges, stitch
+from radiosity_baker.core.texels.seams import seam_bilinear, seam_edges, stitch
 
 
 def _split_square():
@@ -60,7 +60,7 @@ def test_stitching_removes_the_mismatch_and_changes_little_else():
     # the stitched lookups along the seam match the true field well
     s = np.linspace(0.05, 0.95, 50)
     pa = ua[0, 0] + s[:, None] * (ua[0, 1] - ua[0, 0])
-    ia, wa = _bilinear(pa, W, H)
+    ia, wa = seam_bilinear(pa, W, H)
     look = (out.reshape(-1, 3)[ia] * wa[..., None]).sum(axis=1)
     t3 = s if np.allclose(ua[0, 0], [0.05, 0.05]) else 1.0 - s  # 3D position along the diagonal
     truth = _field(np.c_[t3, t3, np.zeros_like(s)])

@@ -39,7 +39,7 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 SUN = 2  # core.model.scene.SUN
-TEXEL_JITTER = 0.5  # core.materials.textures.TEXEL_JITTER: Cycles' bake jitter, in texels
+TEXEL_JITTER = 0.5  # core.materials.texel_filter.TEXEL_JITTER: Cycles' bake jitter, in texels
 OFFSET = 1e-5  # ray origins off the surface (scene units)
 
 

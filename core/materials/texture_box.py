@@ -1,6 +1,7 @@
 """Exact box means of repeating textures: summed-area tables of what a lookup returns.
 
-:func:`core.materials.textures.texel_mean` integrates a texture over a lightmap texel's footprint;
+:func:`core.materials.texel_filter.texel_mean` integrates a texture over a lightmap texel's
+footprint;
 where one of its filter points stands for a cell wider than a texture pixel, a few point
 lookups alias (a 4 m texel over 1.6 cm grass pixels), and the point takes the exact mean of
 a box instead.

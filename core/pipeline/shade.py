@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..materials.textures import barycentric, patch_mean, texel_mean
+from ..materials.texel_filter import texel_mean
+from ..materials.textures import barycentric, patch_mean
 from ..model.progress import Progress, Span
 from ..model.report import BakeReport, BakeResult
 from ..model.scene import ALBEDO_MAX, Scene

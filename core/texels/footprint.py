@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..materials.textures import filter_points
+from ..materials.texel_filter import filter_points
 from ..model.numeric import TINY
 
 # the filter points of a shadow-edge texel's footprint (FOOTPRINT_OFFSETS) each cast this share
@@ -86,7 +86,7 @@ def varying_texels(xy, island, values, hidden, w, h, spread, whole=None, floor=N
 # 5.0.1, tests/addon/test_cycles_jitter.py: a step texture baked as DIFFUSE COLOR and as
 # emission at 21 sub-texel offsets falls linearly from 1 to 0 between -0.25 and +0.25; the
 # Blackman-Harris of width 1 this rule used before has about the same s.d., 0.139 against
-# 0.144, but another shape). The textures' filter (core.materials.textures.filter_points) is the
+# 0.144, but another shape). The textures' filter (core.materials.texel_filter.filter_points) is the
 # same
 # model. What the filter meets on a flagged texel is a step (a shadow edge, a contact), so the
 # rule is built for steps: 9 points of equal weight whose x and whose y take each of the

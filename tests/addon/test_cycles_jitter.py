@@ -1,5 +1,5 @@
 """Cycles' bake jitter, the model both texel filters are built on: uniform over a square
-``core.materials.textures.TEXEL_JITTER`` = 0.5 texel wide about the texel's centre.
+``core.materials.texel_filter.TEXEL_JITTER`` = 0.5 texel wide about the texel's centre.
 
 A texture with a sharp step (black, then white, nearest-pixel lookups) is baked onto a
 lightmap whose texels are moved across the step by sub-texel shifts: the texel the step
@@ -12,7 +12,7 @@ the light's footprint rule assumed before (0.75 where the square gives 0.70 at -
 
 import numpy as np
 import pytest
-from radiosity_baker.core.materials.textures import TEXEL_JITTER, filter_points
+from radiosity_baker.core.materials.texel_filter import TEXEL_JITTER, filter_points
 from radiosity_baker.core.texels.footprint import FOOTPRINT_OFFSETS
 
 bpy = pytest.importorskip("bpy")

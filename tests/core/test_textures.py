@@ -4,6 +4,7 @@ sRGB."""
 import numpy as np
 import pytest
 from radiosity_baker.core.geometry.patches import make_patches
+from radiosity_baker.core.materials.texel_filter import texel_mean
 from radiosity_baker.core.materials.texture_box import box_mean, box_table
 from radiosity_baker.core.materials.textures import (
     CLIP,
@@ -18,7 +19,6 @@ from radiosity_baker.core.materials.textures import (
     sample,
     sample_image,
     srgb_to_linear,
-    texel_mean,
     triangle_mean,
 )
 
@@ -289,7 +289,7 @@ def test_texel_mean_integrates_a_texture_much_finer_than_the_texel(monkeypatch):
     4 m texel over grass pixels of 1.6 cm, ~250 pixels a texel): 8 x 8 point lookups a
     texel were 3.0 % off the texel's mean albedo, the whole error of that ground against
     Cycles; the boxed points are exact. Reference: 128 x 128 plain lookups a texel."""
-    import radiosity_baker.core.materials.textures as T
+    import radiosity_baker.core.materials.texel_filter as texel_filter
     rng = np.random.default_rng(5)
     image = rng.integers(0, 256, (64, 48, 3)).astype(np.float32) / 255.0
     uv = np.array([[[0, 0], [40, 0], [40, 40]], [[0, 0], [40, 40], [0, 40]]], float)
@@ -303,7 +303,7 @@ def test_texel_mean_integrates_a_texture_much_finer_than_the_texel(monkeypatch):
     tri = np.zeros(len(centres), int)
     lms = np.repeat(lm[[0]], len(centres), 0)
     ours = texel_mean(tex, tri, bary, lms, (res, res))
-    monkeypatch.setattr(T, "BOX_PIXELS", np.inf)  # plain lookups only
+    monkeypatch.setattr(texel_filter, "BOX_PIXELS", np.inf)  # plain lookups only
     ref = texel_mean(tex, tri, bary, lms, (res, res), n=128, budget=10**9)
     points = texel_mean(tex, tri, bary, lms, (res, res), n=8)
 

@@ -342,7 +342,7 @@ def test_the_unwrap_reports_its_progress_after_every_xatlas_call():
 def test_the_fraction_moves_while_xatlas_works_and_stays_below_each_calls_mark(monkeypatch):
     # xatlas reports nothing during a call (seconds on a real level's mesh): the fraction
     # advances while the helper works, never past the mark the running call ends at
-    from radiosity_baker.core.uv.unwrap import xatlas_worker
+    from radiosity_baker.core.uv import xatlas_worker
 
     monkeypatch.setattr(xatlas_worker, "WAIT_TICK", 0.001)
     pos, tri = _fragments()

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from radiosity_baker.core.uv.unwrap import xatlas_worker
+from radiosity_baker.core.uv import xatlas_worker
 
 from .scenes import closed_cube
 

@@ -10,13 +10,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.patches import THREE_POINT_RULE, make_patches, refine_patches
+from ..geometry.sampling import point_in_triangles
 from ..geometry.sequences import r_sequence
 from ..model.numeric import TINY
 from ..model.progress import Remapped, Span
 from ..model.progress_model import REFINE_GROWTH, VALIDATE_SHARE, hier_progress
 from ..sources.lights import light_irradiance
 from ..transport.formfactor import patch_factor_matrix
-from ..transport.gather import DIRECT_NEAR, gather_irradiance, point_in_triangles, row_sums
+from ..transport.gather import DIRECT_NEAR, gather_irradiance, row_sums
 from ..transport.hierarchy import build_tree
 from ..transport.hr import LinkSettings, build_operator, h_reference, link_allowance
 from ..transport.memory import HIER_BYTES_PER_PATCH, check_memory, large_solver, memory_budget

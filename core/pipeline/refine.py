@@ -12,12 +12,13 @@ from scipy.spatial import cKDTree
 from ..geometry.hidden import HIDDEN_BACK_SHARE, hemisphere_shares
 from ..geometry.patches import triangle_areas_normals
 from ..geometry.rays import make_tracer
+from ..geometry.sampling import point_in_triangles
 from ..geometry.sequences import r_sequence
 from ..model.numeric import TINY
 from ..model.parallel import block_rngs, ordered_map
 from ..model.scene import Scene
 from ..sources.lights import light_irradiance
-from ..transport.gather import DIRECT_NEAR, gather_irradiance, point_in_triangles
+from ..transport.gather import DIRECT_NEAR, gather_irradiance
 
 REFINE_PROBES = 12  # points per patch at which the refinement looks for varying direct light
 # the refinement's probes first visit the patches whose emitter-light bound (emitter_bound)

@@ -8,14 +8,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry.patches import THREE_POINT_RULE
-from ..geometry.sequences import r_sequence
 from ..model.numeric import TINY
 from ..model.parallel import single_blas
 from .contour import point_triangle_factor
+from .gather_visibility import gather_chunk
 from .source_cut import WHOLE_MIN_SOURCES, whole_triangles
 
 BEHIND_TOLERANCE = 1e-5  # _unoccluded_factors: behind a source by this share of the sizes
-TABLE_COMPACT = 0.8  # _visibility_pass: tables keep only their sampled sources below this share
 FAR_RADIUS_CLASS = 2.0  # far_from_sources: the sources' radii within a class differ by at most this
 # _unoccluded_factors: sources farther than this many of their sizes take the centroid kernel,
 # nearer ones (beyond ``near``) a 3-point rule; the direct gathers' whole emitter triangles
@@ -27,27 +26,6 @@ MID_ZONE = 8.0
 # the direct gathers: emitters closer than this many of their sizes get the exact contour
 # integral
 DIRECT_NEAR = 3.0
-
-def point_in_triangles(corners: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Area-uniform map of unit-square points to points on triangles, one per row.
-
-    Parameters
-    ----------
-    corners : (n, 3, 3) float
-    uv : (n, 2) float in [0, 1)
-
-    Returns
-    -------
-    (n, 3) float
-    """
-    su = np.sqrt(uv[:, 0])
-    b1 = su * (1.0 - uv[:, 1])
-    b2 = su * uv[:, 1]
-    return (
-        (1.0 - su)[:, None] * corners[:, 0]
-        + b1[:, None] * corners[:, 1]
-        + b2[:, None] * corners[:, 2]
-    )
 
 
 def _unoccluded_factors(x, n, src, near, origin, mid=MID_ZONE):
@@ -252,7 +230,7 @@ def gather_irradiance(
         (progress; it may raise to cancel the bake).
     phase : ((s,) int, K), optional
         The points are the K filter points of texels, point ``i`` at phase ``ph[i]`` of its
-        texel: a texel's points share out their strata (:func:`_visibility_pass`), so that
+        texel: a texel's points share out their strata (:func:`visibility_pass`), so that
         ``rays`` per point give the texel K times as many.
     shared : ((s,) int, (t, 3) float, (t, 3) float), optional
         ``(index, centres, centre_normals)``: point ``i`` with ``index[i] >= 0`` takes the
@@ -363,7 +341,7 @@ def gather_irradiance(
             F, rid = pending.result()
             if k + 1 < len(starts):
                 pending = pool.submit(factors, starts[k + 1])
-            _gather_chunk(
+            gather_chunk(
                 F,
                 rid,
                 start,
@@ -511,280 +489,6 @@ def regather(record: dict, src_radiosity: np.ndarray) -> np.ndarray:
         frac = np.divide(vis, tot, out=np.ones_like(vis), where=tot > 0)
         H *= frac
     return H + Hc
-
-
-def _gather_chunk(
-    F,
-    rid,
-    start,
-    points,
-    normals,
-    src,
-    chan,
-    weight_e,
-    tracer,
-    offset,
-    rays,
-    rng,
-    refine_factor,
-    stats,
-    H,
-    record=None,
-    shaft=None,
-    phase=None,
-):
-    """Visibility-weighted irradiance of one chunk of points, written into ``H``: the factors
-    ``F`` are rows ``(r, e)``, point ``i`` of the chunk on row ``rid[i]`` (None: a row per
-    point)."""
-    if rid is None:
-        rid = np.arange(len(F))
-    k = len(rid)
-    x = points[start : start + k]
-    n = normals[start : start + k]
-    ph = None if phase is None else np.asarray(phase[0])[start : start + k]
-
-    def phase_of(sel):
-        return None if ph is None else (ph[sel], phase[1])
-
-    if record is not None:
-        record["F"][start : start + k] = F[rid]
-    if tracer is None:  # no shadows (a light with shadows off)
-        H[start : start + k] = chan.times(F)[rid]
-        return
-    per_row = np.bincount(rid, minlength=len(F))  # points on each row
-    H[start : start + k] = 0.0
-    if shaft is not None:
-        pc, sc, M = shaft
-        first = np.empty(len(F), dtype=np.int64)
-        first[rid] = np.arange(k)  # (every point of a row is in the row's cluster)
-        clear = M[pc[start + first]][:, sc]
-        Fc = np.where(clear, F, 0.0)
-        H[start : start + k] = chan.times(Fc)[rid]
-        F = F - Fc
-        wc = (Fc * weight_e[None, :]).sum(axis=1)
-        stats["clear_weight"] += float(wc @ per_row)
-        stats["weight"] += float(wc @ per_row)
-    H_unocc = chan.times(F)  # (r, channels)
-    Wt = F * weight_e[None, :]
-    lit_row = Wt.sum(axis=1) > 0
-    if shaft is not None:
-        stats["weight"] += float(Wt.sum(axis=1) @ per_row)
-        stats["clear_points"] += int(per_row[~lit_row & (wc > 0)].sum())
-    lit = lit_row[rid]
-    if not lit.any():
-        return
-    idx = np.flatnonzero(lit)
-    rec = None if record is None else (record, start + idx)
-    if chan.one_hot:
-        _one_hot_visibility(x[idx], n[idx], Wt, rid[idx], H_unocc, src, chan, weight_e,
-                            tracer, offset, rays, rng, refine_factor, stats, H, start + idx,
-                            rec, phase_of(idx))
-        return
-    vis_w, all_w, mixed = _visibility_pass(
-        x[idx], n[idx], Wt, rid[idx], src, chan, weight_e, tracer, offset, rays, rng, stats,
-        rec, phase=phase_of(idx),
-    )
-    if refine_factor > 1 and mixed.any():
-        m_idx = np.flatnonzero(mixed)
-        stats["penumbra_points"] += len(m_idx)
-        v2, a2, _ = _visibility_pass(
-            x[idx[m_idx]],
-            n[idx[m_idx]],
-            Wt,
-            rid[idx[m_idx]],
-            src,
-            chan,
-            weight_e,
-            tracer,
-            offset,
-            rays * refine_factor,
-            rng,
-            stats,
-            None if record is None else (record, start + idx[m_idx]),
-            phase=phase_of(idx[m_idx]),
-        )
-        vis_w[m_idx] += v2
-        all_w[m_idx] += a2
-    frac = np.divide(vis_w, all_w, out=np.ones_like(vis_w), where=all_w > 0)
-    H[start + idx] += H_unocc[rid[idx]] * frac
-
-
-def _one_hot_visibility(x, n, Wt, rid, U, src, chan, weight_e, tracer, offset, rays, rng,
-                        refine_factor, stats, H, rows, rec, phase=None):
-    """Visibility of sources of one channel each (the direct gather: a channel per emitter
-    group), writing ``H[rows] += U * visible share``.
-
-    The ``rays`` per point are spread over all sources by importance (as everywhere); the
-    estimate is kept per *important* group (one expected to get at least one ray: its own
-    ratio estimator, exact when its rays agree) and for the *remainder* of the groups
-    together (one ratio estimator of their pooled visibility, shared by each of them), so the
-    rays per point do not grow with the number of groups and a far group that drew no ray
-    is not taken as fully visible. Points whose rays disagree within an important group or
-    within the remainder get more rays at those sources only, in proportion to their share
-    of the point's light (``refine_factor * rays`` for all of it, at least ``rays / 4``).
-    Keys no ray reached (a remainder drawn no ray) take the visible share of the point's
-    other light. ``Wt`` and ``U`` are rows, point ``i`` on row ``rid[i]``."""
-    C = chan.c
-    Wg = chan.group_sums(Wt)
-    imp = rays * Wg >= Wg.sum(axis=1, keepdims=True)
-    key = np.where(imp, np.arange(C)[None, :], C)[rid]  # (k, C) -> C + 1 keys
-    U = U[rid]
-    vis_w, all_w, mixed = _visibility_pass(x, n, Wt, rid, src, chan, weight_e, tracer,
-                                           offset, rays, rng, stats, rec, key=key,
-                                           phase=phase)
-    if refine_factor > 1 and mixed.any():
-        m_idx = np.flatnonzero(mixed.any(axis=1))
-        stats["penumbra_points"] += len(m_idx)
-        src_key = key[m_idx][:, chan.ch]  # (k2, e)
-        Wm = Wt[rid[m_idx]]
-        W2 = Wm * np.take_along_axis(mixed[m_idx], src_key, axis=1)
-        share = W2.sum(axis=1) / np.maximum(Wm.sum(axis=1), TINY)
-        top = rays * refine_factor
-        levels = [top >> k for k in range(8) if (top >> k) >= max(rays // 4, 4)]
-        need = np.ceil(top * share)
-        level = np.zeros(len(m_idx), dtype=np.int64)
-        for k, r in enumerate(levels):
-            level[need <= r] = k
-        for k, r in enumerate(levels):
-            sel = np.flatnonzero(level == k)
-            if not len(sel):
-                continue
-            pi = m_idx[sel]
-            v2, a2, _ = _visibility_pass(
-                x[pi], n[pi], W2[sel], None, src, chan, weight_e, tracer, offset, r, rng, stats,
-                None if rec is None else (rec[0], rec[1][pi]), key=key[pi],
-                phase=None if phase is None else (phase[0][pi], phase[1]),
-            )
-            vis_w[pi] += v2
-            all_w[pi] += a2
-    got = all_w > 0
-    f = np.divide(vis_w, all_w, out=np.zeros_like(vis_w), where=got)
-    fk = np.take_along_axis(f, key, axis=1)  # (k, C)
-    gk = np.take_along_axis(got, key, axis=1)
-    tot = (U * gk).sum(axis=1)
-    pooled = np.divide((U * fk).sum(axis=1), tot, out=np.ones(len(U)), where=tot > 0)
-    H[rows] += U * np.where(gk, fk, pooled[:, None])
-
-
-def _visibility_pass(
-    x, n, W, rid, src, chan, weight_e, tracer, offset, rays, rng, stats, rec=None, key=None,
-    phase=None,
-):
-    """Cast ``rays`` shadow rays per point; return weighted visible and total sums per channel.
-
-    The sampling weights ``W`` are rows ``(r, e)``, point ``i`` sampling by row ``rid[i]``
-    (None: a row per point); points sharing a row share its table.
-
-    With ``key`` (c, channels) int (one channel per source only): the sums are kept per key
-    instead, ``(c, keys)``: a ray to a source of channel ``g`` of point ``i`` counts in key
-    ``key[i, g]`` (several channels may share one key).
-
-    Both ends of every segment are lifted ``offset`` off their surfaces along the normals (and
-    the tracer shortens the segment by ``offset`` at both ends), so rays between surfaces that
-    meet at an edge do not graze either of them.
-
-    The sample pattern is shared by all points of the pass (correlated sampling): one offset
-    for the R evenly spaced strata of the systematic sampling, and for stratum k the k-th point
-    of a shifted 2-D R-sequence on whichever source it selects. Neighbouring points, whose
-    importance distributions are nearly the same, then trace nearly the same rays, so the
-    remaining error varies smoothly over a surface instead of as per-texel noise.
-
-    With ``phase`` ``(ph (c,) int, K)``, the points are the K filter points of texels (a
-    texel's points at phases 0 .. K - 1) and share out K R strata and R-sequence points: point
-    ``i``'s ray ``r`` takes stratum and sequence point ``r K + ph[i]``, so a texel's points
-    together sample as one point with K R rays.
-    """
-    src_corners, _, src_normal = src[0], src[1], src[2]
-    c = len(x)
-    used = None
-    if rid is None:
-        rid = np.arange(c)
-    else:  # the rows of these points only
-        used, rid = np.unique(rid, return_inverse=True)
-        rid = rid.ravel()
-        if len(used) == len(W):
-            used = None
-    # the sampling table holds the sources some row may sample only (a chunk of nearby
-    # points faces away from about half of the sources: the table is the pass's main work)
-    e_all = W.shape[1]
-    cols = np.flatnonzero(W.any(axis=0))
-    if len(cols) > TABLE_COMPACT * e_all:
-        cols = None
-    if used is not None:
-        W = W[used] if cols is None else W[np.ix_(used, cols)]
-    elif cols is not None:
-        W = W[:, cols]
-    e = W.shape[1]
-    cdf = np.cumsum(W, axis=1)
-    cdf /= np.maximum(cdf[:, -1:], TINY)
-    # systematic sampling: R evenly spaced strata in [0, 1), one random offset for the pass
-    if phase is None:
-        K, seq = 1, np.tile(np.arange(rays), c)
-        u = np.broadcast_to((np.arange(rays)[None, :] + rng.random()) / rays, (c, rays))
-    else:
-        ph, K = np.asarray(phase[0], dtype=np.int64), int(phase[1])
-        seq = (np.arange(rays)[None, :] * K + ph[:, None]).ravel()
-        u = (seq.reshape(c, rays) + rng.random()) / (rays * K)
-    # vectorised per-row searchsorted: shift each row into its own interval (in place: the
-    # (c, e) table is the pass's largest array with many emitters)
-    cdf += 2.0 * np.arange(len(W))[:, None]
-    j = np.searchsorted(cdf.ravel(), (u + 2.0 * rid[:, None]).ravel(), side="right")
-    j = j - np.repeat(rid * e, rays)
-    j = np.clip(j, 0, e - 1)
-    if cols is not None:
-        j = cols[j]
-    e = e_all
-    point_of = np.repeat(np.arange(c), rays)
-    # (K R, 2), the same for every point (of a phase)
-    uv = (r_sequence(rays * K, 2) + rng.random(2)) % 1.0
-    if e * K <= c:
-        # every ray of sequence point k to source j ends at the same point: place the
-        # e x K R ends once and look them up
-        ends = point_in_triangles(np.repeat(src_corners, rays * K, axis=0),
-                                  np.tile(uv, (e, 1)))
-        end_lift = ends + np.repeat(src_normal, rays * K, axis=0) * offset
-        flat = j * (rays * K) + seq
-        y, yo = ends[flat], end_lift[flat]
-    else:
-        y = point_in_triangles(src_corners[j], uv[seq])
-        yo = y + src_normal[j] * offset
-    xp, n_p = x[point_of], n[point_of]
-    xo = (x + n * offset)[point_of]
-    valid = np.einsum("ij,ij->i", y - xp, n_p) > 0
-    if valid.all():
-        occluded = tracer.segments_occluded(xo, yo, offset)
-    else:
-        occluded = np.zeros(len(j), dtype=bool)
-        if valid.any():
-            occluded[valid] = tracer.segments_occluded(xo[valid], yo[valid], offset)
-    stats["rays"] += int(valid.sum())
-    if rec is not None:  # (record, global index of each point of the pass)
-        record, global_index = rec
-        record["point"].append(global_index[point_of[valid]])
-        record["source"].append(j[valid])
-        record["visible"].append(~occluded[valid])
-        if "near_hit" in record:
-            gap = y - xp
-            near = valid & (np.einsum("ij,ij->i", gap, gap)
-                            < record["near_hit"] ** 2 * src[3][j])
-            np.add.at(record["near"], global_index[point_of[near]], 1)
-    # channel weight of each ray: W_c / w_j (the sampling pdf is proportional to F w)
-    w_ray = valid / np.maximum(weight_e[j], TINY)
-    if key is not None:
-        nk = int(key.max(initial=0)) + 1
-        slot = point_of * nk + key[point_of, chan.ch[j]]
-        w_ray = w_ray * chan.val[j]
-        tot = np.bincount(slot, weights=w_ray, minlength=c * nk).reshape(c, nk)
-        vis = np.bincount(slot, weights=w_ray * ~occluded, minlength=c * nk).reshape(c, nk)
-        v_count = np.bincount(slot, weights=valid & ~occluded, minlength=c * nk).reshape(c, nk)
-        t_count = np.bincount(slot, weights=valid, minlength=c * nk).reshape(c, nk)
-        return vis, tot, (v_count > 0.5) & (v_count < t_count - 0.5)
-    tot = chan.ray_sums(point_of, j, w_ray, c)
-    vis = chan.ray_sums(point_of, j, w_ray * ~occluded, c)
-    v_count = np.bincount(point_of, weights=(valid & ~occluded), minlength=c)
-    t_count = np.bincount(point_of, weights=valid, minlength=c)
-    mixed = (v_count > 0) & (v_count < t_count)
-    return vis, tot, mixed
 
 
 def row_sums(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 The direct gather keeps one channel per emitter group (a panel). Its visibility rays are
 spread over all groups by importance; groups expected to get a ray keep their own ratio
-estimator, the rest share one (``core.transport.gather._one_hot_visibility``). Checked against the
+estimator, the rest share one (``core.transport.gather.one_hot_visibility``). Checked against the
 unoccluded closed form, fully hidden points, and a brute-force 2048-ray reference.
 """
 
@@ -183,6 +183,7 @@ def test_sources_a_chunk_is_behind_are_skipped_without_changing_the_light(monkey
     # back, so the factors leave the backs' columns at 0 and the sampling tables drop them;
     # the images must be those of the full tables, ray for ray
     import radiosity_baker.core.transport.gather as gather
+    import radiosity_baker.core.transport.gather_visibility as gather_visibility
 
     tris, em, pts, nrm, E, W = _setup(4, n=30)
     backs = E[:, ::-1, :] + [0.0, 0.0, 0.005]
@@ -211,7 +212,7 @@ def test_sources_a_chunk_is_behind_are_skipped_without_changing_the_light(monkey
     run()
     assert ahead["n"] > 0  # some chunk skipped some source
     monkeypatch.setattr(gather, "BEHIND_TOLERANCE", np.inf)  # every source of every chunk
-    monkeypatch.setattr(gather, "TABLE_COMPACT", 2.0)  # full tables
+    monkeypatch.setattr(gather_visibility, "TABLE_COMPACT", 2.0)  # full tables
     H_full, st_full = run()
     assert st["rays"] == st_full["rays"] > 0
     np.testing.assert_allclose(H, H_full, rtol=1e-6, atol=1e-12)

@@ -53,23 +53,20 @@ from __future__ import annotations
 
 from collections import defaultdict
 from concurrent.futures import ThreadPoolExecutor, wait
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry.sequences import r_sequence
 from ..model.numeric import TINY
 from ..model.parallel import single_blas
 from ..model.progress import saturating_share
-from .contour import point_triangle_factor
-from .formfactor import pair_factors
 from .hierarchy import Tree, table_excess
-from .visibility import trace_pairs
+from .hr_leaves import CLIP_THETA, KAPPA, LeafLinks
+from .hr_operator import CHANNELS, HierarchicalOperator
 
-__all__ = ["HierarchicalOperator", "LinkSettings", "build_operator", "link_allowance",
+__all__ = ["LinkSettings", "build_operator", "link_allowance",
            "BYTES_PER_LINK"]
 
-KAPPA = 2.0
 REFINE_CHUNK = 1 << 18  # candidate pairs the refinement takes at a time
 # chunks refined at once, on up to ``threads`` threads: a batch waits for its slowest chunk,
 # so more chunks than threads keep both cores busy (truck_town's links, 2 threads, back to
@@ -79,21 +76,10 @@ PROGRESS_POLL = 0.5  # seconds between progress reports while a batch of chunks 
 # candidate pairs a refinement takes per patch, for its progress (truck_town's default bake:
 # 364-450 in four versions of the code, 415 now; the links then took 195 s of 60k patches)
 LINK_CANDIDATES_PER_PATCH = 400.0
-CLIP_THETA = 0.35  # largest separation of a leaf pair the clipped centre kernel may serve
-# An exact leaf pair's factors are integrated (adaptive receiver refinement) to an error of at
-# most this share of a link's tolerance in the irradiance either patch gets from the other,
-# and to PAIR_TOL on F (the dense matrix's tolerance) where that is coarser
-EXACT_SHARE = 0.25
-PAIR_TOL = 1e-5
 # link_allowance's range: a patch's received light may err by ALLOW_MIN .. ALLOW_MAX times
 # the links' eps (1: a closed room of albedo 0.5)
 ALLOW_MIN = 0.02
 ALLOW_MAX = 10.0
-CHANNELS = 7  # 0: a plane node's own cosine; 1 + 2 a + s: max(+-n_a, 0)
-# A plane node this many of its diameters from a leaf polygon (or farther) is linked to it by
-# the exact point-to-polygon factor at its sigma points (a polygon link): the receiver rule of
-# ``formfactor.pair_factors`` for a pair that far apart, with the node in place of a patch
-POLYGON_NEAR = 3.0
 # Memory of the links at the operator's peak, in bytes. Every accepted node link keeps its
 # nodes, visibility, flag and kernel (4 + 4 + 8 + 1 + 8); a visible one adds its two directed
 # copies in the operator's types (2 x (4 + 4 + 8 + 3 + 3 + 12 + 12)) and, per direction, one
@@ -145,120 +131,6 @@ class LinkSettings:
     min_area: float = 0.0
     budget_bytes: int = 4 * 1024**3
     threads: int = 2
-
-
-@dataclass
-class HierarchicalOperator:
-    """The leaf transport operator ``K`` (power gathered per patch), from links.
-
-    ``op.power(B)`` is ``K B`` (``(m, c) -> (m, c)``, in watts per patch), ``op @ B`` is the
-    irradiance ``K B / area`` and ``op.sum(axis=1)`` the row sums of the implied ``F`` (the
-    duck type :func:`core.transport.solve.solve` and :func:`core.transport.solve.energy_balance`
-    use in place of a
-    dense matrix). ``area`` is the patches' (visible) area.
-    """
-
-    tree: Tree
-    area: np.ndarray
-    basis: np.ndarray  # (m, 7) per patch, in leaf order: A_j [1, max(+-n_ja, 0)]
-    rec: np.ndarray
-    src: np.ndarray
-    g: np.ndarray
-    rch: np.ndarray
-    rco: np.ndarray
-    sch: np.ndarray
-    sco: np.ndarray
-    exact: object  # scipy.sparse symmetric (m, m): A_i F_ij V_ij of the near-field leaf pairs
-    stats: dict = field(default_factory=dict)
-    _links: object = None
-    _has_links: bool = False
-
-    @property
-    def shape(self):
-        m = len(self.area)
-        return (m, m)
-
-    @property
-    def nbytes(self) -> int:
-        return int(self.basis.nbytes + sum(
-            x.data.nbytes + x.indices.nbytes + x.indptr.nbytes for x in (self.exact, self.links)))
-
-    @property
-    def links(self):
-        """The node links as one sparse matrix from source channels (``node * 7 + ch``) to
-        receiver channels: ``rco g sco`` per pair of terms (one entry for two plane nodes)."""
-        if self._links is None:
-            from scipy.sparse import coo_matrix
-
-            K = len(self.tree)
-            idx = np.int32 if K * CHANNELS < 2**31 else np.int64
-            # one entry per nonzero pair of terms, written into arrays of their final size
-            # (lists and a concatenation would hold every entry twice more)
-            terms = [(a, b) for a in range(3) for b in range(3)]
-            live = [(self.rco[:, a] != 0) & (self.g != 0) & (self.sco[:, b] != 0)
-                    for a, b in terms]
-            n = sum(int(x.sum()) for x in live)
-            rows, cols, vals = np.empty(n, idx), np.empty(n, idx), np.empty(n)
-            at = 0
-            for (a, b), x in zip(terms, live, strict=True):
-                nz = np.flatnonzero(x)
-                e = at + len(nz)
-                rows[at:e] = self.rec[nz].astype(idx) * CHANNELS + self.rch[nz, a]
-                cols[at:e] = self.src[nz].astype(idx) * CHANNELS + self.sch[nz, b]
-                vals[at:e] = self.rco[nz, a].astype(np.float64) * self.g[nz] * self.sco[nz, b]
-                at = e
-            del live
-            self._links = coo_matrix((vals, (rows, cols)),
-                                     shape=(K * CHANNELS, K * CHANNELS)).tocsr()
-            del rows, cols, vals
-            # the per-link arrays are not needed any more
-            self.rec = self.src = self.rch = self.sch = np.zeros(0, np.int32)
-            self.rco = self.sco = np.zeros((0, 3), np.float32)
-            self.g = np.zeros(0)
-            self._has_links = True
-            self.stats["bytes"] = self.nbytes
-        return self._links
-
-    def power(self, B: np.ndarray) -> np.ndarray:
-        B = np.asarray(B, dtype=np.float64)
-        one = B.ndim == 1
-        if one:
-            B = B[:, None]
-        t = self.tree
-        m, c = B.shape
-        K = len(t)
-        out = np.asarray(self.exact @ B).reshape(m, c)
-        if self._has_links or len(self.rec):
-            # pull: per node and channel, sum of A_j B_j basis_j over its patches
-            leaf = self.basis[:, :, None] * B[t.order][:, None, :]  # (m, 7, c)
-            cs = np.zeros((m + 1, CHANNELS, c))
-            np.cumsum(leaf, axis=0, out=cs[1:])
-            del leaf
-            node = cs[t.end] - cs[t.start]  # (K, 7, c)
-            del cs
-            # the links: one sparse product from the sources' channels to the receivers'
-            R = self.links @ node.reshape(K * CHANNELS, c)
-            R = R.reshape(K, CHANNELS, c)
-            D = np.zeros((m + 1, CHANNELS * c))
-            Rf = R.reshape(K, CHANNELS * c)
-            for col in range(CHANNELS * c):
-                D[:, col] = (np.bincount(t.start, weights=Rf[:, col], minlength=m + 1)
-                             - np.bincount(t.end, weights=Rf[:, col], minlength=m + 1))
-            acc = np.cumsum(D[:m], axis=0).reshape(m, CHANNELS, c)
-            leaf_power = np.einsum("lk,lkc->lc", self.basis, acc)
-            out[t.order] += leaf_power
-        return out[:, 0] if one else out
-
-    def __matmul__(self, B):
-        B = np.asarray(B, dtype=np.float64)
-        P = self.power(B)
-        inv = np.divide(1.0, self.area, out=np.zeros_like(self.area), where=self.area > 0)
-        return P * (inv if P.ndim == 1 else inv[:, None])
-
-    def sum(self, axis=1):
-        if axis != 1:
-            raise ValueError("only row sums")
-        return self @ np.ones(len(self.area))
 
 
 def node_normals(tree: Tree) -> np.ndarray:
@@ -369,7 +241,7 @@ class _Chunk:
             self.report()
 
 
-class _Builder:
+class _Builder(LeafLinks):
     """The link refinement (see the module docstring); state between the two passes."""
 
     def __init__(self, tree, corners, normals, area, tracer, offset, rng, settings, check,
@@ -860,178 +732,6 @@ class _Builder:
         ck.children = (np.concatenate(nxtP).astype(np.int32),
                        np.concatenate(nxtQ).astype(np.int32))
         ck.fraction = 1.0
-
-    def _front(self, tri, n, c):
-        """Area and centroid of the part of triangles ``tri`` (k, 3, 3) in front of the planes
-        through ``c`` with normals ``n``."""
-        h = np.einsum("kvx,kx->kv", tri - c[:, None, :], n)
-        front = h > 0
-        k = front.sum(axis=1)
-        e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-        A = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
-        cen = tri.mean(axis=1)
-        area = np.where(k == 3, A, 0.0)
-        out_c = cen.copy()
-        # one vertex in front: the triangle it cuts off; two: all but the one behind's corner
-        odd = np.where(k == 1, np.argmax(front, axis=1), np.argmax(~front, axis=1))
-        roll = (odd[:, None] + np.arange(3)[None, :]) % 3
-        v = np.take_along_axis(tri, roll[:, :, None], axis=1)
-        hv = np.take_along_axis(h, roll, axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t1 = np.clip(hv[:, 0] / (hv[:, 0] - hv[:, 1]), 0.0, 1.0)
-            t2 = np.clip(hv[:, 0] / (hv[:, 0] - hv[:, 2]), 0.0, 1.0)
-        a1 = v[:, 0] + t1[:, None] * (v[:, 1] - v[:, 0])
-        a2 = v[:, 0] + t2[:, None] * (v[:, 2] - v[:, 0])
-        corner_area = A * t1 * t2
-        corner_c = (v[:, 0] + a1 + a2) / 3.0
-        one, two = k == 1, k == 2
-        area = np.where(one, corner_area, area)
-        out_c = np.where(one[:, None], corner_c, out_c)
-        rest = np.maximum(A - corner_area, TINY)
-        area = np.where(two, A - corner_area, area)
-        out_c = np.where(two[:, None],
-                         (A[:, None] * cen - corner_area[:, None] * corner_c) / rest[:, None],
-                         out_c)
-        return area, out_c
-
-    def _clipped(self, P, Q, table, eps_abs, ck):
-        """Leaf pairs by the centre kernel of their parts in front of each other (links into
-        chunk ``ck``); returns which were accepted (the rest need the exact factor)."""
-        t = self.t
-        i, j = t.order[t.start[P]], t.order[t.start[Q]]
-        ni, nj = self.normals[i], self.normals[j]
-        ci, cj = self.corners[i].mean(axis=1), self.corners[j].mean(axis=1)
-        Ai, ca = self._front(self.corners[i], nj, cj)
-        Aj, cb = self._front(self.corners[j], ni, ci)
-        v = cb - ca
-        d2 = np.maximum(np.einsum("kx,kx->k", v, v), TINY)
-        u = v / np.sqrt(d2)[:, None]
-        G = Ai * Aj * np.maximum(np.einsum("kx,kx->k", ni, u), 0.0) * np.maximum(
-            -np.einsum("kx,kx->k", nj, u), 0.0) / (np.pi * d2)
-        sep = (t.radius[P] + t.radius[Q]) / np.sqrt(d2)
-        lum_i = table[P, 0] / np.maximum(self.area[i], TINY)
-        lum_j = table[Q, 0] / np.maximum(self.area[j], TINY)
-        h = G * np.maximum(lum_j / np.maximum(self.area[i], TINY),
-                           lum_i / np.maximum(self.area[j], TINY))
-        ok = (sep <= CLIP_THETA) & (KAPPA * sep**2 * h <= eps_abs)
-        keep = np.flatnonzero(ok & (G > 0))
-        if len(keep):
-            self._store_exact(P[keep], Q[keep], i[keep], j[keep], G[keep], ck, h[keep])
-        return ok
-
-    def _polygon(self, P, Q, table):
-        """Polygon links: pairs of a leaf (its triangle) and a plane node small against its
-        distance, which the near-field rule would split into one exact leaf pair per patch of
-        the node (a floor triangle and the small faces of a moulding near it). The node's
-        points see the triangle by the exact point-to-polygon factor, averaged over its 6
-        sigma points (quadratics exact), so the triangle's size does not matter; what does is
-        the node's, against its reach (``POLYGON_NEAR`` diameters at least, as the receiver
-        rule of ``formfactor.pair_factors``), and the kernel's variation over the node, which
-        its patches share by area: half the range of the sigma points' factors relative to
-        their mean, times the irradiance, is the link's estimated error.
-
-        Returns ``(ok, G, err)``: which pairs the geometry lets through, ``A_N F_N->L`` per
-        pair (0 where the two do not face each other) and the estimated error (inf where the
-        geometry does not let the pair through)."""
-        t = self.t
-        L = np.where(t.is_leaf[P], P, Q)
-        N = np.where(t.is_leaf[P], Q, P)
-        tri = self.corners[t.order[t.start[L]]]
-        nL = self.nn[L]
-        nN = self.nn[N]
-        cN, rN = t.centre[N], t.radius[N]
-        # the node wholly in front of the triangle's plane (the factor clips the triangle at
-        # each point's horizon: the horizon moves with the point, parallel to itself, where
-        # the kernel is grazing, so it varies smoothly over a node this small)
-        h = np.einsum("kx,kx->k", nL, cN - tri[:, 0])
-        sin = np.sqrt(np.maximum(0.0, 1.0 - np.einsum("kx,kx->k", nL, nN) ** 2))
-        ext = rN * sin
-        dist = np.linalg.norm(cN - t.centre[L], axis=1)
-        reach = np.maximum(h - ext, dist - t.radius[L] - rN)
-        ok = (~t.is_leaf[N] & t.planar[N] & (t.radius[L] >= rN)
-              & (h - ext > self.plane_tol)
-              & (reach >= 2.0 * POLYGON_NEAR * rN))
-        G = np.zeros(len(P))
-        k = np.flatnonzero(ok)
-        if len(k) == 0:
-            return ok, G, np.full(len(P), np.inf)
-        F6 = point_triangle_factor(t.sigma[N[k]].reshape(-1, 3), np.repeat(nN[k], 6, axis=0),
-                                   np.repeat(tri[k], 6, axis=0)).reshape(-1, 6)
-        F = F6.mean(axis=1)
-        G[k] = t.area[N[k]] * F
-        # the kernel's variation over the node, as its sigma points see it (half their range,
-        # relative): what the node's patches, which share the link's power by area, may miss
-        spread = np.divide(0.5 * (F6.max(axis=1) - F6.min(axis=1)), F,
-                           out=np.zeros_like(F), where=F > 0)
-        # the irradiance the node's patches get from the triangle (the triangle gets its
-        # whole share exactly)
-        H = G[k] * table[L[k], 0] / np.maximum(t.area[L[k]] * t.area[N[k]], TINY)
-        err = np.full(len(P), np.inf)
-        err[k] = spread * H
-        return ok, G, err
-
-    def _store_exact(self, pn, qn, i, j, G, ck, h=None):
-        """Leaf links with their patch-pair visibility, into chunk ``ck``. ``h``: the
-        irradiance each pair brings
-        (the larger direction); a partly visible pair gets ``vis_refine_rays`` more only
-        where it is above ``vis_eps`` of the mean radiosity, as a node link is split only
-        there (a dim pair's visibility is worth its ``vis_rays``: 67 % of zdm2's exact pairs
-        bring less than 1e-3 of their source's radiosity)."""
-        # the dense path's pair tracer: stratified 4-D points, the next chunk built while
-        # Embree traces this one
-        r0, r1 = self.s.vis_rays, self.s.vis_refine_rays
-        base = r_sequence(r0 + r1, 4, 0.5).T[:, None, :]
-        shift = ck.rng.random((len(i), 4))
-        if self.tracer is None:
-            vis = np.ones(len(i))
-        else:
-            bl, va = trace_pairs(self.corners, i, j, shift, base[:, :, :r0], self.tracer,
-                                  self.offset, 1 << 18)
-            partial = ((bl > 0) & (bl < va)) | (va < r0)
-            if h is not None:
-                partial &= h > self.s.vis_eps * self.h_ref * np.minimum(self.allow[pn],
-                                                                         self.allow[qn])
-            partial = np.flatnonzero(partial)
-            if len(partial) and r1 > 0:
-                b2, v2 = trace_pairs(self.corners, i[partial], j[partial], shift[partial],
-                                      base[:, :, r0:], self.tracer, self.offset, 1 << 18)
-                bl[partial] += b2
-                va[partial] += v2
-            ck.stats["rays"] += int(va.sum())
-            vis = np.divide(va - bl, va, out=np.ones_like(va), where=va > 0)
-        ck.exact.append((i, j, G * vis))
-
-    def _exact(self, P, Q, table, eps_abs, ck):
-        """Exact links of leaf pairs (into chunk ``ck``): contour-integral factors integrated
-        to ``EXACT_SHARE * eps_abs`` of irradiance (``F`` error times the brighter patch's
-        radiosity from ``table``), times ray-traced visibility."""
-        t = self.t
-        i, j = t.order[t.start[P]], t.order[t.start[Q]]
-        tol = PAIR_TOL
-        # F either way is at most (1 - n_i . n_j) / 2 (the share of a hemisphere that faces
-        # the front of the other's plane): a near-coplanar pair (a terrain's crease) whose
-        # whole light is under the tolerance keeps the first receiver rule, clamped to it
-        reach = 0.5 * np.maximum(1.0 - np.einsum("kx,kx->k", self.normals[i],
-                                                 self.normals[j]), 0.0)
-        coarse = None
-        if table is not None and np.any(eps_abs > 0):
-            lum = np.maximum(table[P, 0] / np.maximum(self.area[i], TINY),
-                             table[Q, 0] / np.maximum(self.area[j], TINY))
-            tol = np.maximum(PAIR_TOL, EXACT_SHARE * eps_abs / np.maximum(lum, TINY))
-            coarse = lum * reach <= eps_abs
-            ck.stats["bounded"] += int(coarse.sum())
-        G = pair_factors(self.corners, i, j, tol=tol, threads=ck.threads, check=ck.inside,
-                         coarse=coarse)
-        G = np.minimum(G, np.minimum(self.area[i], self.area[j]) * reach)
-        live = G > 0
-        P, Q, i, j, G = P[live], Q[live], i[live], j[live], G[live]
-        if len(i) == 0:
-            return
-        h = None
-        if table is not None:  # (a leaf's table is its power, A B)
-            h = G * np.maximum(table[Q, 0], table[P, 0]) / np.maximum(
-                self.area[i] * self.area[j], TINY)
-        self._store_exact(P, Q, i, j, G, ck, h)
 
     def _link_errors(self, table):
         """:meth:`link_error` of every accepted link, in blocks (the temporaries of 25M links

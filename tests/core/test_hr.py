@@ -14,7 +14,7 @@ from radiosity_baker.core.geometry.shaft import plane_groups
 from radiosity_baker.core.model.progress import saturating_share
 from radiosity_baker.core.pipeline import patch_stages
 from radiosity_baker.core.pipeline.bake import bake
-from radiosity_baker.core.transport import hr, memory
+from radiosity_baker.core.transport import hr, hr_leaves, memory
 from radiosity_baker.core.transport.formfactor import patch_factor_matrix
 from radiosity_baker.core.transport.hierarchy import build_tree
 
@@ -454,8 +454,8 @@ def test_open_ground_links_loosely_and_bakes_as_when_linked_tightly(monkeypatch)
     assert allow["min"] == pytest.approx((1 - 0.7) / 0.7, rel=0.05)
     assert loose.report.hierarchy["bounded"] > 0
     monkeypatch.setattr(patch_stages, "link_allowance", lambda rho, c: np.ones(len(c)))
-    exact = hr.pair_factors
-    monkeypatch.setattr(hr, "pair_factors", lambda *a, coarse=None, **kw: exact(*a, **kw))
+    exact = hr_leaves.pair_factors
+    monkeypatch.setattr(hr_leaves, "pair_factors", lambda *a, coarse=None, **kw: exact(*a, **kw))
     tight = bake(scene, settings)
     assert tight.report.hierarchy["bounded"] > 0  # (counted, but integrated in full)
     assert loose.report.hierarchy["candidates"] < 0.95 * tight.report.hierarchy["candidates"]

@@ -341,26 +341,8 @@ def gather_irradiance(
             F, rid = pending.result()
             if k + 1 < len(starts):
                 pending = pool.submit(factors, starts[k + 1])
-            gather_chunk(
-                F,
-                rid,
-                start,
-                points,
-                normals,
-                src,
-                chan,
-                weight_e,
-                tracer,
-                offset,
-                rays,
-                rng,
-                refine_factor,
-                stats,
-                H,
-                record,
-                shaft,
-                phase,
-            )
+            gather_chunk(F, rid, start, points, normals, src, chan, weight_e, tracer, offset,
+                         rays, rng, refine_factor, stats, H, record, shaft, phase)
             if check is not None:
                 check((k + 1) / len(starts))
     if record is not None:

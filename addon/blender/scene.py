@@ -11,6 +11,7 @@ import numpy as np
 from ...core.materials.textures import Textures, triangle_mean
 from ...core.model.errors import InputError
 from ...core.model.scene import TERMINATOR_OFFSET, ObjectInfo, Scene
+from ...core.pipeline.validate import clamped_colors, require_light
 from .lights import lights_from_rows, read_light
 from .materials import MaterialInfo, TextureRef, image_pixels, is_srgb_bytes, material_info
 from .mesh import (
@@ -103,43 +104,6 @@ def linked_mesh_objects(view_layer) -> list:
     """Visible mesh objects of ``view_layer`` that come from a library (not baked by default)."""
     return [o for o in view_layer.objects
             if o.type == "MESH" and o.visible_get(view_layer=view_layer) and is_linked(o)]
-
-
-def _clamp_colors(albedo, emission, object_index, objects, warnings):
-    """Albedo into [0, 1] and emission to finite values >= 0, with one warning per object
-    that names it and counts its triangles.
-
-    Parameters
-    ----------
-    albedo : (n, 3) float
-    emission : (n, 3) float
-    object_index : (n,) int
-    objects : list of ObjectInfo
-    warnings : list of str
-        Appended to.
-
-    Returns
-    -------
-    albedo : (n, 3) float
-    emission : (n, 3) float
-    """
-    bad_albedo = ~(np.isfinite(albedo) & (albedo >= 0.0) & (albedo <= 1.0)).all(axis=1)
-    bad_emission = ~(np.isfinite(emission) & (emission >= 0.0)).all(axis=1)
-    k = len(objects)
-    for what, bad, fix in (
-        ("a diffuse colour outside [0, 1]", bad_albedo, "clamped to [0, 1]"),
-        ("a negative or non-finite emission", bad_emission, "clamped to 0"),
-    ):
-        if bad.any():
-            counts = np.bincount(object_index[bad], minlength=k)
-            for oi in np.flatnonzero(counts):
-                warnings.append(
-                    f"object '{objects[oi].name}': {int(counts[oi])} triangles have {what}: "
-                    f"{fix}"
-                )
-    albedo = np.clip(np.nan_to_num(albedo, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
-    emission = np.where(np.isfinite(emission), np.maximum(emission, 0.0), 0.0)
-    return albedo, emission
 
 
 def is_linked(obj) -> bool:
@@ -389,12 +353,9 @@ def read_scene(
     emission = np.concatenate(emi_parts)
     object_index = np.concatenate(idx_parts)
     albedo = np.concatenate(alb_parts)
-    albedo, emission = _clamp_colors(albedo, emission, object_index, objects, info.warnings)
-    if not ((emission > 0).any() or len(lights) or (world > 0).any()):
-        raise InputError(
-            "the scene has no emitters: add a light, give a material an Emission Strength "
-            "above 0 or give the world a colour"
-        )
+    albedo, emission = clamped_colors(albedo, emission, object_index,
+                                      [o.name for o in objects], info.warnings)
+    require_light(emission, bool(len(lights) and (lights.color > 0).any()), world)
     # the albedo light is passed on with (a Principled BSDF's specular layer adds to it)
     passed = np.clip(np.nan_to_num(np.concatenate(pass_parts)), 0.0, 1.0)
     if check is not None:

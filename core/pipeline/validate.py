@@ -32,24 +32,10 @@ def check_inputs(scene: Scene, settings: BakeSettings, report: BakeReport) -> np
             )
     # albedo in (ALBEDO_MAX, 1] (a white material) is clamped silently: a closed room of
     # albedo 1 has no finite solution, and 0.9999 differs from 1 by less than any texture
-    bad_albedo = (
-        ~np.isfinite(scene.albedo).all(axis=1)
-        | (scene.albedo < 0).any(axis=1)
-        | (scene.albedo > 1.0).any(axis=1)
-    )
-    bad_emission = ~np.isfinite(scene.emission).all(axis=1) | (scene.emission < 0).any(axis=1)
-    for bad, what in ((bad_albedo, "albedo outside [0, 1]: clamped"),
-                      (bad_emission, "negative or non-finite emission: clamped to 0")):
-        per_obj = np.bincount(scene.object_index[bad & valid], minlength=len(scene.objects))
-        for oi in np.flatnonzero(per_obj):
-            report.warnings.append(f"{scene.objects[oi].name}: {per_obj[oi]} triangles had {what}")
-    emission = np.where(np.isfinite(scene.emission), np.maximum(scene.emission, 0.0), 0.0)
-    lights_on = len(scene.lights) and (scene.lights.color > 0).any()
-    world_on = (scene.world_color > 0).any()
-    if not (emission[valid] > 0).any() and not lights_on and not world_on:
-        raise InputError(
-            "the scene has no light: no emissive material, no Blender light and a black world"
-        )
+    clamped_colors(scene.albedo[valid], scene.emission[valid], scene.object_index[valid],
+                   [o.name for o in scene.objects], report.warnings)
+    lights_on = bool(len(scene.lights) and (scene.lights.color > 0).any())
+    require_light(scene.emission[valid], lights_on, scene.world_color)
     return valid
 
 
@@ -70,3 +56,53 @@ def coincident_faces(scene: Scene, valid: np.ndarray, report: BakeReport):
                 "(z-fighting); baked as lit from outside"
             )
     return twins, contacts
+
+
+#: the one-line error of a scene nothing lights
+NO_LIGHT = ("the scene has no emitters: add a light, give a material an Emission Strength above 0 "
+            "or give the world a colour")
+
+
+def clamped_colors(albedo, emission, object_index, names, warnings):
+    """Albedo into [0, 1] and emission to finite values >= 0, with one warning per object
+    that names it and counts its triangles (the add-on reads colours through this, the core
+    checks its input with it).
+
+    Parameters
+    ----------
+    albedo, emission : (n, 3) float
+    object_index : (n,) int
+    names : list of str
+        Each object's name.
+    warnings : list of str
+        Appended to.
+
+    Returns
+    -------
+    albedo, emission : (n, 3) float
+    """
+    albedo = np.asarray(albedo, dtype=np.float64)
+    emission = np.asarray(emission, dtype=np.float64)
+    bad_albedo = ~(np.isfinite(albedo) & (albedo >= 0.0) & (albedo <= 1.0)).all(axis=1)
+    bad_emission = ~(np.isfinite(emission) & (emission >= 0.0)).all(axis=1)
+    for what, bad, fix in (
+        ("a diffuse colour outside [0, 1]", bad_albedo, "clamped to [0, 1]"),
+        ("a negative or non-finite emission", bad_emission, "clamped to 0"),
+    ):
+        if bad.any():
+            counts = np.bincount(object_index[bad], minlength=len(names))
+            for oi in np.flatnonzero(counts):
+                warnings.append(
+                    f"object '{names[oi]}': {int(counts[oi])} triangles have {what}: {fix}")
+    albedo = np.clip(np.nan_to_num(albedo, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+    emission = np.where(np.isfinite(emission), np.maximum(emission, 0.0), 0.0)
+    return albedo, emission
+
+
+def require_light(emission, lights_on: bool, world) -> None:
+    """Refuse (:data:`NO_LIGHT`) a scene with no emission above 0, no light of a colour above
+    0 and a black world."""
+    emission = np.asarray(emission, dtype=np.float64)
+    if not ((np.where(np.isfinite(emission), emission, 0.0) > 0).any() or lights_on
+            or (np.nan_to_num(np.asarray(world, dtype=np.float64)) > 0).any()):
+        raise InputError(NO_LIGHT)

@@ -95,7 +95,7 @@ def test_furnace_passes_light_on_with_the_passed_on_albedo(solver):
 def test_no_emitter_is_a_clear_error():
     receiver = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 1)
     scene = _scene([receiver], [[0.5] * 3], [[0.0] * 3], [True])
-    with pytest.raises(InputError, match="no light"):
+    with pytest.raises(InputError, match="no emitters"):
         bake(scene, preset("draft"))
 
 
@@ -149,8 +149,10 @@ def test_out_of_range_colours_warn_per_object_and_white_is_silent():
                  [[0.0] * 3, [1.0, -2.0, 1.0]], [True, False])
     result = bake(bad, preset("draft"))
     warnings = result.report.warnings
-    assert "face0: 8 triangles had albedo outside [0, 1]: clamped" in warnings
-    assert "face1: 8 triangles had negative or non-finite emission: clamped to 0" in warnings
+    assert "object 'face0': 8 triangles have a diffuse colour outside [0, 1]: clamped to [0, 1]" \
+        in warnings
+    assert "object 'face1': 8 triangles have a negative or non-finite emission: clamped to 0" \
+        in warnings
     img = result.images[0]
     assert np.isfinite(img).all() and (img[..., :3] >= 0).all()
 

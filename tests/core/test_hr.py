@@ -14,7 +14,7 @@ from radiosity_baker.core.geometry.shaft import plane_groups
 from radiosity_baker.core.model.progress import saturating_share
 from radiosity_baker.core.pipeline import patch_stages
 from radiosity_baker.core.pipeline.bake import bake
-from radiosity_baker.core.transport import hr, hr_leaves, memory
+from radiosity_baker.core.transport import hr, hr_leaves, hr_refine, memory
 from radiosity_baker.core.transport.formfactor import patch_factor_matrix
 from radiosity_baker.core.transport.hierarchy import build_tree
 
@@ -290,7 +290,7 @@ def test_refinement_in_small_chunks_makes_the_same_links(monkeypatch):
     P, tree = _patched(scene, 0.15)
     lum = np.pi * P.emission.sum(axis=1) + 1.0
     b1, op1 = _links(P, tree, lum)
-    monkeypatch.setattr(hr, "REFINE_CHUNK", 7)
+    monkeypatch.setattr(hr_refine, "REFINE_CHUNK", 7)
     b2, op2 = _links(P, tree, lum)
     assert b2.stats["rounds"] > 10 * b1.stats["rounds"]
     key = lambda b: np.sort(b.P.astype(np.int64) * len(tree) + b.Q)  # noqa: E731
@@ -313,7 +313,7 @@ def _box_in_chunks(monkeypatch, size, chunk):
     at a time."""
     scene = cornell_scene(n=2)
     P, tree = _patched(scene, size)
-    monkeypatch.setattr(hr, "REFINE_CHUNK", chunk)
+    monkeypatch.setattr(hr_refine, "REFINE_CHUNK", chunk)
     return scene, P, tree, np.pi * P.emission.sum(axis=1) + 1.0
 
 
@@ -323,7 +323,7 @@ def test_links_and_their_rays_do_not_depend_on_the_threads(monkeypatch):
     scene, P, tree, lum = _box_in_chunks(monkeypatch, 0.15, 32)
     runs = [_links_with_rays(P, tree, lum, scene, threads) for threads in (1, 2, 2)]
     b1 = runs[0]
-    assert b1.stats["rounds"] > 4 * hr.REFINE_LANES and b1.n_exact > 0
+    assert b1.stats["rounds"] > 4 * hr_refine.REFINE_LANES and b1.n_exact > 0
     assert 0 < (b1.V < 1).sum() < len(b1.V)  # (the box's blocks shadow some links)
     for b in runs[1:]:
         for name in "PQVFXG":
@@ -338,7 +338,7 @@ def test_a_parallel_refinement_stops_when_cancelled(monkeypatch):
     # check raising (Esc, Ctrl+C) while a batch's chunks run on threads (progress polled all
     # the time) stops the refinement, and no chunk runs on after it
     scene, P, tree, lum = _box_in_chunks(monkeypatch, 0.1, 64)
-    monkeypatch.setattr(hr, "PROGRESS_POLL", 1e-4)
+    monkeypatch.setattr(hr_refine, "PROGRESS_POLL", 1e-4)
     calls = []
     threads_before = threading.active_count()
 
@@ -374,14 +374,14 @@ def test_refinement_progress_follows_the_candidates_taken(monkeypatch):
                           np.random.default_rng(0), hr.LinkSettings(), check=seen.append)
     assert seen[0] == 0.0 and np.all(np.diff(seen) >= 0)
     # it moves on nearly every batch of chunks (and inside batches, as their chunks finish)
-    assert len(set(seen)) > 0.5 * b.stats["rounds"] / hr.REFINE_LANES > 10
-    expected = hr.LINK_CANDIDATES_PER_PATCH * len(P.area)
+    assert len(set(seen)) > 0.5 * b.stats["rounds"] / hr_refine.REFINE_LANES > 10
+    expected = hr_refine.LINK_CANDIDATES_PER_PATCH * len(P.area)
     assert b.progress == pytest.approx(saturating_share(b.stats["candidates"], expected))
     assert max(seen) < 1.0
 
 
 def test_hierarchical_bake_progress_moves_inside_links_and_texel_gather(monkeypatch):
-    monkeypatch.setattr(hr, "REFINE_CHUNK", 64)
+    monkeypatch.setattr(hr_refine, "REFINE_CHUNK", 64)
     # the stages' shares by their expected time (the bake's own layout, rebuilt)
     seen, layout = large_bake_progress(cornell_scene(n=2), "hierarchical")
     links = {f for s, f in seen if s == "links"}

@@ -100,119 +100,142 @@ def shade(
     ``solved``: the patch radiosity :func:`geometry` already solved for these very lights
     (``report.solver`` and ``report.energy`` hold that solve); otherwise solved here."""
     progress = progress or Progress()
-    albedo = np.clip(np.nan_to_num(scene.albedo, nan=0.0), 0.0, ALBEDO_MAX)
-    emission = np.where(np.isfinite(scene.emission), np.maximum(scene.emission, 0.0), 0.0)
-    world = np.clip(np.nan_to_num(scene.world_color), 0.0, None)
-    if solved is None:
-        with report.stage("solve"):
-            B, rho, E = solve_patches(scene, settings, geo, albedo, emission, report)
-    else:
-        B, E, rho = solved, np.pi * emission[geo.patches.tri], None
-    reflected = B - E  # radiosity from reflection alone; the texel gather adds emission exactly
-    group_exitance = np.pi * emission[geo.emitter_tri]  # (G, 3)
-    images: dict[int, np.ndarray] = {}
-    hidden_maps: dict[int, np.ndarray] = {}
-    emitting_maps: dict[int, np.ndarray] = {}
+    light = _Light(scene, settings, geo, report, solved)
+    result = BakeResult(images={}, report=report, hidden={}, emitting={},
+                        object_names=[o.name for o in scene.objects])
     # (each object's part of the stage's progress by its texels; its albedo filter reports
     # inside it)
     order = sorted(geo.objects.items())
     sizes = np.array([ob.w * ob.h for _, ob in order], dtype=np.float64)
     ends = np.cumsum(sizes) / max(float(sizes.sum()), 1.0)
     for count, (oi, ob) in enumerate(order):
-        info = scene.objects[oi]
-        w, h, samples, tri = ob.w, ob.h, ob.samples, ob.tri
         span = Span(progress, "texels", 0.9 + 0.1 * (ends[count] - sizes[count] / max(
             float(sizes.sum()), 1.0)), 0.9 + 0.1 * ends[count])
         with report.stage("texels"):
-            direct, lights_unit = ob.direct, ob.lights
-            if len(ob.sub_parent):
-                # footprint-filtered direct light on shadow-edge and contact texels
-                k = len(FOOTPRINT_OFFSETS)
-                flagged = ob.sub_parent[::k]
-                direct = direct.copy()
-                direct[flagged] = FOOTPRINT_CENTRE * direct[flagged] + np.einsum(
-                    "k,fkg->fg", FOOTPRINT_WEIGHTS, ob.sub_direct.reshape(len(flagged), k, -1)
-                )
-                lights_unit = lights_unit.copy()
-                lights_unit[:, flagged] = FOOTPRINT_CENTRE * lights_unit[:, flagged] + np.einsum(
-                    "k,lfk->lf", FOOTPRINT_WEIGHTS,
-                    ob.sub_lights.reshape(len(lights_unit), len(flagged), k),
-                )
-            H_dir = direct @ group_exitance if len(group_exitance) else 0.0
-            H_light = lights_unit.T @ scene.lights.color if len(scene.lights) else 0.0
-            vals = np.zeros((len(ob.visible), 3))
-            if len(ob.exact):
-                if "values" in ob.record:  # hierarchical: gathered for this radiosity
-                    exact_vals = ob.record["values"]
-                else:
-                    exact_vals = regather(ob.record, reflected)
-                    if len(ob.record.get("local_patch", ())):
-                        if rho is None:
-                            rho = patch_albedo(scene, geo.patches, albedo, settings.threads)
-                        exact_vals = np.maximum(exact_vals + near_correction(
-                            ob.record, rho, geo.light_patch,
-                            scene.lights.color if len(scene.lights) else None, geo.escape,
-                            world), 0.0)
-                if ob.open_sky is not None:
-                    exact_vals = exact_vals + np.pi * world[None, :] * ob.open_sky[:, None]
-                vals[ob.exact] = exact_vals
-            replay(ob.plan, vals)
-            H_ind = np.zeros((len(tri), 3))
-            H_ind[ob.visible] = vals
-            H = H_dir + H_light + H_ind
-            if settings.mode == "radiance":
-                alb = albedo[tri]
-                if scene.textures is not None:
-                    # the texture's mean over each lightmap texel's footprint, around the
-                    # texel's centre as in Cycles (not the sample pulled inside for the light)
-                    alb = np.clip(
-                        texel_mean(scene.textures, tri, samples.bary, scene.uvs[tri], (w, h),
-                                   albedo, threads=settings.threads,
-                                   check=span.part(0.0, 0.8)),
-                        0.0,
-                        ALBEDO_MAX,
-                    )
-                rgb = emission[tri] + alb * H / np.pi
-            else:
-                rgb = H / np.pi
-            img = np.zeros((h, w, 4), dtype=np.float64)
-            flat = img.reshape(-1, 4)
-            flat[samples.pixel, :3] = rgb
-            flat[samples.pixel, 3] = 1.0
-            emitting = np.zeros(h * w, dtype=bool)
-            emitting[samples.pixel] = (emission[tri] > 0).any(axis=1)
-            emitting_maps[oi] = emitting.reshape(h, w)
-            labels = np.full(h * w, -1, dtype=np.int64)
-            labels[samples.pixel] = ob.island
-            known = samples.coverage
-            if settings.fix_hidden:
-                # texels inside other geometry take their visible neighbours' values; a
-                # chart with none (a box's bottom on a floor, a face flush against a wall)
-                # stays black, as Cycles bakes it, padding and all
-                if ob.hidden.any():
-                    seen = np.unique(ob.island[~ob.hidden])
-                    unseen = ob.hidden & ~np.isin(ob.island, seen)
-                    flat[samples.pixel[unseen], :3] = 0.0
-                    known = known.copy().reshape(-1)
-                    known[samples.pixel[ob.hidden & ~unseen]] = False
-                    known = known.reshape(h, w)
-                report.hidden_texels[info.name] = int(ob.hidden.sum())
-                hidden_map = np.zeros(h * w, dtype=bool)
-                hidden_map[samples.pixel[ob.hidden]] = True
-                hidden_maps[oi] = hidden_map.reshape(h, w)
-            img[..., :3] = dilate(
-                img[..., :3], known, settings.padding + HIDDEN_FILL, labels.reshape(h, w)
-            )
+            rgb = light.texel_values(ob, span)
+            img = _object_image(scene, settings, report, result, oi, ob, rgb, light.emission)
         with report.stage("seams"):
             if ob.seams is not None:
-                img[..., :3], st = stitch(img[..., :3], samples.coverage, *ob.seams)
-                report.seams[info.name] = st
-            images[oi] = img.astype(np.float32)
+                img[..., :3], st = stitch(img[..., :3], ob.samples.coverage, *ob.seams)
+                report.seams[scene.objects[oi].name] = st
+            result.images[oi] = img.astype(np.float32)
         span(1.0)
-    return BakeResult(
-        images=images,
-        report=report,
-        hidden=hidden_maps,
-        emitting=emitting_maps,
-        object_names=[o.name for o in scene.objects],
-    )
+    return result
+
+
+class _Light:
+    """This scene's light values applied to the geometry terms: the patch solve (unless
+    given), and per object its texels' outgoing radiance (or irradiance / pi)."""
+
+    def __init__(self, scene, settings, geo, report, solved):
+        self.scene, self.settings, self.geo = scene, settings, geo
+        self.albedo = np.clip(np.nan_to_num(scene.albedo, nan=0.0), 0.0, ALBEDO_MAX)
+        self.emission = np.where(np.isfinite(scene.emission), np.maximum(scene.emission, 0.0),
+                                 0.0)
+        self.world = np.clip(np.nan_to_num(scene.world_color), 0.0, None)
+        if solved is None:
+            with report.stage("solve"):
+                B, self.rho, E = solve_patches(scene, settings, geo, self.albedo,
+                                               self.emission, report)
+        else:
+            B, E, self.rho = solved, np.pi * self.emission[geo.patches.tri], None
+        # radiosity from reflection alone; the texel gather adds emission exactly
+        self.reflected = B - E
+        self.group_exitance = np.pi * self.emission[geo.emitter_tri]  # (G, 3)
+
+    def _direct_terms(self, ob):
+        """The object's direct terms, footprint-filtered on shadow-edge and contact texels."""
+        direct, lights_unit = ob.direct, ob.lights
+        if len(ob.sub_parent):
+            k = len(FOOTPRINT_OFFSETS)
+            flagged = ob.sub_parent[::k]
+            direct = direct.copy()
+            direct[flagged] = FOOTPRINT_CENTRE * direct[flagged] + np.einsum(
+                "k,fkg->fg", FOOTPRINT_WEIGHTS, ob.sub_direct.reshape(len(flagged), k, -1)
+            )
+            lights_unit = lights_unit.copy()
+            lights_unit[:, flagged] = FOOTPRINT_CENTRE * lights_unit[:, flagged] + np.einsum(
+                "k,lfk->lf", FOOTPRINT_WEIGHTS,
+                ob.sub_lights.reshape(len(lights_unit), len(flagged), k),
+            )
+        return direct, lights_unit
+
+    def _indirect(self, ob) -> np.ndarray:
+        """(s, 3) the object's indirect irradiance: its exact samples' and the fills'."""
+        scene, geo, world = self.scene, self.geo, self.world
+        vals = np.zeros((len(ob.visible), 3))
+        if len(ob.exact):
+            if "values" in ob.record:  # hierarchical: gathered for this radiosity
+                exact_vals = ob.record["values"]
+            else:
+                exact_vals = regather(ob.record, self.reflected)
+                if len(ob.record.get("local_patch", ())):
+                    if self.rho is None:
+                        self.rho = patch_albedo(scene, geo.patches, self.albedo,
+                                                self.settings.threads)
+                    exact_vals = np.maximum(exact_vals + near_correction(
+                        ob.record, self.rho, geo.light_patch,
+                        scene.lights.color if len(scene.lights) else None, geo.escape,
+                        world), 0.0)
+            if ob.open_sky is not None:
+                exact_vals = exact_vals + np.pi * world[None, :] * ob.open_sky[:, None]
+            vals[ob.exact] = exact_vals
+        replay(ob.plan, vals)
+        H_ind = np.zeros((len(ob.tri), 3))
+        H_ind[ob.visible] = vals
+        return H_ind
+
+    def texel_values(self, ob, span) -> np.ndarray:
+        """(s, 3) what the object's texel samples store (``settings.mode``)."""
+        scene, settings, tri = self.scene, self.settings, ob.tri
+        direct, lights_unit = self._direct_terms(ob)
+        H_dir = direct @ self.group_exitance if len(self.group_exitance) else 0.0
+        H_light = lights_unit.T @ scene.lights.color if len(scene.lights) else 0.0
+        H = H_dir + H_light + self._indirect(ob)
+        if settings.mode != "radiance":
+            return H / np.pi
+        alb = self.albedo[tri]
+        if scene.textures is not None:
+            # the texture's mean over each lightmap texel's footprint, around the texel's
+            # centre as in Cycles (not the sample pulled inside for the light)
+            alb = np.clip(
+                texel_mean(scene.textures, tri, ob.samples.bary, scene.uvs[tri], (ob.w, ob.h),
+                           self.albedo, threads=settings.threads, check=span.part(0.0, 0.8)),
+                0.0,
+                ALBEDO_MAX,
+            )
+        return self.emission[tri] + alb * H / np.pi
+
+
+def _object_image(scene, settings, report, result, oi, ob, rgb, emission) -> np.ndarray:
+    """(h, w, 4) float64: the object's texel values laid out and dilated into the padding; its
+    emitting and hidden texel maps into ``result`` (``emission``: the clamped emission)."""
+    w, h, samples = ob.w, ob.h, ob.samples
+    img = np.zeros((h, w, 4), dtype=np.float64)
+    flat = img.reshape(-1, 4)
+    flat[samples.pixel, :3] = rgb
+    flat[samples.pixel, 3] = 1.0
+    emitting = np.zeros(h * w, dtype=bool)
+    emitting[samples.pixel] = (emission[ob.tri] > 0).any(axis=1)
+    result.emitting[oi] = emitting.reshape(h, w)
+    labels = np.full(h * w, -1, dtype=np.int64)
+    labels[samples.pixel] = ob.island
+    known = samples.coverage
+    if settings.fix_hidden:
+        # texels inside other geometry take their visible neighbours' values; a chart with
+        # none (a box's bottom on a floor, a face flush against a wall) stays black, as
+        # Cycles bakes it, padding and all
+        if ob.hidden.any():
+            seen = np.unique(ob.island[~ob.hidden])
+            unseen = ob.hidden & ~np.isin(ob.island, seen)
+            flat[samples.pixel[unseen], :3] = 0.0
+            known = known.copy().reshape(-1)
+            known[samples.pixel[ob.hidden & ~unseen]] = False
+            known = known.reshape(h, w)
+        report.hidden_texels[scene.objects[oi].name] = int(ob.hidden.sum())
+        hidden_map = np.zeros(h * w, dtype=bool)
+        hidden_map[samples.pixel[ob.hidden]] = True
+        result.hidden[oi] = hidden_map.reshape(h, w)
+    img[..., :3] = dilate(img[..., :3], known, settings.padding + HIDDEN_FILL,
+                          labels.reshape(h, w))
+    return img

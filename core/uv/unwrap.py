@@ -250,228 +250,280 @@ def unwrap(
     positions, tri_vertices, tri_loops, n_loops, resolution, padding = _check_inputs(
         positions, tri_vertices, tri_loops, n_loops, resolution, padding
     )
-    warnings: list[str] = []
-    stats: dict = {"xatlas_calls": 0, "last_call_seconds": 0.0}
-    ticks = {"check": check}
-    t = len(tri_vertices)
-    group = np.zeros(t, dtype=np.int64)
-    if tri_group is not None:
-        _, group = np.unique(np.asarray(tri_group).reshape(t), return_inverse=True)
-        group = group.ravel().astype(np.int64)
-        if group.max(initial=0) > 0:
-            # a vertex used by several groups becomes one vertex per group: disconnected
-            # components never share a chart
-            vg = np.stack([tri_vertices.reshape(-1), np.repeat(group, 3)], axis=1)
-            uniq, inv = np.unique(vg, axis=0, return_inverse=True)
-            positions = positions[uniq[:, 0]]
-            tri_vertices = inv.reshape(t, 3)
-    loop_uv = np.zeros((n_loops, 2))
-    if t == 0:
-        warnings.append("mesh has no triangles; all lightmap UVs are (0, 0)")
-        return Unwrap(loop_uv.astype(np.float32), 0, 0.0, 0.0, warnings, resolution, stats)
+    u = _Unwrapper(positions, tri_vertices, tri_loops, n_loops, tri_group, check)
+    if u.t == 0:
+        u.warnings.append("mesh has no triangles; all lightmap UVs are (0, 0)")
+        return u.empty(resolution)
+    if not u.valid.any():
+        u.warnings.append(f"all {u.t} triangles are degenerate; all lightmap UVs are (0, 0)")
+        return u.empty(resolution)
+    u.chart()
+    u.consistent_polygons()
+    u.unfold_pending()
+    u.lost_loops()
+    u.detach_overlaps()
+    return u.pack(resolution, padding, max_resolution)
 
-    p = positions[tri_vertices]
-    area3 = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
-    diag = float(np.linalg.norm(positions.max(axis=0) - positions.min(axis=0))) or 1.0
-    valid = area3 > 1e-14 * diag * diag
-    if not valid.any():
-        warnings.append(f"all {t} triangles are degenerate; all lightmap UVs are (0, 0)")
-        return Unwrap(loop_uv.astype(np.float32), 0, 0.0, 0.0, warnings, resolution, stats)
-    total_area = float(area3[valid].sum())
 
-    # ---- 1. charts and parametrisation (scene units)
-    scale1 = 1024.0 / math.sqrt(total_area)
-    chart, corner, dt = chart_pass(
-        positions, tri_vertices, valid, scale1, total_area,
-        wait=waiting(stats, ticks, CHART_SECONDS_PER_TRIANGLE * int(valid.sum())))
-    tick(stats, ticks)
-    stats["time_charts"] = dt
-    t0 = time.perf_counter()
-    placed = chart >= 0
-    uv_area = signed_area(corner)
-    placed &= np.abs(uv_area) > 0
+class _Unwrapper:
+    """The steps of :func:`unwrap` over one mesh, in order, sharing its arrays."""
 
-    # ---- 2. polygon-consistent charts
-    poly = components(np.repeat(np.arange(t), 3), tri_loops.reshape(-1), t, n_loops)
-    tol = 1e-6 * diag
-    masked = np.where(placed[:, None, None], corner, np.nan)
-    conflict_loop = loop_conflicts(masked, tri_loops, n_loops, tol)
-    stats["conflict_loops_before"] = int(conflict_loop.sum())
-    bad_tri = conflict_loop[tri_loops].any(axis=1) | ~placed
-    bad_poly = np.zeros(poly.max() + 1, dtype=bool)
-    bad_poly[poly[bad_tri]] = True
-    tri_bad = bad_poly[poly]
+    def __init__(self, positions, tri_vertices, tri_loops, n_loops, tri_group, check):
+        self.warnings: list[str] = []
+        self.stats: dict = {"xatlas_calls": 0, "last_call_seconds": 0.0}
+        self.ticks = {"check": check}
+        self.t = t = len(tri_vertices)
+        self.tri_loops, self.n_loops = tri_loops, n_loops
+        group = np.zeros(t, dtype=np.int64)
+        if tri_group is not None:
+            _, group = np.unique(np.asarray(tri_group).reshape(t), return_inverse=True)
+            group = group.ravel().astype(np.int64)
+            if group.max(initial=0) > 0:
+                # a vertex used by several groups becomes one vertex per group: disconnected
+                # components never share a chart
+                vg = np.stack([tri_vertices.reshape(-1), np.repeat(group, 3)], axis=1)
+                uniq, inv = np.unique(vg, axis=0, return_inverse=True)
+                positions = positions[uniq[:, 0]]
+                tri_vertices = inv.reshape(t, 3)
+        self.group, self.positions, self.tri_vertices = group, positions, tri_vertices
+        self.loop_uv = np.zeros((n_loops, 2))
+        if t == 0:
+            return
+        p = positions[tri_vertices]
+        area3 = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+        self.diag = float(np.linalg.norm(positions.max(axis=0) - positions.min(axis=0))) or 1.0
+        self.valid = area3 > 1e-14 * self.diag * self.diag
+        self.total_area = float(area3[self.valid].sum())
 
-    # good polygons: every loop takes its (unique) corner UV
-    good = ~tri_bad
-    loop_uv[tri_loops[good].reshape(-1)] = corner[good].reshape(-1, 2)
-    loop_done = np.zeros(n_loops, dtype=bool)
-    loop_done[tri_loops[good].reshape(-1)] = True
+    def empty(self, resolution) -> Unwrap:
+        return Unwrap(self.loop_uv.astype(np.float32), 0, 0.0, 0.0, self.warnings, resolution,
+                      self.stats)
 
-    # anchors: first charted triangle of every bad polygon
-    cand = np.flatnonzero(tri_bad & placed)
-    anchor_of_poly = np.full(len(bad_poly), -1)
-    first = np.unique(poly[cand], return_index=True)[1]
-    anchor_of_poly[poly[cand[first]]] = cand[first]
-    anchors = anchor_of_poly[anchor_of_poly >= 0]
-    loop_uv[tri_loops[anchors].reshape(-1)] = corner[anchors].reshape(-1, 2)
-    loop_done[tri_loops[anchors].reshape(-1)] = True
-    orient_of_poly = np.ones(len(bad_poly))
-    orient_of_poly[poly[anchors]] = np.sign(uv_area[anchors])
+    def chart(self) -> None:
+        """1. xatlas charts and parametrises the triangles (scene units)."""
+        stats, ticks = self.stats, self.ticks
+        scale1 = 1024.0 / math.sqrt(self.total_area)
+        self.chart_of, self.corner, dt = chart_pass(
+            self.positions, self.tri_vertices, self.valid, scale1, self.total_area,
+            wait=waiting(stats, ticks, CHART_SECONDS_PER_TRIANGLE * int(self.valid.sum())))
+        tick(stats, ticks)
+        stats["time_charts"] = dt
+        self.t0 = time.perf_counter()
+        self.placed = self.chart_of >= 0
+        self.uv_area = signed_area(self.corner)
+        self.placed &= np.abs(self.uv_area) > 0
 
-    # UV of (chart, vertex) in the xatlas charts
-    v_count = len(positions)
-    ck = (chart[placed][:, None] * v_count + tri_vertices[placed]).reshape(-1)
-    ck, first_ck = np.unique(ck, return_index=True)
-    ck_uv = corner[placed].reshape(-1, 2)[first_ck]
+    def consistent_polygons(self) -> None:
+        """2. Polygons whose loops got one UV each keep them; every other polygon keeps its
+        first charted triangle (its anchor)."""
+        t, n_loops, tri_loops = self.t, self.n_loops, self.tri_loops
+        corner, placed, loop_uv = self.corner, self.placed, self.loop_uv
+        self.poly = poly = components(np.repeat(np.arange(t), 3), tri_loops.reshape(-1), t,
+                                      n_loops)
+        tol = 1e-6 * self.diag
+        masked = np.where(placed[:, None, None], corner, np.nan)
+        conflict_loop = loop_conflicts(masked, tri_loops, n_loops, tol)
+        self.stats["conflict_loops_before"] = int(conflict_loop.sum())
+        bad_tri = conflict_loop[tri_loops].any(axis=1) | ~placed
+        bad_poly = np.zeros(poly.max() + 1, dtype=bool)
+        bad_poly[poly[bad_tri]] = True
+        self.tri_bad = tri_bad = bad_poly[poly]
 
-    def lookup_chart_vertex(c, v):
-        key = c * v_count + v
-        i = np.minimum(np.searchsorted(ck, key), len(ck) - 1)
-        return ck[i] == key, ck_uv[i]
+        # good polygons: every loop takes its (unique) corner UV
+        good = ~tri_bad
+        loop_uv[tri_loops[good].reshape(-1)] = corner[good].reshape(-1, 2)
+        self.loop_done = loop_done = np.zeros(n_loops, dtype=bool)
+        loop_done[tri_loops[good].reshape(-1)] = True
 
-    stats["reused_vertices"] = 0
-    pending = np.flatnonzero(tri_bad & ~np.isin(np.arange(t), anchors))
-    pending = pending[anchor_of_poly[poly[pending]] >= 0]  # polygons with no charted triangle
-    replaced = pending.copy()
-    waves = 0
-    while len(pending):
-        waves += 1
-        done = loop_done[tri_loops[pending]]
-        n_done = done.sum(axis=1)
-        pending = pending[n_done < 3]
-        done = done[n_done < 3]
-        two = np.flatnonzero(done.sum(axis=1) == 2)
-        if len(two) == 0:
-            break
-        tri = pending[two]
-        j = np.argmin(done[two], axis=1)  # the corner still missing
-        c_a, c_b = (j + 1) % 3, (j + 2) % 3
-        la, lb, lc = tri_loops[tri, c_a], tri_loops[tri, c_b], tri_loops[tri, j]
-        # one triangle per missing loop and wave
-        lc_u, pick = np.unique(lc, return_index=True)
-        tri = tri[pick]
-        va, vb, vc = (tri_vertices[tri, c[pick]] for c in (c_a, c_b, j))
-        ua, ub = loop_uv[la[pick]], loop_uv[lb[pick]]
-        orient = orient_of_poly[poly[tri]]
-        new = unfold(positions[va], positions[vb], positions[vc], ua, ub, orient)
-        # where the anchor's chart already has a UV for the vertex, use it (it fills the gap
-        # between chart triangles exactly) unless that flips the triangle
-        reuse = lookup_chart_vertex(chart[anchor_of_poly[poly[tri]]], vc)
-        ok = reuse[0] & (signed_area(np.stack([ua, ub, reuse[1]], axis=1)) * orient > 0)
-        new[ok] = reuse[1][ok]
-        stats["reused_vertices"] += int(ok.sum())
-        loop_uv[lc_u] = new
-        loop_done[lc_u] = True
-    stats["unfold_waves"] = waves
+        # anchors: first charted triangle of every bad polygon
+        cand = np.flatnonzero(tri_bad & placed)
+        self.anchor_of_poly = anchor_of_poly = np.full(len(bad_poly), -1)
+        first = np.unique(poly[cand], return_index=True)[1]
+        anchor_of_poly[poly[cand[first]]] = cand[first]
+        self.anchors = anchors = anchor_of_poly[anchor_of_poly >= 0]
+        loop_uv[tri_loops[anchors].reshape(-1)] = corner[anchors].reshape(-1, 2)
+        loop_done[tri_loops[anchors].reshape(-1)] = True
+        self.orient_of_poly = np.ones(len(bad_poly))
+        self.orient_of_poly[poly[anchors]] = np.sign(self.uv_area[anchors])
 
-    # loops still without UV: polygons without charted triangles, stuck unfoldings, loops
-    # used only by degenerate triangles -> a loop of the same polygon, or the origin
-    lost = ~loop_done
-    used = np.zeros(n_loops, dtype=bool)
-    used[tri_loops.reshape(-1)] = True
-    point_loops = np.zeros(n_loops, dtype=bool)
-    if (lost & used).any():
-        tri_lost = np.flatnonzero(lost[tri_loops].any(axis=1))
-        owner = anchor_of_poly[poly[tri_lost]]
-        has = owner >= 0
-        src = tri_loops[owner[has], 0]
-        for c in range(3):
-            lo = tri_loops[tri_lost[has], c]
-            fill = lost[lo]
-            loop_uv[lo[fill]] = loop_uv[src[fill]]
-        point_loops[tri_loops[tri_lost[~has]].reshape(-1)] = True
-        n_point = int(np.unique(poly[tri_lost[~has]]).size)
-        if n_point:
-            warnings.append(f"{n_point} polygons have only degenerate triangles: UVs at a point")
-    if (~valid).any():
-        warnings.append(f"{int((~valid).sum())} degenerate (zero-area) triangles")
-    if (~used).any():
-        warnings.append(f"{int((~used).sum())} loops belong to no triangle: UV (0, 0)")
+    def unfold_pending(self) -> None:
+        """2 (continued). The other triangles of those polygons are unfolded across shared
+        edges (isometric, at the edge's texel density, same winding), wave by wave, so each
+        loop gets one UV."""
+        t, tri_loops, tri_vertices, positions = (self.t, self.tri_loops, self.tri_vertices,
+                                                 self.positions)
+        poly, anchor_of_poly, loop_uv, loop_done = (self.poly, self.anchor_of_poly,
+                                                    self.loop_uv, self.loop_done)
+        chart, placed, corner, stats = self.chart_of, self.placed, self.corner, self.stats
+        # UV of (chart, vertex) in the xatlas charts
+        v_count = len(positions)
+        ck = (chart[placed][:, None] * v_count + tri_vertices[placed]).reshape(-1)
+        ck, first_ck = np.unique(ck, return_index=True)
+        ck_uv = corner[placed].reshape(-1, 2)[first_ck]
 
-    # ---- overlap check of the re-placed triangles against the rest of their chart
-    material = group.copy()  # packing islands never join across groups
-    tri_uv = loop_uv[tri_loops]
-    area_ok = np.abs(signed_area(tri_uv)) > 1e-12 * total_area
-    movers = replaced[area_ok[replaced]]
-    others = np.flatnonzero(area_ok)
-    pm, po = overlapping(tri_uv, movers, others, 1e-6 * math.sqrt(total_area / t))
-    same_poly = poly[pm] == poly[po]
-    pm, po = pm[~same_poly], po[~same_poly]
-    keep = np.zeros(len(pm), dtype=bool)
-    if len(pm):
-        # only overlaps inside one island matter: islands = triangles linked by shared UVs
-        island = chart_islands(tri_uv, material)
-        keep = island[pm] == island[po]
-    detached = np.unique(poly[pm[keep]])
-    material[np.isin(poly, detached)] = (
-        1
-        + group.max(initial=0)
-        + np.arange(len(detached))[np.searchsorted(detached, poly[np.isin(poly, detached)])]
-    )
-    stats["replaced_polygons"] = int(np.unique(poly[replaced]).size)
-    stats["detached_polygons"] = int(len(detached))
-    stats["time_repair"] = time.perf_counter() - t0
+        def lookup_chart_vertex(c, v):
+            key = c * v_count + v
+            i = np.minimum(np.searchsorted(ck, key), len(ck) - 1)
+            return ck[i] == key, ck_uv[i]
 
-    # ---- 3. packing into the N x N image
-    t0 = time.perf_counter()
-    key = np.concatenate([np.repeat(material, 3)[:, None], tri_uv.reshape(-1, 2)], axis=1)
-    uniq, inv = np.unique(key, axis=0, return_inverse=True)
-    inv = inv.reshape(t, 3)
-    mesh_uv = uniq[:, 1:]
-    center = 0.5 * (mesh_uv.min(axis=0) + mesh_uv.max(axis=0))
-    mesh_uv = mesh_uv - center
-    uv_total = float(np.abs(signed_area(tri_uv)).sum()) or total_area
-    requested = resolution
-    first = pack_pass(mesh_uv, inv, material, resolution, padding,
-                       resolution * math.sqrt(0.75 / uv_total),
-                       wait=waiting(stats, ticks, stats["last_call_seconds"]))
-    tick(stats, ticks)
-    best = fit_charts(mesh_uv, inv, material, resolution, padding, uv_total, stats, first=first,
-                ticks=ticks)
-    if best is None and max_resolution is not None and max_resolution > resolution:
-        best, resolution = grow_lightmap(
-            mesh_uv, inv, material, resolution, padding, uv_total, max_resolution, stats,
-            first, ticks=ticks,
+        stats["reused_vertices"] = 0
+        pending = np.flatnonzero(self.tri_bad & ~np.isin(np.arange(t), self.anchors))
+        pending = pending[anchor_of_poly[poly[pending]] >= 0]  # polygons with no charted tri
+        self.replaced = pending.copy()
+        waves = 0
+        while len(pending):
+            waves += 1
+            done = loop_done[tri_loops[pending]]
+            n_done = done.sum(axis=1)
+            pending = pending[n_done < 3]
+            done = done[n_done < 3]
+            two = np.flatnonzero(done.sum(axis=1) == 2)
+            if len(two) == 0:
+                break
+            tri = pending[two]
+            j = np.argmin(done[two], axis=1)  # the corner still missing
+            c_a, c_b = (j + 1) % 3, (j + 2) % 3
+            la, lb, lc = tri_loops[tri, c_a], tri_loops[tri, c_b], tri_loops[tri, j]
+            # one triangle per missing loop and wave
+            lc_u, pick = np.unique(lc, return_index=True)
+            tri = tri[pick]
+            va, vb, vc = (tri_vertices[tri, c[pick]] for c in (c_a, c_b, j))
+            ua, ub = loop_uv[la[pick]], loop_uv[lb[pick]]
+            orient = self.orient_of_poly[poly[tri]]
+            new = unfold(positions[va], positions[vb], positions[vc], ua, ub, orient)
+            # where the anchor's chart already has a UV for the vertex, use it (it fills the
+            # gap between chart triangles exactly) unless that flips the triangle
+            reuse = lookup_chart_vertex(chart[anchor_of_poly[poly[tri]]], vc)
+            ok = reuse[0] & (signed_area(np.stack([ua, ub, reuse[1]], axis=1)) * orient > 0)
+            new[ok] = reuse[1][ok]
+            stats["reused_vertices"] += int(ok.sum())
+            loop_uv[lc_u] = new
+            loop_done[lc_u] = True
+        stats["unfold_waves"] = waves
+
+    def lost_loops(self) -> None:
+        """Loops still without UV (polygons without charted triangles, stuck unfoldings,
+        loops used only by degenerate triangles) take a loop of the same polygon, or the
+        origin."""
+        tri_loops, n_loops, loop_uv, poly = self.tri_loops, self.n_loops, self.loop_uv, self.poly
+        lost = ~self.loop_done
+        self.used = used = np.zeros(n_loops, dtype=bool)
+        used[tri_loops.reshape(-1)] = True
+        self.point_loops = np.zeros(n_loops, dtype=bool)
+        if (lost & used).any():
+            tri_lost = np.flatnonzero(lost[tri_loops].any(axis=1))
+            owner = self.anchor_of_poly[poly[tri_lost]]
+            has = owner >= 0
+            src = tri_loops[owner[has], 0]
+            for c in range(3):
+                lo = tri_loops[tri_lost[has], c]
+                fill = lost[lo]
+                loop_uv[lo[fill]] = loop_uv[src[fill]]
+            self.point_loops[tri_loops[tri_lost[~has]].reshape(-1)] = True
+            n_point = int(np.unique(poly[tri_lost[~has]]).size)
+            if n_point:
+                self.warnings.append(
+                    f"{n_point} polygons have only degenerate triangles: UVs at a point")
+        if (~self.valid).any():
+            self.warnings.append(f"{int((~self.valid).sum())} degenerate (zero-area) triangles")
+        if (~used).any():
+            self.warnings.append(f"{int((~used).sum())} loops belong to no triangle: UV (0, 0)")
+
+    def detach_overlaps(self) -> None:
+        """A re-placed polygon that overlaps its chart is detached into a chart of its own."""
+        group, poly, replaced, t = self.group, self.poly, self.replaced, self.t
+        self.material = material = group.copy()  # packing islands never join across groups
+        self.tri_uv = tri_uv = self.loop_uv[self.tri_loops]
+        self.area_ok = area_ok = np.abs(signed_area(tri_uv)) > 1e-12 * self.total_area
+        movers = replaced[area_ok[replaced]]
+        others = np.flatnonzero(area_ok)
+        pm, po = overlapping(tri_uv, movers, others, 1e-6 * math.sqrt(self.total_area / t))
+        same_poly = poly[pm] == poly[po]
+        pm, po = pm[~same_poly], po[~same_poly]
+        keep = np.zeros(len(pm), dtype=bool)
+        if len(pm):
+            # only overlaps inside one island matter: islands = triangles linked by shared UVs
+            island = chart_islands(tri_uv, material)
+            keep = island[pm] == island[po]
+        detached = np.unique(poly[pm[keep]])
+        material[np.isin(poly, detached)] = (
+            1
+            + group.max(initial=0)
+            + np.arange(len(detached))[np.searchsorted(detached, poly[np.isin(poly, detached)])]
         )
-        if best is not None:
-            warnings.append(
-                f"{int(best[0]['chart_count'])} charts do not fit {requested} x {requested} "
-                f"with their padding: lightmap grown to {resolution} x {resolution}"
+        self.stats["replaced_polygons"] = int(np.unique(poly[replaced]).size)
+        self.stats["detached_polygons"] = int(len(detached))
+        self.stats["time_repair"] = time.perf_counter() - self.t0
+
+    def pack(self, resolution, padding, max_resolution) -> Unwrap:
+        """3-4. The per-loop charts packed into the N x N image, grown when they cannot fit."""
+        stats, ticks, warnings, material = self.stats, self.ticks, self.warnings, self.material
+        t, tri_uv = self.t, self.tri_uv
+        t0 = time.perf_counter()
+        key = np.concatenate([np.repeat(material, 3)[:, None], tri_uv.reshape(-1, 2)], axis=1)
+        uniq, inv = np.unique(key, axis=0, return_inverse=True)
+        inv = inv.reshape(t, 3)
+        mesh_uv = uniq[:, 1:]
+        center = 0.5 * (mesh_uv.min(axis=0) + mesh_uv.max(axis=0))
+        mesh_uv = mesh_uv - center
+        uv_total = float(np.abs(signed_area(tri_uv)).sum()) or self.total_area
+        requested = resolution
+        first = pack_pass(mesh_uv, inv, material, resolution, padding,
+                          resolution * math.sqrt(0.75 / uv_total),
+                          wait=waiting(stats, ticks, stats["last_call_seconds"]))
+        tick(stats, ticks)
+        best = fit_charts(mesh_uv, inv, material, resolution, padding, uv_total, stats,
+                          first=first, ticks=ticks)
+        if best is None and max_resolution is not None and max_resolution > resolution:
+            best, resolution = grow_lightmap(
+                mesh_uv, inv, material, resolution, padding, uv_total, max_resolution, stats,
+                first, ticks=ticks,
             )
-    if best is None:
-        raise InputError(
-            f"xatlas could not pack the charts into {resolution} x {resolution}"
+            if best is not None:
+                warnings.append(
+                    f"{int(best[0]['chart_count'])} charts do not fit {requested} x {requested} "
+                    f"with their padding: lightmap grown to {resolution} x {resolution}"
+                )
+        if best is None:
+            raise InputError(
+                f"xatlas could not pack the charts into {resolution} x {resolution}"
+            )
+        atlas, tpu = best
+        return self._placed(atlas, tpu, resolution, t0)
+
+    def _placed(self, atlas, tpu, resolution, t0) -> Unwrap:
+        """The packed atlas's UVs on the loops (those it could not place restored)."""
+        stats, warnings, tri_loops, n_loops = self.stats, self.warnings, self.tri_loops, \
+            self.n_loops
+        loop_uv = self.loop_uv
+        ind, out, chart_of_vertex = atlas["indices"], atlas["uv"], atlas["chart_of_vertex"]
+        px = out.astype(np.float64)[ind] * [atlas["width"], atlas["height"]]
+        corner_ok = (chart_of_vertex[ind] != 0xFFFFFFFF) & self.area_ok[:, None]
+        pre = loop_uv.copy()
+        loop_ok = np.zeros(n_loops, dtype=bool)
+        loop_ok[tri_loops[corner_ok]] = True
+        loop_uv[tri_loops[corner_ok]] = px[corner_ok]
+        # loops whose triangle corners xatlas placed apart (polygons split by the packing)
+        split = loop_conflicts(np.where(corner_ok[..., None], px, np.nan), tri_loops, n_loops,
+                               1e-3)
+        stats["conflict_loops_after"] = int(split.sum())
+        if split.any():
+            warnings.append(f"{int(split.sum())} loops ended up in two charts after packing")
+        lost = restore_lost(pre, loop_uv, tri_loops, loop_ok | ~self.used | self.point_loops)
+        if lost:
+            warnings.append(
+                f"{lost} loops of degenerate triangles could not be placed: UV (0, 0)")
+        loop_uv /= resolution
+        stats["time_pack"] = time.perf_counter() - t0
+        stats["atlas_size"] = (int(atlas["width"]), int(atlas["height"]))
+        loop_uv = np.clip(loop_uv, 0.0, 1.0)
+        final_area = float(np.abs(signed_area(loop_uv[tri_loops])).sum())
+        return Unwrap(
+            loop_uvs=loop_uv.astype(np.float32),
+            charts=int(atlas["chart_count"]),
+            utilization=final_area,
+            texels_per_unit=float(tpu),
+            warnings=warnings,
+            resolution=resolution,
+            stats=stats,
         )
-    atlas, tpu = best
-    ind, out, chart_of_vertex = atlas["indices"], atlas["uv"], atlas["chart_of_vertex"]
-    px = out.astype(np.float64)[ind] * [atlas["width"], atlas["height"]]
-    corner_ok = (chart_of_vertex[ind] != 0xFFFFFFFF) & area_ok[:, None]
-    pre = loop_uv.copy()
-    loop_ok = np.zeros(n_loops, dtype=bool)
-    loop_ok[tri_loops[corner_ok]] = True
-    loop_uv[tri_loops[corner_ok]] = px[corner_ok]
-    # loops whose triangle corners xatlas placed apart (polygons split by the packing)
-    split = loop_conflicts(np.where(corner_ok[..., None], px, np.nan), tri_loops, n_loops, 1e-3)
-    stats["conflict_loops_after"] = int(split.sum())
-    if split.any():
-        warnings.append(f"{int(split.sum())} loops ended up in two charts after packing")
-    lost = restore_lost(pre, loop_uv, tri_loops, loop_ok | ~used | point_loops)
-    if lost:
-        warnings.append(f"{lost} loops of degenerate triangles could not be placed: UV (0, 0)")
-    loop_uv /= resolution
-    stats["time_pack"] = time.perf_counter() - t0
-    stats["atlas_size"] = (int(atlas["width"]), int(atlas["height"]))
-    loop_uv = np.clip(loop_uv, 0.0, 1.0)
-    final_area = float(np.abs(signed_area(loop_uv[tri_loops])).sum())
-    return Unwrap(
-        loop_uvs=loop_uv.astype(np.float32),
-        charts=int(atlas["chart_count"]),
-        utilization=final_area,
-        texels_per_unit=float(tpu),
-        warnings=warnings,
-        resolution=resolution,
-        stats=stats,
-    )
-
-

@@ -8,6 +8,10 @@ from scipy.sparse.csgraph import connected_components
 
 from ..model.numeric import TINY
 
+#: an edge is soft (not open) where the triangles sharing it have normals this close (within
+#: 0.8 degrees): a crease of more is a border of its own (texel samples keep off it)
+COPLANAR_COS = 0.9999
+
 
 def open_edges(triangles: np.ndarray, normals: np.ndarray, weld: float) -> np.ndarray:
     """Which triangle edges are borders or creases (not shared with a coplanar neighbour).
@@ -41,7 +45,7 @@ def open_edges(triangles: np.ndarray, normals: np.ndarray, weld: float) -> np.nd
     same_next = si[1:] == si[:-1]
     t0 = edge_tri[order[:-1]][same_next]
     t1 = edge_tri[order[1:]][same_next]
-    coplanar = np.einsum("ij,ij->i", normals[t0], normals[t1]) > 0.9999
+    coplanar = np.einsum("ij,ij->i", normals[t0], normals[t1]) > COPLANAR_COS
     soft = np.zeros(3 * n, dtype=bool)
     soft[order[:-1][same_next][coplanar]] = True
     soft[order[1:][same_next][coplanar]] = True

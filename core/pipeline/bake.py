@@ -9,17 +9,22 @@ import numpy as np
 from ..model.progress import Progress, Remapped, Span
 from ..model.progress_model import VALIDATE_SHARE
 from ..model.report import BakeReport, BakeResult
-from ..model.scene import Scene
+from ..model.scene import ALBEDO_MAX, Scene
 from ..model.settings import BakeSettings
 from ..sources.back_sides import with_back_sides
 from ..texels.coincident import coincident_samples
+from ..transport.hr import link_allowance
 from .cache import geometry_key
 from .context import add_planes, make_context
 from .patch_stages import patch_stage, solve_stage, transport_stage, world_on_patches
-from .shade import shade
+from .shade import patch_albedo, shade
 from .terms import GeometryTerms, terms_nbytes
 from .texel_stages import TexelStages
 from .validate import check_inputs, coincident_faces
+
+# cached links serve albedos whose allowance is at least this share of theirs (a re-bake
+# of the very albedos must hit whatever the rounding)
+ALLOWANCE_SLACK = 1.0 - 1e-9
 
 
 def bake(
@@ -66,16 +71,20 @@ def bake(
         with report.stage("cache"):
             key = geometry_key(scene, settings, valid)
             geo = cache.get(key)
+            stale = geo is not None and not links_serve(scene, settings, geo)
+            if stale:
+                geo = None
         report.cache = {"key": key, "hit": geo is not None}
+        if stale:
+            report.cache["stale"] = "albedo"
     if geo is None:
-        geo = geometry(scene, settings, valid, report, progress, contacts)
+        # (with a cache, the large path's terms keep what its final gather's rays met)
+        geo = geometry(scene, settings, valid, report, progress, contacts,
+                       keep=cache is not None)
         # (geometry() solved this scene already; report.solver and .energy hold that solve)
         solved, geo.solved = geo.solved, None
         if cache is not None:
-            # the hierarchical gather holds values for this bake's radiosity, not re-usable
-            # ray weights: such geometry is not cached
-            stored = geo.reusable and cache.put(key, geo)
-            report.cache["stored"] = bool(stored)
+            report.cache["stored"] = bool(cache.put(key, geo))
     else:
         report.rays.update({k: 0 for k in geo.rays})
         report.patches = len(geo.patches)
@@ -94,15 +103,30 @@ def bake(
     return result
 
 
+def links_serve(scene: Scene, settings: BakeSettings, geo: GeometryTerms) -> bool:
+    """Whether cached terms serve this scene's albedos: the hierarchical links were refined
+    to an error allowance that brighter surfaces tighten (their errors come back with the
+    bounces, :func:`core.transport.hr.link_allowance`; a closed room's links refined at
+    albedo 0.5 are 50 times too loose at 0.99, its furnace 13 % low). Terms without links,
+    or whose links are as fine as these albedos ask everywhere, serve."""
+    if geo.allowance is None:
+        return True
+    albedo = np.clip(np.nan_to_num(scene.albedo, nan=0.0), 0.0, ALBEDO_MAX)
+    rho = patch_albedo(scene, geo.patches, albedo, settings.threads)
+    return bool((link_allowance(rho, geo.closure) >= geo.allowance * ALLOWANCE_SLACK).all())
+
+
 def geometry(
     scene: Scene, settings: BakeSettings, valid: np.ndarray, report: BakeReport, progress,
-    contacts: tuple[np.ndarray, np.ndarray] | None = None,
+    contacts: tuple[np.ndarray, np.ndarray] | None = None, keep: bool = False,
 ) -> GeometryTerms:
     """All ray casting and form factors of a bake: patches, visibility, texel samples, and the
     light-independent parts of every light term (see :class:`GeometryTerms`), stage by stage
     (:mod:`core.pipeline.patch_stages`, :mod:`core.pipeline.texel_stages`). ``contacts``:
     pairs of touching triangles (:func:`core.texels.coincident.coplanar_pairs`), whose texel
-    samples in the overlap are hidden."""
+    samples in the overlap are hidden. ``keep``: the terms can be re-lit (what the large
+    path's final gather met, about 20 bytes a ray, is kept), else they serve this bake's
+    light values only."""
     ctx = make_context(scene, settings, valid, report, progress)
     pa = patch_stage(ctx)
     add_planes(ctx)
@@ -112,7 +136,8 @@ def geometry(
         patches=patches, F=tr.F, area=ev.area, light_patch=light_patch,
         escape=world_on_patches(ctx, ev, tr, len(patches)), emitter_tri=em.tri,
         emitter_patches=em.patches, emitter_group=em.group, objects={},
-        emitter_light=tr.emitter_light,
+        emitter_unit=tr.emitter_unit, allowance=tr.allowance,
+        closure=None if tr.allowance is None else 1.0 - tr.open_share,
     )
     B_first, rho_first = solve_stage(ctx, pa, geo, ev, tr)
     src = B_first - np.pi * patches.emission  # the reflected radiosity the texels gather
@@ -122,12 +147,11 @@ def geometry(
     texels.indirect(src)
     texels.footprint()
     texels.terms(geo)
-    texels.hier_gather(geo, tr.gatherer, src, rho_first)
+    texels.hier_gather(geo, tr.gatherer, src, rho_first, keep)
     # hidden-point probes, sky and back-face rays
     final_rays = tr.gatherer.rays_cast if tr.gatherer is not None else 0  # its own tracers'
     final_rays += texels.own_rays
     report.rays["other"] = int(ctx.tracer.rays_cast + final_rays - sum(report.rays.values()))
     geo.rays = dict(report.rays)
     geo.nbytes = terms_nbytes(geo)
-    geo.reusable = not pa.hier
     return geo

@@ -105,14 +105,16 @@ class Transport:
     """The patches' transport: ``F`` (dense factors or an operator), the hierarchical
     ``builder`` and ``tree``, the ray ``gatherer`` (the large path's final gather too), what
     each patch sees of the world (``open_share``) and the emitters' light on the patches as
-    the texels get it (``emitter_light``, the ray transport)."""
+    the texels get it, per emitter group at unit luminance (``emitter_unit``, the ray
+    transport)."""
 
     F: object = None
     builder: object = None
     tree: object = None
     gatherer: object = None
     open_share: np.ndarray | None = None
-    emitter_light: np.ndarray | None = None
+    emitter_unit: np.ndarray | None = None
+    allowance: np.ndarray | None = None  # (m,) the hierarchical links' error allowance
 
 
 def make_initial_patches(ctx: Context):
@@ -359,9 +361,8 @@ def ray_transport_stage(ctx: Context, patches, ev: EvalPoints, em: Emitters,
                                  ctx.tracer, ctx.offset, settings.patch_light_rays, ctx.rng,
                                  near=DIRECT_NEAR, check=Span(progress, "links", 0.35, 0.45),
                                  parents=em.parents)
-        unit = row_sums(ev.owner, H / np.maximum(em.lum, TINY)[None, :] * ev.weight[:, None],
-                        m)
-        tr.emitter_light = unit @ (np.pi * ctx.emission[em.tri])
+        tr.emitter_unit = row_sums(
+            ev.owner, H / np.maximum(em.lum, TINY)[None, :] * ev.weight[:, None], m)
         report.rays["emitters_patches"] = int(ctx.tracer.rays_cast - rays_before)
 
 
@@ -388,7 +389,7 @@ def hierarchical_links(ctx: Context, pa: Patches, ev: EvalPoints, light_patch: n
         budget = memory_budget(settings) - HIER_BYTES_PER_PATCH * m
         tr.open_share = ctx.open_share(ev.centre_pts, ev.centre_nrm, ev.centre_owner, m,
                                        PATCH_SKY_RAYS)
-        allowance = link_allowance(rho_p, 1.0 - tr.open_share)
+        tr.allowance = allowance = link_allowance(rho_p, 1.0 - tr.open_share)
         report.hierarchy["allowance"] = {
             "min": float(allowance.min(initial=1.0)), "max": float(allowance.max(initial=1.0)),
             "area_mean": float(np.average(allowance, weights=np.maximum(patches.area, TINY)))}
@@ -474,6 +475,6 @@ def solve_stage(ctx: Context, pa: Patches, geo: GeometryTerms, ev: EvalPoints,
                                   check=Span(progress, "solve", 0.58, 0.6))[0]
         report.hierarchy.update(geo.F.stats, nodes=len(tr.tree), resplit=int(resplit))
         report.memory["link_bytes"] = int(geo.F.nbytes)
-    geo.solved = B
+    geo.solved = (B, rho)
     progress.check("texels", 0.6)
     return B, rho

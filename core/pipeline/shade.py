@@ -15,10 +15,9 @@ from ..model.scene import ALBEDO_MAX, Scene
 from ..model.settings import BakeSettings
 from ..texels.adaptive import replay
 from ..texels.dilate import dilate
-from ..texels.final_gather import near_correction
 from ..texels.footprint import FOOTPRINT_CENTRE, FOOTPRINT_OFFSETS, FOOTPRINT_WEIGHTS
+from ..texels.gather_terms import ShadingLight
 from ..texels.seams import stitch
-from ..transport.gather import regather
 from ..transport.solve import energy_balance, solve
 from .terms import GeometryTerms
 
@@ -50,7 +49,8 @@ def solve_patches(scene, settings, geo, albedo, emission, report, x0=None, check
     E = np.pi * emission[patches.tri]
     # the ray transport takes the emitters' light on the patches from their own gather
     # (geo.emitter_light) and solves for the reflected radiosity alone
-    E_total = E.copy() if geo.emitter_light is None else rho * geo.emitter_light
+    emitter_light = geo.emitter_light(emission)
+    E_total = E.copy() if emitter_light is None else rho * emitter_light
     if len(scene.lights):
         E_total += rho * (geo.light_patch.T @ scene.lights.color)
     world = np.clip(np.nan_to_num(scene.world_color), 0.0, None)
@@ -81,7 +81,7 @@ def solve_patches(scene, settings, geo, albedo, emission, report, x0=None, check
             f"solver stopped at {sol.iterations} iterations with residual {sol.residual:.2e}"
         )
     report.energy = energy_balance(geo.F, geo.area, rho_solve, E_total, sol.radiosity)
-    if geo.emitter_light is not None:
+    if emitter_light is not None:
         return sol.radiosity + E, rho, E
     return sol.radiosity, rho, E
 
@@ -93,12 +93,12 @@ def shade(
     geo: GeometryTerms,
     report: BakeReport,
     progress=None,
-    solved: np.ndarray | None = None,
+    solved: tuple | None = None,
 ) -> BakeResult:
     """Images from geometry terms and this scene's light values: no ray is cast.
 
-    ``solved``: the patch radiosity :func:`geometry` already solved for these very lights
-    (``report.solver`` and ``report.energy`` hold that solve); otherwise solved here."""
+    ``solved``: the patch radiosity and albedo :func:`geometry` already solved for these very
+    lights (``report.solver`` and ``report.energy`` hold that solve); otherwise solved here."""
     progress = progress or Progress()
     light = _Light(scene, settings, geo, report, solved)
     result = BakeResult(images={}, report=report, hidden={}, emitting={},
@@ -135,13 +135,18 @@ class _Light:
         self.world = np.clip(np.nan_to_num(scene.world_color), 0.0, None)
         if solved is None:
             with report.stage("solve"):
-                B, self.rho, E = solve_patches(scene, settings, geo, self.albedo,
-                                               self.emission, report)
+                B, rho, E = solve_patches(scene, settings, geo, self.albedo, self.emission,
+                                          report)
         else:
-            B, E, self.rho = solved, np.pi * self.emission[geo.patches.tri], None
-        # radiosity from reflection alone; the texel gather adds emission exactly
-        self.reflected = B - E
+            (B, rho), E = solved, np.pi * self.emission[geo.patches.tri]
         self.group_exitance = np.pi * self.emission[geo.emitter_tri]  # (G, 3)
+        # radiosity from reflection alone; the texel gather adds emission exactly
+        self.values = ShadingLight(
+            reflected=B - E, albedo=rho,
+            colors=scene.lights.color if len(scene.lights) else None,
+            world=self.world if (self.world > 0).any() else None,
+            emitter_light=geo.emitter_light(self.emission), light_patch=geo.light_patch,
+            escape=geo.escape)
 
     def _direct_terms(self, ob):
         """The object's direct terms, footprint-filtered on shadow-edge and contact texels."""
@@ -162,23 +167,11 @@ class _Light:
 
     def _indirect(self, ob) -> np.ndarray:
         """(s, 3) the object's indirect irradiance: its exact samples' and the fills'."""
-        scene, geo, world = self.scene, self.geo, self.world
         vals = np.zeros((len(ob.visible), 3))
         if len(ob.exact):
-            if "values" in ob.record:  # hierarchical: gathered for this radiosity
-                exact_vals = ob.record["values"]
-            else:
-                exact_vals = regather(ob.record, self.reflected)
-                if len(ob.record.get("local_patch", ())):
-                    if self.rho is None:
-                        self.rho = patch_albedo(scene, geo.patches, self.albedo,
-                                                self.settings.threads)
-                    exact_vals = np.maximum(exact_vals + near_correction(
-                        ob.record, self.rho, geo.light_patch,
-                        scene.lights.color if len(scene.lights) else None, geo.escape,
-                        world), 0.0)
+            exact_vals = ob.gather.irradiance(self.values)
             if ob.open_sky is not None:
-                exact_vals = exact_vals + np.pi * world[None, :] * ob.open_sky[:, None]
+                exact_vals = exact_vals + np.pi * self.world[None, :] * ob.open_sky[:, None]
             vals[ob.exact] = exact_vals
         replay(ob.plan, vals)
         H_ind = np.zeros((len(ob.tri), 3))

@@ -29,7 +29,7 @@ class ObjectTexels:
     lights: np.ndarray | None = None
     visible: np.ndarray | None = None
     exact: np.ndarray | None = None
-    record: dict | None = None
+    gather: object = None
     open_sky: np.ndarray | None = None
     plan: list | None = None
     sub_parent: np.ndarray | None = None
@@ -53,7 +53,7 @@ class ObjectTerms:
     lights: np.ndarray  # (k, s) irradiance per light at unit colour
     visible: np.ndarray  # (v,) indices of the samples not hidden
     exact: np.ndarray  # (q,) indices into ``visible`` gathered exactly
-    record: dict  # the indirect gather of the exact ones (gather.regather)
+    gather: object  # their indirect gather (core.texels.gather_terms.GatherTerms)
     open_sky: np.ndarray | None  # (q,) share of the hemisphere that sees the world
     plan: list  # the adaptive fills (adaptive.replay)
     seams: tuple | None  # (ua, ub) texel pairs to stitch
@@ -81,13 +81,24 @@ class GeometryTerms:
     objects: dict  # object index -> ObjectTerms
     rays: dict = field(default_factory=dict)
     nbytes: int = 0
-    reusable: bool = True  # False: shade() cannot re-light it (the hierarchical gather)
-    # the patch radiosity solved for the scene's own lights while the terms were made (not
-    # stored in the cache: a re-lit scene needs its own solve)
-    solved: np.ndarray | None = None
-    # (m, 3) the emitters' irradiance on the patches, where the transport does not carry
-    # their emission (the ray transport); None: the emission is in the transport's source
-    emitter_light: np.ndarray | None = None
+    # the patch radiosity and albedo solved for the scene's own lights while the terms were
+    # made (not stored in the cache: a re-lit scene needs its own solve)
+    solved: tuple | None = None
+    # (m, g) the emitters' irradiance on the patches per emitter group at unit luminance,
+    # where the transport does not carry their emission (the ray transport); None: the
+    # emission is in the transport's source
+    emitter_unit: np.ndarray | None = None
+    # (m,) the error allowance the hierarchical links were refined to, and the share of each
+    # patch's hemisphere other surfaces cover, that it was set for (None: no links)
+    allowance: np.ndarray | None = None
+    closure: np.ndarray | None = None
+
+    def emitter_light(self, emission: np.ndarray) -> np.ndarray | None:
+        """(m, 3) the emitters' irradiance on the patches for the triangles' ``emission``
+        (None where the transport carries it)."""
+        if self.emitter_unit is None:
+            return None
+        return self.emitter_unit @ (np.pi * emission[self.emitter_tri])
 
 
 def emitter_groups(emission: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -103,6 +114,5 @@ def emitter_groups(emission: np.ndarray, valid: np.ndarray) -> np.ndarray:
 def terms_nbytes(geo: GeometryTerms) -> int:
     total = geo.F.nbytes + geo.light_patch.nbytes
     for ob in geo.objects.values():
-        total += ob.direct.nbytes + ob.lights.nbytes
-        total += sum(v.nbytes for v in ob.record.values() if isinstance(v, np.ndarray))
+        total += ob.direct.nbytes + ob.lights.nbytes + ob.gather.nbytes
     return int(total)

@@ -9,6 +9,7 @@ import numpy as np
 from ..model.progress import saturating_share
 from ..texels.adaptive import adaptive_evaluate
 from ..texels.footprint import indirect_footprint
+from ..texels.gather_terms import FixedValues, RayGather, RayGatherRows
 from ..texels.seams import SMOOTH_COS
 
 # the gather's progress follows the adaptive evaluation's forecast of its exact count up to
@@ -23,7 +24,7 @@ def share_of(check, done: int, size: int, total: int):
 
 
 def hier_indirect(objects, gatherer, src, offset, settings, report, check, with_sky,
-                   world, local=None):
+                   world, local=None, keep=False):
     """The hierarchical bake's texel gather (the final gather, :mod:`core.texels.final_gather`) of
     every object at once.
 
@@ -34,8 +35,10 @@ def hier_indirect(objects, gatherer, src, offset, settings, report, check, with_
     one :func:`adaptive_evaluate`, so each lattice level is one call over all objects. The
     same rays give the bounce light and, with ``with_sky``, the share of the world each
     sample sees; ``local`` (:class:`core.texels.final_gather.LocalRadiance`): near hits read the
-    radiance at the hit. Returns per object ``(exact, values, open_sky, plan)`` in its own sample
-    indices."""
+    radiance at the hit. Returns per object ``(exact, gather, open_sky, plan)`` in its own
+    sample indices, ``gather`` its exact samples' :class:`core.texels.gather_terms.GatherTerms`:
+    with ``keep``, the rows of what every object's rays met (re-lit by a re-shade), else the
+    values gathered."""
     sizes = np.array([len(o[1]) for o in objects])
     start = np.concatenate([[0], np.cumsum(sizes)])
     pts = np.concatenate([o[1] for o in objects])
@@ -63,9 +66,13 @@ def hier_indirect(objects, gatherer, src, offset, settings, report, check, with_
             return check(saturating_share(done + f * len(idx), forecast[0], GATHER_KNEE))
 
         cast0 = gatherer.rays_cast
+        records = [] if keep else None
         H, open_, se = gatherer.gather(
             pts[idx], nrm[idx], src, offset, settings.sky_rays, check=gather_check,
-            local=local, error=np.pi * float(np.sum(world)) if with_sky else 0.0)
+            local=local, error=np.pi * float(np.sum(world)) if with_sky else 0.0,
+            record=records)
+        if keep:
+            calls.append(records)
         sky = open_ if with_sky else None
         report.hierarchy["gather_points"] = report.hierarchy.get("gather_points", 0) + len(idx)
         report.rays["indirect"] += gatherer.rays_cast - cast0
@@ -74,7 +81,7 @@ def hier_indirect(objects, gatherer, src, offset, settings, report, check, with_
             return H + np.pi * world[None, :] * sky[:, None]
         return H
 
-    plan = []
+    plan, calls = [], []
     forecast = [float(len(pts))]
 
     def expect(n):
@@ -89,10 +96,16 @@ def hier_indirect(objects, gatherer, src, offset, settings, report, check, with_
     values = np.concatenate([p[1] for p in parts]) if parts else np.zeros((0, 3))
     sky = np.concatenate([p[2] for p in parts]) if parts and with_sky else None
     owner = np.searchsorted(start, idx, side="right") - 1
+    shared = RayGather(calls) if keep else None
     if settings.footprint_spread > 0 and len(idx):
         se = np.concatenate([p[3] for p in parts])
-        indirect_footprint(objects, start, idx, owner, xy, label, field, values, sky, se,
-                            gatherer, src, offset, report, local)
+        fp_records = [] if keep else None
+        filtered = indirect_footprint(objects, start, idx, owner, xy, label, field, values,
+                                      sky, se, gatherer, src, offset, report, local,
+                                      record=fp_records)
+        if keep and filtered is not None:
+            shared.footprint = fp_records
+            shared.fp_rows, shared.fp_centre, shared.fp_subs = filtered
     out = {}
     for i, o in enumerate(objects):
         mine = owner == i
@@ -102,8 +115,11 @@ def hier_indirect(objects, gatherer, src, offset, settings, report, check, with_
             if sel.any():  # (a fill's taps lie on its island, so in its object)
                 steps.append((step[0][sel] - start[i], step[1][sel] - start[i],
                               step[2][sel]))
-        out[o[0]] = (idx[mine] - start[i], values[mine],
-                     sky[mine] if sky is not None else None, steps)
+        rows = np.flatnonzero(mine)
+        gather = (RayGatherRows(shared, rows, owner_bytes=i == 0) if keep else
+                  FixedValues(values[rows]))
+        out[o[0]] = (idx[mine] - start[i], gather, sky[mine] if sky is not None else None,
+                     steps)
     return out
 
 
@@ -116,8 +132,6 @@ def merge_records(parts, m, world_on):
         return np.zeros(0, np.int64), empty, (np.zeros(0) if world_on else None)
     exact = np.concatenate([idx for idx, _ in parts])
     open_sky = np.concatenate([rec["open"] for _, rec in parts]) if world_on else None
-    if "values" in parts[0][1]:  # the hierarchical gather: values for this radiosity only
-        return exact, {"values": np.concatenate([rec["values"] for _, rec in parts])}, open_sky
     offsets = np.cumsum([0] + [len(idx) for idx, _ in parts])
     weight = parts[0][1]["weight"]
     merged = {

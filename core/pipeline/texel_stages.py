@@ -37,6 +37,7 @@ from ..texels.footprint import (
     footprint_bary,
     varying_texels,
 )
+from ..texels.gather_terms import DenseGather
 from ..texels.raster import rasterize
 from ..texels.samples import fold_centres, pull_inside, samples_lift, shading_normals
 from ..texels.seams import SMOOTH_COS, seam_edges
@@ -270,7 +271,7 @@ class TexelStages:
                 moved = (np.linalg.norm(shift, axis=1) > FILL_SHIFT) | ~samples.inside
                 o.plan = []
                 if self.hier:
-                    o.exact = o.record = o.open_sky = None
+                    o.exact = o.gather = o.open_sky = None
                     self.hier_in.append((
                         o.oi, o.pts[visible], o.nrm[visible], samples.xy[visible],
                         o.island[visible], moved[visible], o.gnrm[visible],
@@ -337,7 +338,8 @@ class TexelStages:
         )
         for key, val in st.items():
             report.texels[key] = report.texels.get(key, 0) + val
-        o.exact, o.record, o.open_sky = merge_records(parts, len(self.patches), ctx.world_on)
+        o.exact, record, o.open_sky = merge_records(parts, len(self.patches), ctx.world_on)
+        o.gather = DenseGather(record)
         tcheck(1.0)
 
     def footprint(self) -> None:
@@ -419,16 +421,17 @@ class TexelStages:
             geo.objects[o.oi] = ObjectTerms(
                 w=o.w, h=o.h, tris=tris, samples=o.samples, tri=o.tri, bary=o.bary,
                 island=o.island, hidden=o.hidden, direct=o.direct, lights=o.lights,
-                visible=o.visible, exact=o.exact, record=o.record, open_sky=o.open_sky,
+                visible=o.visible, exact=o.exact, gather=o.gather, open_sky=o.open_sky,
                 plan=o.plan, seams=seams, sub_parent=o.sub_parent, sub_direct=o.sub_direct,
                 sub_lights=o.sub_lights,
             )
             self.span["terms"]((count + 1) / max(1, len(self.objs)))
         self.objs = None
 
-    def hier_gather(self, geo: GeometryTerms, gatherer, src, rho) -> None:
+    def hier_gather(self, geo: GeometryTerms, gatherer, src, rho, keep: bool) -> None:
         """(6) the large path's final gather into the solved patches, for all objects'
-        texels in one adaptive evaluation: few, large calls."""
+        texels in one adaptive evaluation: few, large calls. ``keep``: the terms keep what
+        the rays met (a re-shade re-lights them), else the values gathered."""
         if not self.hier_in:
             return
         ctx, scene, report = self.ctx, self.ctx.scene, self.ctx.report
@@ -436,21 +439,21 @@ class TexelStages:
             # (where the transport carries the emission, the emitters' part of a hit's light
             # is not apart from the rest: one gather ray a hit would then have to find the
             # emitters, too noisy, so such hits keep their patch's mean)
-            carried = geo.emitter_light is None and bool((self.patches.emission > 0).any())
+            emitter_light = geo.emitter_light(ctx.emission)
+            carried = emitter_light is None and bool((self.patches.emission > 0).any())
             local = None if carried else LocalRadiance(
-                radiosity=src, albedo=rho, lights=scene.lights, tracer=ctx.tracer,
+                albedo=rho, lights=scene.lights, tracer=ctx.tracer,
                 far=4.0 * ctx.diag, world=ctx.world if ctx.world_on else None,
-                emitter_light=geo.emitter_light, seed=ctx.settings.seed)
+                emitter_light=emitter_light, seed=ctx.settings.seed)
             per_object = hier_indirect(self.hier_in, gatherer, src, ctx.offset, ctx.settings,
                                        report, self.span["hier_indirect"], ctx.world_on,
-                                       ctx.world, local)
+                                       ctx.world, local, keep)
             if local is not None:
                 report.hierarchy.update(
                     {f"gather_{k}": v for k, v in gatherer.local_stats.items()})
-            for oi, (exact, values, open_sky, plan) in per_object.items():
+            for oi, (exact, gather, open_sky, plan) in per_object.items():
                 ob = geo.objects[oi]
-                ob.exact, ob.record, ob.open_sky, ob.plan = (exact, {"values": values},
-                                                             open_sky, plan)
+                ob.exact, ob.gather, ob.open_sky, ob.plan = exact, gather, open_sky, plan
 
     @property
     def own_rays(self) -> int:

@@ -63,6 +63,7 @@ from ..geometry.rays import make_tracer, surface_origins
 from ..model.parallel import ordered_map
 from ..model.scene import Lights
 from ..sources.lights import light_irradiance
+from .ray_record import HitLevel, RayLight, RayRecord
 
 __all__ = ["LocalRadiance", "RayGatherer", "near_correction", "near_light"]
 
@@ -114,15 +115,15 @@ LOCAL_SKY_RAYS = 4
 @dataclass
 class LocalRadiance:
     """What the final gather needs to read the radiance at a hit point (see the module
-    docstring): the patches' reflected radiosity ``radiosity`` ``(m, c)`` that a hit's own
-    gather rays read, each patch's albedo ``(m, c)``, the Blender ``lights`` with a
-    ``tracer`` over the occluders and a distance ``far`` beyond the scene (sun shadow rays),
-    the world colour ``(c,)`` (None: no world light) and ``emitter_light`` ``(m, c)``, the
-    emitting faces' irradiance on each patch (its mean; None: no emitters). The emitters'
-    part of a hit's light is its patch's mean: one gather ray a hit would see a small emitter
-    seldom and brightly (truck_town_emissive 2.72 % -> 3.37 % against Cycles when it did)."""
+    docstring): each patch's albedo ``(m, c)``, the Blender ``lights`` with a ``tracer`` over
+    the occluders and a distance ``far`` beyond the scene (sun shadow rays), the world colour
+    ``(c,)`` (None: no world light) and ``emitter_light`` ``(m, c)``, the emitting faces'
+    irradiance on each patch (its mean; None: no emitters); ``seed`` the hits' random
+    streams. The emitters' part of a hit's light is its patch's mean: one gather ray a hit
+    would see a small emitter seldom and brightly (truck_town_emissive 2.72 % -> 3.37 %
+    against Cycles when it did). The values (albedo, the lights' colours, emitter light,
+    world) enter only the evaluation of what the rays met (:mod:`core.texels.ray_record`)."""
 
-    radiosity: np.ndarray
     albedo: np.ndarray
     lights: Lights
     tracer: object
@@ -131,10 +132,12 @@ class LocalRadiance:
     emitter_light: np.ndarray | None = None
     seed: int = 0
 
-    def __post_init__(self):
-        # what a hit's gather rays read, a zero row last for those that meet no patch
-        r = np.maximum(np.asarray(self.radiosity, dtype=np.float64), 0.0)
-        self.read = np.concatenate([r, np.zeros((1, r.shape[1]))])
+    def light(self, radiosity: np.ndarray) -> RayLight:
+        """The light values of a gather into the patches' reflected ``radiosity``."""
+        lit = self.lights is not None and len(self.lights)
+        return RayLight(radiosity=radiosity, albedo=self.albedo,
+                        colors=self.lights.color if lit else None,
+                        emitter_light=self.emitter_light, world=self.world)
 
 
 class RayGatherer:
@@ -176,7 +179,8 @@ class RayGatherer:
         return self.front.rays_cast + (self.backs.rays_cast if self.backs is not None else 0)
 
     def gather(self, points, normals, src, offset: float, rays: int, check=None,
-               local: LocalRadiance | None = None, error: float | None = None):
+               local: LocalRadiance | None = None, error: float | None = None,
+               record: list | None = None):
         """``(H, open)``: the irradiance ``(s, c)`` the patches' radiosity ``src`` ``(m, c)``
         sends the points and the share of each point's cosine-weighted hemisphere that sees
         nothing ``(s,)`` (the world, for the caller's sky). ``check(fraction)`` is called
@@ -185,54 +189,54 @@ class RayGatherer:
         ``error`` (the irradiance a ray that meets nothing brings, summed over the
         channels: pi times the world's), ``(H, open, se)``: ``se`` ``(s,)`` the standard
         error of each point's irradiance summed over the channels, world included, from the
-        spread of its rays (an upper bound: the rays are stratified)."""
+        spread of its rays (an upper bound: the rays are stratified). ``record``: a list
+        that receives, chunk by chunk in the points' order, what the rays met
+        (:class:`core.texels.ray_record.RayRecord`, stored types), from which ``H`` comes
+        back for other light values."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
-        src = np.maximum(np.asarray(src, dtype=np.float64), 0.0)
-        s, c = len(points), src.shape[1]
+        s = len(points)
+        light = RayLight(src) if local is None else local.light(src)
+        c = light.c
         H, open_, se = np.zeros((s, c)), np.zeros(s), np.zeros(s)
         per = max(1, RAY_CHUNK // max(rays, 1))
-        # a zero row last: a ray that meets no patch (-1) reads it
-        src0 = np.concatenate([src, np.zeros((1, c))])
 
         def chunk(a):
-            if local is None:
-                patch, miss = self.hits(points[a : a + per], normals[a : a + per], offset,
-                                        rays)
-                value = src0[patch]
-            else:
-                patch, miss, o, d, t, face = self._trace(points[a : a + per],
-                                                         normals[a : a + per], offset, rays)
-                value = src0[patch]
-                self.local_radiance(value, patch, miss, o, d, t, face, offset, local,
-                                    np.random.default_rng((local.seed, a)))
-                value = value.reshape(-1, rays, c)
-                miss = miss.reshape(-1, rays)
+            patch, miss, o, d, t, face = self._trace(points[a : a + per],
+                                                     normals[a : a + per], offset, rays)
+            rec = RayRecord(reads=patch, rays=rays)
+            if local is not None:
+                rec.levels = self.local_radiance(patch, miss, o, d, t, face, offset, local,
+                                                 np.random.default_rng((local.seed, a)))
+            value = rec.ray_values(light).reshape(-1, rays, c)
+            miss = miss.reshape(-1, rays)
             H[a : a + per] = value.mean(axis=1)
             open_[a : a + per] = miss.mean(axis=1)
             if error is not None:
                 per_ray = value.sum(axis=2) + error * miss
                 se[a : a + per] = per_ray.std(axis=1) / np.sqrt(max(rays - 1, 1))
-            return a
+            return a, (rec.compact() if record is not None else None)
 
         # (chunks write disjoint rows; settings.threads of them at once)
-        for a in ordered_map(chunk, range(0, s, per), self.threads):
+        for a, rec in ordered_map(chunk, range(0, s, per), self.threads):
+            if record is not None:
+                record.append(rec)
             if check is not None:
                 check(min(1.0, (a + per) / max(s, 1)))
         return (H, open_) if error is None else (H, open_, se)
 
-    def local_radiance(self, value, patch, miss, o, d, t, face, offset: float,
-                       local: LocalRadiance, rng: np.random.Generator) -> None:
-        """Replace, in ``value`` ``(n, c)`` (the looked-up radiosity of ``n`` rays, from
-        :meth:`_trace`), that of the rays meeting a patch nearer than :data:`NEAR_HIT` of its
-        size or the back of a face without a back-side patch by the radiosity at the hit:
-        the albedo of the patch met (the front's, at a back) times the irradiance there from
-        the lights (:data:`LOCAL_LIGHT_RAYS` shadow rays a soft light), from the patches'
-        ``radiosity`` and the world (:data:`LOCAL_RAYS` stratified rays; where one meets a
-        back without a patch or a patch near, the light there in turn,
-        :data:`LOCAL_BACK_DEPTH` and :data:`LOCAL_NEAR_DEPTH` deep) and,
-        with ``emitter_light``, the patch's mean light from the emitters (none at a back
-        without a patch: the mean of its front is the light on the other side)."""
+    def local_radiance(self, patch, miss, o, d, t, face, offset: float,
+                       local: LocalRadiance, rng: np.random.Generator) -> list:
+        """The hit levels (:class:`core.texels.ray_record.HitLevel`) of the rays (from
+        :meth:`_trace`) that meet a patch nearer than :data:`NEAR_HIT` of its size or the
+        back of a face without a back-side patch: their radiosity is that at the hit, the
+        albedo of the patch met (the front's, at a back) times the irradiance there from the
+        lights (:data:`LOCAL_LIGHT_RAYS` shadow rays a soft light), from the patches'
+        radiosity and the world (:data:`LOCAL_RAYS` stratified rays; where one meets a back
+        without a patch or a patch near, the light there in turn, :data:`LOCAL_BACK_DEPTH`
+        and :data:`LOCAL_NEAR_DEPTH` deep) and, with ``emitter_light``, the patch's mean
+        light from the emitters (none at a back without a patch: the mean of its front is
+        the light on the other side). Empty when no ray does."""
         met = ~miss
         open_back = met & (patch < 0)
         near = np.zeros(len(patch), dtype=bool)
@@ -242,63 +246,58 @@ class RayGatherer:
         with self._stats_lock:
             self.local_stats["near"] += int(near.sum())
             self.local_stats["open_back"] += int(open_back.sum())
-        if not len(sel):
-            return
-        value[sel] = self._radiance_at(o[sel], d[sel], t[sel], face[sel], patch[sel], offset,
-                                       local, rng, LOCAL_BACK_DEPTH, LOCAL_NEAR_DEPTH,
-                                       LOCAL_NEAR_ROULETTE)
+        levels = []
+        if len(sel):
+            self._hits_at(levels, sel, np.ones(len(sel)), o[sel], d[sel], t[sel], face[sel],
+                          patch[sel], offset, local, rng, LOCAL_BACK_DEPTH, LOCAL_NEAR_DEPTH,
+                          LOCAL_NEAR_ROULETTE)
+        return levels
 
-    def _radiance_at(self, o, d, t, face, patch, offset: float, local: LocalRadiance,
-                     rng: np.random.Generator, depth: int, near_depth: int = 0,
-                     roulette: int = 0) -> np.ndarray:
-        """The reflected radiosity ``(n, c)`` where the rays ``o + t d`` meet ``face`` (a
-        front triangle, met from either side; ``patch``: the patch met, -1 for a back
-        without one), on the side they meet (see :meth:`local_radiance`). Where this point's
-        own gather rays meet a back without a patch in turn, their light is read there too,
-        ``depth`` times more (a pocket of such backs passes light on by them alone), and
-        where they meet a patch nearer than :data:`NEAR_HIT` of its size, ``near_depth``
-        times more (a crevice's faces light each other by the light where they are), then
-        ``roulette`` levels more by Russian roulette (:data:`LOCAL_NEAR_SURVIVE`)."""
+    def _hits_at(self, levels: list, ray, weight, o, d, t, face, patch, offset: float,
+                 local: LocalRadiance, rng: np.random.Generator, depth: int,
+                 near_depth: int = 0, roulette: int = 0) -> None:
+        """Append to ``levels`` the level of the hits where the rays ``o + t d`` meet
+        ``face`` (a front triangle, met from either side; ``patch``: the patch met, -1 for a
+        back without one; ``ray``: the rays of the level above they end, ``weight`` what
+        their radiance counts), and the levels below it. Where a hit's own gather rays meet
+        a back without a patch in turn, their light is read there too, ``depth`` times more
+        (a pocket of such backs passes light on by them alone), and where they meet a patch
+        nearer than :data:`NEAR_HIT` of its size, ``near_depth`` times more (a crevice's
+        faces light each other by the light where they are), then ``roulette`` levels more
+        by Russian roulette (:data:`LOCAL_NEAR_SURVIVE`)."""
         y, ny = self._met_side(o, d, t, face)
         which = np.where(patch >= 0, patch, self.front_ids[face])
-        c = local.radiosity.shape[1]
-        E = np.zeros((len(y), c))
+        unit = None
         if local.lights is not None and len(local.lights):
-            E += light_irradiance(y, ny, local.lights, local.tracer, offset, local.far,
-                                  LOCAL_LIGHT_RAYS, rng)[0][:, :c]
-        if local.emitter_light is not None:
-            # (a back without a patch: its front's mean is the light on the other side)
-            E += np.where((patch >= 0)[:, None], local.emitter_light[which][:, :c], 0.0)
+            unit = light_irradiance(y, ny, local.lights, local.tracer, offset, local.far,
+                                    LOCAL_LIGHT_RAYS, rng, per_light=True)[0]
         p2, m2, o2, d2, t2, f2 = self._trace(y, ny, offset, LOCAL_RAYS, rng)
-        read = local.read[p2]
-        if depth > 0 or near_depth > 0 or roulette > 0:
-            back = ~m2 & (p2 < 0) if depth > 0 else np.zeros(len(p2), dtype=bool)
-            near = np.zeros(len(p2), dtype=bool)
-            own = np.flatnonzero(p2 >= 0)
-            near[own] = t2[own] < NEAR_HIT * self.size[p2[own]]
-            weight = np.ones(len(p2))
-            if near_depth == 0:
-                # past the fixed levels a near hit goes on with probability
-                # LOCAL_NEAR_SURVIVE (its light counted 1 / that) or reads nothing: a
-                # crevice's chain of near hits ends unbiased, not on a patch's mean
-                if roulette > 0:
-                    go_on = rng.random(len(p2)) < LOCAL_NEAR_SURVIVE
-                    read[near & ~go_on] = 0.0
-                    near &= go_on
-                    weight[near] = 1.0 / LOCAL_NEAR_SURVIVE
-                else:
-                    near[:] = False
-            again = np.flatnonzero(back | near)
-            if len(again):
-                read[again] = weight[again, None] * self._radiance_at(
-                    o2[again], d2[again], t2[again], f2[again], p2[again], offset, local, rng,
-                    max(depth - 1, 0), max(near_depth - 1, 0),
-                    roulette - 1 if near_depth == 0 else roulette)
-        E += read.reshape(len(y), LOCAL_RAYS, c).mean(axis=1)
-        if local.world is not None:
-            open_ = m2.reshape(len(y), LOCAL_RAYS).mean(axis=1)
-            E += np.pi * local.world[None, :c] * open_[:, None]
-        return local.albedo[which] * E
+        level = HitLevel(ray=ray, weight=weight, which=which, emit=patch >= 0, unit=unit,
+                         reads=p2, miss=m2, rays=LOCAL_RAYS)
+        levels.append(level)
+        if depth <= 0 and near_depth <= 0 and roulette <= 0:
+            return
+        back = ~m2 & (p2 < 0) if depth > 0 else np.zeros(len(p2), dtype=bool)
+        near = np.zeros(len(p2), dtype=bool)
+        own = np.flatnonzero(p2 >= 0)
+        near[own] = t2[own] < NEAR_HIT * self.size[p2[own]]
+        w2 = np.ones(len(p2))
+        if near_depth == 0:
+            # past the fixed levels a near hit goes on with probability LOCAL_NEAR_SURVIVE
+            # (its light counted 1 / that) or reads nothing: a crevice's chain of near hits
+            # ends unbiased, not on a patch's mean
+            if roulette > 0:
+                go_on = rng.random(len(p2)) < LOCAL_NEAR_SURVIVE
+                level.reads = np.where(near & ~go_on, -1, p2)
+                near &= go_on
+                w2[near] = 1.0 / LOCAL_NEAR_SURVIVE
+            else:
+                near[:] = False
+        again = np.flatnonzero(back | near)
+        if len(again):
+            self._hits_at(levels, again, w2[again], o2[again], d2[again], t2[again],
+                          f2[again], p2[again], offset, local, rng, max(depth - 1, 0),
+                          max(near_depth - 1, 0), roulette - 1 if near_depth == 0 else roulette)
 
     def _met_side(self, o, d, t, face):
         """Where the rays ``o + t d`` meet their front triangle ``face``, and the unit normal

@@ -136,8 +136,10 @@ def footprint_bary(xy, uvs, w, h):
 
 
 def indirect_footprint(objects, start, idx, owner, xy, label, field, values, sky, se,
-                        gatherer, src, offset, report, local):
+                        gatherer, src, offset, report, local, record=None):
     """The footprint filter of the gathered light, in place on ``values`` (and ``sky``).
+    Returns the rows of ``values`` filtered and, for each, its centre's and its footprint
+    points' indices in the filter's gather (whose records go to ``record``), or None.
 
     The exactly gathered samples whose gathered light (bounce and world) bends by more than
     :data:`INDIRECT_FOOTPRINT_SPREAD` of the largest whole light (with the direct) around
@@ -166,30 +168,38 @@ def indirect_footprint(objects, start, idx, owner, xy, label, field, values, sky
     report.texels["indirect_footprint"] = (report.texels.get("indirect_footprint", 0)
                                            + len(rows))
     if not len(rows):
-        return
+        return None
     k = len(FOOTPRINT_OFFSETS)
     per_object = [rows[owner[rows] == i] for i in range(len(objects))]
-    pts, nrm = [], []
+    pts, nrm, centre, subs = [], [], [], []
+    at = 0
     for i, (o, mine) in enumerate(zip(objects, per_object, strict=True)):
         if len(mine):
+            f = len(mine)
             p_, n_, *_ = o[9](idx[mine] - start[i])
             pts.append(np.concatenate([o[1][idx[mine] - start[i]], p_]))
             nrm.append(np.concatenate([o[2][idx[mine] - start[i]], n_]))
+            centre.append(at + np.arange(f))
+            subs.append(at + f + np.arange(k * f).reshape(f, k))
+            at += f + k * f
     # (object by object, each object's centres first, then their footprint points)
     pts, nrm = np.concatenate(pts), np.concatenate(nrm)
+    centre, subs = np.concatenate(centre), np.concatenate(subs)
+    rows = np.concatenate(per_object)
     cast0 = gatherer.rays_cast
-    H, open_ = gatherer.gather(pts, nrm, src, offset, FOOTPRINT_GATHER_RAYS, local=local)
+    H, open_ = gatherer.gather(pts, nrm, src, offset, FOOTPRINT_GATHER_RAYS, local=local,
+                               record=record)
     report.rays["indirect"] += gatherer.rays_cast - cast0
-    at = 0
-    for mine in per_object:
-        f = len(mine)
-        if not f:
-            continue
-        centre, subs = H[at : at + f], H[at + f : at + f + k * f].reshape(f, k, -1)
-        values[mine] += (subs - centre[:, None, :]).sum(axis=1) / (k + 1)
-        if sky is not None:
-            oc, os_ = open_[at : at + f], open_[at + f : at + f + k * f].reshape(f, k)
-            sky[mine] = np.clip(sky[mine] + (os_ - oc[:, None]).sum(axis=1) / (k + 1),
-                                0.0, 1.0)
-        at += f + k * f
+    apply_footprint(values, H, rows, centre, subs)
+    if sky is not None:
+        sky[rows] = np.clip(sky[rows] + (open_[subs] - open_[centre][:, None]).sum(axis=1)
+                            / (k + 1), 0.0, 1.0)
+    return rows, centre, subs
+
+
+def apply_footprint(values, H, rows, centre, subs) -> None:
+    """In place on ``values``: the filtered ``rows`` take their footprint's mean, the
+    centre's value plus the mean difference of the footprint points ``H[subs]`` from the
+    centre ``H[centre]`` (of the nine); then no value below zero."""
+    values[rows] += (H[subs] - H[centre][:, None, :]).sum(axis=1) / (subs.shape[1] + 1)
     np.maximum(values, 0.0, out=values)

@@ -3,6 +3,7 @@
 import dataclasses
 
 import numpy as np
+import pytest
 from radiosity_baker.core import preset
 from radiosity_baker.core.model.scene import Lights
 from radiosity_baker.core.pipeline.bake import bake
@@ -20,40 +21,59 @@ def _squares():
     )
 
 
-def test_identical_rebake_is_a_hit_with_no_rays_and_the_same_images():
+# the dense path (what Automatic picks for these small scenes) and the two large ones: the
+# geometry cache serves every transport
+SOLVERS = pytest.mark.parametrize("solver", ["auto", "rays", "hierarchical"])
+
+
+@SOLVERS
+def test_identical_rebake_is_a_hit_with_no_rays_and_the_same_images(solver):
     scene = _squares()
     cache = GeometryCache()
-    first = bake(scene, preset("default"), cache=cache)
+    first = bake(scene, preset("default", solver=solver), cache=cache)
     assert first.report.cache["hit"] is False and first.report.rays["total"] > 0
-    again = bake(scene, preset("default"), cache=cache)
+    assert first.report.cache["stored"] is True
+    # (a bake with a cache keeps its terms re-lightable: the same images as one without)
+    alone = bake(scene, preset("default", solver=solver))
+    for oi, img in first.images.items():
+        np.testing.assert_array_equal(alone.images[oi], img)
+    again = bake(scene, preset("default", solver=solver), cache=cache)
     assert again.report.cache["hit"] is True
     assert again.report.rays["total"] == 0
     for oi, img in first.images.items():
         np.testing.assert_array_equal(again.images[oi], img)
 
 
-def test_new_emission_and_albedo_match_the_closed_form_without_rays():
+@SOLVERS
+def test_new_emission_and_albedo_match_the_closed_form_without_rays(solver):
     scene = _squares()
     cache = GeometryCache()
-    bake(scene, preset("default"), cache=cache)
+    bake(scene, preset("default", solver=solver), cache=cache)
     scene.emission[scene.object_index == 1] = [3.0, 2.0, 0.5]
     scene.albedo[scene.object_index == 0] = [0.8, 0.2, 0.4]
-    result = bake(scene, preset("default"), cache=cache)
+    result = bake(scene, preset("default", solver=solver), cache=cache)
     assert result.report.cache["hit"] and result.report.rays["total"] == 0
     expect = np.array([0.8, 0.2, 0.4]) * F_PARALLEL * np.array([3.0, 2.0, 0.5])
     np.testing.assert_allclose(_mean_covered(result.images[0]), expect, rtol=0.02)
     np.testing.assert_allclose(_mean_covered(result.images[1]), [3.0, 2.0, 0.5], rtol=1e-6)
 
 
-def test_furnace_rebaked_at_other_albedos_from_the_cache():
+@SOLVERS
+def test_furnace_rebaked_at_other_albedos_from_the_cache(solver):
     faces = closed_cube(2)
     scene = _scene(faces, [[0.5] * 3] * 6, [[1.0] * 3] * 6, [True] * 6, res=16)
     cache = GeometryCache()
-    bake(scene, preset("draft", patch_size=0.25), cache=cache)
-    for rho in (0.9, 0.99):
+    bake(scene, preset("draft", patch_size=0.25, solver=solver), cache=cache)
+    for rho, brighter in ((0.9, True), (0.99, True), (0.9, False)):
         scene.albedo[:] = rho
-        result = bake(scene, preset("draft", patch_size=0.25), cache=cache)
-        assert result.report.cache["hit"]
+        result = bake(scene, preset("draft", patch_size=0.25, solver=solver), cache=cache)
+        if solver == "hierarchical" and brighter:
+            # its links were refined for darker surfaces (too loose here: 13 % low at
+            # 0.99 from links of 0.5): baked afresh
+            assert not result.report.cache["hit"]
+            assert result.report.cache["stale"] == "albedo"
+        else:
+            assert result.report.cache["hit"] and result.report.rays["total"] == 0
         for oi in range(6):
             np.testing.assert_allclose(_mean_covered(result.images[oi]), 1 / (1 - rho),
                                        rtol=0.005)
@@ -74,12 +94,13 @@ def _lit_floor(color):
     return scene
 
 
-def test_light_power_and_colour_are_a_factor_and_the_layout_is_geometry():
+@SOLVERS
+def test_light_power_and_colour_are_a_factor_and_the_layout_is_geometry(solver):
     cache = GeometryCache()
     scene = _lit_floor([100.0, 100.0, 100.0])
-    first = bake(scene, preset("default"), cache=cache)
+    first = bake(scene, preset("default", solver=solver), cache=cache)
     scene.lights.color = np.array([[300.0, 50.0, 10.0]])
-    result = bake(scene, preset("default"), cache=cache)
+    result = bake(scene, preset("default", solver=solver), cache=cache)
     assert result.report.cache["hit"] and result.report.rays["total"] == 0
     # a single light: every texel's light (direct and bounced) scales per channel
     for oi, img in first.images.items():
@@ -88,7 +109,7 @@ def test_light_power_and_colour_are_a_factor_and_the_layout_is_geometry():
                                    img[cov, :3] * [3.0, 0.5, 0.1], rtol=1e-5, atol=1e-7)
     # moving the light is a new key: baked afresh
     scene.lights.position = np.array([[0.5, 0.3, 0.7]])
-    moved = bake(scene, preset("default"), cache=cache)
+    moved = bake(scene, preset("default", solver=solver), cache=cache)
     assert moved.report.cache["hit"] is False and moved.report.rays["total"] > 0
 
 
@@ -115,3 +136,77 @@ def test_disk_cache_survives_a_new_process_object(tmp_path):
     fresh = GeometryCache(directory=str(tmp_path))
     result = bake(scene, preset("draft"), cache=fresh)
     assert result.report.cache["hit"] and result.report.rays["total"] == 0
+
+
+def _corner(sun, emission, world):
+    """A floor and a wall meeting at a corner (the final gather's near hits), a small
+    emitting panel over them, a sun and the world: every kind of light the large path's
+    records carry."""
+    floor = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 4)
+    wall = quad_grid([0, 1, 0], [1, 0, 0], [0, 0, 1], 4)[:, ::-1]  # y = 1, facing -y
+    panel = quad_grid([0.4, 0.4, 0.6], [0, 0.2, 0], [0.2, 0, 0], 4)  # facing down
+    scene = _scene([floor, wall, panel], [[0.6, 0.5, 0.4], [0.3, 0.6, 0.5], [0.0] * 3],
+                   [[0.0] * 3, [0.0] * 3, emission], [True, True, False], res=24)
+    scene.lights = Lights(
+        kind=np.array([2]), position=np.zeros((1, 3)),
+        direction=np.array([[0.3, 0.5, -0.81]]) / np.linalg.norm([0.3, 0.5, -0.81]),
+        axis_u=np.array([[1.0, 0, 0]]), axis_v=np.array([[0, 1.0, 0]]),
+        color=np.array([sun], float), radius=np.array([0.01]), spot_size=np.array([0.0]),
+        spot_blend=np.array([0.0]), shape=np.array([0]), size=np.zeros((1, 2)),
+        cast_shadow=np.array([True]), name=["Sun"],
+    )
+    scene.world_color = np.asarray(world, float)
+    return scene
+
+
+def _relit(scene, sun, emission, world, albedo=None):
+    scene.lights.color = np.array([sun], float)
+    scene.emission[scene.object_index == 2] = emission
+    scene.world_color = np.asarray(world, float)
+    if albedo is not None:
+        scene.albedo[scene.object_index == 0] = albedo
+    return scene
+
+
+@pytest.mark.parametrize("solver", ["rays", "hierarchical"])
+def test_the_large_path_relit_from_the_cache_is_linear_and_casts_no_ray(solver):
+    # what the final gather's rays met (patches, near hits' lights per light at unit colour,
+    # open shares) is kept, so a re-shade is linear in every light value: two re-shades
+    # add up to the re-shade of their sum (to the solve's tolerance)
+    settings = preset("draft", solver=solver, tolerance=1e-9)
+    scene = _corner([3.0, 3.0, 3.0], [5.0, 5.0, 5.0], [0.2, 0.2, 0.2])
+    cache = GeometryCache()
+    first = bake(scene, settings, cache=cache)
+    assert first.report.rays["indirect"] > 0
+    a = ([2.0, 1.0, 0.5], [4.0, 6.0, 2.0], [0.1, 0.2, 0.3])
+    b = ([1.0, 3.0, 2.0], [1.0, 0.5, 3.0], [0.3, 0.1, 0.05])
+    both = [np.add(x, y) for x, y in zip(a, b, strict=True)]
+    images = []
+    for values in (a, b, both):
+        result = bake(_relit(scene, *values), settings, cache=cache)
+        assert result.report.cache["hit"] and result.report.rays["total"] == 0
+        images.append(result.images)
+    for oi in (0, 1):
+        cov = images[0][oi][..., 3] == 1
+        summed = images[0][oi][cov, :3] + images[1][oi][cov, :3]
+        np.testing.assert_allclose(images[2][oi][cov, :3], summed, rtol=1e-4,
+                                   atol=1e-4 * summed.mean())
+
+
+@pytest.mark.parametrize("solver", ["rays", "hierarchical"])
+def test_the_large_path_relit_from_the_cache_matches_a_fresh_bake(solver):
+    # the same rays (same seeds) lit afresh: only the choices made for the first light
+    # values (patch refinement, the adaptive fill's plan, footprint flags) differ
+    settings = preset("draft", solver=solver)
+    scene = _corner([3.0, 3.0, 3.0], [5.0, 5.0, 5.0], [0.2, 0.2, 0.2])
+    cache = GeometryCache()
+    bake(scene, settings, cache=cache)
+    new = ([1.0, 4.0, 2.0], [8.0, 2.0, 1.0], [0.4, 0.1, 0.2], [0.4, 0.5, 0.6])
+    relit = bake(_relit(scene, *new), settings, cache=cache)
+    assert relit.report.cache["hit"] and relit.report.rays["total"] == 0
+    fresh = bake(_relit(_corner([3.0] * 3, [5.0] * 3, [0.2] * 3), *new), settings)
+    for oi in (0, 1):
+        cov = fresh.images[oi][..., 3] == 1
+        got, want = relit.images[oi][cov, :3], fresh.images[oi][cov, :3]
+        np.testing.assert_allclose(got.mean(axis=0), want.mean(axis=0), rtol=0.002)
+        assert np.abs(got - want).mean() < 0.005 * want.mean()

@@ -128,7 +128,7 @@ def test_a_near_hit_reads_the_light_at_the_hit_not_the_patch_mean():
     g = RayGatherer(ceiling, np.zeros(len(ceiling), bool), np.zeros(len(ceiling), bool))
     assert h < NEAR_HIT * g.size.min()
     mean = np.full((len(ceiling), 3), rho * S / 2)
-    local = LocalRadiance(radiosity=mean, albedo=np.full((len(ceiling), 3), rho),
+    local = LocalRadiance(albedo=np.full((len(ceiling), 3), rho),
                           lights=_sun_from_below(S), tracer=shadows, far=100.0)
     p = np.array([[0.0, 0.0, 0.0], [0.4, 0.0, 0.0]])
     n = np.tile([0.0, 0.0, 1.0], (2, 1))
@@ -158,7 +158,7 @@ def test_a_back_without_a_patch_reads_the_light_on_that_side():
     ceiling, shadows = _half_shadowed_ceiling(h, facing_down=False)
     g = RayGatherer(ceiling, np.zeros(len(ceiling), bool), np.zeros(len(ceiling), bool))
     zero = np.zeros((len(ceiling), 3))
-    local = LocalRadiance(radiosity=zero, albedo=np.full((len(ceiling), 3), rho),
+    local = LocalRadiance(albedo=np.full((len(ceiling), 3), rho),
                           lights=_sun_from_below(S), tracer=shadows, far=100.0)
     p, n = np.array([[0.4, 0.0, 0.0]]), np.array([[0.0, 0.0, 1.0]])
     H0, _ = g.gather(p, n, zero, 1e-6, 4096)
@@ -178,7 +178,7 @@ def test_far_hits_read_the_patch_mean():
     g = RayGatherer(ceiling, np.zeros(len(ceiling), bool), np.zeros(len(ceiling), bool))
     rng = np.random.default_rng(5)
     src = rng.random((len(ceiling), 3))
-    local = LocalRadiance(radiosity=src, albedo=np.full((len(ceiling), 3), 0.5),
+    local = LocalRadiance(albedo=np.full((len(ceiling), 3), 0.5),
                           lights=_sun_from_below(1.0), tracer=g.front, far=200.0)
     p, n = np.zeros((3, 3)), np.tile([0.0, 0.0, 1.0], (3, 1))
     H0, o0 = g.gather(p, n, src, 1e-6, 1024)
@@ -212,12 +212,27 @@ def test_a_pocket_of_backs_passes_light_on_by_them_alone():
         spot_blend=np.array([0.0]), shape=np.array([SQUARE]), size=np.ones((1, 2)),
         cast_shadow=np.array([True]), name=["Sun"])
     zero = np.zeros((len(corners), 3))
-    local = LocalRadiance(radiosity=zero, albedo=np.full((len(corners), 3), rho), lights=sun,
+    local = LocalRadiance(albedo=np.full((len(corners), 3), rho), lights=sun,
                           tracer=make_tracer(down), far=1000.0)
+    records = []
     H, open_ = g.gather(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), zero, 1e-6, 1024,
-                        local=local)
+                        local=local, record=records)
     assert open_[0] < 0.01
     assert abs(H[0, 0] / (rho**2 * S / (1 - rho**2)) - 1) < 0.02, H
+    # what the rays met, re-lit (the geometry cache): the same estimate for these values,
+    # and the closed form for other albedos and sun strengths with no ray cast
+    assert len(records) == 1 and len(records[0].levels) > LOCAL_BACK_DEPTH
+    assert np.array_equal(records[0].values(local.light(zero)), H)
+    cast = g.rays_cast
+    for rho2, S2 in ((0.7, 3.0), (0.3, 10.0)):
+        sun.color = np.full((1, 3), S2)
+        relit = LocalRadiance(albedo=np.full((len(corners), 3), rho2), lights=sun,
+                              tracer=None, far=1000.0)
+        H2 = records[0].values(relit.light(zero))
+        # (the chain of backs stops LOCAL_BACK_DEPTH deep: rho^8 of the series left out)
+        want = rho2**2 * S2 * (1 - rho2**LOCAL_BACK_DEPTH) / (1 - rho2**2)
+        assert abs(H2[0, 0] / want - 1) < 0.02, H2
+    assert g.rays_cast == cast
 
 
 def test_a_back_without_a_patch_does_not_take_its_fronts_emitter_light():
@@ -228,7 +243,7 @@ def test_a_back_without_a_patch_does_not_take_its_fronts_emitter_light():
     floor = quad_grid([-5, -5, 1.0], [10, 0, 0], [0, 10, 0], 1)  # faces up, away from p
     g = RayGatherer(floor, np.zeros(len(floor), bool), np.zeros(len(floor), bool))
     zero = np.zeros((len(floor), 3))
-    local = LocalRadiance(radiosity=zero, albedo=np.full((len(floor), 3), 0.5), lights=None,
+    local = LocalRadiance(albedo=np.full((len(floor), 3), 0.5), lights=None,
                           tracer=g.front, far=100.0, emitter_light=np.full((len(floor), 3), 7.0))
     H, open_ = g.gather(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), zero, 1e-6, 256,
                         local=local)

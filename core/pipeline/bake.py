@@ -6,12 +6,11 @@ import time
 
 import numpy as np
 
-from ..model.progress import Progress, Remapped, Span
-from ..model.progress_model import VALIDATE_SHARE
+from ..model.progress import Progress, Remapped
 from ..model.report import BakeReport, BakeResult
 from ..model.scene import ALBEDO_MAX, Scene
 from ..model.settings import BakeSettings
-from ..sources.back_sides import with_back_sides
+from ..sources.back_sides import add_back_sides
 from ..texels.coincident import coincident_samples
 from ..transport.hr import link_allowance
 from .cache import geometry_key
@@ -20,7 +19,7 @@ from .patch_stages import patch_stage, solve_stage, transport_stage, world_on_pa
 from .shade import patch_albedo, shade
 from .terms import GeometryTerms, terms_nbytes
 from .texel_stages import TexelStages
-from .validate import check_inputs, coincident_faces
+from .validate import check_inputs, prepare
 
 # cached links serve albedos whose allowance is at least this share of theirs (a re-bake
 # of the very albedos must hit whatever the rounding)
@@ -57,30 +56,29 @@ def bake(
     report.warnings.extend(scene.warnings)
     t_total = time.perf_counter()
     with report.stage("validate"):
-        # (seconds on a real level: the checks report the first VALIDATE_SHARE of the bake)
         valid = check_inputs(scene, settings, report)
-        twins, contacts = coincident_faces(scene, valid, report)
-        progress.check("patches", 0.3 * VALIDATE_SHARE)
-        scene, valid = with_back_sides(
-            scene, valid, settings, report,
-            check=Span(progress, "patches", 0.3 * VALIDATE_SHARE, VALIDATE_SHARE))
-    geo = None
-    key = None
-    solved = None
+    geo = key = solved = None
+    stale = False
     if cache is not None:
         with report.stage("cache"):
             key = geometry_key(scene, settings, valid)
             geo = cache.get(key)
-            stale = geo is not None and not links_serve(scene, settings, geo)
-            if stale:
-                geo = None
+    with report.stage("validate"):
+        # (seconds on a real level: the checks report the first VALIDATE_SHARE of the bake)
+        pre = geo.prepared if geo is not None else prepare(scene, valid, settings, progress)
+        pre.to_report(report)
+        scene, valid = add_back_sides(scene, valid, pre.backs)
+    if geo is not None and not links_serve(scene, settings, geo):
+        geo, stale = None, True
+    if cache is not None:
         report.cache = {"key": key, "hit": geo is not None}
         if stale:
             report.cache["stale"] = "albedo"
     if geo is None:
         # (with a cache, the large path's terms keep what its final gather's rays met)
-        geo = geometry(scene, settings, valid, report, progress, contacts,
+        geo = geometry(scene, settings, valid, report, progress, pre.contacts,
                        keep=cache is not None)
+        geo.prepared = pre
         # (geometry() solved this scene already; report.solver and .energy hold that solve)
         solved, geo.solved = geo.solved, None
         if cache is not None:
@@ -92,7 +90,7 @@ def bake(
     with report.stage("validate"):
         for oi, ob in geo.objects.items():
             pts = np.einsum("sk,skx->sx", ob.bary, scene.triangles[ob.tri])
-            flag = coincident_samples(pts, ob.tri, scene.triangles, twins)
+            flag = coincident_samples(pts, ob.tri, scene.triangles, pre.twins)
             if flag.any():
                 m = np.zeros(ob.h * ob.w, dtype=bool)
                 m[ob.samples.pixel[flag]] = True

@@ -9,10 +9,20 @@ command line's ``--cache``). Editing geometry, UVs, lights' positions / shapes /
 set of emitting surfaces or a setting that shapes the rays gives a new key, so nothing stale
 is ever used.
 
-One approximation is accepted: the patch refinement and the importance sampling of the texel
-gather were chosen for the light values of the bake that filled the cache. Re-shading with
-other values stays a consistent estimate (every patch keeps a sampling weight) but is not
-bit-identical to a fresh bake with those values.
+Every transport is cached: the dense form factors and gather records, the ray transport's
+and the hierarchical operator, and the large path's final gather as what its rays met
+(:class:`core.texels.ray_record.RayRecord`, about 20 bytes a ray: 0.2-0.5 GB on a real level),
+re-lit at shade time. A re-shade with the light values of the bake that filled the cache
+gives that bake's images bit for bit.
+
+One approximation is accepted: the patch refinement, the adaptive fill's plan, the texels the
+footprint filters take and the importance sampling of the dense gather were chosen for the
+light values of the bake that filled the cache. Re-shading with other values stays a
+consistent estimate (the hall of ``bench/rebake.py``: 0.6-0.8 % per texel from a fresh bake of
+the new values) but is not bit-identical to a fresh bake with those values. One choice is
+checked: the hierarchical links were refined to an error allowance the albedos set (brighter
+surfaces bring errors back over more bounces); cached links too loose for the new albedos
+are stale, and the scene is baked afresh (``report.cache["stale"]``).
 """
 
 from __future__ import annotations
@@ -28,7 +38,7 @@ import numpy as np
 from .terms import emitter_groups
 
 #: Bumped whenever GeometryTerms or what it means changes: old cache files are ignored.
-CACHE_VERSION = 4
+CACHE_VERSION = 5
 #: Settings that do not shape the geometry terms (the solve and the output only).
 _SHADING_SETTINGS = ("mode", "tolerance", "max_iterations", "threads", "memory_budget")
 _LIGHT_LAYOUT = (

@@ -92,6 +92,8 @@ class GeometryTerms:
     # patch's hemisphere other surfaces cover, that it was set for (None: no links)
     allowance: np.ndarray | None = None
     closure: np.ndarray | None = None
+    # what the geometry checks found before the terms were made (core.pipeline.validate)
+    prepared: object = None
 
     def emitter_light(self, emission: np.ndarray) -> np.ndarray | None:
         """(m, 3) the emitters' irradiance on the patches for the triangles' ``emission``

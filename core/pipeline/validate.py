@@ -1,14 +1,20 @@
-"""The bake's input checks: finite geometry, degenerate and coincident faces."""
+"""The bake's input checks: finite geometry, degenerate and coincident faces, and the back
+sides the bake adds."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..geometry.patches import triangle_areas_normals, valid_triangles
 from ..model.errors import InputError
+from ..model.progress import Span
+from ..model.progress_model import VALIDATE_SHARE
 from ..model.report import BakeReport
 from ..model.scene import Scene
 from ..model.settings import MODES, BakeSettings
+from ..sources.back_sides import chosen_back_sides
 from ..texels.coincident import COINCIDENT_DISTANCE, coplanar_pairs
 
 
@@ -37,6 +43,37 @@ def check_inputs(scene: Scene, settings: BakeSettings, report: BakeReport) -> np
     lights_on = bool(len(scene.lights) and (scene.lights.color > 0).any())
     require_light(scene.emission[valid], lights_on, scene.world_color)
     return valid
+
+
+@dataclass
+class Prepared:
+    """What the checks of a scene's geometry found (kept with its geometry terms: a re-bake
+    from the cache casts none of their rays): the pairs of :func:`coincident_faces`, the
+    triangles whose back sides the bake adds (:func:`core.sources.back_sides.add_back_sides`),
+    and what they reported."""
+
+    twins: tuple
+    contacts: tuple
+    backs: np.ndarray
+    warnings: list = field(default_factory=list)
+    skipped: dict = field(default_factory=dict)
+
+    def to_report(self, report: BakeReport) -> None:
+        report.warnings.extend(self.warnings)
+        report.skipped.update(self.skipped)
+
+
+def prepare(scene: Scene, valid: np.ndarray, settings: BakeSettings, progress) -> Prepared:
+    """The geometry checks of a scene (:class:`Prepared`), in the first
+    ``VALIDATE_SHARE`` of the bake's progress."""
+    found = BakeReport()
+    twins, contacts = coincident_faces(scene, valid, found)
+    progress.check("patches", 0.3 * VALIDATE_SHARE)
+    backs = chosen_back_sides(scene, valid, settings, found,
+                              check=Span(progress, "patches", 0.3 * VALIDATE_SHARE,
+                                         VALIDATE_SHARE))
+    return Prepared(twins=twins, contacts=contacts, backs=backs, warnings=found.warnings,
+                    skipped=found.skipped)
 
 
 def coincident_faces(scene: Scene, valid: np.ndarray, report: BakeReport):

@@ -138,10 +138,10 @@ def back_sides_in_use(scene: Scene, valid: np.ndarray, tris: np.ndarray, tracer,
     return sees & (~enclosed_all | lit)
 
 
-def with_back_sides(scene: Scene, valid: np.ndarray, settings: BakeSettings,
-                     report: BakeReport | None = None, check=None):
-    """The scene with the back sides that Cycles lights and sees as extra triangles: reversed
-    copies with the same albedo (and texture) in an extra object that gets no lightmap.
+def chosen_back_sides(scene: Scene, valid: np.ndarray, settings: BakeSettings,
+                      report: BakeReport | None = None, check=None) -> np.ndarray:
+    """The triangles whose back sides Cycles lights and sees (sorted indices), for
+    :func:`add_back_sides`.
 
     Mesh emission is two-sided in Cycles, and so is diffuse reflection: every emitting
     triangle's back side emits (``two_sided_emission``), and the back side of a reflecting
@@ -157,7 +157,7 @@ def with_back_sides(scene: Scene, valid: np.ndarray, settings: BakeSettings,
     refl = (np.flatnonzero(valid & ~emitting) if settings.two_sided_reflection
             else np.zeros(0, np.int64))
     if len(em) + len(refl) == 0:
-        return scene, valid
+        return np.zeros(0, np.int64)
     diag = scene.diagonal
     offset = settings.tolerances.ray_offset * diag
     tracer = make_tracer(scene.triangles[valid], threads=settings.threads)
@@ -173,7 +173,13 @@ def with_back_sides(scene: Scene, valid: np.ndarray, settings: BakeSettings,
     if report is not None and len(refl):
         # back sides of reflecting triangles that see nothing they could light
         report.skipped["back_sides"] = int(len(refl) - len(keep_refl))
-    keep = np.sort(np.concatenate([keep_em, keep_refl]))
+    return np.sort(np.concatenate([keep_em, keep_refl]))
+
+
+def add_back_sides(scene: Scene, valid: np.ndarray, keep: np.ndarray):
+    """``(scene, valid)`` with the back sides of the triangles ``keep``
+    (:func:`chosen_back_sides`) as extra triangles: reversed copies with the same albedo,
+    emission (and texture) in an extra object that gets no lightmap."""
     if len(keep) == 0:
         return scene, valid
     k = len(keep)
@@ -219,6 +225,6 @@ def has_back_side(triangles: np.ndarray, backs: np.ndarray) -> np.ndarray | None
 
 
 def back_emitter_mask(scene: Scene) -> np.ndarray:
-    """Triangles that are the added back sides (:func:`with_back_sides`)."""
+    """Triangles that are the added back sides (:func:`add_back_sides`)."""
     back = [i for i, o in enumerate(scene.objects) if o.name == BACK_EMITTERS and not o.bake]
     return np.isin(scene.object_index, back)

@@ -21,13 +21,35 @@ def _squares():
     )
 
 
+@pytest.fixture
+def rays_traced(monkeypatch):
+    """Every ray any tracer casts and every tracer built, whatever the report says:
+    ``counts["rays"]``, ``counts["tracers"]``."""
+    from radiosity_baker.core.geometry import rays
+
+    counts = {"rays": 0, "tracers": 0}
+    count, init = rays.Tracer._count, rays.Tracer.__init__
+
+    def counted(self, n):
+        counts["rays"] += int(n)
+        count(self, n)
+
+    def built(self, *args, **kwargs):
+        counts["tracers"] += 1
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(rays.Tracer, "_count", counted)
+    monkeypatch.setattr(rays.Tracer, "__init__", built)
+    return counts
+
+
 # the dense path (what Automatic picks for these small scenes) and the two large ones: the
 # geometry cache serves every transport
 SOLVERS = pytest.mark.parametrize("solver", ["auto", "rays", "hierarchical"])
 
 
 @SOLVERS
-def test_identical_rebake_is_a_hit_with_no_rays_and_the_same_images(solver):
+def test_identical_rebake_is_a_hit_with_no_rays_and_the_same_images(solver, rays_traced):
     scene = _squares()
     cache = GeometryCache()
     first = bake(scene, preset("default", solver=solver), cache=cache)
@@ -37,7 +59,10 @@ def test_identical_rebake_is_a_hit_with_no_rays_and_the_same_images(solver):
     alone = bake(scene, preset("default", solver=solver))
     for oi, img in first.images.items():
         np.testing.assert_array_equal(alone.images[oi], img)
+    assert rays_traced["rays"] >= first.report.rays["total"] > 0
+    rays_traced.update(rays=0, tracers=0)
     again = bake(scene, preset("default", solver=solver), cache=cache)
+    assert rays_traced == {"rays": 0, "tracers": 0}  # (the back sides' checks included)
     assert again.report.cache["hit"] is True
     assert again.report.rays["total"] == 0
     for oi, img in first.images.items():
@@ -169,7 +194,7 @@ def _relit(scene, sun, emission, world, albedo=None):
 
 
 @pytest.mark.parametrize("solver", ["rays", "hierarchical"])
-def test_the_large_path_relit_from_the_cache_is_linear_and_casts_no_ray(solver):
+def test_the_large_path_relit_from_the_cache_is_linear_and_casts_no_ray(solver, rays_traced):
     # what the final gather's rays met (patches, near hits' lights per light at unit colour,
     # open shares) is kept, so a re-shade is linear in every light value: two re-shades
     # add up to the re-shade of their sum (to the solve's tolerance)
@@ -182,10 +207,12 @@ def test_the_large_path_relit_from_the_cache_is_linear_and_casts_no_ray(solver):
     b = ([1.0, 3.0, 2.0], [1.0, 0.5, 3.0], [0.3, 0.1, 0.05])
     both = [np.add(x, y) for x, y in zip(a, b, strict=True)]
     images = []
+    rays_traced.update(rays=0, tracers=0)
     for values in (a, b, both):
         result = bake(_relit(scene, *values), settings, cache=cache)
         assert result.report.cache["hit"] and result.report.rays["total"] == 0
         images.append(result.images)
+    assert rays_traced == {"rays": 0, "tracers": 0}
     for oi in (0, 1):
         cov = images[0][oi][..., 3] == 1
         summed = images[0][oi][cov, :3] + images[1][oi][cov, :3]

@@ -56,7 +56,7 @@ def test_each_hit_reads_the_patch_it_lands_on():
 
 def test_back_sides_read_their_own_patch_or_nothing():
     # a ceiling facing up (its front away from the point), once with an added back side of
-    # radiosity 2 (reversed corners, as back_sides.with_back_sides adds them), once without
+    # radiosity 2 (reversed corners, as back_sides.add_back_sides adds them), once without
     h = 0.5
     up = quad_grid([-5, -5, h], [10, 0, 0], [0, 10, 0], 2)  # faces up
     down = up[:, ::-1].copy()

@@ -53,15 +53,18 @@ def settings_from_props(props):
 
 _SESSION_CACHE = None
 
+SESSION_CACHE_BYTES = 2 * 1024**3
+
 
 def session_cache():
     """The add-on's in-memory geometry cache (one per Blender session): re-baking a scene
-    whose geometry did not change re-shades it without casting rays."""
+    whose geometry did not change re-shades it without casting rays. It keeps the last
+    scene's terms up to SESSION_CACHE_BYTES (a 58k-triangle game level's: 1.2 GB)."""
     global _SESSION_CACHE
     if _SESSION_CACHE is None:
         from ..core.pipeline.cache import GeometryCache
 
-        _SESSION_CACHE = GeometryCache(max_bytes=1024**3, max_entries=1)
+        _SESSION_CACHE = GeometryCache(max_bytes=SESSION_CACHE_BYTES, max_entries=1)
     return _SESSION_CACHE
 
 

@@ -146,7 +146,7 @@ class _Light:
             colors=scene.lights.color if len(scene.lights) else None,
             world=self.world if (self.world > 0).any() else None,
             emitter_light=geo.emitter_light(self.emission), light_patch=geo.light_patch,
-            escape=geo.escape)
+            escape=geo.escape, gathered=solved is not None)
 
     def _direct_terms(self, ob):
         """The object's direct terms, footprint-filtered on shadow-edge and contact texels."""

@@ -96,7 +96,7 @@ def hier_indirect(objects, gatherer, src, offset, settings, report, check, with_
     values = np.concatenate([p[1] for p in parts]) if parts else np.zeros((0, 3))
     sky = np.concatenate([p[2] for p in parts]) if parts and with_sky else None
     owner = np.searchsorted(start, idx, side="right") - 1
-    shared = RayGather(calls) if keep else None
+    shared = RayGather(calls, gathered=values) if keep else None
     if settings.footprint_spread > 0 and len(idx):
         se = np.concatenate([p[3] for p in parts])
         fp_records = [] if keep else None

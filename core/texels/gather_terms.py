@@ -43,6 +43,9 @@ class ShadingLight:
     emitter_light: np.ndarray | None
     light_patch: np.ndarray | None = None
     escape: np.ndarray | None = None
+    # the light values the terms were gathered with (their bake's own shade): the values the
+    # gather computed serve as they are
+    gathered: bool = False
     # per shared term (id), its values for this light (objects share one evaluation)
     memo: dict = field(default_factory=dict, repr=False)
 
@@ -96,6 +99,12 @@ class RayGather:
     fp_rows: np.ndarray | None = None
     fp_centre: np.ndarray | None = None
     fp_subs: np.ndarray | None = None
+    # the values the gather computed for its own bake's light (not kept in the cache:
+    # the first shade takes them, and drops them)
+    gathered: np.ndarray | None = None
+
+    def __getstate__(self):
+        return {**self.__dict__, "gathered": None}
 
     @property
     def nbytes(self) -> int:
@@ -121,9 +130,13 @@ class RayGatherRows(GatherTerms):
         self.nbytes = int(rows.nbytes + (shared.nbytes if owner_bytes else 0))
 
     def irradiance(self, light: ShadingLight) -> np.ndarray:
-        key = id(self.shared)
+        key, shared = id(self.shared), self.shared
         if key not in light.memo:
-            light.memo[key] = self.shared.values(light.rays())
+            if light.gathered and shared.gathered is not None:
+                light.memo[key] = shared.gathered
+            else:
+                light.memo[key] = shared.values(light.rays())
+            shared.gathered = None
         return light.memo[key][self.rows]
 
 

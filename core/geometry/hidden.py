@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..model.chunks import POINT_BLOCK
 from ..model.parallel import ordered_map
 from .rays import surface_origins
 
-# points traced at a time: the rays, hits and normals of a 1M-patch scene's 3M rule points
-# at 16 rays each, traced at once, were the 1M bake's peak (14.5 GiB RSS, sampled)
-POINT_CHUNK = 1 << 16
 # a point whose hemisphere (cosine-weighted) is at least this much back faces is enclosed
 HIDDEN_BACK_SHARE = 0.5
 HIDDEN_REACH = 0.05  # rays looking for enclosing back faces, relative to the scene diagonal
@@ -127,12 +125,12 @@ def hidden_samples(
     s = len(points)
     if s == 0 or len(tracer.triangles) == 0:
         return np.zeros(s, dtype=bool)
-    if s > POINT_CHUNK:
+    if s > POINT_BLOCK:
         return np.concatenate(list(ordered_map(
             lambda c: hidden_samples(
-                points[c : c + POINT_CHUNK], normals[c : c + POINT_CHUNK], tracer, offset,
+                points[c : c + POINT_BLOCK], normals[c : c + POINT_BLOCK], tracer, offset,
                 length, directions, min_back, hemisphere_rays),
-            range(0, s, POINT_CHUNK), _threads(tracer))))
+            range(0, s, POINT_BLOCK), _threads(tracer))))
     n = normals
     t, b = tangent_frame(n)
     phi = 2.0 * np.pi * (np.arange(directions) + 0.5) / directions
@@ -188,12 +186,12 @@ def backface_fraction(
     s = len(points)
     if s == 0 or len(tracer.triangles) == 0:
         return np.zeros(s)
-    if s > POINT_CHUNK:
+    if s > POINT_BLOCK:
         return np.concatenate(list(ordered_map(
-            lambda c: backface_fraction(points[c : c + POINT_CHUNK],
-                                        normals[c : c + POINT_CHUNK], tracer, offset, rays,
+            lambda c: backface_fraction(points[c : c + POINT_BLOCK],
+                                        normals[c : c + POINT_BLOCK], tracer, offset, rays,
                                         any_face),
-            range(0, s, POINT_CHUNK), _threads(tracer))))
+            range(0, s, POINT_BLOCK), _threads(tracer))))
     if not any_face:
         return hemisphere_shares(points, normals, tracer, offset, rays)[1]
     n = normals
@@ -222,11 +220,11 @@ def hemisphere_shares(
     s = len(points)
     if s == 0 or len(tracer.triangles) == 0:
         return np.zeros(s), np.zeros(s)
-    if s > POINT_CHUNK:
+    if s > POINT_BLOCK:
         parts = list(ordered_map(
-            lambda c: hemisphere_shares(points[c : c + POINT_CHUNK],
-                                        normals[c : c + POINT_CHUNK], tracer, offset, rays),
-            range(0, s, POINT_CHUNK), _threads(tracer)))
+            lambda c: hemisphere_shares(points[c : c + POINT_BLOCK],
+                                        normals[c : c + POINT_BLOCK], tracer, offset, rays),
+            range(0, s, POINT_BLOCK), _threads(tracer)))
         return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
     n = normals
     d = hemisphere_directions(n, rays).reshape(-1, 3)

@@ -7,6 +7,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from ..model.chunks import PAIR_BLOCK
 from ..model.errors import InputError
 
 __all__ = ["Tracer", "EmbreeTracer", "NumpyTracer", "make_tracer", "surface_origins"]
@@ -264,7 +265,7 @@ class NumpyTracer(Tracer):
         Upper bound on ray x triangle tests held in memory at once.
     """
 
-    def __init__(self, triangles, chunk: int = 2_000_000):
+    def __init__(self, triangles, chunk: int = PAIR_BLOCK):
         super().__init__(triangles)
         self.chunk = int(chunk)
         tri = self.triangles

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.chunks import SHAFT_BLOCK
 from ..model.numeric import TINY
 
 __all__ = ["Clusters", "make_clusters", "clear_pairs", "clear_matrix", "plane_groups",
@@ -164,7 +165,7 @@ def _normal_intervals(C: Clusters, tn: np.ndarray) -> tuple[np.ndarray, np.ndarr
     k, T = len(C), len(tn)
     lo = np.empty((k, T))
     hi = np.empty((k, T))
-    step = max(1, 4_000_000 // max(len(C.points), 1))
+    step = max(1, SHAFT_BLOCK // max(len(C.points), 1))
     for s in range(0, T, step):
         proj = C.points @ tn[s : s + step].T
         lo[:, s : s + step] = np.minimum.reduceat(proj, C.start[:-1], axis=0)
@@ -257,7 +258,7 @@ def _separated(A, B, ap, bp, tv, te, eps) -> np.ndarray:
 
 
 def clear_pairs(A: Clusters, B: Clusters, pa, pb, occluders, eps: float,
-                chunk: int = 4_000_000, max_candidates: float | None = None):
+                chunk: int = SHAFT_BLOCK, max_candidates: float | None = None):
     """Whether the shaft of each cluster pair ``(A[pa[i]], B[pb[i]])`` is free of occluders.
 
     Parameters

@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..model.chunks import STEP_BLOCK
 from ..model.numeric import TINY
 from ..model.parallel import ordered_map
 from .texture_box import box_mean, box_table
-from .textures import LINEAR, MIRROR, REPEAT, SAMPLE_CHUNK, Textures, sample_image, srgb_to_linear
+from .textures import LINEAR, MIRROR, REPEAT, Textures, sample_image, srgb_to_linear
 
 TEXEL_JITTER = 0.5
 TEXEL_MAX_STEPS = 8
@@ -202,12 +203,12 @@ def texel_mean(
                 bilinear=textures.interpolation[img] == LINEAR,
                 decode=srgb_to_linear if textures.srgb[img] else None, threads=threads)
     steps = np.where(boxed, np.minimum(steps, BOX_STEPS), steps)
-    # (filter offsets, texture, boxed, samples' rows) of at most SAMPLE_CHUNK lookups each
+    # (filter offsets, texture, boxed, samples' rows) of at most STEP_BLOCK lookups each
     jobs = []
     for k in np.unique(steps):
         g = filter_points(int(k)) if k > 1 else np.zeros(1)
         du = np.stack(np.meshgrid(g / w, g / h, indexing="ij"), -1).reshape(-1, 2)  # (q, 2)
-        per_chunk = max(1, SAMPLE_CHUNK // len(du))
+        per_chunk = max(1, STEP_BLOCK // len(du))
         at_k = steps == k
         for img, box in sorted({(int(a), bool(b))
                                 for a, b in zip(tex[at_k], boxed[at_k], strict=True)}):

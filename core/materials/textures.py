@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..model.chunks import STEP_BLOCK
 from ..model.parallel import ordered_map
 
 REPEAT, EXTEND, CLIP, MIRROR = 0, 1, 2, 3
@@ -13,7 +14,6 @@ REPEAT, EXTEND, CLIP, MIRROR = 0, 1, 2, 3
 LINEAR, CLOSEST = 0, 1
 """Interpolation modes (Blender's ``Cubic`` and ``Smart`` are read as ``LINEAR``)."""
 
-SAMPLE_CHUNK = 1 << 20  # samples evaluated at once by the mean functions (bounds temporary memory)
 SAMPLE_BUDGET = 4_000_000
 """Most lookups one call of :func:`region_mean` makes (grids are coarsened to fit)."""
 
@@ -343,11 +343,11 @@ def region_mean(
     if total > budget:
         steps = np.maximum(np.floor(steps * np.sqrt(budget / total)), 1.0)
     steps = steps.astype(np.int64)
-    jobs = []  # (cell centroids, regions) of at most SAMPLE_CHUNK lookups each
+    jobs = []  # (cell centroids, regions) of at most STEP_BLOCK lookups each
     for k in np.unique(steps):
         cells = _grid_centroids(int(k))  # (c, 3)
         group = rows[steps == k]
-        per_chunk = max(1, SAMPLE_CHUNK // len(cells))
+        per_chunk = max(1, STEP_BLOCK // len(cells))
         jobs += [(cells, group[a : a + per_chunk]) for a in range(0, len(group), per_chunk)]
 
     def mean_of(job):

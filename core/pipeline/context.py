@@ -12,6 +12,7 @@ from ..geometry.hidden import HIDDEN_REACH, backface_fraction, hidden_samples
 from ..geometry.patches import triangle_areas_normals
 from ..geometry.rays import Tracer, make_tracer
 from ..geometry.shaft import plane_groups
+from ..model.chunks import TEXEL_BLOCK
 from ..model.parallel import ordered_map
 from ..model.progress_model import VALIDATE_SHARE
 from ..model.report import BakeReport
@@ -19,8 +20,6 @@ from ..model.scene import ALBEDO_MAX, Scene
 from ..model.settings import BakeSettings
 from ..sources.back_sides import back_emitter_mask, has_back_side
 from ..texels.final_gather import RayGatherer
-
-HIDDEN_BATCH = 1 << 15  # texel points per block of the hidden test (settings.threads at once)
 
 
 @dataclass
@@ -113,17 +112,17 @@ def add_planes(ctx: Context) -> None:
 
 
 def hidden_points(points, normals, tracer, offset, length, threads, check) -> np.ndarray:
-    """:func:`hidden_samples` of many points, HIDDEN_BATCH at a time, ``threads`` blocks at
+    """:func:`hidden_samples` of many points, TEXEL_BLOCK at a time, ``threads`` blocks at
     once, with ``check(share done)`` after each block (progress; it may raise)."""
     out = np.zeros(len(points), dtype=bool)
 
     def block(a):
-        sl = slice(a, a + HIDDEN_BATCH)
+        sl = slice(a, a + TEXEL_BLOCK)
         out[sl] = hidden_samples(points[sl], normals[sl], tracer, offset, length)
         return a
 
-    for a in ordered_map(block, range(0, len(points), HIDDEN_BATCH), threads):
-        check(min(1.0, (a + HIDDEN_BATCH) / len(points)))
+    for a in ordered_map(block, range(0, len(points), TEXEL_BLOCK), threads):
+        check(min(1.0, (a + TEXEL_BLOCK) / len(points)))
     return out
 
 

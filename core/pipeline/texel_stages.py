@@ -15,19 +15,14 @@ import numpy as np
 from ..geometry.hidden import backface_fraction
 from ..geometry.shaft import SHAFT_WORK, make_clusters
 from ..geometry.topology import open_edges, uv_islands
+from ..model.chunks import TEXEL_BLOCK
 from ..model.numeric import TINY
 from ..model.parallel import block_rngs, ordered_map, progress_parts
 from ..model.progress import Span
 from ..model.progress_model import texel_layout
 from ..sources.lights import light_irradiance
 from ..texels.adaptive import adaptive_evaluate
-from ..texels.batching import (
-    CAST_BLOCK,
-    batches,
-    light_shaft_caps,
-    object_clusters,
-    source_clusters,
-)
+from ..texels.batching import batches, light_shaft_caps, object_clusters, source_clusters
 from ..texels.coincident import COINCIDENT_DISTANCE, coincident_samples
 from ..texels.final_gather import NEAR_HIT, LocalRadiance, near_light
 from ..texels.footprint import (
@@ -145,7 +140,7 @@ class TexelStages:
             clusters = object_clusters(ctx.planes[tris], owner, n_obj, SHAFT_LEAF)
         blocks = []
         # (a texel's footprint points stay in one block, which shares out their strata)
-        size = CAST_BLOCK - CAST_BLOCK % len(FOOTPRINT_OFFSETS)
+        size = TEXEL_BLOCK - TEXEL_BLOCK % len(FOOTPRINT_OFFSETS)
         for items, cull in batches(np.diff(run_start), clusters, caps):
             sel = np.concatenate([np.arange(run_start[i], run_start[i + 1]) for i in items])
             # (a part of a culled batch has at most its clusters: still culled)

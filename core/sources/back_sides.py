@@ -15,6 +15,7 @@ from ..geometry.hidden import HIDDEN_REACH, hidden_samples, tangent_frame
 from ..geometry.patches import triangle_areas_normals
 from ..geometry.rays import make_tracer, surface_origins
 from ..materials.textures import Textures
+from ..model.chunks import TRACE_BLOCK
 from ..model.numeric import TINY
 from ..model.parallel import ordered_map
 from ..model.report import BakeReport
@@ -73,7 +74,7 @@ def back_sides_in_use(scene: Scene, valid: np.ndarray, tris: np.ndarray, tracer,
     edge = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1)
     contact = np.repeat(np.minimum(BACK_CONTACT * scene.diagonal, BACK_CONTACT_EDGE * edge), p)
     owner = np.repeat(scene.object_index[tris], p)
-    step = max(p, ((1 << 18) // BACK_RAYS) // p * p)
+    step = max(p, (TRACE_BLOCK // BACK_RAYS) // p * p)
 
     def block(c):
         # (blocks of whole triangles, on the pool: their numpy work overlaps the rays)

@@ -14,7 +14,6 @@ from ..model.scene import AREA
 from ..sources.lights import area_light_triangles
 
 TEXEL_BATCH = 1 << 17  # texel points per batched ray-casting call at most (its temporaries)
-CAST_BLOCK = 1 << 15  # texel points per block of a batch (settings.threads blocks at once)
 
 
 def object_clusters(group: np.ndarray, owner: np.ndarray, n: int, leaf: int) -> np.ndarray:

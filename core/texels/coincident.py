@@ -26,6 +26,7 @@ from scipy.spatial import cKDTree
 from ..geometry.hidden import tangent_frame
 from ..geometry.patches import triangle_areas_normals
 from ..geometry.planar import triangles_overlap
+from ..model.chunks import STEP_BLOCK
 from ..model.numeric import TINY
 
 # faces within this distance of each other's plane (relative to the scene diagonal) ...
@@ -152,7 +153,7 @@ def _group_candidates(lo: np.ndarray, hi: np.ndarray, eps: float):
     ends = np.searchsorted(x0, hi[order, 0] - eps, side="left")
     count = np.maximum(ends - np.arange(len(order)) - 1, 0)
     out_a, out_b = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
-    block = 1 << 20
+    block = STEP_BLOCK
     first = 0
     while first < len(order):
         # as many sweep rows as give about ``block`` candidates

@@ -60,6 +60,7 @@ import numpy as np
 
 from ..geometry.hidden import hemisphere_directions
 from ..geometry.rays import make_tracer, surface_origins
+from ..model.chunks import STEP_BLOCK
 from ..model.parallel import ordered_map
 from ..model.scene import Lights
 from ..sources.lights import light_irradiance
@@ -67,8 +68,6 @@ from .ray_record import HitLevel, RayLight, RayRecord
 
 __all__ = ["LocalRadiance", "RayGatherer", "near_correction", "near_light"]
 
-# rays traced at a time (directions, hits and looked-up radiosities: about 100 bytes a ray)
-RAY_CHUNK = 1 << 20
 # a hit nearer than this many of its patch's sizes (the square root of its area) reads the
 # radiance at the hit point, not the patch's mean (zdm2_sun against Cycles, 3.59 % without:
 # 0.5 2.91 %, 1 2.87 %, 2 2.86 % with 4 to 8 gather rays a hit; 2 took 1.2x the time of 1)
@@ -199,7 +198,7 @@ class RayGatherer:
         light = RayLight(src) if local is None else local.light(src)
         c = light.c
         H, open_, se = np.zeros((s, c)), np.zeros(s), np.zeros(s)
-        per = max(1, RAY_CHUNK // max(rays, 1))
+        per = max(1, STEP_BLOCK // max(rays, 1))
 
         def chunk(a):
             patch, miss, o, d, t, face = self._trace(points[a : a + per],

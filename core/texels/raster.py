@@ -7,11 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.planar import bbox_cells, pair_chunks
+from ..model.chunks import STEP_BLOCK
 from ..model.errors import InputError
 from ..model.numeric import TINY
-
-#: Candidate (triangle, texel) pairs handled per chunk; bounds the temporaries to ~250 MB.
-CHUNK_PAIRS = 1 << 20
 
 # Texel-unit tolerances: a centre this close outside an edge still counts as inside a
 # triangle, and a triangle this close to a texel square still covers it.
@@ -145,7 +143,7 @@ def _corners(pts, tri):
     return [pts[tri, i, 0] for i in range(3)], [pts[tri, i, 1] for i in range(3)]
 
 
-def rasterize(uvs, width: int, height: int, chunk: int = CHUNK_PAIRS) -> TexelSamples:
+def rasterize(uvs, width: int, height: int, chunk: int = STEP_BLOCK) -> TexelSamples:
     """One sample per texel covered by UV triangles.
 
     A texel whose centre lies inside a triangle (tested at :data:`CENTRE_TEST_AT`, as
@@ -222,7 +220,7 @@ def rasterize(uvs, width: int, height: int, chunk: int = CHUNK_PAIRS) -> TexelSa
     )
 
 
-def inside_pairs(uvs, width: int, height: int, chunk: int = CHUNK_PAIRS):
+def inside_pairs(uvs, width: int, height: int, chunk: int = STEP_BLOCK):
     """Every (triangle, texel) pair whose texel centre lies inside the triangle.
 
     Unlike :func:`rasterize` a texel may appear several times (overlapping triangles); use it

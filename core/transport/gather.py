@@ -8,6 +8,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry.patches import THREE_POINT_RULE
+from ..model.chunks import PAIR_BLOCK, STEP_BLOCK
 from ..model.numeric import TINY
 from ..model.parallel import single_blas
 from .contour import point_triangle_factor
@@ -165,7 +166,7 @@ def gather_irradiance(
     rng: np.random.Generator,
     near: float | None = 2.0,
     refine_factor: int = 4,
-    chunk_pairs: int = 2_000_000,
+    chunk_pairs: int = PAIR_BLOCK,
     record: dict | None = None,
     shafts: tuple | None = None,
     check=None,
@@ -393,7 +394,7 @@ def far_from_sources(points: np.ndarray, reach: np.ndarray, corners: np.ndarray,
         d1, _ = tree.query(points[live])
         out[live[d1 <= bound[live] + r_min]] = False
         open_ = live[(d1 > bound[live] + r_min) & (d1 <= bound[live] + r_max)]
-        step = max(1, (1 << 20) // len(members))
+        step = max(1, STEP_BLOCK // len(members))
         for a in range(0, len(open_), step):
             c = open_[a : a + step]
             lists = tree.query_ball_point(points[c], bound[c] + r_max)

@@ -55,6 +55,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.chunks import STEP_BLOCK, TRACE_BLOCK
 from ..model.numeric import TINY
 from .hierarchy import Tree, table_excess
 from .hr_leaves import KAPPA, LeafLinks
@@ -323,7 +324,7 @@ class _Builder(LinkRefinement, LeafLinks):
             return np.full(len(P), float(r)), np.full(len(P), float(r))
         unblocked = np.zeros(len(P))
         valid = np.zeros(len(P))
-        step = max(1, (1 << 18) // max(r, 1))
+        step = max(1, TRACE_BLOCK // max(r, 1))
         for s0 in range(0, len(P), step):
             p, q = P[s0 : s0 + step], Q[s0 : s0 + step]
             a, na = self._points(p, r, ck.rng)
@@ -398,8 +399,8 @@ class _Builder(LinkRefinement, LeafLinks):
         # temporaries of 25M links would pass the memory the links themselves take.
         live = np.flatnonzero(self.V > 0)
         need = live[np.isnan(self.G[live])]
-        for b0 in range(0, len(need), 1 << 20):
-            k = need[b0 : b0 + (1 << 20)]
+        for b0 in range(0, len(need), STEP_BLOCK):
+            k = need[b0 : b0 + STEP_BLOCK]
             p, q = self.P[k], self.Q[k]
             v = t.centre[q] - t.centre[p]
             d2 = np.maximum(np.einsum("lk,lk->l", v, v), TINY)
@@ -407,7 +408,7 @@ class _Builder(LinkRefinement, LeafLinks):
             self.G[k] = self.V[k] * self.unscented(p, q, u, d2) / (
                 np.pi * np.maximum(d2, (t.radius[p] + t.radius[q]) ** 2))
             if check is not None:
-                check(min(b0 + (1 << 20), len(need)) / len(need))
+                check(min(b0 + STEP_BLOCK, len(need)) / len(need))
         # both directions in the operator's compact types: the terms of p towards u and of q
         # towards -u, swapped for the reverse copy
         n = len(live)
@@ -416,8 +417,8 @@ class _Builder(LinkRefinement, LeafLinks):
         g = np.empty(2 * n)
         rch, sch = np.empty((2 * n, 3), np.int8), np.empty((2 * n, 3), np.int8)
         rco, sco = np.empty((2 * n, 3), np.float32), np.empty((2 * n, 3), np.float32)
-        for b0 in range(0, n, 1 << 20):
-            k = live[b0 : b0 + (1 << 20)]
+        for b0 in range(0, n, STEP_BLOCK):
+            k = live[b0 : b0 + STEP_BLOCK]
             fw, bw = slice(b0, b0 + len(k)), slice(n + b0, n + b0 + len(k))
             p, q = self.P[k], self.Q[k]
             P[fw], Q[fw], P[bw], Q[bw] = p, q, q, p

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.sequences import r_sequence
+from ..model.chunks import TRACE_BLOCK
 from ..model.numeric import TINY
 from .contour import point_triangle_factor
 from .formfactor import pair_factors
@@ -157,7 +158,7 @@ class LeafLinks:
             vis = np.ones(len(i))
         else:
             bl, va = trace_pairs(self.corners, i, j, shift, base[:, :, :r0], self.tracer,
-                                  self.offset, 1 << 18)
+                                  self.offset, TRACE_BLOCK)
             partial = ((bl > 0) & (bl < va)) | (va < r0)
             if h is not None:
                 partial &= h > self.s.vis_eps * self.h_ref * np.minimum(self.allow[pn],
@@ -165,7 +166,7 @@ class LeafLinks:
             partial = np.flatnonzero(partial)
             if len(partial) and r1 > 0:
                 b2, v2 = trace_pairs(self.corners, i[partial], j[partial], shift[partial],
-                                      base[:, :, r0:], self.tracer, self.offset, 1 << 18)
+                                      base[:, :, r0:], self.tracer, self.offset, TRACE_BLOCK)
                 bl[partial] += b2
                 va[partial] += v2
             ck.stats["rays"] += int(va.sum())

@@ -29,12 +29,11 @@ from __future__ import annotations
 import numpy as np
 from scipy import sparse
 
+from ..model.chunks import POINT_BLOCK
 from ..model.parallel import block_rngs, ordered_map
 
 __all__ = ["RayOperator", "ray_operator"]
 
-# evaluation points traced at a time (their rays, hits and entries: about 40 bytes a ray)
-POINT_CHUNK = 1 << 16
 RAYS_SHARE = 0.8  # of ray_operator's progress: its rays (the rest, the sparse assembly)
 # the symmetric estimate's rows are scaled to each patch's own share of rays that land, to
 # this relative error, in at most so many sweeps (a closed cube of 96 patches: 12 sweeps)
@@ -110,12 +109,12 @@ def ray_operator(gatherer, points, normals, owner, weight, area, offset: float, 
     rows, cols, vals = [], [], []
     open_ = np.zeros(m)
     q = len(points)
-    starts = range(0, q, POINT_CHUNK)
+    starts = range(0, q, POINT_BLOCK)
 
     def chunk(job):
         # (each chunk its own random stream: the same operator whatever the threads)
         a, chunk_rng = job
-        sl = slice(a, a + POINT_CHUNK)
+        sl = slice(a, a + POINT_BLOCK)
         patch, miss = gatherer.hits(points[sl], normals[sl], offset, rays, chunk_rng)
         w = np.repeat(weight[sl] / rays, rays)
         own = np.repeat(owner[sl], rays)
@@ -130,7 +129,7 @@ def ray_operator(gatherer, points, normals, owner, weight, area, offset: float, 
         vals.append(v_)
         open_ += o_
         if check is not None:
-            check(RAYS_SHARE * min(1.0, (a + POINT_CHUNK) / max(q, 1)))
+            check(RAYS_SHARE * min(1.0, (a + POINT_BLOCK) / max(q, 1)))
 
     def assembled(f):
         # (the sparse assembly after the rays: seconds on a 170k-patch level)

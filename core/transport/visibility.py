@@ -11,6 +11,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from ..geometry.sequences import r_sequence
+from ..model.chunks import TRACE_BLOCK
 from ..model.parallel import single_blas
 from .formfactor import normals_areas
 
@@ -34,7 +35,7 @@ def _sample(tri: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def visibility_matrix(
     corners, mask, tracer, rays_per_pair: int, rng: np.random.Generator, offset: float,
-    chunk_rays: int = 1 << 18, first_rays: int = 4, stats: dict | None = None, check=None,
+    chunk_rays: int = TRACE_BLOCK, first_rays: int = 4, stats: dict | None = None, check=None,
 ) -> np.ndarray:
     """Fraction of unoccluded segments between patches, ray traced for masked pairs.
 

@@ -10,8 +10,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from ..geometry.planar import bbox_cells, pair_chunks, triangles_overlap
-
-OVERLAP_CHUNK = 1 << 20
+from ..model.chunks import STEP_BLOCK
 
 
 def signed_area(p):
@@ -91,7 +90,7 @@ def overlapping(tri_uv, movers, others, eps):
 
     def cells(idx):
         x0, y0, bw, count = bbox_cells((tri_uv[idx] - origin) / cell, gw, gh)
-        for tri, off in pair_chunks(count, OVERLAP_CHUNK):
+        for tri, off in pair_chunks(count, STEP_BLOCK):
             yield idx[tri], (y0[tri] + off // bw[tri]) * gw + x0[tri] + off % bw[tri]
 
     m_tri, m_key = (np.concatenate(v) for v in zip(*cells(movers), strict=True))
@@ -115,8 +114,8 @@ def overlapping(tri_uv, movers, others, eps):
     key = np.unique(pm * len(tri_uv) + po)
     pm, po = key // len(tri_uv), key % len(tri_uv)
     hit = np.zeros(len(pm), dtype=bool)
-    for s in range(0, len(pm), OVERLAP_CHUNK):
-        sl = slice(s, s + OVERLAP_CHUNK)
+    for s in range(0, len(pm), STEP_BLOCK):
+        sl = slice(s, s + STEP_BLOCK)
         hit[sl] = triangles_overlap(tri_uv[pm[sl]], tri_uv[po[sl]], eps)
     return pm[hit], po[hit]
 

@@ -50,7 +50,7 @@ def test_floor_under_a_wide_box_is_hidden_beyond_the_ray_length():
 
 
 def test_points_in_chunks_give_the_same_answer(monkeypatch):
-    # large point sets are traced POINT_CHUNK at a time (memory): the answer must not depend
+    # large point sets are traced POINT_BLOCK at a time (memory): the answer must not depend
     # on the chunk size (the rays are a fixed pattern per point)
     from radiosity_baker.core.geometry import hidden
 
@@ -63,7 +63,7 @@ def test_points_in_chunks_give_the_same_answer(monkeypatch):
     whole = hidden.hidden_samples(pts, up, tracer, 1e-6, 0.3)
     frac = hidden.backface_fraction(pts, up, tracer, 1e-6, 16)
     assert whole.any() and not whole.all() and (frac > 0).any()
-    monkeypatch.setattr(hidden, "POINT_CHUNK", 37)
+    monkeypatch.setattr(hidden, "POINT_BLOCK", 37)
     np.testing.assert_array_equal(hidden.hidden_samples(pts, up, tracer, 1e-6, 0.3), whole)
     np.testing.assert_array_equal(hidden.backface_fraction(pts, up, tracer, 1e-6, 16), frac)
 

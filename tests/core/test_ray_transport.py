@@ -98,7 +98,7 @@ def test_ray_bake_progress_moves_inside_the_transport_and_the_texel_gather(monke
 
     from .scenes import large_bake_progress
 
-    monkeypatch.setattr(ray_transport, "POINT_CHUNK", 64)
+    monkeypatch.setattr(ray_transport, "POINT_BLOCK", 64)
     seen, layout = large_bake_progress(cornell_scene(n=2), "rays")
     links = {f for s, f in seen if s == "links"}
     assert len({f for f in links if f < layout.map(0.45)}) > 5

@@ -18,6 +18,58 @@ def _unit(v: np.ndarray) -> tuple[np.ndarray, float]:
     return (v / n if n > 0 else np.zeros(3)), n
 
 
+def _light_shape(light, kind, lengths, warn):
+    """``(radius, spot_size, spot_blend, shape, size, area)`` of a light (``lengths``: its
+    matrix's axis lengths; ``area`` what ``Normalize`` off multiplies the power by), or None
+    for an area light of size zero."""
+    len_u, len_v, len_w = lengths
+    radius = 0.0
+    spot_size = spot_blend = 0.0
+    shape = SQUARE
+    size = np.zeros(2)
+    if kind in (POINT, SPOT):
+        radius = float(light.shadow_soft_size)
+        area = 4.0 * np.pi * radius**2 if radius > 0 else 4.0
+        if kind == SPOT:
+            spot_size = float(light.spot_size)
+            spot_blend = float(light.spot_blend)
+            lengths = np.array([len_u, len_v, len_w])
+            if np.ptp(lengths) > 1e-4 * lengths.max():
+                warn("is scaled non-uniformly, which makes Cycles' spot cone elliptical: baked "
+                     "with a round cone")
+    elif kind == SUN:
+        radius = float(light.angle)
+        half = 0.5 * radius
+        area = np.pi * np.sin(half) ** 2 if half > 0 else 1.0
+    else:
+        shape = _AREA_SHAPES.get(light.shape, SQUARE)
+        su = float(light.size)
+        sv = su if shape in (SQUARE, DISK) else float(light.size_y)
+        size = np.array([su * len_u, sv * len_v])
+        area = float(size[0] * size[1]) * (np.pi / 4.0 if shape in (DISK, ELLIPSE) else 1.0)
+        if area <= 0:
+            return None
+        if float(light.spread) < np.pi - 1e-6:
+            warn(f"has a Spread of {np.degrees(light.spread):.0f} degrees: baked with 180 "
+                 "degrees (a Lambertian emitter)")
+    return radius, spot_size, spot_blend, shape, size, area
+
+
+def _warn_unsupported(ob, light, lcycles, warn) -> None:
+    """Warnings for what a light uses that the bake does not: nodes, linking, bounces."""
+    if getattr(light, "use_nodes", False) and light.node_tree is not None:
+        warn("uses shader nodes (Emission strength, textures, IES): they are ignored, the light "
+             "is baked with its colour and power only")
+    linking = getattr(ob, "light_linking", None)
+    if linking is not None and (linking.receiver_collection is not None
+                                or linking.blocker_collection is not None):
+        warn("uses light or shadow linking, which is not supported: it lights and is blocked "
+             "by everything")
+    bounces = getattr(lcycles, "max_bounces", CYCLES_LIGHT_MAX_BOUNCES)
+    if bounces < CYCLES_LIGHT_MAX_BOUNCES:
+        warn(f"limits its light to {bounces} bounces in Cycles; it is baked with all bounces")
+
+
 def read_light(ob, matrix, name: str) -> tuple[dict | None, list[str]]:
     """One Blender light object instance in Cycles' units, or None if it gives no light.
 
@@ -64,35 +116,10 @@ def read_light(ob, matrix, name: str) -> tuple[dict | None, list[str]]:
         color = color * np.array(light.temperature_color[:3], dtype=np.float64)
     power = float(light.energy) * 2.0 ** float(getattr(light, "exposure", 0.0))
 
-    radius = 0.0
-    spot_size = spot_blend = 0.0
-    shape = SQUARE
-    size = np.zeros(2)
-    if kind in (POINT, SPOT):
-        radius = float(light.shadow_soft_size)
-        area = 4.0 * np.pi * radius**2 if radius > 0 else 4.0
-        if kind == SPOT:
-            spot_size = float(light.spot_size)
-            spot_blend = float(light.spot_blend)
-            lengths = np.array([len_u, len_v, len_w])
-            if np.ptp(lengths) > 1e-4 * lengths.max():
-                warn("is scaled non-uniformly, which makes Cycles' spot cone elliptical: baked "
-                     "with a round cone")
-    elif kind == SUN:
-        radius = float(light.angle)
-        half = 0.5 * radius
-        area = np.pi * np.sin(half) ** 2 if half > 0 else 1.0
-    else:
-        shape = _AREA_SHAPES.get(light.shape, SQUARE)
-        su = float(light.size)
-        sv = su if shape in (SQUARE, DISK) else float(light.size_y)
-        size = np.array([su * len_u, sv * len_v])
-        area = float(size[0] * size[1]) * (np.pi / 4.0 if shape in (DISK, ELLIPSE) else 1.0)
-        if area <= 0:
-            return None, warnings  # Cycles: an area light of size zero gives no light
-        if float(light.spread) < np.pi - 1e-6:
-            warn(f"has a Spread of {np.degrees(light.spread):.0f} degrees: baked with 180 "
-                 "degrees (a Lambertian emitter)")
+    shaped = _light_shape(light, kind, (len_u, len_v, len_w), warn)
+    if shaped is None:
+        return None, warnings  # Cycles: an area light of size zero gives no light
+    radius, spot_size, spot_blend, shape, size, area = shaped
     if not getattr(light, "normalize", True):
         power *= area
     color = color * power
@@ -102,18 +129,7 @@ def read_light(ob, matrix, name: str) -> tuple[dict | None, list[str]]:
         warn("is invisible to diffuse rays (Object > Visibility > Ray Visibility > Diffuse), so "
              "Cycles does not let it light diffuse surfaces: skipped")
         return None, warnings
-
-    if getattr(light, "use_nodes", False) and light.node_tree is not None:
-        warn("uses shader nodes (Emission strength, textures, IES): they are ignored, the light "
-             "is baked with its colour and power only")
-    linking = getattr(ob, "light_linking", None)
-    if linking is not None and (linking.receiver_collection is not None
-                                or linking.blocker_collection is not None):
-        warn("uses light or shadow linking, which is not supported: it lights and is blocked "
-             "by everything")
-    bounces = getattr(lcycles, "max_bounces", CYCLES_LIGHT_MAX_BOUNCES)
-    if bounces < CYCLES_LIGHT_MAX_BOUNCES:
-        warn(f"limits its light to {bounces} bounces in Cycles; it is baked with all bounces")
+    _warn_unsupported(ob, light, lcycles, warn)
     row = dict(
         kind=kind,
         position=m[:3, 3].copy(),

@@ -160,63 +160,104 @@ def read_scene(
     wanted = {o.original.as_pointer(): o.original for o in bake_objects}
     if not wanted:
         raise InputError("nothing to bake: no visible mesh object has 'Bake Lightmap' enabled")
-
-    info = ReadInfo()
-    material_cache: dict[int, MaterialInfo] = {}
-    mesh_cache: dict[int, tuple] = {}
-    uv_area_cache: dict[int, float] = {}
-    ignored = 0
-    tri_parts, alb_parts, emi_parts, idx_parts, uv_parts = [], [], [], [], []
-    pass_parts, pass_scale_parts = [], []
-    scale_parts, tex_parts, tex_uv_parts, normal_parts = [], [], [], []
-    texture_index: dict[tuple, int] = {}  # TextureRef.key() -> index into texture_refs
-    texture_refs: list[TextureRef] = []
-    tex_uv_cache: dict[tuple, np.ndarray | None] = {}
-    objects: list[ObjectInfo] = []
-    seen_bake: set[int] = set()
-    light_rows: list[dict] = []
-    light_names: list[str] = []
-
+    reader = _SceneReader(wanted, props, sizing)
     n_instances = sum(1 for _ in depsgraph.object_instances) if check is not None else 0
     for count, inst in enumerate(depsgraph.object_instances):
         if check is not None:
             check(READ_OBJECTS_SHARE * count / max(n_instances, 1))
+        reader.instance(inst)
+    return reader.finish(depsgraph, threads, check)
+
+
+class _Parts:
+    """Per-triangle arrays of the objects read so far, one list of parts per name."""
+
+    def __init__(self):
+        self.parts: dict[str, list] = {}
+
+    def add(self, **arrays) -> None:
+        for name, a in arrays.items():
+            self.parts.setdefault(name, []).append(a)
+
+    def cat(self, name: str) -> np.ndarray:
+        return np.concatenate(self.parts[name])
+
+
+@dataclass
+class _MaterialTables:
+    """Per material slot of an object: what :func:`material_info` read, as rows to index by
+    each triangle's slot."""
+
+    albedo: np.ndarray  # (slots, 3) the colour (the offset a texture's lookup adds to)
+    emission: np.ndarray  # (slots, 3)
+    scale: np.ndarray  # (slots, 3) the texture's scale (0: none)
+    passed: np.ndarray  # (slots, 3) the albedo light is passed on with, and its scale
+    passed_scale: np.ndarray
+    texture: np.ndarray  # (slots,) index into the reader's texture refs, -1: none
+
+
+class _SceneReader:
+    """:func:`read_scene`'s state over the depsgraph's instances: the caches of meshes,
+    materials and texture UVs, the objects' parts, the lights' rows; :meth:`instance`
+    reads one instance, :meth:`finish` assembles the :class:`Scene`."""
+
+    def __init__(self, wanted: dict, props, sizing):
+        self.wanted, self.props, self.sizing = wanted, props, sizing
+        self.info = ReadInfo()
+        self.materials: dict[int, MaterialInfo] = {}
+        self.meshes: dict[int, tuple] = {}
+        self.uv_areas: dict[int, float] = {}
+        self.texture_index: dict[tuple, int] = {}  # TextureRef.key() -> index into texture_refs
+        self.texture_refs: list[TextureRef] = []
+        self.tex_uvs: dict[tuple, np.ndarray | None] = {}
+        self.objects: list[ObjectInfo] = []
+        self.seen_bake: set[int] = set()
+        self.light_rows: list[dict] = []
+        self.light_names: list[str] = []
+        self.parts = _Parts()
+        self.ignored = 0
+
+    def instance(self, inst) -> None:
+        """Read one depsgraph instance: a light, a mesh, or nothing."""
         ob = inst.object
         if ob.type == "LIGHT":
             if inst.show_self:
-                name = _instance_name(inst) if inst.is_instance else ob.original.name
-                row, warnings = read_light(ob, inst.matrix_world.copy(), name)
-                info.warnings.extend(warnings)
-                if row is not None:
-                    light_rows.append(row)
-                    light_names.append(name)
-            continue
+                self._light(inst)
+            return
         if ob.type in NON_MESH_SURFACES and inst.show_self:
-            ignored += 1
-        if ob.type != "MESH" or not inst.show_self:
-            continue
+            self.ignored += 1
+        if ob.type == "MESH" and inst.show_self:
+            self._mesh(inst)
+
+    def _light(self, inst) -> None:
+        ob = inst.object
+        name = _instance_name(inst) if inst.is_instance else ob.original.name
+        row, warnings = read_light(ob, inst.matrix_world.copy(), name)
+        self.info.warnings.extend(warnings)
+        if row is not None:
+            self.light_rows.append(row)
+            self.light_names.append(name)
+
+    def _mesh(self, inst) -> None:
+        ob, info = inst.object, self.info
         is_instance = bool(inst.is_instance)
         original = ob.original
-        bake = (not is_instance) and original.as_pointer() in wanted
+        bake = (not is_instance) and original.as_pointer() in self.wanted
         mesh = ob.data
         key = mesh.as_pointer()
-        if key not in mesh_cache:
-            mesh_cache[key] = mesh_geometry(mesh) + (loop_uvs(mesh, UV_LAYER),
+        if key not in self.meshes:
+            self.meshes[key] = mesh_geometry(mesh) + (loop_uvs(mesh, UV_LAYER),
                                                       corner_normals(mesh))
-        co, tri_v, tri_l, tri_m, loop_uv, corner_n = mesh_cache[key]
+        co, tri_v, tri_l, tri_m, loop_uv, corner_n = self.meshes[key]
         matrix = inst.matrix_world.copy()
-        if is_instance:
-            name = _instance_name(inst)
-        else:
-            name = original.name
+        name = _instance_name(inst) if is_instance else original.name
         if bake:
-            seen_bake.add(original.as_pointer())
+            self.seen_bake.add(original.as_pointer())
         n = len(tri_v)
         if n == 0:
             if bake:
                 info.warnings.append(f"object '{name}' has no faces after its modifiers: skipped")
-            continue
-
+            return
         world = to_world(co, matrix)[tri_v]  # (n, 3, 3)
         finite = finite_rows(world)
         if not finite.all():
@@ -228,175 +269,186 @@ def read_scene(
             world, tri_l, tri_m = world[finite], tri_l[finite], tri_m[finite]
             n = len(world)
             if n == 0:
-                continue
-        if bake:
-            if loop_uv is None:
-                raise InputError(
-                    f"object '{name}' has no '{UV_LAYER}' UV layer after its modifiers "
-                    "(a modifier removed it?)"
-                )
-            uvs = loop_uv[tri_l]
-            base = original.data
-            if base.as_pointer() not in uv_area_cache:
-                _, _, base_l, _ = mesh_geometry(base)
-                base_uv = loop_uvs(base, UV_LAYER)
-                uv_area_cache[base.as_pointer()] = (
-                    uv_area(base_uv[base_l]) if base_uv is not None else 0.0
-                )
-            if uv_area(uvs) > 1.05 * uv_area_cache[base.as_pointer()] + 1e-9:
-                info.warnings.append(
-                    f"object '{name}': its modifiers repeat faces (Array, Mirror, ...) that "
-                    f"share lightmap texels; apply those modifiers for a correct lightmap"
-                )
-        else:
-            uvs = np.zeros((n, 3, 2))
+                return
+        uvs = (self._lightmap_uvs(name, original, loop_uv, tri_l) if bake
+               else np.zeros((n, 3, 2)))
         if corner_n is not None:
             shading = world_normals(corner_n[tri_l], matrix)
         else:  # (flat: each corner the face's normal, filled in by the bake)
             shading = np.zeros((n, 3, 3))
-        flipped = np.linalg.det(np.array(matrix, dtype=np.float64)[:3, :3]) < 0
-        if flipped:
-            world = world[:, (0, 2, 1)]
-            uvs = uvs[:, (0, 2, 1)]
-            shading = shading[:, (0, 2, 1)]
+        tables = self._material_tables(ob)
+        slot = np.clip(tri_m, 0, len(tables.albedo) - 1)
+        tri_tex = tables.texture[slot]
+        tex_uv = self._texture_uvs(name, mesh, key, tri_tex, tri_l)
+        if np.linalg.det(np.array(matrix, dtype=np.float64)[:3, :3]) < 0:
+            # (a mirroring matrix: two corners swap so front faces stay front)
+            world, uvs = world[:, (0, 2, 1)], uvs[:, (0, 2, 1)]
+            shading, tex_uv = shading[:, (0, 2, 1)], tex_uv[:, (0, 2, 1)]
+        self._add_object(name, original, bake, is_instance, world)
+        self.parts.add(
+            triangles=world, albedo=tables.albedo[slot], passed=tables.passed[slot],
+            passed_scale=tables.passed_scale[slot], emission=tables.emission[slot],
+            object_index=np.full(n, len(self.objects) - 1, dtype=np.int64), uvs=uvs,
+            scale=tables.scale[slot], texture=tri_tex, tex_uv=tex_uv, normals=shading)
 
+    def _lightmap_uvs(self, name, original, loop_uv, tri_l) -> np.ndarray:
+        """(n, 3, 2) a baked object's Lightmap UVs; warns when its modifiers repeat faces
+        onto the same texels."""
+        if loop_uv is None:
+            raise InputError(
+                f"object '{name}' has no '{UV_LAYER}' UV layer after its modifiers "
+                "(a modifier removed it?)"
+            )
+        uvs = loop_uv[tri_l]
+        base = original.data
+        if base.as_pointer() not in self.uv_areas:
+            _, _, base_l, _ = mesh_geometry(base)
+            base_uv = loop_uvs(base, UV_LAYER)
+            self.uv_areas[base.as_pointer()] = (
+                uv_area(base_uv[base_l]) if base_uv is not None else 0.0
+            )
+        if uv_area(uvs) > 1.05 * self.uv_areas[base.as_pointer()] + 1e-9:
+            self.info.warnings.append(
+                f"object '{name}': its modifiers repeat faces (Array, Mirror, ...) that "
+                f"share lightmap texels; apply those modifiers for a correct lightmap"
+            )
+        return uvs
+
+    def _material_tables(self, ob) -> _MaterialTables:
         mats = _object_materials(ob)
         n_slots = max(len(mats), 1)
-        albedo_table = np.empty((n_slots, 3))
-        emission_table = np.empty((n_slots, 3))
-        scale_table = np.zeros((n_slots, 3))
-        pass_table = np.empty((n_slots, 3))
-        pass_scale_table = np.zeros((n_slots, 3))
-        tex_table = np.full(n_slots, -1, dtype=np.int64)
+        t = _MaterialTables(
+            albedo=np.empty((n_slots, 3)), emission=np.empty((n_slots, 3)),
+            scale=np.zeros((n_slots, 3)), passed=np.empty((n_slots, 3)),
+            passed_scale=np.zeros((n_slots, 3)), texture=np.full(n_slots, -1, dtype=np.int64))
         for k, mat in enumerate(mats or [None]):
             mkey = mat.original.as_pointer() if mat is not None else 0
-            if mkey not in material_cache:
-                material_cache[mkey] = material_info(mat)
-                if material_cache[mkey].warning:
-                    info.warnings.append(material_cache[mkey].warning)
-            m_info = material_cache[mkey]
-            albedo_table[k], emission_table[k] = m_info.offset, m_info.emission
-            pass_table[k], pass_scale_table[k] = m_info.passed_on()
+            if mkey not in self.materials:
+                self.materials[mkey] = material_info(mat)
+                if self.materials[mkey].warning:
+                    self.info.warnings.append(self.materials[mkey].warning)
+            m_info = self.materials[mkey]
+            t.albedo[k], t.emission[k] = m_info.offset, m_info.emission
+            t.passed[k], t.passed_scale[k] = m_info.passed_on()
             if m_info.texture is not None:
                 tkey = m_info.texture.key()
-                if tkey not in texture_index:
-                    texture_index[tkey] = len(texture_refs)
-                    texture_refs.append(m_info.texture)
-                tex_table[k] = texture_index[tkey]
-                scale_table[k] = m_info.scale
-        slot = np.clip(tri_m, 0, n_slots - 1)
-        tri_tex = tex_table[slot]
-        tex_uv = np.zeros((n, 3, 2))
+                if tkey not in self.texture_index:
+                    self.texture_index[tkey] = len(self.texture_refs)
+                    self.texture_refs.append(m_info.texture)
+                t.texture[k] = self.texture_index[tkey]
+                t.scale[k] = m_info.scale
+        return t
+
+    def _texture_uvs(self, name, mesh, key, tri_tex, tri_l) -> np.ndarray:
+        """(n, 3, 2) each triangle's corners in its texture (the UV map its image node
+        names, or the active render one), mapped by the node's transform."""
+        tex_uv = np.zeros((len(tri_tex), 3, 2))
         for t in np.unique(tri_tex[tri_tex >= 0]):
-            ref = texture_refs[t]
+            ref = self.texture_refs[t]
             layer_name = ref.uv_map or next(
                 (u.name for u in mesh.uv_layers if u.active_render), "")
             ukey = (key, layer_name)
-            if ukey not in tex_uv_cache:
-                tex_uv_cache[ukey] = loop_uvs(mesh, layer_name) if layer_name else None
-                if tex_uv_cache[ukey] is None:
-                    info.warnings.append(
+            if ukey not in self.tex_uvs:
+                self.tex_uvs[ukey] = loop_uvs(mesh, layer_name) if layer_name else None
+                if self.tex_uvs[ukey] is None:
+                    self.info.warnings.append(
                         f"object '{name}' has no UV map '{layer_name or '(active render)'}' for "
                         f"image '{ref.image.name}': the texture is read at UV (0, 0), as Cycles "
                         "does"
                     )
-            loop_tex_uv = tex_uv_cache[ukey]
+            loop_tex_uv = self.tex_uvs[ukey]
             sel = tri_tex == t
             if loop_tex_uv is not None:
                 tex_uv[sel] = ref.apply(loop_tex_uv[tri_l[sel]])
             else:
                 tex_uv[sel] = ref.apply(np.zeros((int(sel.sum()), 3, 2)))
-        if flipped:
-            tex_uv = tex_uv[:, (0, 2, 1)]
+        return tex_uv
 
-        oi = len(objects)
+    def _add_object(self, name, original, bake, is_instance, world) -> None:
         if bake:
             area = surface_area(world)
-            res = max(object_resolution(original, props, area, sizing),
+            res = max(object_resolution(original, self.props, area, self.sizing),
                       grown_resolution(getattr(original, "data", None)))
-            objects.append(ObjectInfo(
+            self.objects.append(ObjectInfo(
                 name=name, bake=True, resolution=(res, res),
                 terminator=float(getattr(original, "shadow_terminator_geometry_offset",
                                          TERMINATOR_OFFSET))))
         else:
-            objects.append(ObjectInfo(name=name, bake=False, resolution=(1, 1)))
-        info.objects.append(ReadObject(name, original, bake, n, is_instance))
-        tri_parts.append(world)
-        alb_parts.append(albedo_table[slot])
-        pass_parts.append(pass_table[slot])
-        pass_scale_parts.append(pass_scale_table[slot])
-        emi_parts.append(emission_table[slot])
-        idx_parts.append(np.full(n, oi, dtype=np.int64))
-        uv_parts.append(uvs)
-        scale_parts.append(scale_table[slot])
-        tex_parts.append(tri_tex)
-        tex_uv_parts.append(tex_uv)
-        normal_parts.append(shading)
+            self.objects.append(ObjectInfo(name=name, bake=False, resolution=(1, 1)))
+        self.info.objects.append(ReadObject(name, original, bake, len(world), is_instance))
 
-    missing = [o.name for p, o in wanted.items() if p not in seen_bake]
-    if missing:
-        raise InputError(
-            f"object '{missing[0]}' is not visible in the view layer, so it cannot be baked"
+    def finish(self, depsgraph, threads: int, check) -> tuple[Scene, ReadInfo]:
+        """The checks over all objects, the lights, the world and the textures' means, and
+        the :class:`Scene`."""
+        info, objects, parts = self.info, self.objects, self.parts
+        missing = [o.name for p, o in self.wanted.items() if p not in self.seen_bake]
+        if missing:
+            raise InputError(
+                f"object '{missing[0]}' is not visible in the view layer, so it cannot be baked"
+            )
+        if not any(o.bake for o in objects):
+            raise InputError("nothing to bake: the objects to bake have no faces")
+        if self.ignored:
+            info.warnings.append(
+                f"{self.ignored} curve, surface, text or metaball objects ignored (convert "
+                "them to meshes to bake them or let them occlude)"
+            )
+        lights = lights_from_rows(self.light_rows, self.light_names)
+        info.lights = len(lights)
+        world, warning = world_color(depsgraph.scene, depsgraph.view_layer)
+        if warning:
+            info.warnings.append(warning)
+        object_index = parts.cat("object_index")
+        albedo, emission = clamped_colors(parts.cat("albedo"), parts.cat("emission"),
+                                          object_index, [o.name for o in objects],
+                                          info.warnings)
+        require_light(emission, bool(len(lights) and (lights.color > 0).any()), world)
+        # the albedo light is passed on with (a Principled BSDF's specular layer adds to it)
+        passed = np.clip(np.nan_to_num(parts.cat("passed")), 0.0, 1.0)
+        if check is not None:
+            check(READ_OBJECTS_SHARE)
+        textures = None
+        if self.texture_refs:
+            textures = self._textures(albedo)
+            # code that ignores the textures still gets each triangle's mean colour, and the
+            # mean of what it passes on (the same lookups under its own offset and scale)
+            albedo, passed = triangle_mean(
+                textures, fallback=albedo, threads=threads,
+                check=None if check is None else (
+                    lambda f: check(READ_OBJECTS_SHARE + (1.0 - READ_OBJECTS_SHARE) * f)),
+                also=[(passed, parts.cat("passed_scale"), passed)])
+            passed = np.clip(passed, 0.0, 1.0)
+        scene = Scene(
+            triangles=parts.cat("triangles"),
+            albedo=albedo,
+            emission=emission,
+            object_index=object_index,
+            uvs=parts.cat("uvs"),
+            objects=objects,
+            world_color=world,
+            lights=lights,
+            warnings=list(info.warnings),
+            textures=textures,
+            shading_normals=parts.cat("normals"),
+            passed_on=passed,
         )
-    if not any(o.bake for o in objects):
-        raise InputError("nothing to bake: the objects to bake have no faces")
-    if ignored:
-        info.warnings.append(
-            f"{ignored} curve, surface, text or metaball objects ignored (convert them to "
-            "meshes to bake them or let them occlude)"
-        )
-    lights = lights_from_rows(light_rows, light_names)
-    info.lights = len(lights)
-    world, warning = world_color(depsgraph.scene, depsgraph.view_layer)
-    if warning:
-        info.warnings.append(warning)
-    emission = np.concatenate(emi_parts)
-    object_index = np.concatenate(idx_parts)
-    albedo = np.concatenate(alb_parts)
-    albedo, emission = clamped_colors(albedo, emission, object_index,
-                                      [o.name for o in objects], info.warnings)
-    require_light(emission, bool(len(lights) and (lights.color > 0).any()), world)
-    # the albedo light is passed on with (a Principled BSDF's specular layer adds to it)
-    passed = np.clip(np.nan_to_num(np.concatenate(pass_parts)), 0.0, 1.0)
-    if check is not None:
-        check(READ_OBJECTS_SHARE)
-    textures = None
-    if texture_refs:
+        return scene, info
+
+    def _textures(self, albedo) -> Textures:
+        """The image textures read (one pixel array per distinct image), each triangle's."""
+        refs, parts = self.texture_refs, self.parts
         pixels: dict[int, np.ndarray] = {}
-        for ref in texture_refs:
+        for ref in refs:
             ptr = ref.image.as_pointer()
             if ptr not in pixels:
                 pixels[ptr] = image_pixels(ref.image, decode=False)
-        textures = Textures(
-            images=[pixels[r.image.as_pointer()] for r in texture_refs],
-            tri_texture=np.concatenate(tex_parts),
-            tri_uv=np.concatenate(tex_uv_parts),
-            wrap=np.array([r.wrap for r in texture_refs], dtype=np.int64),
-            interpolation=np.array([r.interpolation for r in texture_refs], dtype=np.int64),
-            tri_scale=np.concatenate(scale_parts),
+        return Textures(
+            images=[pixels[r.image.as_pointer()] for r in refs],
+            tri_texture=parts.cat("texture"),
+            tri_uv=parts.cat("tex_uv"),
+            wrap=np.array([r.wrap for r in refs], dtype=np.int64),
+            interpolation=np.array([r.interpolation for r in refs], dtype=np.int64),
+            tri_scale=parts.cat("scale"),
             tri_offset=albedo,
-            srgb=np.array([is_srgb_bytes(r.image) for r in texture_refs], dtype=bool),
+            srgb=np.array([is_srgb_bytes(r.image) for r in refs], dtype=bool),
         )
-        # code that ignores the textures still gets each triangle's mean colour, and the
-        # mean of what it passes on (the same lookups under its own offset and scale)
-        albedo, passed = triangle_mean(
-            textures, fallback=albedo, threads=threads,
-            check=None if check is None else (
-                lambda f: check(READ_OBJECTS_SHARE + (1.0 - READ_OBJECTS_SHARE) * f)),
-            also=[(passed, np.concatenate(pass_scale_parts), passed)])
-        passed = np.clip(passed, 0.0, 1.0)
-    scene = Scene(
-        triangles=np.concatenate(tri_parts),
-        albedo=albedo,
-        emission=emission,
-        object_index=object_index,
-        uvs=np.concatenate(uv_parts),
-        objects=objects,
-        world_color=world,
-        lights=lights,
-        warnings=list(info.warnings),
-        textures=textures,
-        shading_normals=np.concatenate(normal_parts),
-        passed_on=passed,
-    )
-    return scene, info

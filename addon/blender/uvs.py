@@ -158,8 +158,38 @@ def ensure_lightmap_uvs(objects, props, depsgraph, sizing=None, check=None) -> l
         Warnings of the unwrapper.
     """
     warnings: list[str] = []
+    todo = _meshes_to_unwrap(objects, props)
+    for k, users in enumerate(todo):
+        if check is not None:
+            check(k / len(todo))
+        mesh = users[0].data
+        resolution = max(
+            object_resolution(o, props, world_area(o, depsgraph), sizing) for o in users
+        )
+        unwrap = _unwrap_mesh(users, resolution, None if check is None else (
+            lambda f, k=k: check((k + f) / len(todo))))
+        if unwrap is None:
+            continue  # nothing to unwrap; read_scene skips the object with a warning
+        warnings.extend(f"{mesh.name}: {w}" for w in getattr(unwrap, "warnings", ()))
+        n_loops = len(mesh.loops)
+        loop_uvs = np.ascontiguousarray(unwrap.loop_uvs, dtype=np.float32).reshape(n_loops, 2)
+        layer = mesh.uv_layers.get(UV_LAYER)
+        if layer is None:
+            layer = _new_lightmap_layer(mesh)
+        grown = int(getattr(unwrap, "resolution", resolution) or resolution)
+        mesh[UV_MARK] = grown if grown > resolution else 1
+        if n_loops:
+            layer.uv.foreach_set("vector", loop_uvs.ravel())
+        mesh.update()
+    if check is not None:
+        check(1.0)
+    return warnings
+
+
+def _meshes_to_unwrap(objects, props) -> list:
+    """The users of each mesh datablock to unwrap, checked before the first change (a refused
+    bake leaves no mesh modified); meshes whose own Lightmap layer is reused are left out."""
     by_mesh: dict[int, list] = {}
-    # every check before the first change, so a refused bake leaves no mesh modified
     for obj in objects:
         if obj.type != "MESH":
             raise InputError(f"object '{obj.name}' is a {obj.type.lower()}, not a mesh")
@@ -182,73 +212,60 @@ def ensure_lightmap_uvs(objects, props, depsgraph, sizing=None, check=None) -> l
                 f"remove one so a '{UV_LAYER}' layer can be added"
             )
         todo.append(users)
+    return todo
 
-    for k, users in enumerate(todo):
-        if check is not None:
-            check(k / len(todo))
-        mesh = users[0].data
-        layer = mesh.uv_layers.get(UV_LAYER)
-        resolution = max(
-            object_resolution(o, props, world_area(o, depsgraph), sizing) for o in users
-        )
-        co, tri_v, tri_l, tri_mat = mesh_geometry(mesh)
-        n_loops = len(mesh.loops)
+
+def _unwrap_mesh(users, resolution: int, check):
+    """xatlas's unwrap of the users' mesh at the first user's scale (charts follow the
+    world-space texel density), or None for a mesh with no finite triangle."""
+    mesh = users[0].data
+    co, tri_v, tri_l, tri_mat = mesh_geometry(mesh)
+    if len(tri_v) == 0:
+        return None
+    positions = to_world(co, users[0].matrix_world)
+    # NaN / infinite corners: those triangles are left out (their loops get UV (0, 0));
+    # read_scene skips them with a warning naming the object
+    finite = np.isfinite(positions).all(axis=1)
+    if not finite.all():
+        keep = finite[tri_v].all(axis=1)
+        tri_v, tri_l, tri_mat = tri_v[keep], tri_l[keep], tri_mat[keep]
+        fill = positions[finite].min(axis=0) if finite.any() else np.zeros(3)
+        positions = np.where(finite[:, None], positions, fill)
         if len(tri_v) == 0:
-            continue  # nothing to unwrap; read_scene skips the object with a warning
-        # Unwrap at the first user's scale so charts follow world-space texel density.
-        positions = to_world(co, users[0].matrix_world)
-        # NaN / infinite corners: those triangles are left out (their loops get UV (0, 0));
-        # read_scene skips them with a warning naming the object
-        finite = np.isfinite(positions).all(axis=1)
-        if not finite.all():
-            keep = finite[tri_v].all(axis=1)
-            tri_v, tri_l, tri_mat = tri_v[keep], tri_l[keep], tri_mat[keep]
-            fill = positions[finite].min(axis=0) if finite.any() else np.zeros(3)
-            positions = np.where(finite[:, None], positions, fill)
-            if len(tri_v) == 0:
-                continue
-        # emissive faces get charts of their own, so filtering never blends their bright
-        # texels into the surfaces around them
-        slots = users[0].material_slots
-        emissive = np.array(
-            [bool((material_info(sl.material).emission > 0).any()) for sl in slots] or [False]
+            return None
+    # emissive faces get charts of their own, so filtering never blends their bright
+    # texels into the surfaces around them
+    slots = users[0].material_slots
+    emissive = np.array(
+        [bool((material_info(sl.material).emission > 0).any()) for sl in slots] or [False]
+    )
+    group = emissive[np.clip(tri_mat, 0, len(emissive) - 1)].astype(np.int64)
+    try:
+        return _core_uv().unwrap(
+            positions, tri_v, tri_l, len(mesh.loops), resolution,
+            padding=chart_padding(resolution), tri_group=group,
+            max_resolution=max(MAX_GROWN_RESOLUTION, resolution), check=check,
         )
-        group = emissive[np.clip(tri_mat, 0, len(emissive) - 1)].astype(np.int64)
-        try:
-            unwrap = _core_uv().unwrap(
-                positions, tri_v, tri_l, n_loops, resolution,
-                padding=chart_padding(resolution), tri_group=group,
-                max_resolution=max(MAX_GROWN_RESOLUTION, resolution),
-                check=None if check is None else (
-                    lambda f, k=k: check((k + f) / len(todo))),
-            )
-        except InputError as e:
-            raise InputError(f"mesh '{mesh.name}': {e}") from None
-        warnings.extend(f"{mesh.name}: {w}" for w in getattr(unwrap, "warnings", ()))
-        loop_uvs = np.ascontiguousarray(unwrap.loop_uvs, dtype=np.float32).reshape(n_loops, 2)
+    except InputError as e:
+        raise InputError(f"mesh '{mesh.name}': {e}") from None
 
-        if layer is None:
-            active_index = mesh.uv_layers.active_index
-            render_name = next((u.name for u in mesh.uv_layers if u.active_render), None)
-            had_layers = len(mesh.uv_layers) > 0
-            layer = mesh.uv_layers.new(name=UV_LAYER, do_init=False)
-            if layer is None:
-                raise InputError(
-                    f"mesh '{mesh.name}' has the maximum number of UV layers: remove one so a "
-                    f"'{UV_LAYER}' layer can be added"
-                )
-            if had_layers:
-                mesh.uv_layers.active_index = active_index
-                if render_name is not None:
-                    mesh.uv_layers[render_name].active_render = True
-        grown = int(getattr(unwrap, "resolution", resolution) or resolution)
-        mesh[UV_MARK] = grown if grown > resolution else 1
-        if n_loops:
-            layer.uv.foreach_set("vector", loop_uvs.ravel())
-        mesh.update()
-    if check is not None:
-        check(1.0)
-    return warnings
+
+def _new_lightmap_layer(mesh):
+    """A new Lightmap UV layer on ``mesh``; the active and active-render layers stay so."""
+    active_index = mesh.uv_layers.active_index
+    render_name = next((u.name for u in mesh.uv_layers if u.active_render), None)
+    had_layers = len(mesh.uv_layers) > 0
+    layer = mesh.uv_layers.new(name=UV_LAYER, do_init=False)
+    if layer is None:
+        raise InputError(
+            f"mesh '{mesh.name}' has the maximum number of UV layers: remove one so a "
+            f"'{UV_LAYER}' layer can be added"
+        )
+    if had_layers:
+        mesh.uv_layers.active_index = active_index
+        if render_name is not None:
+            mesh.uv_layers[render_name].active_render = True
+    return layer
 
 
 @dataclass

@@ -164,57 +164,15 @@ def texel_mean(
     if total > budget:
         steps = np.maximum(np.floor(steps * np.sqrt(budget / total)), 1).astype(np.int64)
     uv = lmuv[rows]
-    J = np.stack([uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]], axis=2)  # d uv / d (b1, b2)
-    det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
-    ok = np.abs(det) > TINY
-    safe = np.where(ok, det, 1.0)
-    inv = np.stack(
-        [np.stack([J[:, 1, 1], -J[:, 0, 1]], 1), np.stack([-J[:, 1, 0], J[:, 0, 0]], 1)], 1
-    ) / safe[:, None, None]
-    inv[~ok] = 0.0
+    inv, ok = _uv_inverse(uv)
     t_rows = tri[rows]
     tuv = textures.tri_uv[t_rows]  # (r, 3, 2) texture UVs of the corners
     tex = textures.tri_texture[t_rows]
     off = textures.tri_offset[t_rows]
     scl = textures.tri_scale[t_rows]
-    # Where one filter point's share of the texel (a cell TEXEL_JITTER / k texels wide)
-    # spans more than a texture pixel, a few points cannot integrate the texture (a 4 m
-    # texel over 1.6 cm grass pixels: 8 x 8 points were 3.0 % off the texel's mean, the
-    # whole error of that ground against Cycles): such points take the exact mean of the
-    # box of their cell's area (a repeating texture's summed-area table, box_mean) and the
-    # texel a few of them (BOX_STEPS per axis, for the fold at triangle edges).
-    M, _ = texel_jacobian(textures, t_rows, uv, resolution)  # pixels / texel
-    reach = 0.5 * (np.abs(M[:, :, 0]) + np.abs(M[:, :, 1]))  # (r, 2) bbox half-size / texel
-    area = np.abs(M[:, 0, 0] * M[:, 1, 1] - M[:, 0, 1] * M[:, 1, 0])
-    reach *= np.sqrt(area / np.maximum(4.0 * reach[:, 0] * reach[:, 1], TINY))[:, None]
-    boxed = (np.isin(textures.wrap[tex], (REPEAT, MIRROR)) & ok & np.isfinite(reach).all(1)
-             & (np.sqrt(area) * TEXEL_JITTER / steps > BOX_PIXELS))
-    for img in np.unique(tex[boxed]):
-        if img not in textures.box_tables:
-            im = textures.images[img]
-            reps = 4 if textures.wrap[img] == MIRROR else 1
-            need = reps * (im.shape[0] + 1) * (im.shape[1] + 1) * 24
-            held = sum(t[0].nbytes for t in textures.box_tables.values())
-            if held + need > BOX_TABLE_BYTES:
-                boxed &= tex != img  # (its points stay plain lookups)
-                continue
-            textures.box_tables[img] = box_table(
-                im, mirror=textures.wrap[img] == MIRROR,
-                bilinear=textures.interpolation[img] == LINEAR,
-                decode=srgb_to_linear if textures.srgb[img] else None, threads=threads)
+    boxed, reach = _boxed(textures, t_rows, uv, resolution, tex, ok, steps, threads)
     steps = np.where(boxed, np.minimum(steps, BOX_STEPS), steps)
-    # (filter offsets, texture, boxed, samples' rows) of at most STEP_BLOCK lookups each
-    jobs = []
-    for k in np.unique(steps):
-        g = filter_points(int(k)) if k > 1 else np.zeros(1)
-        du = np.stack(np.meshgrid(g / w, g / h, indexing="ij"), -1).reshape(-1, 2)  # (q, 2)
-        per_chunk = max(1, STEP_BLOCK // len(du))
-        at_k = steps == k
-        for img, box in sorted({(int(a), bool(b))
-                                for a, b in zip(tex[at_k], boxed[at_k], strict=True)}):
-            sel = np.flatnonzero(at_k & (tex == img) & (boxed == box))
-            jobs += [(int(k), du, img, box, sel[a : a + per_chunk])
-                     for a in range(0, len(sel), per_chunk)]
+    jobs = _jobs(steps, tex, boxed, w, h)
 
     def mean_of(job):
         k, du, img, box, part = job
@@ -252,3 +210,67 @@ def texel_mean(
         if check is not None:
             check(done / total)
     return out
+
+
+def _uv_inverse(uv):
+    """``(inv, ok)``: per triangle the inverse of its lightmap UVs' Jacobian, d (b1, b2) /
+    d uv ``(r, 2, 2)`` (0 where the UV triangle is degenerate, ``ok`` False)."""
+    J = np.stack([uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]], axis=2)  # d uv / d (b1, b2)
+    det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+    ok = np.abs(det) > TINY
+    safe = np.where(ok, det, 1.0)
+    inv = np.stack(
+        [np.stack([J[:, 1, 1], -J[:, 0, 1]], 1), np.stack([-J[:, 1, 0], J[:, 0, 0]], 1)], 1
+    ) / safe[:, None, None]
+    inv[~ok] = 0.0
+    return inv, ok
+
+
+def _boxed(textures, t_rows, uv, resolution, tex, ok, steps, threads):
+    """``(boxed, reach)``: the rows whose filter points take the mean of a box of the texture
+    (their summed-area tables made here, within BOX_TABLE_BYTES) and each row's box
+    half-size per texel ``(r, 2)`` in pixels.
+
+    Where one filter point's share of the texel (a cell TEXEL_JITTER / k texels wide) spans
+    more than a texture pixel, a few points cannot integrate the texture (a 4 m texel over
+    1.6 cm grass pixels: 8 x 8 points were 3.0 % off the texel's mean, the whole error of
+    that ground against Cycles): such points take the exact mean of the box of their cell's
+    area (a repeating texture's summed-area table, box_mean) and the texel a few of them
+    (BOX_STEPS per axis, for the fold at triangle edges)."""
+    M, _ = texel_jacobian(textures, t_rows, uv, resolution)  # pixels / texel
+    reach = 0.5 * (np.abs(M[:, :, 0]) + np.abs(M[:, :, 1]))  # (r, 2) bbox half-size / texel
+    area = np.abs(M[:, 0, 0] * M[:, 1, 1] - M[:, 0, 1] * M[:, 1, 0])
+    reach *= np.sqrt(area / np.maximum(4.0 * reach[:, 0] * reach[:, 1], TINY))[:, None]
+    boxed = (np.isin(textures.wrap[tex], (REPEAT, MIRROR)) & ok & np.isfinite(reach).all(1)
+             & (np.sqrt(area) * TEXEL_JITTER / steps > BOX_PIXELS))
+    for img in np.unique(tex[boxed]):
+        if img not in textures.box_tables:
+            im = textures.images[img]
+            reps = 4 if textures.wrap[img] == MIRROR else 1
+            need = reps * (im.shape[0] + 1) * (im.shape[1] + 1) * 24
+            held = sum(t[0].nbytes for t in textures.box_tables.values())
+            if held + need > BOX_TABLE_BYTES:
+                boxed &= tex != img  # (its points stay plain lookups)
+                continue
+            textures.box_tables[img] = box_table(
+                im, mirror=textures.wrap[img] == MIRROR,
+                bilinear=textures.interpolation[img] == LINEAR,
+                decode=srgb_to_linear if textures.srgb[img] else None, threads=threads)
+    return boxed, reach
+
+
+def _jobs(steps, tex, boxed, w, h) -> list:
+    """The lookups in jobs of at most STEP_BLOCK each: ``(points per axis, filter offsets
+    (q, 2) in lightmap UV, texture, boxed, the rows)``."""
+    jobs = []
+    for k in np.unique(steps):
+        g = filter_points(int(k)) if k > 1 else np.zeros(1)
+        du = np.stack(np.meshgrid(g / w, g / h, indexing="ij"), -1).reshape(-1, 2)  # (q, 2)
+        per_chunk = max(1, STEP_BLOCK // len(du))
+        at_k = steps == k
+        for img, box in sorted({(int(a), bool(b))
+                                for a, b in zip(tex[at_k], boxed[at_k], strict=True)}):
+            sel = np.flatnonzero(at_k & (tex == img) & (boxed == box))
+            jobs += [(int(k), du, img, box, sel[a : a + per_chunk])
+                     for a in range(0, len(sel), per_chunk)]
+    return jobs

@@ -39,20 +39,10 @@ def hier_indirect(objects, gatherer, src, offset, settings, report, check, with_
     sample indices, ``gather`` its exact samples' :class:`core.texels.gather_terms.GatherTerms`:
     with ``keep``, the rows of what every object's rays met (re-lit by a re-shade), else the
     values gathered."""
-    sizes = np.array([len(o[1]) for o in objects])
-    start = np.concatenate([[0], np.cumsum(sizes)])
-    pts = np.concatenate([o[1] for o in objects])
-    nrm = np.concatenate([o[2] for o in objects])
-    gnrm = np.concatenate([o[6] for o in objects])
-    direct = np.concatenate([o[7] for o in objects])
-    shift_x, shift_label, xy, label = 0, 0, [], []
-    for o in objects:
-        xy.append(o[3] + np.array([shift_x, 0]))
-        label.append(o[4] + shift_label)
-        shift_x += int(o[3][:, 0].max(initial=-1)) + 1 + 8
-        shift_label += int(o[4].max(initial=-1)) + 1
-    xy, label = np.concatenate(xy), np.concatenate(label)
-    moved = np.concatenate([o[5] for o in objects])
+    start = np.concatenate([[0], np.cumsum([len(o[1]) for o in objects])])
+    pts, nrm, moved, gnrm, direct = (np.concatenate([o[j] for o in objects])
+                                     for j in (1, 2, 5, 6, 7))
+    xy, label = side_by_side([o[3] for o in objects], [o[4] for o in objects])
     parts = []
 
     def indirect(idx):
@@ -109,18 +99,36 @@ def hier_indirect(objects, gatherer, src, offset, settings, report, check, with_
     out = {}
     for i, o in enumerate(objects):
         mine = owner == i
-        steps = []
-        for step in plan:
-            sel = (step[0] >= start[i]) & (step[0] < start[i + 1])
-            if sel.any():  # (a fill's taps lie on its island, so in its object)
-                steps.append((step[0][sel] - start[i], step[1][sel] - start[i],
-                              step[2][sel]))
         rows = np.flatnonzero(mine)
         gather = (RayGatherRows(shared, rows, owner_bytes=i == 0) if keep else
                   FixedValues(values[rows]))
         out[o[0]] = (idx[mine] - start[i], gather, sky[mine] if sky is not None else None,
-                     steps)
+                     plan_part(plan, start[i], start[i + 1]))
     return out
+
+
+def side_by_side(xy: list, label: list):
+    """Objects' texel positions ``xy`` and island labels laid side by side in one texel
+    plane, 8 texels apart, islands numbered apart: ``(xy, label)`` concatenated."""
+    shift_x, shift_label, out_xy, out_label = 0, 0, [], []
+    for o_xy, o_label in zip(xy, label, strict=True):
+        out_xy.append(o_xy + np.array([shift_x, 0]))
+        out_label.append(o_label + shift_label)
+        shift_x += int(o_xy[:, 0].max(initial=-1)) + 1 + 8
+        shift_label += int(o_label.max(initial=-1)) + 1
+    return np.concatenate(out_xy), np.concatenate(out_label)
+
+
+def plan_part(plan: list, lo: int, hi: int) -> list:
+    """The steps of an adaptive plan (:func:`core.texels.adaptive.replay`) over the samples
+    ``lo .. hi`` of the plane, in their own indices (a fill's taps lie on its island, so in
+    its object)."""
+    steps = []
+    for step in plan:
+        sel = (step[0] >= lo) & (step[0] < hi)
+        if sel.any():
+            steps.append((step[0][sel] - lo, step[1][sel] - lo, step[2][sel]))
+    return steps
 
 
 def merge_records(parts, m, world_on):

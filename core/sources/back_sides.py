@@ -115,28 +115,35 @@ def back_sides_in_use(scene: Scene, valid: np.ndarray, tris: np.ndarray, tracer,
                                   HIDDEN_REACH * scene.diagonal).reshape(-1, p).all(axis=1)
     finally:
         tracer.two_sided = one_sided
-    lights = scene.lights
     check = cand[enclosed & ~lit[cand]]
-    if len(check) and len(lights):
+    if len(check) and len(scene.lights):
         cp = np.repeat(check * p, p) + np.tile(np.arange(p), len(check))
-        o = pts[cp] + nrm[cp] * offset
-        seen = np.zeros(len(cp), dtype=bool)
-        for i in range(len(lights)):
-            if lights.kind[i] == SUN:
-                to = np.broadcast_to(-lights.direction[i], o.shape)
-                dist = np.full(len(o), 4.0 * scene.diagonal)
-            else:
-                to = lights.position[i] - o
-                dist = np.linalg.norm(to, axis=1)
-                to = to / np.maximum(dist, TINY)[:, None]
-            facing = (to * nrm[cp]).sum(axis=1) > 0
-            if facing.any():
-                free = ~tracer.occluded(o[facing], to[facing], dist[facing] - offset)
-                seen[np.flatnonzero(facing)[free]] = True
+        seen = lights_in_view(pts[cp], nrm[cp], scene.lights, tracer, offset,
+                              4.0 * scene.diagonal)
         lit[check] |= seen.reshape(-1, p).any(axis=1)
     enclosed_all = np.zeros(len(tris), dtype=bool)
     enclosed_all[cand] = enclosed
     return sees & (~enclosed_all | lit)
+
+
+def lights_in_view(points, normals, lights, tracer, offset: float, far: float) -> np.ndarray:
+    """(n,) bool: the points (lifted by ``offset`` along ``normals``) in front of which some
+    light's centre (a sun: ``far`` along its direction) is in view, unoccluded."""
+    o = points + normals * offset
+    seen = np.zeros(len(o), dtype=bool)
+    for i in range(len(lights)):
+        if lights.kind[i] == SUN:
+            to = np.broadcast_to(-lights.direction[i], o.shape)
+            dist = np.full(len(o), far)
+        else:
+            to = lights.position[i] - o
+            dist = np.linalg.norm(to, axis=1)
+            to = to / np.maximum(dist, TINY)[:, None]
+        facing = (to * normals).sum(axis=1) > 0
+        if facing.any():
+            free = ~tracer.occluded(o[facing], to[facing], dist[facing] - offset)
+            seen[np.flatnonzero(facing)[free]] = True
+    return seen
 
 
 def chosen_back_sides(scene: Scene, valid: np.ndarray, settings: BakeSettings,

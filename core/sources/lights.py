@@ -259,58 +259,13 @@ def light_irradiance(
     base = points + gn * offset
     lifted = lift is not None and geometric is not None
     for li in range(len(lights)):
-        kind = lights.kind[li]
-        if kind == AREA:
-            tris = area_light_triangles(lights, li)
-            area = (
-                0.5
-                * np.linalg.norm(
-                    np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1
-                ).sum()
-            )
-            radiosity = np.full((len(tris), 1), 1.0 / max(area, TINY))  # pi L, unit colour
-            h, st = gather_irradiance(
-                points,
-                normals,
-                tris,
-                radiosity,
-                tracer if lights.cast_shadow[li] else None,
-                offset,
-                rays,
-                rng,
-                near=None,
-                refine_factor=1,
-                shafts=shafts,
-            )
+        if lights.kind[li] == AREA:
+            h, st = _area_light(points, normals, lights, li, tracer, offset, rays, rng, shafts)
             unit[li] = h[:, 0]
             stats["rays"] += st["rays"]
             stats["clear"] += st["clear_points"]
             continue
-        if kind == SUN:
-            to_light = np.broadcast_to(-lights.direction[li], (s, 3))
-            dist = np.full(s, far)
-            unocc = np.maximum(np.einsum("ij,ij->i", normals, to_light), 0.0)
-            spread = np.tan(0.5 * lights.radius[li])  # disk radius at unit distance
-            scalar = unocc
-        else:
-            d = lights.position[li] - points
-            dist = np.linalg.norm(d, axis=1)
-            to_light = d / np.maximum(dist, TINY)[:, None]
-            cos_x = np.maximum(np.einsum("ij,ij->i", normals, to_light), 0.0)
-            R = lights.radius[li]
-            # a sphere above the horizon acts as a point; Soft Falloff's disk facing the
-            # receiver subtends sin^2 = r^2 / (d^2 + r^2) instead of r^2 / d^2
-            d2 = dist**2 + (R * R if lights.soft_falloff[li] else 0.0)
-            scalar = cos_x / np.maximum(d2, TINY) / (4.0 * np.pi)
-            if kind == SPOT and not (R > 0 and rays > 1):
-                cos_axis = -np.einsum("ij,j->i", to_light, lights.direction[li])
-                scalar = scalar * spot_mask(cos_axis, lights.spot_size[li], lights.spot_blend[li])
-            spread = None
-        if kind == SPOT and lights.radius[li] > 0 and rays > 1:
-            # soft spot: skip points farther outside the cone than the light's angular radius
-            cos_axis = -np.einsum("ij,j->i", to_light, lights.direction[li])
-            reach = 0.5 * lights.spot_size[li] + np.arctan2(lights.radius[li], dist)
-            scalar = np.where(cos_axis >= np.cos(np.minimum(reach, np.pi)), scalar, 0.0)
+        to_light, dist, scalar, spread = _unoccluded(points, normals, lights, li, far, rays)
         lit = np.flatnonzero(scalar > 0)
         stats["skipped"] += s - len(lit)
         if len(lit) == 0:
@@ -324,62 +279,113 @@ def light_irradiance(
             origin = base + share[:, None] * lift
         vis = np.ones(len(lit))
         soft = (lights.radius[li] > 0) and rays > 1
-        soft_spot = kind == SPOT and soft
-        if (lights.cast_shadow[li] and tracer is not None) or soft_spot:
-            r = rays if soft else 1
-            dl = to_light[lit]
-            if soft:
-                a, b = tangent_frame(dl)
-                disk = _disk_offsets(len(lit), r, rng)  # (p, r, 2)
-                if kind == SUN:
-                    rad = np.full(len(lit), spread)
-                    target_dir = dl[:, None, :] + rad[:, None, None] * (
-                        disk[..., :1] * a[:, None, :] + disk[..., 1:] * b[:, None, :]
-                    )
-                    target_dir /= np.linalg.norm(target_dir, axis=2, keepdims=True)
-                    ends = origin[lit][:, None, :] + target_dir * far
-                else:
-                    centre = lights.position[li]
-                    R = lights.radius[li]
-                    ends = centre + R * (
-                        disk[..., :1] * a[:, None, :] + disk[..., 1:] * b[:, None, :]
-                    )
-            else:
-                if kind == SUN:
-                    ends = (origin[lit] + dl * far)[:, None, :]
-                else:
-                    ends = np.broadcast_to(lights.position[li], (len(lit), 1, 3))
-            starts = np.broadcast_to(origin[lit][:, None, :], ends.shape)
-            weight = np.ones((len(lit), r))
-            if soft_spot:
-                # Cycles masks each ray by its own direction: the spot's edge softens with r
-                ray_dir = starts - ends
-                ray_dir /= np.linalg.norm(ray_dir, axis=2, keepdims=True)
-                cos_axis = np.einsum("prk,k->pr", ray_dir, lights.direction[li])
-                weight = spot_mask(cos_axis, lights.spot_size[li], lights.spot_blend[li])
-            if lights.cast_shadow[li] and tracer is not None:
-                # points whose shaft to the light is proven free cast no rays
-                trace = np.ones(len(lit), dtype=bool)
-                if shafts is not None:
-                    clear = _light_clear(shafts, lights, li, far, offset, len(lit) * r)
-                    if clear is not None:
-                        # (a lifted ray leaves its cluster's volume: it is traced)
-                        trace = ~clear[shafts[0].member[lit]] | raised[lit]
-                        stats["clear"] += int((~trace).sum())
-                blocked = np.zeros((len(lit), r), dtype=bool)
-                if trace.any():
-                    # rays to sphere points below the tangent plane stay valid: the sphere is lit
-                    blocked[trace] = tracer.segments_occluded(
-                        np.ascontiguousarray(starts[trace]).reshape(-1, 3),
-                        np.ascontiguousarray(ends[trace]).reshape(-1, 3), offset,
-                    ).reshape(-1, r)
-                    stats["rays"] += int(trace.sum()) * r
-                weight = weight * ~blocked
-            vis = weight.mean(axis=1)
+        if (lights.cast_shadow[li] and tracer is not None) or (lights.kind[li] == SPOT and soft):
+            vis = _visible_share(origin[lit], to_light[lit], lights, li, tracer, offset, far,
+                                 rays if soft else 1, soft, spread, rng, shafts, lit,
+                                 raised[lit], stats)
         unit[li, lit] = scalar[lit] * vis
     if per_light:
         return unit, stats
     return unit.T @ lights.color, stats
+
+
+def _area_light(points, normals, lights, li, tracer, offset, rays, rng, shafts):
+    """An area light's irradiance at unit colour ``(s, 1)`` and the gather's stats: the
+    contour integral of its triangles with ``rays`` shadow rays to stratified points."""
+    tris = area_light_triangles(lights, li)
+    area = 0.5 * np.linalg.norm(
+        np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1).sum()
+    radiosity = np.full((len(tris), 1), 1.0 / max(area, TINY))  # pi L, unit colour
+    return gather_irradiance(
+        points, normals, tris, radiosity, tracer if lights.cast_shadow[li] else None,
+        offset, rays, rng, near=None, refine_factor=1, shafts=shafts)
+
+
+def _unoccluded(points, normals, lights, li, far, rays):
+    """A point, spot or sun light's unoccluded irradiance at unit colour ``scalar`` (s,) with
+    the unit directions ``to_light`` (s, 3) and distances ``dist`` (s,) to it, and for a sun
+    the radius of its disk at unit distance ``spread`` (None otherwise)."""
+    s, kind = len(points), lights.kind[li]
+    if kind == SUN:
+        to_light = np.broadcast_to(-lights.direction[li], (s, 3))
+        dist = np.full(s, far)
+        scalar = np.maximum(np.einsum("ij,ij->i", normals, to_light), 0.0)
+        spread = np.tan(0.5 * lights.radius[li])  # disk radius at unit distance
+    else:
+        d = lights.position[li] - points
+        dist = np.linalg.norm(d, axis=1)
+        to_light = d / np.maximum(dist, TINY)[:, None]
+        cos_x = np.maximum(np.einsum("ij,ij->i", normals, to_light), 0.0)
+        R = lights.radius[li]
+        # a sphere above the horizon acts as a point; Soft Falloff's disk facing the
+        # receiver subtends sin^2 = r^2 / (d^2 + r^2) instead of r^2 / d^2
+        d2 = dist**2 + (R * R if lights.soft_falloff[li] else 0.0)
+        scalar = cos_x / np.maximum(d2, TINY) / (4.0 * np.pi)
+        if kind == SPOT and not (R > 0 and rays > 1):
+            cos_axis = -np.einsum("ij,j->i", to_light, lights.direction[li])
+            scalar = scalar * spot_mask(cos_axis, lights.spot_size[li], lights.spot_blend[li])
+        spread = None
+    if kind == SPOT and lights.radius[li] > 0 and rays > 1:
+        # soft spot: skip points farther outside the cone than the light's angular radius
+        cos_axis = -np.einsum("ij,j->i", to_light, lights.direction[li])
+        reach = 0.5 * lights.spot_size[li] + np.arctan2(lights.radius[li], dist)
+        scalar = np.where(cos_axis >= np.cos(np.minimum(reach, np.pi)), scalar, 0.0)
+    return to_light, dist, scalar, spread
+
+
+def _shadow_ends(origin, dl, lights, li, far, r, soft, spread, rng):
+    """(p, r, 3) where the shadow rays from ``origin`` (p, 3) towards the light end: ``r``
+    stratified points of its disk (a sphere facing the point, a sun's disk ``far`` away)
+    when ``soft``, else its centre (a sun: ``far`` along ``dl``)."""
+    kind = lights.kind[li]
+    if not soft:
+        if kind == SUN:
+            return (origin + dl * far)[:, None, :]
+        return np.broadcast_to(lights.position[li], (len(dl), 1, 3))
+    a, b = tangent_frame(dl)
+    disk = _disk_offsets(len(dl), r, rng)  # (p, r, 2)
+    offsets = disk[..., :1] * a[:, None, :] + disk[..., 1:] * b[:, None, :]
+    if kind == SUN:
+        target_dir = dl[:, None, :] + np.full(len(dl), spread)[:, None, None] * offsets
+        target_dir /= np.linalg.norm(target_dir, axis=2, keepdims=True)
+        return origin[:, None, :] + target_dir * far
+    return lights.position[li] + lights.radius[li] * offsets
+
+
+def _visible_share(origin, dl, lights, li, tracer, offset, far, r, soft, spread, rng, shafts,
+                   lit, raised, stats):
+    """(p,) the share of each lit point's ``r`` shadow rays (from ``origin`` along ``dl``)
+    that reach the light, each weighted by a soft spot's cone as Cycles masks it by the
+    ray's own direction; points whose shaft to the light is proven free (``shafts``; not
+    the ``raised`` ones, whose rays leave their cluster) cast none. ``stats`` counts."""
+    ends = _shadow_ends(origin, dl, lights, li, far, r, soft, spread, rng)
+    starts = np.broadcast_to(origin[:, None, :], ends.shape)
+    weight = np.ones((len(dl), r))
+    if lights.kind[li] == SPOT and soft:
+        # Cycles masks each ray by its own direction: the spot's edge softens with r
+        ray_dir = starts - ends
+        ray_dir /= np.linalg.norm(ray_dir, axis=2, keepdims=True)
+        cos_axis = np.einsum("prk,k->pr", ray_dir, lights.direction[li])
+        weight = spot_mask(cos_axis, lights.spot_size[li], lights.spot_blend[li])
+    if lights.cast_shadow[li] and tracer is not None:
+        # points whose shaft to the light is proven free cast no rays
+        trace = np.ones(len(dl), dtype=bool)
+        if shafts is not None:
+            clear = _light_clear(shafts, lights, li, far, offset, len(dl) * r)
+            if clear is not None:
+                # (a lifted ray leaves its cluster's volume: it is traced)
+                trace = ~clear[shafts[0].member[lit]] | raised
+                stats["clear"] += int((~trace).sum())
+        blocked = np.zeros((len(dl), r), dtype=bool)
+        if trace.any():
+            # rays to sphere points below the tangent plane stay valid: the sphere is lit
+            blocked[trace] = tracer.segments_occluded(
+                np.ascontiguousarray(starts[trace]).reshape(-1, 3),
+                np.ascontiguousarray(ends[trace]).reshape(-1, 3), offset,
+            ).reshape(-1, r)
+            stats["rays"] += int(trace.sum()) * r
+        weight = weight * ~blocked
+    return weight.mean(axis=1)
 
 
 __all__ = ["light_irradiance", "spot_mask", "area_light_triangles", "terminator_lift",

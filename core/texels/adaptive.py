@@ -104,105 +104,36 @@ def adaptive_evaluate(
         base = np.maximum(np.asarray(base, dtype=np.float64).ravel(), 0.0)
     if tolerance <= 0 or levels < 1:
         return evaluate(np.arange(s)), {"evaluated": s, "interpolated": 0}
-    xy = np.asarray(xy, dtype=np.int64)
-    x, y = xy[:, 0], xy[:, 1]
-    w, h = int(x.max()) + 1, int(y.max()) + 1
-    # the samples by texel key, for neighbour lookups by binary search (no dense grid: a
-    # bake's objects side by side make one wide, sparse texel plane)
-    keys = y * w + x
-    by_key = np.argsort(keys, kind="stable")
-    sorted_keys = keys[by_key]
-    known = np.zeros(s, dtype=bool)
-    source = ~exact_only  # may serve to interpolate from
-    values = None
-
-    def run_exact(idx):
-        nonlocal values
-        if len(idx) == 0:
-            return
-        v = evaluate(idx)
-        if values is None:
-            values = np.zeros((s, v.shape[1]))
-        values[idx] = v
-        known[idx] = True
-
-    def neighbour(todo, dx, dy):
-        """Index of the sample at offset (dx, dy) of each ``todo`` sample, and whether it can
-        be interpolated from (known, same island, same plane)."""
-        nx, ny = x[todo] + dx, y[todo] + dy
-        inside = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < h)
-        want = ny * w + nx
-        pos = np.minimum(np.searchsorted(sorted_keys, want), s - 1)
-        c = np.where(inside & (sorted_keys[pos] == want), by_key[pos], -1)
-        cc = np.maximum(c, 0)
-        good = (
-            (c >= 0)
-            & known[cc]
-            & source[cc]
-            & (label[cc] == label[todo])
-            & (np.einsum("ij,ij->i", normal[cc], normal[todo]) > plane_cos)
-        )
-        return cc, good
-
-    def round_sel(lev, axis):
-        """The samples a round fills: along rows (points on the coarse rows), then along
-        columns (every point of the level)."""
-        sp = 1 << lev
-        if axis == 0:
-            return (x % (2 * sp) == sp) & (y % (2 * sp) == 0)
-        return (y % (2 * sp) == sp) & (x % sp == 0)
-
+    lat = _Lattice(xy, label, normal, exact_only, plane_cos, evaluate)
+    x, y = lat.x, lat.y
     rounds = [(lev, axis) for lev in range(levels - 1, -1, -1) for axis in (0, 1)]
     share = EXPECTED_EXACT_SHARE
     done = 0
 
     def forecast(now: int, later) -> None:
         if expect is not None:
-            rest = sum(int((round_sel(*r) & ~known).sum()) for r in later)
+            rest = sum(int((lat.round_sel(*r) & ~lat.known).sum()) for r in later)
             expect(done + now + share * rest)
 
     step = 1 << levels
     first = np.flatnonzero(((x % step == 0) & (y % step == 0)) | exact_only)
     forecast(len(first), rounds)
-    run_exact(first)
+    lat.run_exact(first)
     done += len(first)
-    if values is None:  # nothing on the lattice: evaluate everything
-        run_exact(np.arange(s))
-        return values, {"evaluated": s, "interpolated": 0}
+    if lat.values is None:  # nothing on the lattice: evaluate everything
+        lat.run_exact(np.arange(s))
+        return lat.values, {"evaluated": s, "interpolated": 0}
     filled = 0
     for r_i, (lev, axis) in enumerate(rounds):
-        sp = 1 << lev
-        sel = round_sel(lev, axis)
-        todo = np.flatnonzero(sel & ~known)
+        todo = np.flatnonzero(lat.round_sel(lev, axis) & ~lat.known)
         if len(todo) == 0:
             continue
-        goods, tap_idx = [], []
-        for k in (-3, -1, 1, 3):
-            dx, dy = (k * sp, 0) if axis == 0 else (0, k * sp)
-            c, good = neighbour(todo, dx, dy)
-            goods.append(good)
-            tap_idx.append(c)
-        ga, gb, gc, gd = goods
-        a, b, c, d = (values[t] for t in tap_idx)
-        full = ga & gb & gc & gd
-        # at an island's edge, where one outer tap is missing: the quadratic through the
-        # other three
-        left = ~full & ga & gb & gc
-        right = ~full & ~left & gb & gc & gd
-        weight = np.where(full[:, None], CUBIC, np.where(left[:, None], LEFT, RIGHT))
-        fit = np.einsum("kt,tkc->kc", weight, np.stack([a, b, c, d]))
-        # the cubic: the curvature (even) and the asymmetry (odd, a step between b and c)
-        # terms, both 0 for a linear field; a quadratic: its curvature term (times
-        # THREE_TAP_SAFETY: it cannot tell a cubic term apart)
-        err = np.where(
-            full,
-            (np.abs(b + c - a - d) + np.abs(d - 3.0 * c + 3.0 * b - a)).sum(axis=1) / 16.0,
-            THREE_TAP_SAFETY / 8.0 * np.where(left, np.abs(a - 2.0 * b + c).sum(axis=1),
-                                              np.abs(b - 2.0 * c + d).sum(axis=1)))
+        goods, tap_idx = lat.taps(todo, 1 << lev, axis)
+        fit, err, weight, fits = _fit([lat.values[t] for t in tap_idx], goods)
         whole = np.abs(fit.sum(axis=1)) + (0.0 if base is None else base[todo])
-        fill = (full | left | right) & (err <= tolerance * whole)
-        values[todo[fill]] = fit[fill]
-        known[todo[fill]] = True
+        fill = fits & (err <= tolerance * whole)
+        lat.values[todo[fill]] = fit[fill]
+        lat.known[todo[fill]] = True
         if plan is not None and fill.any():
             # (a missing tap has weight 0: any index stands for it)
             taps = np.stack([np.where(g, t, tap_idx[1]) for g, t in zip(goods, tap_idx,
@@ -211,12 +142,103 @@ def adaptive_evaluate(
         filled += int(fill.sum())
         share = float((~fill).mean())
         forecast(int((~fill).sum()), rounds[r_i + 1:])
-        run_exact(todo[~fill])
+        lat.run_exact(todo[~fill])
         done += int((~fill).sum())
-    rest = np.flatnonzero(~known)
+    rest = np.flatnonzero(~lat.known)
     forecast(len(rest), [])
-    run_exact(rest)
-    return values, {"evaluated": s - filled, "interpolated": filled}
+    lat.run_exact(rest)
+    return lat.values, {"evaluated": s - filled, "interpolated": filled}
+
+
+class _Lattice:
+    """The samples of :func:`adaptive_evaluate` by texel: which are known, their values, and
+    the taps a fill can use."""
+
+    def __init__(self, xy, label, normal, exact_only, plane_cos, evaluate):
+        xy = np.asarray(xy, dtype=np.int64)
+        self.x, self.y = xy[:, 0], xy[:, 1]
+        self.w, self.h = int(self.x.max()) + 1, int(self.y.max()) + 1
+        self.s = len(xy)
+        # the samples by texel key, for neighbour lookups by binary search (no dense grid: a
+        # bake's objects side by side make one wide, sparse texel plane)
+        keys = self.y * self.w + self.x
+        self.by_key = np.argsort(keys, kind="stable")
+        self.sorted_keys = keys[self.by_key]
+        self.known = np.zeros(self.s, dtype=bool)
+        self.source = ~exact_only  # may serve to interpolate from
+        self.label, self.normal, self.plane_cos = label, normal, plane_cos
+        self.evaluate = evaluate
+        self.values = None
+
+    def run_exact(self, idx) -> None:
+        if len(idx) == 0:
+            return
+        v = self.evaluate(idx)
+        if self.values is None:
+            self.values = np.zeros((self.s, v.shape[1]))
+        self.values[idx] = v
+        self.known[idx] = True
+
+    def neighbour(self, todo, dx, dy):
+        """Index of the sample at offset (dx, dy) of each ``todo`` sample, and whether it can
+        be interpolated from (known, same island, same plane)."""
+        nx, ny = self.x[todo] + dx, self.y[todo] + dy
+        inside = (nx >= 0) & (nx < self.w) & (ny >= 0) & (ny < self.h)
+        want = ny * self.w + nx
+        pos = np.minimum(np.searchsorted(self.sorted_keys, want), self.s - 1)
+        c = np.where(inside & (self.sorted_keys[pos] == want), self.by_key[pos], -1)
+        cc = np.maximum(c, 0)
+        good = (
+            (c >= 0)
+            & self.known[cc]
+            & self.source[cc]
+            & (self.label[cc] == self.label[todo])
+            & (np.einsum("ij,ij->i", self.normal[cc], self.normal[todo]) > self.plane_cos)
+        )
+        return cc, good
+
+    def taps(self, todo, sp: int, axis: int):
+        """The four taps at -3, -1, 1, 3 times ``sp`` along ``axis`` of each ``todo``
+        sample: ``(goods, indices)``, four arrays each."""
+        goods, tap_idx = [], []
+        for k in (-3, -1, 1, 3):
+            dx, dy = (k * sp, 0) if axis == 0 else (0, k * sp)
+            c, good = self.neighbour(todo, dx, dy)
+            goods.append(good)
+            tap_idx.append(c)
+        return goods, tap_idx
+
+    def round_sel(self, lev, axis):
+        """The samples a round fills: along rows (points on the coarse rows), then along
+        columns (every point of the level)."""
+        sp = 1 << lev
+        x, y = self.x, self.y
+        if axis == 0:
+            return (x % (2 * sp) == sp) & (y % (2 * sp) == 0)
+        return (y % (2 * sp) == sp) & (x % sp == 0)
+
+
+def _fit(tap_values, goods):
+    """The fill of samples from their four taps' values ``a, b, c, d`` (the cubic, or at an
+    island's edge, where one outer tap is missing, the quadratic through the other three):
+    ``(fit, err, weight, fits)``, the filled value, its error estimate, the taps' weights and
+    whether the sample has the taps its fit needs."""
+    ga, gb, gc, gd = goods
+    a, b, c, d = tap_values
+    full = ga & gb & gc & gd
+    left = ~full & ga & gb & gc
+    right = ~full & ~left & gb & gc & gd
+    weight = np.where(full[:, None], CUBIC, np.where(left[:, None], LEFT, RIGHT))
+    fit = np.einsum("kt,tkc->kc", weight, np.stack([a, b, c, d]))
+    # the cubic: the curvature (even) and the asymmetry (odd, a step between b and c)
+    # terms, both 0 for a linear field; a quadratic: its curvature term (times
+    # THREE_TAP_SAFETY: it cannot tell a cubic term apart)
+    err = np.where(
+        full,
+        (np.abs(b + c - a - d) + np.abs(d - 3.0 * c + 3.0 * b - a)).sum(axis=1) / 16.0,
+        THREE_TAP_SAFETY / 8.0 * np.where(left, np.abs(a - 2.0 * b + c).sum(axis=1),
+                                          np.abs(b - 2.0 * c + d).sum(axis=1)))
+    return fit, err, weight, full | left | right
 
 
 def replay(plan: list, values: np.ndarray) -> np.ndarray:

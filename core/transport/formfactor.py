@@ -445,6 +445,49 @@ def _run(fn, items, threads: int, done=None) -> None:
 # --------------------------------------------------------------------------------------------
 
 
+def _facing(V, unit, cent, area, I, J) -> np.ndarray:
+    """The pairs facing each other: some corner of each strictly in front of the other's
+    plane, both of non-zero area."""
+    pts = V.reshape(-1, 3)
+    eps = 1e-9 * float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)) or 1.0)
+    offs = (unit * cent).sum(axis=1)
+    fi = np.einsum("kx,kvx->kv", unit[I], V[J]).max(axis=1) - offs[I] > eps
+    fj = np.einsum("kx,kvx->kv", unit[J], V[I]).max(axis=1) - offs[J] > eps
+    return np.flatnonzero(fi & fj & (area[I] > 0) & (area[J] > 0))
+
+
+def _near_pairs(V, unit, cent, area, I, J, near):
+    """``(small, large, refined, smooth_ok)`` per pair: its smaller and larger patch, whether
+    the receiver rule over the smaller one needs refining, and whether agreeing points of
+    the rule may stand for a refined pair."""
+    diam = np.sqrt(((V - np.roll(V, 1, axis=1)) ** 2).sum(axis=2)).max(axis=1)
+    dist = np.sqrt(((cent[I] - cent[J]) ** 2).sum(axis=1))
+    # The receiver rule (over the smaller patch; the larger is integrated exactly by its
+    # contour) is accurate when the smaller patch is small against its distance to the other:
+    # ``reach`` bounds that distance from below (the larger patch lies in its plane, within
+    # ``rad`` of its centroid). Pairs of very different sizes (a floor patch and the small
+    # patches of a box on it) stay cheap, unlike with the dense matrix's max-diameter test.
+    small = np.where(area[I] <= area[J], I, J)
+    large = np.where(area[I] <= area[J], J, I)
+    rad = np.sqrt(((V - cent[:, None, :]) ** 2).sum(axis=2)).max(axis=1)
+    height = np.abs(np.einsum("kx,kx->k", unit[large], cent[small] - cent[large]))
+    reach = np.maximum(height, dist - rad[large])
+    # (the larger patch crossing the smaller one's horizon makes the cosine there vary
+    # faster than the rule resolves: such pairs are refined as well)
+    below = (np.einsum("kx,kvx->kv", unit[small], V[large] - cent[small][:, None, :])
+             < 0).any(axis=1)
+    near_small = (reach < near * diam[small]) | below
+    # like sizes: the dense matrix's test as well (within ``near`` diameters of the larger)
+    uneven = np.maximum(area[I], area[J]) > 4.0 * np.minimum(area[I], area[J])
+    refined = near_small | (~uneven & (dist < near * np.maximum(diam[I], diam[J])))
+    # (both wholly in front of each other and apart: the rule's points cannot miss a peak or
+    # the edge of a part the other's plane hides)
+    beyond = (np.einsum("kx,kvx->kv", unit[large], V[small] - cent[large][:, None, :])
+              <= 0).any(axis=1)
+    smooth_ok = (reach >= NEAR_KEEP_REACH * diam[small]) & ~below & ~beyond
+    return small, large, refined, smooth_ok
+
+
 def pair_factors(
     corners,
     I,
@@ -496,43 +539,13 @@ def pair_factors(
     I, J = inv[: len(I)], inv[len(I):]
     V, N, unit, area, M, cent = _clean_geometry(
         np.ascontiguousarray(corners, dtype=np.float64).reshape(-1, 3, 3)[used])
-    # facing: some corner of each strictly in front of the other's plane
-    pts = V.reshape(-1, 3)
-    eps = 1e-9 * float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)) or 1.0)
-    offs = (unit * cent).sum(axis=1)
-    fi = np.einsum("kx,kvx->kv", unit[I], V[J]).max(axis=1) - offs[I] > eps
-    fj = np.einsum("kx,kvx->kv", unit[J], V[I]).max(axis=1) - offs[J] > eps
-    face = np.flatnonzero(fi & fj & (area[I] > 0) & (area[J] > 0))
+    face = _facing(V, unit, cent, area, I, J)
     if len(face) == 0:
         return out
     I, J, tol = I[face], J[face], tol[face]
     coarse = (np.zeros(len(face), dtype=bool) if coarse is None
               else np.asarray(coarse, dtype=bool).ravel()[face])
-    diam = np.sqrt(((V - np.roll(V, 1, axis=1)) ** 2).sum(axis=2)).max(axis=1)
-    dist = np.sqrt(((cent[I] - cent[J]) ** 2).sum(axis=1))
-    # The receiver rule (over the smaller patch; the larger is integrated exactly by its
-    # contour) is accurate when the smaller patch is small against its distance to the other:
-    # ``reach`` bounds that distance from below (the larger patch lies in its plane, within
-    # ``rad`` of its centroid). Pairs of very different sizes (a floor patch and the small
-    # patches of a box on it) stay cheap, unlike with the dense matrix's max-diameter test.
-    small = np.where(area[I] <= area[J], I, J)
-    large = np.where(area[I] <= area[J], J, I)
-    rad = np.sqrt(((V - cent[:, None, :]) ** 2).sum(axis=2)).max(axis=1)
-    height = np.abs(np.einsum("kx,kx->k", unit[large], cent[small] - cent[large]))
-    reach = np.maximum(height, dist - rad[large])
-    # (the larger patch crossing the smaller one's horizon makes the cosine there vary
-    # faster than the rule resolves: such pairs are refined as well)
-    below = (np.einsum("kx,kvx->kv", unit[small], V[large] - cent[small][:, None, :])
-             < 0).any(axis=1)
-    near_small = (reach < near * diam[small]) | below
-    # like sizes: the dense matrix's test as well (within ``near`` diameters of the larger)
-    uneven = np.maximum(area[I], area[J]) > 4.0 * np.minimum(area[I], area[J])
-    refined = near_small | (~uneven & (dist < near * np.maximum(diam[I], diam[J])))
-    # (both wholly in front of each other and apart: the rule's points cannot miss a peak or
-    # the edge of a part the other's plane hides)
-    beyond = (np.einsum("kx,kvx->kv", unit[large], V[small] - cent[large][:, None, :])
-              <= 0).any(axis=1)
-    smooth_ok = (reach >= NEAR_KEEP_REACH * diam[small]) & ~below & ~beyond
+    small, large, refined, smooth_ok = _near_pairs(V, unit, cent, area, I, J, near)
     # Every pair is integrated once, over its smaller patch (the larger one exactly by its
     # contour): F_small->large within ``tol`` makes G = A_small F within A_small tol, so the
     # other direction's F = G / A_large is within tol too. (Near pairs of like sizes were

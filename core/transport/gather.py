@@ -284,16 +284,7 @@ def gather_irradiance(
         if taken is not None:
             corners, W_src = taken
     chan = _Channels(W_src)
-    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    norm = np.linalg.norm(cross, axis=1)
-    src = (
-        corners,
-        corners.mean(axis=1),
-        cross / np.maximum(norm, TINY)[:, None],
-        0.5 * norm,
-        np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1),
-        np.einsum("qb,ebx->eqx", THREE_POINT_RULE, corners),
-    )
+    src = source_table(corners)
     origin = points.mean(axis=0)
     e = len(corners)
     weight_e = W_src.sum(axis=1)  # importance weight per unit factor
@@ -308,31 +299,8 @@ def gather_irradiance(
         shaft = source_shafts(shafts, corners, src[2], offset, s * rays)
 
     def factors(start):
-        """The chunk's unoccluded factors as rows ``(r, e)`` and the row of each point (None:
-        one row per point). Points sharing a centre's factors (and, with shaft culling, a
-        cluster: its proven-clear sources) share a row, and with it every per-source array
-        of the chunk: the sampling tables, the unoccluded and proven-clear sums."""
         sl = slice(start, min(s, start + per_chunk))
-        if shared is None:
-            return _unoccluded_factors(points[sl], normals[sl], src, near, origin), None
-        index = np.asarray(shared[0][sl], dtype=np.int64)
-        own = np.flatnonzero(index < 0)
-        rest = np.flatnonzero(index >= 0)
-        key = index[rest]
-        if shaft is not None:
-            key = key * (int(shaft[0].max(initial=0)) + 1) + shaft[0][start + rest]
-        u, first, inv = np.unique(key, return_index=True, return_inverse=True)
-        rid = np.empty(len(index), dtype=np.int64)
-        rid[own] = np.arange(len(own))
-        rid[rest] = len(own) + inv.ravel()
-        F = np.empty((len(own) + len(u), e))
-        if len(own):
-            F[: len(own)] = _unoccluded_factors(points[sl][own], normals[sl][own], src, near,
-                                                origin)
-        if len(u):
-            c_ = index[rest[first]]
-            F[len(own):] = _unoccluded_factors(shared[1][c_], shared[2][c_], src, near, origin)
-        return F, rid
+        return _chunk_factors(points[sl], normals[sl], src, near, origin, shared, shaft, sl)
 
     # the factors of the next chunk are computed on a worker thread (numpy releases the GIL)
     # while this thread traces the current chunk's shadow rays
@@ -353,6 +321,48 @@ def gather_irradiance(
     if stats["weight"] > 0:
         stats["clear_share"] = stats["clear_weight"] / stats["weight"]
     return H, stats
+
+
+def source_table(corners: np.ndarray) -> tuple:
+    """What the factors of sources ``(e, 3, 3)`` read: their corners, centroids, unit
+    normals, areas, longest edges and :data:`THREE_POINT_RULE` points ``(e, 3, 3)``."""
+    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    norm = np.linalg.norm(cross, axis=1)
+    return (
+        corners,
+        corners.mean(axis=1),
+        cross / np.maximum(norm, TINY)[:, None],
+        0.5 * norm,
+        np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1),
+        np.einsum("qb,ebx->eqx", THREE_POINT_RULE, corners),
+    )
+
+
+def _chunk_factors(points, normals, src, near, origin, shared, shaft, sl):
+    """A chunk's unoccluded factors as rows ``(r, e)`` and the row of each point (None: one
+    row per point). Points sharing a centre's factors (``shared``, and with shaft culling a
+    cluster: its proven-clear sources) share a row, and with it every per-source array of
+    the chunk: the sampling tables, the unoccluded and proven-clear sums. ``sl``: the
+    chunk's slice of the gather's points (``points``, ``normals`` already sliced)."""
+    if shared is None:
+        return _unoccluded_factors(points, normals, src, near, origin), None
+    index = np.asarray(shared[0][sl], dtype=np.int64)
+    own = np.flatnonzero(index < 0)
+    rest = np.flatnonzero(index >= 0)
+    key = index[rest]
+    if shaft is not None:
+        key = key * (int(shaft[0].max(initial=0)) + 1) + shaft[0][sl.start + rest]
+    u, first, inv = np.unique(key, return_index=True, return_inverse=True)
+    rid = np.empty(len(index), dtype=np.int64)
+    rid[own] = np.arange(len(own))
+    rid[rest] = len(own) + inv.ravel()
+    F = np.empty((len(own) + len(u), len(src[0])))
+    if len(own):
+        F[: len(own)] = _unoccluded_factors(points[own], normals[own], src, near, origin)
+    if len(u):
+        c_ = index[rest[first]]
+        F[len(own):] = _unoccluded_factors(shared[1][c_], shared[2][c_], src, near, origin)
+    return F, rid
 
 
 def far_from_sources(points: np.ndarray, reach: np.ndarray, corners: np.ndarray,

@@ -165,36 +165,11 @@ def one_hot_visibility(x, n, Wt, rid, U, src, chan, weight_e, tracer, offset, ra
     H[rows] += U * np.where(gk, fk, pooled[:, None])
 
 
-def visibility_pass(
-    x, n, W, rid, src, chan, weight_e, tracer, offset, rays, rng, stats, rec=None, key=None,
-    phase=None,
-):
-    """Cast ``rays`` shadow rays per point; return weighted visible and total sums per channel.
-
-    The sampling weights ``W`` are rows ``(r, e)``, point ``i`` sampling by row ``rid[i]``
-    (None: a row per point); points sharing a row share its table.
-
-    With ``key`` (c, channels) int (one channel per source only): the sums are kept per key
-    instead, ``(c, keys)``: a ray to a source of channel ``g`` of point ``i`` counts in key
-    ``key[i, g]`` (several channels may share one key).
-
-    Both ends of every segment are lifted ``offset`` off their surfaces along the normals (and
-    the tracer shortens the segment by ``offset`` at both ends), so rays between surfaces that
-    meet at an edge do not graze either of them.
-
-    The sample pattern is shared by all points of the pass (correlated sampling): one offset
-    for the R evenly spaced strata of the systematic sampling, and for stratum k the k-th point
-    of a shifted 2-D R-sequence on whichever source it selects. Neighbouring points, whose
-    importance distributions are nearly the same, then trace nearly the same rays, so the
-    remaining error varies smoothly over a surface instead of as per-texel noise.
-
-    With ``phase`` ``(ph (c,) int, K)``, the points are the K filter points of texels (a
-    texel's points at phases 0 .. K - 1) and share out K R strata and R-sequence points: point
-    ``i``'s ray ``r`` takes stratum and sequence point ``r K + ph[i]``, so a texel's points
-    together sample as one point with K R rays.
-    """
-    src_corners, _, src_normal = src[0], src[1], src[2]
-    c = len(x)
+def _sample_sources(W, rid, c: int, rays: int, rng, phase):
+    """``(j, seq, K)``: the source (column of ``W``) each of the ``c`` points' ``rays`` rays
+    goes to, by systematic sampling of its row ``rid`` of ``W`` (one random offset for the
+    pass), each ray's point of the shared sequence and the phases ``K`` (see
+    :func:`visibility_pass`)."""
     used = None
     if rid is None:
         rid = np.arange(c)
@@ -232,7 +207,41 @@ def visibility_pass(
     j = np.clip(j, 0, e - 1)
     if cols is not None:
         j = cols[j]
-    e = e_all
+    return j, seq, K
+
+
+def visibility_pass(
+    x, n, W, rid, src, chan, weight_e, tracer, offset, rays, rng, stats, rec=None, key=None,
+    phase=None,
+):
+    """Cast ``rays`` shadow rays per point; return weighted visible and total sums per channel.
+
+    The sampling weights ``W`` are rows ``(r, e)``, point ``i`` sampling by row ``rid[i]``
+    (None: a row per point); points sharing a row share its table.
+
+    With ``key`` (c, channels) int (one channel per source only): the sums are kept per key
+    instead, ``(c, keys)``: a ray to a source of channel ``g`` of point ``i`` counts in key
+    ``key[i, g]`` (several channels may share one key).
+
+    Both ends of every segment are lifted ``offset`` off their surfaces along the normals (and
+    the tracer shortens the segment by ``offset`` at both ends), so rays between surfaces that
+    meet at an edge do not graze either of them.
+
+    The sample pattern is shared by all points of the pass (correlated sampling): one offset
+    for the R evenly spaced strata of the systematic sampling, and for stratum k the k-th point
+    of a shifted 2-D R-sequence on whichever source it selects. Neighbouring points, whose
+    importance distributions are nearly the same, then trace nearly the same rays, so the
+    remaining error varies smoothly over a surface instead of as per-texel noise.
+
+    With ``phase`` ``(ph (c,) int, K)``, the points are the K filter points of texels (a
+    texel's points at phases 0 .. K - 1) and share out K R strata and R-sequence points: point
+    ``i``'s ray ``r`` takes stratum and sequence point ``r K + ph[i]``, so a texel's points
+    together sample as one point with K R rays.
+    """
+    src_corners, src_normal = src[0], src[2]
+    c = len(x)
+    j, seq, K = _sample_sources(W, rid, c, rays, rng, phase)
+    e = W.shape[1]
     point_of = np.repeat(np.arange(c), rays)
     # (K R, 2), the same for every point (of a phase)
     uv = (r_sequence(rays * K, 2) + rng.random(2)) % 1.0

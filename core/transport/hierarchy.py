@@ -116,6 +116,34 @@ def build_tree(corners, normals, area, group) -> Tree:
     for a in range(3):
         rank[a, np.lexsort((cent[:, a], ginv, gcent[ginv, a]))] = np.arange(m)
     cmin, cmax = corners.min(axis=1), corners.max(axis=1)
+    order, start, end, left, right, levels = _split(m, ginv, gcent, rank, cmin, cmax)
+    K = len(start)
+    pa = area[order]
+    pn = normals[order]
+    pc = cent[order]
+
+    def range_sum(values):
+        cs = np.concatenate([np.zeros((1,) + values.shape[1:]), np.cumsum(values, axis=0)])
+        return cs[end] - cs[start]
+
+    node_area = range_sum(pa)
+    centre = range_sum(pa[:, None] * pc) / np.maximum(node_area, TINY)[:, None]
+    proj = np.stack([range_sum(pa[:, None] * np.maximum(pn, 0.0)),
+                     range_sum(pa[:, None] * np.maximum(-pn, 0.0))], axis=-1)
+    pg = ginv[order]
+    inner = np.concatenate([[0.0], np.cumsum(np.r_[False, pg[1:] != pg[:-1]])])
+    planar = (inner[end] - inner[start + 1]) == 0 if m else np.zeros(K, bool)
+    radius, lo, hi = _bounds(corners, order, start, left, right, levels, centre, cmin, cmax)
+    sigma = _sigma_points(corners, area, order, start, end)
+    return Tree(order, start, end, left, right, node_area, centre, radius, proj, planar, sigma,
+                lo, hi)
+
+
+def _split(m, ginv, gcent, rank, cmin, cmax):
+    """The nodes of :func:`build_tree`, level by level: ``(order, start, end, left, right,
+    levels)``, node ``k`` holding the patches ``order[start[k]:end[k]]``, its children
+    ``left[k]`` and ``right[k]`` (-1 for a leaf), ``levels`` the inner nodes of each
+    depth."""
     K = max(2 * m - 1, 1)
     start = np.zeros(K, dtype=np.int64)
     end = np.zeros(K, dtype=np.int64)
@@ -161,21 +189,13 @@ def build_tree(corners, normals, area, group) -> Tree:
         nxt += 2 * len(nodes)
         kids = np.stack([ch, ch + 1], axis=1).ravel()
         nodes = kids[end[kids] - start[kids] > 1]
-    pa = area[order]
-    pn = normals[order]
-    pc = cent[order]
+    return order, start, end, left, right, levels
 
-    def range_sum(values):
-        cs = np.concatenate([np.zeros((1,) + values.shape[1:]), np.cumsum(values, axis=0)])
-        return cs[end] - cs[start]
 
-    node_area = range_sum(pa)
-    centre = range_sum(pa[:, None] * pc) / np.maximum(node_area, TINY)[:, None]
-    proj = np.stack([range_sum(pa[:, None] * np.maximum(pn, 0.0)),
-                     range_sum(pa[:, None] * np.maximum(-pn, 0.0))], axis=-1)
-    pg = ginv[order]
-    inner = np.concatenate([[0.0], np.cumsum(np.r_[False, pg[1:] != pg[:-1]])])
-    planar = (inner[end] - inner[start + 1]) == 0 if m else np.zeros(K, bool)
+def _bounds(corners, order, start, left, right, levels, centre, cmin, cmax):
+    """``(radius, lo, hi)`` per node: the radius of a sphere about its centre holding its
+    patches and their bounding box, from the leaves up."""
+    K, m = len(start), len(order)
     radius = np.zeros(K)
     leaves = np.flatnonzero(left < 0)
     lc = corners[order[start[leaves]]] if m else np.zeros((len(leaves), 3, 3))
@@ -189,9 +209,7 @@ def build_tree(corners, normals, area, group) -> Tree:
             np.sqrt(((centre[cl] - centre[k]) ** 2).sum(axis=1)) + radius[cl],
             np.sqrt(((centre[cr] - centre[k]) ** 2).sum(axis=1)) + radius[cr])
         lo[k], hi[k] = np.minimum(lo[cl], lo[cr]), np.maximum(hi[cl], hi[cr])
-    sigma = _sigma_points(corners, area, order, start, end)
-    return Tree(order, start, end, left, right, node_area, centre, radius, proj, planar, sigma,
-                lo, hi)
+    return radius, lo, hi
 
 
 def _sigma_points(corners, weight, order, start, end) -> np.ndarray:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from concurrent.futures import ThreadPoolExecutor, wait
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -118,6 +119,16 @@ class RefineChunk:
             self.report()
 
 
+@dataclass
+class _Waiting:
+    """The refinement's candidate pairs waiting on its stack, the most bytes they could take
+    as links, and the pairs taken so far (progress)."""
+
+    pairs: int
+    bytes: float
+    taken: int = 0
+
+
 class LinkRefinement:
     """The refinement of :class:`core.transport.hr._Builder` (see the module docstring)."""
 
@@ -180,63 +191,31 @@ class LinkRefinement:
         # busy) and merged in the order they were taken, each with its own random stream:
         # the links do not depend on the threads or on which chunk finishes first.
         stack = [(np.asarray(P, dtype=np.int32), np.asarray(Q, dtype=np.int32))]
-        waiting = len(stack[0][0])
         # progress: the candidates taken against the count expected (_taken_share). The
         # work goes with the candidates (truck_town: 125k a second from start to end); the
         # share of the interaction mass linked, the measure before, was 99 % after 5 % of the
         # time (the far field holds the mass, the near field the work) and stood for 200 s
         self._expected = self._expected_candidates(*stack[0])
         self.progress = 0.0
-        # the most the waiting pairs could take as links, each where it is
-        waiting_bytes = float(self._worst_bytes(*stack[0]).sum())
-        taken = 0
+        # the waiting pairs, and the most they could take as links, each where it is
+        wait = _Waiting(pairs=len(stack[0][0]), bytes=float(self._worst_bytes(*stack[0]).sum()))
         lanes = min(max(int(s.threads), 1), REFINE_LANES)
         pool = ThreadPoolExecutor(lanes) if lanes > 1 else None
         blas = single_blas()  # (the lanes' array work: one BLAS thread each)
         blas.__enter__()
         try:
             while stack:
-                batch = []
-                # links of the chunks of this batch at most (their worst and their children's)
-                flight = 0.0
-                while stack and len(batch) < REFINE_LANES:
-                    P, Q = stack.pop()
-                    if len(P) > REFINE_CHUNK:
-                        stack.append((P[REFINE_CHUNK:], Q[REFINE_CHUNK:]))
-                        P, Q = P[:REFINE_CHUNK], Q[:REFINE_CHUNK]
-                    chunk_bytes = float(self._worst_bytes(P, Q).sum())
-                    # Stop refining for good when the links could pass the budget: the links
-                    # made so far, this batch's pairs each linked where it is, their children
-                    # (at most 3 per pair) and every waiting pair linked where it is. Linking
-                    # everything from then on keeps the links inside the budget. (A chunk
-                    # that would pass it only with the others of its batch waits for the
-                    # next batch instead.)
-                    reach = chunk_bytes + 3 * len(P) * BYTES_PER_LINK
-                    over = self.bytes + flight + reach + waiting_bytes - chunk_bytes \
-                        > s.budget_bytes
-                    if over and batch:
-                        stack.append((P, Q))
-                        break
-                    if over and not self.forcing:
-                        self.forcing = True
-                    flight += reach
-                    waiting -= len(P)
-                    waiting_bytes -= chunk_bytes
-                    taken += len(P)
-                    batch.append(RefineChunk(P, Q, self.forcing,
-                                        np.random.default_rng(self.rng.integers(1 << 62))))
-                    self.stats["rounds"] += 1
-                    self.stats["candidates"] += len(P)
+                batch = self._take_batch(stack, wait)
                 # progress inside the batch (its exact pairs may take minutes): from where it
                 # stands towards the share done once its pairs are decided
-                self._chunk_span = (self.progress, self._taken_share(taken))
+                self._chunk_span = (self.progress, self._taken_share(wait.taken))
                 self._batch = batch
                 self.check(min(0.99, self.progress))
                 if pool is None or len(batch) == 1:
                     for k, ck in enumerate(batch):
                         ck.report = lambda ck=ck: self._inside_chunk(ck.fraction)
                         self._chunk_span = (self.progress, self._taken_share(
-                            taken - sum(len(c.P) for c in batch[k + 1:])))
+                            wait.taken - sum(len(c.P) for c in batch[k + 1:])))
                         self._refine_chunk(ck, table, h_ref, lanes)
                 else:
                     # (one thread each for its exact pairs: two each, 4 chunks at a time,
@@ -250,9 +229,9 @@ class LinkRefinement:
                 for ck in reversed(batch):
                     if len(ck.children[0]):
                         stack.append(ck.children)
-                        waiting += len(ck.children[0])
-                        waiting_bytes += float(self._worst_bytes(*ck.children).sum())
-                self.progress = max(self.progress, self._taken_share(taken))
+                        wait.pairs += len(ck.children[0])
+                        wait.bytes += float(self._worst_bytes(*ck.children).sum())
+                self.progress = max(self.progress, self._taken_share(wait.taken))
         finally:
             if pool is not None:
                 pool.shutdown(wait=True, cancel_futures=True)
@@ -264,6 +243,41 @@ class LinkRefinement:
                     (self.P, self.Q, self.V, self.F, self.X, self.G),
                     zip(*self._made, strict=True), strict=True))
             self._made = []
+
+    def _take_batch(self, stack: list, wait: _Waiting) -> list:
+        """Up to REFINE_LANES chunks of REFINE_CHUNK pairs off the ``stack``, each with its
+        own random stream; sets ``forcing`` once the links could pass the budget."""
+        s = self.s
+        batch = []
+        # links of the chunks of this batch at most (their worst and their children's)
+        flight = 0.0
+        while stack and len(batch) < REFINE_LANES:
+            P, Q = stack.pop()
+            if len(P) > REFINE_CHUNK:
+                stack.append((P[REFINE_CHUNK:], Q[REFINE_CHUNK:]))
+                P, Q = P[:REFINE_CHUNK], Q[:REFINE_CHUNK]
+            chunk_bytes = float(self._worst_bytes(P, Q).sum())
+            # Stop refining for good when the links could pass the budget: the links made so
+            # far, this batch's pairs each linked where it is, their children (at most 3 per
+            # pair) and every waiting pair linked where it is. Linking everything from then
+            # on keeps the links inside the budget. (A chunk that would pass it only with the
+            # others of its batch waits for the next batch instead.)
+            reach = chunk_bytes + 3 * len(P) * BYTES_PER_LINK
+            over = self.bytes + flight + reach + wait.bytes - chunk_bytes > s.budget_bytes
+            if over and batch:
+                stack.append((P, Q))
+                break
+            if over and not self.forcing:
+                self.forcing = True
+            flight += reach
+            wait.pairs -= len(P)
+            wait.bytes -= chunk_bytes
+            wait.taken += len(P)
+            batch.append(RefineChunk(P, Q, self.forcing,
+                                     np.random.default_rng(self.rng.integers(1 << 62))))
+            self.stats["rounds"] += 1
+            self.stats["candidates"] += len(P)
+        return batch
 
     def _wait(self, futures):
         """Wait for a batch's chunks, reporting the progress inside them (``check`` may raise
@@ -296,6 +310,60 @@ class LinkRefinement:
             self.n_exact += len(i)
             self.bytes += EXACT_LINK_BYTES * len(i)
 
+    def _leaf_links(self, ck, P, Q, table, ex, clip, eps_pair) -> None:
+        """The exact links of the failing leaf pairs ``ex``: those across each other's
+        planes but well apart (``clip``) by the kernel of their parts in front of each other
+        (most near-field pairs of a large scene) where that holds, the rest exactly."""
+        ex = ex.copy()
+        clip = ex & clip
+        if clip.any():
+            done = self._clipped(P[clip], Q[clip], table, eps_pair[clip], ck)
+            ex[np.flatnonzero(clip)[done]] = False
+            ck.stats["clipped"] += int(done.sum())
+        if ex.any():
+            self._exact(P[ex], Q[ex], table, eps_pair[ex], ck)
+
+    def _polygon_links(self, ck, P, Q, table, cand, eps_pair, allow, h_ref):
+        """``(poly, G)``: which candidate pairs (a leaf and a node) become polygon links, and
+        every candidate's factor."""
+        poly = np.zeros(len(P), dtype=bool)
+        G_poly = np.zeros(len(P))
+        cand = np.flatnonzero(cand)
+        if len(cand):
+            geo_ok, g_c, err_c = self._polygon(P[cand], Q[cand], table)
+            good = geo_ok & (err_c <= eps_pair[cand])
+            poly[cand[good]] = True
+            G_poly[cand] = g_c
+            ck.stats["polygon"] += int(good.sum())
+            ck.worst = max(ck.worst, float((err_c / allow[cand])[good].max(initial=0.0))
+                           / h_ref)
+        return poly, G_poly
+
+    def _node_links(self, ck, P, Q, acc, bright, forced, poly, G_poly) -> np.ndarray:
+        """Link the accepted pairs ``acc`` with their visibility into ``ck``; returns those
+        to split instead: partly visible and ``bright``."""
+        s, t = self.s, self.t
+        un, va = self.visibility(P[acc], Q[acc], s.vis_rays, ck)
+        partial = ((un > 0) & (un < va)) | (va == 0)
+        bright = partial & bright
+        ck.stats["split_visibility"] += int(bright.sum())
+        split_of = acc[bright]
+        keep_acc = ~bright
+        acc, un, va, partial = acc[keep_acc], un[keep_acc], va[keep_acc], partial[keep_acc]
+        more = np.flatnonzero(partial & (va > 0))
+        if len(more) and s.vis_refine_rays > 0:
+            u2, v2 = self.visibility(P[acc[more]], Q[acc[more]], s.vis_refine_rays, ck)
+            un[more] += u2
+            va[more] += v2
+        vis = np.divide(un, va, out=np.zeros_like(un), where=va > 0)
+        # (nodes, visibility, forced, polygon, kernel): a polygon link's kernel is known
+        # (rco = sco = 1 on channel 0: the leaf takes G / A_N of the node's power, each
+        # patch of the node A_j / A_N of G B_L); the others' is computed by the operator
+        ck.links.append((P[acc], Q[acc], vis, forced[acc], poly[acc],
+                         np.where(poly[acc], vis * G_poly[acc] / np.maximum(
+                             t.area[P[acc]] * t.area[Q[acc]], TINY), np.nan)))
+        ck.bytes += float(self._link_bytes(P[acc], Q[acc], vis).sum())
+        return split_of
     def _refine_chunk(self, ck, table, h_ref, threads):
         """One step of the refinement for the pairs of chunk ``ck``: their links (into
         ``ck``) and the pairs to refine next (``ck.children``); ``threads`` for its exact
@@ -340,28 +408,10 @@ class LinkRefinement:
         reached = err[decided] / (allow[decided] * h_ref)
         ck.worst = max(ck.worst, float(reached.max(initial=0.0)))
         # exact links: leaf pairs that fail
-        ex = ~ok & both
-        clip = ex & strad & (sep <= CLIP_THETA)
-        if clip.any():
-            # leaf pairs across each other's planes but well apart: the kernel of their
-            # parts in front of each other (most near-field pairs of a large scene)
-            done = self._clipped(P[clip], Q[clip], table, eps_pair[clip], ck)
-            ex[np.flatnonzero(clip)[done]] = False
-            ck.stats["clipped"] += int(done.sum())
-        if ex.any():
-            self._exact(P[ex], Q[ex], table, eps_pair[ex], ck)
+        self._leaf_links(ck, P, Q, table, ~ok & both, strad & (sep <= CLIP_THETA), eps_pair)
         # polygon links: a leaf and a plane node the near-field rule would split to leaves
-        poly = np.zeros(len(P), dtype=bool)
-        G_poly = np.zeros(len(P))
-        cand = np.flatnonzero(~ok & ~both & (leafP | leafQ))
-        if len(cand):
-            geo_ok, g_c, err_c = self._polygon(P[cand], Q[cand], table)
-            good = geo_ok & (err_c <= eps_pair[cand])
-            poly[cand[good]] = True
-            G_poly[cand] = g_c
-            ck.stats["polygon"] += int(good.sum())
-            ck.worst = max(ck.worst, float((err_c / allow[cand])[good].max(initial=0.0))
-                           / h_ref)
+        poly, G_poly = self._polygon_links(ck, P, Q, table, ~ok & ~both & (leafP | leafQ),
+                                           eps_pair, allow, h_ref)
         # (a polygon link that does not face its node carries nothing: dropped)
         ok |= poly & (G_poly > 0)
         # two nodes of at most ``min_area`` (not both leaves) that fail by their error,
@@ -372,30 +422,11 @@ class LinkRefinement:
         ck.stats["small"] += int(small.sum())
         ok |= small
         # node links: visibility, and splits of partly visible bright ones
-        acc = np.flatnonzero(ok)
         split = ~ok & ~both & ~poly
+        acc = np.flatnonzero(ok)
         if len(acc):
-            un, va = self.visibility(P[acc], Q[acc], s.vis_rays, ck)
-            partial = ((un > 0) & (un < va)) | (va == 0)
-            bright = partial & (h[acc] > vis_abs * allow[acc]) & ~final[acc] & (not force)
-            ck.stats["split_visibility"] += int(bright.sum())
-            split[acc[bright]] = True
-            keep_acc = ~bright
-            acc, un, va, partial = acc[keep_acc], un[keep_acc], va[keep_acc], partial[keep_acc]
-            more = np.flatnonzero(partial & (va > 0))
-            if len(more) and s.vis_refine_rays > 0:
-                u2, v2 = self.visibility(P[acc[more]], Q[acc[more]], s.vis_refine_rays,
-                                         ck)
-                un[more] += u2
-                va[more] += v2
-            vis = np.divide(un, va, out=np.zeros_like(un), where=va > 0)
-            # (nodes, visibility, forced, polygon, kernel): a polygon link's kernel is known
-            # (rco = sco = 1 on channel 0: the leaf takes G / A_N of the node's power, each
-            # patch of the node A_j / A_N of G B_L); the others' is computed by the operator
-            ck.links.append((P[acc], Q[acc], vis, forced[acc], poly[acc],
-                             np.where(poly[acc], vis * G_poly[acc] / np.maximum(
-                                 t.area[P[acc]] * t.area[Q[acc]], TINY), np.nan)))
-            ck.bytes += float(self._link_bytes(P[acc], Q[acc], vis).sum())
+            bright = (h[acc] > vis_abs * allow[acc]) & ~final[acc] & (not force)
+            split[self._node_links(ck, P, Q, acc, bright, forced, poly, G_poly)] = True
         ck.stats["split_error"] += int((split & (sep <= s.theta)).sum())
         ck.stats["split_near"] += int((split & (sep > s.theta)).sum())
         # split the larger node of each failing pair (a terminal node is not split)

@@ -63,3 +63,35 @@ def test_no_private_names_across_modules():
             if private:
                 bad.append(f"{rel}:{line} takes {', '.join(private)} from {'.'.join(target)}")
     assert bad == []
+
+
+# the house rules on size (issue 16): a module holds one concept, a function one step
+MODULE_LINES = 600
+FUNCTION_LINES = 80  # past the docstring
+
+
+def _sources():
+    root = CORE.parent
+    return sorted(p for d in ("core", "addon") for p in (root / d).rglob("*.py"))
+
+
+def test_modules_and_functions_stay_small():
+    long_modules, long_functions = [], []
+    for path in _sources():
+        text = path.read_text()
+        name = path.relative_to(CORE.parent)
+        if text.count("\n") > MODULE_LINES:
+            long_modules.append(f"{name} ({text.count(chr(10))} lines)")
+        for node in ast.walk(ast.parse(text)):
+            if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            body = node.body
+            first = body[0]
+            if (isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant)
+                    and isinstance(first.value.value, str)):
+                first = body[1] if len(body) > 1 else first
+            lines = node.end_lineno - first.lineno + 1
+            if lines > FUNCTION_LINES:
+                long_functions.append(f"{name}:{node.lineno} {node.name} ({lines} lines)")
+    assert long_modules == []
+    assert long_functions == []

@@ -30,7 +30,7 @@ def register() -> None:
         for owner, attr, group in properties.POINTERS:
             setattr(owner, attr, bpy.props.PointerProperty(type=group))
             _added_pointers.append((owner, attr))
-        from . import cli
+        from . import cli  # noqa: PLC0415 - cli imports this package
 
         cli.register_cli()  # `blender -c radiosity_bake ...`
     except Exception:
@@ -40,7 +40,7 @@ def register() -> None:
 
 def unregister() -> None:
     """Undo :func:`register` exactly: remove the pointers it added, then its classes reversed."""
-    from . import cli
+    from . import cli  # noqa: PLC0415 - cli imports this package
 
     cli.unregister_cli()
     while _added_pointers:

@@ -90,7 +90,7 @@ def _write_json(path: str, data: dict) -> None:
 
 
 def _ensure_registered() -> None:
-    from . import is_registered, register
+    from . import is_registered, register  # noqa: PLC0415 - the package imports cli
 
     if not is_registered():
         register()
@@ -176,7 +176,7 @@ def _bake_into(args, path, scene, objects, out, sub, blend_out, report_out, t0,
     depsgraph = bpy.context.evaluated_depsgraph_get()
     cache = None
     if args.cache:
-        from ..core.pipeline.cache import GeometryCache
+        from ..core.pipeline.cache import GeometryCache  # noqa: PLC0415 - the core on first use
 
         cache = GeometryCache(directory=paths.child_path(out, ".cache"))
     lo, hi = FileProgress.PREPARE, FileProgress.CORE[0]

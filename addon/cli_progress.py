@@ -114,7 +114,7 @@ class FileProgress(Progress):
 
 def make_bar(desc: str, t0: float, ticks: int):
     try:
-        from tqdm import tqdm
+        from tqdm import tqdm  # noqa: PLC0415 - optional
     except ImportError:  # a Blender without the tqdm wheel: one line per stage instead
         return StageLines(desc, ticks)
     try:  # tqdm draws nothing on a terminal of size 0 x 0 (some pseudo-terminals): fix it

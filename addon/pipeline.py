@@ -62,7 +62,7 @@ def session_cache():
     scene's terms up to SESSION_CACHE_BYTES (a 58k-triangle game level's: 1.2 GB)."""
     global _SESSION_CACHE
     if _SESSION_CACHE is None:
-        from ..core.pipeline.cache import GeometryCache
+        from ..core.pipeline.cache import GeometryCache  # noqa: PLC0415 - the core on first use
 
         _SESSION_CACHE = GeometryCache(max_bytes=SESSION_CACHE_BYTES, max_entries=1)
     return _SESSION_CACHE
@@ -141,7 +141,7 @@ def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = N
     settings = settings_from_props(props)
     # Imported here (main thread, first use) so that registering the add-on does not load
     # embreex and scipy, and the worker thread never imports.
-    from ..core.pipeline import bake as _core_bake  # noqa: F401
+    from ..core.pipeline import bake as _core_bake  # noqa: F401, PLC0415
 
     prep = PreparedBake(context_scene, depsgraph, objects, out_dir, settings, warnings=warnings)
     # Before anything changes: the output folder must be writable.
@@ -179,7 +179,7 @@ def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = N
 
 def run_core(prep: PreparedBake, progress: Progress | None = None, cache=None) -> BakeResult:
     """Stage 2 (any thread): the core bake of ``prep.scene``. Touches no bpy data."""
-    from ..core.pipeline.bake import bake  # (already imported by prepare_bake)
+    from ..core.pipeline.bake import bake  # (already imported by prepare_bake)  # noqa: PLC0415 - the core on first use
 
     with _CORE_LOCK:
         return bake(prep.scene, prep.settings, progress, cache=cache)

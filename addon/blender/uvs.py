@@ -34,7 +34,7 @@ def chart_padding(resolution: int) -> int:
 
 def _core_uv():
     # Imported on first use so that registering the add-on does not load xatlas.
-    from ...core.uv import unwrap as uv
+    from ...core.uv import unwrap as uv  # noqa: PLC0415 - xatlas on first use
 
     return uv
 

@@ -194,7 +194,7 @@ class EmbreeTracer(Tracer):
 
     def __init__(self, triangles, threads: int = 2, batch: int = 65536):
         super().__init__(triangles)
-        from embreex import mesh_construction, rtcore_scene
+        from embreex import mesh_construction, rtcore_scene  # noqa: PLC0415 - the optional backend
 
         self.threads = max(1, int(threads))
         self.batch = max(10_000, int(batch))

@@ -48,7 +48,7 @@ def single_blas():
         if _blas["owner"] is None:
             try:
                 if _blas["controller"] is None:
-                    from threadpoolctl import ThreadpoolController
+                    from threadpoolctl import ThreadpoolController  # noqa: PLC0415 - optional
 
                     _blas["controller"] = ThreadpoolController()
                 _blas["limit"] = _blas["controller"].limit(limits=1, user_api="blas")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.hidden import tangent_frame
+from ..geometry.shaft import CANDIDATE_RAYS, SHAFT_WORK, clear_pairs, make_clusters
 from ..model.numeric import TINY
 from ..model.scene import AREA, DISK, ELLIPSE, POINT, SPOT, SUN, TERMINATOR_OFFSET, Lights
 from ..transport.gather import gather_irradiance
@@ -161,8 +162,6 @@ def _light_clear(shafts, lights: Lights, li: int, far: float, offset: float, ray
     """Per point cluster: whether its shaft to point, spot or sun light ``li`` is proven free
     of occluders (None when the test would cost more than half of the ``rays`` it could save,
     or exceed ``SHAFT_WORK``)."""
-    from ..geometry.shaft import CANDIDATE_RAYS, SHAFT_WORK, clear_pairs, make_clusters
-
     A, occluders, eps = shafts
     k = len(A)
     if k * max(len(occluders), 1) > SHAFT_WORK:

@@ -5,9 +5,18 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+from scipy.sparse import csr_matrix
 from scipy.spatial import cKDTree
 
 from ..geometry.patches import THREE_POINT_RULE
+from ..geometry.shaft import (
+    CANDIDATE_RAYS,
+    SHAFT_WORK,
+    clear_matrix,
+    facing_pairs,
+    make_clusters,
+    plane_groups,
+)
 from ..model.chunks import PAIR_BLOCK, STEP_BLOCK
 from ..model.numeric import TINY
 from ..model.parallel import single_blas
@@ -129,8 +138,6 @@ class _Channels:
         nz = W > 0
         self.one_hot = self.c > 4 and bool((nz.sum(axis=1) <= 1).all())
         if self.one_hot:
-            from scipy.sparse import csr_matrix
-
             self.ch = np.argmax(nz, axis=1)
             self.val = W[np.arange(self.e), self.ch]
             self.S = csr_matrix((self.val, (np.arange(self.e), self.ch)), shape=W.shape)
@@ -420,15 +427,6 @@ def source_shafts(shafts, corners, normals, offset, rays: int, leaf: int = 8):
     """Shaft culling of points against source triangles: ``(point cluster (s,), source
     cluster (e,), clear (kA, kB) bool)``, or None when the test would cost more than half of
     the ``rays`` it could save, or exceed ``SHAFT_WORK``."""
-    from ..geometry.shaft import (
-        CANDIDATE_RAYS,
-        SHAFT_WORK,
-        clear_matrix,
-        facing_pairs,
-        make_clusters,
-        plane_groups,
-    )
-
     A, occluders, eps = shafts
     groups = plane_groups(corners, normals, np.zeros(len(corners)), max(eps, TINY) * 10.0)
     B = make_clusters(corners + offset * normals[:, None, :], normals, groups, leaf=leaf)

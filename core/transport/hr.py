@@ -54,6 +54,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import coo_matrix
 
 from ..model.chunks import STEP_BLOCK, TRACE_BLOCK
 from ..model.numeric import TINY
@@ -389,8 +390,6 @@ class _Builder(LinkRefinement, LeafLinks):
     def operator(self, area_eff, check=None) -> HierarchicalOperator:
         """The leaf operator of the links made; ``check(fraction)`` after every block of
         link kernels computed (the larger part of the time)."""
-        from scipy.sparse import coo_matrix
-
         t = self.t
         m = len(self.area)
         # the kernel of each visible link, once: it serves both directions (the unscented

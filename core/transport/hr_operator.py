@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.sparse import coo_matrix
 
 from .hierarchy import Tree
 
@@ -53,8 +54,6 @@ class HierarchicalOperator:
         """The node links as one sparse matrix from source channels (``node * 7 + ch``) to
         receiver channels: ``rco g sco`` per pair of terms (one entry for two plane nodes)."""
         if self._links is None:
-            from scipy.sparse import coo_matrix
-
             K = len(self.tree)
             idx = np.int32 if K * CHANNELS < 2**31 else np.int64
             # one entry per nonzero pair of terms, written into arrays of their final size

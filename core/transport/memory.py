@@ -6,6 +6,8 @@ Dense form factors while they fit in the memory budget, the large path (``rays``
 
 from __future__ import annotations
 
+import os
+
 from ..model.errors import InputError, MemoryBudgetError
 from ..model.report import BakeReport
 from ..model.settings import SOLVERS, BakeSettings
@@ -30,8 +32,6 @@ def available_memory() -> int:
     except OSError:
         pass
     try:
-        import os  # noqa: PLC0415
-
         return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
     except (ValueError, OSError, AttributeError):
         return 8 * 1024**3

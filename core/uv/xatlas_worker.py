@@ -37,7 +37,7 @@ WAIT_TICK = 0.5
 
 def chart(positions, tri_vertices, texels_per_unit, max_boundary_length) -> dict:
     """xatlas charting + parametrisation; plain arrays of the result."""
-    import xatlas
+    import xatlas  # noqa: PLC0415 - loaded in the helper only
 
     atlas = xatlas.Atlas()
     atlas.add_mesh(
@@ -56,7 +56,7 @@ def chart(positions, tri_vertices, texels_per_unit, max_boundary_length) -> dict
 
 def pack(uv, tri, material, texels_per_unit, padding) -> dict:
     """xatlas packing (bilinear margins) of a UV mesh; plain arrays of the result."""
-    import xatlas
+    import xatlas  # noqa: PLC0415 - loaded in the helper only
 
     atlas = xatlas.Atlas()
     atlas.add_uv_mesh(

@@ -6,13 +6,13 @@ Usage::
         [--scenes light_point world ...] [--no-maps]
 
 For each scene of ``sample_blends.make_samples.ACCURACY_SCENES`` it runs
-:func:`compare_cycles.compare` (our add-on pipeline, then two Cycles bakes with seeds 1 and 2 on
+:func:`cycles_compare.compare` (our add-on pipeline, then two Cycles bakes with seeds 1 and 2 on
 the same ``Lightmap`` UVs; Cycles bakes are cached in bench/out/cycles_cache) and writes
 
 * ``bench/out/accuracy.md``: one row per scene -- pooled noise-corrected relative RMSE over the
   non-emitting texels, Cycles' own relative noise (of the two-seed mean), the worst object, our
   bake time and Cycles' time per bake;
-* ``bench/out/accuracy.json``: the full :func:`compare_cycles.compare` output per scene;
+* ``bench/out/accuracy.json``: the full :func:`cycles_compare.compare` output per scene;
 * ``bench/out/accuracy_maps/<scene>.npz`` (unless ``--no-maps``): per object our image and both
   Cycles bakes (``<name>__ours``, ``<name>__a``, ``<name>__b``, (h, w, 4) float32) and the world
   position of each texel centre (``<name>__pos``, (h, w, 3), NaN off the triangles), for looking
@@ -36,8 +36,8 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 sys.path.insert(0, os.path.join(ROOT, "sample_blends"))
 
-import compare_cycles  # noqa: E402
 from make_samples import ACCURACY_SCENES  # noqa: E402
+from radiosity_baker.tests.support import cycles_compare  # noqa: E402
 
 OUT = os.path.join(HERE, "out")
 TARGET = 0.02
@@ -46,7 +46,7 @@ def texel_positions(obj, width: int, height: int, uv_layer: str = "Lightmap") ->
     """World position of every texel centre of ``obj``'s lightmap (NaN where no triangle is).
 
     Texel (x, y) has its centre at UV ((x + 0.5) / width, (y + 0.5) / height), y = 0 the bottom
-    row (Blender pixel order, as :func:`compare_cycles.image_array`); a centre inside a triangle
+    row (Blender pixel order, as :func:`cycles_compare.image_array`); a centre inside a triangle
     in UV space gets the matching point of that triangle in world space.
 
     Returns
@@ -91,13 +91,13 @@ def save_maps(out: dict, path: str, masks: dict) -> None:
     ours = {}
     for name in names:
         img = bpy.data.objects[name].radiosity.image
-        ours[name] = compare_cycles.image_array(img)
+        ours[name] = cycles_compare.image_array(img)
     res_of = {n: (a.shape[1], a.shape[0]) for n, a in ours.items()}
     arrays = {f"{n}__ours": a for n, a in ours.items()}
     arrays.update({f"{n}__mask": np.asarray(masks[n]) for n in names})
     arrays.update({f"{n}__pos": texel_positions(bpy.data.objects[n], *res_of[n]) for n in names})
     for tag, seed in (("a", 1), ("b", 2)):
-        imgs, _ = compare_cycles.cached_cycles(names, out["cycles_samples"], seed, res_of,
+        imgs, _ = cycles_compare.cached_cycles(names, out["cycles_samples"], seed, res_of,
                                                scene_key)
         arrays.update({f"{n}__{tag}": imgs[n] for n in names})
     np.savez_compressed(path, **arrays)
@@ -153,7 +153,7 @@ def main(argv=None) -> int:
 def run(args, results: dict, maps_dir: str, t0: float) -> None:
     for stem in args.scenes:
         blend = os.path.join(ROOT, "sample_blends", f"{stem}.blend")
-        out = compare_cycles.compare(blend, args.resolution, args.preset, args.samples)
+        out = cycles_compare.compare(blend, args.resolution, args.preset, args.samples)
         masks = out.pop("masks")
         out["blend"] = os.path.relpath(blend, ROOT)
         results[stem] = out

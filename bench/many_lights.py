@@ -7,8 +7,8 @@ Usage::
         [--save DIR] [--compare DIR] [--code DIR ...] [--repeat N]
         [--out bench/out/many_lights]
 
-The hall of ``bench/hall.py`` with the same boxes (``--triangles``) under a ``p x p`` grid of
-emissive panels for each ``p`` of ``--panels`` (4, 25, 100 emitters for 2, 5, 10), every
+The hall of ``tests/support/hall.py`` with the same boxes (``--triangles``) under a ``p x p``
+grid of emissive panels for each ``p`` of ``--panels`` (4, 25, 100 emitters for 2, 5, 10), every
 lightmap sized by its area at ``--texels-per-meter``. Each bake runs in its own child process
 (time from the ``bake`` call; the scene is built before). The table gives the time and the
 rays per covered texel, the main stages per texel, and with ``--compare DIR`` the difference
@@ -42,11 +42,10 @@ STAGES = ("direct", "footprint", "indirect", "links", "lights", "hidden_texels",
 
 def worker(panels: int, triangles: int, tpm: float, preset_name: str, solver: str,
            save: str, compare: str) -> int:
-    sys.path.insert(0, HERE)
     import numpy as np
-    from hall import hall
     from radiosity_baker.core import preset
     from radiosity_baker.core.pipeline.bake import bake
+    from radiosity_baker.tests.support.hall import hall
 
     scene = hall(triangles, panels=panels, texels_per_meter=tpm)
     t0 = time.perf_counter()

@@ -160,7 +160,7 @@ def versus_cycles(run: dict, source: str, args, tmp: str) -> dict:
     hash and sizes) and the reference version: a bake of other code on the same UVs reuses
     the Cycles bakes."""
     import bpy
-    import cycles_ref
+    from radiosity_baker.tests.support import cycles_ref
 
     with open(source, "rb") as f:
         scene_key = hashlib.sha256(f.read()).hexdigest()[:12]

@@ -6,7 +6,7 @@ Usage::
     .venv/bin/python bench/rebake.py [--triangles 30000] [--solver auto hierarchical]
         [--preset default] [--texels-per-meter T] [--out bench/out/rebake]
 
-For each solver, the hall of ``bench/hall.py`` (about ``--triangles`` triangles, its fixed
+For each solver, the hall of ``tests/support/hall.py`` (about ``--triangles`` triangles, its fixed
 lightmap resolutions, or every lightmap sized by its area at ``--texels-per-meter``) is
 baked with a :class:`GeometryCache` (the first bake: every ray, and the terms kept), then
 its light values are changed, the panels' emission from (8, 7.5, 7) to (4, 6, 9) and the
@@ -30,12 +30,11 @@ import time
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, HERE)
 
-from hall import hall  # noqa: E402
 from radiosity_baker.core import preset  # noqa: E402
 from radiosity_baker.core.pipeline.bake import bake  # noqa: E402
 from radiosity_baker.core.pipeline.cache import GeometryCache  # noqa: E402
+from radiosity_baker.tests.support.hall import hall  # noqa: E402
 
 NEW_EMISSION = (4.0, 6.0, 9.0)
 NEW_FLOOR_ALBEDO = (0.5, 0.4, 0.3)

@@ -6,7 +6,7 @@ Usage::
         [--preset default] [--solver auto] [--dense-up-to 3000] [--timeout 900]
         [--out bench/out/scale]
 
-Each member of the generated hall family (``bench/hall.py``: boxes under emissive panels)
+Each member of the generated hall family (``tests/support/hall.py``: boxes under emissive panels)
 is baked by ``core.pipeline.bake.bake`` in its own child process, timed from the call (the scene is
 built before), with the child's peak RSS. A bake the memory check refuses, or one that runs
 past ``--timeout``, is a row of the table, not an error. The growth exponent ``t ~ N^p`` is
@@ -32,11 +32,10 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 
 def worker(triangles: int, preset_name: str, solver: str, dense_up_to: int) -> int:
     """Child process: build, bake, print one JSON line."""
-    sys.path.insert(0, HERE)
     import numpy as np
-    from hall import hall
     from radiosity_baker.core import MemoryBudgetError, preset
     from radiosity_baker.core.pipeline.bake import bake
+    from radiosity_baker.tests.support.hall import hall
 
     scene = hall(triangles)
     out = {"triangles": int(len(scene.triangles)), "objects": len(scene.objects)}
@@ -103,7 +102,7 @@ def growth_exponent(rows) -> float | None:
 def write(rows, args) -> None:
     p = growth_exponent(rows)
     lines = [
-        f"Scale benchmark, preset `{args.preset}`: the hall family (`bench/hall.py`), each "
+        f"Scale benchmark, preset `{args.preset}`: the hall family (`tests/support/hall.py`), each "
         "member baked by `core.pipeline.bake.bake` in a child process (time from the call, "
         "peak RSS of the child). Command: `.venv/bin/python bench/scale.py`.",
         "",

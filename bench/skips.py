@@ -7,7 +7,7 @@ Usage::
 For each scene and each variant (every skip on; one skip turned off) the bake runs through the
 add-on pipeline in this process (timed from the pipeline call, after one warm-up bake so
 imports are paid once), and its error is the noise-corrected relative RMSE against two cached
-Cycles bakes on the same UVs (``compare_cycles.compare``). The counters of work skipped come
+Cycles bakes on the same UVs (``cycles_compare.compare``). The counters of work skipped come
 from ``report["skipped"]``. A last row bakes the Cornell box with only its two blocks
 included: the walls still occlude and reflect but get no texels.
 
@@ -24,11 +24,8 @@ import sys
 import time
 
 import bpy
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-
-import compare_cycles  # noqa: E402
 from radiosity_baker.addon import pipeline  # noqa: E402
+from radiosity_baker.tests.support import cycles_compare  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -51,7 +48,7 @@ def _with(overrides):
 def run(blend, resolution, samples, overrides):
     pipeline.settings_from_props = _with(overrides)
     try:
-        out = compare_cycles.compare(blend, resolution, "default", samples)
+        out = cycles_compare.compare(blend, resolution, "default", samples)
     finally:
         pipeline.settings_from_props = _ORIGINAL
     rep = out["report"]

@@ -53,7 +53,7 @@ that faces the same way, z-fighting: Cycles' value there is its ray tie-break, a
 them black, see ``core/texels/coincident.py``). The CLI does not write those masks, so they are
 recomputed exactly as the baker computes them (``BakeResult.emitting`` / ``.hidden`` /
 ``.coincident``, the masks
-``compare_cycles.py`` uses): this process opens an output copy and runs the core once more on
+``bench/compare_cycles.py`` uses): this process opens an output copy and runs the core once more on
 it, ``addon.blender.scene.read_scene`` (the copy's Lightmap UVs as they are, no re-unwrap) and
 ``core.pipeline.bake.bake`` with the draft preset (untimed). The masks depend only on the geometry,
 the
@@ -99,8 +99,7 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 sys.path.insert(0, os.path.join(ROOT, "sample_blends"))
 
-import compare_cycles  # noqa: E402
-import cycles_ref  # noqa: E402
+from radiosity_baker.tests.support import cycles_compare, cycles_ref  # noqa: E402
 
 OUT = os.path.join(HERE, "out")
 SAMPLE_SCENES = ("cornell_box", "light_point", "light_spot", "light_sun", "light_area", "world")
@@ -377,7 +376,7 @@ def load_output(run: dict) -> tuple[str, dict]:
     per-object EXRs as (h, w, 4) float32 arrays (y = 0 the bottom row)."""
     bpy.ops.wm.open_mainfile(filepath=run["blend"], load_ui=False, use_scripts=False)
     names = sorted(run["report"]["objects"])
-    uv_hash = compare_cycles._uv_hash(names)
+    uv_hash = cycles_compare._uv_hash(names)
     images = {}
     for name in names:
         path = os.path.join(run["dir"], run["report"]["objects"][name]["image"])
@@ -385,7 +384,7 @@ def load_output(run: dict) -> tuple[str, dict]:
         try:
             img.colorspace_settings.name = "Linear Rec.709"
             img.alpha_mode = "CHANNEL_PACKED"  # alpha is coverage: no premultiplication
-            images[name] = compare_cycles.image_array(img).copy()
+            images[name] = cycles_compare.image_array(img).copy()
         finally:
             bpy.data.images.remove(img)
         w, h = run["report"]["objects"][name]["resolution"]
@@ -443,7 +442,7 @@ def _cycles_worker(argv) -> int:
     bpy.ops.wm.open_mainfile(filepath=spec["blend"], load_ui=False, use_scripts=False)
     names = spec["names"]
     res_of = {n: tuple(v) for n, v in spec["res_of"].items()}
-    uv_hash = compare_cycles._uv_hash(names)
+    uv_hash = cycles_compare._uv_hash(names)
     imgs, secs = cycles_ref.bake_cycles(names, spec["samples"], spec["seed"], res_of)
     np.savez(spec["out"], __seconds__=secs, __uv_hash__=uv_hash, **imgs)
     return 0
@@ -531,7 +530,7 @@ def score(ours: dict, ladder: dict, ref_a: dict, ref_b: dict, mask: dict) -> tup
     for label, imgs in list(ours.items()) + list(ladder.items()):
         pooled[label] = cycles_ref.relative_rmse(imgs, ref_a, ref_b, mask)
         per_object[label] = {
-            n: compare_cycles.relative_rmse_or_empty(imgs[n], ref_a[n], ref_b[n], mask[n])
+            n: cycles_compare.relative_rmse_or_empty(imgs[n], ref_a[n], ref_b[n], mask[n])
             for n in sorted(imgs)
         }
     counts = {p["n_texels"] for p in pooled.values()}
@@ -712,8 +711,9 @@ def markdown(results: dict, settings: dict) -> str:
         f"bounces, no clamping / denoising / adaptive sampling), seed {LADDER_SEED}, **time = "
         "the bake call alone**. Error: relative RMSE against two Cycles bakes at "
         f"{settings['ref_samples']} samples (seeds 1, 2) with the reference's noise subtracted "
-        "(bench/cycles_ref.py `relative_rmse`), pooled over all covered texels except emitting "
-        "ones and those our baker finds inside geometry; the same texels for every row. Peak "
+        "(tests/support/cycles_ref.py `relative_rmse`), pooled over all covered texels except "
+        "emitting ones and those our baker finds inside geometry; the same texels for every "
+        "row. Peak "
         "memory: the child process's peak RSS. Machine: "
         f"{settings['machine']}.",
         "",

@@ -12,7 +12,7 @@ from .footprint import FOOTPRINT_OFFSETS, footprint_bary
 # border texels' samples (the closest point of the nearest triangle, on an edge) move this
 # many texels inside their triangle (pull_inside): where Cycles' jittered samples of a
 # texel centred on an edge fall on average (0.1 texel in, folded into the triangle;
-# bench/cycles_ref.py; texels whose centre is inside sample that mean, fold_centres). A
+# tests/support/cycles_ref.py; texels whose centre is inside sample that mean, fold_centres). A
 # quarter texel sampled the wall top of truck_town_emissive's House02 next to a panel's plane
 # at 0.72 of Cycles' direct light, 0.1 texel at 0.99; the emissive variant 8.42 % -> 5.74 %
 PULL_DEPTH = 0.1

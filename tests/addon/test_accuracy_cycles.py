@@ -23,8 +23,9 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "bench"))
 
 import accuracy  # noqa: E402
-import compare_cycles  # noqa: E402
 import radiosity_baker  # noqa: E402
+
+from ..support import cycles_compare  # noqa: E402
 
 RES = 32
 SAMPLES = {"line_emitter": 256}
@@ -56,15 +57,15 @@ XFAIL_POOLED: dict[str, str] = {}
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
-    """compare_cycles.compare for every scene (Cycles bakes cached in a temporary folder)."""
+    """cycles_compare.compare for every scene (Cycles bakes cached in a temporary folder)."""
     cache = tmp_path_factory.mktemp("cycles_cache")
     out = {}
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(compare_cycles, "CACHE", str(cache))
+        mp.setattr(cycles_compare, "CACHE", str(cache))
         for stem in POOLED_TOL:
             blend = str(ROOT / "sample_blends" / f"{stem}.blend")
             spp = SAMPLES.get(stem, DEFAULT_SAMPLES)
-            r = compare_cycles.compare(blend, RES, "default", spp, cache=True)
+            r = cycles_compare.compare(blend, RES, "default", spp, cache=True)
             if stem == "line_emitter":
                 r["floor_maps"] = _floor_maps(blend, spp)
             out[stem] = r
@@ -117,11 +118,11 @@ def _floor_maps(blend: str, spp: int) -> dict:
         key = hashlib.sha256(f.read()).hexdigest()[:12] + "_"
     names = [o.name for o in bpy.data.objects if o.type == "MESH"]
     res_of = {n: (RES, RES) for n in names}
-    a, _ = compare_cycles.cached_cycles(names, spp, 1, res_of, key)
-    b, _ = compare_cycles.cached_cycles(names, spp, 2, res_of, key)
+    a, _ = cycles_compare.cached_cycles(names, spp, 1, res_of, key)
+    b, _ = cycles_compare.cached_cycles(names, spp, 2, res_of, key)
     floor = bpy.data.objects["Floor"]
     return {
-        "ours": compare_cycles.image_array(floor.radiosity.image),
+        "ours": cycles_compare.image_array(floor.radiosity.image),
         "a": a["Floor"],
         "b": b["Floor"],
         "pos": accuracy.texel_positions(floor, RES, RES),

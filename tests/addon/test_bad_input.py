@@ -15,6 +15,7 @@ from radiosity_baker.addon.blender import images
 from radiosity_baker.core.pipeline import bake as core_bake
 from radiosity_baker.core.pipeline import patch_stages
 
+from ..support import cycles_ref
 from .conftest import files_under, snapshot_file
 
 NAN, INF = float("nan"), float("inf")
@@ -200,16 +201,6 @@ def test_colours_out_of_range_are_clamped_with_a_warning(addon, build, capfd):
 def test_emission_is_two_sided_as_in_cycles(addon, build):
     """Cycles' mesh emission is two-sided: a plane behind an emitting plane is lit by its back
     side as much as the plane in front (the set-up is mirror-symmetric). Both match Cycles."""
-    import importlib.util
-    import sys
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[2] / "bench" / "cycles_ref.py"
-    spec = importlib.util.spec_from_file_location("cycles_ref", path)
-    cycles_ref = importlib.util.module_from_spec(spec)
-    sys.modules["cycles_ref"] = cycles_ref
-    spec.loader.exec_module(cycles_ref)
-
     build.emissive_lamp("Lamp", z=1.0, half=0.5, strength=5.0)  # faces down
     below = build.link("Below", build.plane_mesh("BelowMesh", 1.0))  # faces up, lit
     above = build.link("Above", build.plane_mesh("AboveMesh", 1.0), (0, 0, 2),

@@ -13,7 +13,7 @@ import numpy as np
 from radiosity_baker.core import ObjectInfo, Scene, preset
 from radiosity_baker.core.pipeline.bake import bake
 
-from ..core.scenes import quad_grid
+from ..support.scenes import quad_grid
 from .conftest import REPO, load_script
 
 path_ref = load_script("path_ref", REPO / "bench" / "path_ref.py")

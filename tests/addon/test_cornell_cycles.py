@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import bpy
@@ -10,16 +9,16 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "bench"))
 
-import compare_cycles  # noqa: E402
 import radiosity_baker  # noqa: E402
+
+from ..support import cycles_compare  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def cornell():
     # 32 x 32 texels per object, our default preset; Cycles 2 x 128 samples, seeds 1 and 2
-    out = compare_cycles.compare(
+    out = cycles_compare.compare(
         str(ROOT / "sample_blends" / "cornell_box.blend"), 32, "default", 128, cache=False
     )
     yield out

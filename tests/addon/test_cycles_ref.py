@@ -1,4 +1,4 @@
-"""The Cycles reference tool (bench/cycles_ref.py) against closed forms on the square samples."""
+"""The Cycles reference (tests/support/cycles_ref.py) against closed forms on the squares."""
 
 from __future__ import annotations
 
@@ -15,8 +15,7 @@ RES = 16
 SAMPLES = 64
 
 
-cycles_ref = load_script("cycles_ref", REPO / "bench" / "cycles_ref.py")
-
+from ..support import cycles_ref  # noqa: E402
 
 # ------------------------------------------------------------------------------------------
 # closed forms

@@ -1,9 +1,10 @@
-"""Blender light units, verified with Cycles bakes against bench/light_units.py (closed forms).
+"""Blender light units, verified with Cycles bakes against tests/support/light_units.py (closed
+forms).
 
 A white Lambertian 2 x 2 m receiver (Diffuse BSDF, albedo 1) is baked with Cycles' COMBINED
 pass and ``max_bounces=0`` (direct light only) at 16 x 16 texels, twice (seeds 1 and 2); a
 texel then holds H / pi. The analytic irradiance is averaged over Cycles' texel jitter (s.d.
-~0.14 texel, see bench/cycles_ref.py); texels on the quad's diagonal (sampled one-sidedly by
+~0.14 texel, see tests/support/cycles_ref.py); texels on the quad's diagonal (sampled one-sidedly by
 Cycles) are left out.
 """
 
@@ -16,15 +17,14 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from .conftest import REPO, load_script  # noqa: E402
 
 RES = 16
 OFF_DIAGONAL = ~np.eye(RES, dtype=bool)
 JITTER = 0.14 * 2.0 / RES  # Cycles' texel jitter (s.d.) in metres on the 2 m receiver
 
 
-cycles_ref = load_script("cycles_ref", REPO / "bench" / "cycles_ref.py")
-lu = load_script("light_units", REPO / "bench" / "light_units.py")
+from ..support import cycles_ref  # noqa: E402
+from ..support import light_units as lu  # noqa: E402
 
 _c = (np.arange(RES) + 0.5) / RES * 2.0 - 1.0
 _X, _Y = np.meshgrid(_c, _c)  # [y, x] like the baked image

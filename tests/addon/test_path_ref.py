@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from radiosity_baker.core.model.scene import ObjectInfo, Scene
 
-from ..core.scenes import closed_cube, grid_uvs, quad_grid, sun_light
+from ..support.scenes import closed_cube, grid_uvs, quad_grid, sun_light
 from .conftest import REPO, load_script
 
 path_ref = load_script("path_ref", REPO / "bench" / "path_ref.py")

@@ -145,17 +145,15 @@ def test_a_closed_principled_room_matches_cycles(tmp_path):
     against Cycles (Filter Glossy off): +3.6 % at roughness 0.3 (the point light's first
     bounce meets the layer near normal incidence, where it reflects less than its mean),
     +0.7 % at roughness 1; with the lightmap albedo alone -9.9 % and -3.4 %."""
-    import sys
-    from pathlib import Path
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
-    import compare_cycles
     import radiosity_baker
+
+    from ..support import cycles_compare
 
     blend = tmp_path / "room.blend"
     _closed_room_blend(blend, 0.3)
     try:
-        out = compare_cycles.compare(str(blend), 64, "default", 64, cache=False)
+        out = cycles_compare.compare(str(blend), 64, "default", 64, cache=False)
     finally:
         if hasattr(bpy.types.Scene, "radiosity"):
             radiosity_baker.unregister()

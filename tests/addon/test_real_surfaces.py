@@ -5,7 +5,7 @@ active render UV map; UVs from -4.9 to 5.9 with Repeat; a non-square image; a se
 layer), Mapping / UV Map nodes, a room whose walls' normals point outwards, a single-sided
 plane lit from behind, and one mesh with many materials and degenerate / duplicate triangles.
 Each compares our lightmap with two Cycles bakes (seeds 1, 2) with the noise-aware relative
-RMSE of ``bench/cycles_ref.py``.
+RMSE of ``tests/support/cycles_ref.py``.
 """
 
 from __future__ import annotations
@@ -17,9 +17,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from .conftest import REPO, load_script  # noqa: E402
 
-cycles_ref = load_script("cycles_ref", REPO / "bench" / "cycles_ref.py")
+from ..support import cycles_ref  # noqa: E402
 
 
 def _pixels(image):

@@ -16,7 +16,7 @@ from radiosity_baker.core.geometry.rays import make_tracer
 from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.sources.back_sides import back_sides_in_use
 
-from .scenes import grid_uvs, quad_grid
+from ..support.scenes import grid_uvs, quad_grid
 
 W, H, GROUND = 3.0, 4.0, 60.0  # courtyard width and wall height, the ground around it
 

@@ -5,14 +5,14 @@ import dataclasses
 import numpy as np
 import pytest
 from radiosity_baker.core import Lights, ObjectInfo, Scene, preset
-from radiosity_baker.core.geometry import shaft as shaft_mod
 from radiosity_baker.core.geometry.shaft import make_clusters, plane_groups
 from radiosity_baker.core.model.scene import POINT, SQUARE
 from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.texels.batching import batches, object_clusters, source_clusters
+from radiosity_baker.core.transport import gather as gather_mod
 from radiosity_baker.core.transport.gather import source_shafts
 
-from .scenes import cornell_scene, grid_uvs, quad_grid
+from ..support.scenes import cornell_scene, grid_uvs, quad_grid
 
 
 def _with_light(scene: Scene) -> Scene:
@@ -147,6 +147,6 @@ def test_cluster_counts_match_the_shaft_module(monkeypatch):
         seen.append(len(out))
         return out
 
-    monkeypatch.setattr(shaft_mod, "make_clusters", spy)
+    monkeypatch.setattr(gather_mod, "make_clusters", spy)
     source_shafts((A, tris, 1e-6), sources, src_n, 1e-6, 10**9)
     assert seen and seen[0] == source_clusters(sources, 1e-6) > 1

@@ -8,7 +8,7 @@ from radiosity_baker.core import InputError, MemoryBudgetError, ObjectInfo, Scen
 from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.texels.footprint import FOOTPRINT_OFFSETS, FOOTPRINT_RAY_SHARE
 
-from .scenes import closed_cube, grid_uvs, quad_grid
+from ..support.scenes import closed_cube, grid_uvs, quad_grid
 
 F_PARALLEL = 0.19982  # unit squares, distance 1 (Howell C-11)
 F_PERPENDICULAR = 0.20004  # unit squares sharing an edge (Howell C-14)
@@ -221,7 +221,7 @@ def test_the_input_checks_report_their_share_of_the_progress_first():
     from radiosity_baker.core.model.progress_model import VALIDATE_SHARE
     from radiosity_baker.core.pipeline.bake import bake
 
-    from .scenes import RecordProgress, floor_with_wall, sun_light
+    from ..support.scenes import RecordProgress, floor_with_wall, sun_light
 
     rec = RecordProgress()
     bake(floor_with_wall(sun_light(np.radians(60.0))), preset("draft"), progress=rec)
@@ -259,7 +259,7 @@ def test_the_progress_model_gives_emitter_and_light_stages_time_only_where_they_
     from radiosity_baker.core.model.progress import Progress, Remapped
     from radiosity_baker.core.model.progress_model import hier_progress, texel_layout
 
-    from .scenes import sun_light
+    from ..support.scenes import sun_light
 
     quad = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 1)
     lamp = quad[:, ::-1] + [0, 0, 1]

@@ -9,7 +9,7 @@ from radiosity_baker.core.model.scene import Lights
 from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.pipeline.cache import GeometryCache, geometry_key
 
-from .scenes import closed_cube, quad_grid
+from ..support.scenes import closed_cube, quad_grid
 from .test_bake_core import F_PARALLEL, _mean_covered, _scene
 
 

@@ -10,7 +10,7 @@ from radiosity_baker.core.texels.coincident import (
     coplanar_pairs,
 )
 
-from .scenes import cornell_scene, quad_grid
+from ..support.scenes import cornell_scene, quad_grid
 
 
 def _overlap_area_mc(a, b, rng, n=4000):

@@ -4,7 +4,7 @@ forms."""
 import numpy as np
 from radiosity_baker.core.texels.final_gather import RayGatherer
 
-from .scenes import closed_cube, quad_grid
+from ..support.scenes import closed_cube, quad_grid
 
 
 def _disk(radius, height, segments=256):

@@ -71,7 +71,7 @@ def test_a_shadow_edge_through_the_texel_centres_takes_the_side_cycles_gives_the
     from radiosity_baker.core import preset
     from radiosity_baker.core.pipeline.bake import bake
 
-    from .scenes import floor_with_wall, sun_light
+    from ..support.scenes import floor_with_wall, sun_light
 
     scene = floor_with_wall(sun_light(np.radians(60.0)), split=split)
     img = bake(scene, preset("default")).images[0][..., 0]
@@ -223,7 +223,7 @@ def test_texels_centred_on_a_wall_standing_on_them_see_the_sky_of_either_side():
     from radiosity_baker.core.pipeline.bake import bake
     from radiosity_baker.core.transport.contour import point_triangle_factor
 
-    from .scenes import floor_with_wall
+    from ..support.scenes import floor_with_wall
 
     scene = floor_with_wall(world=(1.0, 1.0, 1.0), wall_albedo=0.0)
     img = bake(scene, preset("default")).images[0][..., 0]

@@ -1,19 +1,12 @@
-"""The scale benchmark's generated hall family (bench/hall.py)."""
+"""The scale benchmark's generated hall family (tests/support/hall.py)."""
 
 from __future__ import annotations
-
-import importlib.util
-from pathlib import Path
 
 import numpy as np
 import pytest
 from radiosity_baker.core.geometry.patches import triangle_areas_normals
 
-_spec = importlib.util.spec_from_file_location(
-    "hall", Path(__file__).resolve().parents[2] / "bench" / "hall.py"
-)
-hall = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(hall)
+from ..support import hall
 
 
 @pytest.mark.parametrize("n", [1000, 10000, 120000])

@@ -4,7 +4,7 @@ import numpy as np
 from radiosity_baker.core.geometry.hidden import hidden_samples
 from radiosity_baker.core.geometry.rays import make_tracer
 
-from .scenes import closed_cube, quad_grid
+from ..support.scenes import closed_cube, quad_grid
 
 
 def test_floor_under_an_open_bottomed_box_is_hidden_and_nothing_else():

@@ -2,19 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 from radiosity_baker.core.geometry.patches import make_patches, triangle_areas_normals
 from radiosity_baker.core.geometry.shaft import plane_groups
 from radiosity_baker.core.transport.hierarchy import build_tree
 
-_spec = importlib.util.spec_from_file_location(
-    "hall", Path(__file__).resolve().parents[2] / "bench" / "hall.py"
-)
-hall = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(hall)
+from ..support import hall
 
 
 def _patches(triangles, size=0.5):

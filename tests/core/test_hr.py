@@ -18,7 +18,7 @@ from radiosity_baker.core.transport import hr, hr_leaves, hr_refine, memory
 from radiosity_baker.core.transport.formfactor import patch_factor_matrix
 from radiosity_baker.core.transport.hierarchy import build_tree
 
-from .scenes import closed_cube, cornell_scene, large_bake_progress, quad_grid
+from ..support.scenes import closed_cube, cornell_scene, large_bake_progress, quad_grid
 from .test_bake_core import _mean_covered, _scene
 
 

@@ -13,7 +13,7 @@ from radiosity_baker.core.sources.lights import (
     terminator_share,
 )
 
-from .scenes import closed_cube, grid_uvs, quad_grid
+from ..support.scenes import closed_cube, grid_uvs, quad_grid
 
 
 def lights(**fields):

@@ -1,13 +1,11 @@
-"""Core light code against bench/light_units.py: Cycles' light definitions, independently coded.
+"""Core light code against tests/support/light_units.py: Cycles' light definitions, independently
+coded.
 
-bench/light_units.py integrates each light numerically over the cone of directions it covers
-(or with a 720-gon contour for area lights) from the formulas quoted from Cycles' sources, and
-tests/addon/test_light_units.py checks it against Cycles bakes. Here the core's analytic and
-ray-traced light code must agree with it (no occluders: visibility 1).
-"""
+tests/support/light_units.py integrates each light numerically over the cone of directions it
+covers (or with a 720-gon contour for area lights) from the formulas quoted from Cycles'
+sources, and tests/addon/test_light_units.py checks it against Cycles bakes. Here the core's
+analytic and ray-traced light code must agree with it (no occluders: visibility 1)."""
 
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,8 +23,7 @@ from radiosity_baker.core.model.scene import (
 )
 from radiosity_baker.core.sources.lights import light_irradiance
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
-import light_units as lu  # noqa: E402
+from ..support import light_units as lu  # noqa: E402
 
 
 def one_light(**fields):

@@ -8,19 +8,12 @@ unoccluded closed form, fully hidden points, and a brute-force 2048-ray referenc
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 from radiosity_baker.core.geometry.rays import make_tracer
 from radiosity_baker.core.transport.gather import gather_irradiance
 
-_spec = importlib.util.spec_from_file_location(
-    "hall", Path(__file__).resolve().parents[2] / "bench" / "hall.py"
-)
-hall = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(hall)
+from ..support import hall
 
 
 def _setup(panels, n=60):

@@ -9,7 +9,7 @@ from radiosity_baker.core import preset
 from radiosity_baker.core.model.parallel import block_rngs, ordered_map, progress_parts
 from radiosity_baker.core.pipeline.bake import bake
 
-from .scenes import cornell_scene
+from ..support.scenes import cornell_scene
 
 
 def test_results_come_in_the_items_order_whatever_finishes_first():

@@ -9,7 +9,7 @@ from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.texels.final_gather import RayGatherer
 from radiosity_baker.core.transport.ray_transport import ray_operator
 
-from .scenes import closed_cube, cornell_scene
+from ..support.scenes import closed_cube, cornell_scene
 from .test_bake_core import _mean_covered, _scene
 
 
@@ -96,7 +96,7 @@ def test_cornell_box_with_the_ray_transport_within_a_percent_of_dense():
 def test_ray_bake_progress_moves_inside_the_transport_and_the_texel_gather(monkeypatch):
     from radiosity_baker.core.transport import ray_transport
 
-    from .scenes import large_bake_progress
+    from ..support.scenes import large_bake_progress
 
     monkeypatch.setattr(ray_transport, "POINT_BLOCK", 64)
     seen, layout = large_bake_progress(cornell_scene(n=2), "rays")

@@ -13,7 +13,7 @@ from radiosity_baker.core.pipeline import patch_stages, refine
 from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.pipeline.refine import varying_patches
 
-from .scenes import RecordProgress, cornell_scene, quad_grid
+from ..support.scenes import RecordProgress, cornell_scene, quad_grid
 
 
 def test_children_partition_their_parents():

@@ -7,7 +7,7 @@ from radiosity_baker.core.geometry.patches import triangle_areas_normals
 from radiosity_baker.core.geometry.rays import make_tracer
 from radiosity_baker.core.geometry.shaft import clear_pairs, make_clusters, plane_groups
 
-from .scenes import closed_cube, quad_grid
+from ..support.scenes import closed_cube, quad_grid
 
 
 def _patch_clusters(tris, leaf, lift):

@@ -12,7 +12,7 @@ from radiosity_baker.core import ObjectInfo, Scene, preset
 from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.transport.contour import point_triangle_factor
 
-from .scenes import closed_cube, grid_uvs, quad_grid
+from ..support.scenes import closed_cube, grid_uvs, quad_grid
 
 
 def _planar_uvs(tris: np.ndarray) -> np.ndarray:

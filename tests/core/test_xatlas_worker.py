@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from radiosity_baker.core.uv import xatlas_worker
 
-from .scenes import closed_cube
+from ..support.scenes import closed_cube
 
 
 def _mesh():

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from radiosity_baker.core import Progress
 
+from .hall import box_triangles
+
 
 class RecordProgress(Progress):
     """A progress channel that keeps every ``(stage, fraction)`` it is told, in order."""
@@ -66,14 +68,7 @@ def _box_faces(lo, size, angle: float = 0.0):
     """Outward faces (quad grids of 2 x 2) of a box at ``lo`` of ``size``, turned by ``angle``
     (radians) about the vertical axis through its centre; with per-corner UVs in a 3 x 2
     cell layout."""
-    import importlib.util
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location(
-        "hall", Path(__file__).resolve().parents[2] / "bench" / "hall.py")
-    hall = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(hall)
-    t, uv = hall.box_triangles(np.zeros(3), np.ones(3), 2)
+    t, uv = box_triangles(np.zeros(3), np.ones(3), 2)
     t = t * np.asarray(size, float)
     c = np.asarray(size, float) * np.array([0.5, 0.5, 0.0])
     ca, sa = np.cos(angle), np.sin(angle)

@@ -390,6 +390,11 @@ def unregister_cli() -> None:
     bpy.utils.unregister_cli_command(handle)
 
 
+def cli_handle():
+    """The handle of the ``radiosity_bake`` Blender command while it is registered, or None."""
+    return _cli_handle
+
+
 def is_cli_registered() -> bool:
     """True while the ``radiosity_bake`` command is registered by :func:`register_cli`."""
     return _cli_handle is not None

@@ -16,7 +16,7 @@ TIMER_STEP = 0.1
 """Seconds between the modal bake's progress updates."""
 
 
-class _WindowProgress(Progress):
+class WindowProgress(Progress):
     """Shows the bake's progress in the window manager's progress indicator."""
 
     def __init__(self, wm):
@@ -272,7 +272,7 @@ class RADIOSITY_OT_bake(bpy.types.Operator):
             return {"CANCELLED"}
         _object_mode(context)
         wm = context.window_manager
-        progress = _WindowProgress(wm if context.window is not None else None)
+        progress = WindowProgress(wm if context.window is not None else None)
         if progress.wm is not None:
             wm.progress_begin(0.0, 1.0)
         try:

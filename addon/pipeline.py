@@ -103,6 +103,13 @@ _ACTIVE = None
 """The :class:`BakeJob` between its start and its finish or cancel (one bake at a time)."""
 
 
+def forget_active_job() -> None:
+    """Forget the running bake (after cancelling it and waiting for it: a bake that failed
+    to finish must not block the next one)."""
+    global _ACTIVE
+    _ACTIVE = None
+
+
 def active_job():
     """The running :class:`BakeJob`, or None."""
     return _ACTIVE

@@ -150,6 +150,10 @@ class GeometryCache:
             self._mem.popitem(last=False)
         return True
 
+    def __len__(self) -> int:
+        """The entries held in memory."""
+        return len(self._mem)
+
     def clear(self) -> None:
         """Forget the in-memory entries (files stay)."""
         self._mem.clear()

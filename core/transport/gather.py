@@ -24,9 +24,9 @@ from .contour import point_triangle_factor
 from .gather_visibility import gather_chunk
 from .source_cut import WHOLE_MIN_SOURCES, whole_triangles
 
-BEHIND_TOLERANCE = 1e-5  # _unoccluded_factors: behind a source by this share of the sizes
+BEHIND_TOLERANCE = 1e-5  # unoccluded_factors: behind a source by this share of the sizes
 FAR_RADIUS_CLASS = 2.0  # far_from_sources: the sources' radii within a class differ by at most this
-# _unoccluded_factors: sources farther than this many of their sizes take the centroid kernel,
+# unoccluded_factors: sources farther than this many of their sizes take the centroid kernel,
 # nearer ones (beyond ``near``) a 3-point rule; the direct gathers' whole emitter triangles
 # (core.transport.source_cut) sum their light over fewer, larger sources than their patches did (the
 # 100-panel hall's floor: at most 0.097 % off the closed form per point at 6, 0.039 % at 8,
@@ -38,7 +38,7 @@ MID_ZONE = 8.0
 DIRECT_NEAR = 3.0
 
 
-def _unoccluded_factors(x, n, src, near, origin, mid=MID_ZONE):
+def unoccluded_factors(x, n, src, near, origin, mid=MID_ZONE):
     """Point-to-patch form factors for every (point, source) pair of a chunk.
 
     Three zones by the distance to the source's centroid, in units of the source's longest
@@ -67,7 +67,7 @@ def _unoccluded_factors(x, n, src, near, origin, mid=MID_ZONE):
     if not live.all():
         F = np.zeros((c, e))
         if live.any():
-            F[:, live] = _unoccluded_factors(x, n, tuple(a[live] for a in src), near, origin,
+            F[:, live] = unoccluded_factors(x, n, tuple(a[live] for a in src), near, origin,
                                              mid)
         return F
     X = (x - origin).astype(np.float32)
@@ -352,7 +352,7 @@ def _chunk_factors(points, normals, src, near, origin, shared, shaft, sl):
     the chunk: the sampling tables, the unoccluded and proven-clear sums. ``sl``: the
     chunk's slice of the gather's points (``points``, ``normals`` already sliced)."""
     if shared is None:
-        return _unoccluded_factors(points, normals, src, near, origin), None
+        return unoccluded_factors(points, normals, src, near, origin), None
     index = np.asarray(shared[0][sl], dtype=np.int64)
     own = np.flatnonzero(index < 0)
     rest = np.flatnonzero(index >= 0)
@@ -365,10 +365,10 @@ def _chunk_factors(points, normals, src, near, origin, shared, shaft, sl):
     rid[rest] = len(own) + inv.ravel()
     F = np.empty((len(own) + len(u), len(src[0])))
     if len(own):
-        F[: len(own)] = _unoccluded_factors(points[own], normals[own], src, near, origin)
+        F[: len(own)] = unoccluded_factors(points[own], normals[own], src, near, origin)
     if len(u):
         c_ = index[rest[first]]
-        F[len(own):] = _unoccluded_factors(shared[1][c_], shared[2][c_], src, near, origin)
+        F[len(own):] = unoccluded_factors(shared[1][c_], shared[2][c_], src, near, origin)
     return F, rid
 
 

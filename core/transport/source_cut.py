@@ -2,7 +2,7 @@
 
 The direct gathers' sources are patches: an emitting triangle split by the refinement into
 many, all of the triangle's one emission. The unoccluded light of such a triangle is the
-same taken whole: the exact contour integral near it (``gather._unoccluded_factors``'
+same taken whole: the exact contour integral near it (``gather.unoccluded_factors``'
 ``near`` zone, exact for a triangle as for a patch), the 3-point rule in the mid zone and the
 centroid kernel beyond, each as accurate at the triangle's size as at the patches'. Only the
 shadow rays spread differently, uniformly over the triangle instead of by its patches'

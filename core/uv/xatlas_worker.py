@@ -218,6 +218,11 @@ def run(name: str, wait=None, **kwargs) -> dict:
     return _FUNCS[name](**kwargs)[0]
 
 
+def helper_process():
+    """The helper's process (``subprocess.Popen``) while one runs, or None."""
+    return _helper.proc if _helper is not None else None
+
+
 def shutdown() -> None:
     """Stop the helper process (also at interpreter exit)."""
     global _helper

@@ -424,8 +424,8 @@ def _cancel_at(monkeypatch, stage):
     def update(self, name, fraction):
         seen.append(name)
 
-    monkeypatch.setattr(operators._WindowProgress, "update", update)
-    monkeypatch.setattr(operators._WindowProgress, "cancelled",
+    monkeypatch.setattr(operators.WindowProgress, "update", update)
+    monkeypatch.setattr(operators.WindowProgress, "cancelled",
                         lambda self: bool(seen) and seen[-1] == stage)
     return seen
 
@@ -524,7 +524,7 @@ def _tiny_budget(monkeypatch):
         return s
 
     monkeypatch.setattr(pipeline, "settings_from_props", settings)
-    monkeypatch.setattr(pipeline, "_SESSION_CACHE", None)  # no cached geometry of the room
+    pipeline.session_cache().clear()  # no cached geometry of the room
 
     def never(*args, **kwargs):
         raise AssertionError("form factors allocated")

@@ -224,10 +224,10 @@ def test_blender_command_registered_with_the_addon(blank, scenes, tmp_path, capf
     radiosity_baker.register()
     try:
         assert cli.is_cli_registered()
-        handle = cli._cli_handle
+        handle = cli.cli_handle()
         radiosity_baker.register()  # twice: no second registration, no failure
         cli.register_cli()
-        assert cli._cli_handle is handle
+        assert cli.cli_handle() is handle
         out = tmp_path / "o"
         code = cli.blender_command([str(scenes / "parallel_squares.blend"), "--out", str(out),
                                     *map(str, FAST), "--quiet"])
@@ -248,7 +248,7 @@ def test_blender_command_registered_with_the_addon(blank, scenes, tmp_path, capf
     assert not cli.is_cli_registered() and not is_registered()
     radiosity_baker.register()  # and again after an unregister
     try:
-        assert cli.is_cli_registered() and cli._cli_handle is not handle
+        assert cli.is_cli_registered() and cli.cli_handle() is not handle
     finally:
         radiosity_baker.unregister()
     assert not cli.is_cli_registered()

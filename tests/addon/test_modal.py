@@ -47,7 +47,7 @@ def _no_job_left():
     if job is not None:  # a failed test must not block the next one
         job.progress.cancel()
         job.wait(10)
-        pipeline._ACTIVE = None
+        pipeline.forget_active_job()
 
 
 def test_modal_bake_shows_progress_and_matches_exec(addon, build, no_cache):

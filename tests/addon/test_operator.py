@@ -102,7 +102,7 @@ def test_rebake_after_a_light_change_reuses_the_geometry(addon, build):
     from radiosity_baker.addon import pipeline
 
     cache = pipeline.session_cache()
-    assert len(cache._mem) == 1
+    assert len(cache) == 1
     node = lamp.data.materials[0].node_tree.nodes["Principled BSDF"]
     node.inputs["Emission Strength"].default_value *= 3.0
     assert bpy.ops.radiosity.bake() == {"FINISHED"}

@@ -95,3 +95,34 @@ def test_modules_and_functions_stay_small():
                 long_functions.append(f"{name}:{node.lineno} {node.name} ({lines} lines)")
     assert long_modules == []
     assert long_functions == []
+
+
+def test_tests_use_public_names():
+    # the tests read the package through its public names: no ``from radiosity_baker.x import
+    # _y`` and no ``module._y`` on a module imported from it (monkeypatching included)
+    root = CORE.parent / "tests"
+    found = []
+    for path in sorted(root.rglob("*.py")):
+        tree = ast.parse(path.read_text())
+        modules = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith(
+                    "radiosity_baker"):
+                for a in node.names:
+                    if a.name.startswith("_") and not a.name.startswith("__"):
+                        found.append(f"{path.name}:{node.lineno} {a.name}")
+                    modules.add(a.asname or a.name)
+            elif isinstance(node, ast.Import):
+                modules |= {(a.asname or a.name).split(".")[0] for a in node.names
+                            if a.name.startswith("radiosity_baker")}
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                    and node.value.id in modules and node.attr.startswith("_")
+                    and not node.attr.startswith("__")):
+                found.append(f"{path.name}:{node.lineno} {node.value.id}.{node.attr}")
+            if (isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "setattr"
+                    and len(node.args) >= 2 and isinstance(node.args[0], ast.Name)
+                    and node.args[0].id in modules and isinstance(node.args[1], ast.Constant)
+                    and str(node.args[1].value).startswith("_")):
+                found.append(f"{path.name}:{node.lineno} setattr {node.args[1].value}")
+    assert found == [], found

@@ -194,14 +194,14 @@ def test_sources_a_chunk_is_behind_are_skipped_without_changing_the_light(monkey
 
     H, st = run()
     ahead = {"n": 0}
-    original = gather._unoccluded_factors
+    original = gather.unoccluded_factors
 
     def counting(x, n, src, near, origin, mid=gather.MID_ZONE):
         F = original(x, n, src, near, origin, mid)
         ahead["n"] += int((F == 0).all(axis=0).sum())
         return F
 
-    monkeypatch.setattr(gather, "_unoccluded_factors", counting)
+    monkeypatch.setattr(gather, "unoccluded_factors", counting)
     run()
     assert ahead["n"] > 0  # some chunk skipped some source
     monkeypatch.setattr(gather, "BEHIND_TOLERANCE", np.inf)  # every source of every chunk

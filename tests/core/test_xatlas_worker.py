@@ -29,7 +29,7 @@ def helper():
 def test_helper_results_equal_in_process_results(helper):
     pos, tv = _mesh()
     remote = _chart(pos, tv)
-    assert xatlas_worker._helper is not None  # it really ran in the helper
+    assert xatlas_worker.helper_process() is not None  # it really ran in the helper
     local, atlas = xatlas_worker.chart(pos, tv, 8.0, 10.0)
     for key, value in local.items():
         np.testing.assert_array_equal(remote[key], value, err_msg=key)
@@ -48,17 +48,17 @@ def test_helper_results_equal_in_process_results(helper):
 def test_a_dead_helper_is_replaced_and_a_full_one_recycled(helper, monkeypatch):
     pos, tv = _mesh()
     first = _chart(pos, tv)
-    pid = xatlas_worker._helper.proc.pid
-    xatlas_worker._helper.proc.kill()
-    xatlas_worker._helper.proc.wait()
+    pid = xatlas_worker.helper_process().pid
+    xatlas_worker.helper_process().kill()
+    xatlas_worker.helper_process().wait()
     again = _chart(pos, tv)
     np.testing.assert_array_equal(first["uv"], again["uv"])
-    assert xatlas_worker._helper.proc.pid != pid
+    assert xatlas_worker.helper_process().pid != pid
     monkeypatch.setattr(xatlas_worker, "RECYCLE_ATLASES", 1)
-    pid = xatlas_worker._helper.proc.pid
-    old = xatlas_worker._helper.proc
+    pid = xatlas_worker.helper_process().pid
+    old = xatlas_worker.helper_process()
     _chart(pos, tv)
-    assert xatlas_worker._helper.proc.pid != pid
+    assert xatlas_worker.helper_process().pid != pid
     assert old.poll() == 0  # the replaced helper left cleanly (os._exit, no destructors)
 
 
@@ -69,7 +69,7 @@ def test_a_cancel_while_the_helper_works_kills_it_and_the_next_request_gets_a_ne
     monkeypatch.setattr(xatlas_worker, "WAIT_TICK", 0.0005)
     pos, tv = _mesh()
     _chart(pos, tv)
-    old = xatlas_worker._helper.proc
+    old = xatlas_worker.helper_process()
     # a mesh large enough that its charting outlasts a tick
     grid = np.stack(np.meshgrid(np.arange(120.0), np.arange(120.0), indexing="ij"), -1)
     gpos = np.concatenate([grid.reshape(-1, 2), np.sin(grid.reshape(-1, 2)[:, :1])], 1)
@@ -89,6 +89,6 @@ def test_a_cancel_while_the_helper_works_kills_it_and_the_next_request_gets_a_ne
         xatlas_worker.run("chart", positions=gpos, tri_vertices=gtv, texels_per_unit=8.0,
                           max_boundary_length=1e3, wait=wait)
     assert len(waited) == 1 and waited[0] > 0
-    assert old.poll() is not None and xatlas_worker._helper is None  # killed, forgotten
+    assert old.poll() is not None and xatlas_worker.helper_process() is None  # killed, forgotten
     again = _chart(pos, tv)
-    assert again["atlas_count"] == 1 and xatlas_worker._helper.proc is not old
+    assert again["atlas_count"] == 1 and xatlas_worker.helper_process() is not old

@@ -15,10 +15,11 @@ from ..texels.coincident import coincident_samples
 from ..transport.hr import link_allowance
 from .cache import geometry_key
 from .context import add_planes, make_context
-from .patch_stages import patch_stage, solve_stage, transport_stage, world_on_patches
+from .patch_stages import patch_stage, world_on_patches
 from .shade import patch_albedo, shade
 from .terms import GeometryTerms, terms_nbytes
 from .texel_stages import TexelStages
+from .transports import choose_transport
 from .validate import check_inputs, prepare
 
 # cached links serve albedos whose allowance is at least this share of theirs (a re-bake
@@ -128,7 +129,8 @@ def geometry(
     ctx = make_context(scene, settings, valid, report, progress)
     pa = patch_stage(ctx)
     add_planes(ctx)
-    tr, ev, light_patch, em = transport_stage(ctx, pa)
+    transport = choose_transport(pa, settings)
+    tr, ev, light_patch, em = transport.build(ctx, pa)
     patches = pa.patches
     geo = GeometryTerms(
         patches=patches, F=tr.F, area=ev.area, light_patch=light_patch,
@@ -137,15 +139,15 @@ def geometry(
         emitter_unit=tr.emitter_unit, allowance=tr.allowance,
         closure=None if tr.allowance is None else 1.0 - tr.open_share,
     )
-    B_first, rho_first = solve_stage(ctx, pa, geo, ev, tr)
+    B_first, rho_first = transport.solve(ctx, pa, geo, ev, tr)
     src = B_first - np.pi * patches.emission  # the reflected radiosity the texels gather
 
-    texels = TexelStages(ctx, patches, em, pa.hier)
+    texels = TexelStages(ctx, patches, em, transport.large)
     texels.direct_and_lights(contacts)
     texels.indirect(src)
     texels.footprint()
     texels.terms(geo)
-    texels.hier_gather(geo, tr.gatherer, src, rho_first, keep)
+    texels.large_gather(geo, tr.gatherer, src, rho_first, keep)
     # hidden-point probes, sky and back-face rays
     final_rays = tr.gatherer.rays_cast if tr.gatherer is not None else 0  # its own tracers'
     final_rays += texels.own_rays

@@ -1,7 +1,7 @@
-"""The patch stages of a bake, in order: patches and their refinement, the transport (dense
-form factors and visibility, the ray transport or the hierarchical links), where each patch's
-light is evaluated (its visible points), the lights' and emitters' first bounce on the
-patches, the world they see, and the solve."""
+"""The patch stages of a bake, in order: patches and their refinement, the dense form factors
+(the transports themselves: :mod:`core.pipeline.transports`), where each patch's light is
+evaluated (its visible points), the lights' and emitters' first bounce on the patches and
+the world they see."""
 
 from __future__ import annotations
 
@@ -12,16 +12,12 @@ import numpy as np
 from ..geometry.patches import THREE_POINT_RULE, make_patches, refine_patches
 from ..geometry.sampling import point_in_triangles
 from ..geometry.sequences import r_sequence
-from ..model.numeric import TINY
 from ..model.progress import Remapped, Span
 from ..model.progress_model import REFINE_GROWTH, VALIDATE_SHARE, hier_progress
 from ..sources.lights import light_irradiance
 from ..transport.formfactor import patch_factor_matrix
-from ..transport.gather import DIRECT_NEAR, gather_irradiance, row_sums
-from ..transport.hierarchy import build_tree
-from ..transport.hr import LinkSettings, build_operator, h_reference, link_allowance
-from ..transport.memory import HIER_BYTES_PER_PATCH, check_memory, large_solver, memory_budget
-from ..transport.ray_transport import ray_operator
+from ..transport.gather import row_sums
+from ..transport.memory import check_memory, large_solver
 from ..transport.visibility import visibility_matrix
 from .context import Context
 from .refine import (
@@ -34,8 +30,7 @@ from .refine import (
     triangle_texel_area,
     varying_patches,
 )
-from .shade import patch_albedo, solve_patches
-from .terms import GeometryTerms, emitter_groups
+from .terms import emitter_groups
 
 # sky rays per centre point of a patch (its own open share; the texels take ``sky_rays``):
 # 64 stratified rays are 2.4 % RMSE on truck_town, and a patch's light is averaged again by
@@ -57,13 +52,12 @@ HIER_LINKS_FROM = 0.2
 
 @dataclass
 class Patches:
-    """The refined patches and what the transport is chosen by: ``hier`` (past the dense
-    path), ``links`` (the hierarchical transport, else the ray transport), ``texel_area``
+    """The refined patches and what the transport is chosen by: ``large`` (past the dense
+    path's memory budget: :func:`core.pipeline.transports.choose_transport`), ``texel_area``
     (each triangle's texel area in scene units) and ``finest`` (the least of those baked)."""
 
     patches: object
-    hier: bool
-    links: bool
+    large: bool
     texel_area: np.ndarray
     finest: float
 
@@ -119,20 +113,20 @@ class Transport:
 
 def make_initial_patches(ctx: Context):
     """The patches of the valid triangles; refuses a scene over the memory budget before its
-    refinement. Returns ``(patches, hier, patch_share)``."""
+    refinement. Returns ``(patches, large, patch_share)``."""
     scene, settings, report, progress = ctx.scene, ctx.settings, ctx.report, ctx.progress
     with report.stage("patches"):
         size = settings.patch_size if settings.patch_size else settings.patch_size_rel * ctx.diag
         patches = make_patches(scene.triangles, ctx.albedo, ctx.emission, size, valid=ctx.valid)
         # refinement only adds patches: a scene already over the budget is refused before it
-        hier = check_memory(len(patches), settings, report)
+        large = check_memory(len(patches), settings, report)
         patch_share = None
-        if hier and isinstance(progress, Remapped):
+        if large and isinstance(progress, Remapped):
             # (the patch stage's share of the progress by its expected time)
             patch_share = hier_progress(progress, int(REFINE_GROWTH * len(patches)), scene,
                                         large_solver(settings), refine=len(patches),
                                         spent=sum(report.timings.values()))
-    return patches, hier, patch_share
+    return patches, large, patch_share
 
 
 def refine_stage(ctx: Context, patches):
@@ -208,14 +202,13 @@ def patch_stage(ctx: Context) -> Patches:
     with report.stage("patches"):
         m = len(patches)
         report.patches = m
-        hier = check_memory(m, settings, report)
-    if hier and isinstance(progress, Remapped):
+        large = check_memory(m, settings, report)
+    if large and isinstance(progress, Remapped):
         hier_progress(progress, m, scene, large_solver(settings), first=patch_share)
     progress.check("rays", 0.05)
     baked = texel_area[texel_area > 0]
-    return Patches(patches=patches, hier=hier,
-                   links=hier and large_solver(settings) == "hierarchical",
-                   texel_area=texel_area, finest=float(baked.min()) if len(baked) else 0.0)
+    return Patches(patches=patches, large=large, texel_area=texel_area,
+                   finest=float(baked.min()) if len(baked) else 0.0)
 
 
 def dense_factors(ctx: Context, patches):
@@ -252,7 +245,7 @@ def dense_factors(ctx: Context, patches):
     return F
 
 
-def evaluation_points(ctx: Context, patches, hier: bool, F=None) -> EvalPoints:
+def evaluation_points(ctx: Context, patches, large: bool, F=None) -> EvalPoints:
     """Where each patch's light is evaluated (the ``hidden_patches`` stage).
 
     A patch partly inside other geometry (a floor patch reaching under a block) should carry
@@ -274,7 +267,7 @@ def evaluation_points(ctx: Context, patches, hier: bool, F=None) -> EvalPoints:
 
         # (progress in the large path's patch set-up; the dense path reported its solve)
         def setup(lo, hi):
-            return Span(progress, "rays", lo, hi) if hier else (lambda f=None: None)
+            return Span(progress, "rays", lo, hi) if large else (lambda f=None: None)
 
         seen = ~ctx.hidden_points(qp, qn, setup(0.05, 0.14)).reshape(m, q)
         f = seen.mean(axis=1)
@@ -337,102 +330,6 @@ def emitter_channels(ctx: Context, patches) -> Emitters:
                     src=src, parents=(patches.tri[emitters], ctx.scene.triangles))
 
 
-def ray_transport_stage(ctx: Context, patches, ev: EvalPoints, em: Emitters,
-                        tr: Transport) -> None:
-    """The patches' transport from stratified rays from their evaluation points (``links``),
-    and the emitters' light on the patches as the texels get it (``emitters_patches``:
-    shadow rays towards sampled emitter points, contour integrals near them; a small lamp is
-    met by too few of the transport's rays: the Cornell box's ceiling light 2.8 % off Cycles
-    through them, against 1.6 % for the dense bake). Fills ``tr``."""
-    report, progress, settings = ctx.report, ctx.progress, ctx.settings
-    m = len(patches)
-    with report.stage("links"):
-        rays_before = tr.gatherer.rays_cast
-        tr.F, tr.open_share = ray_operator(
-            tr.gatherer, ev.pts, ev.nrm, ev.owner, ev.weight, ev.area, ctx.offset,
-            PATCH_GATHER_RAYS, ctx.rng, check=Span(progress, "links", HIER_LINKS_FROM, 0.35))
-        report.rays["links"] = int(tr.gatherer.rays_cast - rays_before)
-        report.hierarchy.update(entries=int(tr.F.K.nnz))
-    if not em.n_groups:
-        return
-    with report.stage("emitters_patches"):
-        rays_before = ctx.tracer.rays_cast
-        H, _ = gather_irradiance(ev.pts, ev.nrm, patches.corners[em.patches], em.src,
-                                 ctx.tracer, ctx.offset, settings.patch_light_rays, ctx.rng,
-                                 near=DIRECT_NEAR, check=Span(progress, "links", 0.35, 0.45),
-                                 parents=em.parents)
-        tr.emitter_unit = row_sums(
-            ev.owner, H / np.maximum(em.lum, TINY)[None, :] * ev.weight[:, None], m)
-        report.rays["emitters_patches"] = int(ctx.tracer.rays_cast - rays_before)
-
-
-def hierarchical_links(ctx: Context, pa: Patches, ev: EvalPoints, light_patch: np.ndarray,
-                       tr: Transport) -> None:
-    """The hierarchical transport's links (``links`` stage), refined to each patch's error
-    allowance: errors of the transport come back with the bounces, so each patch's light may
-    err by what its albedo and the surfaces around it make of that (hr.link_allowance:
-    tighter in a bright closed room, looser on open ground). What each patch sees of the
-    world serves the world's light as well. Fills ``tr``."""
-    scene, settings, report, progress = ctx.scene, ctx.settings, ctx.report, ctx.progress
-    patches, m = pa.patches, len(pa.patches)
-    with report.stage("links"):
-        rays_before = ctx.tracer.rays_cast
-        rho_p = patch_albedo(scene, patches, ctx.albedo, settings.threads)
-        E_first = np.pi * patches.emission + rho_p * (light_patch.T @ scene.lights.color)
-        if ctx.world_on:
-            E_first = E_first + rho_p * (np.pi * ctx.world)[None, :]  # an upper bound of the sky
-        lum_e = E_first.sum(axis=1)
-        # ambient: the furnace estimate of the reflected light, spread by the albedo
-        rho_mean = float((patches.area * rho_p.mean(axis=1)).sum() / patches.area.sum())
-        ambient = h_reference(patches.area, lum_e) * rho_mean / max(1.0 - rho_mean, 0.05)
-        lum_hat = lum_e + rho_p.mean(axis=1) * ambient
-        budget = memory_budget(settings) - HIER_BYTES_PER_PATCH * m
-        tr.open_share = ctx.open_share(ev.centre_pts, ev.centre_nrm, ev.centre_owner, m,
-                                       PATCH_SKY_RAYS)
-        tr.allowance = allowance = link_allowance(rho_p, 1.0 - tr.open_share)
-        report.hierarchy["allowance"] = {
-            "min": float(allowance.min(initial=1.0)), "max": float(allowance.max(initial=1.0)),
-            "area_mean": float(np.average(allowance, weights=np.maximum(patches.area, TINY)))}
-        lset = LinkSettings(eps=settings.link_eps, budget_bytes=max(budget, 0),
-                            vis_refine_rays=max(settings.visibility_rays - 4, 0),
-                            min_area=LINK_MIN_TEXELS * pa.finest, threads=settings.threads)
-        tr.builder = build_operator(
-            tr.tree, patches.corners, patches.normal, patches.area, lum_hat, ctx.tracer,
-            ctx.offset, ctx.rng, lset, check=Span(progress, "links", HIER_LINKS_FROM, 0.4),
-            allowance=allowance,
-        )
-        tr.F = tr.builder.operator(ev.area, check=Span(progress, "links", 0.4, 0.45))
-        report.rays["links"] = int(ctx.tracer.rays_cast - rays_before)
-
-
-def transport_stage(ctx: Context, pa: Patches):
-    """The patches' transport, their evaluation points and their lights' first bounce:
-    ``(tr, ev, light_patch, em)``."""
-    patches, hier, links = pa.patches, pa.hier, pa.links
-    tr = Transport()
-    if links:
-        with ctx.report.stage("tree"):
-            tr.tree = build_tree(patches.corners, patches.normal, patches.area,
-                                 ctx.planes[patches.tri])
-    if not hier:
-        tr.F = dense_factors(ctx, patches)
-    ev = evaluation_points(ctx, patches, hier, tr.F)
-    if hier:
-        # (the large path's transport starts at HIER_LINKS_FROM: its patch set-up moves the
-        # fraction before it; seconds on a real scene)
-        ctx.progress.check("rays", 0.15)
-    light_patch = lights_on_patches(ctx, ev, len(patches))
-    em = emitter_channels(ctx, patches)
-    if hier:
-        ctx.progress.check("rays", 0.18)
-        tr.gatherer = ctx.ray_gatherer(patches)
-    if hier and not links:
-        ray_transport_stage(ctx, patches, ev, em, tr)
-    if links:
-        hierarchical_links(ctx, pa, ev, light_patch, tr)
-    return tr, ev, light_patch, em
-
-
 def world_on_patches(ctx: Context, ev: EvalPoints, tr: Transport, m: int):
     """(m,) what each patch sees of the world, or None without one (``world_patches``)."""
     with ctx.report.stage("world_patches"):
@@ -445,36 +342,3 @@ def world_on_patches(ctx: Context, ev: EvalPoints, tr: Transport, m: int):
             return ctx.open_share(ev.centre_pts, ev.centre_nrm, ev.centre_owner, m,
                                   PATCH_SKY_RAYS)
     return None
-
-
-def solve_stage(ctx: Context, pa: Patches, geo: GeometryTerms, ev: EvalPoints,
-                tr: Transport):
-    """The patch solve (and, on the hierarchical path, Hanrahan's iteration: links whose
-    error fails with the solved radiosity are refined, then the solve is repeated). Returns
-    ``(B, rho)``; sets ``geo.F`` and ``geo.solved``."""
-    scene, settings, report, progress = ctx.scene, ctx.settings, ctx.report, ctx.progress
-    hier, patches = pa.hier, pa.patches
-    progress.check("solve", 0.45 if hier else 0.5)
-    with report.stage("solve"):
-        B, rho, _ = solve_patches(scene, settings, geo, ctx.albedo, ctx.emission, report,
-                                  check=Span(progress, "solve", 0.45 if hier else 0.5,
-                                             0.5 if hier else 0.58))
-    if pa.links:
-        builder = tr.builder
-        with report.stage("links"):
-            rays_before = ctx.tracer.rays_cast
-            lum_b = B.sum(axis=1)
-            resplit = builder.resplit(builder.tables(lum_b), h_reference(patches.area, lum_b),
-                                      check=Span(progress, "links", 0.5, 0.56))
-            report.rays["links"] += int(ctx.tracer.rays_cast - rays_before)
-        if resplit:
-            geo.F = builder.operator(ev.area, check=Span(progress, "links", 0.56, 0.58))
-            progress.check("solve", 0.58)
-            with report.stage("solve"):
-                B = solve_patches(scene, settings, geo, ctx.albedo, ctx.emission, report, B,
-                                  check=Span(progress, "solve", 0.58, 0.6))[0]
-        report.hierarchy.update(geo.F.stats, nodes=len(tr.tree), resplit=int(resplit))
-        report.memory["link_bytes"] = int(geo.F.nbytes)
-    geo.solved = (B, rho)
-    progress.check("texels", 0.6)
-    return B, rho

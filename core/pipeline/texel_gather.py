@@ -23,7 +23,7 @@ def share_of(check, done: int, size: int, total: int):
     return lambda f=None: check(None if f is None else (done + f * size) / total)
 
 
-def hier_indirect(objects, gatherer, src, offset, settings, report, check, with_sky,
+def large_indirect(objects, gatherer, src, offset, settings, report, check, with_sky,
                    world, local=None, keep=False):
     """The hierarchical bake's texel gather (the final gather, :mod:`core.texels.final_gather`) of
     every object at once.

@@ -40,7 +40,7 @@ from ..transport.gather import DIRECT_NEAR, far_from_sources, gather_irradiance
 from .context import Context
 from .patch_stages import Emitters
 from .terms import GeometryTerms, ObjectTerms, ObjectTexels
-from .texel_gather import hier_indirect, merge_records, share_of
+from .texel_gather import large_indirect, merge_records, share_of
 
 SHAFT_LEAF = 16  # texels per shaft-culling cluster
 # texel samples pulled inside their triangle (pull_inside) by at most this many texels are
@@ -60,16 +60,16 @@ class TexelStages:
     """The texel stages of one bake (see the module docstring), over the texels of every
     baked object; each stage method fills the objects' :class:`ObjectTexels`."""
 
-    def __init__(self, ctx: Context, patches, em: Emitters, hier: bool):
-        self.ctx, self.patches, self.em, self.hier = ctx, patches, em, hier
+    def __init__(self, ctx: Context, patches, em: Emitters, large: bool):
+        self.ctx, self.patches, self.em, self.large = ctx, patches, em, large
         scene, settings = ctx.scene, ctx.settings
         self.edge_open = open_edges(
             np.where(ctx.valid[:, None, None], scene.triangles, 0.0), ctx.tri_normal, ctx.weld)
         ctx.report.rays.update(direct=0, indirect=0, lights=0)
         self.occluders = scene.triangles[ctx.occluding]
         self.span = {k: Span(ctx.progress, "texels", lo, hi)
-                     for k, (lo, hi) in texel_layout(hier)}
-        self.hier_in = []  # per object: what the hierarchical gather after the terms needs
+                     for k, (lo, hi) in texel_layout(large)}
+        self.large_in = []  # per object: what the large path's gather after the terms needs
         self.near_gatherer = None  # the dense path's rays into the patches, made on first use
         self.objs = self._raster()
         ctx.progress.check("texels", 0.62)
@@ -251,7 +251,7 @@ class TexelStages:
     def indirect(self, src) -> None:
         """(3) per object, the samples that gather indirect light: the dense path gathers
         them here (:meth:`dense_indirect`); the large path keeps them for
-        :meth:`hier_gather`."""
+        :meth:`large_gather`."""
         ctx = self.ctx
         with ctx.report.stage("indirect"):
             n_all = max(len(self.pts), 1)
@@ -265,9 +265,9 @@ class TexelStages:
                                    ctx.scene.uvs[o.tri]) * [o.w, o.h])
                 moved = (np.linalg.norm(shift, axis=1) > FILL_SHIFT) | ~samples.inside
                 o.plan = []
-                if self.hier:
+                if self.large:
                     o.exact = o.gather = o.open_sky = None
-                    self.hier_in.append((
+                    self.large_in.append((
                         o.oi, o.pts[visible], o.nrm[visible], samples.xy[visible],
                         o.island[visible], moved[visible], o.gnrm[visible],
                         self.direct_lum(o)[visible], samples.inside[visible],
@@ -423,11 +423,11 @@ class TexelStages:
             self.span["terms"]((count + 1) / max(1, len(self.objs)))
         self.objs = None
 
-    def hier_gather(self, geo: GeometryTerms, gatherer, src, rho, keep: bool) -> None:
+    def large_gather(self, geo: GeometryTerms, gatherer, src, rho, keep: bool) -> None:
         """(6) the large path's final gather into the solved patches, for all objects'
         texels in one adaptive evaluation: few, large calls. ``keep``: the terms keep what
         the rays met (a re-shade re-lights them), else the values gathered."""
-        if not self.hier_in:
+        if not self.large_in:
             return
         ctx, scene, report = self.ctx, self.ctx.scene, self.ctx.report
         with report.stage("indirect"):
@@ -440,7 +440,7 @@ class TexelStages:
                 albedo=rho, lights=scene.lights, tracer=ctx.tracer,
                 far=4.0 * ctx.diag, world=ctx.world if ctx.world_on else None,
                 emitter_light=emitter_light, seed=ctx.settings.seed)
-            per_object = hier_indirect(self.hier_in, gatherer, src, ctx.offset, ctx.settings,
+            per_object = large_indirect(self.large_in, gatherer, src, ctx.offset, ctx.settings,
                                        report, self.span["hier_indirect"], ctx.world_on,
                                        ctx.world, local, keep)
             if local is not None:

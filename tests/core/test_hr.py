@@ -12,7 +12,7 @@ from radiosity_baker.core.geometry.patches import make_patches, triangle_areas_n
 from radiosity_baker.core.geometry.rays import make_tracer
 from radiosity_baker.core.geometry.shaft import plane_groups
 from radiosity_baker.core.model.progress import saturating_share
-from radiosity_baker.core.pipeline import patch_stages
+from radiosity_baker.core.pipeline import transports
 from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.transport import hr, hr_leaves, hr_refine, memory
 from radiosity_baker.core.transport.formfactor import patch_factor_matrix
@@ -453,7 +453,7 @@ def test_open_ground_links_loosely_and_bakes_as_when_linked_tightly(monkeypatch)
     assert allow["max"] == hr.ALLOW_MAX
     assert allow["min"] == pytest.approx((1 - 0.7) / 0.7, rel=0.05)
     assert loose.report.hierarchy["bounded"] > 0
-    monkeypatch.setattr(patch_stages, "link_allowance", lambda rho, c: np.ones(len(c)))
+    monkeypatch.setattr(transports, "link_allowance", lambda rho, c: np.ones(len(c)))
     exact = hr_leaves.pair_factors
     monkeypatch.setattr(hr_leaves, "pair_factors", lambda *a, coarse=None, **kw: exact(*a, **kw))
     tight = bake(scene, settings)

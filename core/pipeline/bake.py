@@ -83,7 +83,7 @@ def bake(
         # (geometry() solved this scene already; report.solver and .energy hold that solve)
         solved, geo.solved = geo.solved, None
         if cache is not None:
-            report.cache["stored"] = bool(cache.put(key, geo))
+            report.cache["stored"] = bool(geo.relightable and cache.put(key, geo))
     else:
         report.rays.update({k: 0 for k in geo.rays})
         report.patches = len(geo.patches)

@@ -13,7 +13,10 @@ Every transport is cached: the dense form factors and gather records, the ray tr
 and the hierarchical operator, and the large path's final gather as what its rays met
 (:class:`core.texels.ray_record.RayRecord`, about 20 bytes a ray: 0.2-0.5 GB on a real level),
 re-lit at shade time. A re-shade with the light values of the bake that filled the cache
-gives that bake's images bit for bit.
+gives that bake's images bit for bit (to rounding with several Blender lights, whose
+irradiance at the near hits is kept sparse). The records are kept up to
+``core.pipeline.texel_gather.RECORD_SHARE`` of the memory budget; past it the bake warns
+and its terms are not cached.
 
 One approximation is accepted: the patch refinement, the adaptive fill's plan, the texels the
 footprint filters take and the importance sampling of the dense gather were chosen for the

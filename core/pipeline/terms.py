@@ -95,6 +95,12 @@ class GeometryTerms:
     # what the geometry checks found before the terms were made (core.pipeline.validate)
     prepared: object = None
 
+    @property
+    def relightable(self) -> bool:
+        """Whether :func:`shade` can light these terms with other light values (every
+        object's gather kept what its rays met)."""
+        return all(ob.gather is None or ob.gather.relightable for ob in self.objects.values())
+
     def emitter_light(self, emission: np.ndarray) -> np.ndarray | None:
         """(m, 3) the emitters' irradiance on the patches for the triangles' ``emission``
         (None where the transport carries it)."""

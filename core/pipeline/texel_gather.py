@@ -12,6 +12,9 @@ from ..texels.footprint import indirect_footprint
 from ..texels.gather_terms import FixedValues, RayGather, RayGatherRows
 from ..texels.seams import SMOOTH_COS
 
+# the share of the memory budget the final gather's records may take when kept for the
+# geometry cache (zdm2_sun's: 0.97 GB)
+RECORD_SHARE = 0.25
 # the gather's progress follows the adaptive evaluation's forecast of its exact count up to
 # this share of it, then saturates (core.model.progress.saturating_share)
 GATHER_KNEE = 0.9
@@ -24,7 +27,7 @@ def share_of(check, done: int, size: int, total: int):
 
 
 def large_indirect(objects, gatherer, src, offset, settings, report, check, with_sky,
-                   world, local=None, keep=False):
+                   world, local=None, keep: int = 0):
     """The hierarchical bake's texel gather (the final gather, :mod:`core.texels.final_gather`) of
     every object at once.
 
@@ -37,8 +40,8 @@ def large_indirect(objects, gatherer, src, offset, settings, report, check, with
     sample sees; ``local`` (:class:`core.texels.final_gather.LocalRadiance`): near hits read the
     radiance at the hit. Returns per object ``(exact, gather, open_sky, plan)`` in its own
     sample indices, ``gather`` its exact samples' :class:`core.texels.gather_terms.GatherTerms`:
-    with ``keep``, the rows of what every object's rays met (re-lit by a re-shade), else the
-    values gathered."""
+    with ``keep`` (the most bytes their records may take), the rows of what every object's
+    rays met (re-lit by a re-shade), else (or past that) the values gathered."""
     start = np.concatenate([[0], np.cumsum([len(o[1]) for o in objects])])
     pts, nrm, moved, gnrm, direct = (np.concatenate([o[j] for o in objects])
                                      for j in (1, 2, 5, 6, 7))
@@ -46,6 +49,7 @@ def large_indirect(objects, gatherer, src, offset, settings, report, check, with
     parts = []
 
     def indirect(idx):
+        nonlocal keep
         done = sum(len(q[0]) for q in parts)
 
         # (the adaptive evaluation gathers only part of the points exactly; it forecasts how
@@ -63,6 +67,15 @@ def large_indirect(objects, gatherer, src, offset, settings, report, check, with
             record=records)
         if keep:
             calls.append(records)
+            kept[0] += sum(r.nbytes for r in records)
+            if kept[0] > keep:
+                # (past the records' share of the memory budget: this bake's values only)
+                report.warnings.append(
+                    f"the final gather's records passed {keep / 1e9:.1f} GB "
+                    f"({RECORD_SHARE:.0%} of the memory budget): this bake's geometry terms "
+                    "are not kept for re-shading with other light values")
+                keep = 0
+                calls.clear()
         sky = open_ if with_sky else None
         report.hierarchy["gather_points"] = report.hierarchy.get("gather_points", 0) + len(idx)
         report.rays["indirect"] += gatherer.rays_cast - cast0
@@ -71,7 +84,7 @@ def large_indirect(objects, gatherer, src, offset, settings, report, check, with
             return H + np.pi * world[None, :] * sky[:, None]
         return H
 
-    plan, calls = [], []
+    plan, calls, kept = [], [], [0]
     forecast = [float(len(pts))]
 
     def expect(n):

@@ -37,10 +37,11 @@ from ..texels.raster import rasterize
 from ..texels.samples import fold_centres, pull_inside, samples_lift, shading_normals
 from ..texels.seams import SMOOTH_COS, seam_edges
 from ..transport.gather import DIRECT_NEAR, far_from_sources, gather_irradiance
+from ..transport.memory import memory_budget
 from .context import Context
 from .patch_stages import Emitters
 from .terms import GeometryTerms, ObjectTerms, ObjectTexels
-from .texel_gather import large_indirect, merge_records, share_of
+from .texel_gather import RECORD_SHARE, large_indirect, merge_records, share_of
 
 SHAFT_LEAF = 16  # texels per shaft-culling cluster
 # texel samples pulled inside their triangle (pull_inside) by at most this many texels are
@@ -440,9 +441,10 @@ class TexelStages:
                 albedo=rho, lights=scene.lights, tracer=ctx.tracer,
                 far=4.0 * ctx.diag, world=ctx.world if ctx.world_on else None,
                 emitter_light=emitter_light, seed=ctx.settings.seed)
+            limit = max(1, int(RECORD_SHARE * memory_budget(ctx.settings))) if keep else 0
             per_object = large_indirect(self.large_in, gatherer, src, ctx.offset, ctx.settings,
-                                       report, self.span["hier_indirect"], ctx.world_on,
-                                       ctx.world, local, keep)
+                                        report, self.span["hier_indirect"], ctx.world_on,
+                                        ctx.world, local, limit)
             if local is not None:
                 report.hierarchy.update(
                     {f"gather_{k}": v for k, v in gatherer.local_stats.items()})

@@ -62,6 +62,7 @@ class GatherTerms:
     """An object's exactly gathered samples' indirect light, apart from the light values."""
 
     nbytes: int = 0
+    relightable = True  # (False: the values of one bake's light only)
 
     def irradiance(self, light: ShadingLight) -> np.ndarray:
         """``(q, c)`` the samples' indirect irradiance (the world's open share apart)."""
@@ -144,6 +145,8 @@ class FixedValues(GatherTerms):
     """Values gathered for one bake's light values only: the large path's without a cache,
     whose rays' records are not kept (they hold about 20 bytes a ray); such terms are
     shaded once, by the bake that gathered them."""
+
+    relightable = False
 
     def __init__(self, values: np.ndarray):
         self.values = values

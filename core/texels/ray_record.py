@@ -21,8 +21,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import sparse
 
 __all__ = ["HitLevel", "RayLight", "RayRecord"]
+
+# a kept level stores its lights' irradiance sparse (12 bytes a non-zero value against 8 a
+# value) where at most this share of it is not 0 (a sun: all of it; twenty point lights in
+# rooms: each reaches the hits of its own room)
+SPARSE_UNIT = 0.5
 
 
 @dataclass
@@ -72,9 +78,13 @@ class HitLevel:
 
     @property
     def nbytes(self) -> int:
-        arrays = (self.ray, self.weight, self.which, self.emit, self.unit, self.reads,
-                  self.miss)
-        return int(sum(a.nbytes for a in arrays if a is not None))
+        arrays = (self.ray, self.weight, self.which, self.emit, self.reads, self.miss)
+        unit = self.unit
+        if sparse.issparse(unit):
+            unit = (unit.data, unit.indices, unit.indptr)
+        elif unit is not None:
+            unit = (unit,)
+        return int(sum(a.nbytes for a in (*arrays, *(unit or ())) if a is not None))
 
     def radiance(self, light: RayLight, below: np.ndarray | None,
                  level_below: HitLevel | None) -> np.ndarray:
@@ -83,7 +93,7 @@ class HitLevel:
         c, n = light.c, len(self.which)
         E = np.zeros((n, c))
         if self.unit is not None and light.colors is not None:
-            E += (self.unit.T @ light.colors)[:, :c]
+            E += np.asarray(self.unit.T @ light.colors)[:, :c]
         if light.emitter_light is not None:
             E += np.where(self.emit[:, None], light.emitter_light[self.which][:, :c], 0.0)
         read = light.read[self.reads]
@@ -96,11 +106,16 @@ class HitLevel:
         return light.albedo[self.which] * E
 
     def compact(self) -> HitLevel:
-        """The level in its stored types (what the geometry cache keeps)."""
+        """The level in its stored types (what the geometry cache keeps): the lights'
+        irradiance sparse where at most SPARSE_UNIT of it is not 0."""
+        unit = self.unit
+        if unit is not None and unit.shape[0] > 1 and (
+                np.count_nonzero(unit) <= SPARSE_UNIT * unit.size):
+            unit = sparse.csr_matrix(unit)
         return HitLevel(
             ray=self.ray.astype(np.int32 if len(self.ray) < 2**31 else np.int64),
             weight=self.weight.astype(np.float32), which=self.which.astype(np.int32),
-            emit=self.emit, unit=self.unit, reads=self.reads.astype(np.int32),
+            emit=self.emit, unit=unit, reads=self.reads.astype(np.int32),
             miss=self.miss, rays=self.rays)
 
 

@@ -237,3 +237,22 @@ def test_the_large_path_relit_from_the_cache_matches_a_fresh_bake(solver):
         got, want = relit.images[oi][cov, :3], fresh.images[oi][cov, :3]
         np.testing.assert_allclose(got.mean(axis=0), want.mean(axis=0), rtol=0.002)
         assert np.abs(got - want).mean() < 0.005 * want.mean()
+
+
+def test_the_large_path_keeps_no_records_past_their_memory_share(monkeypatch):
+    # records past RECORD_SHARE of the memory budget are dropped: the bake's images stay,
+    # a warning says so, and the terms are not cached (a re-bake is a full one)
+    from radiosity_baker.core.pipeline import texel_stages
+
+    settings = preset("draft", solver="rays")
+    scene = _corner([3.0, 3.0, 3.0], [5.0, 5.0, 5.0], [0.2, 0.2, 0.2])
+    alone = bake(scene, settings)
+    monkeypatch.setattr(texel_stages, "RECORD_SHARE", 1e-12)
+    cache = GeometryCache()
+    first = bake(scene, settings, cache=cache)
+    assert first.report.cache["stored"] is False and len(cache) == 0
+    assert any("records passed" in w for w in first.report.warnings)
+    for oi, img in alone.images.items():
+        np.testing.assert_array_equal(first.images[oi], img)
+    again = bake(scene, settings, cache=cache)
+    assert again.report.cache["hit"] is False and again.report.rays["total"] > 0

@@ -293,3 +293,35 @@ def test_the_dense_gathers_near_hits_read_the_light_where_they_are():
     # 0.6209 / 0.3751; what is left is the 64 local rays' noise)
     assert np.all(np.abs(H[:, 0] - expect) < 0.015 * rho * S), (H[:, 0], expect, H0[:, 0])
     assert np.all(np.abs(H0[:, 0] - expect) > 0.15 * rho * S)  # the patches' means alone
+
+
+def test_a_kept_level_stores_sparse_lights_and_evaluates_the_same():
+    # many lights each reaching few hits: the kept level stores their irradiance sparse, and
+    # its radiance is the dense one's to rounding
+    from radiosity_baker.core.texels.ray_record import HitLevel, RayLight, RayRecord
+
+    rng = np.random.default_rng(4)
+    n, k, m, rays = 500, 6, 40, 4
+    unit = np.where(rng.random((k, n)) < 0.1, rng.random((k, n)), 0.0)
+    level = HitLevel(ray=np.arange(n) * rays, weight=np.ones(n), which=rng.integers(0, m, n),
+                     emit=rng.random(n) < 0.5, unit=unit, reads=rng.integers(-1, m, n),
+                     miss=rng.random(n) < 0.2, rays=1)
+    rec = RayRecord(reads=rng.integers(-1, m, n * rays), rays=rays, levels=[level])
+    light = RayLight(radiosity=rng.random((m, 3)), albedo=rng.random((m, 3)),
+                     colors=rng.random((k, 3)) * 10, emitter_light=rng.random((m, 3)),
+                     world=np.array([0.1, 0.2, 0.3]))
+    kept = rec.compact()
+    from scipy import sparse
+
+    assert sparse.issparse(kept.levels[0].unit)
+    assert kept.nbytes < rec.nbytes
+    np.testing.assert_allclose(kept.values(light), rec.values(light), rtol=1e-12)
+    # and against the definition: each point's mean over its rays, a hit's value
+    # albedo (lights + emitter light + its gather ray's read + world)
+    E = (unit.T @ light.colors + np.where(level.emit[:, None], light.emitter_light[
+        level.which], 0.0) + light.read[level.reads]
+        + np.pi * light.world[None, :] * level.miss[:, None])
+    per_ray = light.read[rec.reads]
+    per_ray[level.ray] = light.albedo[level.which] * E
+    np.testing.assert_allclose(rec.values(light), per_ray.reshape(n, rays, 3).mean(axis=1),
+                               rtol=1e-12)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,6 +58,17 @@ class Textures:
     srgb: np.ndarray | None = None
     # texture_box.box_table of each image, built on first use by texel_mean
     box_tables: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def fingerprint(self) -> str:
+        """A hash of everything a texel's filtered albedo depends on here (the images'
+        pixels, the triangles' texture, UVs, scale, offset, wrap, interpolation, encoding)."""
+        h = hashlib.blake2b(digest_size=16)
+        for a in (*self.images, self.tri_texture, self.tri_uv, self.wrap, self.interpolation,
+                  self.tri_scale, self.tri_offset, self.srgb):
+            a = np.ascontiguousarray(a)
+            h.update(str((a.dtype.str, a.shape)).encode())
+            h.update(a.tobytes())
+        return h.hexdigest()
 
     def __post_init__(self) -> None:
         self.images = [

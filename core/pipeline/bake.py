@@ -82,12 +82,14 @@ def bake(
         geo.prepared = pre
         # (geometry() solved this scene already; report.solver and .energy hold that solve)
         solved, geo.solved = geo.solved, None
-        if cache is not None:
-            report.cache["stored"] = bool(geo.relightable and cache.put(key, geo))
     else:
         report.rays.update({k: 0 for k in geo.rays})
         report.patches = len(geo.patches)
     result = shade(scene, settings, valid, geo, report, progress, solved=solved)
+    if cache is not None and solved is not None:
+        # (after the shade: the terms keep its filtered texture albedo too)
+        geo.nbytes = terms_nbytes(geo)
+        report.cache["stored"] = bool(geo.relightable and cache.put(key, geo))
     with report.stage("validate"):
         for oi, ob in geo.objects.items():
             pts = np.einsum("sk,skx->sx", ob.bary, scene.triangles[ob.tri])

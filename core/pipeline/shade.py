@@ -5,6 +5,8 @@ From the geometry terms alone: no ray is cast unless a term asks for one.
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 
 from ..materials.texel_filter import texel_mean
@@ -112,7 +114,7 @@ def shade(
         span = Span(progress, "texels", 0.9 + 0.1 * (ends[count] - sizes[count] / max(
             float(sizes.sum()), 1.0)), 0.9 + 0.1 * ends[count])
         with report.stage("texels"):
-            rgb = light.texel_values(ob, span)
+            rgb = light.texel_values(oi, ob, span)
             img = _object_image(scene, settings, report, result, oi, ob, rgb, light.emission)
         with report.stage("seams"):
             if ob.seams is not None:
@@ -140,6 +142,7 @@ class _Light:
         else:
             (B, rho), E = solved, np.pi * self.emission[geo.patches.tri]
         self.group_exitance = np.pi * self.emission[geo.emitter_tri]  # (G, 3)
+        self.texture_key = None  # (made on first use: the textures' fingerprint)
         # radiosity from reflection alone; the texel gather adds emission exactly
         self.values = ShadingLight(
             reflected=B - E, albedo=rho,
@@ -178,8 +181,8 @@ class _Light:
         H_ind[ob.visible] = vals
         return H_ind
 
-    def texel_values(self, ob, span) -> np.ndarray:
-        """(s, 3) what the object's texel samples store (``settings.mode``)."""
+    def texel_values(self, oi, ob, span) -> np.ndarray:
+        """(s, 3) what object ``oi``'s texel samples store (``settings.mode``)."""
         scene, settings, tri = self.scene, self.settings, ob.tri
         direct, lights_unit = self._direct_terms(ob)
         H_dir = direct @ self.group_exitance if len(self.group_exitance) else 0.0
@@ -189,15 +192,32 @@ class _Light:
             return H / np.pi
         alb = self.albedo[tri]
         if scene.textures is not None:
-            # the texture's mean over each lightmap texel's footprint, around the texel's
-            # centre as in Cycles (not the sample pulled inside for the light)
-            alb = np.clip(
-                texel_mean(scene.textures, tri, ob.samples.bary, scene.uvs[tri], (ob.w, ob.h),
-                           self.albedo, threads=settings.threads, check=span.part(0.0, 0.8)),
-                0.0,
-                ALBEDO_MAX,
-            )
+            alb = self._texture_albedo(oi, ob, span)
         return self.emission[tri] + alb * H / np.pi
+
+    def _texture_albedo(self, oi, ob, span) -> np.ndarray:
+        """(s, 3) the texture's mean over each lightmap texel's footprint, around the texel's
+        centre as in Cycles (not the sample pulled inside for the light); kept with the
+        terms for a re-shade with the same textures and colours."""
+        scene, tri = self.scene, ob.tri
+        if self.texture_key is None:
+            self.texture_key = scene.textures.fingerprint() + _array_key(self.albedo)
+        kept = self.geo.texture_albedo.get(oi)
+        if kept is not None and kept[0] == self.texture_key:
+            return kept[1]
+        alb = np.clip(
+            texel_mean(scene.textures, tri, ob.samples.bary, scene.uvs[tri], (ob.w, ob.h),
+                       self.albedo, threads=self.settings.threads, check=span.part(0.0, 0.8)),
+            0.0,
+            ALBEDO_MAX,
+        )
+        self.geo.texture_albedo[oi] = (self.texture_key, alb)
+        return alb
+
+
+def _array_key(a: np.ndarray) -> str:
+    a = np.ascontiguousarray(a)
+    return hashlib.blake2b(a.tobytes(), digest_size=16).hexdigest()
 
 
 def _object_image(scene, settings, report, result, oi, ob, rgb, emission) -> np.ndarray:

@@ -94,6 +94,10 @@ class GeometryTerms:
     closure: np.ndarray | None = None
     # what the geometry checks found before the terms were made (core.pipeline.validate)
     prepared: object = None
+    # per object, its texels' albedo filtered over their footprints and the fingerprint of
+    # the textures and colours it was filtered from (a re-shade with the same textures
+    # takes it as it is: the filter is most of a textured scene's re-shade)
+    texture_albedo: dict = field(default_factory=dict)
 
     @property
     def relightable(self) -> bool:
@@ -123,4 +127,5 @@ def terms_nbytes(geo: GeometryTerms) -> int:
     total = geo.F.nbytes + geo.light_patch.nbytes
     for ob in geo.objects.values():
         total += ob.direct.nbytes + ob.lights.nbytes + ob.gather.nbytes
+    total += sum(alb.nbytes for _, alb in geo.texture_albedo.values())
     return int(total)

@@ -256,3 +256,39 @@ def test_the_large_path_keeps_no_records_past_their_memory_share(monkeypatch):
         np.testing.assert_array_equal(first.images[oi], img)
     again = bake(scene, settings, cache=cache)
     assert again.report.cache["hit"] is False and again.report.rays["total"] > 0
+
+
+def test_a_rebake_with_the_same_textures_keeps_their_filtered_albedo(monkeypatch):
+    # the texture filter is most of a textured scene's re-shade: kept with the terms while
+    # the textures and colours are the same, filtered again when a pixel changes
+    from radiosity_baker.core.materials.textures import LINEAR, REPEAT, Textures
+    from radiosity_baker.core.pipeline import shade as shade_mod
+
+    scene = _squares()
+    rng = np.random.default_rng(2)
+    image = rng.random((16, 16, 3)).astype(np.float32)
+    receiver = np.flatnonzero(scene.object_index == 0)
+    tri_texture = np.where(scene.object_index == 0, 0, -1)
+    scene.textures = Textures([image], tri_texture, scene.uvs * 3.0, [REPEAT], [LINEAR])
+    calls = {"n": 0}
+    real = shade_mod.texel_mean
+
+    def counted(*args, **kwargs):
+        calls["n"] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(shade_mod, "texel_mean", counted)
+    cache = GeometryCache()
+    first = bake(scene, preset("draft"), cache=cache)
+    assert calls["n"] == 2 and len(receiver)  # (once per baked object)
+    again = bake(scene, preset("draft"), cache=cache)
+    assert again.report.cache["hit"] and calls["n"] == 2
+    np.testing.assert_array_equal(again.images[0], first.images[0])
+    darker_image = image.copy()
+    darker_image[:8] *= 0.5  # half the texture darker (as a re-read scene has it: anew)
+    scene.textures = Textures([darker_image], tri_texture, scene.uvs * 3.0, [REPEAT], [LINEAR])
+    darker = bake(scene, preset("draft"), cache=cache)
+    assert darker.report.cache["hit"] and calls["n"] == 4
+    fresh = bake(scene, preset("draft"))
+    np.testing.assert_allclose(darker.images[0], fresh.images[0], rtol=1e-5, atol=1e-7)
+    assert darker.images[0][..., :3].mean() < 0.95 * first.images[0][..., :3].mean()

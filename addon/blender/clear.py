@@ -6,7 +6,7 @@ import bpy
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
 from .images import IMAGE_MARK
-from .uvs import UV_LAYER, UV_MARK
+from .uvs import UV_KEY, UV_LAYER, UV_MARK
 
 
 def clear_bake() -> dict:
@@ -40,6 +40,8 @@ def clear_bake() -> dict:
             mesh.uv_layers.remove(layer)
             layers += 1
         del mesh[UV_MARK]
+        if UV_KEY in mesh:
+            del mesh[UV_KEY]
         mesh.update()
     removed, kept = 0, []
     for im in ours:

@@ -3,6 +3,7 @@ within a texel budget), and a snapshot to put the layers back as they were."""
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass
 
@@ -16,6 +17,12 @@ from .mesh import mesh_geometry, to_world, world_area
 
 UV_LAYER = "Lightmap"
 UV_MARK = "radiosity_baker_uv"
+# a hash of what a mesh's Lightmap UVs were unwrapped from (its triangles at the first user's
+# scale, the emissive grouping, the resolution): a re-bake of an unchanged mesh keeps them
+# instead of unwrapping again (seconds on a real level). UNWRAP_VERSION is in the hash: bump
+# it when the unwrapper's output changes
+UV_KEY = "radiosity_baker_uv_key"
+UNWRAP_VERSION = 1
 """Mesh custom property marking a "Lightmap" UV layer that Radiosity Baker created. Its value
 is 1, or the lightmap side the layer was laid out for where the unwrap had to grow the
 lightmap to fit the charts (every object using the mesh then gets that side)."""
@@ -166,10 +173,15 @@ def ensure_lightmap_uvs(objects, props, depsgraph, sizing=None, check=None) -> l
         resolution = max(
             object_resolution(o, props, world_area(o, depsgraph), sizing) for o in users
         )
-        unwrap = _unwrap_mesh(users, resolution, None if check is None else (
-            lambda f, k=k: check((k + f) / len(todo))))
-        if unwrap is None:
+        inputs = _unwrap_inputs(users)
+        if inputs is None:
             continue  # nothing to unwrap; read_scene skips the object with a warning
+        key = _unwrap_key(inputs, resolution)
+        if (mesh.uv_layers.get(UV_LAYER) is not None and mesh.get(UV_MARK)
+                and mesh.get(UV_KEY) == key):
+            continue  # unwrapped from the same mesh at the same size: the UVs stand
+        unwrap = unwrap_mesh(mesh, inputs, resolution, None if check is None else (
+            lambda f, k=k: check((k + f) / len(todo))))
         warnings.extend(f"{mesh.name}: {w}" for w in getattr(unwrap, "warnings", ()))
         n_loops = len(mesh.loops)
         loop_uvs = np.ascontiguousarray(unwrap.loop_uvs, dtype=np.float32).reshape(n_loops, 2)
@@ -178,6 +190,7 @@ def ensure_lightmap_uvs(objects, props, depsgraph, sizing=None, check=None) -> l
             layer = _new_lightmap_layer(mesh)
         grown = int(getattr(unwrap, "resolution", resolution) or resolution)
         mesh[UV_MARK] = grown if grown > resolution else 1
+        mesh[UV_KEY] = key
         if n_loops:
             layer.uv.foreach_set("vector", loop_uvs.ravel())
         mesh.update()
@@ -215,9 +228,10 @@ def _meshes_to_unwrap(objects, props) -> list:
     return todo
 
 
-def _unwrap_mesh(users, resolution: int, check):
-    """xatlas's unwrap of the users' mesh at the first user's scale (charts follow the
-    world-space texel density), or None for a mesh with no finite triangle."""
+def _unwrap_inputs(users):
+    """What the users' mesh is unwrapped from, at the first user's scale (charts follow the
+    world-space texel density): ``(positions, tri_v, tri_l, group)``, or None for a mesh with
+    no finite triangle."""
     mesh = users[0].data
     co, tri_v, tri_l, tri_mat = mesh_geometry(mesh)
     if len(tri_v) == 0:
@@ -240,6 +254,23 @@ def _unwrap_mesh(users, resolution: int, check):
         [bool((material_info(sl.material).emission > 0).any()) for sl in slots] or [False]
     )
     group = emissive[np.clip(tri_mat, 0, len(emissive) - 1)].astype(np.int64)
+    return positions, tri_v, tri_l, group
+
+
+def _unwrap_key(inputs, resolution: int) -> str:
+    """:data:`UV_KEY` of an unwrap of ``inputs`` at ``resolution``."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(repr((UNWRAP_VERSION, int(resolution), MAX_GROWN_RESOLUTION)).encode())
+    for a in inputs:
+        a = np.ascontiguousarray(a)
+        h.update(str((a.dtype.str, a.shape)).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def unwrap_mesh(mesh, inputs, resolution: int, check):
+    """xatlas's unwrap of ``mesh`` from its :func:`_unwrap_inputs`."""
+    positions, tri_v, tri_l, group = inputs
     try:
         return _core_uv().unwrap(
             positions, tri_v, tri_l, len(mesh.loops), resolution,
@@ -276,6 +307,7 @@ class _UVState:
     mark: object
     active_index: int
     render_name: str | None
+    key: str | None = None
 
 
 def snapshot_lightmap_uvs(objects) -> list:
@@ -298,7 +330,7 @@ def snapshot_lightmap_uvs(objects) -> list:
                 layer.uv.foreach_get("vector", data)
         render = next((u.name for u in mesh.uv_layers if u.active_render), None)
         out.append(_UVState(mesh, layer is not None, data, mesh.get(UV_MARK),
-                            mesh.uv_layers.active_index, render))
+                            mesh.uv_layers.active_index, render, mesh.get(UV_KEY)))
     return out
 
 
@@ -314,11 +346,12 @@ def restore_lightmap_uvs(snapshot: list) -> None:
                 layers.remove(layer)
         elif layer is not None and st.data is not None and len(st.data):
             layer.uv.foreach_set("vector", st.data)
-        if st.mark is None:
-            if UV_MARK in mesh:
-                del mesh[UV_MARK]
-        else:
-            mesh[UV_MARK] = st.mark
+        for name, value in ((UV_MARK, st.mark), (UV_KEY, st.key)):
+            if value is None:
+                if name in mesh:
+                    del mesh[name]
+            else:
+                mesh[name] = value
         if len(layers):
             if 0 <= st.active_index < len(layers):
                 layers.active_index = st.active_index

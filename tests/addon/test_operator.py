@@ -115,3 +115,31 @@ def test_rebake_after_a_light_change_reuses_the_geometry(addon, build):
     assert bpy.ops.radiosity.bake() == {"FINISHED"}
     moved = _pixels(floor.radiosity.image)
     assert not np.allclose(moved[cov, :3], after[cov, :3])
+
+
+def test_rebake_of_unchanged_meshes_keeps_their_lightmap_uvs(addon, build, monkeypatch):
+    # the UVs of a mesh unwrapped before from the same triangles at the same size stand:
+    # no unwrap on a re-bake; a new resolution unwraps again
+    from radiosity_baker.addon.blender import uvs
+
+    floor, box, lamp = build.tiny_room(resolution=16)
+    calls = []
+    real = uvs.unwrap_mesh
+
+    def counted(mesh, *args, **kwargs):
+        calls.append(mesh.name)
+        return real(mesh, *args, **kwargs)
+
+    monkeypatch.setattr(uvs, "unwrap_mesh", counted)
+    assert bpy.ops.radiosity.bake() == {"FINISHED"}
+    first = sorted(calls)
+    assert "FloorMesh" in first
+    before = np.array([d.vector[:] for d in floor.data.uv_layers["Lightmap"].uv])
+    calls.clear()
+    assert bpy.ops.radiosity.bake() == {"FINISHED"}
+    assert calls == []
+    np.testing.assert_array_equal(
+        np.array([d.vector[:] for d in floor.data.uv_layers["Lightmap"].uv]), before)
+    bpy.context.scene.radiosity.resolution = 32
+    assert bpy.ops.radiosity.bake() == {"FINISHED"}
+    assert sorted(calls) == first

@@ -149,7 +149,7 @@ class _Light:
             colors=scene.lights.color if len(scene.lights) else None,
             world=self.world if (self.world > 0).any() else None,
             emitter_light=geo.emitter_light(self.emission), light_patch=geo.light_patch,
-            escape=geo.escape, gathered=solved is not None)
+            escape=geo.escape, gathered=solved is not None, threads=settings.threads)
 
     def _direct_terms(self, ob):
         """The object's direct terms, footprint-filtered on shadow-edge and contact texels."""

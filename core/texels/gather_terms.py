@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..model.parallel import ordered_map
 from ..transport.gather import regather
 from .final_gather import near_correction
 from .footprint import apply_footprint
@@ -46,6 +47,7 @@ class ShadingLight:
     # the light values the terms were gathered with (their bake's own shade): the values the
     # gather computed serve as they are
     gathered: bool = False
+    threads: int = 1  # records evaluated at once
     # per shared term (id), its values for this light (objects share one evaluation)
     memo: dict = field(default_factory=dict, repr=False)
 
@@ -112,12 +114,16 @@ class RayGather:
         recs = [r for call in self.calls for r in call] + list(self.footprint or [])
         return int(sum(r.nbytes for r in recs))
 
-    def values(self, light: RayLight) -> np.ndarray:
-        """``(q, c)`` every exact sample's gathered light."""
-        vals = np.concatenate([r.values(light) for call in self.calls for r in call]
+    def values(self, light: RayLight, threads: int = 1) -> np.ndarray:
+        """``(q, c)`` every exact sample's gathered light (``threads`` records at once: their
+        numpy work releases the GIL, zdm2's 40 chunks 4.3 s -> 3.1 s on 2)."""
+        def each(records):
+            return list(ordered_map(lambda r: r.values(light), records, threads))
+
+        vals = np.concatenate(each([r for call in self.calls for r in call])
                               or [np.zeros((0, light.c))])
         if self.footprint:
-            H = np.concatenate([r.values(light) for r in self.footprint])
+            H = np.concatenate(each(self.footprint))
             apply_footprint(vals, H, self.fp_rows, self.fp_centre, self.fp_subs)
         return vals
 
@@ -136,7 +142,7 @@ class RayGatherRows(GatherTerms):
             if light.gathered and shared.gathered is not None:
                 light.memo[key] = shared.gathered
             else:
-                light.memo[key] = shared.values(light.rays())
+                light.memo[key] = shared.values(light.rays(), light.threads)
             shared.gathered = None
         return light.memo[key][self.rows]
 

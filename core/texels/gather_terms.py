@@ -116,7 +116,7 @@ class RayGather:
 
     def values(self, light: RayLight, threads: int = 1) -> np.ndarray:
         """``(q, c)`` every exact sample's gathered light (``threads`` records at once: their
-        numpy work releases the GIL, zdm2's 40 chunks 4.3 s -> 3.1 s on 2)."""
+        numpy work releases the GIL: zdm2's 40 chunks 4.3 s -> 3.1 s on 2, back to back)."""
         def each(records):
             return list(ordered_map(lambda r: r.values(light), records, threads))
 

@@ -18,7 +18,7 @@ from ...core.output import atlas as _atlas
 from ...core.output import encode as _encode
 from .. import paths
 from .scene import ReadInfo
-from .uvs import UV_LAYER, UV_MARK
+from .uvs import UV_KEY, UV_LAYER, UV_MARK
 
 IMAGE_MARK = "radiosity_baker"
 """Image custom property marking an image that Radiosity Baker created (and may replace)."""
@@ -221,6 +221,8 @@ def _remap_lightmap_uvs(entry, offset, size, atlas_size) -> None:
     layer.uv.foreach_get("vector", uv)
     out = _atlas.remap_uvs(uv.reshape(n, 2), offset, size, atlas_size)
     layer.uv.foreach_set("vector", np.ascontiguousarray(out).ravel())
+    if UV_KEY in mesh:  # (no longer the unwrap's UVs: the next bake unwraps again)
+        del mesh[UV_KEY]
     mesh.update()
 
 

@@ -24,21 +24,27 @@ def _squares():
 @pytest.fixture
 def rays_traced(monkeypatch):
     """Every ray any tracer casts and every tracer built, whatever the report says:
-    ``counts["rays"]``, ``counts["tracers"]``."""
+    ``counts["rays"]`` (the rays of every occlusion, intersection and segment call),
+    ``counts["tracers"]``."""
     from radiosity_baker.core.geometry import rays
 
     counts = {"rays": 0, "tracers": 0}
-    count, init = rays.Tracer._count, rays.Tracer.__init__
+    init = rays.Tracer.__init__
 
-    def counted(self, n):
-        counts["rays"] += int(n)
-        count(self, n)
+    def counted(name):
+        method = getattr(rays.Tracer, name)
+
+        def call(self, origins, *args, **kwargs):
+            counts["rays"] += len(origins)
+            return method(self, origins, *args, **kwargs)
+        return call
 
     def built(self, *args, **kwargs):
         counts["tracers"] += 1
         init(self, *args, **kwargs)
 
-    monkeypatch.setattr(rays.Tracer, "_count", counted)
+    for name in ("occluded", "intersect", "segments_occluded"):
+        monkeypatch.setattr(rays.Tracer, name, counted(name))
     monkeypatch.setattr(rays.Tracer, "__init__", built)
     return counts
 

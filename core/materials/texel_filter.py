@@ -9,7 +9,7 @@ from ..model.chunks import STEP_BLOCK
 from ..model.numeric import TINY
 from ..model.parallel import ordered_map
 from .texture_box import box_mean, box_table
-from .textures import LINEAR, MIRROR, REPEAT, Textures, sample_image, srgb_to_linear
+from .textures import LINEAR, MIRROR, REPEAT, Textures, sample_arrays, sample_image, srgb_to_linear
 
 TEXEL_JITTER = 0.5
 TEXEL_MAX_STEPS = 8
@@ -144,13 +144,7 @@ def texel_mean(
     -------
     (s, 3) float
     """
-    tri = np.asarray(tri, dtype=np.int64).reshape(-1)
-    bary = np.asarray(bary, dtype=np.float64).reshape(-1, 3)
-    out = (
-        np.zeros((len(tri), 3))
-        if fallback is None
-        else np.asarray(fallback, dtype=np.float64)[tri].copy()
-    )
+    tri, bary, out = sample_arrays(tri, bary, fallback)
     rows = np.flatnonzero(textures.tri_texture[tri] >= 0)
     if len(rows) == 0:
         return out

@@ -196,6 +196,16 @@ def sample_image(
     return out
 
 
+def sample_arrays(tri, bary, fallback):
+    """``(tri, bary, out)``: the samples' triangles ``(s,)`` and barycentrics ``(s, 3)`` as
+    arrays, and their values before any lookup, ``fallback[tri]`` (0 without one)."""
+    tri = np.asarray(tri, dtype=np.int64).reshape(-1)
+    bary = np.asarray(bary, dtype=np.float64).reshape(-1, 3)
+    out = (np.zeros((len(tri), 3)) if fallback is None
+           else np.asarray(fallback, dtype=np.float64)[tri].copy())
+    return tri, bary, out
+
+
 def sample(
     textures: Textures, tri: np.ndarray, bary: np.ndarray, fallback: np.ndarray | None = None
 ) -> np.ndarray:
@@ -216,13 +226,7 @@ def sample(
     (s, 3) float
         Linear RGB clamped to [0, 1] on textured triangles; ``fallback[tri]`` elsewhere.
     """
-    tri = np.asarray(tri, dtype=np.int64).reshape(-1)
-    bary = np.asarray(bary, dtype=np.float64).reshape(-1, 3)
-    out = (
-        np.zeros((len(tri), 3))
-        if fallback is None
-        else np.asarray(fallback, dtype=np.float64)[tri].copy()
-    )
+    tri, bary, out = sample_arrays(tri, bary, fallback)
     raw = _lookups(textures, tri, bary)
     sel = textures.tri_texture[tri] >= 0
     t = tri[sel]

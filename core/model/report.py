@@ -70,6 +70,9 @@ class BakeResult:
         :mod:`core.texels.coincident`); baked as lit from outside.
     object_names : list of str
         ``scene.objects[i].name`` for the indices above.
+    irradiance : dict of int -> (h, w, 4) float32
+        With ``settings.keep_irradiance``: per object its irradiance / pi, laid out like
+        ``images`` (the same arrays in ``irradiance`` mode); empty otherwise.
     """
 
     images: dict[int, np.ndarray]
@@ -78,3 +81,4 @@ class BakeResult:
     emitting: dict[int, np.ndarray] = field(default_factory=dict)
     coincident: dict[int, np.ndarray] = field(default_factory=dict)
     object_names: list[str] = field(default_factory=list)
+    irradiance: dict[int, np.ndarray] = field(default_factory=dict)

@@ -88,6 +88,10 @@ class BakeSettings:
         Solver iteration cap (reaching it is reported as a warning).
     mode : {"radiance", "irradiance"}
         Radiance stores L = L_e + rho H / pi; irradiance stores H / pi.
+    keep_irradiance : bool
+        Also return every object's H / pi image (``BakeResult.irradiance``, laid out, dilated
+        and stitched as the images are): what engines multiply by the albedo (the glTF export's
+        lightmaps). In ``irradiance`` mode it is the images themselves.
     padding : int
         Texels of dilation around every chart.
     stitch_seams : bool
@@ -151,6 +155,7 @@ class BakeSettings:
     tolerance: float = 1e-4
     max_iterations: int = 10_000
     mode: str = "radiance"
+    keep_irradiance: bool = False
     padding: int = 4
     stitch_seams: bool = True
     fix_hidden: bool = True

@@ -254,6 +254,67 @@ def rgbe_decode(rgbe) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------
+# scaled sRGB (the glTF export's lightmaps)
+
+
+SRGB_SCALE_QUANTILE = 0.999
+"""The scaled-sRGB scale is this quantile of the covered texels' largest channel: at most
+0.1 % of them clip, so a few hot texels do not cost the rest of the map its dark steps."""
+
+
+def srgb_encode(linear) -> np.ndarray:
+    """The sRGB transfer function (IEC 61966-2-1) of linear values in [0, 1]."""
+    x = np.clip(np.asarray(linear, dtype=np.float64), 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+
+
+def srgb_decode(encoded) -> np.ndarray:
+    """Linear values of sRGB-encoded values in [0, 1] (what a GPU's sRGB texture returns)."""
+    y = np.clip(np.asarray(encoded, dtype=np.float64), 0.0, 1.0)
+    return np.where(y <= 0.04045, y / 12.92, np.power((y + 0.055) / 1.055, 2.4))
+
+
+def srgb8_scaled_encode(rgba, quantile: float = SRGB_SCALE_QUANTILE) -> tuple[np.ndarray, float]:
+    """8-bit sRGB bytes of ``rgb / scale`` and the ``scale``: an ordinary colour texture that
+    any glTF viewer reads, the range carried by one number (the glTF export's
+    ``MOZ_lightmap.intensity``).
+
+    Parameters
+    ----------
+    rgba : (h, w, 3 or 4) float
+        Linear values; with alpha, the texels of alpha > 0 set the scale (all where none is).
+    quantile : float
+        The scale is this quantile of those texels' largest channel (1 where it is 0); values
+        above it clip to 255.
+
+    Returns
+    -------
+    rgba8 : (h, w, 4) uint8
+        ``round(255 * srgb(clip(rgb / scale, 0, 1)))``, alpha 255.
+    scale : float
+        decode: ``rgb = scale * srgb_decode(rgb8 / 255)``. Error: half an sRGB step, 0.2-0.4 %
+        of the value near the scale, about 3 % at 1/100 of it (code 26).
+    """
+    a = np.asarray(rgba)
+    rgb = _rgb(a)
+    peak = rgb.max(axis=-1)
+    covered = a[..., 3] > 0 if a.shape[-1] == 4 else np.ones(peak.shape, dtype=bool)
+    pool = peak[covered] if covered.any() else peak.ravel()
+    scale = float(np.quantile(pool, quantile)) if pool.size else 0.0
+    if not (np.isfinite(scale) and scale > 0.0):
+        scale = 1.0
+    out = np.full(a.shape[:-1] + (4,), 255, dtype=np.uint8)
+    out[..., :3] = _unorm8(srgb_encode(rgb / scale))
+    return out, scale
+
+
+def srgb8_scaled_decode(rgba8, scale: float) -> np.ndarray:
+    """(..., 3) float32 linear values of :func:`srgb8_scaled_encode`'s bytes."""
+    b = np.asarray(rgba8, dtype=np.float64)[..., :3] / 255.0
+    return (scale * srgb_decode(b)).astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------------
 # files
 
 

@@ -114,13 +114,20 @@ def shade(
         span = Span(progress, "texels", 0.9 + 0.1 * (ends[count] - sizes[count] / max(
             float(sizes.sum()), 1.0)), 0.9 + 0.1 * ends[count])
         with report.stage("texels"):
-            rgb = light.texel_values(oi, ob, span)
-            img = _object_image(scene, settings, report, result, oi, ob, rgb, light.emission)
+            rgb, h_pi = light.texel_values(oi, ob, span)
+            layers = [rgb] if h_pi is None else [rgb, h_pi]
+            imgs = _object_images(scene, settings, report, result, oi, ob, layers,
+                                  light.emission)
         with report.stage("seams"):
             if ob.seams is not None:
-                img[..., :3], st = stitch(img[..., :3], ob.samples.coverage, *ob.seams)
-                report.seams[scene.objects[oi].name] = st
-            result.images[oi] = img.astype(np.float32)
+                for k, img in enumerate(imgs):
+                    img[..., :3], st = stitch(img[..., :3], ob.samples.coverage, *ob.seams)
+                    if k == 0:
+                        report.seams[scene.objects[oi].name] = st
+            result.images[oi] = imgs[0].astype(np.float32)
+            if settings.keep_irradiance:
+                result.irradiance[oi] = (result.images[oi] if len(imgs) == 1
+                                         else imgs[1].astype(np.float32))
         span(1.0)
     return result
 
@@ -181,19 +188,21 @@ class _Light:
         H_ind[ob.visible] = vals
         return H_ind
 
-    def texel_values(self, oi, ob, span) -> np.ndarray:
-        """(s, 3) what object ``oi``'s texel samples store (``settings.mode``)."""
+    def texel_values(self, oi, ob, span) -> tuple[np.ndarray, np.ndarray | None]:
+        """(s, 3) what object ``oi``'s texel samples store (``settings.mode``), and their
+        irradiance / pi where ``settings.keep_irradiance`` asks for it apart (else None)."""
         scene, settings, tri = self.scene, self.settings, ob.tri
         direct, lights_unit = self._direct_terms(ob)
         H_dir = direct @ self.group_exitance if len(self.group_exitance) else 0.0
         H_light = lights_unit.T @ scene.lights.color if len(scene.lights) else 0.0
         H = H_dir + H_light + self._indirect(ob)
         if settings.mode != "radiance":
-            return H / np.pi
+            return H / np.pi, None
         alb = self.albedo[tri]
         if scene.textures is not None:
             alb = self._texture_albedo(oi, ob, span)
-        return self.emission[tri] + alb * H / np.pi
+        return (self.emission[tri] + alb * H / np.pi,
+                H / np.pi if settings.keep_irradiance else None)
 
     def _texture_albedo(self, oi, ob, span) -> np.ndarray:
         """(s, 3) the texture's mean over each lightmap texel's footprint, around the texel's
@@ -220,14 +229,16 @@ def _array_key(a: np.ndarray) -> str:
     return hashlib.blake2b(a.tobytes(), digest_size=16).hexdigest()
 
 
-def _object_image(scene, settings, report, result, oi, ob, rgb, emission) -> np.ndarray:
-    """(h, w, 4) float64: the object's texel values laid out and dilated into the padding; its
-    emitting and hidden texel maps into ``result`` (``emission``: the clamped emission)."""
+def _object_images(scene, settings, report, result, oi, ob, layers, emission) -> list:
+    """(h, w, 4) float64 per layer: the object's texel values (each (s, 3) of ``layers``) laid
+    out and dilated into the padding, alike; its emitting and hidden texel maps into
+    ``result`` (``emission``: the clamped emission)."""
     w, h, samples = ob.w, ob.h, ob.samples
-    img = np.zeros((h, w, 4), dtype=np.float64)
-    flat = img.reshape(-1, 4)
-    flat[samples.pixel, :3] = rgb
-    flat[samples.pixel, 3] = 1.0
+    imgs = [np.zeros((h, w, 4), dtype=np.float64) for _ in layers]
+    for img, rgb in zip(imgs, layers, strict=True):
+        flat = img.reshape(-1, 4)
+        flat[samples.pixel, :3] = rgb
+        flat[samples.pixel, 3] = 1.0
     emitting = np.zeros(h * w, dtype=bool)
     emitting[samples.pixel] = (emission[ob.tri] > 0).any(axis=1)
     result.emitting[oi] = emitting.reshape(h, w)
@@ -241,7 +252,8 @@ def _object_image(scene, settings, report, result, oi, ob, rgb, emission) -> np.
         if ob.hidden.any():
             seen = np.unique(ob.island[~ob.hidden])
             unseen = ob.hidden & ~np.isin(ob.island, seen)
-            flat[samples.pixel[unseen], :3] = 0.0
+            for img in imgs:
+                img.reshape(-1, 4)[samples.pixel[unseen], :3] = 0.0
             known = known.copy().reshape(-1)
             known[samples.pixel[ob.hidden & ~unseen]] = False
             known = known.reshape(h, w)
@@ -249,6 +261,7 @@ def _object_image(scene, settings, report, result, oi, ob, rgb, emission) -> np.
         hidden_map = np.zeros(h * w, dtype=bool)
         hidden_map[samples.pixel[ob.hidden]] = True
         result.hidden[oi] = hidden_map.reshape(h, w)
-    img[..., :3] = dilate(img[..., :3], known, settings.padding + HIDDEN_FILL,
-                          labels.reshape(h, w))
-    return img
+    for img in imgs:
+        img[..., :3] = dilate(img[..., :3], known, settings.padding + HIDDEN_FILL,
+                              labels.reshape(h, w))
+    return imgs

@@ -8,7 +8,7 @@ from radiosity_baker.core import InputError, MemoryBudgetError, ObjectInfo, Scen
 from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.texels.footprint import FOOTPRINT_OFFSETS, FOOTPRINT_RAY_SHARE
 
-from ..support.scenes import closed_cube, grid_uvs, quad_grid
+from ..support.scenes import closed_cube, cornell_scene, grid_uvs, quad_grid
 
 F_PARALLEL = 0.19982  # unit squares, distance 1 (Howell C-11)
 F_PERPENDICULAR = 0.20004  # unit squares sharing an edge (Howell C-14)
@@ -287,3 +287,24 @@ def test_the_progress_model_gives_emitter_and_light_stages_time_only_where_they_
     # the emitters' rays and footprint outweigh the final gather, which both scenes have
     emitter_stages = width(emissive, "direct") + width(emissive, "footprint_direct")
     assert emitter_stages > width(emissive, "hier_indirect") > 0.0
+
+
+@pytest.mark.parametrize("solver", ["dense", "rays"])
+def test_kept_irradiance_is_the_irradiance_mode_bake(solver):
+    """``keep_irradiance`` returns, beside the radiance images, the very images an
+    ``irradiance`` bake stores (same rays), and L = L_e + rho H / pi ties the two."""
+    scene = cornell_scene(res=16, n=3)
+    kept = bake(scene, preset("draft", solver=solver, keep_irradiance=True))
+    irr = bake(scene, preset("draft", solver=solver, mode="irradiance", keep_irradiance=True))
+    plain = bake(scene, preset("draft", solver=solver))
+    assert sorted(kept.irradiance) == sorted(kept.images) and not plain.irradiance
+    for oi, img in kept.images.items():
+        np.testing.assert_array_equal(img, plain.images[oi])  # keeping it changes nothing
+        np.testing.assert_array_equal(kept.irradiance[oi], irr.images[oi])
+        assert irr.irradiance[oi] is irr.images[oi]
+        cov = img[..., 3] == 1
+        tri_albedo = scene.albedo[scene.object_index == oi][0]
+        tri_emission = scene.emission[scene.object_index == oi][0]
+        np.testing.assert_allclose(
+            img[cov, :3], tri_emission + tri_albedo * kept.irradiance[oi][cov, :3],
+            rtol=1e-5, atol=1e-7)

@@ -320,3 +320,38 @@ def test_encode_file_and_format_tables():
         E.check_format("JPEG")
     with pytest.raises(ValueError):
         E.encode_file(a, "EXR")
+
+
+def test_srgb_transfer_known_values_and_inverse():
+    # IEC 61966-2-1: the linear segment's end, mid-grey 0.5 -> 0.7354, 0.18 -> 0.4614
+    np.testing.assert_allclose(E.srgb_encode([0.0, 0.0031308, 0.18, 0.5, 1.0]),
+                               [0.0, 0.040449936, 0.46135613, 0.73535698, 1.0], rtol=1e-6)
+    x = np.linspace(0.0, 1.0, 1001)
+    np.testing.assert_allclose(E.srgb_decode(E.srgb_encode(x)), x, atol=1e-12)
+
+
+def test_srgb8_scaled_round_trip_and_scale():
+    rng = np.random.default_rng(5)
+    rgb = rng.uniform(0.0, 30.0, size=(64, 64, 3)) * rng.uniform(0.01, 1.0, size=(64, 64, 1))
+    rgba = np.concatenate([rgb, np.ones((64, 64, 1))], axis=2)
+    rgba[:4, :, 3] = 0.0  # padding does not set the scale
+    rgba[:4, :, :3] = 1e6
+    enc, scale = E.srgb8_scaled_encode(rgba)
+    assert enc.dtype == np.uint8 and enc.shape == (64, 64, 4) and (enc[..., 3] == 255).all()
+    covered = rgba[..., 3] > 0
+    peak = rgb[covered].max(axis=1)
+    assert scale == pytest.approx(np.quantile(peak, E.SRGB_SCALE_QUANTILE))
+    assert (peak > scale).sum() <= np.ceil((1.0 - E.SRGB_SCALE_QUANTILE) * len(peak))
+    dec = E.srgb8_scaled_decode(enc, scale)
+    peak = rgb.max(axis=2)
+    inside = covered & (peak <= scale)
+    # half a step of the sRGB code at each value: d(linear)/d(code) / 2
+    code = E.srgb_encode(rgb[inside] / scale) * 255.0
+    step = scale * (E.srgb_decode((code + 0.5) / 255.0) - E.srgb_decode((code - 0.5) / 255.0))
+    assert (np.abs(dec[inside] - rgb[inside]) <= 0.5 * step + 1e-6).all()
+    np.testing.assert_allclose(dec[covered & (peak > scale)].max(axis=1), scale, rtol=1e-6)
+
+
+def test_srgb8_scaled_black_and_empty():
+    enc, scale = E.srgb8_scaled_encode(np.zeros((4, 4, 4)))
+    assert scale == 1.0 and (enc[..., :3] == 0).all()

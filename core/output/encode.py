@@ -292,8 +292,8 @@ def srgb8_scaled_encode(rgba, quantile: float = SRGB_SCALE_QUANTILE) -> tuple[np
     rgba8 : (h, w, 4) uint8
         ``round(255 * srgb(clip(rgb / scale, 0, 1)))``, alpha 255.
     scale : float
-        decode: ``rgb = scale * srgb_decode(rgb8 / 255)``. Error: half an sRGB step, 0.2-0.4 %
-        of the value near the scale, about 3 % at 1/100 of it (code 26).
+        decode: ``rgb = scale * srgb_decode(rgb8 / 255)``. Error: half an sRGB code, at most
+        0.45 % of the value near the scale, 1.2 % at a tenth of it, 3 % at a hundredth.
     """
     a = np.asarray(rgba)
     rgb = _rgb(a)

@@ -345,10 +345,17 @@ def test_srgb8_scaled_round_trip_and_scale():
     dec = E.srgb8_scaled_decode(enc, scale)
     peak = rgb.max(axis=2)
     inside = covered & (peak <= scale)
-    # half a step of the sRGB code at each value: d(linear)/d(code) / 2
-    code = E.srgb_encode(rgb[inside] / scale) * 255.0
-    step = scale * (E.srgb_decode((code + 0.5) / 255.0) - E.srgb_decode((code - 0.5) / 255.0))
-    assert (np.abs(dec[inside] - rgb[inside]) <= 0.5 * step + 1e-6).all()
+    # each value lies within half a code of the code stored: between the decoded
+    # neighbours' midpoints
+    code = enc[inside][:, :3].astype(np.float64)
+    lo = scale * E.srgb_decode((code - 0.5) / 255.0)
+    hi = scale * E.srgb_decode((code + 0.5) / 255.0)
+    x = rgb[inside]
+    assert ((x >= lo - 1e-9) & (x <= hi + 1e-9)).all()
+    assert (np.abs(dec[inside] - x) <= (hi - lo) + 1e-5 * x).all()
+    # above 1/10 of the scale within 1.25 % (half a code there: 2.4 / (c + 14) / 2, c >= 89)
+    mid = x > 0.1 * scale
+    assert (np.abs(dec[inside][mid] - x[mid]) <= 0.0125 * x[mid]).all()
     np.testing.assert_allclose(dec[covered & (peak > scale)].max(axis=1), scale, rtol=1e-6)
 
 

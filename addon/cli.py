@@ -180,9 +180,11 @@ def _bake_into(args, path, scene, objects, out, sub, blend_out, report_out, t0,
 
         cache = GeometryCache(directory=paths.child_path(out, ".cache"))
     lo, hi = FileProgress.PREPARE, FileProgress.CORE[0]
+    gltf = bool(getattr(args, "gltf", False))
     result, images, report = pipeline.bake_scene(
         scene, depsgraph, objects, sub, progress=progress, cache=cache,
-        prepare_step=lambda f: progress.step("prepare", lo + (hi - lo) * f))
+        prepare_step=lambda f: progress.step("prepare", lo + (hi - lo) * f),
+        keep_irradiance=gltf)
 
     progress.step("save", FileProgress.CORE[1])
     for name, entry in report["objects"].items():
@@ -195,6 +197,9 @@ def _bake_into(args, path, scene, objects, out, sub, blend_out, report_out, t0,
     except RuntimeError as e:
         raise RadiosityError(f"cannot save {blend_out} ({e})") from None
     _output_report(report, images, scene.radiosity)
+    if gltf:
+        glb = paths.child_path(sub, os.path.splitext(os.path.basename(blend_out))[0] + ".glb")
+        report["gltf"] = pipeline.export_gltf(scene, glb)
     ordered = {k: report[k] for k in REPORT_KEYS if k in report}
     ordered.update({k: v for k, v in report.items() if k not in ordered})
     ordered["input"] = os.path.basename(path)

@@ -116,6 +116,12 @@ def add_bake_arguments(bake: argparse.ArgumentParser) -> None:
                       help="pack all baked objects' lightmaps into one texture atlas.<ext>; "
                            "the Lightmap UVs of the copy point into it and report.json gives "
                            "each object's atlas_rect [x0, y0, w, h] (texels, y from the bottom)")
+    bake.add_argument("--gltf", action="store_true",
+                      help="also write DIR/<stem>/<stem>.glb (Blender's glTF exporter): the "
+                           "Lightmap UVs as TEXCOORD_1, each baked object's irradiance as an "
+                           "8-bit sRGB PNG in MOZ_lightmap {index, texCoord 1, intensity} on "
+                           "its own copy of each material (engine radiance = texel * "
+                           "intensity * albedo / pi, three.js lightMap / lightMapIntensity)")
     bake.add_argument("--cache", action="store_true",
                       help="keep geometry terms in DIR/.cache: a re-bake whose geometry, UVs "
                            "and light layout did not change (only light colours / powers, "

@@ -26,6 +26,7 @@ from ..core.model.progress import Progress, eta_seconds
 from ..core.model.report import BakeResult
 from ..core.model.settings import BakeSettings, preset
 from . import paths, preview
+from .blender.gltf import GLTF_ENCODING, LIGHTMAP_TEXCOORD, export_glb, gltf_lightmaps
 from .blender.images import check_atlas, output_options, write_images
 from .blender.scene import default_bake_objects, linked_mesh_objects, read_scene
 from .blender.uvs import (
@@ -116,7 +117,7 @@ def active_job():
 
 
 def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = None,
-                 step=None):
+                 step=None, keep_irradiance: bool = True):
     """Stage 1 (main thread): check, unwrap and read the scene.
 
     Parameters are those of :func:`bake_scene`; ``step(fraction)`` (optional) gets the share
@@ -146,6 +147,7 @@ def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = N
     if not objects:
         raise InputError("nothing to bake: no visible mesh object has 'Bake Lightmap' enabled")
     settings = settings_from_props(props)
+    settings.keep_irradiance = bool(keep_irradiance)
     # Imported here (main thread, first use) so that registering the add-on does not load
     # embreex and scipy, and the worker thread never imports.
     from ..core.pipeline import bake as _core_bake  # noqa: F401, PLC0415
@@ -272,12 +274,70 @@ def finish_bake(prep: PreparedBake, result: BakeResult) -> tuple[BakeResult, dic
         if w not in merged:
             merged.append(w)
     report["warnings"] = merged
+    _remember(prep, result, images)
     return result, images, report
+
+
+@dataclass
+class LastBake:
+    """The irradiance layer of the last bake that kept one (the glTF export's lightmaps)."""
+
+    scene_name: str
+    blend: str  # bpy.data.filepath when it finished
+    irradiance: dict  # object name -> (h, w, 4) float32 irradiance / pi
+    images: dict  # object name -> bpy.types.Image, as write_images returned them
+
+
+_LAST_BAKE: LastBake | None = None
+
+
+def _remember(prep: PreparedBake, result: BakeResult, images: dict) -> None:
+    global _LAST_BAKE
+    baked = prep.info.baked()
+    irr = {baked[oi].name: a for oi, a in result.irradiance.items() if oi in baked}
+    _LAST_BAKE = None if not irr else LastBake(
+        scene_name=prep.context_scene.name, blend=bpy.data.filepath, irradiance=irr,
+        images=dict(images))
+
+
+def last_bake(context_scene) -> LastBake | None:
+    """The last bake of ``context_scene`` in this file (this session) that kept its
+    irradiance, else None (a bake of another scene or file came after it, or none)."""
+    last = _LAST_BAKE
+    if last is None or last.scene_name != context_scene.name or last.blend != bpy.data.filepath:
+        return None
+    return last
+
+
+def export_gltf(context_scene, path: str) -> dict:
+    """Write the open file's scene to the ``.glb`` ``path`` with the lightmaps of
+    :func:`last_bake` (:mod:`blender.gltf`); returns the report's ``gltf`` entry
+    ``{"file", "lightmaps", "objects", "encoding", "texcoord"}``. Raises
+    :class:`InputError` when this scene has no kept bake or the export fails."""
+    last = last_bake(context_scene)
+    if last is None:
+        raise InputError("no lightmaps to export: bake this scene first (in this session)")
+    gone = [n for n in last.irradiance if n not in bpy.data.objects]
+    if gone:
+        raise InputError(f"objects of the last bake are gone ({', '.join(map(repr, gone[:3]))}):"
+                         " bake again")
+    lightmaps = gltf_lightmaps(last.irradiance, last.images)
+    done = export_glb(path, lightmaps)
+    return {"file": os.path.basename(path), "objects": done,
+            "lightmaps": len({id(v) for v in lightmaps.values()}),
+            "encoding": GLTF_ENCODING, "texcoord": LIGHTMAP_TEXCOORD}
+
+
+def forget_last_bake() -> None:
+    """Drop :func:`last_bake`'s arrays (a file load, unregistering)."""
+    global _LAST_BAKE
+    _LAST_BAKE = None
 
 
 def bake_scene(
     context_scene, depsgraph, objects=None, out_dir: str | None = None,
     progress: Progress | None = None, cache=None, prepare_step=None,
+    keep_irradiance: bool = True,
 ) -> tuple[BakeResult, dict, dict]:
     """Unwrap, read, bake and write the lightmaps of ``objects`` in ``context_scene``.
 
@@ -297,6 +357,9 @@ def bake_scene(
         ``--cache`` on the command line); None bakes from scratch.
     prepare_step : callable, optional
         Progress of the unwrap and scene read before the core bake (:func:`prepare_bake`).
+    keep_irradiance : bool
+        Keep each object's irradiance / pi beside its image (``settings.keep_irradiance``) as
+        :func:`last_bake`, for the glTF export; the images are the same either way.
 
     Returns
     -------
@@ -308,7 +371,8 @@ def bake_scene(
         "patches", "solver", "energy", "memory", "triangles", "settings", "warnings"}``;
         ``image`` is the EXR path relative to ``out_dir`` (None without ``out_dir``).
     """
-    prep = prepare_bake(context_scene, depsgraph, objects, out_dir, prepare_step)
+    prep = prepare_bake(context_scene, depsgraph, objects, out_dir, prepare_step,
+                        keep_irradiance)
     try:
         result = run_core(prep, progress, cache)
     except BaseException:

@@ -1,0 +1,52 @@
+// Renders one frame of a .glb: its first camera (or a view of the whole scene when it has
+// none), every material as loaded (MeshStandard / MeshPhysical) with its MOZ_lightmap, no
+// lights or environment: what an engine shows of the baked light alone.
+import * as THREE from 'three';
+import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
+import { MozLightmapPlugin } from './lightmap.js';
+
+const params = new URLSearchParams(location.search);
+const width = parseInt(params.get('w') || '512', 10);
+const height = parseInt(params.get('h') || '512', 10);
+
+async function main() {
+  const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+  renderer.setPixelRatio(1);
+  renderer.setSize(width, height);
+  renderer.outputColorSpace = THREE.SRGBColorSpace;
+  renderer.toneMapping = THREE.NoToneMapping;
+  renderer.setClearColor(0x000000, 1);
+  document.body.appendChild(renderer.domElement);
+
+  const loader = new GLTFLoader();
+  loader.register((parser) => new MozLightmapPlugin(parser));
+  const gltf = await loader.loadAsync(params.get('glb'));
+  const scene = gltf.scene;
+  let lightmapped = 0;
+  let meshes = 0;
+  scene.traverse((o) => {
+    if (o.isMesh) {
+      meshes += 1;
+      if (o.material.lightMap) lightmapped += 1;
+    }
+  });
+  let camera = gltf.cameras[0];
+  if (!camera) {
+    const box = new THREE.Box3().setFromObject(scene);
+    const c = box.getCenter(new THREE.Vector3());
+    const r = box.getSize(new THREE.Vector3()).length();
+    camera = new THREE.PerspectiveCamera(45, width / height, r / 100, r * 10);
+    camera.position.copy(c).add(new THREE.Vector3(0, 0.3 * r, r));
+    camera.lookAt(c);
+  }
+  camera.aspect = width / height;
+  camera.updateProjectionMatrix();
+  scene.updateMatrixWorld(true);
+  renderer.render(scene, camera);
+  window.viewerStats = { meshes, lightmapped, cameras: gltf.cameras.length,
+                         renderer: renderer.getContext().getParameter(
+                           renderer.getContext().VERSION) };
+  window.viewerDone = true;
+}
+
+main().catch((e) => { window.viewerError = String(e && e.stack || e); });

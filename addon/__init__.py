@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import bpy
 
-from . import operators, panels, properties
+from . import operators, panels, pipeline, properties
 
 MODULES = (properties, operators, panels)
 """Registered in this order; unregistered in the exact reverse order."""
@@ -43,6 +43,7 @@ def unregister() -> None:
     from . import cli  # noqa: PLC0415 - cli imports this package
 
     cli.unregister_cli()
+    pipeline.forget_last_bake()
     while _added_pointers:
         owner, attr = _added_pointers.pop()
         if hasattr(owner, attr):

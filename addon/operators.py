@@ -1,10 +1,13 @@
-"""Operators: ``radiosity.bake`` (modal with progress and Esc, or synchronous), ``radiosity.clear``
-and ``radiosity.preview``."""
+"""Operators: ``radiosity.bake`` (modal with progress and Esc, or synchronous), ``radiosity.clear``,
+``radiosity.preview`` and ``radiosity.export_gltf``."""
 
 from __future__ import annotations
 
+import os
+
 import bpy
-from bpy.props import BoolProperty, EnumProperty
+from bpy.props import BoolProperty, EnumProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper
 
 # Inside Blender this package is ``bl_ext.<repo>.radiosity_baker``: only relative imports work.
 from ..core.model.errors import BakeCancelled, InputError, RadiosityError
@@ -359,4 +362,41 @@ class RADIOSITY_OT_preview(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (RADIOSITY_OT_bake, RADIOSITY_OT_clear, RADIOSITY_OT_preview)
+class RADIOSITY_OT_export_gltf(bpy.types.Operator, ExportHelper):
+    """Export the scene as a binary glTF (.glb) with the last bake's lightmaps: the Lightmap UVs as TEXCOORD_1 and MOZ_lightmap on each baked object's own materials (three.js, Hubs, Godot, Unity, Unreal read the second UV set)"""  # noqa: E501 - the first docstring line is the tooltip
+
+    bl_idname = "radiosity.export_gltf"
+    bl_label = "Export glTF"
+    bl_options = {"REGISTER"}
+
+    filename_ext = ".glb"
+    filter_glob: StringProperty(default="*.glb", options={"HIDDEN"},
+                                description="Files the file browser shows")
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene is None or not hasattr(context.scene, "radiosity"):
+            return False
+        if pipeline.last_bake(context.scene) is None:
+            cls.poll_message_set("Bake this scene first (the export takes its lightmaps)")
+            return False
+        return True
+
+    def execute(self, context):
+        if pipeline.active_job() is not None:
+            self.report({"ERROR"}, "a bake is running: wait for it, or press Esc to cancel it")
+            return {"CANCELLED"}
+        path = bpy.path.ensure_ext(bpy.path.abspath(self.filepath), self.filename_ext)
+        try:
+            done = pipeline.export_gltf(context.scene, path)
+        except RadiosityError as e:
+            self.report({"ERROR"}, pipeline.error_line(e))
+            return {"CANCELLED"}
+        for w in done["warnings"]:
+            self.report({"WARNING"}, f"glTF exporter: {w}")
+        self.report({"INFO"}, f"Exported {os.path.basename(path)}: {len(done['objects'])} "
+                              f"objects with lightmaps")
+        return {"FINISHED"}
+
+
+CLASSES = (RADIOSITY_OT_bake, RADIOSITY_OT_clear, RADIOSITY_OT_preview, RADIOSITY_OT_export_gltf)

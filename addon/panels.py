@@ -46,7 +46,7 @@ def draw_progress(layout, context) -> bool:
 
 
 def draw_buttons(layout, context) -> None:
-    """Bake / Bake Selected / Clear / Preview."""
+    """Bake / Bake Selected / Clear / Preview / Export glTF."""
     props = context.scene.radiosity
     running = draw_progress(layout, context)
     col = layout.column(align=True)
@@ -62,6 +62,7 @@ def draw_buttons(layout, context) -> None:
     op = row.operator("radiosity.preview", text="Preview", icon="HIDE_OFF" if on else "HIDE_ON",
                       depress=on)
     op.action = "TOGGLE"
+    col.operator("radiosity.export_gltf", text="Export glTF", icon="EXPORT")
 
 
 def _split(layout):

@@ -312,7 +312,7 @@ def last_bake(context_scene) -> LastBake | None:
 def export_gltf(context_scene, path: str) -> dict:
     """Write the open file's scene to the ``.glb`` ``path`` with the lightmaps of
     :func:`last_bake` (:mod:`blender.gltf`); returns the report's ``gltf`` entry
-    ``{"file", "lightmaps", "objects", "encoding", "texcoord"}``. Raises
+    ``{"file", "lightmaps", "objects", "encoding", "texcoord", "warnings"}``. Raises
     :class:`InputError` when this scene has no kept bake or the export fails."""
     last = last_bake(context_scene)
     if last is None:
@@ -322,10 +322,10 @@ def export_gltf(context_scene, path: str) -> dict:
         raise InputError(f"objects of the last bake are gone ({', '.join(map(repr, gone[:3]))}):"
                          " bake again")
     lightmaps = gltf_lightmaps(last.irradiance, last.images)
-    done = export_glb(path, lightmaps)
+    done, warnings = export_glb(path, lightmaps)
     return {"file": os.path.basename(path), "objects": done,
             "lightmaps": len({id(v) for v in lightmaps.values()}),
-            "encoding": GLTF_ENCODING, "texcoord": LIGHTMAP_TEXCOORD}
+            "encoding": GLTF_ENCODING, "texcoord": LIGHTMAP_TEXCOORD, "warnings": warnings}
 
 
 def forget_last_bake() -> None:

@@ -25,8 +25,9 @@ user's data changes: the hooks work on the exporter's glTF objects only.
 
 from __future__ import annotations
 
+import contextlib
 import copy
-import logging
+import io
 import os
 import sys
 import types
@@ -214,9 +215,10 @@ def _encoded(name: str, h_pi) -> GltfLightmap:
     return GltfLightmap(name=name, png=png_bytes(rgba8), intensity=float(np.pi * scale))
 
 
-def export_glb(path: str, lightmaps: dict) -> list:
+def export_glb(path: str, lightmaps: dict) -> tuple[list, list]:
     """Export the open scene to the ``.glb`` ``path`` with the lightmaps of ``lightmaps``
-    (object name -> :class:`GltfLightmap`); returns the names of the objects that got theirs.
+    (object name -> :class:`GltfLightmap`); returns the names of the objects that got theirs
+    and the exporter's warnings.
 
     Raises :class:`InputError` (one line) if the exporter fails or a baked object was not
     exported (hidden from the view layer, not a mesh the exporter writes).
@@ -229,13 +231,14 @@ def export_glb(path: str, lightmaps: dict) -> list:
     entry = prefs.addons.new()
     entry.module = HOOKS_MODULE
     tmp = path + ".part.glb"
+    log = io.StringIO()  # the exporter logs every step to stdout
     try:
-        result = bpy.ops.export_scene.gltf(
-            filepath=tmp, export_format="GLB", export_apply=True, export_texcoords=True,
-            export_normals=True, export_materials="EXPORT", export_lights=False,
-            export_cameras=True, export_extras=False, export_yup=True,
-            export_animations=False, use_visible=False, use_selection=False,
-            export_loglevel=logging.ERROR)  # its INFO lines would go to stdout
+        with contextlib.redirect_stdout(log):
+            result = bpy.ops.export_scene.gltf(
+                filepath=tmp, export_format="GLB", export_apply=True, export_texcoords=True,
+                export_normals=True, export_materials="EXPORT", export_lights=False,
+                export_cameras=True, export_extras=False, export_yup=True,
+                export_animations=False, use_visible=False, use_selection=False)
         if "FINISHED" not in result or not os.path.isfile(tmp):
             raise InputError(f"the glTF exporter did not write {path}")
         os.replace(tmp, path)
@@ -246,8 +249,10 @@ def export_glb(path: str, lightmaps: dict) -> list:
         sys.modules.pop(HOOKS_MODULE, None)
         if os.path.exists(tmp):
             os.remove(tmp)
+    warnings = [line.split("WARNING:", 1)[1].strip() for line in log.getvalue().splitlines()
+                if "WARNING:" in line]
     missing = sorted(set(lightmaps) - hooks.done)
     if missing:
         raise InputError(f"glTF export: {', '.join(repr(m) for m in missing)} not exported "
                          "(hidden, or not a mesh the exporter writes)")
-    return sorted(hooks.done)
+    return sorted(hooks.done), warnings

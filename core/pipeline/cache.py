@@ -43,7 +43,8 @@ from .terms import emitter_groups
 #: Bumped whenever GeometryTerms or what it means changes: old cache files are ignored.
 CACHE_VERSION = 6
 #: Settings that do not shape the geometry terms (the solve and the output only).
-_SHADING_SETTINGS = ("mode", "keep_irradiance", "tolerance", "max_iterations", "threads", "memory_budget")
+_SHADING_SETTINGS = ("mode", "keep_irradiance", "tolerance", "max_iterations", "threads",
+                     "memory_budget")
 _LIGHT_LAYOUT = (
     "kind", "position", "direction", "axis_u", "axis_v", "radius", "spot_size", "spot_blend",
     "shape", "size", "cast_shadow", "soft_falloff",

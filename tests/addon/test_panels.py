@@ -43,7 +43,7 @@ def _ops(layout):
     return [(op.idname, dict(op.values)) for op in layout.operators]
 
 
-def test_render_panel_draws_settings_and_the_four_buttons(addon, build):
+def test_render_panel_draws_settings_and_the_five_buttons(addon, build):
     props = bpy.context.scene.radiosity
     layout = draw_panel(panels.RENDER_PT_radiosity_baker)
     names = [name for owner, name in layout.props]
@@ -54,9 +54,10 @@ def test_render_panel_draws_settings_and_the_four_buttons(addon, build):
         ("radiosity.bake", {"selected_only": True}),
         ("radiosity.clear", {}),
         ("radiosity.preview", {"action": "TOGGLE"}),
+        ("radiosity.export_gltf", {}),
     ]
     assert [op.kwargs["text"] for op in layout.operators] == [
-        "Bake", "Bake Selected", "Clear", "Preview"]
+        "Bake", "Bake Selected", "Clear", "Preview", "Export glTF"]
     assert layout.operators[3].kwargs["depress"] is False  # preview is off
     assert layout.progress_bars == []  # no bake running
     props.resolution_mode = "FIXED"
@@ -117,7 +118,7 @@ def test_object_and_sidebar_panels(addon, build):
     assert [name for owner, name in side.props] == [
         "preset", "resolution_mode", "resolution", "mode", "output_dir"]
     assert [op.kwargs["text"] for op in side.operators] == [
-        "Bake", "Bake Selected", "Clear", "Preview"]
+        "Bake", "Bake Selected", "Clear", "Preview", "Export glTF"]
     assert bpy.ops.radiosity.preview() == {"FINISHED"}
     side = draw_panel(panels.VIEW3D_PT_radiosity_baker)
     assert side.operators[3].kwargs["depress"] is True

@@ -69,7 +69,7 @@ def test_every_operator_panel_and_property_has_a_tooltip(addon):
     from radiosity_baker.addon import operators, panels, properties
 
     assert [c.bl_idname for c in operators.CLASSES] == [
-        "radiosity.bake", "radiosity.clear", "radiosity.preview"]
+        "radiosity.bake", "radiosity.clear", "radiosity.preview", "radiosity.export_gltf"]
     checked = 0
     for cls in operators.CLASSES:
         module, name = cls.bl_idname.split(".")
@@ -83,7 +83,8 @@ def test_every_operator_panel_and_property_has_a_tooltip(addon):
                 for item in prop.enum_items:
                     assert item.description, f"{prop.identifier}: {item.identifier}"
             checked += 1
-    assert checked == 2  # bake.selected_only, preview.action
+    # bake.selected_only, preview.action, export_gltf.filepath / check_existing / filter_glob
+    assert checked == 5
     for group in properties.CLASSES:
         for prop in group.bl_rna.properties:
             if prop.type == "ENUM":

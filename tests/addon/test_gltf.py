@@ -228,7 +228,9 @@ def test_threejs_frame_matches_cycles_lightmap_frame(addon, tmp_path, scene, bui
         stats = engine_view.render_three(glb, str(tmp_path / "three.png"), size, size)
     except engine_view.ViewerUnavailable as e:
         pytest.skip(f"Chromium cannot start: {e}")
-    assert stats["lightmapped"] == len([n for n in _nodes(_glb_chunks(glb)[0])])
+    doc = _glb_chunks(glb)[0]
+    prims = sum(len(doc["meshes"][n["mesh"]]["primitives"]) for n in _nodes(doc).values())
+    assert stats["lightmapped"] == stats["meshes"] == prims  # three.js: a mesh per primitive
     bpy.ops.wm.open_mainfile(filepath=os.path.join(d, os.path.basename(glb)[:-4] + ".blend"))
     ref, ids = engine_view.cycles_lightmap_frame(str(tmp_path), size, size, samples=32)
     eng = engine_view.read_png_linear(str(tmp_path / "three.png"))

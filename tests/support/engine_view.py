@@ -17,6 +17,7 @@ from pathlib import Path
 
 import bpy
 import numpy as np
+from scipy.ndimage import uniform_filter
 from radiosity_baker.addon.blender.materials import surface_node
 from radiosity_baker.addon.blender.uvs import UV_LAYER
 from radiosity_baker.core.output.encode import srgb_decode
@@ -94,19 +95,23 @@ def read_glb_json(glb: str) -> dict:
 # a textured scene
 
 
-def textured_cornell(src: str, dst: str, texels: int = 64) -> None:
+def textured_cornell(src: str, dst: str, texels: int = 32, repeat: float = 2.0) -> None:
     """Save ``src`` (the Cornell box) as ``dst`` with the floor and the back wall
-    image-textured: a packed 8-bit sRGB tile pattern (a seeded random tone per tile, dark
-    joints) through an Image Texture on the default UV map, repeated 3 times across, in a
-    new material per object (the others keep theirs)."""
+    image-textured: a packed 8-bit sRGB image of 4 x 4 tiles (a seeded random tone each),
+    smoothed over a quarter tile so that it varies slowly at the frame's pixel scale (three.js
+    takes one bilinear sample per pixel, Cycles the pixel's area: sharp texel edges would
+    differ by the filter, not by the lightmap), through an Image Texture on the default UV
+    map via a Mapping node (``repeat`` times across: KHR_texture_transform in the glTF), in
+    a new pure diffuse material per object (the others keep theirs)."""
     bpy.ops.wm.open_mainfile(filepath=src)
     rng = np.random.default_rng(17)
     y, x = np.mgrid[0:texels, 0:texels]
-    tile = texels // 8
-    tone = rng.uniform(0.35, 0.9, (8, 8, 3))[y // tile, x // tile]
-    joint = ((y % tile) == 0) | ((x % tile) == 0)
+    tile = texels // 4
+    tone = rng.uniform(0.25, 0.9, (4, 4, 3))[y // tile, x // tile]
+    # a periodic box blur, so the repeat stays seamless
+    tone = uniform_filter(tone, size=(max(1, tile // 2),) * 2 + (1,), mode="wrap")
     px = np.ones((texels, texels, 4), np.float32)
-    px[..., :3] = np.where(joint[..., None], 0.1, tone)
+    px[..., :3] = tone
     img = bpy.data.images.new("Tiles", texels, texels, alpha=True, float_buffer=False)
     img.pixels.foreach_set(px.ravel())
     img.update()
@@ -119,11 +124,16 @@ def textured_cornell(src: str, dst: str, texels: int = 64) -> None:
         tex = nt.nodes.new("ShaderNodeTexImage")
         tex.image = img
         mapping = nt.nodes.new("ShaderNodeMapping")
-        mapping.inputs["Scale"].default_value = (3.0, 3.0, 1.0)
+        mapping.inputs["Scale"].default_value = (repeat, repeat, 1.0)
         coord = nt.nodes.new("ShaderNodeTexCoord")
         nt.links.new(coord.outputs["UV"], mapping.inputs["Vector"])
         nt.links.new(mapping.outputs["Vector"], tex.inputs["Vector"])
-        nt.links.new(tex.outputs["Color"], nt.nodes["Principled BSDF"].inputs["Base Color"])
+        bsdf = nt.nodes["Principled BSDF"]
+        nt.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+        # pure diffuse like the sample scenes: three.js (r16x+) takes its specular lobe's
+        # share from the diffuse term, which would show beside the lightmap's convention
+        bsdf.inputs["Specular IOR Level"].default_value = 0.0
+        bsdf.inputs["Roughness"].default_value = 1.0
         obj.data.materials.clear()
         obj.data.materials.append(mat)
     bpy.ops.wm.save_as_mainfile(filepath=dst)

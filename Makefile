@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup bake preview test test-fast lint accuracy bench samples extension clean real-scenes bench-real
+.PHONY: setup bake preview test test-fast lint accuracy bench samples extension clean real-scenes bench-real viewer
 
 setup: $(STAMP)
 
@@ -14,6 +14,17 @@ $(STAMP): requirements.lock pyproject.toml
 	$(PY) -m pip install --quiet -r requirements.lock
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	@touch $(STAMP)
+
+# the glTF viewer's JavaScript (three.js, playwright-core, the Khronos glTF validator; pinned
+# in viewer/package-lock.json) into viewer/node_modules; without npm the viewer tests skip
+VIEWER_STAMP := viewer/node_modules/.installed
+viewer:
+	@if command -v npm >/dev/null 2>&1; then $(MAKE) --no-print-directory $(VIEWER_STAMP); \
+	else echo "npm not found: the glTF validator and viewer tests will skip"; fi
+
+$(VIEWER_STAMP): viewer/package.json viewer/package-lock.json
+	cd viewer && npm ci --no-audit --no-fund --loglevel=error
+	@touch $@
 
 samples: setup
 	$(PY) sample_blends/make_samples.py
@@ -28,12 +39,12 @@ preview: bake
 lint: setup
 	$(PY) -m ruff check .
 
-test: setup lint
+test: setup lint viewer
 	$(PY) -m pytest -q tests
 
 # the inner loop: every test but the slow files (Cycles bakes, the extension, the benchmarks'
 # harness; tests/conftest.py)
-test-fast: setup lint
+test-fast: setup lint viewer
 	$(PY) -m pytest -q -m "not slow" tests
 
 # accuracy against Cycles for every sample scene (about 10 minutes on 2 cores, Cycles cached

@@ -351,7 +351,8 @@ def _build_staged(src, platforms, entries, out_dir) -> list[str]:
         with zipfile.ZipFile(z) as zf:
             names = zf.namelist()
         bad = [n for n in names if n.split("/")[0] in
-               {"tests", "bench", "sample_blends", "scripts", ".venv", ".git", "build", "dist"}]
+               {"tests", "bench", "sample_blends", "scripts", "viewer", ".venv", ".git", "build",
+                "dist"}]
         if bad or "blender_manifest.toml" not in names or "__init__.py" not in names:
             raise SystemExit(f"build_extension: {z} has a bad file list: {bad or names}")
         size = os.path.getsize(z) / 2**20

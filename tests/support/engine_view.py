@@ -17,10 +17,10 @@ from pathlib import Path
 
 import bpy
 import numpy as np
-from scipy.ndimage import uniform_filter
 from radiosity_baker.addon.blender.materials import surface_node
 from radiosity_baker.addon.blender.uvs import UV_LAYER
 from radiosity_baker.core.output.encode import srgb_decode
+from scipy.ndimage import uniform_filter
 
 REPO = Path(__file__).resolve().parents[2]
 VIEWER = REPO / "viewer"
@@ -119,7 +119,6 @@ def textured_cornell(src: str, dst: str, texels: int = 32, repeat: float = 2.0) 
     for name in ("Floor", "BackWall"):
         obj = bpy.data.objects[name]
         mat = bpy.data.materials.new(f"{name}Tiles")
-        mat.use_nodes = True
         nt = mat.node_tree
         tex = nt.nodes.new("ShaderNodeTexImage")
         tex.image = img
@@ -144,7 +143,8 @@ def textured_cornell(src: str, dst: str, texels: int = 32, repeat: float = 2.0) 
 
 
 def _principled(mat):
-    node = surface_node(mat.node_tree, "ShaderNodeOutputMaterial")[0] if mat.use_nodes else None
+    nt = mat.node_tree
+    node = surface_node(nt, "ShaderNodeOutputMaterial")[0] if nt is not None else None
     return node if node is not None and node.bl_idname == "ShaderNodeBsdfPrincipled" else None
 
 
@@ -158,7 +158,6 @@ def _lightmap_material(mat, image):
     plus the Principled emission; ``mat`` None is Blender's default surface."""
     if mat is None:
         mat = bpy.data.materials.new("Default")
-        mat.use_nodes = True
     out = mat.copy()
     out.name = f"{mat.name}.lightmap"
     nt = out.node_tree
@@ -206,7 +205,6 @@ def _lightmap_material(mat, image):
 
 def _flat_material(name, value):
     mat = bpy.data.materials.new(name)
-    mat.use_nodes = True
     nodes = mat.node_tree.nodes
     for n in list(nodes):
         if n.bl_idname != "ShaderNodeOutputMaterial":
@@ -246,7 +244,6 @@ def _render(path: str, width: int, height: int, samples: int) -> np.ndarray:
     scene.view_settings.gamma = 1.0
     if scene.world is None:
         scene.world = bpy.data.worlds.new("World")
-    scene.world.use_nodes = True
     bg = scene.world.node_tree.nodes.get("Background")
     if bg is not None:
         bg.inputs["Strength"].default_value = 0.0

@@ -73,6 +73,10 @@ class BakeResult:
     irradiance : dict of int -> (h, w, 4) float32
         With ``settings.keep_irradiance``: per object its irradiance / pi, laid out like
         ``images`` (the same arrays in ``irradiance`` mode); empty otherwise.
+    directional : dict of int -> (4, h, w, 4) float32
+        With ``settings.directional``: per object the L1 coefficients ``L00, L1x, L1y,
+        L1z`` (world axes; RGB per colour, alpha coverage) of
+        :mod:`core.texels.directional`, laid out like ``images``; empty otherwise.
     """
 
     images: dict[int, np.ndarray]
@@ -82,3 +86,4 @@ class BakeResult:
     coincident: dict[int, np.ndarray] = field(default_factory=dict)
     object_names: list[str] = field(default_factory=list)
     irradiance: dict[int, np.ndarray] = field(default_factory=dict)
+    directional: dict[int, np.ndarray] = field(default_factory=dict)

@@ -88,6 +88,12 @@ class BakeSettings:
         Solver iteration cap (reaching it is reported as a warning).
     mode : {"radiance", "irradiance"}
         Radiance stores L = L_e + rho H / pi; irradiance stores H / pi.
+    directional : bool
+        Also return directional lightmaps: per texel the L1 spherical-harmonic coefficients
+        of the irradiance as a function of the normal (``BakeResult.directional``,
+        :mod:`core.texels.directional`), from ``directional_rays`` uniform rays a texel
+        more.
+    directional_rays : int
     keep_irradiance : bool
         Also return every object's H / pi image (``BakeResult.irradiance``, laid out, dilated
         and stitched as the images are): what engines multiply by the albedo (the glTF export's
@@ -156,6 +162,8 @@ class BakeSettings:
     max_iterations: int = 10_000
     mode: str = "radiance"
     keep_irradiance: bool = False
+    directional: bool = False
+    directional_rays: int = 128
     padding: int = 4
     stitch_seams: bool = True
     fix_hidden: bool = True

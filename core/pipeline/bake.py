@@ -148,7 +148,7 @@ def geometry(
     texels.direct_and_lights(contacts)
     texels.indirect(src)
     texels.footprint()
-    texels.terms(geo)
+    texels.terms(geo, tr.gatherer)
     texels.large_gather(geo, tr.gatherer, src, rho_first, keep)
     # hidden-point probes, sky and back-face rays
     final_rays = tr.gatherer.rays_cast if tr.gatherer is not None else 0  # its own tracers'

@@ -17,6 +17,7 @@ from ..model.scene import ALBEDO_MAX, Scene
 from ..model.settings import BakeSettings
 from ..texels.adaptive import replay
 from ..texels.dilate import dilate
+from ..texels.directional import group_shape, light_directions, sh_coefficients, tilted_irradiance
 from ..texels.footprint import FOOTPRINT_CENTRE, FOOTPRINT_OFFSETS, FOOTPRINT_WEIGHTS
 from ..texels.gather_terms import ShadingLight
 from ..texels.seams import stitch
@@ -114,8 +115,8 @@ def shade(
         span = Span(progress, "texels", 0.9 + 0.1 * (ends[count] - sizes[count] / max(
             float(sizes.sum()), 1.0)), 0.9 + 0.1 * ends[count])
         with report.stage("texels"):
-            rgb, h_pi = light.texel_values(oi, ob, span)
-            layers = [rgb] if h_pi is None else [rgb, h_pi]
+            rgb, h_pi, sh = light.texel_values(oi, ob, span)
+            layers = [rgb] + ([] if h_pi is None else [h_pi]) + list(sh)
             imgs = _object_images(scene, settings, report, result, oi, ob, layers,
                                   light.emission)
         with report.stage("seams"):
@@ -126,8 +127,10 @@ def shade(
                         report.seams[scene.objects[oi].name] = st
             result.images[oi] = imgs[0].astype(np.float32)
             if settings.keep_irradiance:
-                result.irradiance[oi] = (result.images[oi] if len(imgs) == 1
+                result.irradiance[oi] = (result.images[oi] if h_pi is None
                                          else imgs[1].astype(np.float32))
+            if sh:
+                result.directional[oi] = np.stack(imgs[-4:]).astype(np.float32)
         span(1.0)
     return result
 
@@ -188,21 +191,48 @@ class _Light:
         H_ind[ob.visible] = vals
         return H_ind
 
-    def texel_values(self, oi, ob, span) -> tuple[np.ndarray, np.ndarray | None]:
-        """(s, 3) what object ``oi``'s texel samples store (``settings.mode``), and their
-        irradiance / pi where ``settings.keep_irradiance`` asks for it apart (else None)."""
+    def texel_values(self, oi, ob, span) -> tuple:
+        """(s, 3) what object ``oi``'s texel samples store (``settings.mode``), their
+        irradiance / pi where ``settings.keep_irradiance`` asks for it apart (else None),
+        and with ``settings.directional`` the four (s, 3) L1 coefficient layers (else ())."""
         scene, settings, tri = self.scene, self.settings, ob.tri
         direct, lights_unit = self._direct_terms(ob)
         H_dir = direct @ self.group_exitance if len(self.group_exitance) else 0.0
         H_light = lights_unit.T @ scene.lights.color if len(scene.lights) else 0.0
-        H = H_dir + H_light + self._indirect(ob)
+        H_ind = self._indirect(ob)
+        H = H_dir + H_light + H_ind
+        sh = () if ob.directional is None else self._directional(ob, direct, lights_unit,
+                                                                 H_ind)
         if settings.mode != "radiance":
-            return H / np.pi, None
+            return H / np.pi, None, sh
         alb = self.albedo[tri]
         if scene.textures is not None:
             alb = self._texture_albedo(oi, ob, span)
         return (self.emission[tri] + alb * H / np.pi,
-                H / np.pi if settings.keep_irradiance else None)
+                H / np.pi if settings.keep_irradiance else None, sh)
+
+    def _directional(self, ob, direct, lights_unit, H_ind) -> list:
+        """The four (s, 3) L1 coefficient layers of :mod:`core.texels.directional` (zero on
+        hidden samples)."""
+        scene, geo, dr, vis = self.scene, self.geo, ob.directional, ob.visible
+        parts = {"indirect": H_ind[vis], "reflected": self.values.reflected,
+                 "world": self.world if (self.world > 0).any() else None}
+        if len(scene.lights):
+            parts.update(lights=lights_unit[:, vis], light_colors=scene.lights.color,
+                         light_dirs=light_directions(scene.lights, dr.points))
+        G = len(self.group_exitance)
+        if G:
+            parts["groups"] = direct[vis][:, :, None] * self.group_exitance[None, :, :]
+            parts["group_shape"] = group_shape(
+                dr.points, dr.frame, geo.patches.corners[geo.emitter_patches],
+                geo.emitter_group, G, self.settings.two_sided_emission)
+        coeffs = sh_coefficients(tilted_irradiance(dr, parts), dr.frame)
+        layers = []
+        for cf in coeffs:
+            full = np.zeros((len(ob.tri), cf.shape[1]))
+            full[vis] = cf
+            layers.append(full)
+        return layers
 
     def _texture_albedo(self, oi, ob, span) -> np.ndarray:
         """(s, 3) the texture's mean over each lightmap texel's footprint, around the texel's

@@ -60,6 +60,7 @@ class ObjectTerms:
     sub_parent: np.ndarray  # (8 f,) texel of each footprint point (shadow edges, contacts)
     sub_direct: np.ndarray  # (8 f, G) their ``direct``
     sub_lights: np.ndarray  # (k, 8 f) their ``lights``
+    directional: object = None  # core.texels.directional.DirectionalRays (settings.directional)
 
 
 @dataclass

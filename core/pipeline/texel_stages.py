@@ -24,6 +24,7 @@ from ..sources.lights import light_irradiance
 from ..texels.adaptive import adaptive_evaluate
 from ..texels.batching import batches, light_shaft_caps, object_clusters, source_clusters
 from ..texels.coincident import COINCIDENT_DISTANCE, coincident_samples
+from ..texels.directional import directional_rays
 from ..texels.final_gather import NEAR_HIT, LocalRadiance, near_light
 from ..texels.footprint import (
     FOOTPRINT_OFFSETS,
@@ -400,10 +401,21 @@ class TexelStages:
         # 4.30 % -> 4.53 %, House02's wall top 0.56 -> 0.51 of Cycles' 0.82)
         return (*self.footprint_points(o, np.flatnonzero(flag)), o.pts[flag], o.nrm[flag])
 
-    def terms(self, geo: GeometryTerms) -> None:
-        """(5) per object: its seams and its terms, into ``geo.objects``."""
+    def terms(self, geo: GeometryTerms, gatherer=None) -> None:
+        """(5) per object: its seams and its terms, into ``geo.objects`` (with
+        ``settings.directional``, the directional lightmaps' rays, by ``gatherer`` or the
+        dense path's own)."""
         ctx, scene, settings = self.ctx, self.ctx.scene, self.ctx.settings
         for count, o in enumerate(self.objs):
+            directional = None
+            if settings.directional:
+                with ctx.report.stage("directional"):
+                    g = gatherer if gatherer is not None else self._local_rays()
+                    before = g.rays_cast
+                    directional = directional_rays(g, o.pts[o.visible], o.nrm[o.visible],
+                                                   ctx.offset, settings.directional_rays)
+                    ctx.report.rays["directional"] = (ctx.report.rays.get("directional", 0)
+                                                      + int(g.rays_cast - before))
             with ctx.report.stage("seams"):
                 seams = None
                 tris = o.tris
@@ -419,7 +431,7 @@ class TexelStages:
                 island=o.island, hidden=o.hidden, direct=o.direct, lights=o.lights,
                 visible=o.visible, exact=o.exact, gather=o.gather, open_sky=o.open_sky,
                 plan=o.plan, seams=seams, sub_parent=o.sub_parent, sub_direct=o.sub_direct,
-                sub_lights=o.sub_lights,
+                sub_lights=o.sub_lights, directional=directional,
             )
             self.span["terms"]((count + 1) / max(1, len(self.objs)))
         self.objs = None

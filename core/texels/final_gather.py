@@ -316,6 +316,15 @@ class RayGatherer:
         patch, miss = self._patches_met(o, d, hit)
         return patch, miss, o, d, t, hit
 
+    def meet(self, origins, directions):
+        """``(patch, miss)`` of rays given as ``origins`` and unit ``directions`` ``(n, 3)``:
+        the patch each meets (-1: none, or the back of a patch without a back side) and
+        whether it met nothing (the directional lightmaps' own pattern)."""
+        o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+        d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+        hit, _ = self.front.intersect(o, d)
+        return self._patches_met(o, d, hit)
+
     def hits(self, points, normals, offset: float, rays: int, rng=None):
         """``(patch, miss)``, both ``(s, rays)``: the patch each stratified ray meets (-1 for
         none: a miss, or the back of a patch without a back side) and whether it met nothing.

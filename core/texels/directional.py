@@ -1,0 +1,236 @@
+"""Directional lightmaps: per texel, the irradiance as a function of the normal, as L1
+spherical harmonics (4 coefficients a colour), for normal-mapped surfaces.
+
+An engine's L1 decode (Godot's directional lightmaps, Bakery's SH mode, the L1 part of
+Ramamoorthi and Hanrahan's irradiance environment maps, with the clamped cosine's
+coefficients pi and 2 pi / 3) gives, for a unit normal ``n`` in world space::
+
+    E(n) / pi = Y00 L00 + (2 / 3) Y1 (L1x n_x + L1y n_y + L1z n_z)
+    Y00 = 0.282095 (1 / (2 sqrt(pi))),  Y1 = 0.488603 (sqrt(3) / (2 sqrt(pi)))
+
+``E / pi`` is in the units of the irradiance mode (the engine multiplies it by the albedo).
+Projecting the incoming radiance onto L1 and decoding so is exact for light spread evenly
+over the hemisphere but 25 % low at the surface normal for a small source overhead (its
+decode is ``E (1/4 + cos / 2)`` instead of ``E cos``). So the coefficients here are fitted,
+not projected: per texel the decode is made to equal the bake's irradiance at the shading
+normal exactly and, by least squares, the irradiance at :data:`TILTS` (normals tilted by
+30 and 60 degrees in six directions) elsewhere: ``E(n) = E(n0) + d . (n - n0)``. Where the
+light at a tilted normal comes from behind the surface's own plane (the surface hides it)
+or a source drops below the tilted plane, the truth bends and a linear law cannot follow:
+that is the limit of four coefficients, measured in ``tests/core/test_directional.py``.
+
+The irradiance at the tilted normals comes from the bake's own terms, light by light:
+
+- Blender lights: each light's irradiance at the texel (its shadow rays, soft edges) times
+  ``max(0, n . w) / (n0 . w)``, ``w`` towards the light (a sun: against its direction; an
+  area light: its centre);
+- emitting faces: each emitter group's irradiance times the ratio its patches' unoccluded
+  point factors ``A cos_e max(0, n . w) / (pi d^2)`` give at ``n`` and at ``n0``;
+- the bounce and the world: the bake's indirect irradiance at ``n0`` times the ratio of
+  :data:`DIRECTIONAL_RAYS`-style uniform stratified rays' estimates at ``n`` and ``n0``
+  (the rays' reads are light-independent terms, kept like the gather's, so a re-shade from
+  the cache casts none): ``E(n) = 2 pi / N sum_i L_i max(0, n . w_i)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry.hidden import tangent_frame
+from ..geometry.rays import surface_origins
+from ..model.chunks import STEP_BLOCK
+from ..model.scene import SUN
+
+__all__ = ["DirectionalRays", "TILTS", "Y00", "Y1", "directional_rays", "group_shape",
+           "light_directions", "sh_coefficients", "sh_irradiance", "tilted_irradiance",
+           "uniform_pattern"]
+
+Y00 = 0.5 / np.sqrt(np.pi)
+Y1 = 0.5 * np.sqrt(3.0 / np.pi)
+TILT_ANGLES = (30.0, 60.0)
+"""The fit's tilted normals: these angles from the shading normal, in six directions each."""
+
+
+def _tilts() -> np.ndarray:
+    rows = [(0.0, 0.0, 1.0)]
+    for deg in TILT_ANGLES:
+        a = np.radians(deg)
+        for k in range(6):
+            phi = 2.0 * np.pi * k / 6.0 + (np.pi / 6.0 if deg == TILT_ANGLES[1] else 0.0)
+            rows.append((np.sin(a) * np.cos(phi), np.sin(a) * np.sin(phi), np.cos(a)))
+    return np.array(rows)
+
+
+TILTS = _tilts()
+"""(K, 3) the fit's normals in the texel's frame (z: the shading normal), the normal first."""
+
+
+def uniform_pattern(rays: int) -> np.ndarray:
+    """(rays, 3) a stratified uniform pattern on the upper hemisphere (z up): a Fibonacci
+    spiral in ``z`` (equal-area bands), the same in every texel's frame."""
+    k = np.arange(rays) + 0.5
+    z = 1.0 - k / rays
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    phi = k * np.pi * (3.0 - np.sqrt(5.0))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+@dataclass
+class DirectionalRays:
+    """What the uniform rays of the visible texel samples met (light-independent):
+    ``points`` ``(v, 3)`` the samples, ``frame`` ``(v, 3, 3)`` rows (t, b, n) of each
+    sample's frame, ``reads`` ``(v, N)`` the
+    patch each ray reads (-1: none), ``miss`` ``(v, N)`` the rays that met nothing (the
+    world), ``weights`` ``(N, K)`` ``2 max(0, n_k . w_i) / N`` in the frame (so that the
+    irradiance at ``n_k`` is ``sum_i weights[i, k] * radiosity_i``, world ``pi W``)."""
+
+    points: np.ndarray
+    frame: np.ndarray
+    reads: np.ndarray
+    miss: np.ndarray
+    weights: np.ndarray
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.points.nbytes + self.frame.nbytes + self.reads.nbytes
+                   + self.miss.nbytes + self.weights.nbytes)
+
+
+def directional_rays(gatherer, points, normals, offset: float, rays: int) -> DirectionalRays:
+    """Cast ``rays`` uniform stratified rays from each of the points into the patches
+    (``gatherer``: :class:`core.texels.final_gather.RayGatherer`)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    s = len(points)
+    t, b = tangent_frame(normals) if s else (np.zeros((0, 3)), np.zeros((0, 3)))
+    frame = np.stack([t, b, normals], axis=1)
+    pattern = uniform_pattern(rays)
+    weights = 2.0 * np.maximum(0.0, pattern @ TILTS.T) / rays
+    reads = np.full((s, rays), -1, dtype=np.int32)
+    miss = np.zeros((s, rays), dtype=bool)
+    per = max(1, STEP_BLOCK // max(rays, 1))
+    for a in range(0, s, per):
+        f = frame[a:a + per]
+        d = np.einsum("ij,sjk->sik", pattern, f).reshape(-1, 3)
+        o = surface_origins(points[a:a + per], normals[a:a + per], d, offset)
+        patch, m = gatherer.meet(o, d)
+        reads[a:a + per] = patch.reshape(-1, rays)
+        miss[a:a + per] = m.reshape(-1, rays)
+    return DirectionalRays(points=points, frame=frame.astype(np.float32), reads=reads,
+                           miss=miss, weights=weights)
+
+
+def _ratio(num, den):
+    return np.divide(num, den, out=np.zeros_like(num), where=den > 1e-30)
+
+
+def tilted_irradiance(dr: DirectionalRays, parts: dict) -> np.ndarray:
+    """``(v, K, c)`` the irradiance at the :data:`TILTS` normals of the visible samples.
+
+    ``parts`` (all for the same samples): ``indirect`` ``(v, c)`` the bake's bounce and world
+    irradiance at the shading normal and ``reflected`` ``(m, c)`` the patches' reflected
+    radiosity, ``world`` ``(c,)`` or None; ``lights`` ``(k, v)`` the Blender lights'
+    irradiance at unit colour, ``light_colors`` ``(k, c)``, ``light_dirs`` ``(k, v, 3)``
+    unit directions towards them; ``groups`` ``(v, G, c)`` the emitter groups' irradiance
+    and ``group_shape`` ``(v, G, K)`` their unoccluded factors at the tilted normals over
+    the one at the normal."""
+    v = len(dr.reads)
+    c = parts["indirect"].shape[1]
+    K = len(TILTS)
+    out = np.zeros((v, K, c))
+    read = np.concatenate([np.maximum(parts["reflected"], 0.0), np.zeros((1, c))])
+    world = parts.get("world")
+    per = max(1, STEP_BLOCK // max(dr.reads.shape[1], 1))
+    for a in range(0, v, per):
+        vals = read[dr.reads[a:a + per]]  # (p, N, c)
+        est = np.einsum("pnc,nk->pkc", vals, dr.weights)
+        if world is not None:
+            est += np.pi * (dr.miss[a:a + per].astype(np.float64) @ dr.weights)[:, :, None] \
+                * world[None, None, :c]
+        out[a:a + per] = parts["indirect"][a:a + per, None, :] * _ratio(est, est[:, :1, :])
+    lights = parts.get("lights")
+    if lights is not None and len(lights):
+        n_k = np.einsum("kj,vjl->vkl", TILTS, dr.frame.astype(np.float64))  # (v, K, 3)
+        for li in range(len(lights)):
+            w = parts["light_dirs"][li]  # (v, 3)
+            cos0 = np.einsum("vj,vj->v", dr.frame[:, 2].astype(np.float64), w)
+            cosk = np.maximum(0.0, np.einsum("vkj,vj->vk", n_k, w))
+            shape = _ratio(cosk, np.broadcast_to(np.maximum(cos0, 0.0)[:, None], cosk.shape))
+            out += (lights[li][:, None, None] * shape[:, :, None]
+                    * parts["light_colors"][li][None, None, :c])
+    groups = parts.get("groups")
+    if groups is not None and groups.shape[1]:
+        out += np.einsum("vgc,vgk->vkc", groups, parts["group_shape"])
+    return out
+
+
+def light_directions(lights, points) -> np.ndarray:
+    """(k, v, 3) unit directions from the points towards each light (a sun: against its
+    direction of travel; an area light: its centre)."""
+    pts = np.asarray(points, dtype=np.float64)
+    out = np.zeros((len(lights.kind), len(pts), 3))
+    for li in range(len(lights.kind)):
+        if lights.kind[li] == SUN:
+            out[li] = -np.asarray(lights.direction[li], dtype=np.float64)[None, :]
+        else:
+            d = lights.position[li][None, :] - pts
+            out[li] = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-30)
+    return out
+
+
+def group_shape(points, frame, corners, group, n_groups: int, two_sided: bool) -> np.ndarray:
+    """(v, G, K) per emitter group the ratio of its patches' unoccluded point factors
+    ``A cos_e max(0, n_k . w) / (pi d^2)`` at the tilted normals to that at the normal
+    (``corners`` ``(e, 3, 3)`` the emitting patches, ``group`` ``(e,)`` their group)."""
+    pts = np.asarray(points, dtype=np.float64)
+    v = len(pts)
+    K = len(TILTS)
+    out = np.zeros((v, n_groups, K))
+    if v == 0 or len(corners) == 0:
+        return out
+    cen = corners.mean(axis=1)
+    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    area2 = np.linalg.norm(cross, axis=1)
+    en = cross / np.maximum(area2[:, None], 1e-30)
+    n_k = np.einsum("kj,vjl->vkl", TILTS, np.asarray(frame, dtype=np.float64))
+    per = max(1, STEP_BLOCK // max(len(cen), 1))
+    onehot = np.zeros((len(cen), n_groups))
+    onehot[np.arange(len(cen)), group] = 1.0
+    for a in range(0, v, per):
+        d = cen[None, :, :] - pts[a:a + per, None, :]  # (p, e, 3)
+        dist2 = np.maximum((d * d).sum(axis=2), 1e-30)
+        w = d / np.sqrt(dist2)[:, :, None]
+        cos_e = -np.einsum("pej,ej->pe", w, en)
+        cos_e = np.abs(cos_e) if two_sided else np.maximum(cos_e, 0.0)
+        base = 0.5 * area2[None, :] * cos_e / (np.pi * dist2)  # (p, e)
+        cosk = np.maximum(0.0, np.einsum("pkj,pej->pke", n_k[a:a + per], w))
+        f = np.einsum("pe,pke,eg->pgk", base, cosk, onehot)
+        out[a:a + per] = _ratio(f, f[:, :, :1])
+    return out
+
+
+_FIT = np.linalg.pinv(TILTS[1:] - TILTS[0])  # (3, K - 1): d (local) from E_k - E_0
+
+
+def sh_coefficients(E_k: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """``(4, v, c)`` L1 coefficients ``(L00, L1x, L1y, L1z)`` (world axes) of the irradiance
+    ``E_k`` ``(v, K, c)`` at the tilted normals: their decode (the module's docstring,
+    ``E / pi``) is ``E_k[:, 0] / pi`` at the shading normal and the least-squares fit of
+    ``E_k / pi`` at the others."""
+    E0 = E_k[:, 0, :]
+    d_local = np.einsum("jk,vkc->vjc", _FIT, E_k[:, 1:, :] - E0[:, None, :])  # (v, 3, c)
+    d = np.einsum("vjl,vjc->vlc", np.asarray(frame, dtype=np.float64), d_local)  # world
+    e = E0 - np.einsum("vl,vlc->vc", np.asarray(frame[:, 2], dtype=np.float64), d)
+    l00 = e / (np.pi * Y00)
+    l1 = d / (2.0 * np.pi / 3.0 * Y1)  # (v, 3, c)
+    return np.stack([l00, l1[:, 0], l1[:, 1], l1[:, 2]])
+
+
+def sh_irradiance(coeffs: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """``(..., c)`` E(n) / pi decoded from ``(4, ..., c)`` coefficients at unit ``normals``
+    ``(..., 3)`` (world axes): ``Y00 L00 + (2/3) Y1 L1 . n``."""
+    n = np.asarray(normals, dtype=np.float64)
+    lin = (coeffs[1] * n[..., 0:1] + coeffs[2] * n[..., 1:2] + coeffs[3] * n[..., 2:3])
+    return Y00 * coeffs[0] + (2.0 / 3.0) * Y1 * lin

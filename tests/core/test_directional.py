@@ -1,0 +1,117 @@
+"""Directional lightmaps (L1 coefficients, core.texels.directional) against closed forms and a
+simple reference: the irradiance their decode gives for tilted normals, against the
+irradiance computed directly for those normals."""
+
+import numpy as np
+import pytest
+from radiosity_baker.core import ObjectInfo, Scene, preset
+from radiosity_baker.core.pipeline.bake import bake
+from radiosity_baker.core.texels.directional import (
+    TILTS,
+    Y00,
+    Y1,
+    sh_coefficients,
+    sh_irradiance,
+    uniform_pattern,
+)
+
+from ..support.scenes import grid_uvs, quad_grid
+
+
+def _polygon_vector(x, poly):
+    """Lambert's irradiance vector of a unit-radiance polygon seen from ``x``: the
+    irradiance at a normal n (the whole polygon above its plane) is ``n . V``
+    (V = 1/2 sum_i gamma_i normalize(v_i x v_i+1), v_i = corner_i - x, the corners in the
+    order that makes it point towards the polygon)."""
+    v = poly[None, :, :] - x[:, None, :]
+    v /= np.linalg.norm(v, axis=2, keepdims=True)
+    w = np.roll(v, -1, axis=1)
+    cross = np.cross(v, w)
+    gamma = np.arccos(np.clip((v * w).sum(axis=2), -1, 1))
+    u = cross / np.linalg.norm(cross, axis=2, keepdims=True)
+    vec = 0.5 * (gamma[:, :, None] * u).sum(axis=1)
+    return np.where((vec @ np.array([0.0, 0.0, 1.0]))[:, None] < 0, -vec, vec)
+
+
+def _tilted(n0, deg, azimuths=8):
+    """(a, 3) unit normals ``deg`` from ``n0`` = +z."""
+    a = np.radians(deg)
+    phi = 2 * np.pi * np.arange(azimuths) / azimuths
+    return np.stack([np.sin(a) * np.cos(phi), np.sin(a) * np.sin(phi),
+                     np.full(azimuths, np.cos(a))], axis=1)
+
+
+def test_fit_is_exact_for_a_linear_law_and_the_decode_matches_the_formula():
+    rng = np.random.default_rng(3)
+    v = 50
+    n0 = rng.normal(size=(v, 3))
+    n0 /= np.linalg.norm(n0, axis=1, keepdims=True)
+    helper = np.where(np.abs(n0[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    t = np.cross(helper, n0)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    frame = np.stack([t, np.cross(n0, t), n0], axis=1)
+    e, d = rng.uniform(0.5, 1, (v, 3)), rng.uniform(-0.3, 0.3, (v, 3, 3))
+    nk = np.einsum("kj,vjl->vkl", TILTS, frame)
+    E_k = e[:, None, :] + np.einsum("vkl,vlc->vkc", nk, d)
+    coeffs = sh_coefficients(E_k, frame)
+    for k in range(len(TILTS)):  # the decode is E / pi
+        np.testing.assert_allclose(np.pi * sh_irradiance(coeffs, nk[:, k]), E_k[:, k],
+                                   atol=1e-12)
+    # the engines' formula, written out
+    n = nk[:, 5]
+    direct = (Y00 * coeffs[0] + (2 / 3) * Y1 * (coeffs[1] * n[:, :1] + coeffs[2] * n[:, 1:2]
+                                                + coeffs[3] * n[:, 2:3]))
+    np.testing.assert_allclose(np.pi * direct, E_k[:, 5], atol=1e-12)
+    assert Y00 == pytest.approx(0.282095, abs=1e-6) and Y1 == pytest.approx(0.488603, abs=1e-6)
+
+
+def test_uniform_pattern_integrates_the_cosine():
+    p = uniform_pattern(256)
+    assert np.allclose(np.linalg.norm(p, axis=1), 1) and (p[:, 2] > 0).all()
+    # E(n0) of unit radiance = pi: 2 pi / N sum cos
+    assert 2 * np.pi * p[:, 2].mean() == pytest.approx(np.pi, rel=1e-4)
+
+
+def test_square_emitter_tilted_normals_match_lamberts_formula():
+    """A receiver under a square emitter (nothing else lit: the receiver's albedo 0): the
+    irradiance at a tilted normal is n . V (Lambert's polygon formula) while the whole
+    emitter stays above the tilted plane (here within 23 degrees of the zenith, tilts to
+    60): the decode of the baked coefficients against it, texel by texel."""
+    n, res = 4, 16
+    receiver = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], n)
+    half = 0.2
+    emitter = quad_grid([0.5 - half, 0.5 - half, 1], [0, 2 * half, 0], [2 * half, 0, 0], 1)
+    tris = np.concatenate([receiver, emitter])
+    uv = np.concatenate([grid_uvs(n), grid_uvs(1)])
+    scene = Scene(
+        triangles=tris,
+        albedo=np.concatenate([np.zeros((len(receiver), 3)), np.zeros((len(emitter), 3))]),
+        emission=np.concatenate([np.zeros((len(receiver), 3)), np.ones((len(emitter), 3))]),
+        object_index=np.repeat([0, 1], [len(receiver), len(emitter)]),
+        uvs=uv,
+        objects=[ObjectInfo("recv", True, (res, res)), ObjectInfo("lamp", False, (res, res))],
+    )
+    result = bake(scene, preset("default", mode="irradiance", directional=True))
+    coeffs = result.directional[0]  # (4, h, w, 4)
+    cov = coeffs[0, ..., 3] == 1
+    j, i = np.nonzero(cov)
+    x = np.stack([(i + 0.5) / res, (j + 0.5) / res, np.zeros(len(i))], axis=1)
+    poly = np.array([[0.5 - half, 0.5 - half, 1], [0.5 + half, 0.5 - half, 1],
+                     [0.5 + half, 0.5 + half, 1], [0.5 - half, 0.5 + half, 1]])
+    V = _polygon_vector(x, poly)
+    c = coeffs[:, j, i, :3]  # (4, v, 3)
+    # at the normal: the bake's own irradiance mode image
+    np.testing.assert_allclose(sh_irradiance(c, np.array([0.0, 0, 1]))[:, 0],
+                               result.images[0][j, i, 0], rtol=1e-5)
+    # n . V holds while the emitter stays above the tilted plane: within 30 degrees of the
+    # zenith for tilts to 60 (texels within 0.25 of the centre; 52 of them)
+    near = np.linalg.norm(x[:, :2] - 0.5, axis=1) <= 0.25
+    assert near.sum() >= 40
+    # measured: 30 degrees p95 0.63 %, max 0.86 %; 60 degrees median 0.18 %, max 2.1 %
+    # (the emitter's patches as points at their centres; the bake's own E(n0) 0.4 %)
+    for deg, p95, worst in ((30, 0.0075, 0.01), (60, 0.015, 0.025)):
+        nk = _tilted(None, deg)
+        exact = (V[near] @ nk.T) / np.pi  # (v, a): E / pi
+        got = np.stack([sh_irradiance(c[:, near], nn)[:, 0] for nn in nk], axis=1)
+        rel = np.abs(got - exact) / exact
+        assert np.quantile(rel, 0.95) < p95 and rel.max() < worst, (deg, rel.max())

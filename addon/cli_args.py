@@ -122,6 +122,10 @@ def add_bake_arguments(bake: argparse.ArgumentParser) -> None:
                            "8-bit sRGB PNG in MOZ_lightmap {index, texCoord 1, intensity} on "
                            "its own copy of each material (engine radiance = texel * "
                            "intensity * albedo / pi, three.js lightMap / lightMapIntensity)")
+    bake.add_argument("--directional", action="store_true",
+                      help="also write directional lightmaps: per object <name>_sh_l0, _sh_l1x, "
+                           "_sh_l1y, _sh_l1z.exr, the L1 spherical-harmonic coefficients of the "
+                           "irradiance (E(n)/pi = 0.282095 L00 + 0.325735 L1 . n, world axes)")
     bake.add_argument("--cache", action="store_true",
                       help="keep geometry terms in DIR/.cache: a re-bake whose geometry, UVs "
                            "and light layout did not change (only light colours / powers, "

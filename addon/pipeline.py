@@ -27,7 +27,7 @@ from ..core.model.report import BakeResult
 from ..core.model.settings import BakeSettings, preset
 from . import paths, preview
 from .blender.gltf import GLTF_ENCODING, LIGHTMAP_TEXCOORD, export_glb, gltf_lightmaps
-from .blender.images import check_atlas, output_options, write_images
+from .blender.images import SH_LAYERS, check_atlas, output_options, write_directional, write_images
 from .blender.scene import default_bake_objects, linked_mesh_objects, read_scene
 from .blender.uvs import (
     ensure_lightmap_uvs,
@@ -35,6 +35,10 @@ from .blender.uvs import (
     restore_lightmap_uvs,
     snapshot_lightmap_uvs,
 )
+
+SH_DECODE = ("E(n) / pi = 0.282095 L00 + 0.325735 (L1x n_x + L1y n_y + L1z n_z), n the unit "
+             "normal in Blender's world axes (glTF: x, z, -y)")
+"""The report's one-line decode of the directional lightmaps (core.texels.directional)."""
 
 
 def settings_from_props(props):
@@ -117,7 +121,7 @@ def active_job():
 
 
 def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = None,
-                 step=None, keep_irradiance: bool = True):
+                 step=None, keep_irradiance: bool = True, directional: bool = False):
     """Stage 1 (main thread): check, unwrap and read the scene.
 
     Parameters are those of :func:`bake_scene`; ``step(fraction)`` (optional) gets the share
@@ -148,6 +152,7 @@ def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = N
         raise InputError("nothing to bake: no visible mesh object has 'Bake Lightmap' enabled")
     settings = settings_from_props(props)
     settings.keep_irradiance = bool(keep_irradiance)
+    settings.directional = bool(directional)
     # Imported here (main thread, first use) so that registering the add-on does not load
     # embreex and scipy, and the worker thread never imports.
     from ..core.pipeline import bake as _core_bake  # noqa: F401, PLC0415
@@ -260,6 +265,12 @@ def finish_bake(prep: PreparedBake, result: BakeResult) -> tuple[BakeResult, dic
         entries[entry.name] = {"image": path, "resolution": [int(w), int(h)],
                                "triangles": int(entry.triangles)}
     report["objects"] = entries
+    if result.directional and out_dir is not None:
+        files = write_directional(result, prep.info, out_dir,
+                                  taken=[e["image"] for e in entries.values() if e["image"]])
+        for name, names in files.items():
+            entries[name]["directional"] = names
+        report["directional"] = {"layers": list(SH_LAYERS), "decode": SH_DECODE}
     props = prep.context_scene.radiosity
     report["lightmap_size"] = {
         "mode": str(props.resolution_mode).lower(),
@@ -337,7 +348,7 @@ def forget_last_bake() -> None:
 def bake_scene(
     context_scene, depsgraph, objects=None, out_dir: str | None = None,
     progress: Progress | None = None, cache=None, prepare_step=None,
-    keep_irradiance: bool = True,
+    keep_irradiance: bool = True, directional: bool = False,
 ) -> tuple[BakeResult, dict, dict]:
     """Unwrap, read, bake and write the lightmaps of ``objects`` in ``context_scene``.
 
@@ -360,6 +371,9 @@ def bake_scene(
     keep_irradiance : bool
         Keep each object's irradiance / pi beside its image (``settings.keep_irradiance``) as
         :func:`last_bake`, for the glTF export; the images are the same either way.
+    directional : bool
+        Also bake and save the directional lightmaps (``settings.directional``; needs
+        ``out_dir``): ``<object>_sh_l0/l1x/l1y/l1z.exr``, listed per object in the report.
 
     Returns
     -------
@@ -372,7 +386,7 @@ def bake_scene(
         ``image`` is the EXR path relative to ``out_dir`` (None without ``out_dir``).
     """
     prep = prepare_bake(context_scene, depsgraph, objects, out_dir, prepare_step,
-                        keep_irradiance)
+                        keep_irradiance, directional)
     try:
         result = run_core(prep, progress, cache)
     except BaseException:

@@ -342,6 +342,31 @@ def write_images(
     return images
 
 
+SH_LAYERS = ("l0", "l1x", "l1y", "l1z")
+"""The directional lightmap files of an object: ``<object>_sh_<layer>.exr``, float RGBA, RGB
+the coefficients L00, L1x, L1y, L1z per colour (Blender's world axes; the decode in
+``core.texels.directional``), alpha coverage."""
+
+
+def write_directional(result: BakeResult, read_info: ReadInfo, out_dir: str,
+                      taken=()) -> dict:
+    """Save every object's directional lightmaps (``result.directional``) as the float EXRs
+    of :data:`SH_LAYERS` in ``out_dir`` (names distinct from ``taken``, the folder's other
+    files); returns object name -> the four file names. Nothing is written into the blend
+    file."""
+    baked = read_info.baked()
+    order = [oi for oi in sorted(result.directional) if oi in baked]
+    names = paths.unique_file_names(
+        [f"{baked[oi].name}_sh_{layer}" for oi in order for layer in SH_LAYERS], ".exr",
+        taken=taken)
+    arrays = [np.ascontiguousarray(result.directional[oi][k], dtype=np.float32)
+              for oi in order for k in range(len(SH_LAYERS))]
+    if arrays:
+        _save_all(arrays, [paths.child_path(out_dir, n) for n in names])
+    k = len(SH_LAYERS)
+    return {baked[oi].name: names[i * k:(i + 1) * k] for i, oi in enumerate(order)}
+
+
 def decoded_image(image, name: str):
     """A new float image ``name`` (linear, alpha 1) of the radiance an 8-bit RGBM or LogLuv
     lightmap ``image`` holds (its :data:`ENCODING_KEY`; :data:`RGBM_RANGE_KEY` the RGBM range)."""

@@ -119,4 +119,5 @@ def test_clear_is_registered_and_in_the_panel(addon):
     assert bpy.ops.radiosity.clear.poll()
     layout = draw_panel(panels.RENDER_PT_radiosity_baker)
     assert [op.idname for op in layout.operators] == [
-        "radiosity.bake", "radiosity.bake", "radiosity.clear", "radiosity.preview"]
+        "radiosity.bake", "radiosity.bake", "radiosity.clear", "radiosity.preview",
+        "radiosity.export_gltf"]

@@ -17,7 +17,10 @@ normal exactly and, by least squares, the irradiance at :data:`TILTS` (normals t
 30 and 60 degrees in six directions) elsewhere: ``E(n) = E(n0) + d . (n - n0)``. Where the
 light at a tilted normal comes from behind the surface's own plane (the surface hides it)
 or a source drops below the tilted plane, the truth bends and a linear law cannot follow:
-that is the limit of four coefficients, measured in ``tests/core/test_directional.py``.
+that is the limit of four coefficients. Measured (``tests/core/test_directional.py``, against
+a brute-force integral over the bake's own radiance images): under a square lamp, within
+0.8 % at 30 degrees and 1.9 % at 60 (Lambert's polygon formula); on the Cornell box walls
+2.0-5.8 % at 30 degrees and 2.5-13 % at 60 (relative RMSE per wall).
 
 The irradiance at the tilted normals comes from the bake's own terms, light by light:
 
@@ -27,7 +30,7 @@ The irradiance at the tilted normals comes from the bake's own terms, light by l
 - emitting faces: each emitter group's irradiance times the ratio its patches' unoccluded
   point factors ``A cos_e max(0, n . w) / (pi d^2)`` give at ``n`` and at ``n0``;
 - the bounce and the world: the bake's indirect irradiance at ``n0`` times the ratio of
-  :data:`DIRECTIONAL_RAYS`-style uniform stratified rays' estimates at ``n`` and ``n0``
+  ``settings.directional_rays`` uniform stratified rays' estimates at ``n`` and ``n0``
   (the rays' reads are light-independent terms, kept like the gather's, so a re-shade from
   the cache casts none): ``E(n) = 2 pi / N sum_i L_i max(0, n . w_i)``.
 """
@@ -180,38 +183,104 @@ def light_directions(lights, points) -> np.ndarray:
     return out
 
 
+SHAPE_POINTS = 256
+"""The emitting faces enter the tilted normals' shape as at most this many point sources:
+the emitting patches cut into 4 or 16 where they are few (a lamp's two triangles), merged
+into area-weighted clusters where they are many (a hall's panels)."""
+
+
+def _subdivided(corners: np.ndarray) -> np.ndarray:
+    """(4 e, 3, 3) each triangle cut into four at its edges' midpoints."""
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
+    ab, bc, ca = (a + b) / 2, (b + c) / 2, (c + a) / 2
+    return np.concatenate([np.stack(t, axis=1) for t in
+                           ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
+
+
+def _clusters(cen, area, nrm, group, n_points: int):
+    """Area-weighted clusters of points per group, about ``n_points`` in all: each group's
+    points halved along their longest extent until its share of clusters is reached."""
+    out = []
+    total = max(float(area.sum()), 1e-30)
+    for g in np.unique(group):
+        idx = np.flatnonzero(group == g)
+        want = max(1, int(round(n_points * area[idx].sum() / total)))
+        parts = [idx]
+        while len(parts) < want:
+            parts.sort(key=len)
+            big = parts.pop()
+            if len(big) < 2:
+                parts.append(big)
+                break
+            ext = cen[big].max(axis=0) - cen[big].min(axis=0)
+            order = big[np.argsort(cen[big, int(np.argmax(ext))])]
+            parts += [order[: len(order) // 2], order[len(order) // 2:]]
+        for part in parts:
+            w = area[part]
+            out.append(((cen[part] * w[:, None]).sum(0) / max(w.sum(), 1e-30), w.sum(),
+                        (nrm[part] * w[:, None]).sum(0), g))
+    c, a, n, gr = (np.array(x) for x in zip(*out, strict=True))
+    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+    return c, a, n, gr
+
+
+def _shape_points(corners, group):
+    """(centre, area, unit normal, group) of at most :data:`SHAPE_POINTS` point sources."""
+    for _ in range(2):
+        if 4 * len(corners) > SHAPE_POINTS:
+            break
+        corners, group = _subdivided(corners), np.tile(group, 4)
+    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    nrm = cross / np.maximum(2.0 * area[:, None], 1e-30)
+    cen = corners.mean(axis=1)
+    if len(cen) > SHAPE_POINTS:
+        return _clusters(cen, area, nrm, group, SHAPE_POINTS)
+    return cen, area, nrm, group
+
+
 def group_shape(points, frame, corners, group, n_groups: int, two_sided: bool) -> np.ndarray:
-    """(v, G, K) per emitter group the ratio of its patches' unoccluded point factors
+    """(v, G, K) per emitter group the ratio of its unoccluded point factors
     ``A cos_e max(0, n_k . w) / (pi d^2)`` at the tilted normals to that at the normal
-    (``corners`` ``(e, 3, 3)`` the emitting patches, ``group`` ``(e,)`` their group)."""
+    (``corners`` ``(e, 3, 3)`` the emitting patches, ``group`` ``(e,)`` their group, as
+    :func:`_shape_points`' point sources)."""
     pts = np.asarray(points, dtype=np.float64)
     v = len(pts)
     K = len(TILTS)
     out = np.zeros((v, n_groups, K))
     if v == 0 or len(corners) == 0:
         return out
-    cen = corners.mean(axis=1)
-    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    area2 = np.linalg.norm(cross, axis=1)
-    en = cross / np.maximum(area2[:, None], 1e-30)
+    cen, area, en, grp = _shape_points(np.asarray(corners, dtype=np.float64),
+                                       np.asarray(group))
     n_k = np.einsum("kj,vjl->vkl", TILTS, np.asarray(frame, dtype=np.float64))
-    per = max(1, STEP_BLOCK // max(len(cen), 1))
+    per = max(1, STEP_BLOCK // max(len(cen) * K, 1))
     onehot = np.zeros((len(cen), n_groups))
-    onehot[np.arange(len(cen)), group] = 1.0
+    onehot[np.arange(len(cen)), grp] = 1.0
     for a in range(0, v, per):
         d = cen[None, :, :] - pts[a:a + per, None, :]  # (p, e, 3)
         dist2 = np.maximum((d * d).sum(axis=2), 1e-30)
         w = d / np.sqrt(dist2)[:, :, None]
         cos_e = -np.einsum("pej,ej->pe", w, en)
         cos_e = np.abs(cos_e) if two_sided else np.maximum(cos_e, 0.0)
-        base = 0.5 * area2[None, :] * cos_e / (np.pi * dist2)  # (p, e)
+        base = area[None, :] * cos_e / (np.pi * dist2)  # (p, e)
         cosk = np.maximum(0.0, np.einsum("pkj,pej->pke", n_k[a:a + per], w))
         f = np.einsum("pe,pke,eg->pgk", base, cosk, onehot)
         out[a:a + per] = _ratio(f, f[:, :, :1])
     return out
 
 
-_FIT = np.linalg.pinv(TILTS[1:] - TILTS[0])  # (3, K - 1): d (local) from E_k - E_0
+RING_WEIGHTS = (1.0, 1.0)
+"""Least-squares weights of the 30 and 60 degree rings in the fit."""
+
+
+def _fit_matrix(weights=RING_WEIGHTS) -> np.ndarray:
+    """(3, K - 1): the local gradient d from E_k - E_0 (weighted least squares)."""
+    w = np.repeat(np.asarray(weights, dtype=np.float64), 6)
+    A = TILTS[1:] - TILTS[0]
+    return np.linalg.pinv(A * w[:, None]) * w[None, :]
+
+
+_FIT = _fit_matrix()
 
 
 def sh_coefficients(E_k: np.ndarray, frame: np.ndarray) -> np.ndarray:

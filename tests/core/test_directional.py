@@ -107,11 +107,76 @@ def test_square_emitter_tilted_normals_match_lamberts_formula():
     # zenith for tilts to 60 (texels within 0.25 of the centre; 52 of them)
     near = np.linalg.norm(x[:, :2] - 0.5, axis=1) <= 0.25
     assert near.sum() >= 40
-    # measured: 30 degrees p95 0.63 %, max 0.86 %; 60 degrees median 0.18 %, max 2.1 %
-    # (the emitter's patches as points at their centres; the bake's own E(n0) 0.4 %)
+    # measured: 30 degrees median 0.005 %, max 0.8 %; 60 degrees median 0.01 %, max 1.9 %
+    # (the emitter as 32 point sources; the bake's own E(n0) 0.4 % off the closed form)
     for deg, p95, worst in ((30, 0.0075, 0.01), (60, 0.015, 0.025)):
         nk = _tilted(None, deg)
         exact = (V[near] @ nk.T) / np.pi  # (v, a): E / pi
         got = np.stack([sh_irradiance(c[:, near], nn)[:, 0] for nn in nk], axis=1)
         rel = np.abs(got - exact) / exact
         assert np.quantile(rel, 0.95) < p95 and rel.max() < worst, (deg, rel.max())
+
+
+CORNELL_WALLS = {  # name -> (origin, u axis, v axis) of its grid UVs (support.scenes)
+    "Floor": ((0, 0, 0), (2, 0, 0), (0, 2, 0)),
+    "Ceiling": ((0, 0, 2), (0, 2, 0), (2, 0, 0)),
+    "Back": ((0, 2, 0), (2, 0, 0), (0, 0, 2)),
+    "Left": ((0, 0, 0), (0, 2, 0), (0, 0, 2)),
+    "Right": ((2, 0, 0), (0, 0, 2), (0, 2, 0)),
+}
+
+
+def _wall_texels(result, oi, res, count, rng):
+    """Texel indices (j, i) inside the wall (two texels from its edges), not hidden."""
+    j, i = np.mgrid[2:res - 2, 2:res - 2]
+    j, i = j.ravel(), i.ravel()
+    keep = ~result.hidden.get(oi, np.zeros((res, res), bool))[j, i]
+    pick = rng.choice(np.flatnonzero(keep), count, replace=False)
+    return j[pick], i[pick]
+
+
+def test_cornell_walls_tilted_normals_against_a_brute_force_reference():
+    """The decode at normals tilted 30 and 60 degrees from each Cornell wall's, against the
+    irradiance for those normals by brute force over the bake's own radiance images
+    (support.tilted_ref: nothing of the directional code), two independent reference
+    seeds, the reference noise subtracted (support.cycles_ref.relative_rmse)."""
+    from ..support.cycles_ref import relative_rmse  # noqa: PLC0415 - bpy-free helper
+    from ..support.scenes import cornell_scene  # noqa: PLC0415
+    from ..support.tilted_ref import tilted_irradiance_reference  # noqa: PLC0415
+
+    res = 24
+    scene = cornell_scene(res=res, n=4)
+    result = bake(scene, preset("default", directional=True))
+    names = [o.name for o in scene.objects]
+    rng = np.random.default_rng(11)
+    errors = {}
+    for name, (o, A, B) in CORNELL_WALLS.items():
+        oi = names.index(name)
+        o, A, B = (np.array(v, float) for v in (o, A, B))
+        n0 = np.cross(A, B) / np.linalg.norm(np.cross(A, B))
+        j, i = _wall_texels(result, oi, res, 6, rng)
+        pts = o + ((i + 0.5) / res)[:, None] * A + ((j + 0.5) / res)[:, None] * B
+        coeffs = result.directional[oi][:, j, i, :3]  # (4, v, 3)
+        for deg in (30, 60):
+            t = A / np.linalg.norm(A)
+            b = np.cross(n0, t)
+            ours, ra, rb = [], [], []
+            for az in np.radians([0, 90, 180, 270]):
+                a = np.radians(deg)
+                n = np.cos(a) * n0 + np.sin(a) * (np.cos(az) * t + np.sin(az) * b)
+                ours.append(sh_irradiance(coeffs, n))
+                ra.append([tilted_irradiance_reference(scene, result.images, p, n0, n,
+                                                       32768, 1) for p in pts])
+                rb.append([tilted_irradiance_reference(scene, result.images, p, n0, n,
+                                                       32768, 2) for p in pts])
+            err = relative_rmse(np.array(ours), np.array(ra), np.array(rb))
+            errors[(name, deg)] = (err["relative_rmse"], err["ref_noise_relative"])
+    print({k: tuple(round(100 * x, 2) for x in v) for k, v in errors.items()})
+    # Measured (relative RMSE, the reference's noise of 0.7-2.3 % subtracted): 30 degrees
+    # Floor 2.0 %, Ceiling 4.0 %, Back 5.8 %, Left 4.1 %, Right 5.5 %; 60 degrees 2.5 /
+    # 7.4 / 12.5 / 6.3 / 13.0 %. Four coefficients are a linear law in the normal: where the
+    # lamp drops below a tilted plane the irradiance bends (the fit is 35 % under the truth at
+    # the worst of the 13 normals on the right wall); more rays (512) change it by under 1 %.
+    for (name, deg), (e, noise) in errors.items():
+        assert e < (0.065 if deg == 30 else 0.14), (name, deg, e, noise)
+    assert np.mean([e for (_, deg), (e, _) in errors.items() if deg == 30]) < 0.045

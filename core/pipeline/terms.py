@@ -128,5 +128,7 @@ def terms_nbytes(geo: GeometryTerms) -> int:
     total = geo.F.nbytes + geo.light_patch.nbytes
     for ob in geo.objects.values():
         total += ob.direct.nbytes + ob.lights.nbytes + ob.gather.nbytes
+        if ob.directional is not None:
+            total += ob.directional.nbytes
     total += sum(alb.nbytes for _, alb in geo.texture_albedo.values())
     return int(total)

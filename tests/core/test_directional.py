@@ -180,3 +180,25 @@ def test_cornell_walls_tilted_normals_against_a_brute_force_reference():
     for (name, deg), (e, noise) in errors.items():
         assert e < (0.065 if deg == 30 else 0.14), (name, deg, e, noise)
     assert np.mean([e for (_, deg), (e, _) in errors.items() if deg == 30]) < 0.045
+
+
+def test_directional_rebake_from_the_cache_casts_no_ray_and_scales():
+    """The directional rays are geometry terms: a re-bake from the cache with the lamp's
+    colour scaled per channel casts no ray, and (all light is the lamp's, the transport is
+    linear per channel) its coefficients are the first bake's times that scale."""
+    from radiosity_baker.core.pipeline.cache import GeometryCache  # noqa: PLC0415
+
+    from ..support.scenes import cornell_scene  # noqa: PLC0415
+
+    scene = cornell_scene(res=12, n=3)
+    settings = preset("draft", directional=True)
+    cache = GeometryCache()
+    first = bake(scene, settings, cache=cache)
+    scale = np.array([1.0, 0.5, 0.25])
+    scene.emission = scene.emission * scale
+    again = bake(scene, settings, cache=cache)
+    assert again.report.cache["hit"] and again.report.rays["total"] == 0
+    assert sorted(again.directional) == sorted(first.directional)
+    for oi, c in first.directional.items():
+        np.testing.assert_allclose(again.directional[oi][..., :3], c[..., :3] * scale,
+                                   rtol=1e-5, atol=1e-6 * np.abs(c).max())

@@ -184,7 +184,8 @@ def _bake_into(args, path, scene, objects, out, sub, blend_out, report_out, t0,
     result, images, report = pipeline.bake_scene(
         scene, depsgraph, objects, sub, progress=progress, cache=cache,
         prepare_step=lambda f: progress.step("prepare", lo + (hi - lo) * f),
-        keep_irradiance=gltf, directional=bool(getattr(args, "directional", False)))
+        keep_irradiance=gltf, directional=bool(getattr(args, "directional", False)),
+        ao=bool(getattr(args, "ao", False)), ao_distance=getattr(args, "ao_distance", None))
 
     progress.step("save", FileProgress.CORE[1])
     for name, entry in report["objects"].items():

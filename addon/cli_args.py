@@ -126,6 +126,13 @@ def add_bake_arguments(bake: argparse.ArgumentParser) -> None:
                       help="also write directional lightmaps: per object <name>_sh_l0, _sh_l1x, "
                            "_sh_l1y, _sh_l1z.exr, the L1 spherical-harmonic coefficients of the "
                            "irradiance (E(n)/pi = 0.282095 L00 + 0.325735 L1 . n, world axes)")
+    bake.add_argument("--ao", action="store_true",
+                      help="also write an ambient-occlusion map per object, <name>_ao.png "
+                           "(8-bit linear grey: the share of the cosine-weighted hemisphere "
+                           "open within --ao-distance, as Cycles' AO bake)")
+    bake.add_argument("--ao-distance", type=density_arg, metavar="D",
+                      help="occlusion distance of --ao in scene units (default: the world's "
+                           "AO distance, 10 without a world)")
     bake.add_argument("--cache", action="store_true",
                       help="keep geometry terms in DIR/.cache: a re-bake whose geometry, UVs "
                            "and light layout did not change (only light colours / powers, "

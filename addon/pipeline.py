@@ -27,7 +27,14 @@ from ..core.model.report import BakeResult
 from ..core.model.settings import BakeSettings, preset
 from . import paths, preview
 from .blender.gltf import GLTF_ENCODING, LIGHTMAP_TEXCOORD, export_glb, gltf_lightmaps
-from .blender.images import SH_LAYERS, check_atlas, output_options, write_directional, write_images
+from .blender.images import (
+    SH_LAYERS,
+    check_atlas,
+    output_options,
+    write_ao,
+    write_directional,
+    write_images,
+)
 from .blender.scene import default_bake_objects, linked_mesh_objects, read_scene
 from .blender.uvs import (
     ensure_lightmap_uvs,
@@ -121,7 +128,8 @@ def active_job():
 
 
 def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = None,
-                 step=None, keep_irradiance: bool = True, directional: bool = False):
+                 step=None, keep_irradiance: bool = True, directional: bool = False,
+                 ao: bool = False, ao_distance: float | None = None):
     """Stage 1 (main thread): check, unwrap and read the scene.
 
     Parameters are those of :func:`bake_scene`; ``step(fraction)`` (optional) gets the share
@@ -153,6 +161,11 @@ def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = N
     settings = settings_from_props(props)
     settings.keep_irradiance = bool(keep_irradiance)
     settings.directional = bool(directional)
+    if ao:
+        settings.ambient_occlusion = True
+        world = context_scene.world
+        settings.ao_distance = float(ao_distance if ao_distance is not None else (
+            world.light_settings.distance if world is not None else settings.ao_distance))
     # Imported here (main thread, first use) so that registering the add-on does not load
     # embreex and scipy, and the worker thread never imports.
     from ..core.pipeline import bake as _core_bake  # noqa: F401, PLC0415
@@ -271,6 +284,13 @@ def finish_bake(prep: PreparedBake, result: BakeResult) -> tuple[BakeResult, dic
         for name, names in files.items():
             entries[name]["directional"] = names
         report["directional"] = {"layers": list(SH_LAYERS), "decode": SH_DECODE}
+    if result.ao and out_dir is not None:
+        taken = [e["image"] for e in entries.values() if e["image"]]
+        taken += [f for e in entries.values() for f in e.get("directional", [])]
+        for name, file in write_ao(result, prep.info, out_dir, taken).items():
+            entries[name]["ao"] = file
+        report["ambient_occlusion"] = {"distance": prep.settings.ao_distance,
+                                       "rays": prep.settings.ao_rays}
     props = prep.context_scene.radiosity
     report["lightmap_size"] = {
         "mode": str(props.resolution_mode).lower(),
@@ -348,7 +368,8 @@ def forget_last_bake() -> None:
 def bake_scene(
     context_scene, depsgraph, objects=None, out_dir: str | None = None,
     progress: Progress | None = None, cache=None, prepare_step=None,
-    keep_irradiance: bool = True, directional: bool = False,
+    keep_irradiance: bool = True, directional: bool = False, ao: bool = False,
+    ao_distance: float | None = None,
 ) -> tuple[BakeResult, dict, dict]:
     """Unwrap, read, bake and write the lightmaps of ``objects`` in ``context_scene``.
 
@@ -374,6 +395,10 @@ def bake_scene(
     directional : bool
         Also bake and save the directional lightmaps (``settings.directional``; needs
         ``out_dir``): ``<object>_sh_l0/l1x/l1y/l1z.exr``, listed per object in the report.
+    ao, ao_distance : bool, float
+        Also bake and save an ambient-occlusion map per object (needs ``out_dir``):
+        ``<object>_ao.png``, occluded within ``ao_distance`` (default: the world's AO
+        distance, as Cycles' AO bake; 10 without a world).
 
     Returns
     -------
@@ -386,7 +411,7 @@ def bake_scene(
         ``image`` is the EXR path relative to ``out_dir`` (None without ``out_dir``).
     """
     prep = prepare_bake(context_scene, depsgraph, objects, out_dir, prepare_step,
-                        keep_irradiance, directional)
+                        keep_irradiance, directional, ao, ao_distance)
     try:
         result = run_core(prep, progress, cache)
     except BaseException:

@@ -367,6 +367,28 @@ def write_directional(result: BakeResult, read_info: ReadInfo, out_dir: str,
     return {baked[oi].name: names[i * k:(i + 1) * k] for i, oi in enumerate(order)}
 
 
+def write_ao(result: BakeResult, read_info: ReadInfo, out_dir: str, taken=()) -> dict:
+    """Save every object's ambient occlusion (``result.ao``) as ``<object>_ao.png``: 8-bit
+    linear grey (``round(255 ao)``, no sRGB curve: load it as non-colour data, as engines
+    read occlusion), alpha 255 on covered texels; returns object name -> file name."""
+    baked = read_info.baked()
+    order = [oi for oi in sorted(result.ao) if oi in baked]
+    names = paths.unique_file_names([f"{baked[oi].name}_ao" for oi in order], ".png",
+                                    taken=taken)
+
+    def stage(arr, path):
+        rgba = np.empty(arr.shape[:2] + (4,), dtype=np.uint8)
+        rgba[..., :3] = np.rint(np.clip(arr[..., :1], 0.0, 1.0) * 255.0).astype(np.uint8)
+        rgba[..., 3] = np.where(arr[..., 3] > 0, 255, 0)
+        with open(path, "wb") as f:
+            f.write(_encode.png_bytes(rgba))
+
+    if order:
+        _save_all([result.ao[oi] for oi in order], [paths.child_path(out_dir, n) for n in names],
+                  stage, ".png")
+    return {baked[oi].name: n for oi, n in zip(order, names, strict=True)}
+
+
 def decoded_image(image, name: str):
     """A new float image ``name`` (linear, alpha 1) of the radiance an 8-bit RGBM or LogLuv
     lightmap ``image`` holds (its :data:`ENCODING_KEY`; :data:`RGBM_RANGE_KEY` the RGBM range)."""

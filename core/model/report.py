@@ -77,6 +77,9 @@ class BakeResult:
         With ``settings.directional``: per object the L1 coefficients ``L00, L1x, L1y,
         L1z`` (world axes; RGB per colour, alpha coverage) of
         :mod:`core.texels.directional`, laid out like ``images``; empty otherwise.
+    ao : dict of int -> (h, w, 4) float32
+        With ``settings.ambient_occlusion``: per object its ambient occlusion (RGB the
+        unoccluded share, alpha coverage), laid out like ``images``; empty otherwise.
     """
 
     images: dict[int, np.ndarray]
@@ -87,3 +90,4 @@ class BakeResult:
     object_names: list[str] = field(default_factory=list)
     irradiance: dict[int, np.ndarray] = field(default_factory=dict)
     directional: dict[int, np.ndarray] = field(default_factory=dict)
+    ao: dict[int, np.ndarray] = field(default_factory=dict)

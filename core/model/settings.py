@@ -94,6 +94,12 @@ class BakeSettings:
         :mod:`core.texels.directional`), from ``directional_rays`` uniform rays a texel
         more.
     directional_rays : int
+    ambient_occlusion : bool
+        Also return an ambient-occlusion map per object (``BakeResult.ao``,
+        :mod:`core.texels.occlusion`): ``ao_rays`` cosine rays a texel, occluded by any
+        surface nearer than ``ao_distance`` (scene units; Blender's world AO distance).
+    ao_rays : int
+    ao_distance : float
     keep_irradiance : bool
         Also return every object's H / pi image (``BakeResult.irradiance``, laid out, dilated
         and stitched as the images are): what engines multiply by the albedo (the glTF export's
@@ -164,6 +170,9 @@ class BakeSettings:
     keep_irradiance: bool = False
     directional: bool = False
     directional_rays: int = 128
+    ambient_occlusion: bool = False
+    ao_rays: int = 128
+    ao_distance: float = 10.0
     padding: int = 4
     stitch_seams: bool = True
     fix_hidden: bool = True

@@ -116,7 +116,12 @@ def shade(
             float(sizes.sum()), 1.0)), 0.9 + 0.1 * ends[count])
         with report.stage("texels"):
             rgb, h_pi, sh = light.texel_values(oi, ob, span)
-            layers = [rgb] + ([] if h_pi is None else [h_pi]) + list(sh)
+            ao = None
+            if ob.ao is not None:
+                ao = np.zeros((len(ob.tri), 3))
+                ao[ob.visible] = ob.ao[:, None]
+            layers = ([rgb] + ([] if h_pi is None else [h_pi]) + list(sh)
+                      + ([] if ao is None else [ao]))
             imgs = _object_images(scene, settings, report, result, oi, ob, layers,
                                   light.emission)
         with report.stage("seams"):
@@ -129,6 +134,8 @@ def shade(
             if settings.keep_irradiance:
                 result.irradiance[oi] = (result.images[oi] if h_pi is None
                                          else imgs[1].astype(np.float32))
+            if ao is not None:
+                result.ao[oi] = imgs.pop().astype(np.float32)
             if sh:
                 result.directional[oi] = np.stack(imgs[-4:]).astype(np.float32)
         span(1.0)

@@ -61,6 +61,7 @@ class ObjectTerms:
     sub_direct: np.ndarray  # (8 f, G) their ``direct``
     sub_lights: np.ndarray  # (k, 8 f) their ``lights``
     directional: object = None  # core.texels.directional.DirectionalRays (settings.directional)
+    ao: np.ndarray | None = None  # (v,) the visible samples' ambient occlusion
 
 
 @dataclass
@@ -130,5 +131,7 @@ def terms_nbytes(geo: GeometryTerms) -> int:
         total += ob.direct.nbytes + ob.lights.nbytes + ob.gather.nbytes
         if ob.directional is not None:
             total += ob.directional.nbytes
+        if ob.ao is not None:
+            total += ob.ao.nbytes
     total += sum(alb.nbytes for _, alb in geo.texture_albedo.values())
     return int(total)

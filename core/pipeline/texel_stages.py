@@ -34,6 +34,7 @@ from ..texels.footprint import (
     varying_texels,
 )
 from ..texels.gather_terms import DenseGather
+from ..texels.occlusion import ambient_occlusion
 from ..texels.raster import rasterize
 from ..texels.samples import fold_centres, pull_inside, samples_lift, shading_normals
 from ..texels.seams import SMOOTH_COS, seam_edges
@@ -416,6 +417,15 @@ class TexelStages:
                                                    ctx.offset, settings.directional_rays)
                     ctx.report.rays["directional"] = (ctx.report.rays.get("directional", 0)
                                                       + int(g.rays_cast - before))
+            ao = None
+            if settings.ambient_occlusion:
+                with ctx.report.stage("ambient_occlusion"):
+                    before = ctx.tracer.rays_cast
+                    ao = ambient_occlusion(ctx.tracer, o.pts[o.visible], o.nrm[o.visible],
+                                           ctx.offset, settings.ao_rays, settings.ao_distance)
+                    ctx.report.rays["ambient_occlusion"] = (
+                        ctx.report.rays.get("ambient_occlusion", 0)
+                        + int(ctx.tracer.rays_cast - before))
             with ctx.report.stage("seams"):
                 seams = None
                 tris = o.tris
@@ -431,7 +441,7 @@ class TexelStages:
                 island=o.island, hidden=o.hidden, direct=o.direct, lights=o.lights,
                 visible=o.visible, exact=o.exact, gather=o.gather, open_sky=o.open_sky,
                 plan=o.plan, seams=seams, sub_parent=o.sub_parent, sub_direct=o.sub_direct,
-                sub_lights=o.sub_lights, directional=directional,
+                sub_lights=o.sub_lights, directional=directional, ao=ao,
             )
             self.span["terms"]((count + 1) / max(1, len(self.objs)))
         self.objs = None

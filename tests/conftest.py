@@ -7,7 +7,8 @@ import pathlib
 import pytest
 
 SLOW_FILES = frozenset({
-    "test_accuracy_cycles.py", "test_contact_footprint.py", "test_cornell_cycles.py",
+    "test_accuracy_cycles.py", "test_ambient_occlusion.py", "test_contact_footprint.py",
+    "test_cornell_cycles.py",
     "test_cycles_jitter.py", "test_cycles_ref.py", "test_extension.py", "test_light_units.py",
     "test_many_lights_bench.py", "test_path_ref.py", "test_real_bench.py",
     "test_real_surfaces.py", "test_speed_bench.py",

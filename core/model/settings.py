@@ -96,8 +96,10 @@ class BakeSettings:
     directional_rays : int
     ambient_occlusion : bool
         Also return an ambient-occlusion map per object (``BakeResult.ao``,
-        :mod:`core.texels.occlusion`): ``ao_rays`` cosine rays a texel, occluded by any
-        surface nearer than ``ao_distance`` (scene units; Blender's world AO distance).
+        :mod:`core.texels.occlusion`): ``ao_rays`` cosine rays a texel over its centre and
+        footprint (the Cornell box against Cycles' AO bake: 288 rays 1.0-2.9 %, 576
+        0.8-1.9 % per object), occluded by any surface nearer than ``ao_distance`` (scene
+        units; Blender's world AO distance).
     ao_rays : int
     ao_distance : float
     keep_irradiance : bool
@@ -171,7 +173,7 @@ class BakeSettings:
     directional: bool = False
     directional_rays: int = 128
     ambient_occlusion: bool = False
-    ao_rays: int = 128
+    ao_rays: int = 576
     ao_distance: float = 10.0
     padding: int = 4
     stitch_seams: bool = True

@@ -34,7 +34,7 @@ from ..texels.footprint import (
     varying_texels,
 )
 from ..texels.gather_terms import DenseGather
-from ..texels.occlusion import ambient_occlusion
+from ..texels.occlusion import footprint_occlusion
 from ..texels.raster import rasterize
 from ..texels.samples import fold_centres, pull_inside, samples_lift, shading_normals
 from ..texels.seams import SMOOTH_COS, seam_edges
@@ -421,8 +421,10 @@ class TexelStages:
             if settings.ambient_occlusion:
                 with ctx.report.stage("ambient_occlusion"):
                     before = ctx.tracer.rays_cast
-                    ao = ambient_occlusion(ctx.tracer, o.pts[o.visible], o.nrm[o.visible],
-                                           ctx.offset, settings.ao_rays, settings.ao_distance)
+                    fp_pts, fp_nrm, _, _ = self.footprint_points(o, o.visible)
+                    ao = footprint_occlusion(
+                        ctx.tracer, (o.pts[o.visible], o.nrm[o.visible]), (fp_pts, fp_nrm),
+                        ctx.offset, settings.ao_rays, settings.ao_distance)
                     ctx.report.rays["ambient_occlusion"] = (
                         ctx.report.rays.get("ambient_occlusion", 0)
                         + int(ctx.tracer.rays_cast - before))

@@ -87,7 +87,7 @@ def _find_object(bpy, obj):
 def bake_cycles(objects: Iterable, samples: int, seed: int,
                 resolution_of: Mapping[str, tuple[int, int]], uv_layer: str = "Lightmap",
                 max_bounces: int = 128, margin: int = 4,
-                passes: Iterable[str] = DEFAULT_PASSES):
+                passes: Iterable[str] = DEFAULT_PASSES, bake_type: str = "COMBINED"):
     """Bake Cycles' COMBINED pass of each object into a new float image and return the pixels.
 
     Parameters
@@ -112,6 +112,9 @@ def bake_cycles(objects: Iterable, samples: int, seed: int,
         Do not drop "INDIRECT" to get direct light only: Cycles then loses the BSDF-sampled
         (MIS) share of the direct light too (measured 4 % low on the parallel squares, far more
         near a contact edge); use ``max_bounces=0`` with the default passes instead.
+    bake_type : str
+        ``"COMBINED"`` (with ``passes``), or another Cycles bake type such as ``"AO"`` (the
+        world's ``light_settings.distance``; ``passes`` unused).
 
     Returns
     -------
@@ -172,7 +175,8 @@ def bake_cycles(objects: Iterable, samples: int, seed: int,
         rs.set(bake, "use_selected_to_active", False)
         for obj in objs:
             w, h = (int(v) for v in resolution_of[obj.name])
-            pixels, dt = _bake_one(bpy, view_layer, obj, w, h, uv_layer, margin, pass_filter)
+            pixels, dt = _bake_one(bpy, view_layer, obj, w, h, uv_layer, margin, pass_filter,
+                                   bake_type)
             images[obj.name] = pixels
             seconds += dt
     finally:
@@ -183,7 +187,7 @@ def bake_cycles(objects: Iterable, samples: int, seed: int,
     return images, seconds
 
 
-def _bake_one(bpy, view_layer, obj, w, h, uv_layer, margin, pass_filter):
+def _bake_one(bpy, view_layer, obj, w, h, uv_layer, margin, pass_filter, bake_type="COMBINED"):
     """Bake one object into a temporary float image; returns ((h, w, 4) float32, seconds)."""
     image = bpy.data.images.new(f"cycles_ref_{obj.name}", width=w, height=h, alpha=True,
                                 float_buffer=True, is_data=True)
@@ -223,8 +227,9 @@ def _bake_one(bpy, view_layer, obj, w, h, uv_layer, margin, pass_filter):
             o.select_set(o is obj)
         view_layer.objects.active = obj
         t0 = time.perf_counter()
+        kind = {"pass_filter": pass_filter} if bake_type == "COMBINED" else {}
         result = bpy.ops.object.bake(
-            type="COMBINED", pass_filter=pass_filter, margin=int(margin), margin_type="EXTEND",
+            type=bake_type, **kind, margin=int(margin), margin_type="EXTEND",
             use_clear=True, target="IMAGE_TEXTURES", use_selected_to_active=False,
             save_mode="INTERNAL", uv_layer=uv_layer)
         dt = time.perf_counter() - t0

@@ -317,6 +317,7 @@ class LastBake:
     blend: str  # bpy.data.filepath when it finished
     irradiance: dict  # object name -> (h, w, 4) float32 irradiance / pi
     images: dict  # object name -> bpy.types.Image, as write_images returned them
+    directional: dict = field(default_factory=dict)  # object name -> (4, h, w, 4) L1
 
 
 _LAST_BAKE: LastBake | None = None
@@ -328,7 +329,8 @@ def _remember(prep: PreparedBake, result: BakeResult, images: dict) -> None:
     irr = {baked[oi].name: a for oi, a in result.irradiance.items() if oi in baked}
     _LAST_BAKE = None if not irr else LastBake(
         scene_name=prep.context_scene.name, blend=bpy.data.filepath, irradiance=irr,
-        images=dict(images))
+        images=dict(images),
+        directional={baked[oi].name: a for oi, a in result.directional.items() if oi in baked})
 
 
 def last_bake(context_scene) -> LastBake | None:
@@ -352,11 +354,12 @@ def export_gltf(context_scene, path: str) -> dict:
     if gone:
         raise InputError(f"objects of the last bake are gone ({', '.join(map(repr, gone[:3]))}):"
                          " bake again")
-    lightmaps = gltf_lightmaps(last.irradiance, last.images)
+    lightmaps = gltf_lightmaps(last.irradiance, last.images, last.directional)
     done, warnings = export_glb(path, lightmaps)
     return {"file": os.path.basename(path), "objects": done,
             "lightmaps": len({id(v) for v in lightmaps.values()}),
-            "encoding": GLTF_ENCODING, "texcoord": LIGHTMAP_TEXCOORD, "warnings": warnings}
+            "encoding": GLTF_ENCODING, "texcoord": LIGHTMAP_TEXCOORD, "warnings": warnings,
+            "directional": any(v.sh is not None for v in lightmaps.values())}
 
 
 def forget_last_bake() -> None:

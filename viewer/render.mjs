@@ -1,5 +1,6 @@
 // Render a .glb with the viewer in headless Chromium (software WebGL) and save the frame.
 // usage: node render.mjs FILE.glb OUT.png [--width W] [--height H] [--chromium PATH]
+//        [--query "sh=1&force=x,y,z"]   (more of the page's parameters, see viewer.js)
 // Prints one JSON line: {"png", "stats"}. Exit code 2 when Chromium cannot start.
 import { createServer } from 'node:http';
 import { readFile, writeFile } from 'node:fs/promises';
@@ -17,6 +18,7 @@ const [glbPath, outPath] = args;
 const width = parseInt(opt('--width', '512'), 10);
 const height = parseInt(opt('--height', '512'), 10);
 const executablePath = opt('--chromium', process.env.CHROMIUM || '/usr/bin/chromium');
+const query = opt('--query', '');
 const TYPES = { '.html': 'text/html', '.js': 'text/javascript', '.mjs': 'text/javascript',
                 '.glb': 'model/gltf-binary', '.json': 'application/json' };
 
@@ -56,7 +58,8 @@ try {
   const logs = [];
   page.on('console', (m) => logs.push(m.text()));
   page.on('pageerror', (e) => logs.push(String(e)));
-  await page.goto(`http://127.0.0.1:${port}/index.html?glb=/scene.glb&w=${width}&h=${height}`);
+  await page.goto(`http://127.0.0.1:${port}/index.html?glb=/scene.glb&w=${width}&h=${height}`
+                  + (query ? `&${query}` : ''));
   await page.waitForFunction(() => window.viewerDone || window.viewerError, null,
                              { timeout: 120000 });
   const error = await page.evaluate(() => window.viewerError);

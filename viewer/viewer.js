@@ -3,7 +3,7 @@
 // lights or environment: what an engine shows of the baked light alone.
 import * as THREE from 'three';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
-import { MozLightmapPlugin } from './lightmap.js';
+import { LightmapSHPlugin, MozLightmapPlugin } from './lightmap.js';
 
 const params = new URLSearchParams(location.search);
 const width = parseInt(params.get('w') || '512', 10);
@@ -20,6 +20,12 @@ async function main() {
 
   const loader = new GLTFLoader();
   loader.register((parser) => new MozLightmapPlugin(parser));
+  // ?sh=1: the directional lightmaps (RADIOSITY_BAKER_lightmap_sh) where the file has them;
+  // &force=x,y,z: every texel decoded at that one world normal (glTF axes)
+  if (params.get('sh') === '1') {
+    const force = params.get('force') ? params.get('force').split(',').map(Number) : null;
+    loader.register((parser) => new LightmapSHPlugin(parser, { forceNormal: force }));
+  }
   const gltf = await loader.loadAsync(params.get('glb'));
   const scene = gltf.scene;
   let lightmapped = 0;
@@ -43,7 +49,9 @@ async function main() {
   camera.updateProjectionMatrix();
   scene.updateMatrixWorld(true);
   renderer.render(scene, camera);
-  window.viewerStats = { meshes, lightmapped, cameras: gltf.cameras.length,
+  let directional = 0;
+  scene.traverse((o) => { if (o.isMesh && o.material.onBeforeCompile.toString().includes('shMapX')) directional += 1; });
+  window.viewerStats = { meshes, lightmapped, directional, cameras: gltf.cameras.length,
                          renderer: renderer.getContext().getParameter(
                            renderer.getContext().VERSION) };
   window.viewerDone = true;

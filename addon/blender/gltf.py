@@ -38,7 +38,8 @@ import numpy as np
 
 from ...core.model.errors import InputError
 from ...core.output import atlas as _atlas
-from ...core.output.encode import png_bytes, srgb8_scaled_encode
+from ...core.output.encode import gradient_encode, png_bytes, srgb8_scaled_encode
+from ...core.texels.directional import Y1
 from .images import ATLAS_RECTS
 from .uvs import UV_LAYER
 
@@ -46,6 +47,16 @@ HOOKS_MODULE = "radiosity_baker_gltf_lightmaps"
 """The module name under which the export's hooks are shown to the glTF exporter, which looks
 for ``glTF2ExportUserExtension`` in the modules of the enabled add-ons."""
 LIGHTMAP_EXTENSION = "MOZ_lightmap"
+SH_EXTENSION = "RADIOSITY_BAKER_lightmap_sh"
+"""The directional lightmaps on a material (our own extension, optional):
+``{"textures": [Tx, Ty, Tz, Tr], "texCoord": 1}``, all linear bytes ``b``: ``Tx, Ty, Tz``
+hold per colour ``q = 2 b / 255 - 1`` along glTF's world axes and ``Tr`` holds
+``r = b / 255``. With ``E0`` the ``MOZ_lightmap`` irradiance and ``n0`` the surface's own
+(interpolated) normal, the irradiance for a unit world normal ``n`` is
+``E(n) = E0 max(0, 1 + (q / r) . (n - n0))``: the L1 decode of the ``_sh_`` EXRs, exact at
+``n0``. (``q = d / M`` and ``r = E0 / M`` with ``d`` the decode's gradient and
+``M = max(E0, |d|)``: both bounded, however steeply the light turns with the normal.)"""
+SH_NAMES = ("x", "y", "z", "r")
 GLTF_ENCODING = "srgb8-scaled"
 """The lightmaps' encoding in the file (the report's name for it)."""
 LIGHTMAP_TEXCOORD = 1
@@ -57,11 +68,13 @@ GL_LINEAR, GL_LINEAR_MIPMAP_LINEAR, GL_CLAMP_TO_EDGE = 9729, 9987, 33071
 
 @dataclass
 class GltfLightmap:
-    """One lightmap texture of the export: a PNG and the ``MOZ_lightmap`` intensity."""
+    """One lightmap texture of the export: a PNG and the ``MOZ_lightmap`` intensity; with
+    directional lightmaps, ``sh``: the four PNGs of :data:`SH_EXTENSION`."""
 
     name: str
     png: bytes
     intensity: float
+    sh: list | None = None  # [png_x, png_y, png_z, png_r] of SH_EXTENSION
 
 
 class _LightmapHooks:
@@ -69,7 +82,7 @@ class _LightmapHooks:
 
     def __init__(self, lightmaps: dict):
         self.lightmaps = lightmaps  # object name -> GltfLightmap
-        self.textures = {}  # id(GltfLightmap) -> gltf2_io.Texture (shared by an atlas)
+        self.textures = {}  # (id(GltfLightmap), sh) -> gltf2_io.Texture (shared by an atlas)
         self.sampler = None  # the one sampler every lightmap texture uses
         self.remaps = {}  # id(glTF mesh) -> {old texCoord: new}
         self.done = set()
@@ -116,23 +129,27 @@ class _LightmapHooks:
 
     # -- helpers ---------------------------------------------------------------------------
 
-    def _texture(self, lightmap: GltfLightmap):
+    def _texture(self, lightmap: GltfLightmap, sh: int | None = None):
+        """The texture of the lightmap (or of its ``sh``-th directional image)."""
         from io_scene_gltf2.io.com import gltf2_io  # noqa: PLC0415 - Blender's exporter
         from io_scene_gltf2.io.exp import binary_data  # noqa: PLC0415 - Blender's exporter
 
-        tex = self.textures.get(id(lightmap))
+        key = (id(lightmap), sh)
+        tex = self.textures.get(key)
         if tex is None:
+            png = lightmap.png if sh is None else lightmap.sh[sh]
+            name = lightmap.name if sh is None else f"{lightmap.name}_sh_{SH_NAMES[sh]}"
             image = gltf2_io.Image(
-                buffer_view=binary_data.BinaryData(data=lightmap.png), extensions=None,
-                extras=None, mime_type="image/png", name=lightmap.name, uri=None)
+                buffer_view=binary_data.BinaryData(data=png), extensions=None,
+                extras=None, mime_type="image/png", name=name, uri=None)
             if self.sampler is None:
                 self.sampler = gltf2_io.Sampler(
                     extensions=None, extras=None, mag_filter=GL_LINEAR,
                     min_filter=GL_LINEAR_MIPMAP_LINEAR, name=None, wrap_s=GL_CLAMP_TO_EDGE,
                     wrap_t=GL_CLAMP_TO_EDGE)
-            tex = gltf2_io.Texture(extensions=None, extras=None, name=lightmap.name,
+            tex = gltf2_io.Texture(extensions=None, extras=None, name=name,
                                    sampler=self.sampler, source=image)
-            self.textures[id(lightmap)] = tex
+            self.textures[key] = tex
         return tex
 
     def _material(self, material, lightmap: GltfLightmap, remap: dict):
@@ -151,6 +168,12 @@ class _LightmapHooks:
         else:
             mat = _remapped(material, remap)
         mat.extensions = dict(mat.extensions or {})
+        if lightmap.sh is not None:
+            mat.extensions[SH_EXTENSION] = Extension(
+                name=SH_EXTENSION,
+                extension={"textures": [self._texture(lightmap, i) for i in range(4)],
+                           "texCoord": LIGHTMAP_TEXCOORD},
+                required=False)
         mat.extensions[LIGHTMAP_EXTENSION] = Extension(
             name=LIGHTMAP_EXTENSION,
             extension={"index": self._texture(lightmap), "texCoord": LIGHTMAP_TEXCOORD,
@@ -190,12 +213,14 @@ def _remapped(node, remap: dict):
     return node
 
 
-def gltf_lightmaps(irradiance: dict, images: dict) -> dict:
+def gltf_lightmaps(irradiance: dict, images: dict, directional: dict | None = None) -> dict:
     """Object name -> :class:`GltfLightmap` of a bake's irradiance layer (``irradiance``:
     object name -> (h, w, 4) irradiance / pi, ``settings.keep_irradiance``): one texture per
     object, or one atlas texture all share when ``images`` (object name -> the image
-    :func:`images.write_images` made) is an atlas."""
+    :func:`images.write_images` made) is an atlas. ``directional``: object name -> its L1
+    coefficients (``(4, h, w, 4)``), for :data:`SH_EXTENSION`."""
     named = dict(irradiance)
+    directional = directional or {}
     if not named:
         return {}
     first = images.get(next(iter(named)))
@@ -205,14 +230,37 @@ def gltf_lightmaps(irradiance: dict, images: dict) -> dict:
         r = np.array([list(rects[n]) for n in order], dtype=np.int64).reshape(-1, 4)
         packing = _atlas.Packing(offsets=r[:, :2], sizes=r[:, 2:], size=tuple(first.size),
                                  gap=_atlas.GAP)
-        shared = _encoded("Lightmap_Atlas", _atlas.compose([named[n] for n in order], packing))
+        sh = None
+        if order and all(n in directional for n in order):
+            sh = np.stack([_atlas.compose([directional[n][k] for n in order], packing)
+                           for k in range(4)])
+        shared = _encoded("Lightmap_Atlas", _atlas.compose([named[n] for n in order], packing),
+                          sh)
         return {n: shared for n in order}
-    return {n: _encoded(f"Lightmap_{n}", arr) for n, arr in named.items()}
+    return {n: _encoded(f"Lightmap_{n}", arr, directional.get(n)) for n, arr in named.items()}
 
 
-def _encoded(name: str, h_pi) -> GltfLightmap:
+def _encoded(name: str, h_pi, sh=None) -> GltfLightmap:
     rgba8, scale = srgb8_scaled_encode(h_pi)
-    return GltfLightmap(name=name, png=png_bytes(rgba8), intensity=float(np.pi * scale))
+    lm = GltfLightmap(name=name, png=png_bytes(rgba8), intensity=float(np.pi * scale))
+    if sh is not None:
+        lm.sh = _sh_textures(sh, h_pi)
+    return lm
+
+
+def _sh_textures(coeffs, h_pi) -> list:
+    """The four PNGs of :data:`SH_EXTENSION` from ``(4, h, w, 4)`` L1 coefficients
+    (Blender axes, ``core.texels.directional``) and the irradiance / pi ``h_pi``."""
+    c = np.asarray(coeffs, dtype=np.float64)[..., :3]
+    d_pi = (2.0 / 3.0) * Y1 * c[1:]  # (3, h, w, 3) the gradient along Blender's x, y, z
+    gltf = np.stack([d_pi[0], d_pi[2], -d_pi[1]])  # glTF axes: x, z, -y
+    e0 = np.maximum(np.asarray(h_pi, dtype=np.float64)[..., :3], 0.0)
+    m = np.maximum(e0, np.linalg.norm(gltf, axis=0))
+    q = np.divide(gltf, m[None], out=np.zeros_like(gltf), where=m[None] > 1e-30)
+    r = np.divide(e0, m, out=np.ones_like(e0), where=m > 1e-30)
+    rgba = np.full(r.shape[:-1] + (4,), 255, dtype=np.uint8)
+    rgba[..., :3] = np.rint(np.clip(r, 0.0, 1.0) * 255.0).astype(np.uint8)
+    return [png_bytes(gradient_encode(q[k])) for k in range(3)] + [png_bytes(rgba)]
 
 
 def export_glb(path: str, lightmaps: dict) -> tuple[list, list]:

@@ -314,6 +314,21 @@ def srgb8_scaled_decode(rgba8, scale: float) -> np.ndarray:
     return (scale * srgb_decode(b)).astype(np.float32)
 
 
+def gradient_encode(g) -> np.ndarray:
+    """8-bit bytes of values in [-1, 1] (clamped): ``round(255 (g / 2 + 1 / 2))``, linear
+    (read as data, not colour), alpha 255; ``g`` ``(h, w, 3)``."""
+    a = np.asarray(g, dtype=np.float64)[..., :3]
+    out = np.full(a.shape[:-1] + (4,), 255, dtype=np.uint8)
+    out[..., :3] = _unorm8(0.5 * np.clip(np.nan_to_num(a), -1.0, 1.0) + 0.5)
+    return out
+
+
+def gradient_decode(rgba8) -> np.ndarray:
+    """(..., 3) float32 values of :func:`gradient_encode`'s bytes: ``2 b / 255 - 1``."""
+    return (np.asarray(rgba8, dtype=np.float64)[..., :3] * (2.0 / 255.0) - 1.0).astype(
+        np.float32)
+
+
 # --------------------------------------------------------------------------------------------
 # files
 

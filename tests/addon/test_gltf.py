@@ -238,3 +238,51 @@ def test_threejs_frame_matches_cycles_lightmap_frame(addon, tmp_path, scene, bui
     assert got["pixels"] > 0.5 * size * size, got
     assert got["mean_relative"] < VIEW_TOLERANCE, got
     assert abs(got["mean_ratio"] - 1.0) < 0.01, got
+
+
+@pytest.mark.slow
+def test_threejs_directional_lightmaps_match_the_decode(addon, tmp_path):
+    """The directional lightmaps in the .glb (RADIOSITY_BAKER_lightmap_sh) through the
+    viewer's shader chunk: at the surfaces' own normals the frame is the plain lightmap's;
+    with every texel decoded at one forced world normal it matches Cycles rendering each
+    material as Emission(albedo x the L1 decode of the _sh_ EXRs at that normal)."""
+    why = engine_view.viewer_missing()
+    if why:
+        pytest.skip(why)
+    d, glb, report = _bake(CORNELL, tmp_path / "out", "--mode", "irradiance", "--resolution",
+                           "64", "--directional")
+    assert report["gltf"]["directional"]
+    val = engine_view.validate_glb(glb)
+    assert val["issues"]["numErrors"] == 0 and val["issues"]["numWarnings"] == 0
+    doc = _glb_chunks(glb)[0]
+    for name in report["objects"]:
+        for m in _lightmap_of(doc, _nodes(doc)[name])[1]:
+            ext = doc["materials"][m]["extensions"]["RADIOSITY_BAKER_lightmap_sh"]
+            assert len(ext["textures"]) == 4 and ext["texCoord"] == 1
+    size = 192
+    try:
+        engine_view.render_three(glb, str(tmp_path / "plain.png"), size, size)
+    except engine_view.ViewerUnavailable as e:
+        pytest.skip(f"Chromium cannot start: {e}")
+    stats = engine_view.render_three(glb, str(tmp_path / "sh.png"), size, size, "sh=1")
+    assert stats["directional"] == stats["meshes"]
+    plain = engine_view.read_png_linear(str(tmp_path / "plain.png"))
+    same = engine_view.read_png_linear(str(tmp_path / "sh.png"))
+    lit = (plain.max(axis=2) > 0.02) & (plain.max(axis=2) < 0.99)
+    assert np.abs(same[lit] - plain[lit]).max() < 0.01  # exact at n0 up to the 8-bit steps
+    n = np.array([0.3, -0.8, 0.5])
+    n /= np.linalg.norm(n)
+    gl = (n[0], n[2], -n[1])  # glTF axes
+    force = "sh=1&force=" + ",".join(f"{v:.6f}" for v in gl)
+    engine_view.render_three(glb, str(tmp_path / "forced.png"), size, size, force)
+    files = {k: [os.path.join(d, f) for f in v["directional"]]
+             for k, v in report["objects"].items()}
+    bpy.ops.wm.open_mainfile(filepath=os.path.join(d, os.path.basename(glb)[:-4] + ".blend"))
+    ref, ids = engine_view.cycles_lightmap_frame(str(tmp_path), size, size, samples=32,
+                                                 sh=(files, n))
+    got = engine_view.compare_frames(
+        engine_view.read_png_linear(str(tmp_path / "forced.png")), ref, ids)
+    print(got)
+    assert got["pixels"] > 0.3 * size * size, got
+    assert got["mean_relative"] < VIEW_TOLERANCE, got
+    assert abs(got["mean_ratio"] - 1.0) < 0.02, got

@@ -9,6 +9,7 @@ holds H / pi, and the engine's pixel is ``H / pi * albedo * (1 - metallic) + emi
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -20,6 +21,7 @@ import numpy as np
 from radiosity_baker.addon.blender.materials import surface_node
 from radiosity_baker.addon.blender.uvs import UV_LAYER
 from radiosity_baker.core.output.encode import srgb_decode
+from radiosity_baker.core.texels.directional import Y00, Y1
 from scipy.ndimage import uniform_filter
 
 REPO = Path(__file__).resolve().parents[2]
@@ -54,15 +56,16 @@ def viewer_missing() -> str | None:
     return None
 
 
-def render_three(glb: str, png: str, width: int, height: int) -> dict:
-    """The viewer's frame of ``glb`` saved as ``png``; returns its stats (meshes, lightmapped
-    meshes, cameras). Raises :class:`ViewerUnavailable` when it cannot run."""
+def render_three(glb: str, png: str, width: int, height: int, query: str = "") -> dict:
+    """The viewer's frame of ``glb`` saved as ``png`` (``query``: more page parameters,
+    ``sh=1&force=x,y,z``); returns its stats (meshes, lightmapped and directional meshes,
+    cameras). Raises :class:`ViewerUnavailable` when it cannot run."""
     why = viewer_missing()
     if why:
         raise ViewerUnavailable(why)
     proc = subprocess.run(
         ["node", str(VIEWER / "render.mjs"), glb, png, "--width", str(width), "--height",
-         str(height), "--chromium", CHROMIUM],
+         str(height), "--chromium", CHROMIUM] + (["--query", query] if query else []),
         capture_output=True, text=True, timeout=300, check=False)
     if proc.returncode == 2:
         raise ViewerUnavailable(proc.stderr.strip().splitlines()[-1])
@@ -153,9 +156,46 @@ def _source(nt, sock):
     return sock.links[0].from_socket if sock.is_linked else None
 
 
-def _lightmap_material(mat, image):
-    """A copy of ``mat`` whose surface is Emission(lightmap x base colour x (1 - metallic))
-    plus the Principled emission; ``mat`` None is Blender's default surface."""
+def _lightmap_texture(nt, image):
+    """An Image Texture of ``image`` on the Lightmap UVs (bilinear, extended)."""
+    uv = nt.nodes.new("ShaderNodeUVMap")
+    uv.uv_map = UV_LAYER
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image, tex.interpolation, tex.extension = image, "Linear", "EXTEND"
+    nt.links.new(uv.outputs["UV"], tex.inputs["Vector"])
+    return tex.outputs["Color"]
+
+
+def _sh_decode(nt, images, normal):
+    """The socket of ``max(0, Y00 L00 + (2/3) Y1 L1 . normal)`` (E / pi) from the four
+    coefficient images, ``normal`` a Blender world vector."""
+    socks = [_lightmap_texture(nt, im) for im in images]
+    weights = [Y00] + [(2.0 / 3.0) * Y1 * float(c) for c in normal]
+    acc = None
+    for sock, w in zip(socks, weights, strict=True):
+        sc = nt.nodes.new("ShaderNodeVectorMath")
+        sc.operation = "SCALE"
+        nt.links.new(sock, sc.inputs[0])
+        sc.inputs["Scale"].default_value = w
+        if acc is None:
+            acc = sc.outputs[0]
+            continue
+        add = nt.nodes.new("ShaderNodeVectorMath")
+        add.operation = "ADD"
+        nt.links.new(acc, add.inputs[0])
+        nt.links.new(sc.outputs[0], add.inputs[1])
+        acc = add.outputs[0]
+    mx = nt.nodes.new("ShaderNodeVectorMath")
+    mx.operation = "MAXIMUM"
+    nt.links.new(acc, mx.inputs[0])
+    mx.inputs[1].default_value = (0.0, 0.0, 0.0)
+    return mx.outputs[0]
+
+
+def _lightmap_material(mat, light):
+    """A copy of ``mat`` whose surface is Emission(light x base colour x (1 - metallic))
+    plus the Principled emission; ``light(node_tree)`` makes the light's socket (a lightmap
+    texture, an SH decode); ``mat`` None is Blender's default surface."""
     if mat is None:
         mat = bpy.data.materials.new("Default")
     out = mat.copy()
@@ -163,14 +203,9 @@ def _lightmap_material(mat, image):
     nt = out.node_tree
     p = _principled(out)
     nodes, links = nt.nodes, nt.links
-    uv = nodes.new("ShaderNodeUVMap")
-    uv.uv_map = UV_LAYER
-    tex = nodes.new("ShaderNodeTexImage")
-    tex.image, tex.interpolation, tex.extension = image, "Linear", "EXTEND"
-    links.new(uv.outputs["UV"], tex.inputs["Vector"])
     mul = nodes.new("ShaderNodeVectorMath")
     mul.operation = "MULTIPLY"
-    links.new(tex.outputs["Color"], mul.inputs[0])
+    links.new(light(nt), mul.inputs[0])
     base = p.inputs["Base Color"] if p is not None else None
     if base is not None and base.is_linked:
         links.new(_source(nt, base), mul.inputs[1])
@@ -261,17 +296,30 @@ def _render(path: str, width: int, height: int, samples: int) -> np.ndarray:
     return px.reshape(height, width, 4)[..., :3].astype(np.float64)
 
 
-def cycles_lightmap_frame(folder: str, width: int, height: int, samples: int = 64):
+def cycles_lightmap_frame(folder: str, width: int, height: int, samples: int = 64,
+                          sh: tuple | None = None):
     """Render the open file's camera twice with Cycles (in ``folder``): every baked object
     as Emission(lightmap x albedo) + its emission, every other mesh as its emission only
     (black here); then every mesh as its index + 1 (for the edge mask). Returns
-    ``(linear (h, w, 3), ids (h, w) int)``, rows from the bottom. Changes the open file."""
+    ``(linear (h, w, 3), ids (h, w) int)``, rows from the bottom. Changes the open file.
+    ``sh`` ``(files, normal)``: the light is the directional lightmaps' decode at the one
+    Blender world ``normal`` instead (``files``: object name -> its four ``_sh_`` EXRs)."""
     meshes = [o for o in bpy.context.scene.objects if o.type == "MESH"]
     for obj in meshes:
         image = obj.radiosity.image
         mats = [s.material for s in obj.material_slots] or [None]
-        if image is not None:
-            _assign(obj, [_lightmap_material(m, image) for m in mats])
+        if image is not None and sh is not None:
+            files, normal = sh
+            ims = [bpy.data.images.load(f, check_existing=True) for f in files[obj.name]]
+            for im in ims:
+                im.colorspace_settings.name = "Non-Color"
+            _assign(obj, [_lightmap_material(m, functools.partial(_sh_decode, images=ims,
+                                                                   normal=normal))
+                          for m in mats])
+        elif image is not None:
+            _assign(obj, [_lightmap_material(m, functools.partial(_lightmap_texture,
+                                                                   image=image))
+                          for m in mats])
         else:
             _assign(obj, [_flat_material(f"{obj.name}.dark", (0, 0, 0)) for _ in mats])
     frame = _render(os.path.join(folder, "cycles_frame.exr"), width, height, samples)

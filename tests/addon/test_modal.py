@@ -95,6 +95,9 @@ def _slow_room(build, monkeypatch):
     """The tiny room, with a core that takes long enough to be cancelled in the middle: every
     progress check pauses (the real core still decides where it stops)."""
     build.tiny_room(resolution=16)
+    # (a from-scratch bake: an earlier test's bake of the same room in the session cache
+    # would re-shade it without a pause)
+    pipeline.session_cache().clear()
     real_check = pipeline.ThreadProgress.check
 
     def slow_check(self, stage, fraction):

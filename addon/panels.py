@@ -94,6 +94,8 @@ class RENDER_PT_radiosity_baker(bpy.types.Panel):
         layout.prop(props, "output_dir")
         layout.prop(props, "output_format")
         layout.prop(props, "atlas")
+        layout.prop(props, "directional")
+        layout.prop(props, "ambient_occlusion")
         layout.prop(props, "tolerance")
         draw_buttons(layout, context)
 

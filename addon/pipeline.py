@@ -160,7 +160,13 @@ def prepare_bake(context_scene, depsgraph, objects=None, out_dir: str | None = N
         raise InputError("nothing to bake: no visible mesh object has 'Bake Lightmap' enabled")
     settings = settings_from_props(props)
     settings.keep_irradiance = bool(keep_irradiance)
-    settings.directional = bool(directional)
+    directional = bool(directional or getattr(props, "directional", False))
+    ao = bool(ao or getattr(props, "ambient_occlusion", False))
+    if (directional or ao) and out_dir is None:
+        warnings.append("directional lightmaps and ambient occlusion are written as files: "
+                        "set an output folder to get them")
+        directional = ao = False
+    settings.directional = directional
     if ao:
         settings.ambient_occlusion = True
         world = context_scene.world

@@ -140,6 +140,20 @@ class RadiositySceneSettings(bpy.types.PropertyGroup):
         "(file atlas.<ext>); each object's 'Lightmap' UVs are moved to its place in it",
         default=False,
     )
+    directional: BoolProperty(
+        name="Directional",
+        description="Also write directional lightmaps into the output folder: per object "
+        "<name>_sh_l0/l1x/l1y/l1z.exr, the L1 spherical harmonics of the irradiance as a "
+        "function of the normal (for normal-mapped surfaces; with an output folder only)",
+        default=False,
+    )
+    ambient_occlusion: BoolProperty(
+        name="Ambient Occlusion",
+        description="Also write an ambient-occlusion map per object into the output folder "
+        "(<name>_ao.png, occluded within the world's AO distance, as Cycles' AO bake; with "
+        "an output folder only)",
+        default=False,
+    )
     tolerance: FloatProperty(
         name="Tolerance",
         description="Relative residual at which the radiosity solver stops",

@@ -286,3 +286,18 @@ def test_threejs_directional_lightmaps_match_the_decode(addon, tmp_path):
     assert got["pixels"] > 0.3 * size * size, got
     assert got["mean_relative"] < VIEW_TOLERANCE, got
     assert abs(got["mean_ratio"] - 1.0) < 0.02, got
+
+
+def test_panel_toggles_write_the_directional_and_ao_maps(addon, tmp_path, build):
+    """Directional and Ambient Occlusion in the panel: the bake writes their files into the
+    output folder; without a folder it says so and writes nothing extra."""
+    floor, box, _ = build.tiny_room(resolution=16)
+    props = bpy.context.scene.radiosity
+    props.directional = props.ambient_occlusion = True
+    assert bpy.ops.radiosity.bake() == {"FINISHED"}  # no output folder: a warning only
+    props.output_dir = str(tmp_path / "maps")
+    assert bpy.ops.radiosity.bake() == {"FINISHED"}
+    files = sorted(os.listdir(tmp_path / "maps"))
+    for name in ("Floor", "Box"):
+        assert f"{name}_ao.png" in files
+        assert all(f"{name}_sh_{k}.exr" in files for k in ("l0", "l1x", "l1y", "l1z"))

@@ -48,7 +48,8 @@ def test_render_panel_draws_settings_and_the_five_buttons(addon, build):
     layout = draw_panel(panels.RENDER_PT_radiosity_baker)
     names = [name for owner, name in layout.props]
     assert names == ["preset", "resolution_mode", "texels_per_meter", "texel_budget", "mode",
-                     "output_dir", "output_format", "atlas", "tolerance"]
+                     "output_dir", "output_format", "atlas", "directional",
+                     "ambient_occlusion", "tolerance"]
     assert _ops(layout) == [
         ("radiosity.bake", {"selected_only": False}),
         ("radiosity.bake", {"selected_only": True}),

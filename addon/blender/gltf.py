@@ -118,14 +118,17 @@ class _LightmapHooks:
             return
         lightmap = self.lightmaps.get(blender_object.name)
         remap = self.remaps.get(id(gltf_node.mesh))
-        if lightmap is None or remap is None:
+        if remap is None:
             return
+        if lightmap is None and all(k == v for k, v in remap.items()):
+            return  # (an object without a lightmap whose UVs kept their order)
         mesh = copy.copy(gltf_node.mesh)  # this object's own primitives and materials
         mesh.primitives = [copy.copy(p) for p in mesh.primitives]
         for prim in mesh.primitives:
             prim.material = self._material(prim.material, lightmap, remap)
         gltf_node.mesh = mesh
-        self.done.add(blender_object.name)
+        if lightmap is not None:
+            self.done.add(blender_object.name)
 
     # -- helpers ---------------------------------------------------------------------------
 
@@ -152,10 +155,14 @@ class _LightmapHooks:
             self.textures[key] = tex
         return tex
 
-    def _material(self, material, lightmap: GltfLightmap, remap: dict):
+    def _material(self, material, lightmap: GltfLightmap | None, remap: dict):
+        """A copy of ``material`` for one object: its texture coordinates by ``remap`` and,
+        with a ``lightmap``, its ``MOZ_lightmap`` (and directional lightmaps)."""
         from io_scene_gltf2.io.com import gltf2_io  # noqa: PLC0415 - Blender's exporter
         from io_scene_gltf2.io.com.gltf2_io_extensions import Extension  # noqa: PLC0415
 
+        if lightmap is None:
+            return None if material is None else _remapped(material, remap)
         if material is None:
             pbr = gltf2_io.MaterialPBRMetallicRoughness(
                 base_color_factor=list(DEFAULT_BASE_COLOR), base_color_texture=None,

@@ -153,6 +153,8 @@ def test_uv_orders_and_meshes_without_material(addon, tmp_path, build):
     nt.links.new(uvn.outputs["UV"], tex.inputs["Vector"])
     nt.links.new(tex.outputs["Color"], nt.nodes["Principled BSDF"].inputs["Base Color"])
     floor.data.materials.append(mat)
+    twin = build.link("FloorTwin", floor.data, location=(0, 0, -3))  # the same mesh, no bake
+    twin.radiosity.include = False
     build.link("Box", build.make_mesh("BoxMesh", [(-.5, -.5, 0), (.5, -.5, 0), (.5, .5, 0),
                                                         (-.5, .5, 0), (-.5, -.5, 1),
                                                         (.5, -.5, 1), (.5, .5, 1), (-.5, .5, 1)],
@@ -173,6 +175,10 @@ def test_uv_orders_and_meshes_without_material(addon, tmp_path, build):
     fm = doc["materials"][fp["material"]]
     assert fm["pbrMetallicRoughness"]["baseColorTexture"].get("texCoord") == 2
     assert fm["extensions"]["MOZ_lightmap"]["texCoord"] == 1
+    # the twin has no lightmap, but its UVs moved with the mesh's: its texture follows too
+    tm = doc["materials"][doc["meshes"][nodes["FloorTwin"]["mesh"]]["primitives"][0]["material"]]
+    assert tm["pbrMetallicRoughness"]["baseColorTexture"].get("texCoord") == 2
+    assert "MOZ_lightmap" not in (tm.get("extensions") or {})
     # the accessors: Lightmap (third Blender layer) is TEXCOORD_1 now
     bp = doc["meshes"][nodes["Box"]["mesh"]]["primitives"][0]
     assert bp["attributes"]["TEXCOORD_0"] == bp["attributes"]["TEXCOORD_1"]

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from radiosity_baker.core import ObjectInfo, Scene, preset
 from radiosity_baker.core.pipeline.bake import bake
+from radiosity_baker.core.pipeline.cache import GeometryCache
 from radiosity_baker.core.texels.directional import (
     TILTS,
     Y00,
@@ -15,7 +16,9 @@ from radiosity_baker.core.texels.directional import (
     uniform_pattern,
 )
 
-from ..support.scenes import grid_uvs, quad_grid
+from ..support.cycles_ref import relative_rmse
+from ..support.scenes import cornell_scene, grid_uvs, quad_grid
+from ..support.tilted_ref import tilted_irradiance_reference
 
 
 def _polygon_vector(x, poly):
@@ -140,10 +143,6 @@ def test_cornell_walls_tilted_normals_against_a_brute_force_reference():
     irradiance for those normals by brute force over the bake's own radiance images
     (support.tilted_ref: nothing of the directional code), two independent reference
     seeds, the reference noise subtracted (support.cycles_ref.relative_rmse)."""
-    from ..support.cycles_ref import relative_rmse  # noqa: PLC0415 - bpy-free helper
-    from ..support.scenes import cornell_scene  # noqa: PLC0415
-    from ..support.tilted_ref import tilted_irradiance_reference  # noqa: PLC0415
-
     res = 24
     scene = cornell_scene(res=res, n=4)
     result = bake(scene, preset("default", directional=True))
@@ -186,9 +185,7 @@ def test_directional_rebake_from_the_cache_casts_no_ray_and_scales():
     """The directional rays are geometry terms: a re-bake from the cache with the lamp's
     colour scaled per channel casts no ray, and (all light is the lamp's, the transport is
     linear per channel) its coefficients are the first bake's times that scale."""
-    from radiosity_baker.core.pipeline.cache import GeometryCache  # noqa: PLC0415
 
-    from ..support.scenes import cornell_scene  # noqa: PLC0415
 
     scene = cornell_scene(res=12, n=3)
     settings = preset("draft", directional=True)

@@ -20,7 +20,7 @@ import bpy
 import numpy as np
 from radiosity_baker.addon.blender.materials import surface_node
 from radiosity_baker.addon.blender.uvs import UV_LAYER
-from radiosity_baker.core.output.encode import srgb_decode
+from radiosity_baker.core.output.encode import png_bytes, srgb_decode, srgb_encode
 from radiosity_baker.core.texels.directional import Y00, Y1
 from scipy.ndimage import uniform_filter
 
@@ -343,8 +343,6 @@ def read_png_linear(png: str) -> np.ndarray:
 
 def write_png_srgb(linear: np.ndarray, png: str) -> None:
     """Save linear ``(h, w, 3)`` (rows from the bottom) as an 8-bit sRGB PNG."""
-    from radiosity_baker.core.output.encode import png_bytes, srgb_encode  # noqa: PLC0415
-
     h, w = linear.shape[:2]
     rgba = np.full((h, w, 4), 255, dtype=np.uint8)
     rgba[..., :3] = np.rint(srgb_encode(linear) * 255.0).astype(np.uint8)

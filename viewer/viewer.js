@@ -36,6 +36,22 @@ async function main() {
       if (o.material.lightMap) lightmapped += 1;
     }
   });
+  // ?diffuse=1: no specular lobe (three.js takes its share from the diffuse term), so each
+  // material shows exactly its lightmap times its albedo
+  if (params.get('diffuse') === '1') {
+    scene.traverse((o) => {
+      if (!o.isMesh) return;
+      const m = o.material;
+      const p = new THREE.MeshPhysicalMaterial({
+        color: m.color, map: m.map, lightMap: m.lightMap, lightMapIntensity: m.lightMapIntensity,
+        emissive: m.emissive, emissiveMap: m.emissiveMap, emissiveIntensity: m.emissiveIntensity,
+        roughness: m.roughness, metalness: m.metalness, normalMap: m.normalMap, side: m.side,
+        specularIntensity: 0.0 });
+      if (m.onBeforeCompile) p.onBeforeCompile = m.onBeforeCompile;
+      if (m.customProgramCacheKey) p.customProgramCacheKey = m.customProgramCacheKey;
+      o.material = p;
+    });
+  }
   let camera = gltf.cameras[0];
   if (!camera) {
     const box = new THREE.Box3().setFromObject(scene);

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import bpy
 import numpy as np
+from mathutils import Vector
 from radiosity_baker.addon.blender.materials import surface_node
 from radiosity_baker.addon.blender.uvs import UV_LAYER
 from radiosity_baker.core.output.encode import png_bytes, srgb_decode, srgb_encode
@@ -139,6 +140,29 @@ def textured_cornell(src: str, dst: str, texels: int = 32, repeat: float = 2.0) 
         obj.data.materials.clear()
         obj.data.materials.append(mat)
     bpy.ops.wm.save_as_mainfile(filepath=dst)
+
+
+def frame_meshes(width: int, height: int) -> None:
+    """Point the open file's camera (made if missing) at its meshes: at the mean of their
+    bounding boxes' centres, from 0.45 / -0.45 / 0.35 of their spread (the 90th percentile of
+    the centres' distances from it, so that one huge ground does not decide), and set the
+    render size (the glTF export takes the camera's aspect from it)."""
+    scene = bpy.context.scene
+    centres = np.array([np.mean([o.matrix_world @ Vector(c) for c in o.bound_box], axis=0)
+                        for o in scene.objects if o.type == "MESH"])
+    c = centres.mean(axis=0)
+    spread = max(float(np.quantile(np.linalg.norm(centres - c, axis=1), 0.9)) * 2.0, 1e-3)
+    cam = scene.camera
+    if cam is None:
+        cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+        scene.collection.objects.link(cam)
+        scene.camera = cam
+    eye = Vector(c) + Vector((0.45 * spread, -0.45 * spread, 0.35 * spread))
+    cam.location = eye
+    cam.rotation_euler = (Vector(c) - eye).to_track_quat("-Z", "Y").to_euler()
+    cam.data.clip_end = 20.0 * spread
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+    scene.render.resolution_percentage = 100
 
 
 # --------------------------------------------------------------------------------------------

@@ -209,7 +209,7 @@ class _Light:
         H_ind = self._indirect(ob)
         H = H_dir + H_light + H_ind
         sh = () if ob.directional is None else self._directional(ob, direct, lights_unit,
-                                                                 H_ind)
+                                                                 H_ind, span)
         if settings.mode != "radiance":
             return H / np.pi, None, sh
         alb = self.albedo[tri]
@@ -218,9 +218,9 @@ class _Light:
         return (self.emission[tri] + alb * H / np.pi,
                 H / np.pi if settings.keep_irradiance else None, sh)
 
-    def _directional(self, ob, direct, lights_unit, H_ind) -> list:
+    def _directional(self, ob, direct, lights_unit, H_ind, span) -> list:
         """The four (s, 3) L1 coefficient layers of :mod:`core.texels.directional` (zero on
-        hidden samples)."""
+        hidden samples); progress in the last part of the object's ``span``."""
         scene, geo, dr, vis = self.scene, self.geo, ob.directional, ob.visible
         parts = {"indirect": H_ind[vis], "reflected": self.values.reflected,
                  "world": self.world if (self.world > 0).any() else None}
@@ -233,7 +233,7 @@ class _Light:
             parts["group_shape"] = group_shape(
                 dr.points, dr.frame, geo.patches.corners[geo.emitter_patches],
                 geo.emitter_group, G, self.settings.two_sided_emission)
-        coeffs = sh_coefficients(tilted_irradiance(dr, parts), dr.frame)
+        coeffs = sh_coefficients(tilted_irradiance(dr, parts, span.part(0.8, 1.0)), dr.frame)
         layers = []
         for cf in coeffs:
             full = np.zeros((len(ob.tri), cf.shape[1]))

@@ -407,14 +407,23 @@ class TexelStages:
         ``settings.directional``, the directional lightmaps' rays, by ``gatherer`` or the
         dense path's own)."""
         ctx, scene, settings = self.ctx, self.ctx.scene, self.ctx.settings
+        n_objs = max(1, len(self.objs))
         for count, o in enumerate(self.objs):
+            # (the extra maps' rays report inside the object's share of the stage: a real
+            # scene's ambient occlusion takes a minute)
+            both = settings.directional and settings.ambient_occlusion
+
+            def part(lo, hi, count=count):
+                return lambda f: self.span["terms"]((count + lo + (hi - lo) * f) / n_objs)
+
             directional = None
             if settings.directional:
                 with ctx.report.stage("directional"):
                     g = gatherer if gatherer is not None else self._local_rays()
                     before = g.rays_cast
                     directional = directional_rays(g, o.pts[o.visible], o.nrm[o.visible],
-                                                   ctx.offset, settings.directional_rays)
+                                                   ctx.offset, settings.directional_rays,
+                                                   part(0.0, 0.2 if both else 0.9))
                     ctx.report.rays["directional"] = (ctx.report.rays.get("directional", 0)
                                                       + int(g.rays_cast - before))
             ao = None
@@ -424,7 +433,8 @@ class TexelStages:
                     fp_pts, fp_nrm, _, _ = self.footprint_points(o, o.visible)
                     ao = footprint_occlusion(
                         ctx.tracer, (o.pts[o.visible], o.nrm[o.visible]), (fp_pts, fp_nrm),
-                        ctx.offset, settings.ao_rays, settings.ao_distance)
+                        ctx.offset, settings.ao_rays, settings.ao_distance,
+                        part(0.2 if both else 0.0, 0.9))
                     ctx.report.rays["ambient_occlusion"] = (
                         ctx.report.rays.get("ambient_occlusion", 0)
                         + int(ctx.tracer.rays_cast - before))

@@ -101,9 +101,11 @@ class DirectionalRays:
                    + self.miss.nbytes + self.weights.nbytes)
 
 
-def directional_rays(gatherer, points, normals, offset: float, rays: int) -> DirectionalRays:
+def directional_rays(gatherer, points, normals, offset: float, rays: int,
+                     check=None) -> DirectionalRays:
     """Cast ``rays`` uniform stratified rays from each of the points into the patches
-    (``gatherer``: :class:`core.texels.final_gather.RayGatherer`)."""
+    (``gatherer``: :class:`core.texels.final_gather.RayGatherer`); ``check(fraction)`` after
+    every chunk (progress, cancel)."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
     s = len(points)
@@ -121,6 +123,8 @@ def directional_rays(gatherer, points, normals, offset: float, rays: int) -> Dir
         patch, m = gatherer.meet(o, d)
         reads[a:a + per] = patch.reshape(-1, rays)
         miss[a:a + per] = m.reshape(-1, rays)
+        if check is not None:
+            check(min(1.0, (a + per) / max(s, 1)))
     return DirectionalRays(points=points, frame=frame.astype(np.float32), reads=reads,
                            miss=miss, weights=weights)
 
@@ -129,7 +133,7 @@ def _ratio(num, den):
     return np.divide(num, den, out=np.zeros_like(num), where=den > 1e-30)
 
 
-def tilted_irradiance(dr: DirectionalRays, parts: dict) -> np.ndarray:
+def tilted_irradiance(dr: DirectionalRays, parts: dict, check=None) -> np.ndarray:
     """``(v, K, c)`` the irradiance at the :data:`TILTS` normals of the visible samples.
 
     ``parts`` (all for the same samples): ``indirect`` ``(v, c)`` the bake's bounce and world
@@ -138,7 +142,7 @@ def tilted_irradiance(dr: DirectionalRays, parts: dict) -> np.ndarray:
     irradiance at unit colour, ``light_colors`` ``(k, c)``, ``light_dirs`` ``(k, v, 3)``
     unit directions towards them; ``groups`` ``(v, G, c)`` the emitter groups' irradiance
     and ``group_shape`` ``(v, G, K)`` their unoccluded factors at the tilted normals over
-    the one at the normal."""
+    the one at the normal. ``check(fraction)`` after every chunk of the rays' reads."""
     v = len(dr.reads)
     c = parts["indirect"].shape[1]
     K = len(TILTS)
@@ -153,6 +157,8 @@ def tilted_irradiance(dr: DirectionalRays, parts: dict) -> np.ndarray:
             est += np.pi * (dr.miss[a:a + per].astype(np.float64) @ dr.weights)[:, :, None] \
                 * world[None, None, :c]
         out[a:a + per] = parts["indirect"][a:a + per, None, :] * _ratio(est, est[:, :1, :])
+        if check is not None:
+            check(min(1.0, (a + per) / max(v, 1)))
     lights = parts.get("lights")
     if lights is not None and len(lights):
         n_k = np.einsum("kj,vjl->vkl", TILTS, dr.frame.astype(np.float64))  # (v, K, 3)

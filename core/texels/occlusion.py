@@ -24,7 +24,7 @@ __all__ = ["ambient_occlusion", "footprint_occlusion"]
 
 
 def ambient_occlusion(tracer, points, normals, offset: float, rays: int, distance: float,
-                      share: tuple[int, int] = (0, 1)) -> np.ndarray:
+                      share: tuple[int, int] = (0, 1), check=None) -> np.ndarray:
     """(s,) float32: each point's unoccluded share within ``distance`` (see the module).
     ``share`` ``(j, k)``: the point takes the directions ``j, j + k, j + 2 k, ...`` of one
     stratified pattern of ``rays * k`` (k points of a texel's footprint then cover that whole
@@ -42,23 +42,30 @@ def ambient_occlusion(tracer, points, normals, offset: float, rays: int, distanc
         hit, t = tracer.intersect(o, d)
         closed = (hit >= 0) & (t < distance)
         out[a:a + per] = 1.0 - closed.reshape(-1, rays).mean(axis=1)
+        if check is not None:
+            check(min(1.0, (a + per) / max(s, 1)))
     return out
 
 
 def footprint_occlusion(tracer, centre, footprint, offset: float, rays: int,
-                        distance: float) -> np.ndarray:
+                        distance: float, check=None) -> np.ndarray:
     """(s,) float32: the ambient occlusion averaged over each texel's footprint, as Cycles'
     bake jitters its samples over the texel (the lightmap's footprint rule): the centre
     ``(points, normals)`` and its eight footprint points (``footprint``, ``(8 s, 3)`` each,
     sample by sample) weigh alike, each with a ninth of one stratified pattern of ``rays``
-    (interleaved: between them the texel casts the whole pattern once)."""
+    (interleaved: between them the texel casts the whole pattern once). ``check(fraction)``
+    as the points are done."""
     (pc, nc), (pf, nf) = centre, footprint
     s = len(pc)
     k = len(pf) // max(s, 1)
     per_point = max(1, rays // (k + 1))
-    total = ambient_occlusion(tracer, pc, nc, offset, per_point, distance, (0, k + 1))
+    def part(j):
+        return None if check is None else (lambda f: check((j + f) / (k + 1)))
+
+    total = ambient_occlusion(tracer, pc, nc, offset, per_point, distance, (0, k + 1),
+                              part(0))
     pf, nf = pf.reshape(s, k, 3), nf.reshape(s, k, 3)
     for j in range(k):
         total = total + ambient_occlusion(tracer, pf[:, j], nf[:, j], offset, per_point,
-                                          distance, (j + 1, k + 1))
+                                          distance, (j + 1, k + 1), part(j + 1))
     return (total / (k + 1)).astype(np.float32)

@@ -76,6 +76,11 @@ TEXEL_TEXTURE_SECONDS = {"final": 1.3e-5}
 # the patch stage (checks, refinement, hidden patches) per patch it starts from, and the
 # patches the refinement ends with per patch it starts from (fifteenth session: truck_town
 # 2.4e-4 s and 2.5x, its emissive variant 4.9e-4 s and 1.5x, zdm2 1.35e-4 s and 2.3x)
+# the extra maps, per ray a covered texel casts (twenty-fourth session, truck_town_sun:
+# ambient occlusion 61 s for 291M rays, the directional rays 13.7 s for 66M) and the
+# directional fit per covered texel in shade() (11 s for 515k)
+EXTRA_RAY_SECONDS = 2.1e-7
+DIRECTIONAL_FIT_SECONDS = 2.2e-5
 REFINE_SECONDS = 1.9e-4
 REFINE_EMITTER_SECONDS = 3.0e-4  # more, where faces emit (their shadow probes)
 REFINE_GROWTH = 2.5
@@ -83,7 +88,7 @@ REFINE_GROWTH = 2.5
 
 def hier_progress(progress, m: int, scene: Scene, transport: str = "hierarchical",
                    refine: int | None = None, first: float | None = None,
-                   spent: float | None = None) -> float:
+                   spent: float | None = None, settings=None) -> float:
     """Shares of a large bake's progress by the expected time of its stages (the nominal
     layout gave the gather a tenth of the fraction where it took two thirds of the time, and
     the ETA at a third of truck_town's bake said half of what was left).
@@ -95,11 +100,13 @@ def hier_progress(progress, m: int, scene: Scene, transport: str = "hierarchical
     stage's share. ``spent`` (first call): the seconds the bake has taken so far, whose
     progress reached VALIDATE_SHARE; the fraction then starts from their share of the whole
     expected time (the input checks, the coincident faces and the back sides took 12 % of
-    zdm2's bake, where VALIDATE_SHARE is 0.4 %: its ETA ran 2.1x over the time left)."""
+    zdm2's bake, where VALIDATE_SHARE is 0.4 %: its ETA ran 2.1x over the time left).
+    ``settings``: the bake's (the extra maps' rays and fit, :func:`texel_stage_seconds`)."""
     texels = covered_texels(scene)
     links = (HIER_LINK_SECONDS if transport == "hierarchical" else RAY_LINK_SECONDS) * m
     layout = texel_layout(True)
-    w = np.concatenate([[links], texel_stage_seconds(scene, texels, [k for k, _ in layout])])
+    w = np.concatenate([[links], texel_stage_seconds(scene, texels, [k for k, _ in layout],
+                                                     settings)])
     # (where the input checks end: kept from the first call)
     start = max(VALIDATE_SHARE, float(progress.map(VALIDATE_SHARE)))
     if refine is not None:
@@ -120,11 +127,13 @@ def hier_progress(progress, m: int, scene: Scene, transport: str = "hierarchical
     return first
 
 
-def texel_stage_seconds(scene: Scene, texels: float, stages) -> np.ndarray:
+def texel_stage_seconds(scene: Scene, texels: float, stages, settings=None) -> np.ndarray:
     """Expected seconds of each of the large path's texel ``stages`` (names of
     :func:`texel_layout`) for ``texels`` covered texels: :data:`TEXEL_STAGE_SECONDS`, plus
     :data:`TEXEL_LIGHT_SECONDS` if the scene has Blender lights, :data:`TEXEL_EMITTER_SECONDS`
-    if it has emitting faces and :data:`TEXEL_TEXTURE_SECONDS` if it has image textures."""
+    if it has emitting faces and :data:`TEXEL_TEXTURE_SECONDS` if it has image textures;
+    with ``settings``, the ambient occlusion's and directional lightmaps' rays in "terms"
+    (:data:`EXTRA_RAY_SECONDS`) and the directional fit in "final"."""
     emits = bool((np.nan_to_num(scene.emission) > 0).any())
     lit = len(scene.lights) > 0
     textured = scene.textures is not None and bool((scene.textures.tri_texture >= 0).any())
@@ -132,6 +141,11 @@ def texel_stage_seconds(scene: Scene, texels: float, stages) -> np.ndarray:
     n_tri = int(baked[scene.object_index].sum()) if len(baked) else 0
     exact = min(1.0, GATHER_EXACT_FLOOR + GATHER_EXACT_SMALL * n_tri / max(texels, 1.0))
     gather = {"hier_indirect": GATHER_EXACT_SECONDS * exact}
+    if settings is not None:
+        rays = (settings.ambient_occlusion * settings.ao_rays
+                + settings.directional * settings.directional_rays)
+        gather["terms"] = EXTRA_RAY_SECONDS * rays
+        gather["final"] = DIRECTIONAL_FIT_SECONDS * settings.directional
     return np.array([texels * (TEXEL_STAGE_SECONDS.get(k, 0.0) + gather.get(k, 0.0)
                                + lit * TEXEL_LIGHT_SECONDS.get(k, 0.0)
                                + emits * TEXEL_EMITTER_SECONDS.get(k, 0.0)

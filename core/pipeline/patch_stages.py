@@ -125,7 +125,7 @@ def make_initial_patches(ctx: Context):
             # (the patch stage's share of the progress by its expected time)
             patch_share = hier_progress(progress, int(REFINE_GROWTH * len(patches)), scene,
                                         large_solver(settings), refine=len(patches),
-                                        spent=sum(report.timings.values()))
+                                        spent=sum(report.timings.values()), settings=settings)
     return patches, large, patch_share
 
 
@@ -204,7 +204,8 @@ def patch_stage(ctx: Context) -> Patches:
         report.patches = m
         large = check_memory(m, settings, report)
     if large and isinstance(progress, Remapped):
-        hier_progress(progress, m, scene, large_solver(settings), first=patch_share)
+        hier_progress(progress, m, scene, large_solver(settings), first=patch_share,
+                      settings=settings)
     progress.check("rays", 0.05)
     baked = texel_area[texel_area > 0]
     return Patches(patches=patches, large=large, texel_area=texel_area,

@@ -115,7 +115,9 @@ def shade(
         span = Span(progress, "texels", 0.9 + 0.1 * (ends[count] - sizes[count] / max(
             float(sizes.sum()), 1.0)), 0.9 + 0.1 * ends[count])
         with report.stage("texels"):
-            rgb, h_pi, sh = light.texel_values(oi, ob, span)
+            # (the values 0-0.6 of the object's span, the layers' dilation and seams the rest:
+            # with the extra maps they are six layers)
+            rgb, h_pi, sh = light.texel_values(oi, ob, span.part(0.0, 0.6))
             ao = None
             if ob.ao is not None:
                 ao = np.zeros((len(ob.tri), 3))
@@ -123,13 +125,14 @@ def shade(
             layers = ([rgb] + ([] if h_pi is None else [h_pi]) + list(sh)
                       + ([] if ao is None else [ao]))
             imgs = _object_images(scene, settings, report, result, oi, ob, layers,
-                                  light.emission)
+                                  light.emission, span.part(0.6, 0.9))
         with report.stage("seams"):
             if ob.seams is not None:
                 for k, img in enumerate(imgs):
                     img[..., :3], st = stitch(img[..., :3], ob.samples.coverage, *ob.seams)
                     if k == 0:
                         report.seams[scene.objects[oi].name] = st
+                    span(0.9 + 0.1 * (k + 1) / len(imgs))
             result.images[oi] = imgs[0].astype(np.float32)
             if settings.keep_irradiance:
                 result.irradiance[oi] = (result.images[oi] if h_pi is None
@@ -266,10 +269,11 @@ def _array_key(a: np.ndarray) -> str:
     return hashlib.blake2b(a.tobytes(), digest_size=16).hexdigest()
 
 
-def _object_images(scene, settings, report, result, oi, ob, layers, emission) -> list:
+def _object_images(scene, settings, report, result, oi, ob, layers, emission,
+                   check=None) -> list:
     """(h, w, 4) float64 per layer: the object's texel values (each (s, 3) of ``layers``) laid
     out and dilated into the padding, alike; its emitting and hidden texel maps into
-    ``result`` (``emission``: the clamped emission)."""
+    ``result`` (``emission``: the clamped emission); ``check(fraction)`` after each layer."""
     w, h, samples = ob.w, ob.h, ob.samples
     imgs = [np.zeros((h, w, 4), dtype=np.float64) for _ in layers]
     for img, rgb in zip(imgs, layers, strict=True):
@@ -298,7 +302,9 @@ def _object_images(scene, settings, report, result, oi, ob, layers, emission) ->
         hidden_map = np.zeros(h * w, dtype=bool)
         hidden_map[samples.pixel[ob.hidden]] = True
         result.hidden[oi] = hidden_map.reshape(h, w)
-    for img in imgs:
+    for k, img in enumerate(imgs):
         img[..., :3] = dilate(img[..., :3], known, settings.padding + HIDDEN_FILL,
                               labels.reshape(h, w))
+        if check is not None:
+            check((k + 1) / len(imgs))
     return imgs

@@ -407,14 +407,16 @@ class TexelStages:
         ``settings.directional``, the directional lightmaps' rays, by ``gatherer`` or the
         dense path's own)."""
         ctx, scene, settings = self.ctx, self.ctx.scene, self.ctx.settings
-        n_objs = max(1, len(self.objs))
+        # (each object's share of the stage by its visible samples: the extra maps' rays
+        # report inside it, and a real scene's ambient occlusion takes a minute)
+        sizes = np.array([len(o.visible) for o in self.objs], dtype=np.float64) + 1.0
+        ends = np.cumsum(sizes) / sizes.sum()
         for count, o in enumerate(self.objs):
-            # (the extra maps' rays report inside the object's share of the stage: a real
-            # scene's ambient occlusion takes a minute)
             both = settings.directional and settings.ambient_occlusion
+            start, width = ends[count] - sizes[count] / sizes.sum(), sizes[count] / sizes.sum()
 
-            def part(lo, hi, count=count):
-                return lambda f: self.span["terms"]((count + lo + (hi - lo) * f) / n_objs)
+            def part(lo, hi, start=start, width=width):
+                return lambda f: self.span["terms"](start + width * (lo + (hi - lo) * f))
 
             directional = None
             if settings.directional:
@@ -455,7 +457,7 @@ class TexelStages:
                 plan=o.plan, seams=seams, sub_parent=o.sub_parent, sub_direct=o.sub_direct,
                 sub_lights=o.sub_lights, directional=directional, ao=ao,
             )
-            self.span["terms"]((count + 1) / max(1, len(self.objs)))
+            self.span["terms"](ends[count])
         self.objs = None
 
     def large_gather(self, geo: GeometryTerms, gatherer, src, rho, keep: bool) -> None:

@@ -17,7 +17,7 @@ from ..model.scene import ALBEDO_MAX, Scene
 from ..model.settings import BakeSettings
 from ..texels.adaptive import replay
 from ..texels.dilate import dilate
-from ..texels.directional import group_shape, light_directions, sh_coefficients, tilted_irradiance
+from ..texels.directional import group_shape, light_shape, sh_coefficients, tilted_irradiance
 from ..texels.footprint import FOOTPRINT_CENTRE, FOOTPRINT_OFFSETS, FOOTPRINT_WEIGHTS
 from ..texels.gather_terms import ShadingLight
 from ..texels.seams import stitch
@@ -229,7 +229,7 @@ class _Light:
                  "world": self.world if (self.world > 0).any() else None}
         if len(scene.lights):
             parts.update(lights=lights_unit[:, vis], light_colors=scene.lights.color,
-                         light_dirs=light_directions(scene.lights, dr.points))
+                         light_shape=light_shape(scene.lights, dr.points, dr.frame))
         G = len(self.group_exitance)
         if G:
             parts["groups"] = direct[vis][:, :, None] * self.group_exitance[None, :, :]

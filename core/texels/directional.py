@@ -17,10 +17,13 @@ normal exactly and, by least squares, the irradiance at :data:`TILTS` (normals t
 30 and 60 degrees in six directions) elsewhere: ``E(n) = E(n0) + d . (n - n0)``. Where the
 light at a tilted normal comes from behind the surface's own plane (the surface hides it)
 or a source drops below the tilted plane, the truth bends and a linear law cannot follow:
-that is the limit of four coefficients. Measured (``tests/core/test_directional.py``, against
-a brute-force integral over the bake's own radiance images): under a square lamp, within
-0.8 % at 30 degrees and 1.9 % at 60 (Lambert's polygon formula); on the Cornell box walls
-2.0-5.8 % at 30 degrees and 2.5-13 % at 60 (relative RMSE per wall).
+that is the limit of four coefficients (``bench/directional_bound.py``: on a ring of normals
+tilted 60 degrees from a Cornell wall no L1 decode comes within 7.7 % RMSE). Measured
+(``tests/core/test_directional.py``, against a brute-force integral over the bake's own
+radiance images or closed forms): under a square lamp, within 0.8 % at 30 degrees and 1.9 %
+at 60 (Lambert's polygon formula); 2 cm under one, median 1.3 / 0.7 % (the lamp clipped to the
+tilted planes); on the Cornell box walls 2.0-5.8 % at 30 degrees and 2.5-13 % at 60 (relative
+RMSE per wall).
 
 The irradiance at the tilted normals comes from the bake's own terms, light by light:
 
@@ -28,7 +31,9 @@ The irradiance at the tilted normals comes from the bake's own terms, light by l
   ``max(0, n . w) / (n0 . w)``, ``w`` towards the light (a sun: against its direction; an
   area light: its centre);
 - emitting faces: each emitter group's irradiance times the ratio its patches' unoccluded
-  point factors ``A cos_e max(0, n . w) / (pi d^2)`` give at ``n`` and at ``n0``;
+  factors give at ``n`` and at ``n0``: as point sources ``A cos_e max(0, n . w) / (pi d^2)``,
+  the pieces near the texel (:data:`NEAR_SHAPE`) by their contour integral clipped to the
+  tilted plane;
 - the bounce and the world: the bake's indirect irradiance at ``n0`` times the ratio of
   ``settings.directional_rays`` uniform stratified rays' estimates at ``n`` and ``n0``
   (the rays' reads are light-independent terms, kept like the gather's, so a re-shade from
@@ -44,11 +49,13 @@ import numpy as np
 from ..geometry.hidden import tangent_frame
 from ..geometry.rays import surface_origins
 from ..model.chunks import STEP_BLOCK
-from ..model.scene import SUN
+from ..model.scene import AREA, SUN
+from ..sources.lights import area_light_triangles
+from ..transport.contour import point_triangle_factor
 
 __all__ = ["DirectionalRays", "TILTS", "Y00", "Y1", "directional_rays", "group_shape",
-           "light_directions", "sh_coefficients", "sh_irradiance", "tilted_irradiance",
-           "uniform_pattern"]
+           "light_directions", "light_shape", "sh_coefficients", "sh_irradiance",
+           "tilted_irradiance", "uniform_pattern"]
 
 Y00 = 0.5 / np.sqrt(np.pi)
 Y1 = 0.5 * np.sqrt(3.0 / np.pi)
@@ -139,10 +146,11 @@ def tilted_irradiance(dr: DirectionalRays, parts: dict, check=None) -> np.ndarra
     ``parts`` (all for the same samples): ``indirect`` ``(v, c)`` the bake's bounce and world
     irradiance at the shading normal and ``reflected`` ``(m, c)`` the patches' reflected
     radiosity, ``world`` ``(c,)`` or None; ``lights`` ``(k, v)`` the Blender lights'
-    irradiance at unit colour, ``light_colors`` ``(k, c)``, ``light_dirs`` ``(k, v, 3)``
-    unit directions towards them; ``groups`` ``(v, G, c)`` the emitter groups' irradiance
-    and ``group_shape`` ``(v, G, K)`` their unoccluded factors at the tilted normals over
-    the one at the normal. ``check(fraction)`` after every chunk of the rays' reads."""
+    irradiance at unit colour, ``light_colors`` ``(k, c)``, ``light_shape`` ``(k, v, K)``
+    their irradiance at the tilted normals over the one at the normal (:func:`light_shape`);
+    ``groups`` ``(v, G, c)`` the emitter groups' irradiance and ``group_shape``
+    ``(v, G, K)`` their unoccluded factors at the tilted normals over the one at the normal.
+    ``check(fraction)`` after every chunk of the rays' reads."""
     v = len(dr.reads)
     c = parts["indirect"].shape[1]
     K = len(TILTS)
@@ -161,18 +169,32 @@ def tilted_irradiance(dr: DirectionalRays, parts: dict, check=None) -> np.ndarra
             check(min(1.0, (a + per) / max(v, 1)))
     lights = parts.get("lights")
     if lights is not None and len(lights):
-        n_k = np.einsum("kj,vjl->vkl", TILTS, dr.frame.astype(np.float64))  # (v, K, 3)
-        for li in range(len(lights)):
-            w = parts["light_dirs"][li]  # (v, 3)
-            cos0 = np.einsum("vj,vj->v", dr.frame[:, 2].astype(np.float64), w)
-            cosk = np.maximum(0.0, np.einsum("vkj,vj->vk", n_k, w))
-            shape = _ratio(cosk, np.broadcast_to(np.maximum(cos0, 0.0)[:, None], cosk.shape))
-            out += (lights[li][:, None, None] * shape[:, :, None]
-                    * parts["light_colors"][li][None, None, :c])
+        out += np.einsum("kv,kvq,kc->vqc", lights, parts["light_shape"],
+                         parts["light_colors"][:, :c])
     groups = parts.get("groups")
     if groups is not None and groups.shape[1]:
         out += np.einsum("vgc,vgk->vkc", groups, parts["group_shape"])
     return out
+
+
+NEAR_SHAPE = 6.0
+"""A texel nearer a cut emitter piece than this many times the piece's size (the square root
+of its area) takes that piece's factors at the tilted normals exactly (Lambert's contour
+integral, clipped to each tilted plane) instead of as a point source: at 1 cm under a
+0.5 m lamp the point sources' ratios were 2x off."""
+
+
+def _exact_factors(points, n_k, tris, two_sided: bool) -> np.ndarray:
+    """(q, K) the form factors of the triangles ``tris`` (q, 3, 3) at ``points`` (q, 3) for
+    the normals ``n_k`` (q, K, 3), each clipped to its normal's half space."""
+    q, K = n_k.shape[:2]
+    x = np.repeat(points, K, axis=0)
+    n = n_k.reshape(-1, 3)
+    t = np.repeat(tris, K, axis=0)
+    f = point_triangle_factor(x, n, t)
+    if two_sided:
+        f = f + point_triangle_factor(x, n, t[:, ::-1])
+    return f.reshape(q, K)
 
 
 def light_directions(lights, points) -> np.ndarray:
@@ -186,6 +208,37 @@ def light_directions(lights, points) -> np.ndarray:
         else:
             d = lights.position[li][None, :] - pts
             out[li] = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-30)
+    return out
+
+
+def light_shape(lights, points, frame) -> np.ndarray:
+    """(k, v, K) each Blender light's irradiance at the :data:`TILTS` normals of the points
+    over the one at their normal (``frame`` ``(v, 3, 3)`` rows t, b, n), unoccluded:
+    ``max(0, n . w) / (n0 . w)`` towards the light; an area light nearer a point than
+    :data:`NEAR_SHAPE` times the square root of its area by the contour integral of its
+    triangles clipped to each tilted plane."""
+    pts = np.asarray(points, dtype=np.float64)
+    frame = np.asarray(frame, dtype=np.float64)
+    n_k = np.einsum("kj,vjl->vkl", TILTS, frame)  # (v, K, 3)
+    dirs = light_directions(lights, pts)
+    out = np.zeros((len(lights.kind), len(pts), len(TILTS)))
+    for li in range(len(lights.kind)):
+        cos0 = np.maximum(np.einsum("vj,vj->v", frame[:, 2], dirs[li]), 0.0)
+        cosk = np.maximum(0.0, np.einsum("vkj,vj->vk", n_k, dirs[li]))
+        out[li] = _ratio(cosk, np.broadcast_to(cos0[:, None], cosk.shape))
+        if lights.kind[li] != AREA:
+            continue
+        tris = area_light_triangles(lights, li)
+        area = 0.5 * np.linalg.norm(
+            np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1).sum()
+        dist2 = ((pts - lights.position[li][None, :]) ** 2).sum(axis=1)
+        near = np.flatnonzero(dist2 < NEAR_SHAPE ** 2 * area)
+        per = max(1, STEP_BLOCK // max(len(tris) * len(TILTS), 1))
+        for a in range(0, len(near), per):
+            idx = near[a:a + per]
+            f = sum(_exact_factors(pts[idx], n_k[idx], np.broadcast_to(t, (len(idx), 3, 3)),
+                                   False) for t in tris)
+            out[li, idx] = _ratio(f, np.broadcast_to(f[:, :1], f.shape))
     return out
 
 
@@ -231,7 +284,9 @@ def _clusters(cen, area, nrm, group, n_points: int):
 
 
 def _shape_points(corners, group):
-    """(centre, area, unit normal, group) of at most :data:`SHAPE_POINTS` point sources."""
+    """(centre, area, unit normal, group, triangles) of at most :data:`SHAPE_POINTS` point
+    sources; ``triangles`` ``(e, 3, 3)`` the pieces themselves where they are cut patches,
+    None where they are clusters."""
     for _ in range(2):
         if 4 * len(corners) > SHAPE_POINTS:
             break
@@ -241,8 +296,8 @@ def _shape_points(corners, group):
     nrm = cross / np.maximum(2.0 * area[:, None], 1e-30)
     cen = corners.mean(axis=1)
     if len(cen) > SHAPE_POINTS:
-        return _clusters(cen, area, nrm, group, SHAPE_POINTS)
-    return cen, area, nrm, group
+        return (*_clusters(cen, area, nrm, group, SHAPE_POINTS), None)
+    return cen, area, nrm, group, corners
 
 
 def group_shape(points, frame, corners, group, n_groups: int, two_sided: bool) -> np.ndarray:
@@ -256,12 +311,14 @@ def group_shape(points, frame, corners, group, n_groups: int, two_sided: bool) -
     out = np.zeros((v, n_groups, K))
     if v == 0 or len(corners) == 0:
         return out
-    cen, area, en, grp = _shape_points(np.asarray(corners, dtype=np.float64),
-                                       np.asarray(group))
-    n_k = np.einsum("kj,vjl->vkl", TILTS, np.asarray(frame, dtype=np.float64))
+    cen, area, en, grp, tris = _shape_points(np.asarray(corners, dtype=np.float64),
+                                             np.asarray(group))
+    frame = np.asarray(frame, dtype=np.float64)
+    n_k = np.einsum("kj,vjl->vkl", TILTS, frame)
     per = max(1, STEP_BLOCK // max(len(cen) * K, 1))
     onehot = np.zeros((len(cen), n_groups))
     onehot[np.arange(len(cen)), grp] = 1.0
+    reach2 = NEAR_SHAPE ** 2 * area
     for a in range(0, v, per):
         d = cen[None, :, :] - pts[a:a + per, None, :]  # (p, e, 3)
         dist2 = np.maximum((d * d).sum(axis=2), 1e-30)
@@ -269,8 +326,14 @@ def group_shape(points, frame, corners, group, n_groups: int, two_sided: bool) -
         cos_e = -np.einsum("pej,ej->pe", w, en)
         cos_e = np.abs(cos_e) if two_sided else np.maximum(cos_e, 0.0)
         base = area[None, :] * cos_e / (np.pi * dist2)  # (p, e)
-        cosk = np.maximum(0.0, np.einsum("pkj,pej->pke", n_k[a:a + per], w))
-        f = np.einsum("pe,pke,eg->pgk", base, cosk, onehot)
+        cosk = np.maximum(0.0, np.einsum("pkj,pej->pek", n_k[a:a + per], w))
+        f = base[:, :, None] * cosk  # (p, e, K)
+        if tris is not None:
+            near_p, near_e = np.nonzero(dist2 < reach2[None, :])
+            if len(near_p):
+                f[near_p, near_e] = _exact_factors(pts[a + near_p], n_k[a + near_p],
+                                                   tris[near_e], two_sided)
+        f = np.einsum("pek,eg->pgk", f, onehot)
         out[a:a + per] = _ratio(f, f[:, :, :1])
     return out
 

@@ -120,6 +120,118 @@ def test_square_emitter_tilted_normals_match_lamberts_formula():
         assert np.quantile(rel, 0.95) < p95 and rel.max() < worst, (deg, rel.max())
 
 
+def _clip_to_plane(poly, x, n):
+    """The polygon's part above the plane through ``x`` of normal ``n`` (Sutherland-Hodgman)."""
+    out = []
+    h = (poly - x) @ n
+    for k in range(len(poly)):
+        a, b, ha, hb = poly[k], poly[(k + 1) % len(poly)], h[k], h[(k + 1) % len(poly)]
+        if ha >= 0:
+            out.append(a)
+        if (ha >= 0) != (hb >= 0):
+            out.append(a + ha / (ha - hb) * (b - a))
+    return np.array(out)
+
+
+def _clipped_irradiance(x, n, poly):
+    """E / pi at ``x`` for the normal ``n`` of a unit-radiance polygon facing down (-z): Lambert's
+    formula on the polygon clipped to n's half space (the irradiance vector's n component)."""
+    part = _clip_to_plane(poly, x, n)
+    if len(part) < 3:
+        return 0.0
+    v = part - x
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    w = np.roll(v, -1, axis=0)
+    cross = np.cross(v, w)
+    gamma = np.arccos(np.clip((v * w).sum(axis=1), -1, 1))
+    u = cross / np.maximum(np.linalg.norm(cross, axis=1, keepdims=True), 1e-300)
+    return abs(0.5 * (gamma[:, None] * u).sum(axis=0) @ n) / np.pi
+
+
+def test_tilted_normals_just_under_a_lamp_match_the_clipped_polygon():
+    """A receiver 2 cm under a 0.4 m square emitter (nothing else lit): the lamp fills most of
+    every tilted normal's hemisphere, so the tilted planes cut it. The decode against Lambert's
+    formula on the lamp clipped to each tilted plane, texel by texel (under the lamp's middle).
+    As point sources (before the near pieces were integrated exactly) the decode was up to 2x
+    off here."""
+    n, res, height, half = 4, 16, 0.02, 0.2
+    receiver = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], n)
+    emitter = quad_grid([0.5 - half, 0.5 - half, height], [0, 2 * half, 0], [2 * half, 0, 0], 1)
+    scene = Scene(
+        triangles=np.concatenate([receiver, emitter]),
+        albedo=np.zeros((len(receiver) + len(emitter), 3)),
+        emission=np.concatenate([np.zeros((len(receiver), 3)), np.ones((len(emitter), 3))]),
+        object_index=np.repeat([0, 1], [len(receiver), len(emitter)]),
+        uvs=np.concatenate([grid_uvs(n), grid_uvs(1)]),
+        objects=[ObjectInfo("recv", True, (res, res)), ObjectInfo("lamp", False, (res, res))],
+    )
+    result = bake(scene, preset("default", mode="irradiance", directional=True))
+    coeffs = result.directional[0]
+    poly = np.array([[0.5 - half, 0.5 - half, height], [0.5 + half, 0.5 - half, height],
+                     [0.5 + half, 0.5 + half, height], [0.5 - half, 0.5 + half, height]])
+    j, i = np.nonzero(coeffs[0, ..., 3] == 1)
+    x = np.stack([(i + 0.5) / res, (j + 0.5) / res, np.zeros(len(i))], axis=1)
+    mid = np.abs(x[:, :2] - 0.5).max(axis=1) < half - 0.5 / res  # whole texels under the lamp
+    assert mid.sum() >= 16
+    c = coeffs[:, j[mid], i[mid], :3]
+    errors = {}
+    for deg in (30, 60):
+        nk = _tilted(None, deg)
+        exact = np.array([[_clipped_irradiance(p, nn, poly) for nn in nk] for p in x[mid]])
+        got = np.stack([sh_irradiance(c, nn)[:, 0] for nn in nk], axis=1)
+        errors[deg] = np.abs(got - exact) / exact
+    print({d: (round(100 * float(np.median(e)), 2), round(100 * float(e.max()), 2))
+           for d, e in errors.items()})
+    # measured: median / max 1.3 / 4.8 % at 30 degrees, 0.7 / 5.9 % at 60 (with point sources
+    # here: 13 / 54 % and 30 / 138 %). Of the worst texel's (4 cm in from the lamp's edge)
+    # the four coefficients fitted to the exact values leave 3.3 / 2.1 %, its E(n0) 1.6 %.
+    for deg in (30, 60):
+        assert np.median(errors[deg]) < 0.02 and errors[deg].max() < 0.07, deg
+
+
+def test_tilted_normals_just_under_an_area_light_match_the_clipped_polygon():
+    """A Blender area light (0.4 m square, facing down) 2 cm over a receiver: the decode's
+    response to tilting, ``E(n) / E(n0)``, against Lambert's formula on the light's square
+    clipped to each tilted plane. By the direction to the light's centre (the far-field rule,
+    before the near ones were integrated) it was off by 128 / 279 % (median, 30 / 60 degrees)
+    here, up to 10x."""
+    from radiosity_baker.core import Lights
+    from radiosity_baker.core.model.scene import AREA, SQUARE
+
+    n, res, height, half = 4, 16, 0.02, 0.2
+    receiver = quad_grid([0, 0, 0], [1, 0, 0], [0, 1, 0], n)
+    light = Lights(name=["Area"], **{k: np.asarray(v) for k, v in dict(
+        kind=[AREA], position=[[0.5, 0.5, height]], direction=[[0, 0, -1.0]],
+        axis_u=[[1.0, 0, 0]], axis_v=[[0, 1.0, 0]], color=[[10.0] * 3], radius=[0.0],
+        spot_size=[np.pi / 4], spot_blend=[0.0], shape=[SQUARE], size=[[2 * half] * 2],
+        cast_shadow=[True]).items()})
+    scene = Scene(triangles=receiver, albedo=np.zeros((len(receiver), 3)),
+                  emission=np.zeros((len(receiver), 3)), object_index=np.zeros(len(receiver), int),
+                  uvs=grid_uvs(n), objects=[ObjectInfo("recv", True, (res, res))], lights=light)
+    coeffs = bake(scene, preset("default", mode="irradiance", directional=True)).directional[0]
+    poly = np.array([[0.5 - half, 0.5 - half, height], [0.5 + half, 0.5 - half, height],
+                     [0.5 + half, 0.5 + half, height], [0.5 - half, 0.5 + half, height]])
+    j, i = np.nonzero(coeffs[0, ..., 3] == 1)
+    x = np.stack([(i + 0.5) / res, (j + 0.5) / res, np.zeros(len(i))], axis=1)
+    mid = np.abs(x[:, :2] - 0.5).max(axis=1) < half - 0.5 / res
+    c = coeffs[:, j[mid], i[mid], :3]
+    up = np.array([0.0, 0, 1])
+    at0 = sh_irradiance(c, up)[:, 0]
+    exact0 = np.array([_clipped_irradiance(p, up, poly) for p in x[mid]])
+    errors = {}
+    for deg in (30, 60):
+        nk = _tilted(None, deg)
+        exact = np.array([[_clipped_irradiance(p, nn, poly) for nn in nk] for p in x[mid]])
+        got = np.stack([sh_irradiance(c, nn)[:, 0] for nn in nk], axis=1)
+        errors[deg] = np.abs(got / at0[:, None] - exact / exact0[:, None]) \
+            / (exact / exact0[:, None])
+    print({d: (round(100 * float(np.median(e)), 2), round(100 * float(e.max()), 2))
+           for d, e in errors.items()})
+    # measured: median / max 1.4 / 4.2 % at 30 degrees, 0.7 / 4.4 % at 60
+    for deg in (30, 60):
+        assert np.median(errors[deg]) < 0.02 and errors[deg].max() < 0.05, deg
+
+
 CORNELL_WALLS = {  # name -> (origin, u axis, v axis) of its grid UVs (support.scenes)
     "Floor": ((0, 0, 0), (2, 0, 0), (0, 2, 0)),
     "Ceiling": ((0, 0, 2), (0, 2, 0), (2, 0, 0)),

@@ -29,25 +29,8 @@ def _bilinear(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
             + (1 - fx) * fy * rgb[y1, x0] + fx * fy * rgb[y1, x1])
 
 
-def tilted_irradiance_reference(scene, images: dict, point, n0, normal, rays: int,
-                                seed: int) -> np.ndarray:
-    """``(3,)`` E(normal) / pi at ``point`` on a surface of normal ``n0`` (``images``: object
-    index -> its baked radiance image, ``scene``: the core Scene baked)."""
-    rng = np.random.default_rng(seed)
-    n = np.asarray(normal, dtype=np.float64)
-    helper = np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])
-    t = np.cross(helper, n)
-    t /= np.linalg.norm(t)
-    b = np.cross(n, t)
-    u1, u2 = rng.random(rays), rng.random(rays)
-    r, phi = np.sqrt(u1), 2 * np.pi * u2
-    d = ((r * np.cos(phi))[:, None] * t + (r * np.sin(phi))[:, None] * b
-         + np.sqrt(1 - u1)[:, None] * n)
-    ok = d @ np.asarray(n0, dtype=np.float64) > 0
-    d = d[ok]
-    o = np.asarray(point, dtype=np.float64)[None, :] + 1e-5 * np.asarray(n0)[None, :]
-    o = np.repeat(o, len(d), axis=0)
-    tracer = make_tracer(scene.triangles)
+def _radiance(scene, images: dict, tracer, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """``(n, 3)`` the baked radiance each ray ``o + t d`` meets (zero where it meets nothing)."""
     tri, dist = tracer.intersect(o, d)
     L = np.zeros((len(d), 3))
     hit = np.flatnonzero(tri >= 0)
@@ -68,4 +51,50 @@ def tilted_irradiance_reference(scene, images: dict, point, n0, normal, rays: in
             L[hit[sel]] = _bilinear(images[oi], uv)
         else:
             L[hit[sel]] = scene.emission[tri[hit][sel]]
+    return L
+
+
+def _frame(n: np.ndarray):
+    helper = np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])
+    t = np.cross(helper, n)
+    t /= np.linalg.norm(t)
+    return t, np.cross(n, t)
+
+
+def tilted_irradiance_reference(scene, images: dict, point, n0, normal, rays: int,
+                                seed: int) -> np.ndarray:
+    """``(3,)`` E(normal) / pi at ``point`` on a surface of normal ``n0`` (``images``: object
+    index -> its baked radiance image, ``scene``: the core Scene baked)."""
+    rng = np.random.default_rng(seed)
+    n = np.asarray(normal, dtype=np.float64)
+    t, b = _frame(n)
+    u1, u2 = rng.random(rays), rng.random(rays)
+    r, phi = np.sqrt(u1), 2 * np.pi * u2
+    d = ((r * np.cos(phi))[:, None] * t + (r * np.sin(phi))[:, None] * b
+         + np.sqrt(1 - u1)[:, None] * n)
+    ok = d @ np.asarray(n0, dtype=np.float64) > 0
+    d = d[ok]
+    o = np.asarray(point, dtype=np.float64)[None, :] + 1e-5 * np.asarray(n0)[None, :]
+    L = _radiance(scene, images, make_tracer(scene.triangles), np.repeat(o, len(d), axis=0), d)
     return L.sum(axis=0) / rays  # rays below the surface count zero
+
+
+def hemisphere_radiance(scene, images: dict, tracer, point, n0, rays: int, seed: int):
+    """``(w, L)``: ``rays`` uniform random directions over the hemisphere of ``n0`` at
+    ``point`` and the baked radiance each meets (as :func:`tilted_irradiance_reference`), for
+    :func:`irradiance_at`; ``tracer``: ``make_tracer(scene.triangles)``."""
+    rng = np.random.default_rng(seed)
+    n0 = np.asarray(n0, dtype=np.float64)
+    t, b = _frame(n0)
+    z, phi = rng.random(rays), 2 * np.pi * rng.random(rays)
+    r = np.sqrt(1 - z * z)
+    w = (r * np.cos(phi))[:, None] * t + (r * np.sin(phi))[:, None] * b + z[:, None] * n0
+    o = np.repeat(np.asarray(point, dtype=np.float64)[None, :] + 1e-5 * n0[None, :], rays, 0)
+    return w, _radiance(scene, images, tracer, o, w)
+
+
+def irradiance_at(w: np.ndarray, L: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """``(m, 3)`` E(n) / pi at each of ``normals`` ``(m, 3)`` from
+    :func:`hemisphere_radiance`'s rays: ``2 / N sum_i L_i max(0, n . w_i)`` (the rays below
+    the surface's plane were never cast: they count zero)."""
+    return 2.0 / len(w) * np.maximum(0.0, np.asarray(normals) @ w.T) @ L

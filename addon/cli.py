@@ -113,14 +113,10 @@ def _select_objects(names, view_layer, given: str):
     return objects
 
 
-def _bake_one(args, path: str, stem: str, out: str, progress: FileProgress) -> dict:
-    t0 = time.perf_counter()
-    progress.step("open", 0.0)
-    try:
-        bpy.ops.wm.open_mainfile(filepath=path, load_ui=False, use_scripts=False)
-    except RuntimeError as e:
-        raise UsageError(f"{path}: cannot open ({e})") from None
-    scene = bpy.context.scene
+def apply_options(args, scene) -> None:
+    """Set the open file's bake settings (``scene.radiosity``, and with ``--resolution`` every
+    local object's own size) from the parsed command line, as a bake with those options does
+    (the file itself is never saved: the CLI bakes into a copy)."""
     props = scene.radiosity
     if args.preset is not None:
         props.preset = args.preset
@@ -148,6 +144,17 @@ def _bake_one(args, path: str, stem: str, out: str, progress: FileProgress) -> d
     elif args.texels_per_meter is not None:
         props.resolution_mode = "DENSITY"
         props.texels_per_meter = args.texels_per_meter
+
+
+def _bake_one(args, path: str, stem: str, out: str, progress: FileProgress) -> dict:
+    t0 = time.perf_counter()
+    progress.step("open", 0.0)
+    try:
+        bpy.ops.wm.open_mainfile(filepath=path, load_ui=False, use_scripts=False)
+    except RuntimeError as e:
+        raise UsageError(f"{path}: cannot open ({e})") from None
+    scene = bpy.context.scene
+    apply_options(args, scene)
     view_layer = bpy.context.view_layer
     objects = _select_objects(args.objects, view_layer, path)
 

@@ -371,6 +371,73 @@ def run_ours(blend: str, preset: str | None, resolution: int | None, tmp: str,
             "blend": os.path.join(sub, report["blend"])}
 
 
+def _in_blender_worker(argv) -> int:
+    """Child process: ``speed.py _in_blender SPEC.json``: the bake as a Blender user starts
+    it. Untimed: the add-on registered, the file opened, the options set as the command line
+    sets them (``addon.cli.apply_options``); timed: ``bpy.ops.radiosity.bake()`` alone (the
+    operator's execute: unwrap, read, bake, images into the file and the output folder).
+    Writes ``{"seconds", "result"}`` to the spec's ``out``; with the spec's ``profile`` also a
+    pyinstrument text profile of that call there."""
+    (spec_path,) = argv
+    with open(spec_path) as f:
+        spec = json.load(f)
+    import radiosity_baker
+    from radiosity_baker.addon import cli, cli_args, is_registered
+
+    if not is_registered():
+        radiosity_baker.register()
+    bpy.ops.wm.open_mainfile(filepath=spec["blend"], load_ui=False, use_scripts=False)
+    args = cli_args.build_parser().parse_args(
+        ["bake", spec["blend"], "--out", spec["dir"], *spec["flags"]])
+    scene = bpy.context.scene
+    cli.apply_options(args, scene)
+    scene.radiosity.output_dir = spec["dir"]
+    profiler = None
+    if spec.get("profile"):
+        from pyinstrument import Profiler
+
+        profiler = Profiler(interval=0.002)
+        profiler.start()
+    t0 = time.perf_counter()
+    result = bpy.ops.radiosity.bake()
+    seconds = time.perf_counter() - t0
+    if profiler is not None:
+        profiler.stop()
+        with open(spec["profile"], "w") as f:
+            f.write(profiler.output_text(unicode=False, color=False, show_all=False))
+    with open(spec["out"], "w") as f:
+        json.dump({"seconds": seconds, "result": sorted(result)}, f)
+    return 0
+
+
+def run_in_blender(blend: str, preset: str | None, resolution: int | None, tmp: str,
+                   solver: str | None = "auto", profile: str | None = None) -> float:
+    """Seconds of ``bpy.ops.radiosity.bake()`` on ``blend`` already open in Blender
+    (:func:`_in_blender_worker`, a child process), with the options of :func:`run_ours`."""
+    label = f"blender_{preset or 'defaults'}"
+    flags = []
+    if resolution is not None:
+        flags += ["--resolution", str(resolution)]
+    if preset is not None:
+        flags += ["--preset", preset]
+    if solver is not None:
+        flags += ["--solver", solver]
+    out_dir = os.path.join(tmp, label)
+    os.makedirs(out_dir, exist_ok=True)
+    spec = {"blend": blend, "flags": flags, "dir": out_dir, "profile": profile,
+            "out": os.path.join(tmp, label + ".json")}
+    spec_path = os.path.join(tmp, label + "_spec.json")
+    with open(spec_path, "w") as f:
+        json.dump(spec, f)
+    run_child([sys.executable, os.path.abspath(__file__), "_in_blender", spec_path],
+              os.path.join(tmp, label + ".log"))
+    with open(spec["out"]) as f:
+        done = json.load(f)
+    if done["result"] != ["FINISHED"]:
+        raise BenchError(f"{blend}: bpy.ops.radiosity.bake() returned {done['result']}")
+    return float(done["seconds"])
+
+
 def load_output(run: dict) -> tuple[str, dict]:
     """Open one of our output copies; return the hash of its Lightmap UVs and matrices and the
     per-object EXRs as (h, w, 4) float32 arrays (y = 0 the bottom row)."""
@@ -515,9 +582,11 @@ def crossover(fit: dict, ours_row: dict) -> dict:
     bound = err <= 0.0  # below what the reference resolves: use the upper bound, "more than"
     target = upper_bound(ours_row["error"]) if bound else err
     x = (fit["a"] / target) ** 2 if target > 0 else float("inf")
+    blender = ours_row.get("blender_seconds")
     return {"preset": ours_row["preset"], "target_error": target, "lower_bound": bool(bound),
             "cycles_seconds": x, "ours_seconds": ours_row["seconds"],
-            "speedup": x / ours_row["seconds"]}
+            "speedup": x / ours_row["seconds"], "ours_blender_seconds": blender,
+            "blender_speedup": x / blender if blender else None}
 
 
 def score(ours: dict, ladder: dict, ref_a: dict, ref_b: dict, mask: dict) -> tuple[dict, dict]:
@@ -555,12 +624,15 @@ def bench_scene(stem: str, args, tmp: str) -> dict:
     for preset in args.presets:
         try:
             runs[preset] = run_ours(blend, preset, args.resolution, tmp, args.solver)
+            runs[preset]["blender_seconds"] = run_in_blender(blend, preset, args.resolution,
+                                                             tmp, args.solver)
         except BenchError as e:
             log(f"ours {preset} FAILED: {e}")
             res["failures"].append({"method": f"ours {preset}", "error": str(e)})
             continue
         r = runs[preset]
-        log(f"ours {preset}: {r['seconds']:.1f} s whole process, {r['peak_kib'] / KIB:.0f} MiB, "
+        log(f"ours {preset}: {r['seconds']:.1f} s whole process, {r['blender_seconds']:.1f} s "
+            f"in Blender, {r['peak_kib'] / KIB:.0f} MiB, "
             f"{r['report']['rays']['total']:,} rays")
     if not runs:
         raise BenchError("every preset failed: " + "; ".join(f["error"] for f in res["failures"]))
@@ -633,6 +705,7 @@ def bench_scene(stem: str, args, tmp: str) -> dict:
         label = f"ours {p}"
         res["rows"].append({
             "method": label, "kind": "ours", "preset": p, "seconds": r["seconds"],
+            "blender_seconds": r["blender_seconds"],
             "peak_mib": r["peak_kib"] / KIB, "rays": r["report"]["rays"].get("total"),
             "relative_rmse": pooled[label]["relative_rmse"], "error": pooled[label],
             "per_object": per_object[label],
@@ -698,7 +771,10 @@ def _crossover_line(res: dict) -> str:
             f"error of {100 * c['target_error']:.2f} %{note} (interpolated on the log-log Cycles "
             f"curve: error ~ a * t^-0.5 fit, a = {fit['a']:.3g}; free-slope fit: slope "
             f"{fit['slope']:.2f}); speed-up = X / our time = {c['cycles_seconds']:.3g} / "
-            f"{c['ours_seconds']:.1f} s = {more}{c['speedup']:.3g}x.")
+            f"{c['ours_seconds']:.1f} s = {more}{c['speedup']:.3g}x"
+            + (f"; in Blender (the operator alone, file open) {c['cycles_seconds']:.3g} / "
+               f"{c['ours_blender_seconds']:.2f} s = {more}{c['blender_speedup']:.3g}x."
+               if c.get("blender_speedup") else "."))
 
 
 def markdown(results: dict, settings: dict) -> str:
@@ -707,7 +783,9 @@ def markdown(results: dict, settings: dict) -> str:
         "",
         f"Every lightmap {settings['resolution']} x {settings['resolution']} texels. Ours: "
         "`python -m radiosity_baker bake` as a child process, **time = the whole process** "
-        "(start-up and file I/O included). Cycles: COMBINED bake on our Lightmap UVs (128 "
+        "(start-up and file I/O included); **in Blender** = `bpy.ops.radiosity.bake()` alone "
+        "on the file already open with the add-on registered (another child process). "
+        "Cycles: COMBINED bake on our Lightmap UVs (128 "
         f"bounces, no clamping / denoising / adaptive sampling), seed {LADDER_SEED}, **time = "
         "the bake call alone**. Error: relative RMSE against two Cycles bakes at "
         f"{settings['ref_samples']} samples (seeds 1, 2) with the reference's noise subtracted "
@@ -731,17 +809,18 @@ def markdown(results: dict, settings: dict) -> str:
             "coincident left out); reference noise "
             f"{_pct(res['ref_noise_relative'])} %.")
         lines += ["", "| method | time (s): ours whole process, Cycles bake call | "
-                  "rel. RMSE vs reference (%) | peak memory (MiB) | rays cast |",
-                  "|---|---:|---:|---:|---:|"]
+                  "ours in Blender (s) | rel. RMSE vs reference (%) | peak memory (MiB) | "
+                  "rays cast |", "|---|---:|---:|---:|---:|---:|"]
         for r in res["rows"]:
             rays = f"{r['rays']:,}" if r.get("rays") is not None else ""
             err = _pct(r["relative_rmse"])
             if r["relative_rmse"] <= 0:  # below what the reference resolves
                 err += f" (<= {_pct(upper_bound(r['error']))})"
-            lines.append(f"| {r['method']} | {r['seconds']:.2f} | {err} | "
+            blender = f"{r['blender_seconds']:.2f}" if r.get("blender_seconds") else ""
+            lines.append(f"| {r['method']} | {r['seconds']:.2f} | {blender} | {err} | "
                          f"{r['peak_mib']:.0f} | {rays} |")
         for f in res["failures"]:
-            lines.append(f"| {f['method']} | failed: {f['error']} | | | |")
+            lines.append(f"| {f['method']} | failed: {f['error']} | | | | |")
         lines += ["", _crossover_line(res), ""]
         for w in res["warnings"]:
             lines += [f"Warning: {w}", ""]
@@ -886,7 +965,8 @@ def main(argv=None) -> int:
     return 1 if failed else 0
 
 
-WORKERS = {"_cycles": _cycles_worker, "_make_scene": _make_scene_worker}
+WORKERS = {"_cycles": _cycles_worker, "_make_scene": _make_scene_worker,
+           "_in_blender": _in_blender_worker}
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] in WORKERS:

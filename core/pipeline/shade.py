@@ -197,6 +197,8 @@ class _Light:
                 exact_vals = exact_vals + np.pi * self.world[None, :] * ob.open_sky[:, None]
             vals[ob.exact] = exact_vals
         replay(ob.plan, vals)
+        if ob.indirect_footprint is not None:
+            ob.indirect_footprint.apply(vals, self.values)
         H_ind = np.zeros((len(ob.tri), 3))
         H_ind[ob.visible] = vals
         return H_ind

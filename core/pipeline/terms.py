@@ -35,6 +35,7 @@ class ObjectTexels:
     sub_parent: np.ndarray | None = None
     sub_direct: np.ndarray | None = None
     sub_lights: np.ndarray | None = None
+    indirect_footprint: object = None
 
 
 @dataclass
@@ -62,6 +63,8 @@ class ObjectTerms:
     sub_lights: np.ndarray  # (k, 8 f) their ``lights``
     directional: object = None  # core.texels.directional.DirectionalRays (settings.directional)
     ao: np.ndarray | None = None  # (v,) the visible samples' ambient occlusion
+    # the dense path's indirect footprint filter (core.texels.gather_terms.DenseFootprint)
+    indirect_footprint: object = None
 
 
 @dataclass
@@ -129,6 +132,8 @@ def terms_nbytes(geo: GeometryTerms) -> int:
     total = geo.F.nbytes + geo.light_patch.nbytes
     for ob in geo.objects.values():
         total += ob.direct.nbytes + ob.lights.nbytes + ob.gather.nbytes
+        if ob.indirect_footprint is not None:
+            total += ob.indirect_footprint.nbytes
         if ob.directional is not None:
             total += ob.directional.nbytes
         if ob.ao is not None:

@@ -30,10 +30,11 @@ from ..texels.footprint import (
     FOOTPRINT_OFFSETS,
     FOOTPRINT_RAY_SHARE,
     FOOTPRINT_SHARE_RATIO,
+    INDIRECT_FOOTPRINT_SPREAD,
     footprint_bary,
     varying_texels,
 )
-from ..texels.gather_terms import DenseGather
+from ..texels.gather_terms import DenseFootprint, DenseGather
 from ..texels.occlusion import footprint_occlusion
 from ..texels.raster import rasterize
 from ..texels.samples import fold_centres, pull_inside, samples_lift, shading_normals
@@ -303,33 +304,36 @@ class TexelStages:
         seed = int(ctx.rng.integers(1 << 62))
         parts = []
 
-        def evaluate(idx):
-            k = visible[idx]
+        def gather_at(p, n, into, idx, key, check=None):
             rec = {}
             # one sample pattern for every call: lattice and fill-in texels agree; where
             # rays end near a patch, the light there (final_gather.near_light)
             H, st = gather_irradiance(
-                pts[k], nrm[k], self.patches.corners, src, ctx.tracer, ctx.offset,
-                settings.indirect_rays, np.random.default_rng(seed), record=rec,
-                check=share_of(tcheck, sum(len(q[0]) for q in parts), len(k),
-                               max(len(visible), 1)),
+                p, n, self.patches.corners, src, ctx.tracer, ctx.offset,
+                settings.indirect_rays, np.random.default_rng(seed), record=rec, check=check,
                 near_hit=NEAR_HIT if len(scene.lights) or ctx.world_on else None,
             )
             report.rays["indirect"] += st["rays"]
             if "near_hit" in rec and rec["near"].any():
                 before = ctx.tracer.rays_cast + self._local_rays().rays_cast
-                near_light(rec, pts[k], nrm[k], self._local_rays(), scene.lights, ctx.tracer,
+                near_light(rec, p, n, self._local_rays(), scene.lights, ctx.tracer,
                            ctx.offset, 4.0 * ctx.diag, ctx.world_on,
-                           np.random.default_rng((seed, int(k[0]))))
+                           np.random.default_rng((seed, key)))
                 report.rays["indirect"] += int(ctx.tracer.rays_cast
                                                + self._local_rays().rays_cast - before)
-            parts.append((np.asarray(idx), rec))
+            into.append((np.asarray(idx), rec))
             if ctx.world_on:
-                rec["open"] = self._open_sky(pts[k], nrm[k])
+                rec["open"] = self._open_sky(p, n)
                 H = H + np.pi * ctx.world[None, :] * rec["open"][:, None]
             return H
 
-        _, st = adaptive_evaluate(
+        def evaluate(idx):
+            k = visible[idx]
+            return gather_at(pts[k], nrm[k], parts, idx, int(k[0]) if len(k) else 0,
+                             share_of(tcheck, sum(len(q[0]) for q in parts), len(k),
+                                      max(len(visible), 1)))
+
+        values, st = adaptive_evaluate(
             o.samples.xy[visible], o.island[visible], o.gnrm[visible], moved[visible],
             evaluate, settings.interpolate_tolerance, settings.interpolate_levels,
             plan=o.plan, base=self.direct_lum(o)[visible], plane_cos=SMOOTH_COS,
@@ -338,7 +342,41 @@ class TexelStages:
             report.texels[key] = report.texels.get(key, 0) + val
         o.exact, record, o.open_sky = merge_records(parts, len(self.patches), ctx.world_on)
         o.gather = DenseGather(record)
+        o.indirect_footprint = self._dense_footprint(o, values, gather_at)
         tcheck(1.0)
+
+    def _dense_footprint(self, o, values, gather_at):
+        """The dense path's indirect footprint filter of one object (a
+        :class:`DenseFootprint`, or None): texels whose gathered light (bounce and world)
+        steps or bends by more than :data:`INDIRECT_FOOTPRINT_SPREAD` of their whole light
+        around them, or that have a hidden neighbour (a contact: part of the footprint lies
+        under a box), take their footprint's mean of it, as Cycles' jittered samples do (the
+        direct light's own filter is :meth:`footprint`). Their centres and footprint points
+        are gathered in one call of the same pattern, so the differences share its rays."""
+        ctx = self.ctx
+        if ctx.settings.footprint_spread <= 0:
+            return None
+        field = np.zeros(len(o.tri))
+        field[o.visible] = values.sum(axis=1)
+        flag = varying_texels(o.samples.xy, o.island, field, o.hidden, o.w, o.h,
+                              INDIRECT_FOOTPRINT_SPREAD, whole=field + self.direct_lum(o))
+        texels = np.flatnonzero(flag & o.samples.inside)
+        ctx.report.texels["indirect_footprint"] = (ctx.report.texels.get("indirect_footprint",
+                                                                         0) + len(texels))
+        if not len(texels):
+            return None
+        f, k = len(texels), len(FOOTPRINT_OFFSETS)
+        fp_pts, fp_nrm, _, _ = self.footprint_points(o, texels)
+        parts = []
+        gather_at(np.concatenate([o.pts[texels], fp_pts]),
+                  np.concatenate([o.nrm[texels], fp_nrm]), parts, np.arange((k + 1) * f),
+                  len(o.tri) + int(texels[0]))  # (a key no centre's call has)
+        _, record, open_sky = merge_records(parts, len(self.patches), ctx.world_on)
+        row_of = np.full(len(o.tri), -1, dtype=np.int64)
+        row_of[o.visible] = np.arange(len(o.visible))
+        return DenseFootprint(gather=DenseGather(record), open_sky=open_sky,
+                              rows=row_of[texels], centre=np.arange(f),
+                              subs=f + np.arange(k * f).reshape(f, k))
 
     def footprint(self) -> None:
         """(4) texels on shadow edges and contacts filter their direct light over their
@@ -456,6 +494,7 @@ class TexelStages:
                 visible=o.visible, exact=o.exact, gather=o.gather, open_sky=o.open_sky,
                 plan=o.plan, seams=seams, sub_parent=o.sub_parent, sub_direct=o.sub_direct,
                 sub_lights=o.sub_lights, directional=directional, ao=ao,
+                indirect_footprint=o.indirect_footprint,
             )
             self.span["terms"](ends[count])
         self.objs = None

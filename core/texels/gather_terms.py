@@ -22,8 +22,8 @@ from .final_gather import near_correction
 from .footprint import apply_footprint
 from .ray_record import RayLight
 
-__all__ = ["DenseGather", "FixedValues", "GatherTerms", "RayGather", "RayGatherRows",
-           "ShadingLight"]
+__all__ = ["DenseGather", "DenseFootprint", "FixedValues", "GatherTerms", "RayGather",
+           "RayGatherRows", "ShadingLight"]
 
 
 @dataclass
@@ -87,6 +87,33 @@ class DenseGather(GatherTerms):
                                                      light.colors, light.escape, light.world),
                               0.0)
         return vals
+
+
+@dataclass
+class DenseFootprint:
+    """The dense path's indirect footprint filter of one object: ``gather`` the
+    :class:`DenseGather` of the filtered texels' centres and footprint points (``open_sky``
+    their open share, None without a world), and per filtered texel ``rows`` ``(f,)`` its
+    row of the object's visible samples, ``centre`` ``(f,)`` and ``subs`` ``(f, k)`` its
+    points in the gather (:func:`core.texels.footprint.apply_footprint`)."""
+
+    gather: DenseGather
+    open_sky: np.ndarray | None
+    rows: np.ndarray
+    centre: np.ndarray
+    subs: np.ndarray
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.gather.nbytes + self.rows.nbytes + self.subs.nbytes)
+
+    def apply(self, vals: np.ndarray, light: ShadingLight) -> None:
+        """In place on the visible samples' indirect irradiance ``vals`` (the world's open
+        share in): the filtered texels take their footprint's mean."""
+        H = self.gather.irradiance(light)
+        if self.open_sky is not None and light.world is not None:
+            H = H + np.pi * light.world[None, :H.shape[1]] * self.open_sky[:, None]
+        apply_footprint(vals, H, self.rows, self.centre, self.subs)
 
 
 @dataclass

@@ -41,7 +41,7 @@ import numpy as np
 from .terms import emitter_groups
 
 #: Bumped whenever GeometryTerms or what it means changes: old cache files are ignored.
-CACHE_VERSION = 6
+CACHE_VERSION = 7
 #: Settings that do not shape the geometry terms (the solve and the output only).
 _SHADING_SETTINGS = ("mode", "keep_irradiance", "tolerance", "max_iterations", "threads",
                      "memory_budget")

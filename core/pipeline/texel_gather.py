@@ -149,6 +149,7 @@ def merge_records(parts, m, world_on):
     if not parts:
         empty = {"F": np.zeros((0, m), np.float32), "point": np.zeros(0, np.int32),
                  "source": np.zeros(0, np.int32), "visible": np.zeros(0, bool),
+
                  "weight": np.ones(m)}
         return np.zeros(0, np.int64), empty, (np.zeros(0) if world_on else None)
     exact = np.concatenate([idx for idx, _ in parts])

@@ -173,7 +173,7 @@ class TexelStages:
             H, st = gather_irradiance(
                 points[sel], normals[sel], self.patches.corners[em.patches], em.src,
                 ctx.tracer, ctx.offset, rays, block_rng, near=DIRECT_NEAR, shafts=sh,
-                check=check, parents=em.parents, **extra,
+                check=check, parents=em.parents, kernel_shares=True, **extra,
             )
             out[sel] = H / np.maximum(em.lum, TINY)[None, :]
             return [("rays", "direct", st["rays"]), _cleared(st, "texels_emitters_clear")]

@@ -198,6 +198,7 @@ def light_irradiance(
     geometric: np.ndarray | None = None,
     lift: np.ndarray | None = None,
     terminator=TERMINATOR_OFFSET,
+    area_rays: int | None = None,
 ) -> tuple[np.ndarray, dict]:
     """Irradiance from every light at surface points, with (soft) shadows.
 
@@ -241,6 +242,8 @@ def light_irradiance(
         clears the facet and its neighbours (a convex smooth surface), as in Cycles.
     terminator : float or (s,) float
         Shadow Terminator Geometry Offset of the points' objects (see ``lift``).
+    area_rays : int, optional
+        Shadow rays per point for area lights, where they differ from ``rays``.
 
     Returns
     -------
@@ -259,7 +262,8 @@ def light_irradiance(
     lifted = lift is not None and geometric is not None
     for li in range(len(lights)):
         if lights.kind[li] == AREA:
-            h, st = _area_light(points, normals, lights, li, tracer, offset, rays, rng, shafts)
+            h, st = _area_light(points, normals, lights, li, tracer, offset,
+                                rays if area_rays is None else area_rays, rng, shafts)
             unit[li] = h[:, 0]
             stats["rays"] += st["rays"]
             stats["clear"] += st["clear_points"]
@@ -288,6 +292,13 @@ def light_irradiance(
     return unit.T @ lights.color, stats
 
 
+AREA_REFINE = 4
+"""Where an area light's shadow rays at a point disagree (a penumbra) the point casts this
+many times as many again (``core.transport.gather``'s refinement, as for emitting faces):
+``sample_blends/light_area`` against Cycles 2 x 4096, with the kernel-weighted shares and
+the dense near hits' 8 shadow rays, 0.75 % -> 0.61 % pooled (1 -> 4), for 36 % more rays."""
+
+
 def _area_light(points, normals, lights, li, tracer, offset, rays, rng, shafts):
     """An area light's irradiance at unit colour ``(s, 1)`` and the gather's stats: the
     contour integral of its triangles with ``rays`` shadow rays to stratified points."""
@@ -297,7 +308,8 @@ def _area_light(points, normals, lights, li, tracer, offset, rays, rng, shafts):
     radiosity = np.full((len(tris), 1), 1.0 / max(area, TINY))  # pi L, unit colour
     return gather_irradiance(
         points, normals, tris, radiosity, tracer if lights.cast_shadow[li] else None,
-        offset, rays, rng, near=None, refine_factor=1, shafts=shafts)
+        offset, rays, rng, near=None, refine_factor=AREA_REFINE, shafts=shafts,
+        kernel_shares=True)
 
 
 def _unoccluded(points, normals, lights, li, far, rays):

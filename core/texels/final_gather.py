@@ -78,6 +78,13 @@ NEAR_HIT = 1.0
 # 2.87 % with 4 gather rays)
 LOCAL_RAYS = 1
 LOCAL_LIGHT_RAYS = 1
+# the dense path's near hits (near_light) take this many shadow rays to each area light: one
+# ray reads its penumbra as all or nothing, and a texel's few near hits do not average that
+# out (sample_blends/light_area, pooled against Cycles 2 x 4096: 1 ray 1.05 %, 8 rays 0.61 %;
+# the box's face by the light's shadow edge showed spikes on the adaptive lattice's exact
+# samples). Other soft lights keep LOCAL_LIGHT_RAYS (light_sun's box 0.66 % with 1, 0.69 %
+# with 8); the large path's hits are many
+DENSE_LOCAL_AREA_RAYS = 8
 # how many times more a hit's gather ray that meets a back without a patch reads the light
 # there in turn (zdm2_sun: 0 2.85 %, 3 2.75 %, 8 2.74 %, for 0.4M more rays of 123M)
 LOCAL_BACK_DEPTH = 8
@@ -364,10 +371,11 @@ def near_light(record: dict, points: np.ndarray, normals: np.ndarray, gatherer: 
     over a sunlit ground patch, the floor next to the wall a texel is on). The points with
     such rays (``record["near"] > 0``) cast :data:`LOCAL_GATHER_RAYS` cosine-distributed rays
     into the patches; where one meets a patch nearer than :data:`NEAR_HIT` of its size, the
-    hit takes each light's irradiance at unit colour (:data:`LOCAL_LIGHT_RAYS` shadow rays a
-    soft light) and, with ``world_on``, the share of :data:`LOCAL_SKY_RAYS` cosine rays that
-    meet nothing: ``local_point``, ``local_patch``, ``local_lights`` (L, n), ``local_open``
-    (n,) and ``local_rays``, what :func:`near_correction` reads."""
+    hit takes each light's irradiance at unit colour (:data:`LOCAL_LIGHT_RAYS` shadow rays
+    a soft light, :data:`DENSE_LOCAL_AREA_RAYS` an area light) and, with ``world_on``, the
+    share of :data:`LOCAL_SKY_RAYS` cosine rays that meet nothing: ``local_point``,
+    ``local_patch``, ``local_lights`` (L, n), ``local_open`` (n,) and ``local_rays``, what
+    :func:`near_correction` reads."""
     sel = np.flatnonzero(record.get("near", np.zeros(0)) > 0)
     record.update(local_point=np.zeros(0, np.int32), local_patch=np.zeros(0, np.int32),
                   local_rays=LOCAL_GATHER_RAYS)
@@ -383,6 +391,7 @@ def near_light(record: dict, points: np.ndarray, normals: np.ndarray, gatherer: 
     if lights is not None and len(lights):
         record["local_lights"] = light_irradiance(y, ny, lights, tracer, offset, far,
                                                   LOCAL_LIGHT_RAYS, rng,
+                                                  area_rays=DENSE_LOCAL_AREA_RAYS,
                                                   per_light=True)[0].astype(np.float32)
     if world_on and len(y):
         d2 = hemisphere_directions(ny, LOCAL_SKY_RAYS, rng).reshape(-1, 3)

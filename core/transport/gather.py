@@ -182,6 +182,7 @@ def gather_irradiance(
     parents: tuple | None = None,
     whole: bool | None = None,
     near_hit: float | None = None,
+    kernel_shares: bool = False,
 ) -> tuple[np.ndarray, dict]:
     """Irradiance ``H(x) = sum_j F(x -> j) V(x, j) W_j`` at surface points, with shadows.
 
@@ -256,6 +257,13 @@ def gather_irradiance(
         With ``parents``: take such triangles whole (True), or keep the patches (False);
         None: whole where there are :data:`core.transport.source_cut.WHOLE_MIN_SOURCES` sources or
         more.
+    kernel_shares : bool
+        Each source's visible share by its rays' kernel at their ends
+        (:func:`core.transport.gather_visibility.kernel_weights`: the share of its
+        irradiance, not of its area), for the direct light of large sources seen from near
+        (lights and emitters at texels). The indirect gather keeps area shares: its near
+        patches' kernels peak under the point, and the weights' noise outweighed the gain
+        there (light_sun's floor 0.41 % -> 0.45 % against Cycles).
 
     Returns
     -------
@@ -318,7 +326,8 @@ def gather_irradiance(
             if k + 1 < len(starts):
                 pending = pool.submit(factors, starts[k + 1])
             gather_chunk(F, rid, start, points, normals, src, chan, weight_e, tracer, offset,
-                         rays, rng, refine_factor, stats, H, record, shaft, phase)
+                         rays, rng, refine_factor, stats, H, record, shaft, phase,
+                         kernel=kernel_shares)
             if check is not None:
                 check((k + 1) / len(starts))
     if record is not None:
@@ -440,7 +449,10 @@ def source_shafts(shafts, corners, normals, offset, rays: int, leaf: int = 8):
 
 def _finish_record(record: dict) -> None:
     # int32 indices: the cache keeps millions of rays
-    for key, dtype in (("point", np.int32), ("source", np.int32), ("visible", bool)):
+    for key, dtype in (("point", np.int32), ("source", np.int32), ("visible", bool),
+                       ("kernel", np.float32)):
+        if key == "kernel" and key not in record:
+            continue
         parts = record[key]
         record[key] = np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
 
@@ -475,6 +487,8 @@ def regather(record: dict, src_radiosity: np.ndarray) -> np.ndarray:
     if len(record["point"]):
         j = record["source"]
         w_ray = W[j] / record["weight"][j][:, None]
+        if "kernel" in record:
+            w_ray = w_ray * record["kernel"][:, None]
         tot = row_sums(record["point"], w_ray, len(F))
         vis = row_sums(record["point"], w_ray * record["visible"][:, None], len(F))
         frac = np.divide(vis, tot, out=np.ones_like(vis), where=tot > 0)

@@ -31,10 +31,11 @@ def gather_chunk(
     record=None,
     shaft=None,
     phase=None,
+    kernel=False,
 ):
     """Visibility-weighted irradiance of one chunk of points, written into ``H``: the factors
     ``F`` are rows ``(r, e)``, point ``i`` of the chunk on row ``rid[i]`` (None: a row per
-    point)."""
+    point); ``kernel``: the shares by :func:`kernel_weights`."""
     if rid is None:
         rid = np.arange(len(F))
     k = len(rid)
@@ -77,11 +78,11 @@ def gather_chunk(
     if chan.one_hot:
         one_hot_visibility(x[idx], n[idx], Wt, rid[idx], H_unocc, src, chan, weight_e,
                             tracer, offset, rays, rng, refine_factor, stats, H, start + idx,
-                            rec, phase_of(idx))
+                            rec, phase_of(idx), kernel=kernel)
         return
     vis_w, all_w, mixed = visibility_pass(
         x[idx], n[idx], Wt, rid[idx], src, chan, weight_e, tracer, offset, rays, rng, stats,
-        rec, phase=phase_of(idx),
+        rec, phase=phase_of(idx), kernel=kernel,
     )
     if refine_factor > 1 and mixed.any():
         m_idx = np.flatnonzero(mixed)
@@ -101,6 +102,7 @@ def gather_chunk(
             stats,
             None if record is None else (record, start + idx[m_idx]),
             phase=phase_of(idx[m_idx]),
+            kernel=kernel,
         )
         vis_w[m_idx] += v2
         all_w[m_idx] += a2
@@ -109,7 +111,7 @@ def gather_chunk(
 
 
 def one_hot_visibility(x, n, Wt, rid, U, src, chan, weight_e, tracer, offset, rays, rng,
-                        refine_factor, stats, H, rows, rec, phase=None):
+                        refine_factor, stats, H, rows, rec, phase=None, kernel=False):
     """Visibility of sources of one channel each (the direct gather: a channel per emitter
     group), writing ``H[rows] += U * visible share``.
 
@@ -130,7 +132,7 @@ def one_hot_visibility(x, n, Wt, rid, U, src, chan, weight_e, tracer, offset, ra
     U = U[rid]
     vis_w, all_w, mixed = visibility_pass(x, n, Wt, rid, src, chan, weight_e, tracer,
                                            offset, rays, rng, stats, rec, key=key,
-                                           phase=phase)
+                                           phase=phase, kernel=kernel)
     if refine_factor > 1 and mixed.any():
         m_idx = np.flatnonzero(mixed.any(axis=1))
         stats["penumbra_points"] += len(m_idx)
@@ -152,7 +154,7 @@ def one_hot_visibility(x, n, Wt, rid, U, src, chan, weight_e, tracer, offset, ra
             v2, a2, _ = visibility_pass(
                 x[pi], n[pi], W2[sel], None, src, chan, weight_e, tracer, offset, r, rng, stats,
                 None if rec is None else (rec[0], rec[1][pi]), key=key[pi],
-                phase=None if phase is None else (phase[0][pi], phase[1]),
+                phase=None if phase is None else (phase[0][pi], phase[1]), kernel=kernel,
             )
             vis_w[pi] += v2
             all_w[pi] += a2
@@ -210,9 +212,35 @@ def _sample_sources(W, rid, c: int, rays: int, rng, phase):
     return j, seq, K
 
 
+KERNEL_WEIGHT_MAX = 16.0
+"""Cap of :func:`kernel_weights` (a ray ending where the kernel is this many times its
+source's mean counts no more than that): bounds the ratio estimator's variance next to a
+large near source, where the kernel peaks under the point."""
+
+
+def kernel_weights(x, n, y, m, F, area, valid) -> np.ndarray:
+    """Per shadow ray, the point-to-area kernel ``cos_x cos_y / (pi r^2)`` at its end ``y`` on
+    a source (unit normal ``m``, ``area``) over that source's mean kernel ``F / area`` (``F``:
+    the point's unoccluded factor to it); 0 for rays not ``valid``.
+
+    A source's visible share is then the kernel-weighted share of its rays (uniform over its
+    area) that reach it, the share of its irradiance, not of its area: on a large source seen
+    from near (an area light over a box, the floor in its penumbra) the two differ, and the
+    area share was 8 % low there (``sample_blends/light_area``). Where every ray is visible
+    or every ray hidden the ratio is exact either way."""
+    d = y - x
+    r2 = np.einsum("ij,ij->i", d, d)
+    cos_x = np.einsum("ij,ij->i", d, n)
+    cos_y = np.abs(np.einsum("ij,ij->i", d, m))
+    k = np.maximum(cos_x, 0.0) * cos_y / (np.pi * np.maximum(r2 * r2, TINY))
+    mean = F / np.maximum(area, TINY)
+    w = np.divide(k, mean, out=np.ones_like(k), where=mean > TINY)
+    return np.where(valid, np.minimum(w, KERNEL_WEIGHT_MAX), 0.0)
+
+
 def visibility_pass(
     x, n, W, rid, src, chan, weight_e, tracer, offset, rays, rng, stats, rec=None, key=None,
-    phase=None,
+    phase=None, kernel=False,
 ):
     """Cast ``rays`` shadow rays per point; return weighted visible and total sums per channel.
 
@@ -266,18 +294,27 @@ def visibility_pass(
         if valid.any():
             occluded[valid] = tracer.segments_occluded(xo[valid], yo[valid], offset)
     stats["rays"] += int(valid.sum())
+    if kernel:
+        row = point_of if rid is None else rid[point_of]
+        weight = kernel_weights(xp, n_p, y, src_normal[j],
+                                W[row, j] / np.maximum(weight_e[j], TINY), src[3][j], valid)
+    else:
+        weight = valid.astype(np.float64)
     if rec is not None:  # (record, global index of each point of the pass)
         record, global_index = rec
         record["point"].append(global_index[point_of[valid]])
         record["source"].append(j[valid])
         record["visible"].append(~occluded[valid])
+        if kernel:
+            record.setdefault("kernel", []).append(weight[valid])
         if "near_hit" in record:
             gap = y - xp
             near = valid & (np.einsum("ij,ij->i", gap, gap)
                             < record["near_hit"] ** 2 * src[3][j])
             np.add.at(record["near"], global_index[point_of[near]], 1)
-    # channel weight of each ray: W_c / w_j (the sampling pdf is proportional to F w)
-    w_ray = valid / np.maximum(weight_e[j], TINY)
+    # channel weight of each ray: W_c / w_j (the sampling pdf is proportional to F w), with
+    # ``kernel`` times the kernel at its end over the source's mean kernel (kernel_weights)
+    w_ray = weight / np.maximum(weight_e[j], TINY)
     if key is not None:
         nk = int(key.max(initial=0)) + 1
         slot = point_of * nk + key[point_of, chan.ch[j]]

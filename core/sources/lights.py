@@ -294,9 +294,10 @@ def light_irradiance(
 
 AREA_REFINE = 4
 """Where an area light's shadow rays at a point disagree (a penumbra) the point casts this
-many times as many again (``core.transport.gather``'s refinement, as for emitting faces):
-``sample_blends/light_area`` against Cycles 2 x 4096, with the kernel-weighted shares and
-the dense near hits' 8 shadow rays, 0.75 % -> 0.61 % pooled (1 -> 4), for 36 % more rays."""
+many times as many again (``core.transport.gather``'s refinement, as for emitting faces).
+``sample_blends/light_area`` against Cycles 2 x 1024, with the kernel-weighted shares and the
+dense near hits' 8 shadow rays, 1 -> 4: floor 1.13 -> 0.57 %, back wall 0.44 -> 0.29 %, box
+0.83 -> 0.72 % (the three changes together: 1.14 -> 0.59 % pooled, 36 % more rays)."""
 
 
 def _area_light(points, normals, lights, li, tracer, offset, rays, rng, shafts):

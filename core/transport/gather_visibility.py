@@ -225,9 +225,11 @@ def kernel_weights(x, n, y, m, F, area, valid) -> np.ndarray:
 
     A source's visible share is then the kernel-weighted share of its rays (uniform over its
     area) that reach it, the share of its irradiance, not of its area: on a large source seen
-    from near (an area light over a box, the floor in its penumbra) the two differ, and the
-    area share was 8 % low there (``sample_blends/light_area``). Where every ray is visible
-    or every ray hidden the ratio is exact either way."""
+    from near (an area light over a box, the floor in its penumbra) the two differ: the area
+    share of a 2 m emitter 0.5 m over a point, a quarter of it hidden, is 11.5 % under
+    Lambert's formula on its visible part, the kernel share 0.03 %
+    (``tests/core/test_kernel_shares.py``). Where every ray is visible or every ray hidden
+    the ratio is exact either way."""
     d = y - x
     r2 = np.einsum("ij,ij->i", d, d)
     cos_x = np.einsum("ij,ij->i", d, n)

@@ -37,7 +37,7 @@ from radiosity_baker.core import preset
 from radiosity_baker.core.geometry.rays import make_tracer
 from radiosity_baker.core.pipeline.bake import bake
 from radiosity_baker.core.texels.directional import sh_irradiance
-from radiosity_baker.tests.core.test_directional import CORNELL_WALLS, _wall_texels
+from radiosity_baker.tests.core.test_directional import cornell_wall_samples
 from radiosity_baker.tests.support.scenes import cornell_scene
 from radiosity_baker.tests.support.tilted_ref import hemisphere_radiance, irradiance_at
 from scipy.optimize import least_squares
@@ -133,17 +133,10 @@ def run(texels: int, rays: int) -> dict:
     result = bake(scene, preset("default", directional=True))
     bake_s = time.perf_counter() - t0
     tracer = make_tracer(scene.triangles)
-    names = [o.name for o in scene.objects]
     rng = np.random.default_rng(11)
     rows = {}
-    for name, (o, A, B) in CORNELL_WALLS.items():
-        oi = names.index(name)
-        o, A, B = (np.array(v, float) for v in (o, A, B))
-        n0 = np.cross(A, B) / np.linalg.norm(np.cross(A, B))
-        t = A / np.linalg.norm(A)
-        frame = np.stack([t, np.cross(n0, t), n0])
-        j, i = _wall_texels(result, oi, res, texels, rng)
-        pts = o + ((i + 0.5) / res)[:, None] * A + ((j + 0.5) / res)[:, None] * B
+    for name, oi, frame, j, i, pts in cornell_wall_samples(scene, result, res, texels, rng):
+        n0 = frame[2]
         got = {deg: {k: [] for k in (*COLUMNS, "ref", "ref2")} for deg in REPORTED}
         for p, jj, ii in zip(pts, j, i, strict=True):
             w, L = hemisphere_radiance(scene, result.images, tracer, p, n0, rays, 1)

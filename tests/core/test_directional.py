@@ -250,6 +250,21 @@ def _wall_texels(result, oi, res, count, rng):
     return j[pick], i[pick]
 
 
+def cornell_wall_samples(scene, result, res, count, rng):
+    """Per Cornell wall (:data:`CORNELL_WALLS`, in order): ``(name, oi, frame, j, i, pts)``,
+    ``count`` of its texels (:func:`_wall_texels`), ``frame`` (3, 3) rows (u axis, v x n,
+    normal) and ``pts`` (count, 3) the texel centres."""
+    names = [o.name for o in scene.objects]
+    for name, (o, A, B) in CORNELL_WALLS.items():
+        oi = names.index(name)
+        o, A, B = (np.array(v, float) for v in (o, A, B))
+        n0 = np.cross(A, B) / np.linalg.norm(np.cross(A, B))
+        t = A / np.linalg.norm(A)
+        j, i = _wall_texels(result, oi, res, count, rng)
+        pts = o + ((i + 0.5) / res)[:, None] * A + ((j + 0.5) / res)[:, None] * B
+        yield name, oi, np.stack([t, np.cross(n0, t), n0]), j, i, pts
+
+
 def test_cornell_walls_tilted_normals_against_a_brute_force_reference():
     """The decode at normals tilted 30 and 60 degrees from each Cornell wall's, against the
     irradiance for those normals by brute force over the bake's own radiance images
@@ -258,19 +273,11 @@ def test_cornell_walls_tilted_normals_against_a_brute_force_reference():
     res = 24
     scene = cornell_scene(res=res, n=4)
     result = bake(scene, preset("default", directional=True))
-    names = [o.name for o in scene.objects]
     rng = np.random.default_rng(11)
     errors = {}
-    for name, (o, A, B) in CORNELL_WALLS.items():
-        oi = names.index(name)
-        o, A, B = (np.array(v, float) for v in (o, A, B))
-        n0 = np.cross(A, B) / np.linalg.norm(np.cross(A, B))
-        j, i = _wall_texels(result, oi, res, 6, rng)
-        pts = o + ((i + 0.5) / res)[:, None] * A + ((j + 0.5) / res)[:, None] * B
+    for name, oi, (t, b, n0), j, i, pts in cornell_wall_samples(scene, result, res, 6, rng):
         coeffs = result.directional[oi][:, j, i, :3]  # (4, v, 3)
         for deg in (30, 60):
-            t = A / np.linalg.norm(A)
-            b = np.cross(n0, t)
             ours, ra, rb = [], [], []
             for az in np.radians([0, 90, 180, 270]):
                 a = np.radians(deg)

@@ -291,10 +291,12 @@ def test_cornell_walls_tilted_normals_against_a_brute_force_reference():
             errors[(name, deg)] = (err["relative_rmse"], err["ref_noise_relative"])
     print({k: tuple(round(100 * x, 2) for x in v) for k, v in errors.items()})
     # Measured (relative RMSE, the reference's noise of 0.7-2.3 % subtracted): 30 degrees
-    # Floor 2.0 %, Ceiling 4.0 %, Back 5.8 %, Left 4.1 %, Right 5.5 %; 60 degrees 2.5 /
-    # 7.4 / 12.5 / 6.3 / 13.0 %. Four coefficients are a linear law in the normal: where the
-    # lamp drops below a tilted plane the irradiance bends (the fit is 35 % under the truth at
-    # the worst of the 13 normals on the right wall); more rays (512) change it by under 1 %.
+    # Floor 2.0 %, Ceiling 3.9 %, Back 5.8 %, Left 4.1 %, Right 5.5 %; 60 degrees 2.4 /
+    # 7.3 / 12.5 / 6.3 / 13.0 % (no linear decode does better than 7.7-9.3 % on the walls'
+    # 60-degree rings: bench/directional_bound.py). Four coefficients are a linear law in
+    # the normal: where the lamp drops below a tilted plane the irradiance bends (the fit is
+    # 35 % under the truth at the worst of the 13 normals on the right wall); more rays (512)
+    # change it by under 1 %.
     for (name, deg), (e, noise) in errors.items():
         assert e < (0.065 if deg == 30 else 0.14), (name, deg, e, noise)
     assert np.mean([e for (_, deg), (e, _) in errors.items() if deg == 30]) < 0.045

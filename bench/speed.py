@@ -340,6 +340,16 @@ def run_child(cmd: list[str], log: str, timeout: float | None = None) -> tuple[f
     return seconds, float(usage.ru_maxrss)
 
 
+def _bake_flags(resolution: int | None, preset: str | None, solver: str | None) -> list[str]:
+    """The command line's options for these settings (None: the option left out)."""
+    flags = []
+    for name, value in (("--resolution", resolution), ("--preset", preset),
+                        ("--solver", solver)):
+        if value is not None:
+            flags += [name, str(value)]
+    return flags
+
+
 def run_ours(blend: str, preset: str | None, resolution: int | None, tmp: str,
              solver: str | None = "auto", extra: list[str] | None = None,
              label: str | None = None,
@@ -355,14 +365,8 @@ def run_ours(blend: str, preset: str | None, resolution: int | None, tmp: str,
     label = label or preset or "defaults"
     out = os.path.join(tmp, label)
     os.makedirs(out, exist_ok=True)
-    cmd = [sys.executable, "-m", "radiosity_baker", "bake", blend, "--out", out]
-    if resolution is not None:
-        cmd += ["--resolution", str(resolution)]
-    if preset is not None:
-        cmd += ["--preset", preset]
-    if solver is not None:
-        cmd += ["--solver", solver]
-    cmd += list(extra or [])
+    cmd = [sys.executable, "-m", "radiosity_baker", "bake", blend, "--out", out,
+           *_bake_flags(resolution, preset, solver), *(extra or [])]
     seconds, peak = run_child(cmd, os.path.join(tmp, f"ours_{label}.log"), timeout)
     sub = os.path.join(out, stem)
     with open(os.path.join(sub, "report.json")) as f:
@@ -415,13 +419,7 @@ def run_in_blender(blend: str, preset: str | None, resolution: int | None, tmp: 
     """Seconds of ``bpy.ops.radiosity.bake()`` on ``blend`` already open in Blender
     (:func:`_in_blender_worker`, a child process), with the options of :func:`run_ours`."""
     label = f"blender_{preset or 'defaults'}"
-    flags = []
-    if resolution is not None:
-        flags += ["--resolution", str(resolution)]
-    if preset is not None:
-        flags += ["--preset", preset]
-    if solver is not None:
-        flags += ["--solver", solver]
+    flags = _bake_flags(resolution, preset, solver)
     out_dir = os.path.join(tmp, label)
     os.makedirs(out_dir, exist_ok=True)
     spec = {"blend": blend, "flags": flags, "dir": out_dir, "profile": profile,
